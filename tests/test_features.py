@@ -1,0 +1,76 @@
+import numpy as np
+import pytest
+from conftest import PAPER_AXES, random_cut
+
+from usvs.ellipsoid import ellipse_polygon, exact_features, exact_section
+from usvs.features import (
+    MOMENT_INDICES,
+    SCALE,
+    error_norm,
+    feature_error,
+    feature_jacobian,
+    features,
+)
+from usvs.moments import polygon_moments
+
+AXES_SETS = [PAPER_AXES, np.array([0.02, 0.02, 0.03]), np.array([0.005, 0.012, 0.009])]
+
+
+@pytest.mark.parametrize("axes", AXES_SETS)
+def test_polygon_features_match_exact_ellipse(axes, rng):
+    for _ in range(40):
+        sMo = random_cut(rng, axes)
+        ell = exact_section(axes, sMo)
+        s = features(polygon_moments(ellipse_polygon(ell, 4000)))
+        s_exact = exact_features(ell)
+        A, B = ell.semi_axes
+        assert abs(s[0] - s_exact[0]) <= 1e-5 * A
+        assert abs(s[1] - s_exact[1]) <= 1e-5 * A
+        assert abs(s[3] - s_exact[3]) <= 1e-5 * A
+        assert abs(s[4] - s_exact[4]) <= 1e-5 * s_exact[4]
+        if (A - B) / A > 0.05:  # α is ill-defined for near-circular sections
+            assert abs(feature_error(s, s_exact)[2]) <= 1e-5
+
+
+def test_l1_is_semi_major_axis_and_alpha_follows_rotation():
+    t = np.linspace(0, 2 * np.pi, 3000, endpoint=False)
+    for angle in np.linspace(-1.5, 1.5, 7):
+        c, s = np.cos(angle), np.sin(angle)
+        P = np.c_[0.03 * np.cos(t), 0.01 * np.sin(t)] @ np.array([[c, s], [-s, c]]) + [0.01, 0.04]
+        f = features(polygon_moments(P))
+        assert f[3] == pytest.approx(0.03, rel=1e-5)
+        assert f[2] == pytest.approx(angle, abs=1e-6)
+
+
+def test_alpha_wraps_around_half_pi():
+    s = np.array([0, 0, np.pi / 2 - 0.01, 0, 0])
+    s_star = np.array([0, 0, -np.pi / 2 + 0.01, 0, 0])
+    assert feature_error(s, s_star)[2] == pytest.approx(-0.02)
+    assert feature_error(s_star, s)[2] == pytest.approx(0.02)
+    assert feature_error(np.array([0, 0, 0.1, 0, 0]), np.zeros(5))[2] == pytest.approx(0.1)
+    e = feature_error(np.array([0, 0, np.pi / 2, 0, 0]), np.zeros(5))[2]
+    assert -np.pi / 2 < e <= np.pi / 2
+
+
+def test_error_norm_uses_scale():
+    assert error_norm(SCALE) == pytest.approx(np.sqrt(5))
+    assert error_norm(np.array([1e-3, 0, 0, 0, 0])) == pytest.approx(1.0)
+
+
+def test_jacobian_matches_finite_differences(rng):
+    P = rng.normal(size=(9, 2)) * [0.02, 0.01] + [0.005, 0.03]
+    P = P[np.argsort(np.arctan2(*(P - P.mean(0)).T[::-1]))]
+    M = polygon_moments(P)
+    J = feature_jacobian(M)
+    for col, (i, j) in enumerate(MOMENT_INDICES):
+        h = 1e-6 * abs(M[i, j]) + 1e-18
+        Mp, Mm = M.copy(), M.copy()
+        Mp[i, j] += h
+        Mm[i, j] -= h
+        fd = feature_error(features(Mp), features(Mm)) / (2 * h)
+        np.testing.assert_allclose(J[:, col], fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+
+
+def test_features_refuse_empty_section():
+    with pytest.raises(ValueError, match="positive area"):
+        features(np.zeros((5, 5)))

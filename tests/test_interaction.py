@@ -1,0 +1,145 @@
+"""Interaction matrices against ground truth: central finite differences of the exact ellipse section."""
+
+import numpy as np
+import pytest
+from conftest import PAPER_AXES, random_cut
+
+from usvs.ellipsoid import (
+    ellipse_polygon,
+    exact_features,
+    exact_section,
+    finite_difference_interaction,
+    section_normals,
+)
+from usvs.features import SCALE, feature_jacobian
+from usvs.geometry import inverse
+from usvs.interaction import (
+    MIN_INPLANE_NORMAL,
+    boundary_interaction,
+    paper_coefficients,
+    paper_interaction,
+)
+from usvs.moments import polygon_moments
+
+AXES_SETS = [PAPER_AXES, np.array([0.02, 0.015, 0.03]), np.array([0.006, 0.008, 0.0165])]
+
+
+def exact_L(axes, sMo):
+    return finite_difference_interaction(lambda T: exact_features(exact_section(axes, T)), sMo, step=1e-6)
+
+
+def column_errors(L, L_ref):
+    """Relative error per column, rows scaled by SCALE so that all features weigh alike."""
+    D, R = L / SCALE[:, None], L_ref / SCALE[:, None]
+    return np.linalg.norm(D - R, axis=0) / np.linalg.norm(R, axis=0)
+
+
+def generic_cuts(rng, axes, n):
+    """Random cuts whose sections are clearly elliptic (α well defined) and not near-tangent."""
+    out = []
+    while len(out) < n:
+        sMo = random_cut(rng, axes)
+        A, B = exact_section(axes, sMo).semi_axes
+        if (A - B) / A > 0.1:
+            out.append(sMo)
+    return out
+
+
+@pytest.mark.parametrize("axes", AXES_SETS)
+def test_boundary_form_matches_finite_differences(axes, rng):
+    for sMo in generic_cuts(rng, axes, 12):
+        P = ellipse_polygon(exact_section(axes, sMo), 3000)
+        L = boundary_interaction(P, section_normals(axes, sMo, P))
+        assert np.all(column_errors(L, exact_L(axes, sMo)) < 0.01)
+        assert np.allclose(L, boundary_interaction(P[::-1], section_normals(axes, sMo, P[::-1])), atol=1e-9)
+
+
+@pytest.mark.parametrize("axes", AXES_SETS)
+def test_paper_inplane_columns_are_exact(axes, rng):
+    for sMo in generic_cuts(rng, axes, 12):
+        P = ellipse_polygon(exact_section(axes, sMo), 4000)
+        L = paper_interaction(polygon_moments(P), sMo, axes)
+        err = column_errors(L, exact_L(axes, sMo))
+        assert np.all(err[[0, 1, 5]] < 1e-5)
+
+
+def paper_velocity_field_interaction(axes, sMo, P):
+    """Independent evaluation of the paper's out-of-plane model: eq 13 with ñ of eq 20 integrated along
+    the contour with the midpoint rule, ṁ_ij = ∮ x^i y^j (ẋ, ẏ)·ν ds, then the chain rule."""
+    axes = np.asarray(axes)
+    C = np.diag(axes.mean() / axes**2)
+    R, t = sMo[:3, :3], sMo[:3, 3]
+    mid = 0.5 * (P + np.roll(P, -1, axis=0))
+    edge = np.roll(P, -1, axis=0) - P
+    nu_ds = np.c_[edge[:, 1], -edge[:, 0]]  # the polygon is counter-clockwise
+    sP = np.c_[mid, np.zeros(len(mid))]
+    n = (sP - t) @ (R @ C @ R.T).T  # eq 20, one row per point
+    x, y = mid[:, 0], mid[:, 1]
+    Lm = np.zeros((6, 6))
+    for row, (i, j) in enumerate(((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))):
+        w = x**i * y**j
+        for col, factor in ((2, np.ones_like(x)), (3, y), (4, -x)):  # vpz = vz + y ωx − x ωy (eq 10)
+            xdot = -n[:, 0] * n[:, 2] * factor  # eq 13
+            ydot = -n[:, 1] * n[:, 2] * factor
+            Lm[row, col] = np.sum(w * (xdot * nu_ds[:, 0] + ydot * nu_ds[:, 1]))
+    return feature_jacobian(polygon_moments(P)) @ Lm
+
+
+@pytest.mark.parametrize("axes", AXES_SETS)
+def test_paper_outofplane_columns_match_its_own_velocity_field(axes, rng):
+    for sMo in generic_cuts(rng, axes, 8):
+        P = ellipse_polygon(exact_section(axes, sMo), 4000)
+        L = paper_interaction(polygon_moments(P), sMo, axes)
+        L_field = paper_velocity_field_interaction(axes, sMo, P)
+        err = column_errors(L[:, 2:5], L_field[:, 2:5])
+        assert np.all(err < 1e-4), err
+
+
+def test_paper_model_is_exact_for_a_sphere_through_its_centre_plane():
+    """For a sphere cut through its centre, ñ = n, nz = 0: the out-of-plane rows vanish in both models."""
+    axes = np.array([0.02, 0.02, 0.02])
+    sMo = np.eye(4)
+    sMo[:3, 3] = [0.0, 0.03, 0.0]
+    P = ellipse_polygon(exact_section(axes, sMo), 2000)
+    Lp = paper_interaction(polygon_moments(P), sMo, axes)
+    np.testing.assert_allclose(Lp[:, 2:5], 0.0, atol=1e-9)
+
+
+def test_paper_coefficients_reproduce_the_normal_products(rng):
+    sMo = random_cut(rng, PAPER_AXES)
+    A, B = paper_coefficients(sMo, PAPER_AXES)
+    x, y = rng.normal(size=2) * 0.01
+    C = np.diag(PAPER_AXES.mean() / PAPER_AXES**2)
+    n = sMo[:3, :3] @ C @ sMo[:3, :3].T @ (np.array([x, y, 0]) - sMo[:3, 3])
+    mono = np.array([x * x, x * y, y * y, x, y, 1.0])
+    assert n[0] * n[2] == pytest.approx(-A @ mono)
+    assert n[1] * n[2] == pytest.approx(-B @ mono)
+
+
+def test_paper_model_gap_is_real(rng):
+    """DESIGN.md: the paper's out-of-plane columns differ from the true ones even with an exact model."""
+    sMo = generic_cuts(rng, PAPER_AXES, 1)[0]
+    P = ellipse_polygon(exact_section(PAPER_AXES, sMo), 3000)
+    err = column_errors(paper_interaction(polygon_moments(P), sMo, PAPER_AXES), exact_L(PAPER_AXES, sMo))
+    assert np.max(err[2:5]) > 0.05
+
+
+def test_tangency_clamp_bounds_the_matrix():
+    """A contour whose normals are almost along z gives finite entries bounded by the clamp."""
+    t = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+    P = np.c_[0.01 * np.cos(t), 0.01 * np.sin(t) + 0.03]
+    n = np.c_[1e-9 * np.cos(t), 1e-9 * np.sin(t), -np.ones_like(t)]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    L = boundary_interaction(P, n)
+    assert np.all(np.isfinite(L))
+    # ȧ for vz is the perimeter times the clamped speed factor.
+    assert abs(L[4, 2]) == pytest.approx(2 * np.pi * 0.01 / MIN_INPLANE_NORMAL, rel=1e-3)
+
+
+def test_inverse_pose_convention(rng):
+    """Sanity: the finite-difference convention moves the object by −v (DESIGN.md)."""
+    sMo = random_cut(rng, PAPER_AXES)
+    L = exact_L(PAPER_AXES, sMo)
+    np.testing.assert_allclose(L[0, :2], [-1, 0], atol=1e-6)
+    np.testing.assert_allclose(L[1, :2], [0, -1], atol=1e-6)
+    assert inverse(sMo).shape == (4, 4)

@@ -1,0 +1,70 @@
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from usvs.moments import polygon_moments
+
+
+def star_polygon(rng, n, center=(0.0, 0.0), radius=1.0):
+    angles = np.sort(rng.uniform(0, 2 * np.pi, n))
+    r = radius * rng.uniform(0.3, 1.0, n)
+    return np.c_[center[0] + r * np.cos(angles), center[1] + r * np.sin(angles)]
+
+
+def test_rectangle_exact():
+    x0, x1, y0, y1 = 1.0, 3.0, -2.0, 0.5
+    P = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    M = polygon_moments(P, order=6)
+    for i in range(7):
+        for j in range(7 - i):
+            exact = (x1 ** (i + 1) - x0 ** (i + 1)) / (i + 1) * (y1 ** (j + 1) - y0 ** (j + 1)) / (j + 1)
+            assert M[i, j] == pytest.approx(exact, rel=1e-12, abs=1e-12)
+    assert np.all(M[np.add.outer(np.arange(7), np.arange(7)) > 6] == 0)
+
+
+def test_triangle_exact_high_order():
+    """∬ over the unit right triangle of x^i y^j = i! j! / (i + j + 2)!."""
+    from math import factorial
+
+    M = polygon_moments(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), order=8)
+    for i in range(9):
+        for j in range(9 - i):
+            assert M[i, j] == pytest.approx(factorial(i) * factorial(j) / factorial(i + j + 2), rel=1e-11)
+
+
+def test_either_winding(rng):
+    P = star_polygon(rng, 40, (0.3, -0.2))
+    np.testing.assert_allclose(polygon_moments(P), polygon_moments(P[::-1]), rtol=1e-12, atol=1e-15)
+    assert polygon_moments(P[::-1])[0, 0] > 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(3, 200))
+def test_matches_opencv(seed, n):
+    rng = np.random.default_rng(seed)
+    P = star_polygon(rng, n, center=rng.uniform(-50, 50, 2), radius=rng.uniform(5, 40)).astype(np.float32)
+    M = polygon_moments(P.astype(float), order=3)
+    m = cv2.moments(P)
+    scale = max(abs(P).max(), 1.0)
+    for key, value in m.items():
+        if key[0] == "m" and key[1:].isdigit():
+            i, j = int(key[1]), int(key[2])
+            tol = 1e-6 * M[0, 0] * scale ** (i + j)
+            assert abs(M[i, j] - value) <= tol, (key, M[i, j], value)
+
+
+@pytest.mark.parametrize(
+    "contour, message",
+    [
+        (np.zeros((2, 2)), "at least 3"),
+        (np.array([[0, 0], [1, 1], [2, 2.0]]), "zero enclosed area"),
+        (np.array([[0, 0], [1, 0], [np.nan, 1.0]]), "NaN"),
+        (np.array([[0, 0], [1, 0], [np.inf, 1.0]]), "infinite"),
+        (np.zeros((4, 3)), "shape"),
+    ],
+)
+def test_degenerate_input(contour, message):
+    with pytest.raises(ValueError, match=message):
+        polygon_moments(contour)

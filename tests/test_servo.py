@@ -1,0 +1,87 @@
+import numpy as np
+import pytest
+from conftest import PAPER_AXES
+
+from usvs.ellipsoid import ellipse_polygon, exact_section, section_normals
+from usvs.features import error_norm, feature_error, features
+from usvs.geometry import inverse, pose_from_rotvec, twist_exp
+from usvs.interaction import boundary_interaction, paper_interaction
+from usvs.moments import polygon_moments
+from usvs.servo import AdaptiveGain, ServoLaw, combine_interaction, control_twist, pseudo_inverse, saturate
+
+
+def test_adaptive_gain_parameters():
+    g = AdaptiveGain(at_zero=4.0, at_infinity=0.4, slope_at_zero=30.0)
+    assert g(0.0) == pytest.approx(4.0)
+    assert g(1e9) == pytest.approx(0.4)
+    h = 1e-7
+    assert (g(h) - g(0.0)) / h == pytest.approx(-30.0, rel=1e-4)
+    assert g(0.1) > g(1.0) > g(10.0)
+    with pytest.raises(ValueError):
+        AdaptiveGain(0.0, 0.4, 1.0)
+
+
+def test_saturation_keeps_direction(rng):
+    for _ in range(20):
+        v = rng.normal(size=6)
+        out, k = saturate(v, 0.05, 0.5)
+        assert np.linalg.norm(out[:3]) <= 0.05 + 1e-12 and np.linalg.norm(out[3:]) <= 0.5 + 1e-12
+        np.testing.assert_allclose(out / np.linalg.norm(out), v / np.linalg.norm(v))
+        assert 0 < k <= 1
+    small = np.full(6, 1e-3)
+    assert np.array_equal(saturate(small, 0.05, 0.5)[0], small)
+
+
+def test_law_is_eq_28(rng):
+    L = rng.normal(size=(5, 6))
+    e = rng.normal(size=5) * 1e-3
+    out = control_twist(L, e, ServoLaw(gain=1.5, inverse="pinv", max_linear_speed=1e3, max_angular_speed=1e3))
+    np.testing.assert_allclose(out.twist, -1.5 * L.T @ np.linalg.solve(L @ L.T, e))
+    np.testing.assert_allclose(L @ out.twist, -1.5 * e)  # the error decreases exponentially at rate λ
+
+
+def test_damped_inverse_bounds_an_ill_conditioned_matrix(rng):
+    L = rng.normal(size=(5, 6))
+    U, s, Vt = np.linalg.svd(L, full_matrices=False)
+    s[-1] = 1e-9 * s[0]
+    L_bad = (U * s) @ Vt
+    e = U[:, -1] * 1e-3
+    plain, cond = pseudo_inverse(L_bad, "pinv")
+    damped, _ = pseudo_inverse(L_bad, "damped", damping=1e-4)
+    assert cond > 1e8
+    assert np.linalg.norm(damped @ e) < 1e-3 * np.linalg.norm(plain @ e)
+    assert np.linalg.norm(damped @ e) <= 1e-3 / (2 * np.sqrt(1e-4) * s[0]) * (1 + 1e-9)
+
+
+def test_combine_interaction():
+    a, b = np.ones((5, 6)), 3 * np.ones((5, 6))
+    assert np.all(combine_interaction(a, b, "mean") == 2)
+    assert combine_interaction(a, b, "desired") is b
+    with pytest.raises(ValueError):
+        combine_interaction(a, b, "best")
+
+
+def test_non_finite_inputs_are_refused():
+    with pytest.raises(ValueError, match="not finite"):
+        control_twist(np.full((5, 6), np.nan), np.zeros(5), ServoLaw())
+
+
+@pytest.mark.parametrize("model", ["boundary", "paper"])
+def test_kinematic_servo_converges_on_exact_ellipsoid(model):
+    """The whole math chain in a kinematic loop (no robot): exact sections, sMo ← exp(−v dt)·sMo."""
+    axes = PAPER_AXES
+    oMs_star = pose_from_rotvec([0.004, -0.03, 0.006], [1.9, 0.35, 0.25])
+    oMs = oMs_star @ pose_from_rotvec([0.003, 0.002, -0.004], [0.08, -0.06, 0.05])
+    s_star = features(polygon_moments(ellipse_polygon(exact_section(axes, inverse(oMs_star)), 400)))
+    law = ServoLaw(gain=1.5, inverse="pinv", max_linear_speed=1.0, max_angular_speed=5.0)
+    sMo, dt = inverse(oMs), 0.04
+    e0 = None
+    for _ in range(150):
+        P = ellipse_polygon(exact_section(axes, sMo), 400)
+        M = polygon_moments(P)
+        e = feature_error(features(M), s_star)
+        e0 = e if e0 is None else e0
+        L = boundary_interaction(P, section_normals(axes, sMo, P)) if model == "boundary" else (
+            paper_interaction(M, sMo, axes))
+        sMo = twist_exp(-control_twist(L, e, law).twist * dt) @ sMo
+    assert error_norm(e) < 1e-3 * error_norm(e0)

@@ -1,0 +1,120 @@
+"""The moment servo: v = −λ·L̂⁺·(s − s*) (paper eq 28) with the options users of visual servoing expect.
+
+- L̂ at the current features, the desired ones, or their mean (`combine_interaction`).
+- Plain pseudo-inverse (eq 29) or damped least squares when L̂ is ill-conditioned.
+- A constant gain or an adaptive gain λ(x) of the scaled error norm x = ‖(s − s*)/SCALE‖.
+- A saturation that scales the whole twist, so its direction is kept, to the linear and angular limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, NamedTuple
+
+import numpy as np
+
+from usvs.features import error_norm
+
+EstimateAt = Literal["current", "desired", "mean"]
+Inverse = Literal["pinv", "damped"]
+
+
+@dataclass(frozen=True)
+class AdaptiveGain:
+    """λ(x) = (λ0 − λ∞)·exp(−λ'0·x / (λ0 − λ∞)) + λ∞ (the ViSP adaptive gain).
+
+    λ(0) = at_zero, λ(∞) = at_infinity and dλ/dx(0) = −slope_at_zero, where x is the scaled error norm
+    (DESIGN.md SCALE, dimensionless). High gain near convergence, low gain far from it.
+    """
+
+    at_zero: float
+    at_infinity: float
+    slope_at_zero: float
+
+    def __post_init__(self) -> None:
+        if not (self.at_zero > 0 and self.at_infinity > 0 and self.slope_at_zero >= 0):
+            raise ValueError("adaptive gain needs at_zero > 0, at_infinity > 0 and slope_at_zero ≥ 0")
+
+    def __call__(self, x: float) -> float:
+        span = self.at_zero - self.at_infinity
+        if span == 0.0:
+            return self.at_zero
+        return span * float(np.exp(-self.slope_at_zero * x / span)) + self.at_infinity
+
+
+@dataclass(frozen=True)
+class ServoLaw:
+    """Parameters of the control law (eq 28).
+
+    gain: λ > 0 (1/s), or an `AdaptiveGain`.
+    inverse: "pinv" (eq 29 via SVD) or "damped" (damped least squares, σ/(σ² + μ) with
+        μ = damping·σ_max², so `damping` is relative and unit-free).
+    max_linear_speed: limit on ‖(vx, vy, vz)‖ in m/s; max_angular_speed: on ‖(ωx, ωy, ωz)‖ in rad/s.
+    """
+
+    gain: float | AdaptiveGain = 1.0
+    inverse: Inverse = "damped"
+    damping: float = 1e-6
+    max_linear_speed: float = 0.05
+    max_angular_speed: float = 0.5
+
+
+class ServoOutput(NamedTuple):
+    """twist (6,) in {s} (m/s, rad/s) after saturation; raw_twist before it; gain used; condition
+    number σ_max/σ_min of L̂; saturation factor in (0, 1]."""
+
+    twist: np.ndarray
+    raw_twist: np.ndarray
+    gain: float
+    condition: float
+    saturation: float
+
+
+def combine_interaction(L_current: np.ndarray | None, L_desired: np.ndarray | None, at: EstimateAt) -> np.ndarray:
+    """L̂ at the current features, the desired ones, or the mean of both (5, 6)."""
+    if at == "current":
+        return L_current
+    if at == "desired":
+        return L_desired
+    if at == "mean":
+        return 0.5 * (L_current + L_desired)
+    raise ValueError(f"estimate_at must be current, desired or mean, got {at!r}")
+
+
+def pseudo_inverse(L: np.ndarray, inverse: Inverse = "pinv", damping: float = 0.0) -> tuple[np.ndarray, float]:
+    """(L̂⁺ (6, 5), condition number) by SVD; "damped" uses σ/(σ² + damping·σ_max²)."""
+    U, sigma, Vt = np.linalg.svd(L, full_matrices=False)
+    smax = sigma[0]
+    condition = float(smax / sigma[-1]) if sigma[-1] > 0 else float("inf")
+    if inverse == "damped":
+        inv = sigma / (sigma**2 + damping * smax**2)
+    elif inverse == "pinv":
+        inv = np.where(sigma > 1e-12 * smax, 1.0 / np.where(sigma > 0, sigma, 1.0), 0.0)
+    else:
+        raise ValueError(f"inverse must be pinv or damped, got {inverse!r}")
+    return (Vt.T * inv) @ U.T, condition
+
+
+def saturate(twist: np.ndarray, max_linear: float, max_angular: float) -> tuple[np.ndarray, float]:
+    """Scale the whole twist by k ≤ 1 so that ‖v‖ ≤ max_linear and ‖ω‖ ≤ max_angular; returns (twist, k)."""
+    lin = float(np.linalg.norm(twist[:3]))
+    ang = float(np.linalg.norm(twist[3:]))
+    k = min(1.0, max_linear / lin if lin > 0 else 1.0, max_angular / ang if ang > 0 else 1.0)
+    return twist * k, k
+
+
+def control_twist(L_hat: np.ndarray, error: np.ndarray, law: ServoLaw) -> ServoOutput:
+    """v = −λ·L̂⁺·(s − s*) (eq 28), saturated.
+
+    Args:
+        L_hat: (5, 6) estimated interaction matrix.
+        error: (5,) s − s* with α wrapped (`features.feature_error`).
+        law: the law's parameters.
+    """
+    if not (np.all(np.isfinite(L_hat)) and np.all(np.isfinite(error))):
+        raise ValueError("interaction matrix or feature error is not finite")
+    gain = law.gain(error_norm(error)) if isinstance(law.gain, AdaptiveGain) else float(law.gain)
+    L_pinv, condition = pseudo_inverse(L_hat, law.inverse, law.damping)
+    raw = -gain * (L_pinv @ error)
+    twist, k = saturate(raw, law.max_linear_speed, law.max_angular_speed)
+    return ServoOutput(twist, raw, gain, condition, k)
