@@ -13,7 +13,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from usvs.features import error_norm
+from usvs.features import SCALE, error_norm
 
 EstimateAt = Literal["current", "desired", "mean"]
 Inverse = Literal["pinv", "damped"]
@@ -49,19 +49,22 @@ class ServoLaw:
     gain: λ > 0 (1/s), or an `AdaptiveGain`.
     inverse: "pinv" (eq 29 via SVD) or "damped" (damped least squares, σ/(σ² + μ) with
         μ = damping·σ_max², so `damping` is relative and unit-free).
+        Both act on the row-scaled system (L̂/SCALE)·v = −λ·e/SCALE: for a full-row-rank L̂ this leaves
+        the pseudo-inverse solution of eq 29 unchanged (row scaling cancels in Lᵀ(LLᵀ)⁻¹) but makes
+        the singular values, the condition number and the damping independent of the feature units.
     max_linear_speed: limit on ‖(vx, vy, vz)‖ in m/s; max_angular_speed: on ‖(ωx, ωy, ωz)‖ in rad/s.
     """
 
     gain: float | AdaptiveGain = 1.0
     inverse: Inverse = "damped"
-    damping: float = 1e-6
+    damping: float = 1e-9
     max_linear_speed: float = 0.05
     max_angular_speed: float = 0.5
 
 
 class ServoOutput(NamedTuple):
     """twist (6,) in {s} (m/s, rad/s) after saturation; raw_twist before it; gain used; condition
-    number σ_max/σ_min of L̂; saturation factor in (0, 1]."""
+    number σ_max/σ_min of the row-scaled L̂/SCALE; saturation factor in (0, 1]."""
 
     twist: np.ndarray
     raw_twist: np.ndarray
@@ -114,7 +117,7 @@ def control_twist(L_hat: np.ndarray, error: np.ndarray, law: ServoLaw) -> ServoO
     if not (np.all(np.isfinite(L_hat)) and np.all(np.isfinite(error))):
         raise ValueError("interaction matrix or feature error is not finite")
     gain = law.gain(error_norm(error)) if isinstance(law.gain, AdaptiveGain) else float(law.gain)
-    L_pinv, condition = pseudo_inverse(L_hat, law.inverse, law.damping)
-    raw = -gain * (L_pinv @ error)
+    L_pinv, condition = pseudo_inverse(L_hat / SCALE[:, None], law.inverse, law.damping)
+    raw = -gain * (L_pinv @ (error / SCALE))
     twist, k = saturate(raw, law.max_linear_speed, law.max_angular_speed)
     return ServoOutput(twist, raw, gain, condition, k)
