@@ -1,0 +1,231 @@
+"""Organ meshes: closedness, frames, sizes, the ellipsoid's section accuracy, and user mesh loading."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from usvs.ellipsoid import exact_section
+from usvs.organs import (
+    ELLIPSOID_FREQUENCY,
+    HEART_PATH,
+    PAPER_EGG_AXES,
+    PAPER_ELLIPSOID_AXES,
+    OrganError,
+    egg_mesh,
+    egg_profile,
+    ellipsoid_mesh,
+    geodesic_sphere,
+    half_extents,
+    heart_mesh,
+    make_organ_mesh,
+    user_mesh,
+)
+from usvs.section import section, section_loops
+
+MAKE_HEART = Path(__file__).resolve().parent.parent / "models" / "make_heart.py"
+
+
+def closed_outward(mesh: trimesh.Trimesh) -> bool:
+    return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0)
+
+
+def oblique_pose(axes: np.ndarray, rotation: np.ndarray, d: float, rng: np.random.Generator) -> np.ndarray:
+    """sMo whose image plane cuts the ellipsoid at normalised distance d from its centre.
+
+    The plane z_s = 0 is m·oP + tz = 0 with m = sRo[2]; under oP = diag(a)·q it is the plane at
+    distance |tz| / |a ∘ m| from the centre of the unit sphere, whose section area is π(1 − d²) times
+    that of the largest parallel section.
+    """
+    sMo = np.eye(4)
+    sMo[:3, :3] = rotation
+    sMo[:2, 3] = rng.uniform(-0.02, 0.02, 2)
+    sMo[2, 3] = -d * np.linalg.norm(axes * rotation[2])
+    return sMo
+
+
+@pytest.mark.parametrize("frequency", [1, 3, 6])
+def test_geodesic_sphere(frequency):
+    s = geodesic_sphere(frequency)
+    assert len(s.faces) == 20 * frequency**2
+    assert len(s.vertices) == 10 * frequency**2 + 2
+    assert closed_outward(s) and s.euler_number == 2
+    np.testing.assert_allclose(np.linalg.norm(s.vertices, axis=1), 1.0, atol=1e-12)
+    assert np.isclose(s.vertices[:, 2].max(), 1.0) and np.isclose(s.vertices[:, 2].min(), -1.0)
+
+
+def test_ellipsoid_mesh_is_closed_balanced_and_sized():
+    axes = np.array(PAPER_ELLIPSOID_AXES)
+    m = ellipsoid_mesh(axes)
+    assert closed_outward(m) and m.euler_number == 2
+    assert len(m.faces) == 20 * ELLIPSOID_FREQUENCY**2 == 2000
+    # volume-balanced: the mesh volume is the exact one, vertices slightly outside the surface
+    assert m.volume == pytest.approx(4 / 3 * np.pi * axes.prod(), rel=1e-9)
+    level = np.sum((m.vertices / axes) ** 2, axis=1)
+    assert np.all(level > 1.0) and np.all(level < 1.01)
+    np.testing.assert_allclose(half_extents(m), axes, rtol=0.005)
+
+
+def test_ellipsoid_section_area_within_half_percent_over_random_oblique_planes():
+    """Worst case over 600 random oblique planes whose section is ≥ 10 % of the largest parallel one."""
+    axes = np.array(PAPER_ELLIPSOID_AXES)
+    m = ellipsoid_mesh(axes)
+    rng = np.random.default_rng(7)
+    rotations = Rotation.random(600, random_state=8).as_matrix()
+    d_max = np.sqrt(0.9)  # π(1 − d²) ≥ 10 % of the largest parallel section
+    errors = []
+    for R, d in zip(rotations, rng.uniform(0.0, d_max, len(rotations)), strict=True):
+        sMo = oblique_pose(axes, R, d, rng)
+        exact = exact_section(axes, sMo)
+        errors.append(section(m, sMo).area / exact.area - 1.0)
+    errors = np.array(errors)
+    assert np.abs(errors).max() < 0.005
+    assert abs(errors.mean()) < 0.001  # balanced: no systematic under-estimate
+
+
+def test_inscribed_mesh_would_underestimate():
+    """The volume balance matters: the same geodesic mesh inscribed in the ellipsoid loses ~0.35 %."""
+    axes = np.array(PAPER_ELLIPSOID_AXES)
+    s = geodesic_sphere(ELLIPSOID_FREQUENCY)
+    inscribed = trimesh.Trimesh(s.vertices * axes, s.faces, process=False)
+    sMo = oblique_pose(axes, Rotation.from_rotvec([0.3, 0.5, 0.2]).as_matrix(), 0.2, np.random.default_rng(0))
+    ratio = section(inscribed, sMo).area / exact_section(axes, sMo).area
+    assert ratio < 0.998
+    assert abs(section(ellipsoid_mesh(axes), sMo).area / exact_section(axes, sMo).area - 1) < 0.001
+
+
+def test_egg_is_convex_centred_and_blunt_at_minus_z():
+    axes = np.array(PAPER_EGG_AXES)
+    m = egg_mesh(axes, asymmetry=0.1)
+    assert closed_outward(m) and m.is_convex
+    lo, hi = m.bounds
+    np.testing.assert_allclose(0.5 * (lo + hi), 0.0, atol=2e-3 * axes.max())  # bounding-box centre
+    np.testing.assert_allclose(0.5 * (hi - lo), axes, rtol=0.005)
+    # vertices on the Hügelschäffer surface (x/a1)² + (y/a2)² = ρ(z/a3)², once the volume balance
+    # (a uniform scale about the origin, read off the +z tip vertex) is undone
+    balance = hi[2] / axes[2]
+    assert 1.0 < balance < 1.005
+    p = m.vertices / (balance * axes)
+    np.testing.assert_allclose(p[:, 0] ** 2 + p[:, 1] ** 2, egg_profile(p[:, 2], 0.1) ** 2, atol=1e-9)
+    # not an ellipsoid: the surface leaves the inscribed ellipsoid by far more than the mesh error
+    assert np.max(np.abs(np.sum(p**2, axis=1) - 1.0)) > 0.1
+
+    # blunt end at −z: the section at z = −a3/2 is larger than at +a3/2
+    def area_at(z):
+        sMo = np.eye(4)
+        sMo[2, 3] = -z
+        return section(m, sMo).area
+
+    assert area_at(-0.5 * axes[2]) > 1.2 * area_at(0.5 * axes[2])
+
+
+def test_egg_without_asymmetry_is_the_ellipsoid():
+    axes = np.array(PAPER_EGG_AXES)
+    m = egg_mesh(axes, asymmetry=0.0)
+    np.testing.assert_allclose(m.vertices, ellipsoid_mesh(axes, frequency=10).vertices, atol=1e-9)
+
+
+def test_egg_rejects_bad_asymmetry():
+    with pytest.raises(OrganError, match="asymmetry"):
+        egg_mesh(asymmetry=0.4)
+
+
+def test_heart_is_closed_genus0_smooth_and_rabbit_sized():
+    m = heart_mesh()
+    assert closed_outward(m) and m.euler_number == 2
+    assert 2000 <= len(m.faces) <= 6000
+    np.testing.assert_allclose(m.extents, [0.030, 0.025, 0.040], rtol=1e-6)
+    np.testing.assert_allclose(m.bounds.mean(axis=0), 0.0, atol=1e-9)
+    assert np.degrees(m.face_adjacency_angles.max()) < 20.0  # smooth: no crease sharper than 20°
+    # not symmetric: the centre of mass is off the bounding-box centre in x, y and z
+    assert np.all(np.abs(m.center_mass) > 1e-4)
+
+    # apex (+z) pointed, base (−z) blunt: sections near the apex are much smaller than near the base
+    def area_at(z):
+        sMo = np.eye(4)
+        sMo[2, 3] = -z
+        return section(m, sMo).area
+
+    assert area_at(0.015) < 0.4 * area_at(-0.015)
+
+
+def test_heart_sections_are_simple_disjoint_loops():
+    """No self-intersection: every loop of 100 random sections is a simple ring, loops pairwise disjoint."""
+    m = heart_mesh()
+    rng = np.random.default_rng(9)
+    for R in Rotation.random(100, random_state=10).as_matrix():
+        sMo = np.eye(4)
+        sMo[:3, :3] = R
+        sMo[:3, 3] = -R @ (rng.uniform(-0.2, 0.2, 3) * m.extents)
+        rings = [shapely.LinearRing(s.contour) for s in section_loops(m, sMo)]
+        assert rings and all(r.is_simple for r in rings)
+        assert not any(a.intersects(b) for i, a in enumerate(rings) for b in rings[i + 1 :])
+
+
+def test_heart_file_is_what_the_script_makes():
+    spec = importlib.util.spec_from_file_location("make_heart", MAKE_HEART)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    made = module.make_heart()
+    loaded = heart_mesh()
+    np.testing.assert_allclose(loaded.vertices, made.vertices, atol=1e-12)
+    np.testing.assert_array_equal(loaded.faces, made.faces)
+    assert HEART_PATH.name == "heart.ply"
+
+
+@pytest.mark.parametrize("ext", ["stl", "obj", "ply"])
+def test_user_mesh_scales_mm_to_m(tmp_path, ext):
+    box_mm = trimesh.creation.box(extents=[20.0, 30.0, 40.0])
+    box_mm.apply_translation([5.0, 0.0, 0.0])
+    path = tmp_path / f"box.{ext}"
+    box_mm.export(path)
+    m = user_mesh(path, scale=0.001)
+    np.testing.assert_allclose(m.extents, [0.02, 0.03, 0.04], rtol=1e-9)
+    assert m.bounds[0, 0] == pytest.approx(-0.005)
+    assert closed_outward(m)
+    centred = user_mesh(path, scale=0.001, center=True)
+    np.testing.assert_allclose(centred.bounds.mean(axis=0), 0.0, atol=1e-12)
+
+
+def test_user_mesh_inverts_an_inward_mesh(tmp_path):
+    box = trimesh.creation.box(extents=[1.0, 1.0, 1.0])
+    box.invert()
+    path = tmp_path / "inward.stl"
+    box.export(path)
+    assert user_mesh(path).volume == pytest.approx(1.0)
+
+
+def test_user_mesh_refuses_an_open_mesh(tmp_path):
+    box = trimesh.creation.box(extents=[1.0, 1.0, 1.0])
+    open_box = trimesh.Trimesh(box.vertices, box.faces[:-1], process=False)
+    path = tmp_path / "open_box.stl"
+    open_box.export(path)
+    with pytest.raises(OrganError, match=r"open_box\.stl.*not watertight.*open curves"):
+        user_mesh(path)
+
+
+def test_user_mesh_refuses_a_missing_or_unreadable_file(tmp_path):
+    with pytest.raises(OrganError, match=r"nowhere\.stl: no such mesh file"):
+        user_mesh(tmp_path / "nowhere.stl")
+    garbage = tmp_path / "garbage.ply"
+    garbage.write_bytes(b"this is not a mesh\x00\x01")
+    with pytest.raises(OrganError, match=r"garbage\.ply"):
+        user_mesh(garbage)
+
+
+def test_make_organ_mesh_dispatches_and_reports_bad_input():
+    assert len(make_organ_mesh("ellipsoid", semi_axes=(0.01, 0.02, 0.03), frequency=4).faces) == 320
+    assert make_organ_mesh("egg", asymmetry=0.05).is_convex
+    assert len(make_organ_mesh("heart").faces) == len(heart_mesh().faces)
+    with pytest.raises(OrganError, match="unknown organ kind 'liver'"):
+        make_organ_mesh("liver")
+    with pytest.raises(OrganError, match="bad parameters"):
+        make_organ_mesh("ellipsoid", radius=3)
+    with pytest.raises(OrganError, match="semi_axes"):
+        make_organ_mesh("ellipsoid", semi_axes=(0.01, -0.02, 0.03))
