@@ -1,0 +1,339 @@
+"""Tests for usvs.record: a real MuJoCo model, a recording written to disk and read back with
+Rerun's chunk reader (`rr.chunk.RrdReader`), checked against MuJoCo's own kinematics and the
+synthetic frames that were logged."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pyarrow as pa
+import pytest
+import rerun as rr
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from usvs.geometry import make_pose
+from usvs.record import (
+    CONDITION,
+    ERROR_ENTITIES,
+    ERROR_NORM,
+    IMAGE_BMODE,
+    IMAGE_CENTROID,
+    IMAGE_CONTOUR,
+    IMAGE_CONTOUR_STAR,
+    JOINTS,
+    ORGAN,
+    ORGAN_MESH,
+    PROBE,
+    PROBE_CONTOUR,
+    PROBE_PATH,
+    PROBE_PLANE,
+    PROBE_STAR_CONTOUR,
+    ROBOT,
+    TIMELINE,
+    TWIST_CMD_ANGULAR,
+    TWIST_CMD_LINEAR,
+    TWIST_MEAS_ANGULAR,
+    TWIST_MEAS_LINEAR,
+    Recorder,
+    RecordError,
+    bmode_image_transform,
+    bmode_pixel_to_plane,
+    geom_trimesh,
+    visual_geoms,
+)
+from usvs.trace import FrameRecord
+
+ARM_XML = """
+<mujoco>
+  <compiler angle="radian"/>
+  <asset>
+    <mesh name="tet" vertex="0 0 0  0.03 0 0  0 0.03 0  0 0 0.03"/>
+    <material name="blue" rgba="0.1 0.2 0.9 1"/>
+  </asset>
+  <worldbody>
+    <geom name="floor" type="plane" size="0.5 0.4 0.01" rgba="0.8 0.8 0.8 1"/>
+    <body name="stand" pos="0.3 0 0.05">
+      <geom name="stand_box" type="box" size="0.04 0.03 0.05" rgba="0.5 0.5 0.5 1"/>
+    </body>
+    <body name="base" pos="0 0 0.1">
+      <joint name="j1" type="hinge" axis="0 0 1"/>
+      <geom name="base_box" type="box" size="0.05 0.04 0.03" pos="0 0 0.02" material="blue"/>
+      <body name="link1" pos="0 0 0.1">
+        <joint name="j2" type="hinge" axis="0 1 0"/>
+        <geom name="link1_capsule" type="capsule" fromto="0 0 0 0.2 0 0" size="0.02"/>
+        <geom name="link1_collision" type="box" size="0.1 0.1 0.1" group="3"/>
+        <body name="link2" pos="0.2 0 0">
+          <joint name="j3" type="hinge" axis="0 1 0"/>
+          <geom name="link2_cylinder" type="cylinder" size="0.015 0.05" pos="0.05 0 0" euler="0 1.2 0.3"/>
+          <geom name="link2_ellipsoid" type="ellipsoid" size="0.01 0.02 0.03" pos="0.1 0 0"/>
+          <body name="probe" pos="0.12 0 0">
+            <joint name="j4" type="hinge" axis="1 0 0"/>
+            <geom name="probe_sphere" type="sphere" size="0.01"/>
+            <geom name="probe_tet" type="mesh" mesh="tet" pos="0.01 0 0" euler="0.2 0 0.4"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+WIDTH, DEPTH = 0.04, 0.06
+H, W = 24, 32
+PIXEL = WIDTH / W
+N_FRAMES = 30
+LOST = {12, 13}
+WITH_IMAGE = {0, 5, 10, 20}
+S_OFFSET = make_pose(translation=(0.0, 0.0, -0.01))  # probe frame in the probe body
+
+
+@pytest.fixture(scope="module")
+def model() -> mujoco.MjModel:
+    return mujoco.MjModel.from_xml_string(ARM_XML)
+
+
+def ellipse(center, a, b, angle, n=64) -> np.ndarray:
+    th = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    p = np.c_[a * np.cos(th), b * np.sin(th)]
+    c, s = np.cos(angle), np.sin(angle)
+    return p @ np.array([[c, s], [-s, c]]) + np.asarray(center)
+
+
+def make_frames(model: mujoco.MjModel):
+    """Synthetic run: joints move, the probe follows the 'probe' body, an ellipse contour moves."""
+    data = mujoco.MjData(model)
+    probe = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "probe")
+    rng = np.random.default_rng(1)
+    frames, states = [], []
+    for i in range(N_FRAMES):
+        t = 0.04 * i
+        data.qpos[:] = 0.5 * np.sin(0.7 * t + np.arange(model.nq))
+        mujoco.mj_kinematics(model, data)
+        wMs = make_pose(data.xmat[probe].reshape(3, 3), data.xpos[probe]) @ S_OFFSET
+        lost = i in LOST
+        contour = None if lost else ellipse((0.002 * np.sin(t), 0.03 + 0.001 * i), 0.01, 0.005, 0.1 * t)
+        error = np.full(5, np.nan) if lost else np.array([1e-3, -2e-3, 0.05, 3e-4, 2e-5]) * np.exp(-t)
+        frames.append(FrameRecord(
+            index=i, t=t, wMs=wMs, wMo=make_pose(translation=(0.2, 0.0, 0.05 + (0.01 if i >= 15 else 0.0))),
+            q=data.qpos.copy(), contour=contour,
+            s=np.full(5, np.nan) if lost else np.array([contour.mean(0)[0], contour.mean(0)[1], 0.1, 0.01, 1.5e-4]),
+            error=error, error_norm=np.nan if lost else float(np.linalg.norm(error) * 1e3),
+            twist=np.array([1e-3, 2e-3, -1e-3, 0.01, -0.02, 0.03]) * (1 + i),
+            measured_twist=np.array([1e-3, 2e-3, -1e-3, 0.01, -0.02, 0.03]) * (1 + i) * 0.9,
+            condition=np.nan if lost else 10.0 + i,
+            image=rng.integers(0, 255, (H, W), dtype=np.uint8) if i in WITH_IMAGE else None,
+        ))
+        states.append((data.xpos.copy(), data.xquat.copy(), data.xmat.copy()))
+    return frames, states
+
+
+def write_recording(model, path: Path, frames, states, **kwargs) -> None:
+    data = mujoco.MjData(model)
+    contour_star = ellipse((0.0, 0.035), 0.012, 0.006, 0.3)
+    with Recorder(path, model=model, organ_mesh=trimesh.creation.icosphere(1, 0.02), image_width_m=WIDTH,
+                  image_depth_m=DEPTH, contour_star=contour_star, s_star=np.array([0, 0.035, 0.3, 0.012, 2e-4]),
+                  scene_name="test_scene", bmode_image_size=(H, W, PIXEL), wMs_star=np.eye(4), **kwargs) as rec:
+        for frame, (xpos, xquat, _) in zip(frames, states, strict=True):
+            data.xpos[:] = xpos
+            data.xquat[:] = xquat
+            rec.log_frame(frame, data)
+
+
+def read_back(path: Path):
+    """{entity: {component: [(time_ns | None, batch), ...]}} from the recording, time-sorted.
+
+    Each batch is the row's list of instances (one instance for a pose, k for k scalars).
+    """
+    out: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for chunk in rr.chunk.RrdReader(path).stream():
+        rb = chunk.to_record_batch()
+        names = rb.schema.names
+        times = rb.column(TIMELINE).cast(pa.int64()).to_pylist() if TIMELINE in names else [None] * rb.num_rows
+        for name in names:
+            if name.startswith("rerun.") or name in (TIMELINE, "log_time", "log_tick"):
+                continue
+            for t, v in zip(times, rb.column(name).to_pylist(), strict=True):
+                out[chunk.entity_path.lstrip("/")][name].append((t, v))
+    for comps in out.values():
+        for rows in comps.values():
+            rows.sort(key=lambda r: -1 if r[0] is None else r[0])
+    return out
+
+
+@pytest.fixture(scope="module")
+def recording(model, tmp_path_factory):
+    frames, states = make_frames(model)
+    path = tmp_path_factory.mktemp("rec") / "recording.rrd"
+    write_recording(model, path, frames, states, flush_every=7)
+    return path, frames, states, read_back(path)
+
+
+def test_bmode_pixel_mapping_is_centred_and_matches_the_image_transform():
+    x, y = bmode_pixel_to_plane(np.array([0, (W - 1) / 2, W - 1]), np.array([0, 0, H - 1]), W, PIXEL)
+    np.testing.assert_allclose(x, [-(W - 1) / 2 * PIXEL, 0.0, (W - 1) / 2 * PIXEL])
+    np.testing.assert_allclose(y, [PIXEL / 2, PIXEL / 2, (H - 0.5) * PIXEL])
+    # Rerun draws pixel (u, v) over [u, u + 1]: its centre u + 0.5 must land on the mapping (mm).
+    translation, scale = bmode_image_transform(W, PIXEL)
+    u, v = np.arange(W), np.arange(H)
+    np.testing.assert_allclose(translation[0] + scale * (u + 0.5), bmode_pixel_to_plane(u, 0, W, PIXEL)[0] * 1e3)
+    np.testing.assert_allclose(translation[1] + scale * (v + 0.5), bmode_pixel_to_plane(0, v, W, PIXEL)[1] * 1e3)
+    # The image spans the whole image plane laterally: x ∈ [−w/2, w/2].
+    np.testing.assert_allclose([translation[0], translation[0] + scale * W], [-WIDTH / 2 * 1e3, WIDTH / 2 * 1e3])
+
+
+def test_geom_meshes_match_mujoco_geom_frames(model):
+    """Each geom mesh (baked in its body frame) mapped by the body pose, then into MuJoCo's own
+    geom frame (geom_xpos, geom_xmat), must be the primitive of size geom_size."""
+    data = mujoco.MjData(model)
+    data.qpos[:] = [0.3, -0.4, 0.5, 0.6]
+    mujoco.mj_kinematics(model, data)
+    G = mujoco.mjtGeom
+    geoms = visual_geoms(model)
+    assert mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "link1_collision") not in geoms
+    assert len(geoms) == model.ngeom - 1
+    for g in geoms:
+        mesh = geom_trimesh(model, g)
+        b = model.geom_bodyid[g]
+        world = mesh.vertices @ data.xmat[b].reshape(3, 3).T + data.xpos[b]
+        local = (world - data.geom_xpos[g]) @ data.geom_xmat[g].reshape(3, 3)
+        size = model.geom_size[g]
+        gtype = int(model.geom_type[g])
+        if gtype == G.mjGEOM_BOX:
+            np.testing.assert_allclose(np.abs(local), np.broadcast_to(size, local.shape), atol=1e-9)
+        elif gtype == G.mjGEOM_PLANE:
+            np.testing.assert_allclose(np.abs(local[:, :2]), np.broadcast_to(size[:2], (len(local), 2)), atol=1e-9)
+            np.testing.assert_allclose(local[:, 2], 0.0, atol=1e-9)
+        elif gtype in (G.mjGEOM_SPHERE, G.mjGEOM_ELLIPSOID):
+            semi_axes = size if gtype == G.mjGEOM_ELLIPSOID else size[0]
+            np.testing.assert_allclose(np.linalg.norm(local / semi_axes, axis=1), 1.0, atol=1e-9)
+        elif gtype == G.mjGEOM_CAPSULE:  # distance to the axis segment z ∈ [−h, h] is the radius
+            z = np.clip(local[:, 2], -size[1], size[1])
+            d = np.linalg.norm(local - np.c_[np.zeros((len(z), 2)), z], axis=1)
+            np.testing.assert_allclose(d, size[0], atol=1e-9)
+        elif gtype == G.mjGEOM_CYLINDER:
+            r = np.linalg.norm(local[:, :2], axis=1)
+            on_side = np.isclose(r, size[0], atol=1e-9)
+            on_cap = np.isclose(np.abs(local[:, 2]), size[1], atol=1e-9)
+            assert np.all(on_side | on_cap) and np.all(r <= size[0] + 1e-9)
+            np.testing.assert_allclose(np.abs(local[:, 2]).max(), size[1], atol=1e-9)
+        elif gtype == G.mjGEOM_MESH:
+            m = model.geom_dataid[g]
+            ref = model.mesh_vert[model.mesh_vertadr[m]: model.mesh_vertadr[m] + model.mesh_vertnum[m]]
+            np.testing.assert_allclose(local, ref, atol=1e-6)
+        else:
+            pytest.fail(f"unexpected geom type {gtype}")
+
+
+def test_recording_has_the_entities_and_a_blueprint(recording, model):
+    path, _, _, got = recording
+    reader = rr.chunk.RrdReader(path)
+    assert len(reader.recordings()) == 1
+    assert len(reader.blueprints()) == 1
+    assert len(reader.store()) > 0  # the footer/manifest is there: the file was closed properly
+    for entity in (ORGAN, ORGAN_MESH, PROBE, PROBE_PLANE, PROBE_CONTOUR, PROBE_STAR_CONTOUR, PROBE_PATH,
+                   IMAGE_BMODE, IMAGE_CONTOUR, IMAGE_CONTOUR_STAR, IMAGE_CENTROID, *ERROR_ENTITIES, ERROR_NORM,
+                   TWIST_CMD_LINEAR, TWIST_CMD_ANGULAR, TWIST_MEAS_LINEAR, TWIST_MEAS_ANGULAR, JOINTS, CONDITION):
+        assert entity in got, entity
+    geom_entities = {e for e, comps in got.items() if e.startswith(ROBOT) and "Mesh3D:vertex_positions" in comps}
+    assert geom_entities == {f"{ROBOT}/{b}/{g}" for b, g in [
+        ("world", "floor"), ("stand", "stand_box"), ("base", "base_box"), ("link1", "link1_capsule"),
+        ("link2", "link2_cylinder"), ("link2", "link2_ellipsoid"), ("probe", "probe_sphere"), ("probe", "probe_tet")]}
+    # The material colour wins over the geom rgba, as MuJoCo renders it.
+    (_, rgba), = got[f"{ROBOT}/base/base_box"]["Mesh3D:albedo_factor"]
+    logged = np.array([(rgba[0] >> shift) & 0xFF for shift in (24, 16, 8, 0)])  # packed RGBA32
+    material = model.mat_rgba[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, "blue")]
+    np.testing.assert_allclose(logged / 255.0, material, atol=0.5 / 255 + 1e-6)
+
+
+def test_time_series_have_one_row_per_frame_on_sim_time(recording):
+    _, frames, _, got = recording
+    t_all = [round(f.t * 1e9) for f in frames]
+    t_found = [round(f.t * 1e9) for f in frames if f.index not in LOST]
+    for entity in (TWIST_CMD_LINEAR, TWIST_CMD_ANGULAR, TWIST_MEAS_LINEAR, TWIST_MEAS_ANGULAR, JOINTS, PROBE):
+        comp = "Transform3D:translation" if entity == PROBE else "Scalars:scalars"
+        assert [t for t, _ in got[entity][comp]] == t_all, entity
+    for entity in (*ERROR_ENTITIES, ERROR_NORM, CONDITION):  # lost frames (NaN) are gaps
+        assert [t for t, _ in got[entity]["Scalars:scalars"]] == t_found, entity
+    factors = [1e3, 1e3, 180 / np.pi, 1e3, 1e6]
+    by_t = {round(f.t * 1e9): f for f in frames}
+    for k, entity in enumerate(ERROR_ENTITIES):
+        for t, v in got[entity]["Scalars:scalars"]:
+            np.testing.assert_allclose(v, [by_t[t].error[k] * factors[k]], rtol=1e-12)
+    for t, v in got[TWIST_CMD_ANGULAR]["Scalars:scalars"]:
+        np.testing.assert_allclose(v, np.rad2deg(by_t[t].twist[3:]), rtol=1e-12)
+    for t, v in got[TWIST_MEAS_LINEAR]["Scalars:scalars"]:
+        np.testing.assert_allclose(v, by_t[t].measured_twist[:3] * 1e3, rtol=1e-12)
+    for t, v in got[JOINTS]["Scalars:scalars"]:
+        np.testing.assert_allclose(v, np.rad2deg(by_t[t].q), rtol=1e-12)
+    (_, names), = got[JOINTS]["SeriesLines:names"]
+    assert names == ["j1", "j2", "j3", "j4"]
+
+
+def test_body_and_probe_poses_match_mujoco(recording, model):
+    """Rerun quaternions (xyzw) of the moving bodies give MuJoCo's xmat; fixed bodies are static."""
+    _, frames, states, got = recording
+    for b in range(1, model.nbody):
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b)
+        rows = got[f"{ROBOT}/{name}"]
+        if name == "stand":
+            (t, trans), = rows["Transform3D:translation"]
+            assert t is None
+            np.testing.assert_allclose(trans[0], [0.3, 0.0, 0.05], atol=1e-12)
+            continue
+        assert len(rows["Transform3D:quaternion"]) == N_FRAMES
+        for k, ((_, quat), (_, trans)) in enumerate(zip(rows["Transform3D:quaternion"],
+                                                        rows["Transform3D:translation"], strict=True)):
+            xpos, _, xmat = states[k]
+            np.testing.assert_allclose(Rotation.from_quat(quat[0]).as_matrix(), xmat[b].reshape(3, 3), atol=1e-6)
+            np.testing.assert_allclose(trans[0], xpos[b], atol=1e-6)
+    for k, (_, flat_columns) in enumerate(got[PROBE]["Transform3D:mat3x3"]):
+        np.testing.assert_allclose(np.reshape(flat_columns[0], (3, 3), order="F"), frames[k].wMs[:3, :3], atol=1e-6)
+    # The organ moved once: two poses logged.
+    organ_z = [trans[0][2] for _, trans in got[ORGAN]["Transform3D:translation"]]
+    np.testing.assert_allclose(organ_z, [0.05, 0.06], atol=1e-7)
+
+
+def test_contours_images_and_path(recording):
+    _, frames, _, got = recording
+    strips2 = got[IMAGE_CONTOUR]["LineStrips2D:strips"]
+    strips3 = got[PROBE_CONTOUR]["LineStrips3D:strips"]
+    assert len(strips2) == len(strips3) == N_FRAMES
+    for f, (_, s2), (_, s3) in zip(frames, strips2, strips3, strict=True):
+        if f.index in LOST:
+            assert s2 == [] and s3 == []
+            continue
+        closed = np.vstack([f.contour, f.contour[:1]])
+        np.testing.assert_allclose(np.asarray(s2[0]), closed * 1e3, rtol=1e-5, atol=1e-5)  # mm
+        np.testing.assert_allclose(np.asarray(s3[0]), np.c_[closed, np.zeros(len(closed))], atol=1e-7)  # {s}, m
+    assert [t for t, _ in got[IMAGE_BMODE]["Image:buffer"]] == [round(frames[i].t * 1e9) for i in sorted(WITH_IMAGE)]
+    _, buffer = got[IMAGE_BMODE]["Image:buffer"][0]
+    np.testing.assert_array_equal(np.asarray(buffer, np.uint8).reshape(H, W), frames[0].image)
+    # The last path strip runs through the probe origins (decimated at 0.5 mm).
+    _, path = got[PROBE_PATH]["LineStrips3D:strips"][-1]
+    path = np.asarray(path[0])
+    np.testing.assert_allclose(path[0], frames[0].wMs[:3, 3], atol=1e-6)
+    origins = np.array([f.wMs[:3, 3] for f in frames])
+    assert np.all(np.min(np.linalg.norm(origins[:, None] - path[None], axis=2), axis=1) < 5e-4 + 1e-6)
+
+
+def test_closed_recorder_refuses_frames_and_bad_arguments_raise(model, tmp_path):
+    frames, states = make_frames(model)
+    path = tmp_path / "r.rrd"
+    write_recording(model, path, frames[:2], states[:2])
+    rec = Recorder(tmp_path / "s.rrd", model=model, organ_mesh=trimesh.creation.icosphere(1, 0.02),
+                   image_width_m=WIDTH, image_depth_m=DEPTH, contour_star=ellipse((0, 0.03), 0.01, 0.005, 0),
+                   s_star=np.zeros(5), scene_name="x")
+    rec.close()
+    rec.close()  # idempotent
+    with pytest.raises(RecordError, match="closed"):
+        rec.log_frame(frames[0], mujoco.MjData(model))
+    with pytest.raises(RecordError, match="contour_star"):
+        Recorder(tmp_path / "t.rrd", model=model, organ_mesh=trimesh.creation.icosphere(1, 0.02),
+                 image_width_m=WIDTH, image_depth_m=DEPTH, contour_star=np.zeros((2, 2)), s_star=np.zeros(5),
+                 scene_name="x")
+    # Without flush_every boundaries inside the run, close() still writes every frame.
+    assert len(read_back(path)[JOINTS]["Scalars:scalars"]) == 2
