@@ -1,0 +1,173 @@
+"""Everything a run needs, built from a validated scene: organ mesh, MuJoCo world, IK, imaging,
+pose estimator, control law and the desired features s*.
+
+This is the wiring between the scene file and the closed loop (`usvs.loop`); each part is made by
+its own module. Problems that only show once the scene is built (the desired image plane misses
+the organ, the initial pose is out of reach) are reported as `SceneError`s naming the field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from usvs.bmode import BmodeParams, SpeckleField
+from usvs.estimation import PoseEstimator
+from usvs.features import features
+from usvs.geometry import inverse
+from usvs.imaging import BmodeImaging, GeometricImaging, Observation, TargetLost
+from usvs.interaction import boundary_interaction, paper_interaction
+from usvs.moments import polygon_moments
+from usvs.organs import OrganError, half_extents, make_organ_mesh
+from usvs.robot import IKError, ProbeIK
+from usvs.scene import Scene, SceneError
+from usvs.servo import AdaptiveGain, ServoLaw
+from usvs.world import World, build_world, flange_pose, probe_calibration, set_joint_positions
+
+#: Edge length of a unit geodesic sphere of subdivision frequency f is about this over f.
+_GEODESIC_EDGE = 1.05
+
+
+@dataclass
+class Experiment:
+    """A ready-to-run experiment (mutable: the world's state advances during the run).
+
+    Attributes:
+        scene: the validated scene; scene_path: its file (for error messages).
+        mesh: organ mesh in {o}; world: MuJoCo world; ik: differential IK.
+        imaging: the sensor (`GeometricImaging` or `BmodeImaging`).
+        estimator: the pose estimate of eq 27; axes_estimate: (3,) semi-axes for the paper's L̂.
+        law: the control law; eMs: the true probe calibration.
+        oMs_star: (4, 4) desired probe pose in {o}; s_star: (5,) desired features;
+        desired: the observation at the desired pose; L_star: (5, 6) L̂ at the desired pose, or None
+            when the scene evaluates L̂ at the current features only.
+        q_initial: (6,) initial joint angles.
+    """
+
+    scene: Scene
+    scene_path: Path
+    mesh: trimesh.Trimesh
+    world: World
+    ik: ProbeIK
+    imaging: GeometricImaging | BmodeImaging
+    estimator: PoseEstimator
+    axes_estimate: np.ndarray
+    law: ServoLaw
+    eMs: np.ndarray
+    oMs_star: np.ndarray
+    s_star: np.ndarray
+    desired: Observation
+    L_star: np.ndarray | None
+    q_initial: np.ndarray
+
+    def interaction(self, obs: Observation, sMo_estimate: np.ndarray, M: np.ndarray) -> np.ndarray:
+        """L̂ (5, 6) of the scene's model at an observation: the paper's (eqs 7, 20–23) with the
+        estimated pose and semi-axes, or the boundary form with the observation's normals."""
+        if self.scene.servo.interaction == "paper":
+            return paper_interaction(M, sMo_estimate, self.axes_estimate)
+        return boundary_interaction(obs.contour, obs.normals)
+
+
+def organ_mesh(scene: Scene) -> trimesh.Trimesh:
+    """The organ mesh in {o} for the scene's `organ` section."""
+    organ = scene.organ
+    params: dict = {}
+    if organ.type in ("ellipsoid", "egg"):
+        params["semi_axes"] = organ.semi_axes_m
+        if organ.resolution_m is not None:
+            params["frequency"] = max(2, math.ceil(_GEODESIC_EDGE * max(organ.semi_axes_m) / organ.resolution_m))
+    elif organ.type == "mesh":
+        params.update(path=organ.file, scale=organ.scale)
+    return make_organ_mesh(organ.type, **params)
+
+
+def _servo_law(scene: Scene) -> ServoLaw:
+    servo = scene.servo
+    gain = servo.gain
+    if servo.adaptive_gain is not None:
+        g = servo.adaptive_gain
+        gain = AdaptiveGain(g.at_zero, g.at_infinity, g.slope_at_zero)
+    return ServoLaw(gain=gain, inverse=servo.inverse, damping=servo.damping,
+                    max_linear_speed=servo.max_linear_speed_m_s, max_angular_speed=servo.max_angular_speed_rad_s)
+
+
+def _imaging(scene: Scene, mesh: trimesh.Trimesh, rng: np.random.Generator) -> GeometricImaging | BmodeImaging:
+    imaging = scene.imaging
+    if imaging.mode == "geometric":
+        return GeometricImaging(mesh, scene.probe.image_width_m, scene.probe.image_depth_m,
+                                imaging.contour_noise_m, rng)
+    params = BmodeParams(**imaging.bmode.model_dump())
+    margin = 3.0 * params.psf_elevation_m + 2e-3
+    bounds = mesh.bounds + np.array([[-margin], [margin]])
+    field = SpeckleField(scene.seed, bounds)
+    return BmodeImaging(mesh, params, field, imaging.contour_noise_m, rng)
+
+
+def build_experiment(scene: Scene, scene_path: str | Path) -> Experiment:
+    """Build every part of the run; raises `SceneError` naming the field for problems found here."""
+    scene_path = Path(scene_path)
+    rng = np.random.default_rng(scene.seed)
+    try:
+        mesh = organ_mesh(scene)
+    except OrganError as err:
+        raise SceneError(scene_path, str(err), "organ") from None
+    wMo = scene.organ.pose_at(0.0)
+    world = build_world(mesh, wMo, arm_path=scene.robot.model, physics_dt=scene.rates.physics_dt_s)
+    ik = ProbeIK(world, max_joint_speed=scene.robot.joint_velocity_limit_rad_s, posture_cost=scene.robot.posture_cost)
+
+    if scene.initial.pose is not None:
+        try:
+            q0 = ik.solve_pose(wMo @ scene.initial.pose.matrix())
+        except IKError as err:
+            raise SceneError(scene_path, f"the arm cannot reach this probe pose: {err}", "initial.pose") from None
+    else:
+        q0 = np.asarray(scene.initial.joints_rad, float)
+        lo, hi = world.joint_limits.T
+        if np.any(q0 < lo) or np.any(q0 > hi):
+            raise SceneError(scene_path, "outside the joint limits of the arm", "initial.joints_rad")
+
+    eMs = probe_calibration(world.model)
+    model = scene.servo.model
+    if model.organ_pose is not None:
+        bMo_estimate = model.organ_pose.matrix()
+    elif model.organ_pose_error is not None:
+        bMo_estimate = wMo @ model.organ_pose_error.matrix()
+    else:
+        bMo_estimate = wMo
+    estimator = PoseEstimator(
+        eMs @ scene.probe.calibration_error.matrix(), bMo_estimate,
+        position_noise_m=model.pose_noise.position_m, rotation_noise_rad=np.deg2rad(model.pose_noise.rotation_deg),
+        rng=rng,
+    )
+    if model.semi_axes_m is not None:
+        axes_estimate = np.asarray(model.semi_axes_m, float)
+    elif scene.organ.semi_axes_m is not None:
+        axes_estimate = np.asarray(scene.organ.semi_axes_m, float)
+    else:
+        axes_estimate = half_extents(mesh)
+
+    imaging = _imaging(scene, mesh, rng)
+    oMs_star = scene.desired.pose.matrix()
+    try:
+        desired = imaging.observe(inverse(oMs_star))
+    except TargetLost as err:
+        raise SceneError(scene_path, f"no usable desired image: {err}", "desired.pose") from None
+    imaging.reset()
+    M_star = polygon_moments(desired.contour)
+    s_star = features(M_star)
+
+    experiment = Experiment(scene, scene_path, mesh, world, ik, imaging, estimator, axes_estimate,
+                            _servo_law(scene), eMs, oMs_star, s_star, desired, None, q0)
+    if scene.servo.estimate_at != "current":
+        # L̂ at the desired pose, with the estimate the robot makes there (eq 27) when the image is learned.
+        try:
+            set_joint_positions(world, ik.solve_pose(wMo @ oMs_star, q0))
+        except IKError as err:
+            raise SceneError(scene_path, f"the arm cannot reach the desired pose: {err}", "desired.pose") from None
+        experiment.L_star = experiment.interaction(desired, estimator.sMo(flange_pose(world)), M_star)
+    set_joint_positions(world, q0)
+    return experiment

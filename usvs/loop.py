@@ -1,0 +1,261 @@
+"""The closed loop: image → contour → moments → features → L̂ → twist → mink IK → MuJoCo, repeated.
+
+Rates (scene `rates`): at each image frame (25 Hz) the servo computes a twist from the current
+observation; the IK runs at the control rate (250 Hz) on a target probe pose that integrates the
+twist held since the last image, ``wMs_target ← wMs_target·exp(v·dt)``; MuJoCo steps the arm at the
+physics rate (2 ms), and `SafetyMonitor` checks every physics step.
+
+The run stops on convergence (error norm below the scene tolerance for several frames), timeout,
+target lost (the section disappears or leaves the field of view: the twist is zero from that frame
+on), or an error (IK without solution, a non-finite value on its way to the actuators, a MuJoCo
+warning). On every stop the arm is held where it is and the reason goes into the result.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from tqdm import tqdm
+
+from usvs.experiment import Experiment
+from usvs.features import error_norm, feature_error, features
+from usvs.geometry import inverse, pose_error, twist_exp
+from usvs.imaging import Observation, TargetLost
+from usvs.moments import polygon_moments
+from usvs.monitor import SafetyMonitor, UnsafeState
+from usvs.robot import IKFailure, measured_twist, send_joint_targets
+from usvs.servo import combine_interaction, control_twist
+from usvs.trace import FrameRecord
+from usvs.world import flange_pose, joint_positions, probe_pose, set_organ_pose
+
+STATUSES = ("converged", "timeout", "target_lost", "error")
+
+#: Acceleration limits on the twist sent to the IK (m/s², rad/s²): full speed in 0.2 s at the default
+#: speed limits (5 cm/s, 0.5 rad/s).
+MAX_LINEAR_ACCELERATION = 0.25
+MAX_ANGULAR_ACCELERATION = 2.5
+
+#: Commanded speeds below these are too small for a meaningful relative tracking error.
+_TRACKING_MIN_LINEAR = 1e-3  # m/s
+_TRACKING_MIN_ANGULAR = 1e-2  # rad/s
+
+
+@dataclass
+class RunResult:
+    """Outcome of a run.
+
+    status: one of `STATUSES`; message: why it stopped, in words; status_frame: the image frame at
+    which it stopped; frames: one `FrameRecord` per image frame; monitor: the safety counters;
+    convergence_time_s: simulated time at which the final streak below tolerance began (None if not
+    converged); wall_time_s: wall-clock duration of the loop.
+    """
+
+    status: str
+    message: str
+    status_frame: int
+    frames: list[FrameRecord]
+    monitor: SafetyMonitor
+    convergence_time_s: float | None
+    wall_time_s: float
+    extras: dict = field(default_factory=dict)
+
+
+class _Stop(Exception):
+    def __init__(self, status: str, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+        self.message = message
+
+
+def _hold_still(exp: Experiment) -> None:
+    """Stop the arm where it is: position targets at the measured joints, no velocity feed-forward."""
+    send_joint_targets(exp.world, joint_positions(exp.world))
+
+
+def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None, progress: bool = False) -> RunResult:
+    """Run the closed loop of an experiment.
+
+    Args:
+        exp: the experiment (`usvs.experiment.build_experiment`); its world starts at `q_initial`.
+        duration_s: simulated duration; default the scene's.
+        recorder: an object with ``log_frame(FrameRecord, MjData)`` (e.g. `usvs.record.Recorder`), or None.
+        progress: show a tqdm progress bar with the error norm.
+    """
+    scene, world = exp.scene, exp.world
+    model, data = world.model, world.data
+    rates = scene.rates
+    duration_s = scene.duration_s if duration_s is None else duration_s
+    image_dt = 1.0 / rates.image_hz
+    control_dt = 1.0 / rates.control_hz
+    ticks_per_image = round(rates.control_hz / rates.image_hz)
+    steps_per_tick = round(control_dt / rates.physics_dt_s)
+    n_frames = int(np.floor(duration_s * rates.image_hz + 1e-9)) + 1
+    tol, needed = scene.convergence.tolerance, scene.convergence.frames
+    monitor = SafetyMonitor(world, scene.servo.max_linear_speed_m_s, scene.servo.max_angular_speed_rad_s,
+                            exp.ik.max_joint_speed)
+    moving = scene.organ.motion is not None
+    max_dv = MAX_LINEAR_ACCELERATION * control_dt
+    max_dw = MAX_ANGULAR_ACCELERATION * control_dt
+
+    q_target = exp.q_initial.copy()
+    wMs_target = exp.ik.forward(q_target)
+    wMs_prev = probe_pose(world)
+    frames: list[FrameRecord] = []
+    streak, streak_start = 0, None
+    twist = twist_held = np.zeros(6)
+    status, message, status_frame = "timeout", f"not converged within {duration_s:g} s", n_frames - 1
+    bar = tqdm(total=n_frames, disable=not progress, unit="frame", leave=False)
+    wall_start = time.perf_counter()
+
+    for k in range(n_frames):
+        t = k * image_dt
+        wMs = probe_pose(world)
+        wMo = scene.organ.pose_at(data.time) if moving else scene.organ.pose_at(0.0)
+        sMo = inverse(wMs) @ wMo
+        v_measured = measured_twist(wMs_prev, wMs, image_dt) if k > 0 else np.zeros(6)
+        wMs_prev = wMs
+        obs: Observation | None = None
+        s = e = np.full(5, np.nan)
+        enorm = condition = float("nan")
+        try:
+            try:
+                obs = exp.imaging.observe(sMo)
+            except TargetLost as err:
+                raise _Stop("target_lost", f"target lost at frame {k} (t = {t:.2f} s): {err}") from None
+            M = polygon_moments(obs.contour)
+            s = features(M)
+            e = feature_error(s, exp.s_star)
+            enorm = error_norm(e)
+            streak = streak + 1 if enorm < tol else 0
+            streak_start = (t if streak == 1 else streak_start) if streak else None
+            if streak >= needed:
+                raise _Stop("converged", f"converged at t = {streak_start:.2f} s (error norm {enorm:.3g} < {tol:g})")
+            if k == n_frames - 1:
+                raise _Stop("timeout", message)
+            L_current = exp.interaction(obs, exp.estimator.sMo(flange_pose(world)), M)
+            L_hat = combine_interaction(L_current, exp.L_star, scene.servo.estimate_at)
+            try:
+                out = control_twist(L_hat, e, exp.law)
+            except ValueError as err:
+                raise _Stop("error", f"servo fault at frame {k}: {err}") from None
+            twist, condition = out.twist, out.condition
+            if not np.all(np.isfinite(twist)):
+                raise _Stop("error", f"non-finite twist at frame {k}")
+        except _Stop as stop:
+            status, message, status_frame = stop.status, stop.message, k
+            twist = np.zeros(6)
+        frames.append(FrameRecord(k, t, wMs, wMo, joint_positions(world), None if obs is None else obs.contour,
+                                  s, e, enorm, twist.copy(), v_measured, condition, None if obs is None else obs.image))
+        if recorder is not None:
+            recorder.log_frame(frames[-1], data)
+        bar.update(1)
+        if k % 10 == 0:
+            bar.set_postfix(error=f"{enorm:.3g}")
+        if status_frame == k:
+            break
+        # Hold the twist over the image period: IK at the control rate, physics at its own.
+        # The twist sent to the IK follows the servo's through an acceleration limit (per control
+        # tick): a step in the twist would make the arm lag, then overshoot the speed limits while it
+        # catches up with its target. Linear and angular parts are limited separately; each stays a
+        # convex combination of saturated twists, so the speed limits hold.
+        try:
+            for _ in range(ticks_per_image):
+                twist_held = _rate_limited(twist_held, twist, max_dv, max_dw)
+                wMs_target = wMs_target @ twist_exp(twist_held * control_dt)
+                try:
+                    q_next = exp.ik.step(q_target, wMs_target, control_dt)
+                except IKFailure as err:
+                    raise _Stop("error", f"IK has no solution at t = {data.time:.3f} s: {err}") from None
+                if not np.all(np.isfinite(q_next)):
+                    raise _Stop("error", f"non-finite joint target at t = {data.time:.3f} s")
+                send_joint_targets(world, q_next, (q_next - q_target) / control_dt)
+                q_target = q_next
+                for _ in range(steps_per_tick):
+                    if moving:
+                        set_organ_pose(world, scene.organ.pose_at(data.time))
+                    mujoco.mj_step(model, data)
+                    try:
+                        monitor.check()
+                    except UnsafeState as err:
+                        raise _Stop("error", str(err)) from None
+        except _Stop as stop:
+            status, message, status_frame = stop.status, stop.message, k
+            _hold_still(exp)
+            break
+    bar.close()
+    if status != "converged":
+        _hold_still(exp)
+    convergence_time = streak_start if status == "converged" else None
+    return RunResult(status, message, status_frame, frames, monitor, convergence_time,
+                     time.perf_counter() - wall_start)
+
+
+def _rate_limited(current: np.ndarray, target: np.ndarray, max_dv: float, max_dw: float) -> np.ndarray:
+    """Move the twist (6,) from `current` towards `target` by at most max_dv (linear part) and
+    max_dw (angular part) in norm."""
+    step = target - current
+    dv, dw = np.linalg.norm(step[:3]), np.linalg.norm(step[3:])
+    if dv > max_dv:
+        step[:3] *= max_dv / dv
+    if dw > max_dw:
+        step[3:] *= max_dw / dw
+    return current + step
+
+
+def tracking_error(frames: list[FrameRecord]) -> dict:
+    """Relative error between the achieved probe twist over each image interval and the twist
+    commanded for it, separately for the linear and angular parts: median and 90th percentile over
+    the intervals where the commanded speed was significant (≥ 1 mm/s, ≥ 0.01 rad/s)."""
+    lin, ang = [], []
+    for prev, cur in zip(frames[:-1], frames[1:], strict=False):
+        cmd, got = prev.twist, cur.measured_twist
+        if np.linalg.norm(cmd[:3]) >= _TRACKING_MIN_LINEAR:
+            lin.append(np.linalg.norm(got[:3] - cmd[:3]) / np.linalg.norm(cmd[:3]))
+        if np.linalg.norm(cmd[3:]) >= _TRACKING_MIN_ANGULAR:
+            ang.append(np.linalg.norm(got[3:] - cmd[3:]) / np.linalg.norm(cmd[3:]))
+
+    def stats(values):
+        return {"median": float(np.median(values)), "p90": float(np.percentile(values, 90)),
+                "intervals": len(values)} if values else {"median": None, "p90": None, "intervals": 0}
+
+    return {"linear": stats(lin), "angular": stats(ang)}
+
+
+def summary(exp: Experiment, result: RunResult, wall_time_s: float | None = None) -> dict:
+    """summary.json content: every key of the run contract (DESIGN.md) and a few more."""
+    frames = result.frames
+    seen = [f for f in frames if np.all(np.isfinite(f.s))]
+    first, last = (seen[0], seen[-1]) if seen else (None, None)
+    final = frames[-1]
+    oMs_final = inverse(final.wMo) @ final.wMs
+    position_error, angle_error = pose_error(oMs_final, exp.oMs_star)
+
+    def listed(x):
+        return None if x is None else [float(v) if np.isfinite(v) else None for v in x]
+
+    out = {
+        "scene": exp.scene.name,
+        "status": result.status,
+        "message": result.message,
+        "status_frame": result.status_frame,
+        "frames": len(frames),
+        "sim_time_s": float(final.t),
+        "wall_time_s": float(result.wall_time_s if wall_time_s is None else wall_time_s),
+        "s_star": listed(exp.s_star),
+        "s_initial": listed(None if first is None else first.s),
+        "s_final": listed(None if last is None else last.s),
+        "error_final": listed(None if last is None else last.error),
+        "error_norm_initial": None if first is None else float(first.error_norm),
+        "error_norm_final": None if last is None else float(last.error_norm),
+        "convergence_time_s": result.convergence_time_s,
+        "probe_pose_error_final": {"position_m": position_error, "angle_rad": angle_error},
+        "interaction": exp.scene.servo.interaction,
+        "imaging": exp.scene.imaging.mode,
+        "twist_tracking_error": tracking_error(frames),
+    }
+    out.update(result.monitor.summary())
+    out.update(result.extras)
+    return out
