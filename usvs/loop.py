@@ -106,6 +106,7 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
     frames: list[FrameRecord] = []
     streak, streak_start = 0, None
     twist = twist_held = np.zeros(6)
+    step_pose = None  # exp(twist_held·dt), recomputed only when the held twist changes
     status, message, status_frame = "timeout", f"not converged within {duration_s:g} s", n_frames - 1
     bar = tqdm(total=n_frames, disable=not progress, unit="frame", leave=False)
     wall_start = time.perf_counter()
@@ -163,8 +164,10 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
         # convex combination of saturated twists, so the speed limits hold.
         try:
             for _ in range(ticks_per_image):
-                twist_held = _rate_limited(twist_held, twist, max_dv, max_dw)
-                wMs_target = wMs_target @ twist_exp(twist_held * control_dt)
+                limited = _rate_limited(twist_held, twist, max_dv, max_dw)
+                if step_pose is None or not np.array_equal(limited, twist_held):
+                    twist_held, step_pose = limited, twist_exp(limited * control_dt)
+                wMs_target = wMs_target @ step_pose
                 try:
                     q_next = exp.ik.step(q_target, wMs_target, control_dt)
                 except IKFailure as err:

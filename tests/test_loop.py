@@ -1,0 +1,64 @@
+"""The closed loop on tiny scenes: convergence, twist tracking, limits, summary contract."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from usvs.experiment import build_experiment
+from usvs.loop import STATUSES, run_loop, summary, tracking_error
+from usvs.scene import load_scene
+
+TINY = Path(__file__).resolve().parent.parent / "scenes" / "tiny"
+
+CONTRACT_KEYS = {
+    "scene", "status", "frames", "sim_time_s", "wall_time_s", "s_star", "s_initial", "s_final", "error_final",
+    "error_norm_initial", "error_norm_final", "probe_pose_error_final", "max_probe_speed_m_s",
+    "max_probe_angular_speed_rad_s", "joint_limit_violations",
+}
+
+
+def run_tiny(name: str, **overrides):
+    path = TINY / name
+    scene = load_scene(path, overrides or None)
+    exp = build_experiment(scene, path)
+    return exp, run_loop(exp)
+
+
+@pytest.mark.parametrize("name", ["ellipsoid_short.yaml", "ellipsoid_boundary.yaml"])
+def test_tiny_scene_reduces_the_error_and_respects_limits(name):
+    exp, result = run_tiny(name)
+    assert result.status in STATUSES
+    norms = np.array([f.error_norm for f in result.frames])
+    assert norms[-1] < 0.5 * norms[0]
+    out = summary(exp, result)
+    assert CONTRACT_KEYS <= out.keys()
+    assert out["joint_limit_violations"] == 0
+    assert out["speed_limit_violations"] == 0
+    assert out["max_probe_speed_m_s"] <= exp.scene.servo.max_linear_speed_m_s * 1.02
+    assert out["max_probe_angular_speed_rad_s"] <= exp.scene.servo.max_angular_speed_rad_s * 1.02
+
+
+def test_first_frame_features_match_the_section_at_the_initial_pose():
+    exp, result = run_tiny("ellipsoid_short.yaml", duration_s=0.2)
+    first = result.frames[0]
+    oMs = np.linalg.inv(first.wMo) @ first.wMs
+    np.testing.assert_allclose(oMs, exp.scene.initial.pose.matrix(), atol=2e-5)
+
+
+def test_achieved_twist_tracks_the_commanded_one():
+    """Steady-state tracking: the probe twist measured from MuJoCo over each image interval matches the
+    twist the servo commanded for it within 5 % (median over the run)."""
+    _, result = run_tiny("ellipsoid_boundary.yaml", duration_s=2.0)
+    err = tracking_error(result.frames)
+    assert err["linear"]["intervals"] + err["angular"]["intervals"] > 10
+    for part in ("linear", "angular"):
+        if err[part]["intervals"]:
+            assert err[part]["median"] < 0.05, err
+
+
+def test_converges_and_stops_early():
+    exp, result = run_tiny("ellipsoid_boundary.yaml", duration_s=20.0, **{"convergence.tolerance": 0.5})
+    assert result.status == "converged"
+    assert result.frames[-1].error_norm < 0.5
+    assert result.convergence_time_s is not None and result.frames[-1].t < 20.0
