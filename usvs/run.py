@@ -1,6 +1,7 @@
 """Command line: run one scene and write its outputs.
 
     python -m usvs.run [SCENE.yaml] [--out DIR] [--duration S] [--no-record] [--seed N] [--spawn]
+                       [--set FIELD=VALUE ...]
 
 Without a scene it runs the default scene (`scenes/ellipsoid_exact.yaml`, the paper's simulation A
 with the exact model). Outputs in DIR (default `runs/<scene name>/`): `summary.json` (always, the run
@@ -21,6 +22,7 @@ import traceback
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from usvs.scene import SceneError, default_scene_path, load_scene
 
@@ -53,6 +55,16 @@ def _seed(text: str) -> int:
     return value
 
 
+def _override(text: str) -> tuple[str, object]:
+    field, sep, value = text.partition("=")
+    if not sep or not field:
+        raise argparse.ArgumentTypeError(f"expected FIELD=VALUE, got {text!r}")
+    try:
+        return field.strip(), yaml.safe_load(value)
+    except yaml.YAMLError:
+        raise argparse.ArgumentTypeError(f"value of {field!r} is not valid YAML: {value!r}") from None
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = _ArgumentParser(prog="python -m usvs.run", description=__doc__.split("\n\n")[0])
     parser.add_argument("scene", nargs="?", type=Path, default=None,
@@ -63,6 +75,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--no-record", action="store_true", help="write neither recording.rrd nor figure.png")
     parser.add_argument("--seed", type=_seed, default=None, help="random seed (overrides the scene)")
     parser.add_argument("--spawn", action="store_true", help="also stream to a Rerun viewer, where one can start")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
+                        type=_override, help="override a scene field, e.g. --set servo.interaction=boundary "
+                        "(VALUE is read as YAML; repeatable)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no table")
     return parser.parse_args(argv)
 
@@ -77,7 +92,7 @@ def run(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit code."""
     args = parse_args(argv)
     scene_path = args.scene if args.scene is not None else default_scene_path()
-    overrides = {}
+    overrides = dict(args.overrides)
     if args.seed is not None:
         overrides["seed"] = args.seed
     try:
