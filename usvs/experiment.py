@@ -28,6 +28,10 @@ from usvs.scene import Scene, SceneError
 from usvs.servo import AdaptiveGain, ServoLaw
 from usvs.world import World, build_world, flange_pose, probe_calibration, set_joint_positions
 
+#: The servo saturates its twist at this fraction of the scene's speed limits: the arm lags while it
+#: accelerates and briefly exceeds the commanded speed while it catches up (a few per cent).
+SPEED_HEADROOM = 0.9
+
 #: Edge length of a unit geodesic sphere of subdivision frequency f is about this over f.
 _GEODESIC_EDGE = 1.05
 
@@ -86,13 +90,16 @@ def organ_mesh(scene: Scene) -> trimesh.Trimesh:
 
 
 def _servo_law(scene: Scene) -> ServoLaw:
+    """The control law of the scene; its twist saturation keeps `SPEED_HEADROOM` below the scene's
+    speed limits, room for the arm's tracking transients (the monitor checks the true limits)."""
     servo = scene.servo
     gain = servo.gain
     if servo.adaptive_gain is not None:
         g = servo.adaptive_gain
         gain = AdaptiveGain(g.at_zero, g.at_infinity, g.slope_at_zero)
     return ServoLaw(gain=gain, inverse=servo.inverse, damping=servo.damping,
-                    max_linear_speed=servo.max_linear_speed_m_s, max_angular_speed=servo.max_angular_speed_rad_s)
+                    max_linear_speed=SPEED_HEADROOM * servo.max_linear_speed_m_s,
+                    max_angular_speed=SPEED_HEADROOM * servo.max_angular_speed_rad_s)
 
 
 def _imaging(scene: Scene, mesh: trimesh.Trimesh, rng: np.random.Generator) -> GeometricImaging | BmodeImaging:

@@ -33,10 +33,9 @@ from usvs.world import flange_pose, joint_positions, probe_pose, set_organ_pose
 
 STATUSES = ("converged", "timeout", "target_lost", "error")
 
-#: Acceleration limits on the twist sent to the IK (m/s², rad/s²): full speed in 0.2 s at the default
-#: speed limits (5 cm/s, 0.5 rad/s).
-MAX_LINEAR_ACCELERATION = 0.25
-MAX_ANGULAR_ACCELERATION = 2.5
+#: The twist sent to the IK may go from rest to the speed limits in no less than this (s): its
+#: acceleration limits are (max linear speed, max angular speed) / RAMP_TIME_S.
+RAMP_TIME_S = 0.2
 
 #: Commanded speeds below these are too small for a meaningful relative tracking error.
 _TRACKING_MIN_LINEAR = 1e-3  # m/s
@@ -97,8 +96,8 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
     monitor = SafetyMonitor(world, scene.servo.max_linear_speed_m_s, scene.servo.max_angular_speed_rad_s,
                             exp.ik.max_joint_speed)
     moving = scene.organ.motion is not None
-    max_dv = MAX_LINEAR_ACCELERATION * control_dt
-    max_dw = MAX_ANGULAR_ACCELERATION * control_dt
+    max_dv = scene.servo.max_linear_speed_m_s * control_dt / RAMP_TIME_S
+    max_dw = scene.servo.max_angular_speed_rad_s * control_dt / RAMP_TIME_S
 
     q_target = exp.q_initial.copy()
     wMs_target = exp.ik.forward(q_target)
@@ -126,8 +125,11 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
                 obs = exp.imaging.observe(sMo)
             except TargetLost as err:
                 raise _Stop("target_lost", f"target lost at frame {k} (t = {t:.2f} s): {err}") from None
-            M = polygon_moments(obs.contour)
-            s = features(M)
+            try:
+                M = polygon_moments(obs.contour)
+                s = features(M)
+            except ValueError as err:  # NaN/inf or degenerate contour: never let it reach the servo
+                raise _Stop("error", f"unusable contour at frame {k} (t = {t:.2f} s): {err}") from None
             e = feature_error(s, exp.s_star)
             enorm = error_norm(e)
             streak = streak + 1 if enorm < tol else 0
@@ -148,7 +150,8 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
         except _Stop as stop:
             status, message, status_frame = stop.status, stop.message, k
             twist = np.zeros(6)
-        frames.append(FrameRecord(k, t, wMs, wMo, joint_positions(world), None if obs is None else obs.contour,
+        seen = obs.contour if obs is not None and np.isfinite(obs.contour).all() else None
+        frames.append(FrameRecord(k, t, wMs, wMo, joint_positions(world), seen,
                                   s, e, enorm, twist.copy(), v_measured, condition, None if obs is None else obs.image))
         if recorder is not None:
             recorder.log_frame(frames[-1], data)

@@ -1,0 +1,136 @@
+"""Fail safe: each fault is injected into a real run and its outcome checked (issue 6).
+
+Faults are injected at their source: a sensor that returns a corrupted contour, an organ that moves
+out of the image plane, a physics state made unstable, IK bounds made infeasible, tight speed limits.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from usvs.experiment import build_experiment
+from usvs.loop import run_loop, summary
+from usvs.scene import load_scene
+
+TINY = Path(__file__).resolve().parent.parent / "scenes" / "tiny" / "ellipsoid_boundary.yaml"
+
+
+def experiment(**overrides):
+    return build_experiment(load_scene(TINY, overrides or None), TINY)
+
+
+class CorruptingSensor:
+    """Wraps the real imaging: from frame `at` on, the contour gets `value` in one coordinate."""
+
+    def __init__(self, imaging, at: int, value: float) -> None:
+        self.imaging, self.at, self.value, self.frame = imaging, at, value, 0
+
+    def reset(self):
+        self.imaging.reset()
+
+    def observe(self, sMo):
+        obs = self.imaging.observe(sMo)
+        self.frame += 1
+        if self.frame > self.at:
+            contour = obs.contour.copy()
+            contour[3, 0] = self.value
+            obs = type(obs)(contour, obs.normals, obs.image, obs.true_section)
+        return obs
+
+
+def assert_held_still(exp, result):
+    """The arm's actuator targets are the measured joints (no feed-forward) and the last twist is zero."""
+    np.testing.assert_array_equal(result.frames[-1].twist, np.zeros(6))
+    data = exp.world.data
+    np.testing.assert_allclose(data.ctrl[exp.world.actuator_ids], data.qpos[exp.world.qpos_adr])
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf])
+def test_non_finite_contour_never_reaches_the_arm(value):
+    exp = experiment(duration_s=2.0, **{"convergence.tolerance": 1e-6})
+    exp.imaging = CorruptingSensor(exp.imaging, at=5, value=value)
+    result = run_loop(exp)
+    assert result.status == "error" and result.status_frame == 5
+    assert "unusable contour at frame 5" in result.message
+    assert np.all(np.isfinite(exp.world.data.ctrl)) and np.all(np.isfinite(exp.world.data.qpos))
+    assert_held_still(exp, result)
+
+
+def test_section_lost_when_the_organ_moves_away():
+    """A 6 cm organ motion takes the organ out of the image plane: target_lost, zero twist, frame named."""
+    exp = experiment(duration_s=3.0, **{"convergence.tolerance": 1e-6,
+                                        "organ.motion": {"amplitude_m": [0.0, 0.0, 0.06], "frequency_hz": 0.3}})
+    result = run_loop(exp)
+    assert result.status == "target_lost"
+    assert f"target lost at frame {result.status_frame}" in result.message
+    assert result.frames[-1].contour is None and np.all(np.isnan(result.frames[-1].s))
+    assert_held_still(exp, result)
+    assert summary(exp, result)["status_frame"] == result.status_frame
+
+
+def test_section_leaving_the_field_of_view_is_target_lost():
+    """Start 2 cm to the side of the desired pose in a 5 cm wide image: the section sticks out."""
+    shifted = {"position_m": [0.00902, -0.02035, 0.04139], "rotation_deg": [-67.0, 24.4, -34.8]}
+    exp = experiment(duration_s=1.0, **{"probe.image_width_m": 0.05, "initial.pose": shifted})
+    result = run_loop(exp)
+    assert result.status == "target_lost" and result.status_frame == 0
+    assert "field of view" in result.message
+
+
+def test_mujoco_warning_stops_the_run():
+    """An unstable physics state (MuJoCo would silently reset it) is caught on the step it happens."""
+    exp = experiment(duration_s=2.0, **{"convergence.tolerance": 1e-6})
+    exp.world.data.qvel[exp.world.dof_adr[0]] = 1e20  # a blown-up joint speed: MuJoCo flags BADQVEL
+    result = run_loop(exp)
+    assert result.status == "error" and "MuJoCo warning" in result.message
+    assert result.status_frame == 0
+
+
+def test_ik_without_solution_holds_the_arm_and_says_so():
+    exp = experiment(duration_s=2.0, **{"convergence.tolerance": 1e-6})
+    # A joint state far outside its range (a corrupted encoder reading): the IK's joint-limit and
+    # joint-speed bounds then contradict each other and its QP has no solution.
+    exp.q_initial = exp.q_initial.copy()
+    exp.q_initial[0] = exp.world.joint_limits[0, 0] - 0.5
+    result = run_loop(exp)
+    assert result.status == "error" and "IK has no solution" in result.message
+    data = exp.world.data
+    np.testing.assert_allclose(data.ctrl[exp.world.actuator_ids], data.qpos[exp.world.qpos_adr])
+
+
+def test_speed_limits_hold_with_tight_limits():
+    limits = {"servo.max_linear_speed_m_s": 0.005, "servo.max_angular_speed_rad_s": 0.05}
+    exp = experiment(duration_s=2.0, **{"convergence.tolerance": 1e-6}, **limits)
+    result = run_loop(exp)
+    out = summary(exp, result)
+    assert out["speed_limit_violations"] == 0 and out["joint_limit_violations"] == 0
+    assert out["joint_speed_limit_violations"] == 0
+    assert out["max_probe_speed_m_s"] <= 0.005
+    assert out["max_probe_angular_speed_rad_s"] <= 0.05
+    assert out["physics_steps_checked"] == round(result.frames[-1].t / exp.scene.rates.physics_dt_s)
+
+
+def test_ill_conditioned_interaction_gives_a_bounded_twist():
+    """A desired cut parallel to a principal plane makes the out-of-plane rows of L vanish: the damped
+    inverse keeps the twist within the limits and the condition number is reported."""
+    # Probe 4 cm from the centre along −y_o looking along +y_o: the image plane is z_o = 0.
+    principal = {"position_m": [0.0, -0.04, 0.0], "rotation_deg": [0.0, 0.0, 0.0]}
+    nearby = {"position_m": [0.002, -0.04, 0.003], "rotation_deg": [3.0, -2.0, 1.0]}
+    exp = experiment(duration_s=1.0, **{"desired.pose": principal, "initial.pose": nearby,
+                                        "convergence.tolerance": 1e-9})
+    result = run_loop(exp)
+    conditions = [f.condition for f in result.frames if np.isfinite(f.condition)]
+    assert max(conditions) > 1e3
+    for f in result.frames:
+        assert np.linalg.norm(f.twist[:3]) <= exp.scene.servo.max_linear_speed_m_s + 1e-12
+        assert np.linalg.norm(f.twist[3:]) <= exp.scene.servo.max_angular_speed_rad_s + 1e-12
+
+
+def test_converges_with_contour_and_pose_noise():
+    """Stated noise level: 0.1 mm on contour points and 1 mm / 1° on the pose estimate (paper L̂)."""
+    tiny_paper = TINY.parent / "ellipsoid_short.yaml"
+    scene = load_scene(tiny_paper, {"duration_s": 6.0, "convergence.tolerance": 1.5, "imaging.contour_noise_m": 1e-4,
+                                    "servo.model.pose_noise": {"position_m": 1e-3, "rotation_deg": 1.0}})
+    result = run_loop(build_experiment(scene, tiny_paper))
+    assert result.status == "converged", result.message
