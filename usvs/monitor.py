@@ -16,9 +16,9 @@ import numpy as np
 
 from usvs.world import World
 
-#: Relative slack on the speed limits: the commanded twist is saturated exactly at the limit and the
-#: arm's tracking transient may exceed it by a hair; beyond this slack it counts as a violation.
-SPEED_SLACK = 0.02
+#: Relative slack on the speed limits before a step counts as a violation (none: the servo saturates
+#: its twist below the limits, see `usvs.experiment.SPEED_HEADROOM`).
+SPEED_SLACK = 0.0
 #: Slack on joint position limits, radians (MuJoCo's soft limits let a joint sink this far in).
 JOINT_LIMIT_SLACK = 1e-3
 
