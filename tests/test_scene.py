@@ -1,0 +1,750 @@
+"""Scene files: shipped scenes, one-line errors for every kind of bad file, loader properties, Pose,
+the generated JSON schema and field reference."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+import pickle
+import re
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+from usvs import scene as scene_module
+from usvs.ellipsoid import ellipse_polygon, exact_features, exact_section, finite_difference_interaction
+from usvs.geometry import inverse
+from usvs.scene import (
+    DOCS_PATH,
+    REPO_ROOT,
+    SCHEMA_PATH,
+    Pose,
+    Scene,
+    SceneError,
+    default_scene_path,
+    docs_with_table,
+    load_scene,
+    scene_json_schema,
+    scene_reference_table,
+)
+
+SHIPPED = sorted((REPO_ROOT / "scenes").glob("*.yaml")) + sorted((REPO_ROOT / "scenes" / "tiny").glob("*.yaml"))
+EXPECTED_SHIPPED = {
+    "ellipsoid_exact", "ellipsoid_errors", "egg_bmode", "heart_bmode",
+    "ellipsoid_short", "ellipsoid_boundary", "bmode_short",
+}  # fmt: skip
+SCALE = np.array([1e-3, 1e-3, np.deg2rad(1.0), 1e-3, 1e-5])  # DESIGN.md error scale
+TWIST_UNIT = np.array([1e-3, 1e-3, 1e-3, np.deg2rad(1.0), np.deg2rad(1.0), np.deg2rad(1.0)])  # 1 mm, 1°
+
+MINIMAL = """\
+organ:
+  type: ellipsoid
+  semi_axes_m: [0.01, 0.025, 0.04]
+  pose: {position_m: [0.45, 0.0, 0.2]}
+initial:
+  pose: {position_m: [0.008, -0.010, 0.046], rotation_deg: [-85.5, 7.5, -24.2]}
+desired:
+  pose: {position_m: [-0.0063, -0.0075, 0.0414], rotation_deg: [-67.0, 24.4, -34.8]}
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "scene.yaml") -> Path:
+    path = tmp_path / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def minimal_dict() -> dict:
+    return yaml.safe_load(MINIMAL)
+
+
+def assert_one_line(message: str, path: Path | str) -> None:
+    assert message.startswith(f"{path}: "), message
+    assert "\n" not in message and "\r" not in message, message
+    for noise in ("pydantic", "http", "Input should", "validation error", "Traceback"):
+        assert noise not in message, message
+
+
+# ---------------------------------------------------------------------------------------------
+# Shipped scenes
+
+
+def test_every_expected_scene_is_shipped():
+    assert {p.stem for p in SHIPPED} >= EXPECTED_SHIPPED
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.relative_to(REPO_ROOT).as_posix())
+def test_shipped_scene_loads(path):
+    scene = load_scene(path)
+    assert scene.name == path.stem
+    assert scene.initial.pose is not None
+    # a comment header saying what it reproduces, and the schema hint for editors
+    lines = path.read_text(encoding="utf-8").splitlines()
+    header = [line for line in lines[: next(i for i, line in enumerate(lines) if not line.startswith("#"))]]
+    assert header[0].startswith("# yaml-language-server: $schema=")
+    schema_ref = (path.parent / header[0].split("$schema=", 1)[1]).resolve()
+    assert schema_ref == SCHEMA_PATH.resolve()
+    assert sum(len(line) > 20 for line in header) >= 3
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_shipped_scene_probe_looks_down_into_the_organ(path):
+    """The probe faces down (depth axis within 30° of world −z), 2–5 cm from the organ centre."""
+    scene = load_scene(path)
+    wMo = scene.organ.pose.matrix()
+    for pose in (scene.initial.pose, scene.desired.pose):
+        oMs = pose.matrix()
+        wMs = wMo @ oMs
+        assert wMs[:3, 1] @ np.array([0.0, 0.0, -1.0]) > math.cos(math.radians(30.0))
+        assert 0.019 <= np.linalg.norm(oMs[:3, 3]) <= 0.055  # ≈ 2–5 cm
+        assert wMs[2, 3] > wMo[2, 3]  # above the organ
+
+
+ELLIPSOID_SCENES = [p for p in SHIPPED if load_scene(p).organ.type == "ellipsoid"]
+
+
+@pytest.mark.parametrize("path", ELLIPSOID_SCENES, ids=lambda p: p.stem)
+def test_shipped_ellipsoid_target_is_generic_and_visible(path):
+    """Exact ellipse sections: both images exist and fit the field of view, and the desired cut is a
+    generic oblique plane (true L_s of full rank 5, plane off the centre), where the servo cannot stall."""
+    scene = load_scene(path)
+    axes = scene.organ.semi_axes_m
+    width, depth = scene.field_of_view_m
+    for pose in (scene.initial.pose, scene.desired.pose):
+        ell = exact_section(axes, inverse(pose.matrix()))
+        assert ell is not None
+        boundary = ellipse_polygon(ell, 256)
+        assert np.all(np.abs(boundary[:, 0]) < width / 2) and np.all((boundary[:, 1] > 0) & (boundary[:, 1] < depth))
+    oMs = scene.desired.pose.matrix()
+    assert abs(oMs[:3, 2] @ oMs[:3, 3]) > 0.002  # the plane passes > 2 mm from the centre
+    assert np.all(np.abs(oMs[:3, 2]) > 0.2)  # its normal is not close to a principal plane
+    L = finite_difference_interaction(lambda T: exact_features(exact_section(axes, T)), inverse(oMs))
+    sigma = np.linalg.svd(L / SCALE[:, None] * TWIST_UNIT, compute_uv=False)
+    assert sigma[4] > 1e-2 * sigma[0]
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_shipped_scene_images_fit_on_the_real_mesh(path):
+    """On the organ mesh the run will use, the initial and desired sections exist and stay in the image."""
+    from usvs.experiment import organ_mesh
+    from usvs.section import leaves_field_of_view, section
+
+    scene = load_scene(path)
+    mesh = organ_mesh(scene)
+    for pose in (scene.initial.pose, scene.desired.pose):
+        cut = section(mesh, inverse(pose.matrix()))
+        assert cut is not None
+        assert not leaves_field_of_view(cut, *scene.field_of_view_m)
+
+
+def test_default_scene_path():
+    path = default_scene_path()
+    assert path == REPO_ROOT / "scenes" / "ellipsoid_exact.yaml"
+    assert path.parent.parent == Path(scene_module.__file__).resolve().parent.parent
+    scene = load_scene(path)
+    assert scene.servo.gain == 1.5 and scene.servo.interaction == "paper"
+    assert scene.organ.semi_axes_m == (0.01, 0.025, 0.04)
+
+
+def test_ellipsoid_errors_scene_has_the_papers_errors():
+    exact = load_scene(REPO_ROOT / "scenes" / "ellipsoid_exact.yaml")
+    errors = load_scene(REPO_ROOT / "scenes" / "ellipsoid_errors.yaml")
+    ratio = np.array(errors.servo.model.semi_axes_m) / np.array(errors.organ.semi_axes_m)
+    np.testing.assert_allclose(np.abs(ratio - 1.0), 0.5)
+    E = errors.servo.model.organ_pose_error
+    assert np.linalg.norm(E.rotation_deg) == pytest.approx(30.0)
+    np.testing.assert_allclose(np.abs(E.position_m), 0.01)
+    assert errors.duration_s > exact.duration_s
+
+
+def test_egg_bmode_section_fits_the_papers_image():
+    scene = load_scene(REPO_ROOT / "scenes" / "egg_bmode.yaml")
+    bmode = scene.imaging.bmode
+    assert (bmode.width_px, bmode.depth_px, bmode.pixel_size_m) == (180, 210, 0.0002)
+    assert scene.field_of_view_m == pytest.approx((0.036, 0.042))
+    assert scene.servo.gain == 0.3
+    assert scene.servo.model.semi_axes_m == (0.0056, 0.008, 0.0165)
+
+
+# ---------------------------------------------------------------------------------------------
+# Bad files: one line naming the file and the field
+
+
+def _mutated(mutate) -> str:
+    data = minimal_dict()
+    mutate(data)
+    return yaml.safe_dump(data, sort_keys=False)
+
+
+def _set(dotted: str, value):
+    def mutate(data: dict) -> None:
+        *parents, leaf = dotted.split(".")
+        node = data
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+
+    return mutate
+
+
+def _drop(dotted: str):
+    def mutate(data: dict) -> None:
+        *parents, leaf = dotted.split(".")
+        node = data
+        for part in parents:
+            node = node[part]
+        del node[leaf]
+
+    return mutate
+
+
+def _all(*mutations):
+    def mutate(data: dict) -> None:
+        for m in mutations:
+            m(data)
+
+    return mutate
+
+
+BAD_CASES = [
+    # (id, file text, expected field (None: about the file), expected words in the reason)
+    ("empty", "", None, "empty"),
+    ("only-comments", "# nothing here\n", None, "empty"),
+    ("not-yaml", "organ: [1, 2\n", None, "not valid YAML at line"),
+    ("tab", "organ:\n\ttype: egg\n", None, "not valid YAML"),
+    ("duplicate-key", MINIMAL + "seed: 1\nseed: 2\n", None, "duplicate key 'seed'"),
+    ("list", "- 1\n- 2\n", None, "must be a mapping"),
+    ("scalar", "just a string\n", None, "must be a mapping"),
+    ("unknown-top", MINIMAL + "colour: blue\n", "colour", "unknown key 'colour'"),
+    ("unknown-nested", _mutated(_set("servo.gian", 1.0)), "servo.gian", "did you mean 'gain'"),
+    ("unknown-in-pose", _mutated(_set("desired.pose.position", [0, 0, 0])), "desired.pose.position", "unknown key"),
+    ("missing-organ", _mutated(_drop("organ")), "organ", "required"),
+    ("missing-type", _mutated(_drop("organ.type")), "organ.type", "required"),
+    ("missing-position", _mutated(_drop("desired.pose.position_m")), "desired.pose.position_m", "required"),
+    ("wrong-type-str", _mutated(_set("servo.gain", "fast")), "servo.gain", "must be a number"),
+    ("wrong-type-bool", _mutated(_set("servo.gain", True)), "servo.gain", "must be a number"),
+    ("wrong-type-mapping", _mutated(_set("servo", [1, 2])), "servo", "must be a mapping"),
+    ("wrong-type-int", _mutated(_set("seed", 1.5)), "seed", "must be an integer"),
+    ("wrong-type-bool-field", _mutated(_set("record.enabled", "yes please")), "record.enabled", "true or false"),
+    ("wrong-length", _mutated(_set("organ.semi_axes_m", [0.01, 0.02])), "organ.semi_axes_m", "list of 3 numbers"),
+    (
+        "wrong-length-joints",
+        _mutated(_all(_drop("initial.pose"), _set("initial.joints_rad", [0.0] * 5))),
+        "initial.joints_rad",
+        "list of 6 numbers",
+    ),  # fmt: skip
+    ("nan", _mutated(_set("servo.gain", float("nan"))), "servo.gain", "finite"),
+    ("inf", _mutated(_set("organ.semi_axes_m", [0.01, float("inf"), 0.04])), "organ.semi_axes_m[1]", "finite"),
+    (
+        "nan-position",
+        _mutated(_set("organ.pose.position_m", [0.45, float("nan"), 0.2])),
+        "organ.pose.position_m[1]",
+        "finite",
+    ),  # fmt: skip
+    ("negative-gain", _mutated(_set("servo.gain", -1.0)), "servo.gain", "must be > 0 (got -1.0)"),
+    ("zero-size", _mutated(_set("organ.semi_axes_m", [0.01, 0.0, 0.04])), "organ.semi_axes_m[1]", "> 0"),
+    ("negative-width", _mutated(_set("probe.image_width_m", -0.1)), "probe.image_width_m", "> 0"),
+    ("zero-duration", _mutated(_set("duration_s", 0)), "duration_s", "> 0"),
+    ("negative-noise", _mutated(_set("imaging.contour_noise_m", -1e-4)), "imaging.contour_noise_m", ">= 0"),
+    ("negative-seed", _mutated(_set("seed", -3)), "seed", ">= 0"),
+    ("zero-frames", _mutated(_set("convergence.frames", 0)), "convergence.frames", ">= 1"),
+    ("tiny-image", _mutated(_set("imaging.bmode.width_px", 4)), "imaging.bmode.width_px", ">= 8"),
+    ("bad-enum", _mutated(_set("organ.type", "cube")), "organ.type", "'ellipsoid', 'egg', 'heart', 'mesh'"),
+    ("bad-enum-servo", _mutated(_set("servo.interaction", "magic")), "servo.interaction", "'paper', 'boundary'"),
+    ("bad-enum-mode", _mutated(_set("imaging.mode", "xray")), "imaging.mode", "'geometric', 'bmode'"),
+    ("zero-image-rate", _mutated(_set("rates.image_hz", 0)), "rates.image_hz", "> 0"),
+    ("control-below-image", _mutated(_set("rates.control_hz", 10)), "rates.control_hz", ">= rates.image_hz"),
+    ("control-not-multiple", _mutated(_set("rates.image_hz", 30)), "rates.control_hz", "integer multiple"),
+    ("physics-not-multiple", _mutated(_set("rates.physics_dt_s", 0.003)), "rates.physics_dt_s", "integer multiple"),
+    ("physics-too-slow", _mutated(_set("rates.physics_dt_s", 0.01)), "rates.physics_dt_s", "<= 0.005"),
+    (
+        "physics-below-control",
+        _mutated(_all(_set("rates.control_hz", 300), _set("rates.physics_dt_s", 0.005))),
+        "rates.physics_dt_s",
+        "<= 1/rates.control_hz",
+    ),  # fmt: skip
+    ("no-semi-axes", _mutated(_drop("organ.semi_axes_m")), "organ.semi_axes_m", "required for type 'ellipsoid'"),
+    ("heart-with-axes", _mutated(_set("organ.type", "heart")), "organ.semi_axes_m", "must be null for type 'heart'"),
+    (
+        "mesh-without-file",
+        _mutated(_all(_set("organ.type", "mesh"), _drop("organ.semi_axes_m"))),
+        "organ.file",
+        "required for type 'mesh'",
+    ),  # fmt: skip
+    (
+        "mesh-file-missing",
+        _mutated(_all(_set("organ.type", "mesh"), _drop("organ.semi_axes_m"), _set("organ.file", "nope.stl"))),
+        "organ.file",
+        "not found",
+    ),  # fmt: skip
+    (
+        "mesh-file-bad-suffix",
+        _mutated(_all(_set("organ.type", "mesh"), _drop("organ.semi_axes_m"), _set("organ.file", "mesh.txt"))),
+        "organ.file",
+        ".stl, .obj or .ply",
+    ),  # fmt: skip
+    ("file-for-ellipsoid", _mutated(_set("organ.file", "x.stl")), "organ.file", "only for type 'mesh'"),
+    ("scale-for-ellipsoid", _mutated(_set("organ.scale", 0.001)), "organ.scale", "only for type 'mesh'"),
+    (
+        "resolution-for-heart",
+        _mutated(_all(_set("organ.type", "heart"), _drop("organ.semi_axes_m"), _set("organ.resolution_m", 0.002))),
+        "organ.resolution_m",
+        "null",
+    ),  # fmt: skip
+    ("robot-model-missing", _mutated(_set("robot.model", "no_arm.xml")), "robot.model", "not found"),
+    ("both-initial", _mutated(_set("initial.joints_rad", [0.0] * 6)), "initial.joints_rad", "exactly one"),
+    ("no-initial", _mutated(_drop("initial.pose")), "initial.pose", "exactly one"),
+    (
+        "both-organ-estimates",
+        _mutated(
+            _set(
+                "servo.model",
+                {"organ_pose": {"position_m": [0.45, 0, 0.2]}, "organ_pose_error": {"position_m": [0.01, 0, 0]}},
+            )
+        ),
+        "servo.model.organ_pose_error",
+        "not both",
+    ),  # fmt: skip
+    ("paper-egg-without-model", _mutated(_set("organ.type", "egg")), "servo.model.semi_axes_m", "ellipsoid"),
+    ("bad-name", _mutated(_set("name", "my scene")), "name", "letters, digits"),
+    ("short-duration", _mutated(_set("duration_s", 0.01)), "duration_s", "at least one image frame"),
+    (
+        "adaptive-incomplete",
+        _mutated(_set("servo.adaptive_gain", {"at_zero": 4.0, "at_infinity": 0.4})),
+        "servo.adaptive_gain.slope_at_zero",
+        "required",
+    ),  # fmt: skip
+]
+
+
+@pytest.mark.parametrize(("text", "field", "words"), [c[1:] for c in BAD_CASES], ids=[c[0] for c in BAD_CASES])
+def test_bad_file_gives_one_line_naming_file_and_field(tmp_path, text, field, words):
+    path = write(tmp_path, text, "bad.yaml")
+    with pytest.raises(SceneError) as info:
+        load_scene(path)
+    message = str(info.value)
+    assert_one_line(message, path)
+    assert info.value.field == field
+    expected_start = f"{path}: {field}: " if field else f"{path}: "
+    assert message.startswith(expected_start), message
+    assert words in info.value.reason, message
+
+
+def test_missing_file_and_directory(tmp_path):
+    for path, words in ((tmp_path / "nope.yaml", "not found"), (tmp_path, "directory")):
+        with pytest.raises(SceneError) as info:
+            load_scene(path)
+        assert_one_line(str(info.value), path)
+        assert words in str(info.value)
+
+
+def test_not_utf8(tmp_path):
+    path = tmp_path / "binary.yaml"
+    path.write_bytes(b"\xff\xfe\x00\x01garbage")
+    with pytest.raises(SceneError, match="UTF-8") as info:
+        load_scene(path)
+    assert_one_line(str(info.value), path)
+
+
+def test_error_names_the_path_as_given(tmp_path, monkeypatch):
+    write(tmp_path, _mutated(_set("servo.gain", -1.0)), "scenes/foo.yaml")
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SceneError) as info:
+        load_scene("scenes/foo.yaml")
+    assert str(info.value) == "scenes/foo.yaml: servo.gain: must be > 0 (got -1.0)"
+
+
+def test_unknown_key_is_reported_before_the_missing_one_it_hides(tmp_path):
+    text = MINIMAL.replace("position_m: [-0.0063", "positon_m: [-0.0063")
+    with pytest.raises(SceneError) as info:
+        load_scene(write(tmp_path, text))
+    assert info.value.field == "desired.pose.positon_m"
+    assert "did you mean 'position_m'" in info.value.reason
+
+
+def test_several_errors_are_counted_on_the_same_line(tmp_path):
+    path = write(tmp_path, _mutated(_all(_set("seed", -1), _set("servo.gain", -1.0))))
+    with pytest.raises(SceneError) as info:
+        load_scene(path)
+    assert_one_line(str(info.value), path)
+    assert str(info.value).endswith("[+1 more]")
+
+
+def test_scene_error_pickles():
+    err = SceneError("scenes/foo.yaml", "must be > 0 (got -1.0)", "servo.gain")
+    back = pickle.loads(pickle.dumps(err))
+    assert str(back) == str(err) == "scenes/foo.yaml: servo.gain: must be > 0 (got -1.0)"
+    assert (back.path, back.field, back.reason) == (err.path, err.field, err.reason)
+    assert str(SceneError("a.yaml", "empty scene file")) == "a.yaml: empty scene file"
+
+
+# ---------------------------------------------------------------------------------------------
+# Loader properties (hypothesis): random mutations of a valid scene
+
+
+def _full_valid_dict() -> dict:
+    """Every field of a valid scene (all optional sections filled), as plain YAML data."""
+    data = load_scene(default_scene_path()).model_dump(mode="json")
+    data["organ"]["motion"] = {"amplitude_m": [0.0, 0.0, 0.003], "frequency_hz": 0.25, "phase_rad": 0.0}
+    data["servo"]["adaptive_gain"] = {"at_zero": 4.0, "at_infinity": 0.4, "slope_at_zero": 30.0}
+    data["servo"]["model"]["organ_pose_error"] = {"position_m": [0.01, 0.01, 0.01], "rotation_deg": [30.0, 0, 0]}
+    return data
+
+
+VALID = _full_valid_dict()
+
+
+def _leaves(node, prefix=()):
+    """Locations (tuples of keys/indices) of every scalar leaf and every mapping of the data."""
+    if isinstance(node, dict):
+        yield prefix, node
+        for key, value in node.items():
+            yield from _leaves(value, prefix + (key,))
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            yield from _leaves(value, prefix + (i,))
+    else:
+        yield prefix, node
+
+
+LOCATIONS = [loc for loc, _ in _leaves(VALID) if loc]
+MAPPINGS = [loc for loc, value in _leaves(VALID) if isinstance(value, dict)]
+NUMERIC = [loc for loc, value in _leaves(VALID) if isinstance(value, float | int) and not isinstance(value, bool)]
+
+
+def _get(data, loc):
+    for part in loc:
+        data = data[part]
+    return data
+
+
+def _dotted(loc) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else part)
+    return out
+
+
+def _load_text(text: str) -> tuple[Path, Scene | SceneError]:
+    folder = Path(tempfile.mkdtemp(prefix="usvs-scene-"))
+    path = folder / "mutated.yaml"
+    path.write_text(text, encoding="utf-8")
+    try:
+        return path, load_scene(path)
+    except SceneError as exc:  # anything else fails the test
+        return path, exc
+
+
+WRONG_VALUES = st.sampled_from(["oops", "", True, [1, 2], {"a": 1}, None, [], 1.5, -7, "1.0"])
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    kind=st.sampled_from(["drop", "wrong", "nan", "negative", "zero", "unknown"]),
+    loc_index=st.integers(min_value=0, max_value=10**6),
+    wrong=WRONG_VALUES,
+    key=st.from_regex(r"[a-z][a-z_]{0,12}", fullmatch=True),
+    nan=st.sampled_from([math.nan, math.inf, -math.inf]),
+)
+def test_mutated_scene_raises_only_scene_error(kind, loc_index, wrong, key, nan):
+    data = copy.deepcopy(VALID)
+    must_fail = None  # substring the message must contain when the mutation is certainly invalid
+    if kind == "unknown":
+        loc = MAPPINGS[loc_index % len(MAPPINGS)]
+        target = _get(data, loc)
+        if key in target:
+            return
+        target[key] = 1.0
+        must_fail = _dotted(loc + (key,))
+    else:
+        pool = NUMERIC if kind in ("nan", "negative", "zero") else LOCATIONS
+        loc = pool[loc_index % len(pool)]
+        parent, leaf = _get(data, loc[:-1]), loc[-1]
+        if kind == "drop":
+            if isinstance(parent, list):
+                parent.pop(leaf)
+                must_fail = _dotted(loc[:-1])  # a fixed-length vector lost an item
+            else:
+                del parent[leaf]
+        elif kind == "wrong":
+            parent[leaf] = wrong
+            if isinstance(wrong, str) and isinstance(VALID_VALUE(loc), float | int):
+                must_fail = _dotted(loc)
+        elif kind == "nan":
+            parent[leaf] = nan
+            must_fail = _dotted(loc)
+        elif kind == "negative":
+            parent[leaf] = -abs(parent[leaf]) - 1.0
+        else:
+            parent[leaf] = 0
+    path, result = _load_text(yaml.safe_dump(data, sort_keys=False))
+    if isinstance(result, SceneError):
+        assert_one_line(str(result), path)
+    else:
+        assert isinstance(result, Scene)
+    if must_fail is not None:
+        assert isinstance(result, SceneError), (kind, loc, must_fail)
+        assert must_fail in str(result), (str(result), must_fail)
+
+
+def VALID_VALUE(loc):  # noqa: N802 (reads like a constant lookup)
+    return _get(VALID, loc)
+
+
+@settings(max_examples=60, deadline=None)
+@given(text=st.text(max_size=200))
+def test_arbitrary_text_raises_only_scene_error(text):
+    path, result = _load_text(text)
+    if isinstance(result, SceneError):
+        assert_one_line(str(result), path)
+
+
+def test_full_valid_dict_is_valid():
+    path, result = _load_text(yaml.safe_dump(VALID, sort_keys=False))
+    assert isinstance(result, Scene), result
+    assert result.organ.motion is not None and result.servo.adaptive_gain is not None
+
+
+# ---------------------------------------------------------------------------------------------
+# Pose
+
+
+def _rodrigues(rotvec: np.ndarray) -> np.ndarray:
+    theta = float(np.linalg.norm(rotvec))
+    if theta == 0.0:
+        return np.eye(3)
+    k = rotvec / theta
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(theta) * K + (1.0 - math.cos(theta)) * K @ K
+
+
+FINITE = st.floats(min_value=-1e3, max_value=1e3, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(position=st.tuples(FINITE, FINITE, FINITE), rotation=st.tuples(FINITE, FINITE, FINITE))
+def test_pose_matrix_is_a_rigid_transform(position, rotation):
+    T = Pose(position_m=position, rotation_deg=rotation).matrix()
+    assert T.shape == (4, 4)
+    R = T[:3, :3]
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_array_equal(T[3], [0.0, 0.0, 0.0, 1.0])
+    np.testing.assert_array_equal(T[:3, 3], position)
+    rotvec = np.deg2rad(rotation)
+    np.testing.assert_allclose(R, _rodrigues(rotvec), atol=1e-9)
+    np.testing.assert_allclose(R @ rotvec, rotvec, atol=1e-9 * max(1.0, np.linalg.norm(rotvec)))
+
+
+def test_pose_looking_down():
+    """rotation_deg (−90, 0, 0): probe depth y along −z of the organ, elevation z along +y (docs/scenes.md)."""
+    R = Pose(position_m=(0, 0, 0.04), rotation_deg=(-90, 0, 0)).matrix()[:3, :3]
+    np.testing.assert_allclose(R[:, 0], [1, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(R[:, 1], [0, 0, -1], atol=1e-12)
+    np.testing.assert_allclose(R[:, 2], [0, 1, 0], atol=1e-12)
+
+
+def test_pose_rotation_defaults_to_zero_and_is_required_position(tmp_path):
+    assert Pose(position_m=(1, 2, 3)).rotation_deg == (0.0, 0.0, 0.0)
+    with pytest.raises(ValidationError):
+        Pose(rotation_deg=(0, 0, 0))
+
+
+# ---------------------------------------------------------------------------------------------
+# Model behaviour
+
+
+def test_scene_is_frozen():
+    scene = load_scene(default_scene_path())
+    with pytest.raises(ValidationError):
+        scene.seed = 3
+    with pytest.raises(ValidationError):
+        scene.servo.gain = 2.0
+    assert hash(scene) == hash(load_scene(default_scene_path()))
+
+
+def test_minimal_scene_takes_documented_defaults(tmp_path):
+    scene = load_scene(write(tmp_path, MINIMAL, "my-scene.v2.yaml"))
+    assert scene.name == "my-scene.v2"
+    assert scene.duration_s == 30.0 and scene.seed == 0
+    assert scene.servo.gain == 1.5 and scene.servo.interaction == "paper" and scene.servo.inverse == "damped"
+    assert (scene.rates.image_hz, scene.rates.control_hz, scene.rates.physics_dt_s) == (25, 250, 0.002)
+    assert scene.rates.controls_per_image == 10 and scene.rates.physics_steps_per_control == 2
+    assert scene.imaging.mode == "geometric" and scene.record.enabled and scene.record.figure
+    assert scene.robot.model is None and scene.robot.mjcf_path == REPO_ROOT / "models" / "arm.xml"
+    assert scene.probe.calibration_error.matrix() == pytest.approx(np.eye(4))
+
+
+def test_name_from_stem_is_sanitised_and_explicit_name_wins(tmp_path):
+    assert load_scene(write(tmp_path, MINIMAL, "my scene (copy).yaml")).name == "my_scene__copy_"
+    assert load_scene(write(tmp_path, "name: other\n" + MINIMAL)).name == "other"
+
+
+def test_paths_are_relative_to_the_scene_file(tmp_path, monkeypatch):
+    mesh_file = tmp_path / "data" / "meshes" / "box.stl"
+    mesh_file.parent.mkdir(parents=True)
+    trimesh.creation.box((0.02, 0.03, 0.04)).export(mesh_file)
+    arm = tmp_path / "data" / "arm.xml"
+    arm.write_text("<mujoco/>", encoding="utf-8")
+    data = minimal_dict()
+    data["organ"] = {"type": "mesh", "file": "meshes/box.stl", "scale": 1.0, "pose": {"position_m": [0.4, 0, 0.2]}}
+    data["robot"] = {"model": "arm.xml"}
+    data["servo"] = {"interaction": "boundary"}
+    path = write(tmp_path / "data", yaml.safe_dump(data), "mesh_scene.yaml")
+    monkeypatch.chdir(tmp_path)  # the cwd must not matter
+    scene = load_scene(Path("data") / "mesh_scene.yaml")
+    assert scene.organ.file == mesh_file and scene.organ.file.is_absolute()
+    assert scene.robot.model == arm and scene.robot.mjcf_path == arm
+    assert load_scene(path).organ.file == mesh_file
+
+
+def test_estimated_organ_pose_conventions(tmp_path):
+    data = minimal_dict()
+    true_bMo = Pose(**data["organ"]["pose"]).matrix()
+    scene = load_scene(write(tmp_path, yaml.safe_dump(data)))
+    np.testing.assert_allclose(scene.estimated_organ_pose(), true_bMo)
+    assert scene.estimated_semi_axes_m == scene.organ.semi_axes_m
+
+    error = {"position_m": [0.01, 0.0, 0.0], "rotation_deg": [0.0, 0.0, 90.0]}
+    data["servo"] = {"model": {"organ_pose_error": error, "semi_axes_m": [0.02, 0.02, 0.02]}}
+    scene = load_scene(write(tmp_path, yaml.safe_dump(data)))
+    np.testing.assert_allclose(scene.estimated_organ_pose(), true_bMo @ Pose(**error).matrix())
+    assert scene.estimated_semi_axes_m == (0.02, 0.02, 0.02)
+
+    absolute = {"position_m": [0.5, 0.1, 0.25], "rotation_deg": [10.0, 0.0, 0.0]}
+    data["servo"] = {"model": {"organ_pose": absolute}}
+    scene = load_scene(write(tmp_path, yaml.safe_dump(data)))
+    np.testing.assert_allclose(scene.estimated_organ_pose(), Pose(**absolute).matrix())
+
+
+def test_organ_motion(tmp_path):
+    data = minimal_dict()
+    data["organ"]["motion"] = {"amplitude_m": [0.0, 0.0, 0.004], "frequency_hz": 0.5, "phase_rad": 0.0}
+    organ = load_scene(write(tmp_path, yaml.safe_dump(data))).organ
+    np.testing.assert_allclose(organ.pose_at(0.0), organ.pose.matrix())
+    np.testing.assert_allclose(organ.pose_at(0.5)[:3, 3], [0.45, 0.0, 0.204], atol=1e-15)  # quarter period
+    np.testing.assert_allclose(organ.pose_at(0.5)[:3, :3], np.eye(3))
+
+
+def test_field_of_view_follows_the_imaging_mode(tmp_path):
+    data = minimal_dict()
+    data["probe"] = {"image_width_m": 0.05, "image_depth_m": 0.06}
+    assert load_scene(write(tmp_path, yaml.safe_dump(data))).field_of_view_m == (0.05, 0.06)
+    data["imaging"] = {"mode": "bmode", "bmode": {"width_px": 400, "depth_px": 100, "pixel_size_m": 0.0003}}
+    # a B-mode image wider than the probe's geometric field of view is fine: it defines its own
+    assert load_scene(write(tmp_path, yaml.safe_dump(data))).field_of_view_m == pytest.approx((0.12, 0.03))
+
+
+@pytest.mark.parametrize(
+    ("image_hz", "control_hz", "physics_dt_s"),
+    [(25, 250, 0.002), (25, 25, 0.04 / 8), (30, 90, 1 / 900), (10, 200, 0.001), (25.0, 100.0, 0.005)],
+)
+def test_consistent_rates_are_accepted(tmp_path, image_hz, control_hz, physics_dt_s):
+    data = minimal_dict()
+    data["rates"] = {"image_hz": image_hz, "control_hz": control_hz, "physics_dt_s": physics_dt_s}
+    rates = load_scene(write(tmp_path, yaml.safe_dump(data))).rates
+    assert rates.controls_per_image * image_hz == pytest.approx(control_hz)
+    assert rates.physics_steps_per_control * control_hz * physics_dt_s == pytest.approx(1.0)
+
+
+def test_yaml_numbers_without_a_dot_and_special_floats(tmp_path):
+    text = MINIMAL + "servo:\n  damping: 1e-4\n  gain: 2E+0\n"
+    scene = load_scene(write(tmp_path, text))
+    assert scene.servo.damping == 1e-4 and scene.servo.gain == 2.0
+    with pytest.raises(SceneError, match=r"servo\.gain: must be a finite number \(got nan\)"):
+        load_scene(write(tmp_path, MINIMAL + "servo:\n  gain: .nan\n"))
+    with pytest.raises(SceneError, match=r"servo\.gain: must be a number \(got '1\.5'\)"):
+        load_scene(write(tmp_path, MINIMAL + "servo:\n  gain: '1.5'\n"))
+
+
+def test_overrides(tmp_path):
+    path = write(tmp_path, MINIMAL)
+    scene = load_scene(path, overrides={"duration_s": 5.0, "record.enabled": False, "servo.gain": 0.5})
+    assert (scene.duration_s, scene.record.enabled, scene.servo.gain) == (5.0, False, 0.5)
+    with pytest.raises(SceneError) as info:
+        load_scene(path, overrides={"duration_s": -1.0})
+    assert str(info.value) == f"{path}: duration_s: must be > 0 (got -1.0)"
+    with pytest.raises(SceneError, match="not a mapping"):
+        load_scene(path, overrides={"organ.type.x": 1})
+
+
+def test_bmode_section_matches_bmode_params():
+    """`BmodeParams(**scene.imaging.bmode.model_dump())` must work and keep the defaults."""
+    from usvs.bmode import BmodeParams
+
+    names = {f.name for f in dataclasses.fields(BmodeParams)}
+    assert set(scene_module.BMode.model_fields) == names
+    assert BmodeParams(**scene_module.BMode().model_dump()) == BmodeParams()
+
+
+def test_adaptive_gain_matches_servo():
+    from usvs.servo import AdaptiveGain
+
+    names = {f.name for f in dataclasses.fields(AdaptiveGain)}
+    assert set(scene_module.AdaptiveGain.model_fields) == names
+
+
+# ---------------------------------------------------------------------------------------------
+# Generated documents
+
+
+def test_committed_json_schema_is_current():
+    committed = json.loads(SCHEMA_PATH.read_text(encoding="utf-8"))
+    assert committed == json.loads(json.dumps(scene_json_schema())), "run: python -m usvs.scene --write-docs"
+    assert SCHEMA_PATH.read_text(encoding="utf-8") == scene_module.schema_text()
+
+
+def test_schema_describes_the_fields():
+    schema = scene_json_schema()
+    assert schema["$schema"].startswith("https://json-schema.org/")
+    assert set(schema["required"]) == {"organ", "initial", "desired"}
+    assert schema["additionalProperties"] is False
+    assert all(d.get("additionalProperties") is False for d in schema["$defs"].values() if d.get("type") == "object")
+    organ = schema["$defs"]["Organ"]["properties"]
+    assert organ["type"]["enum"] == ["ellipsoid", "egg", "heart", "mesh"]
+
+
+def _dotted_fields(model, prefix=""):
+    for name, info in model.model_fields.items():
+        yield prefix + name
+        inner, _ = scene_module._unwrap(info.annotation)
+        if scene_module._is_model(inner) and inner is not Pose:
+            yield from _dotted_fields(inner, prefix + name + ".")
+
+
+def test_docs_field_table_is_current_and_complete():
+    text = DOCS_PATH.read_text(encoding="utf-8")
+    assert docs_with_table(text) == text, "run: python -m usvs.scene --write-docs"
+    assert scene_reference_table() in text
+    for dotted in list(_dotted_fields(Scene)) + list(Pose.model_fields):
+        assert f"| `{dotted}` |" in text, dotted
+
+
+def test_docs_example_is_a_valid_scene(tmp_path):
+    text = DOCS_PATH.read_text(encoding="utf-8")
+    example = re.search(r"## Example\n\n```yaml\n(.*?)```", text, re.S).group(1)
+    mesh_file = tmp_path / "models" / "liver_phantom.stl"
+    mesh_file.parent.mkdir()
+    trimesh.creation.icosphere(subdivisions=1, radius=30.0).export(mesh_file)
+    scene = load_scene(write(tmp_path / "scenes", example, "liver.yaml"))
+    assert scene.name == "liver_phantom" and scene.organ.file == mesh_file
+
+
+def test_cli(tmp_path, capsys):
+    assert scene_module.main([str(p) for p in SHIPPED]) == 0
+    bad = write(tmp_path, _mutated(_set("servo.gain", -1.0)), "bad.yaml")
+    capsys.readouterr()
+    assert scene_module.main([str(bad)]) == 2
+    assert capsys.readouterr().err == f"{bad}: servo.gain: must be > 0 (got -1.0)\n"
+    assert scene_module.main(["--schema"]) == 0
+    assert json.loads(capsys.readouterr().out) == json.loads(json.dumps(scene_json_schema()))
