@@ -32,7 +32,7 @@ servo:
   interaction: paper
   estimate_at: current
   inverse: damped
-  damping: 1.0e-6
+  damping: 1.0e-9
   max_linear_speed_m_s: 0.05
   max_angular_speed_rad_s: 0.5
   model:

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from usvs.scene import SceneError, default_scene_path, load_scene
+from usvs.scene import SceneError, default_scene_path, load_scene, parse_yaml_value
 
 EXIT_OK, EXIT_INTERNAL, EXIT_USAGE = 0, 1, 2
 
@@ -60,7 +60,7 @@ def _override(text: str) -> tuple[str, object]:
     if not sep or not field:
         raise argparse.ArgumentTypeError(f"expected FIELD=VALUE, got {text!r}")
     try:
-        return field.strip(), yaml.safe_load(value)
+        return field.strip(), parse_yaml_value(value)
     except yaml.YAMLError:
         raise argparse.ArgumentTypeError(f"value of {field!r} is not valid YAML: {value!r}") from None
 

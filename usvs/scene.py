@@ -51,6 +51,7 @@ MAX_PHYSICS_DT_S = 0.005
 _RATE_TOLERANCE = 1e-9
 
 __all__ = [
+    "parse_yaml_value",
     "AdaptiveGain",
     "BMode",
     "Convergence",
@@ -322,11 +323,18 @@ class Servo(_Model):
     estimate_at: EstimateAt = Field("current", description="Where L̂ is evaluated: current, desired or mean.")
     inverse: InverseKind = Field("damped", description="L̂⁺: pinv (eq 29) or damped least squares.")
     damping: NonNegative = Field(
-        1.0e-6, description="Damped least squares μ relative to σ_max²: σ/(σ² + damping·σ_max²)."
+        1.0e-9,
+        description="Damped least squares μ relative to σ_max² of the row-scaled L̂/SCALE: σ/(σ² + damping·σ_max²); "
+        "acts only where the condition number exceeds about 1/sqrt(damping).",
     )
     max_linear_speed_m_s: Positive = Field(0.05, description="Saturation of ‖(vx, vy, vz)‖ (clinical 5 cm/s).")
     max_angular_speed_rad_s: Positive = Field(0.5, description="Saturation of ‖(ωx, ωy, ωz)‖.")
     model: EstimateModel = Field(EstimateModel(), description="Estimates used by the paper's L̂.")
+    motion_compensation: StrictBool = Field(
+        False,
+        description="Add the estimated feature drift of a moving organ to the law: v = −L̂⁺(λe + ∂e/∂t^), with "
+        "∂e/∂t^ the low-pass filtered part of ṡ not explained by the probe's own measured motion.",
+    )
 
 
 class Rates(_Model):
@@ -575,6 +583,11 @@ def _construct_mapping_unique(loader: _SceneLoader, node: yaml.MappingNode, deep
 
 
 _SceneLoader.add_constructor("tag:yaml.org,2002:map", _construct_mapping_unique)
+
+
+def parse_yaml_value(text: str) -> Any:
+    """A value written as in a scene file (e.g. for `--set FIELD=VALUE`): YAML with the scene loader's rules."""
+    return yaml.load(text, Loader=_SceneLoader)  # noqa: S506 (a SafeLoader subclass)
 
 
 def default_scene_path() -> Path:
