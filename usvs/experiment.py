@@ -111,7 +111,8 @@ def _imaging(scene: Scene, mesh: trimesh.Trimesh, rng: np.random.Generator) -> G
     margin = 3.0 * params.psf_elevation_m + 2e-3
     bounds = mesh.bounds + np.array([[-margin], [margin]])
     field = SpeckleField(scene.seed, bounds)
-    return BmodeImaging(mesh, params, field, imaging.contour_noise_m, rng)
+    return BmodeImaging(mesh, params, field, imaging.contour_noise_m, rng,
+                        with_normals=scene.servo.interaction == "boundary")
 
 
 def build_experiment(scene: Scene, scene_path: str | Path) -> Experiment:

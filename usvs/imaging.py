@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 from usvs.bmode import BmodeParams, SpeckleField, render_bmode
 from usvs.section import Section, leaves_field_of_view, section
@@ -35,13 +36,14 @@ class Observation:
     """What one image frame gives the servo.
 
     contour: (N, 2) contour in {s}, metres, counter-clockwise.
-    normals: (N, 3) unit outward surface normals in {s}, one per segment contour[k] → contour[k+1].
+    normals: (N, 3) unit outward surface normals in {s}, one per segment contour[k] → contour[k+1]
+        (None for a B-mode contour when the interaction model does not need them).
     image: (H, W) uint8 B-mode image, or None in geometric mode.
     true_section: the exact mesh section (ground truth), for the record.
     """
 
     contour: np.ndarray
-    normals: np.ndarray
+    normals: np.ndarray | None
     image: np.ndarray | None
     true_section: Section
 
@@ -57,11 +59,11 @@ def _true_section(mesh: trimesh.Trimesh, sMo: np.ndarray, width_m: float, depth_
 
 def nearest_segment_normals(contour: np.ndarray, reference: Section) -> np.ndarray:
     """(N, 3) normals for the segments of `contour`: the normal of the nearest segment midpoint of
-    `reference` (the true section), matched by brute force (N × M distances; both are ~10² points)."""
+    `reference` (the true section), found with a k-d tree."""
     mid = 0.5 * (contour + np.roll(contour, -1, axis=0))
     ref_mid = 0.5 * (reference.contour + np.roll(reference.contour, -1, axis=0))
-    d2 = ((mid[:, None, :] - ref_mid[None, :, :]) ** 2).sum(axis=2)
-    return reference.normals[np.argmin(d2, axis=1)]
+    _, nearest = cKDTree(ref_mid).query(mid)
+    return reference.normals[nearest]
 
 
 class GeometricImaging:
@@ -103,16 +105,20 @@ class BmodeImaging:
         field: the tissue's scatterers, fixed in {o}.
         contour_noise_m: extra Gaussian noise on the extracted contour points (a shaky snake), metres.
         rng: generator for the electronic noise of the image and the contour noise.
+        with_normals: attach surface normals to the extracted contour (only the boundary L̂ needs them);
+            without, `Observation.normals` is None.
     """
 
     def __init__(self, mesh: trimesh.Trimesh, params: BmodeParams, field: SpeckleField,
-                 contour_noise_m: float = 0.0, rng: np.random.Generator | None = None) -> None:
+                 contour_noise_m: float = 0.0, rng: np.random.Generator | None = None,
+                 with_normals: bool = True) -> None:
         self.mesh = mesh
         self.params = params
         self.field = field
         self.contour_noise_m = contour_noise_m
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.tracker = ContourTracker(params)
+        self.with_normals = with_normals
 
     def reset(self) -> None:
         """Forget the previous contour (the next image is a first frame)."""
@@ -128,4 +134,5 @@ class BmodeImaging:
             raise TargetLost(f"contour extraction failed: {err}") from err
         if self.contour_noise_m > 0.0:
             contour = contour + self.rng.normal(0.0, self.contour_noise_m, contour.shape)
-        return Observation(contour, nearest_segment_normals(contour, cut), image, cut)
+        normals = nearest_segment_normals(contour, cut) if self.with_normals else None
+        return Observation(contour, normals, image, cut)

@@ -258,6 +258,7 @@ def summary(exp: Experiment, result: RunResult, wall_time_s: float | None = None
         "error_norm_final": None if last is None else float(last.error_norm),
         "convergence_time_s": result.convergence_time_s,
         "probe_pose_error_final": {"position_m": position_error, "angle_rad": angle_error},
+        "error_norm_rms": float(np.sqrt(np.mean([f.error_norm**2 for f in seen]))) if seen else None,
         "interaction": exp.scene.servo.interaction,
         "imaging": exp.scene.imaging.mode,
         "twist_tracking_error": tracking_error(frames),

@@ -1,0 +1,162 @@
+"""Contour extraction from simulated B-mode images, against the exact ellipse section of an
+ellipsoid; failure detection (water only, tiny region, jumps between frames)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from usvs.bmode import BmodeParams, SpeckleField, probe_to_pixel, render_bmode
+from usvs.ellipsoid import ellipse_polygon, exact_section, section_normals, wrap_half_pi
+from usvs.features import features
+from usvs.geometry import make_pose
+from usvs.moments import polygon_moments
+from usvs.segment import ContourTracker, SegmentationLost, SegmentParams, extract_contour
+
+AXES = np.array([0.0056, 0.008, 0.0165])  # section IV-B's egg phantom, semi-axes in metres
+PARAMS = BmodeParams()  # the paper's 180 × 210 px at 0.2 mm
+
+
+class Cut(NamedTuple):
+    contour: np.ndarray
+    normals: np.ndarray
+
+
+@pytest.fixture(scope="module")
+def field() -> SpeckleField:
+    return SpeckleField.for_ellipsoid(AXES, seed=21)
+
+
+def image_of(sMo: np.ndarray, field: SpeckleField, axes=AXES, params: BmodeParams = PARAMS,
+             rng: np.random.Generator | None = None):
+    """(B-mode image, exact ellipse) of the ellipsoid at pose sMo."""
+    ell = exact_section(axes, sMo)
+    if ell is None:
+        return render_bmode(None, sMo, params, field, rng), None
+    P = ellipse_polygon(ell, 400)
+    return render_bmode(Cut(P, section_normals(axes, sMo, P)), sMo, params, field, rng), ell
+
+
+def random_poses(rng: np.random.Generator, n: int) -> list[np.ndarray]:
+    """Poses whose (non-degenerate) section lies inside the image with a margin."""
+    poses = []
+    while len(poses) < n:
+        centre = np.array([rng.uniform(-0.004, 0.004), rng.uniform(0.017, 0.025), rng.uniform(-0.002, 0.002)])
+        sMo = make_pose(Rotation.random(random_state=rng).as_matrix(), centre)
+        ell = exact_section(AXES, sMo)
+        if ell is None or ell.area < 2e-5:
+            continue
+        uv = probe_to_pixel(ellipse_polygon(ell, 100), PARAMS)
+        if uv.min() > 4 and uv[:, 0].max() < PARAMS.width_px - 5 and uv[:, 1].max() < PARAMS.depth_px - 5:
+            poses.append(sMo)
+    return poses
+
+
+def errors(contour: np.ndarray, ell) -> tuple[float, float, float]:
+    """(centroid error in px, α error in degrees, relative area error) of a contour."""
+    s = features(polygon_moments(contour))
+    centroid = float(np.hypot(*(s[:2] - ell.center))) / PARAMS.pixel_size_m
+    alpha = float(np.degrees(abs(wrap_half_pi(s[2] - ell.angle))))
+    return centroid, alpha, float(s[4] / ell.area - 1.0)
+
+
+def test_contour_accuracy_on_random_sections(field):
+    """Accuracy goals: centroid within 0.5 px, α within 1.5° (eccentric sections), area within 5%."""
+    rng = np.random.default_rng(7)
+    results = []
+    for sMo in random_poses(rng, 8):
+        image, ell = image_of(sMo, field, rng=rng)
+        contour = extract_contour(image, PARAMS)
+        c, a, e = errors(contour, ell)
+        results.append((c, a if ell.semi_axes[0] > 1.3 * ell.semi_axes[1] else np.nan, e))
+        assert c < 1.0 and abs(e) < 0.05
+    c, a, e = np.array(results).T
+    assert np.sqrt(np.mean(c**2)) < 0.5
+    assert np.sqrt(np.nanmean(a**2)) < 1.5
+    assert abs(np.mean(e)) < 0.03
+
+
+def test_contour_is_counter_clockwise_in_metres_and_in_the_image(field):
+    sMo = random_poses(np.random.default_rng(3), 1)[0]
+    image, ell = image_of(sMo, field)
+    contour = extract_contour(image, PARAMS)
+    assert contour.ndim == 2 and contour.shape[1] == 2 and len(contour) > 50
+    x, y = contour[:, 0], contour[:, 1]
+    assert 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0  # ccw in (x, y)
+    assert np.all(np.abs(x) < PARAMS.width_m / 2) and np.all((y > 0) & (y < PARAMS.depth_m))
+    # The contour passes near the true boundary everywhere: |(q - c)ᵀ Q (q - c)| ≈ 1.
+    c, (A, B), t = ell.center, ell.semi_axes, ell.angle
+    rot = np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
+    local = (contour - c) @ rot.T
+    radius = np.sqrt((local[:, 0] / A) ** 2 + (local[:, 1] / B) ** 2)
+    assert np.all(np.abs(radius - 1.0) * B / PARAMS.pixel_size_m < 4.0)  # within a few pixels
+
+
+def test_water_only_image_raises(field):
+    image, _ = image_of(make_pose(None, (0.0, 0.02, 0.05)), field)  # the plane misses the organ
+    with pytest.raises(SegmentationLost):
+        extract_contour(image, PARAMS)
+    with pytest.raises(SegmentationLost):
+        extract_contour(np.zeros(PARAMS.shape, np.uint8), PARAMS)
+
+
+def test_tiny_section_raises(field):
+    """A plane grazing the tip of the organ: a section of a few pixels."""
+    sMo = make_pose(None, (0.0, 0.02, 0.01645))  # 0.05 mm from the a3 pole
+    image, ell = image_of(sMo, field)
+    assert ell is not None and ell.area / PARAMS.pixel_size_m**2 < 40
+    with pytest.raises(SegmentationLost):
+        extract_contour(image, PARAMS)
+
+
+def test_bad_image_is_a_value_error():
+    with pytest.raises(ValueError, match="uint8"):
+        extract_contour(np.zeros((10, 10), np.uint8), PARAMS)
+
+
+def test_tracker_follows_small_motions(field):
+    tracker = ContourTracker(PARAMS)
+    sMo = make_pose(Rotation.from_rotvec([0.4, 0.3, 0.2]).as_matrix(), (0.0, 0.02, 0.0))
+    step = make_pose(Rotation.from_rotvec([0.0, 0.01, 0.005]).as_matrix(), (2e-4, -1e-4, 1e-4))
+    for _ in range(4):
+        image, ell = image_of(sMo, field)
+        c, _, e = errors(tracker.extract(image), ell)
+        assert c < 1.0 and abs(e) < 0.05
+        sMo = step @ sMo
+
+
+def test_tracker_detects_a_centroid_jump_and_recovers_after_reset(field):
+    tracker = ContourTracker(PARAMS, SegmentParams(max_centroid_jump_px=20.0))
+    sMo = make_pose(Rotation.from_rotvec([0.4, 0.3, 0.2]).as_matrix(), (-0.004, 0.02, 0.0))
+    first = tracker.extract(image_of(sMo, field)[0])
+    jumped = make_pose(None, (0.009, 0.0, 0.0)) @ sMo  # 9 mm = 45 px to the side
+    image, ell = image_of(jumped, field)
+    with pytest.raises(SegmentationLost, match="jumped"):
+        tracker.extract(image)
+    np.testing.assert_array_equal(tracker.previous, first)  # the last good contour is kept
+    tracker.reset()
+    assert errors(tracker.extract(image), ell)[0] < 1.0
+
+
+def test_tracker_detects_an_area_jump(field):
+    """Same centroid, 36% less area: the plane moved along the a3 axis by 0.6·a3."""
+    tracker = ContourTracker(PARAMS)
+    sMo = make_pose(Rotation.from_rotvec([0.0, 0.0, 0.3]).as_matrix(), (0.0, 0.02, 0.0))
+    tracker.extract(image_of(sMo, field)[0])
+    shifted = make_pose(None, (0.0, 0.0, 0.6 * AXES[2])) @ sMo
+    with pytest.raises(SegmentationLost, match="area"):
+        tracker.extract(image_of(shifted, field)[0])
+
+
+def test_organ_cut_by_the_image_border(field):
+    """Part of the section outside the image: lost by default, the visible part on request."""
+    sMo = make_pose(Rotation.from_rotvec([0.4, 0.3, 0.2]).as_matrix(), (-0.0165, 0.02, 0.0))
+    image, _ = image_of(sMo, field)
+    with pytest.raises(SegmentationLost, match="border"):
+        extract_contour(image, PARAMS)
+    contour = extract_contour(image, PARAMS, SegmentParams(reject_border=False))
+    assert contour[:, 0].min() >= -PARAMS.width_m / 2 - 1e-12
+    assert np.isclose(contour[:, 0].min(), -PARAMS.width_m / 2)  # runs along the left border
