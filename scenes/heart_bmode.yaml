@@ -19,7 +19,7 @@ organ:
   type: heart
   pose: {position_m: [0.45, 0.0, 0.2], rotation_deg: [0.0, 0.0, 0.0]}
 initial:
-  pose: {position_m: [-0.006, 0.005, 0.027], rotation_deg: [-76.8, 24.2, -20.8]}
+  pose: {position_m: [-0.00165, 0.00257, 0.02657], rotation_deg: [-76.8, 24.2, -20.8]}
 desired:
   pose: {position_m: [-0.0025, -0.0043, 0.0252], rotation_deg: [-68.3, 18.3, -26.1]}
 servo:

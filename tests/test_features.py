@@ -74,3 +74,14 @@ def test_jacobian_matches_finite_differences(rng):
 def test_features_refuse_empty_section():
     with pytest.raises(ValueError, match="positive area"):
         features(np.zeros((5, 5)))
+
+
+def test_order_two_moments_suffice_and_error_norm_is_the_scaled_norm(rng):
+    P = rng.normal(size=(9, 2)) * [0.02, 0.01] + [0.005, 0.03]
+    P = P[np.argsort(np.arctan2(*(P - P.mean(0)).T[::-1]))]
+    M4, M2 = polygon_moments(P, order=4), polygon_moments(P, order=2)
+    np.testing.assert_allclose(features(M2), features(M4), rtol=1e-12)
+    np.testing.assert_allclose(feature_jacobian(M2), feature_jacobian(M4), rtol=1e-12)
+    e = rng.normal(size=5) * SCALE
+    assert error_norm(e) == pytest.approx(np.linalg.norm(e / SCALE), rel=1e-15)
+    assert np.isnan(error_norm(np.full(5, np.nan)))

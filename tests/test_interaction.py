@@ -143,3 +143,40 @@ def test_inverse_pose_convention(rng):
     np.testing.assert_allclose(L[0, :2], [-1, 0], atol=1e-6)
     np.testing.assert_allclose(L[1, :2], [0, -1], atol=1e-6)
     assert inverse(sMo).shape == (4, 4)
+
+
+def test_paper_rows_equal_the_term_by_term_equations(rng):
+    """`paper_moment_interaction` evaluates eqs 7, 22, 23 as one product; compare with `inplane_columns` and
+    `paper_f` called per column (moments of orders above 4 must not enter)."""
+    from usvs.interaction import _I, _J, inplane_columns, paper_f, paper_moment_interaction
+
+    for _ in range(10):
+        sMo = random_cut(rng, PAPER_AXES)
+        axes = PAPER_AXES * rng.uniform(0.5, 1.5, 3)
+        M = polygon_moments(ellipse_polygon(exact_section(PAPER_AXES, sMo), 300), order=6)
+        A, B = paper_coefficients(sMo, axes)
+        L = paper_moment_interaction(M, sMo, axes)
+        np.testing.assert_allclose(L[:, [0, 1, 5]], inplane_columns(M, _I, _J), rtol=1e-11, atol=1e-25)
+        scale = np.abs(L[:, 2:5]).max()
+        np.testing.assert_allclose(L[:, 2], paper_f(M, A, B, _I, _J), rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(L[:, 3], paper_f(M, A, B, _I, _J + 1), rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(L[:, 4], -paper_f(M, A, B, _I + 1, _J), rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(paper_interaction(M, sMo, axes), paper_interaction(M[:5, :5], sMo, axes))
+    with pytest.raises(ValueError, match="order 4"):
+        paper_moment_interaction(np.ones((4, 4)), np.eye(4), PAPER_AXES)
+
+
+def test_boundary_inplane_columns_are_eq_7_for_either_winding(rng):
+    """In-plane columns of the boundary form equal eq 7 (exact for a polygon: moments of order ≤ 3), for
+    either winding; the k columns do not depend on the winding."""
+    from usvs.interaction import _I, _J, boundary_moment_interaction, inplane_columns
+
+    sMo = generic_cuts(rng, PAPER_AXES, 1)[0]
+    P = ellipse_polygon(exact_section(PAPER_AXES, sMo), 200)
+    n = section_normals(PAPER_AXES, sMo, P)
+    L = boundary_moment_interaction(P, n)
+    tol = 1e-12 * np.abs(L).max(axis=0)  # per column (units differ)
+    np.testing.assert_allclose(L[:, [0, 1, 5]], inplane_columns(polygon_moments(P, order=3), _I, _J),
+                               rtol=1e-10, atol=tol[[0, 1, 5]].max())
+    Q, nQ = P[::-1], np.roll(n[::-1], -1, axis=0)  # reversed edges keep their normals
+    np.testing.assert_allclose(boundary_moment_interaction(Q, nQ), L, rtol=1e-10, atol=tol.max())

@@ -68,3 +68,32 @@ def test_matches_opencv(seed, n):
 def test_degenerate_input(contour, message):
     with pytest.raises(ValueError, match=message):
         polygon_moments(contour)
+
+
+@pytest.mark.parametrize("order", range(8))
+def test_every_order_is_exact_and_zero_above_it(order):
+    """The quadrature has ceil((order + 2) / 2) nodes per edge: check each order on a rectangle, and that the
+    entries with i + j > order are zero."""
+    x0, x1, y0, y1 = -0.5, 1.5, 0.25, 2.0
+    M = polygon_moments(np.array([[x0, y0], [x0, y1], [x1, y1], [x1, y0]]), order=order)  # clockwise
+    assert M.shape == (order + 1, order + 1)
+    for i in range(order + 1):
+        for j in range(order + 1):
+            exact = (x1 ** (i + 1) - x0 ** (i + 1)) / (i + 1) * (y1 ** (j + 1) - y0 ** (j + 1)) / (j + 1)
+            assert M[i, j] == (pytest.approx(exact, rel=1e-12, abs=1e-14) if i + j <= order else 0.0)
+
+
+def test_cyclic_shift_and_translation(rng):
+    """Moments do not depend on the first vertex, and follow the binomial rule under a translation."""
+    P = star_polygon(rng, 57, (0.01, 0.03), 0.02)
+    M = polygon_moments(P)
+    np.testing.assert_allclose(polygon_moments(np.roll(P, 17, axis=0)), M, rtol=1e-12, atol=1e-20)
+    dx, dy = 0.004, -0.007
+    Mt = polygon_moments(P + [dx, dy])
+    from math import comb
+
+    for i in range(5):
+        for j in range(5 - i):
+            expected = sum(comb(i, p) * comb(j, q) * dx ** (i - p) * dy ** (j - q) * M[p, q]
+                           for p in range(i + 1) for q in range(j + 1))
+            assert Mt[i, j] == pytest.approx(expected, rel=1e-9, abs=1e-22)

@@ -3,7 +3,7 @@ import pytest
 from conftest import PAPER_AXES
 
 from usvs.ellipsoid import ellipse_polygon, exact_section, section_normals
-from usvs.features import error_norm, feature_error, features
+from usvs.features import SCALE, error_norm, feature_error, features
 from usvs.geometry import inverse, pose_from_rotvec, twist_exp
 from usvs.interaction import boundary_interaction, paper_interaction
 from usvs.moments import polygon_moments
@@ -85,3 +85,21 @@ def test_kinematic_servo_converges_on_exact_ellipsoid(model):
             paper_interaction(M, sMo, axes))
         sMo = twist_exp(-control_twist(L, e, law).twist * dt) @ sMo
     assert error_norm(e) < 1e-3 * error_norm(e0)
+
+
+def test_pseudo_inverse_matches_numpy_and_the_law_uses_it(rng):
+    L = rng.normal(size=(5, 6)) * np.array([1.0, 1.0, 10.0, 1.0, 0.01])[:, None]
+    Lp, cond = pseudo_inverse(L, "pinv")
+    np.testing.assert_allclose(Lp, np.linalg.pinv(L), rtol=1e-10, atol=1e-12 * np.abs(Lp).max())
+    s = np.linalg.svd(L, compute_uv=False)
+    assert cond == pytest.approx(s[0] / s[-1], rel=1e-12)
+    e = rng.normal(size=5) * 1e-3
+    fast = {"max_linear_speed": 1e3, "max_angular_speed": 1e3}
+    for law in (ServoLaw(gain=1.5, **fast), ServoLaw(gain=AdaptiveGain(4.0, 0.4, 30.0), inverse="pinv", **fast)):
+        out = control_twist(L, e, law)
+        scaled_pinv, _ = pseudo_inverse(L / SCALE[:, None], law.inverse, law.damping)
+        gain = law.gain(error_norm(e)) if isinstance(law.gain, AdaptiveGain) else law.gain
+        assert out.gain == pytest.approx(gain, rel=1e-15)
+        np.testing.assert_allclose(out.raw_twist, -gain * scaled_pinv @ (e / SCALE), rtol=1e-10,
+                                   atol=1e-12 * np.abs(out.raw_twist).max())
+        np.testing.assert_array_equal(out.twist, out.raw_twist)  # not saturated

@@ -13,6 +13,8 @@ L_s = (∂s/∂m)·L_m, the moment rows L_m stacked in `features.MOMENT_INDICES`
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from usvs.features import MOMENT_INDICES, feature_jacobian
@@ -46,27 +48,40 @@ def paper_coefficients(sMo: np.ndarray, axes) -> tuple[np.ndarray, np.ndarray]:
         sMo: (4, 4) estimated pose of the organ frame in {s}.
         axes: (3,) estimated semi-axes (a1, a2, a3) in metres.
     """
-    axes = np.asarray(axes, float)
-    r = axes.mean()
-    R, t = sMo[:3, :3], sMo[:3, 3]
-    Q = R @ np.diag(r / axes**2) @ R.T
-    c = -Q @ t  # ñ = Q[:, 0]·x + Q[:, 1]·y + c
+    A, B = _paper_coefficients(sMo, axes)
+    return np.array(A), np.array(B)
 
-    def product(k: int) -> np.ndarray:
-        """Coefficients of −ñ_k·ñz in the monomials (x², xy, y², x, y, 1)."""
-        p, q = Q[k], Q[2]
-        return -np.array(
-            [
-                p[0] * q[0],
-                p[0] * q[1] + p[1] * q[0],
-                p[1] * q[1],
-                p[0] * c[2] + c[k] * q[0],
-                p[1] * c[2] + c[k] * q[1],
-                c[k] * c[2],
-            ]
-        )
 
-    return product(0), product(1)
+def _paper_coefficients(sMo: np.ndarray, axes) -> tuple[list[float], list[float]]:
+    """`paper_coefficients` as two lists of 6 plain floats (the per-frame path)."""
+    a1, a2, a3 = np.asarray(axes, dtype=float).tolist()
+    r = (a1 + a2 + a3) / 3.0
+    c1, c2, c3 = r / (a1 * a1), r / (a2 * a2), r / (a3 * a3)
+    (r00, r01, r02, t0), (r10, r11, r12, t1), (r20, r21, r22, t2), _ = np.asarray(sMo, dtype=float).tolist()
+    # Q = R·C·Rᵀ (symmetric): Q_kl = Σ_m c_m·R_km·R_lm; only rows 0, 1, 2 against columns 0, 1, 2 are needed.
+    q00 = c1 * r00 * r00 + c2 * r01 * r01 + c3 * r02 * r02
+    q01 = c1 * r00 * r10 + c2 * r01 * r11 + c3 * r02 * r12
+    q02 = c1 * r00 * r20 + c2 * r01 * r21 + c3 * r02 * r22
+    q11 = c1 * r10 * r10 + c2 * r11 * r11 + c3 * r12 * r12
+    q12 = c1 * r10 * r20 + c2 * r11 * r21 + c3 * r12 * r22
+    q22 = c1 * r20 * r20 + c2 * r21 * r21 + c3 * r22 * r22
+    # ñ = Q[:, 0]·x + Q[:, 1]·y + c with c = −Q·t
+    e0 = -(q00 * t0 + q01 * t1 + q02 * t2)
+    e1 = -(q01 * t0 + q11 * t1 + q12 * t2)
+    e2 = -(q02 * t0 + q12 * t1 + q22 * t2)
+
+    def product(p0: float, p1: float, ck: float) -> list[float]:
+        """Coefficients of −ñ_k·ñz in the monomials (x², xy, y², x, y, 1); ñ_k = p0·x + p1·y + ck."""
+        return [
+            -(p0 * q02),
+            -(p0 * q12 + p1 * q02),
+            -(p1 * q12),
+            -(p0 * e2 + ck * q02),
+            -(p1 * e2 + ck * q12),
+            -(ck * e2),
+        ]
+
+    return product(q00, q01, e0), product(q01, q11, e1)
 
 
 def paper_f(M: np.ndarray, A: np.ndarray, B: np.ndarray, i, j):
@@ -95,17 +110,50 @@ def paper_f(M: np.ndarray, A: np.ndarray, B: np.ndarray, i, j):
 _I, _J = np.array(MOMENT_INDICES).T
 
 
-def paper_moment_interaction(M: np.ndarray, sMo: np.ndarray, axes) -> np.ndarray:
-    """Rows L_mij (6, 6) of the moments in `MOMENT_INDICES` (eqs 7, 22, 23); M needs order ≥ 4."""
-    if M.shape[0] < 5:
-        raise ValueError(f"the paper's interaction matrix needs moments up to order 4, got order {M.shape[0] - 1}")
-    A, B = paper_coefficients(sMo, axes)
+def _paper_moment_rows(M: np.ndarray, A, B) -> np.ndarray:
+    """Rows L_mij (6, 6) of the moments in `MOMENT_INDICES` from eqs 7, 22, 23 term by term (the readable
+    reference of `paper_moment_interaction`, which evaluates the same rows as one product)."""
     L = np.empty((len(MOMENT_INDICES), 6))
     L[:, [0, 1, 5]] = inplane_columns(M, _I, _J)
     L[:, 2] = paper_f(M, A, B, _I, _J)  # m_vz = f_mij
     L[:, 3] = paper_f(M, A, B, _I, _J + 1)  # m_ωx = f_m(i, j+1)
     L[:, 4] = -paper_f(M, A, B, _I + 1, _J)  # m_ωy = −f_m(i+1, j)
     return L
+
+
+@lru_cache(maxsize=1)
+def _paper_operator() -> np.ndarray:
+    """(36, 25·13) integer matrix W with L_m.ravel() = W @ (m ⊗ c), m = M[:5, :5].ravel() and
+    c = (1, A1..A6, B1..B6).
+
+    The rows of eqs 7, 22, 23 are linear in the moments for the in-plane columns and bilinear in the moments
+    and the coefficients of eq 21 for the out-of-plane ones (they use moments up to order 4 only), so W is
+    read off `_paper_moment_rows` at unit moments and unit coefficients.
+    """
+    zero = np.zeros(6)
+    W = np.zeros((36, 25, 13))
+    for p in range(25):
+        if sum(divmod(p, 5)) > 4:
+            continue  # m_ij with i + j > 4 does not enter
+        E = np.zeros((5, 5))
+        E.flat[p] = 1.0
+        base = _paper_moment_rows(E, zero, zero)  # in-plane columns (eq 7); the f terms vanish
+        W[:, p, 0] = base.ravel()
+        for r in range(12):
+            coeff = np.zeros(12)
+            coeff[r] = 1.0
+            W[:, p, 1 + r] = (_paper_moment_rows(E, coeff[:6], coeff[6:]) - base).ravel()
+    return W.reshape(36, 25 * 13)
+
+
+def paper_moment_interaction(M: np.ndarray, sMo: np.ndarray, axes) -> np.ndarray:
+    """Rows L_mij (6, 6) of the moments in `MOMENT_INDICES` (eqs 7, 22, 23); M needs order ≥ 4."""
+    if M.shape[0] < 5:
+        raise ValueError(f"the paper's interaction matrix needs moments up to order 4, got order {M.shape[0] - 1}")
+    A, B = _paper_coefficients(sMo, axes)
+    c = np.array([1.0, *A, *B])
+    # Eqs 7, 22, 23 for all six moments at once: L_m = W·(m ⊗ c) (see `_paper_operator`).
+    return (_paper_operator() @ np.outer(M[:5, :5], c).ravel()).reshape(6, 6)
 
 
 def paper_interaction(M: np.ndarray, sMo: np.ndarray, axes) -> np.ndarray:
@@ -117,6 +165,21 @@ def paper_interaction(M: np.ndarray, sMo: np.ndarray, axes) -> np.ndarray:
         axes: (3,) estimated ellipsoid semi-axes in metres.
     """
     return feature_jacobian(M) @ paper_moment_interaction(M, sMo, axes)
+
+
+def _boundary_operator() -> np.ndarray:
+    """(12, 2) K for `boundary_moment_interaction`: rows 0–5 act on vertex k, rows 6–11 on vertex k+1."""
+    t = 0.5 + np.array([-0.5, 0.5]) / np.sqrt(3.0)  # 2-point Gauss–Legendre on [0, 1], weights ½
+    K = np.zeros((12, 2))
+    K[0:2, 0], K[6:8, 0] = 1.0 - t, t  # x(t)
+    K[2:4, 1], K[8:10, 1] = 1.0 - t, t  # y(t)
+    K[4, 0], K[10, 0] = -0.5, 0.5  # ½dx
+    K[5, 1], K[11, 1] = -0.5, 0.5  # ½dy
+    return K
+
+
+_BOUNDARY_OPERATOR = _boundary_operator()
+_NU_COLUMNS = [0, 1, 5]
 
 
 def boundary_moment_interaction(contour: np.ndarray, normals: np.ndarray) -> np.ndarray:
@@ -133,24 +196,40 @@ def boundary_moment_interaction(contour: np.ndarray, normals: np.ndarray) -> np.
         contour: (N, 2) polygon in {s}, metres, either winding.
         normals: (N, 3) unit outward surface normals in {s}; normals[k] belongs to edge k → k+1.
     """
-    P = np.asarray(contour, float)
-    n = np.asarray(normals, float)
-    edge = np.roll(P, -1, axis=0) - P
-    signed_area = 0.5 * np.sum(P[:, 0] * np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) * P[:, 1])
-    # ν·ds = (dy, −dx) for a counter-clockwise contour.
-    nu_ds = np.stack([edge[:, 1], -edge[:, 0]], axis=1) * np.sign(signed_area)
-    k = n[:, 2] / np.maximum(np.hypot(n[:, 0], n[:, 1]), MIN_INPLANE_NORMAL)
-    length = np.hypot(edge[:, 0], edge[:, 1])
+    P = np.asarray(contour, dtype=float)
+    n = np.asarray(normals, dtype=float)
+    N = len(P)
+    # Per edge k → k+1 (rows, one product): x and y at the two nodes t± = ½ ± ½/√3, then ½dx, ½dy.
+    H = _BOUNDARY_OPERATOR @ np.concatenate((P, P[:1])).T  # (12, N + 1): start parts, then end parts
+    G = H[:6, :-1] + H[6:, 1:]  # (6, N): x(t−), x(t+), y(t−), y(t+), ½dx, ½dy
+    x, y = G[0:2], G[2:4]  # (2, N) each: node-major, as the weight and speed rows below
+    half_dx, half_dy = G[4], G[5]  # ν·ds = (dy, −dx) for a counter-clockwise contour; ½ the node weight
+    # (sqrt of the sum of squares rather than np.hypot: same value for these magnitudes, 2x faster)
+    inplane = np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1])
+    kds = n[:, 2] / np.maximum(inplane, MIN_INPLANE_NORMAL) * np.sqrt(half_dx * half_dx + half_dy * half_dy)
+    minus_kds = -kds  # k·ds·½ and its negative
 
-    t = 0.5 + np.array([-0.5, 0.5]) / np.sqrt(3.0)  # 2-point Gauss–Legendre on [0, 1], weights ½
-    x = (P[:, 0, None] + edge[:, 0, None] * t).ravel()
-    y = (P[:, 1, None] + edge[:, 1, None] * t).ravel()
-    nux = np.repeat(nu_ds[:, 0], 2) * 0.5
-    nuy = np.repeat(nu_ds[:, 1], 2) * 0.5
-    kds = np.repeat(k * length, 2) * 0.5
-    speed = np.stack([-nux, -nuy, -kds, -kds * y, kds * x, y * nux - x * nuy], axis=1)  # (2N, 6) · ds
-    weights = np.stack([np.ones_like(x), x, y, x * x, x * y, y * y])  # x^i y^j, (6, 2N)
-    return weights @ speed
+    weights = np.empty((6, 2, N))  # x^i y^j at the nodes: 1, x, y, x², xy, y²
+    weights[0] = 1.0
+    weights[1] = x
+    weights[2] = y
+    np.multiply(x, x, out=weights[3])
+    np.multiply(x, y, out=weights[4])
+    np.multiply(y, y, out=weights[5])
+    speed = np.empty((6, 2, N))  # normal speed · ds · ½ per unit twist component (see above)
+    np.negative(half_dy, out=speed[0])  # vx: −νx
+    speed[1] = half_dx  # vy: −νy
+    speed[2] = minus_kds  # vz: −k
+    np.multiply(y, minus_kds, out=speed[3])  # ωx: −k·y
+    np.multiply(x, kds, out=speed[4])  # ωy: k·x
+    np.multiply(y, half_dy, out=speed[5])  # ωz: y·νx − x·νy
+    speed[5] += x * half_dx
+    L = weights.reshape(6, 2 * N) @ speed.reshape(6, 2 * N).T  # ṁ_ij = Σ x^i y^j (ṗ·ν) ds
+    # The ν columns (vx, vy, ωz) flip with the winding; the k columns do not. L[1, 0] = −∮ x dy = −(signed area).
+    signed_area = -L[1, 0]
+    if not signed_area > 0.0:
+        L[:, _NU_COLUMNS] *= -1.0 if signed_area < 0.0 else 0.0
+    return L
 
 
 def boundary_interaction(contour: np.ndarray, normals: np.ndarray) -> np.ndarray:

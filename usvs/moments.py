@@ -3,11 +3,13 @@
 m_ij = ∬_S x^i y^j dx dy = ∮_∂S x^(i+1) y^j / (i+1) dy. Along each polygon edge x and y are linear
 in the edge parameter, so the integrand is a polynomial of degree i + j + 1 and Gauss–Legendre
 quadrature with ceil((order + 2) / 2) nodes per edge integrates it exactly. All moments up to the
-requested order come out of one small matrix product: M = (X * w) @ Yᵀ.
+requested order come out of one small matrix product: M = X @ (Y * w)ᵀ, with X the rows x^(i+1) and Y
+the rows y^j at the quadrature points (then each row i divided by i + 1).
 """
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -21,9 +23,32 @@ def _gauss_legendre_unit(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=16)
-def _total_order_mask(order: int) -> np.ndarray:
+def _vertex_operator(order: int) -> np.ndarray:
+    """(2 + 6n, 2) matrix K for H = K·Qᵀ, Q the (N + 1, 2) closed vertex list, n = ceil((order + 2) / 2).
+
+    Rows of H: x_k and y_k (for the extent), then the start-vertex parts and the end-vertex parts of the
+    per-edge quantities (x(t_1..n), y(t_1..n), w_1..n·dy), so that with S = H[2 : 2 + 3n], E = H[2 + 3n :]
+    the quantities of edge k → k+1 are S[:, k] + E[:, k + 1]: x(t) = (1 − t)·x_k + t·x_k+1, same for y,
+    and w·dy = w·(y_k+1 − y_k), for the Gauss–Legendre nodes t and weights w on [0, 1].
+    """
+    t, w = _gauss_legendre_unit((order + 3) // 2)  # exact for degree order + 1
+    n = len(t)
+    K = np.zeros((2 + 6 * n, 2))
+    K[0, 0] = K[1, 1] = 1.0
+    start, end = K[2 : 2 + 3 * n], K[2 + 3 * n :]
+    start[:n, 0], end[:n, 0] = 1.0 - t, t  # x(t)
+    start[n : 2 * n, 1], end[n : 2 * n, 1] = 1.0 - t, t  # y(t)
+    start[2 * n :, 1], end[2 * n :, 1] = -w, w  # w·dy
+    return K
+
+
+@lru_cache(maxsize=16)
+def _finishing_factors(order: int) -> tuple[np.ndarray, np.ndarray]:
+    """(order + 1, order + 1) factors 1/(i + 1) where i + j ≤ order and 0 elsewhere, and their negatives
+    (applied to the raw sums Σ x^(i+1)·y^j·w·dy; the negatives for a clockwise contour)."""
     i, j = np.indices((order + 1, order + 1))
-    return i + j <= order
+    factors = np.where(i + j <= order, 1.0 / (i + 1.0), 0.0)
+    return factors, -factors
 
 
 def polygon_moments(contour: np.ndarray, order: int = 4) -> np.ndarray:
@@ -44,35 +69,35 @@ def polygon_moments(contour: np.ndarray, order: int = 4) -> np.ndarray:
     P = np.asarray(contour, dtype=float)
     if P.ndim != 2 or P.shape[1] != 2:
         raise ValueError(f"contour must have shape (N, 2), got {P.shape}")
-    if len(P) < 3:
-        raise ValueError(f"a polygon needs at least 3 vertices, got {len(P)}")
-    if not np.all(np.isfinite(P)):
+    N = len(P)
+    if N < 3:
+        raise ValueError(f"a polygon needs at least 3 vertices, got {N}")
+    # A finite sum proves every coordinate finite (NaN and inf propagate); the full test only when it is not.
+    if not math.isfinite(P.sum()) and not np.all(np.isfinite(P)):
         raise ValueError("contour has NaN or infinite coordinates")
     if order < 0:
         raise ValueError(f"order must be ≥ 0, got {order}")
 
-    edge = np.roll(P, -1, axis=0) - P
-    t, w = _gauss_legendre_unit((order + 3) // 2)  # exact for degree order + 1
-    nodes = P[:, None, :] + edge[:, None, :] * t[None, :, None]  # (N, n, 2) quadrature points
-    weight = np.outer(edge[:, 1], w).ravel()  # dy per node
-    X = _power_rows(nodes[:, :, 0].ravel(), order + 1)[1:] / np.arange(1, order + 2)[:, None]
-    Y = _power_rows(nodes[:, :, 1].ravel(), order)
-    M = (X * weight) @ Y.T  # M[i, j] = Σ x^(i+1)/(i+1) · y^j · dy
+    # One product gives the vertices and, per edge k, the quadrature points and the weights w·dy.
+    K = _vertex_operator(order)
+    n = (len(K) - 2) // 6
+    H = K @ np.concatenate((P, P[:1])).T  # (2 + 6n, N + 1)
+    extent_x, extent_y = (H[:2].max(axis=1) - H[:2].min(axis=1)).tolist()
+    G = H[2 : 2 + 3 * n, :-1] + H[2 + 3 * n :, 1:]  # (3n, N): rows x(t_l), y(t_l), w_l·dy per edge
 
-    extent = P.max(axis=0) - P.min(axis=0)
-    if not abs(M[0, 0]) > 1e-12 * float(extent[0] * extent[1]):
+    # M[i, j] = Σ x^(i+1)/(i+1) · y^j · w·dy over the quadrature points (Green: m_ij = ∮ x^(i+1)/(i+1) y^j dy).
+    X = np.empty((order + 1, n * N))  # rows x^1 … x^(order+1)
+    Yw = np.empty((order + 1, n * N))  # rows w·dy·y^0 … w·dy·y^order
+    x, y = G[:n].ravel(), G[n : 2 * n].ravel()
+    X[0] = x
+    Yw[0] = G[2 * n :].ravel()
+    for k in range(1, order + 1):
+        np.multiply(X[k - 1], x, out=X[k])
+        np.multiply(Yw[k - 1], y, out=Yw[k])
+    M = X @ Yw.T
+
+    if not abs(M[0, 0]) > 1e-12 * (extent_x * extent_y):
         raise ValueError("polygon has zero enclosed area")
-    if M[0, 0] < 0.0:
-        M = -M
-    M[~_total_order_mask(order)] = 0.0
+    positive, negative = _finishing_factors(order)
+    M *= positive if M[0, 0] > 0.0 else negative
     return M
-
-
-def _power_rows(v: np.ndarray, n: int) -> np.ndarray:
-    """(n + 1, len(v)) rows v^0 … v^n by repeated multiplication (libm pow is slow on negative bases)."""
-    out = np.empty((n + 1, len(v)))
-    out[0] = 1.0
-    for k in range(1, n + 1):
-        np.multiply(out[k - 1], v, out=out[k])
-    return out
-

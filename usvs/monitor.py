@@ -58,42 +58,57 @@ class SafetyMonitor:
     def __post_init__(self) -> None:
         self.max_joint_speed = np.broadcast_to(np.asarray(self.max_joint_speed, float), (6,)).copy()
         data, w = self.world.data, self.world
-        self._warnings = data.warning.number.copy()  # (mjNWARNING,) counters
-        # Views into MjData, made once: attribute access on MjData builds a new view every time.
-        self._warning_view = data.warning.number
+        # Everything `check` reads is prepared once: attribute access on MjData builds a new view every
+        # time, fancy indexing copies, and numpy calls on 6-vectors cost more than the arithmetic, so the
+        # checks below run on plain Python floats.
+        self._model, self._data = w.model, data
+        self._site_type, self._site_id = mujoco.mjtObj.mjOBJ_SITE, int(w.probe_site_id)
+        self._warning_view = data.warning.number  # (mjNWARNING,) counters, a live view
+        self._warnings = self._warning_view.tolist()
         self._qpos, self._qvel, self._ctrl = data.qpos, data.qvel, data.ctrl
         self._q_idx, self._v_idx = w.qpos_adr, w.dof_adr
-        self._lower = w.joint_limits[:, 0] - JOINT_LIMIT_SLACK
-        self._upper = w.joint_limits[:, 1] + JOINT_LIMIT_SLACK
-        self._joint_speed_limit = self.max_joint_speed * (1.0 + SPEED_SLACK)
+        self._q_view = _range_view(data.qpos, w.qpos_adr)  # live views when the addresses are contiguous
+        self._v_view = _range_view(data.qvel, w.dof_adr)
+        self._lower = (w.joint_limits[:, 0] - JOINT_LIMIT_SLACK).tolist()
+        self._upper = (w.joint_limits[:, 1] + JOINT_LIMIT_SLACK).tolist()
+        self._joint_speed_limit = (self.max_joint_speed * (1.0 + SPEED_SLACK)).tolist()
         self._linear_limit_sq = (self.max_linear_speed * (1.0 + SPEED_SLACK)) ** 2
         self._angular_limit_sq = (self.max_angular_speed * (1.0 + SPEED_SLACK)) ** 2
         self._max_linear_sq = 0.0
         self._max_angular_sq = 0.0
 
     def check(self) -> None:
-        """Check the state after one physics step; raise `UnsafeState` on a fault."""
-        data = self.world.data
+        """Check the state after one physics step; raise `UnsafeState` on a fault.
+
+        In order: MuJoCo warnings (raise), non-finite joint state or actuator command (raise), joint
+        range (count), joint speed (record the maximum, count), probe linear and angular speed in {s}
+        (record the maxima, count).
+        """
         self.steps += 1
-        if (self._warning_view != self._warnings).any():
-            changed = np.flatnonzero(self._warning_view != self._warnings)
+        if self._warning_view.tolist() != self._warnings:
+            changed = np.flatnonzero(self._warning_view != np.array(self._warnings))
             names = ", ".join(mujoco.mjtWarning(int(i)).name for i in changed)
-            raise UnsafeState(f"MuJoCo warning {names} at t = {data.time:.3f} s")
-        q = self._qpos[self._q_idx]
-        qdot = self._qvel[self._v_idx]
-        if not math.isfinite(q.sum() + qdot.sum() + self._ctrl.sum()):  # NaN and inf propagate into the sum
-            raise UnsafeState(f"non-finite joint state or actuator command at t = {data.time:.3f} s")
-        if (q < self._lower).any() or (q > self._upper).any():
-            self.joint_limit_violations += 1
-        speed = np.abs(qdot)
-        self.max_joint_speed_seen = max(self.max_joint_speed_seen, speed.max())
-        if (speed > self._joint_speed_limit).any():
-            self.joint_speed_limit_violations += 1
+            raise UnsafeState(f"MuJoCo warning {names} at t = {self._data.time:.3f} s")
+        q = (self._qpos[self._q_idx] if self._q_view is None else self._q_view).tolist()
+        qdot = (self._qvel[self._v_idx] if self._v_view is None else self._v_view).tolist()
+        if not math.isfinite(sum(q) + sum(qdot) + sum(self._ctrl.tolist())):  # NaN and inf propagate into the sum
+            raise UnsafeState(f"non-finite joint state or actuator command at t = {self._data.time:.3f} s")
+        for x, lower, upper in zip(q, self._lower, self._upper, strict=True):
+            if x < lower or x > upper:
+                self.joint_limit_violations += 1
+                break
+        speed = [abs(x) for x in qdot]
+        fastest = max(speed)
+        if fastest > self.max_joint_speed_seen:
+            self.max_joint_speed_seen = fastest
+        for x, limit in zip(speed, self._joint_speed_limit, strict=True):
+            if x > limit:
+                self.joint_speed_limit_violations += 1
+                break
         # Probe velocity in its own frame: (ω, v), local coordinates.
-        mujoco.mj_objectVelocity(self.world.model, data, mujoco.mjtObj.mjOBJ_SITE, self.world.probe_site_id,
-                                 self._velocity, 1)
-        w, v = self._velocity[:3], self._velocity[3:]
-        angular_sq, linear_sq = float(w @ w), float(v @ v)
+        mujoco.mj_objectVelocity(self._model, self._data, self._site_type, self._site_id, self._velocity, 1)
+        wx, wy, wz, vx, vy, vz = self._velocity.tolist()
+        angular_sq, linear_sq = wx * wx + wy * wy + wz * wz, vx * vx + vy * vy + vz * vz
         if linear_sq > self._max_linear_sq:
             self._max_linear_sq = linear_sq
             self.max_probe_speed = math.sqrt(linear_sq)
@@ -114,3 +129,14 @@ class SafetyMonitor:
             "joint_limit_violations": self.joint_limit_violations,
             "joint_speed_limit_violations": self.joint_speed_limit_violations,
         }
+
+
+def _range_view(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
+    """array[index] as a view (it follows later writes) when index is a contiguous increasing range, else None."""
+    index = np.asarray(index)
+    if index.ndim != 1 or len(index) == 0:
+        return None
+    start = int(index[0])
+    if not np.array_equal(index, np.arange(start, start + len(index))):
+        return None
+    return array[start : start + len(index)]

@@ -8,15 +8,19 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
 import numpy as np
+from scipy.linalg.lapack import dgesdd as _dgesdd
 
-from usvs.features import SCALE, error_norm
+from usvs.features import SCALE
 
 EstimateAt = Literal["current", "desired", "mean"]
 Inverse = Literal["pinv", "damped"]
+
+_SCALE_COLUMN = SCALE[:, None]
 
 
 @dataclass(frozen=True)
@@ -84,26 +88,47 @@ def combine_interaction(L_current: np.ndarray | None, L_desired: np.ndarray | No
     raise ValueError(f"estimate_at must be current, desired or mean, got {at!r}")
 
 
-def pseudo_inverse(L: np.ndarray, inverse: Inverse = "pinv", damping: float = 0.0) -> tuple[np.ndarray, float]:
-    """(L̂⁺ (6, 5), condition number) by SVD; "damped" uses σ/(σ² + damping·σ_max²)."""
-    U, sigma, Vt = np.linalg.svd(L, full_matrices=False)
-    smax = sigma[0]
-    condition = float(smax / sigma[-1]) if sigma[-1] > 0 else float("inf")
+def _svd(L: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Thin SVD (U, σ, Vᵀ) by LAPACK's gesdd, as ``np.linalg.svd(L, full_matrices=False)`` but without
+    its Python-side overhead (about half the time of a 5x6 SVD)."""
+    U, sigma, Vt, info = _dgesdd(L, compute_uv=1, full_matrices=0)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"SVD did not converge (LAPACK gesdd info = {info})")
+    return U, sigma, Vt
+
+
+def _inverted_singular_values(sigma: np.ndarray, inverse: Inverse, damping: float) -> tuple[np.ndarray, float]:
+    """(the factors that replace σ in L̂⁺ = V·diag(·)·Uᵀ, condition number σ_max/σ_min)."""
+    smax, smin = float(sigma[0]), float(sigma[-1])
+    condition = smax / smin if smin > 0 else float("inf")
     if inverse == "damped":
         inv = sigma / (sigma**2 + damping * smax**2)
     elif inverse == "pinv":
         inv = np.where(sigma > 1e-12 * smax, 1.0 / np.where(sigma > 0, sigma, 1.0), 0.0)
     else:
         raise ValueError(f"inverse must be pinv or damped, got {inverse!r}")
+    return inv, condition
+
+
+def pseudo_inverse(L: np.ndarray, inverse: Inverse = "pinv", damping: float = 0.0) -> tuple[np.ndarray, float]:
+    """(L̂⁺ (6, 5), condition number) by SVD; "damped" uses σ/(σ² + damping·σ_max²)."""
+    U, sigma, Vt = _svd(np.asarray(L, dtype=float))
+    inv, condition = _inverted_singular_values(sigma, inverse, damping)
     return (Vt.T * inv) @ U.T, condition
 
 
 def saturate(twist: np.ndarray, max_linear: float, max_angular: float) -> tuple[np.ndarray, float]:
     """Scale the whole twist by k ≤ 1 so that ‖v‖ ≤ max_linear and ‖ω‖ ≤ max_angular; returns (twist, k)."""
-    lin = float(np.linalg.norm(twist[:3]))
-    ang = float(np.linalg.norm(twist[3:]))
+    vx, vy, vz, wx, wy, wz = twist.tolist()
+    lin = math.sqrt(vx * vx + vy * vy + vz * vz)
+    ang = math.sqrt(wx * wx + wy * wy + wz * wz)
     k = min(1.0, max_linear / lin if lin > 0 else 1.0, max_angular / ang if ang > 0 else 1.0)
     return twist * k, k
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """np.isfinite(a).all(), by the sum first: a finite sum proves every entry finite (NaN and inf propagate)."""
+    return math.isfinite(a.sum()) or bool(np.isfinite(a).all())
 
 
 def control_twist(L_hat: np.ndarray, error: np.ndarray, law: ServoLaw) -> ServoOutput:
@@ -114,10 +139,18 @@ def control_twist(L_hat: np.ndarray, error: np.ndarray, law: ServoLaw) -> ServoO
         error: (5,) s − s* with α wrapped (`features.feature_error`).
         law: the law's parameters.
     """
-    if not (np.all(np.isfinite(L_hat)) and np.all(np.isfinite(error))):
+    L_hat, error = np.asarray(L_hat, dtype=float), np.asarray(error, dtype=float)
+    if not (_all_finite(L_hat) and _all_finite(error)):
         raise ValueError("interaction matrix or feature error is not finite")
-    gain = law.gain(error_norm(error)) if isinstance(law.gain, AdaptiveGain) else float(law.gain)
-    L_pinv, condition = pseudo_inverse(L_hat / SCALE[:, None], law.inverse, law.damping)
-    raw = -gain * (L_pinv @ (error / SCALE))
+    scaled_error = error / SCALE
+    if isinstance(law.gain, AdaptiveGain):
+        gain = law.gain(math.sqrt(scaled_error @ scaled_error))  # = error_norm(error)
+    else:
+        gain = float(law.gain)
+    # Eq 28 on the row-scaled system (ServoLaw): v = −λ·V·diag(inv)·Uᵀ·(e/SCALE), L̂/SCALE = U·diag(σ)·Vᵀ.
+    U, sigma, Vt = _svd(L_hat / _SCALE_COLUMN)
+    inv, condition = _inverted_singular_values(sigma, law.inverse, law.damping)
+    raw = Vt.T @ (inv * (U.T @ scaled_error))
+    raw *= -gain
     twist, k = saturate(raw, law.max_linear_speed, law.max_angular_speed)
     return ServoOutput(twist, raw, gain, condition, k)
