@@ -62,3 +62,16 @@ def test_converges_and_stops_early():
     assert result.status == "converged"
     assert result.frames[-1].error_norm < 0.5
     assert result.convergence_time_s is not None and result.frames[-1].t < 20.0
+
+
+def test_motion_compensation_reduces_the_tracking_error():
+    """A breathing-like organ motion (4 mm at 0.25 Hz): the drift term keeps the section much closer."""
+    desired = {"position_m": [-0.0063, -0.0075, 0.0414], "rotation_deg": [-67.0, 24.4, -34.8]}
+    common = {"duration_s": 4.0, "convergence.tolerance": 1e-9, "initial.pose": desired, "servo.gain": 1.5,
+              "organ.motion": {"amplitude_m": [0.0015, 0.0, 0.004], "frequency_hz": 0.25}}
+    rms = {}
+    for compensate in (False, True):
+        exp, result = run_tiny("ellipsoid_boundary.yaml", **common, **{"servo.motion_compensation": compensate})
+        assert result.status == "timeout"
+        rms[compensate] = summary(exp, result)["error_norm_rms"]
+    assert rms[True] < 0.5 * rms[False], rms

@@ -103,3 +103,23 @@ def test_pseudo_inverse_matches_numpy_and_the_law_uses_it(rng):
         np.testing.assert_allclose(out.raw_twist, -gain * scaled_pinv @ (e / SCALE), rtol=1e-10,
                                    atol=1e-12 * np.abs(out.raw_twist).max())
         np.testing.assert_array_equal(out.twist, out.raw_twist)  # not saturated
+
+
+def test_drift_term_cancels_a_known_feature_drift(rng):
+    """With ṡ = L v + d and the law v = −L⁺(λe + d), the error obeys ė = −λe: the drift is compensated."""
+    L = rng.normal(size=(5, 6))
+    e = rng.normal(size=5) * 1e-3
+    d = rng.normal(size=5) * 1e-3
+    law = ServoLaw(gain=0.7, inverse="pinv", max_linear_speed=1e3, max_angular_speed=1e3)
+    out = control_twist(L, e, law, drift=d)
+    np.testing.assert_allclose(L @ out.twist + d, -0.7 * e, atol=1e-12)
+
+
+def test_six_feature_law_needs_its_scale(rng):
+    L = rng.normal(size=(6, 6))
+    e = rng.normal(size=6) * 1e-3
+    law = ServoLaw(gain=1.0, inverse="pinv", max_linear_speed=1e3, max_angular_speed=1e3)
+    with pytest.raises(ValueError, match="scale"):
+        control_twist(L, e, law)
+    out = control_twist(L, e, law, scale=np.ones(6))
+    np.testing.assert_allclose(L @ out.twist, -e, atol=1e-12)

@@ -3,7 +3,8 @@
 Rates (scene `rates`): at each image frame (25 Hz) the servo computes a twist from the current
 observation; the IK runs at the control rate (250 Hz) on a target probe pose that integrates the
 twist held since the last image, ``wMs_target ← wMs_target·exp(v·dt)``; MuJoCo steps the arm at the
-physics rate (2 ms), and `SafetyMonitor` checks every physics step.
+physics rate (2 ms), and `SafetyMonitor` checks every physics step. With `servo.motion_compensation`
+(a moving organ) the law adds the estimated feature drift (`FeatureDriftEstimator`).
 
 The run stops on convergence (error norm below the scene tolerance for several frames), timeout,
 target lost (the section disappears or leaves the field of view: the twist is zero from that frame
@@ -27,7 +28,7 @@ from usvs.imaging import Observation, TargetLost
 from usvs.moments import polygon_moments
 from usvs.monitor import SafetyMonitor, UnsafeState
 from usvs.robot import IKFailure, measured_twist, send_joint_targets
-from usvs.servo import combine_interaction, control_twist
+from usvs.servo import FeatureDriftEstimator, combine_interaction, control_twist
 from usvs.trace import FrameRecord
 from usvs.world import flange_pose, joint_positions, probe_pose, set_organ_pose
 
@@ -106,6 +107,8 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
     streak, streak_start = 0, None
     twist = twist_held = np.zeros(6)
     step_pose = None  # exp(twist_held·dt), recomputed only when the held twist changes
+    drift_estimator = FeatureDriftEstimator() if scene.servo.motion_compensation else None
+    s_previous = L_previous = None
     status, message, status_frame = "timeout", f"not converged within {duration_s:g} s", n_frames - 1
     bar = tqdm(total=n_frames, disable=not progress, unit="frame", leave=False)
     wall_start = time.perf_counter()
@@ -140,8 +143,13 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
                 raise _Stop("timeout", message)
             L_current = exp.interaction(obs, exp.estimator.sMo(flange_pose(world)), M)
             L_hat = combine_interaction(L_current, exp.L_star, scene.servo.estimate_at)
+            drift = None
+            if drift_estimator is not None and L_previous is not None:
+                ds_dt = feature_error(s, s_previous) / image_dt
+                drift = drift_estimator.update(ds_dt, L_previous, v_measured)
+            s_previous, L_previous = s, L_hat
             try:
-                out = control_twist(L_hat, e, exp.law)
+                out = control_twist(L_hat, e, exp.law, drift=drift)
             except ValueError as err:
                 raise _Stop("error", f"servo fault at frame {k}: {err}") from None
             twist, condition = out.twist, out.condition

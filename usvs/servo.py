@@ -131,26 +131,76 @@ def _all_finite(a: np.ndarray) -> bool:
     return math.isfinite(a.sum()) or bool(np.isfinite(a).all())
 
 
-def control_twist(L_hat: np.ndarray, error: np.ndarray, law: ServoLaw) -> ServoOutput:
-    """v = −λ·L̂⁺·(s − s*) (eq 28), saturated.
+def control_twist(L_hat: np.ndarray, error: np.ndarray, law: ServoLaw, *, drift: np.ndarray | None = None,
+                  scale: np.ndarray | None = None) -> ServoOutput:
+    """v = −λ·L̂⁺·(s − s*) (eq 28), saturated; with a drift estimate, v = −L̂⁺·(λ·(s − s*) + ∂e/∂t^).
 
     Args:
-        L_hat: (5, 6) estimated interaction matrix.
-        error: (5,) s − s* with α wrapped (`features.feature_error`).
+        L_hat: (k, 6) estimated interaction matrix (k = 5 for the paper's features).
+        error: (k,) s − s* with α wrapped (`features.feature_error`).
         law: the law's parameters.
+        drift: (k,) optional estimate of the part of ṡ not caused by the probe (a moving organ), in
+            feature units per second; the classic compensation term for a moving target.
+        scale: (k,) feature scales for the row scaling and the adaptive gain; default `SCALE` (k = 5).
     """
     L_hat, error = np.asarray(L_hat, dtype=float), np.asarray(error, dtype=float)
+    if scale is None:
+        if error.shape != (5,):
+            raise ValueError(f"pass the feature scales (scale=...) for a {error.shape[0]}-feature law")
+        scale_column = _SCALE_COLUMN
+        scale = SCALE
+    else:
+        scale = np.asarray(scale, dtype=float)
+        scale_column = scale[:, None]
     if not (_all_finite(L_hat) and _all_finite(error)):
         raise ValueError("interaction matrix or feature error is not finite")
-    scaled_error = error / SCALE
+    if drift is not None and not _all_finite(np.asarray(drift, dtype=float)):
+        raise ValueError("feature drift estimate is not finite")
+    scaled_error = error / scale
     if isinstance(law.gain, AdaptiveGain):
         gain = law.gain(math.sqrt(scaled_error @ scaled_error))  # = error_norm(error)
     else:
         gain = float(law.gain)
     # Eq 28 on the row-scaled system (ServoLaw): v = −λ·V·diag(inv)·Uᵀ·(e/SCALE), L̂/SCALE = U·diag(σ)·Vᵀ.
-    U, sigma, Vt = _svd(L_hat / _SCALE_COLUMN)
+    U, sigma, Vt = _svd(L_hat / scale_column)
     inv, condition = _inverted_singular_values(sigma, law.inverse, law.damping)
-    raw = Vt.T @ (inv * (U.T @ scaled_error))
-    raw *= -gain
+    target = gain * scaled_error
+    if drift is not None:
+        target = target + np.asarray(drift, dtype=float) / scale
+    raw = Vt.T @ (inv * (U.T @ target))
+    raw *= -1.0
     twist, k = saturate(raw, law.max_linear_speed, law.max_angular_speed)
     return ServoOutput(twist, raw, gain, condition, k)
+
+
+class FeatureDriftEstimator:
+    """Estimate of the feature drift ∂e/∂t caused by a moving organ, for `control_twist(drift=...)`.
+
+    Between two images the features change by ṡ·dt = (L·v_probe + ∂e/∂t)·dt, where v_probe is the
+    probe's own measured twist (relative to the world) and ∂e/∂t what the organ's motion adds. The
+    estimate is the part of the measured ṡ that L̂·v_probe does not explain, low-pass filtered:
+    d ← d + β·((Δs/Δt − L̂·v_probe) − d).
+
+    Args:
+        smoothing: β in (0, 1], the weight of the newest measurement (1: no filtering).
+    """
+
+    def __init__(self, smoothing: float = 0.3) -> None:
+        if not 0.0 < smoothing <= 1.0:
+            raise ValueError(f"smoothing must be in (0, 1], got {smoothing}")
+        self.smoothing = smoothing
+        self.drift: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the estimate (e.g. after the target was lost)."""
+        self.drift = None
+
+    def update(self, ds_dt: np.ndarray, L_hat: np.ndarray, probe_twist: np.ndarray) -> np.ndarray:
+        """New estimate (k,) from the measured feature rate ds_dt (k,) (α difference wrapped), the L̂
+        (k, 6) used over the interval and the probe's measured twist (6,) in {s}."""
+        measured = np.asarray(ds_dt, dtype=float) - np.asarray(L_hat, dtype=float) @ np.asarray(probe_twist, float)
+        if self.drift is None:
+            self.drift = measured
+        else:
+            self.drift = self.drift + self.smoothing * (measured - self.drift)
+        return self.drift
