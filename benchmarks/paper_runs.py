@@ -1,0 +1,74 @@
+"""The shipped scenes, headless: the paper's runs reproduced (and compared with the exact L̂).
+
+    python benchmarks/paper_runs.py [--only NAME ...]
+
+Prints one row per run (status, convergence time, error norms and their ratio, final feature errors,
+final probe pose error, wall time and real-time factor) and writes benchmarks/results/paper_runs.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import write_results  # noqa: E402
+
+from usvs.experiment import build_experiment  # noqa: E402
+from usvs.loop import run_loop, summary  # noqa: E402
+from usvs.scene import load_scene  # noqa: E402
+
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
+
+RUNS = {
+    "ellipsoid_exact (paper L̂)": ("ellipsoid_exact.yaml", {}),
+    "ellipsoid_exact (exact L̂)": ("ellipsoid_exact.yaml", {"servo.interaction": "boundary"}),
+    "ellipsoid_errors (paper L̂)": ("ellipsoid_errors.yaml", {}),
+    "egg_bmode (paper L̂)": ("egg_bmode.yaml", {}),
+    "egg_bmode (exact L̂)": ("egg_bmode.yaml", {"servo.interaction": "boundary"}),
+    "heart_bmode (paper L̂)": ("heart_bmode.yaml", {}),
+    "ellipsoid_moving (compensated)": ("ellipsoid_moving.yaml", {}),
+    "ellipsoid_moving (not compensated)": ("ellipsoid_moving.yaml", {"servo.motion_compensation": False}),
+}
+
+
+def run_one(file: str, overrides: dict) -> dict:
+    path = SCENES / file
+    scene = load_scene(path, {**overrides, "record.enabled": False})
+    t0 = time.perf_counter()
+    exp = build_experiment(scene, path)
+    result = run_loop(exp)
+    out = summary(exp, result, wall_time_s=time.perf_counter() - t0)
+    out["real_time_factor"] = out["sim_time_s"] / out["wall_time_s"]
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--only", nargs="*", default=None, help="run names containing these words")
+    args = parser.parse_args()
+    results = {}
+    header = (f"{'run':<36}{'status':<11}{'t_conv s':>9}{'e0':>8}{'e_final':>9}{'ratio':>9}{'rms':>7}"
+              f"{'pose mm':>8}{'pose °':>7}{'wall s':>8}{'×RT':>6}")
+    print(header)
+    for name, (file, overrides) in RUNS.items():
+        if args.only and not any(word in name for word in args.only):
+            continue
+        out = run_one(file, overrides)
+        results[name] = out
+        ratio = out["error_norm_final"] / out["error_norm_initial"] if out["error_norm_initial"] else float("nan")
+        t_conv = out["convergence_time_s"]
+        print(f"{name:<36}{out['status']:<11}{'' if t_conv is None else f'{t_conv:.2f}':>9}"
+              f"{out['error_norm_initial']:>8.2f}{out['error_norm_final']:>9.4f}{ratio:>9.1e}{out['error_norm_rms']:>7.2f}"
+              f"{out['probe_pose_error_final']['position_m'] * 1e3:>8.2f}"
+              f"{np.rad2deg(out['probe_pose_error_final']['angle_rad']):>7.2f}"
+              f"{out['wall_time_s']:>8.2f}{out['real_time_factor']:>6.0f}")
+    print("wrote", write_results("paper_runs", results))
+
+
+if __name__ == "__main__":
+    main()
