@@ -30,6 +30,7 @@ import trimesh
 
 from usvs.geometry import matrix_from_quat_wxyz
 from usvs.trace import FrameRecord
+from usvs.world import ORGAN_BODY
 
 TIMELINE = "sim_time"
 
@@ -413,7 +414,10 @@ class Recorder:
         log(WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         by_body: dict[int, list[int]] = {}
         for g in visual_geoms(model):
-            by_body.setdefault(int(model.geom_bodyid[g]), []).append(g)
+            body = int(model.geom_bodyid[g])
+            if mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body) == ORGAN_BODY:
+                continue  # the organ is logged on its own, under world/organ
+            by_body.setdefault(body, []).append(g)
         body_names = {b: _name(model, mujoco.mjtObj.mjOBJ_BODY, b, "body") for b in by_body}
         if len(set(body_names.values())) != len(body_names):  # duplicate names: disambiguate by id
             body_names = {b: f"{n}_{b}" for b, n in body_names.items()}
