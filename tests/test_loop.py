@@ -75,3 +75,18 @@ def test_motion_compensation_reduces_the_tracking_error():
         assert result.status == "timeout"
         rms[compensate] = summary(exp, result)["error_norm_rms"]
     assert rms[True] < 0.5 * rms[False], rms
+
+
+def test_estimated_normals_converge_like_the_exact_matrix():
+    """Model-free L̂ (normals learnt online): converges, and its distance to the exact L shrinks."""
+    exp, result = run_tiny("ellipsoid_boundary.yaml", duration_s=6.0,
+                           **{"servo.interaction": "estimated", "convergence.tolerance": 0.3})
+    assert result.status == "converged", result.message
+    assert exp.normal_confidence > 0.5
+    from usvs.loop import relative_interaction_error
+
+    last = result.frames[-1]
+    obs = exp.imaging.observe(np.linalg.inv(last.wMs) @ last.wMo)
+    L_exact = exp.exact_interaction(obs)
+    L_est = exp.interaction(obs, None, None, np.zeros(6), 0.04)
+    assert relative_interaction_error(L_est, L_exact) < 0.1

@@ -38,7 +38,7 @@ def test_tiny_scene_end_to_end(tmp_path):
         batch = chunk.to_record_batch()
         if str(chunk.entity_path) == "/errors/norm" and "sim_time" in batch.schema.names:
             rows += batch.num_rows
-    assert {"/world/probe", "/world/organ/mesh", "/image_plane/contour"} <= entities
+    assert {"/world/probe", "/world/organ/mesh", "/image_plane/contour", "/servo/interaction_error"} <= entities
     assert rows == summary["frames"]
 
     png = (out / "figure.png").read_bytes()

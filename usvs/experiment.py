@@ -22,6 +22,7 @@ from usvs.geometry import inverse
 from usvs.imaging import BmodeImaging, GeometricImaging, Observation, TargetLost
 from usvs.interaction import boundary_interaction, paper_interaction
 from usvs.moments import polygon_moments
+from usvs.normal_estimation import NormalEstimator
 from usvs.organs import OrganError, half_extents, make_organ_mesh
 from usvs.robot import IKError, ProbeIK
 from usvs.scene import Scene, SceneError
@@ -68,12 +69,30 @@ class Experiment:
     L_star: np.ndarray | None
     q_initial: np.ndarray
 
-    def interaction(self, obs: Observation, sMo_estimate: np.ndarray, M: np.ndarray) -> np.ndarray:
-        """L̂ (5, 6) of the scene's model at an observation: the paper's (eqs 7, 20–23) with the
-        estimated pose and semi-axes, or the boundary form with the observation's normals."""
-        if self.scene.servo.interaction == "paper":
+    normal_estimator: NormalEstimator | None = None
+    normal_confidence: float = 0.0
+
+    def interaction(self, obs: Observation, sMo_estimate: np.ndarray, M: np.ndarray,
+                    probe_twist: np.ndarray | None = None, dt: float | None = None) -> np.ndarray:
+        """L̂ (5, 6) of the scene's model at an observation.
+
+        paper: eqs 7, 20–23 with the estimated pose sMo_estimate and semi-axes; boundary: the contour
+        integral with the observation's true normals (the exact L); estimated: the contour integral
+        with normals learnt online from the contours and the probe's measured twist (6,) over the
+        last image interval dt (None on the first frame), which also updates `normal_confidence`.
+        """
+        model = self.scene.servo.interaction
+        if model == "paper":
             return paper_interaction(M, sMo_estimate, self.axes_estimate)
-        return boundary_interaction(obs.contour, obs.normals)
+        if model == "boundary":
+            return boundary_interaction(obs.contour, obs.normals)
+        estimate = self.normal_estimator.observe(obs.contour, probe_twist, dt)
+        self.normal_confidence = float(estimate.confidence.min())
+        return boundary_interaction(obs.contour, estimate.normals)
+
+    def exact_interaction(self, obs: Observation) -> np.ndarray | None:
+        """The exact L (5, 6): the boundary form with the true normals, when the observation has them."""
+        return None if obs.normals is None else boundary_interaction(obs.contour, obs.normals)
 
 
 def organ_mesh(scene: Scene) -> trimesh.Trimesh:
@@ -111,8 +130,9 @@ def _imaging(scene: Scene, mesh: trimesh.Trimesh, rng: np.random.Generator) -> G
     margin = 3.0 * params.psf_elevation_m + 2e-3
     bounds = mesh.bounds + np.array([[-margin], [margin]])
     field = SpeckleField(scene.seed, bounds)
+    # The boundary L̂ needs the true normals; the estimated one only for its comparison with the exact L.
     return BmodeImaging(mesh, params, field, imaging.contour_noise_m, rng,
-                        with_normals=scene.servo.interaction == "boundary")
+                        with_normals=scene.servo.interaction in ("boundary", "estimated"))
 
 
 def build_experiment(scene: Scene, scene_path: str | Path) -> Experiment:
@@ -170,6 +190,11 @@ def build_experiment(scene: Scene, scene_path: str | Path) -> Experiment:
 
     experiment = Experiment(scene, scene_path, mesh, world, ik, imaging, estimator, axes_estimate,
                             _servo_law(scene), eMs, oMs_star, s_star, desired, None, q0)
+    if scene.servo.interaction == "estimated":
+        noisy = scene.imaging.mode == "bmode" or scene.imaging.contour_noise_m > 0.0
+        convex = scene.organ.type in ("ellipsoid", "egg")
+        experiment.normal_estimator = NormalEstimator(parametrisation="normal" if convex else "arclength",
+                                                      smoothing=3 if noisy else 0)
     if scene.servo.estimate_at != "current":
         # L̂ at the desired pose, with the estimate the robot makes there (eq 27) when the image is learned.
         try:

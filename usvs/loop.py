@@ -22,13 +22,14 @@ import numpy as np
 from tqdm import tqdm
 
 from usvs.experiment import Experiment
-from usvs.features import error_norm, feature_error, features
+from usvs.features import SCALE, error_norm, feature_error, features
 from usvs.geometry import inverse, pose_error, twist_exp
 from usvs.imaging import Observation, TargetLost
 from usvs.moments import polygon_moments
 from usvs.monitor import SafetyMonitor, UnsafeState
+from usvs.normal_estimation import probing_twist
 from usvs.robot import IKFailure, measured_twist, send_joint_targets
-from usvs.servo import FeatureDriftEstimator, combine_interaction, control_twist
+from usvs.servo import FeatureDriftEstimator, combine_interaction, control_twist, saturate
 from usvs.trace import FrameRecord
 from usvs.world import flange_pose, joint_positions, probe_pose, set_organ_pose
 
@@ -37,6 +38,10 @@ STATUSES = ("converged", "timeout", "target_lost", "error")
 #: The twist sent to the IK may go from rest to the speed limits in no less than this (s): its
 #: acceleration limits are (max linear speed, max angular speed) / RAMP_TIME_S.
 RAMP_TIME_S = 0.2
+
+#: Out-of-plane dither added (scaled by 1 − confidence) while the estimated normals are not learnt.
+DITHER_AMPLITUDE = 2e-3  # m/s
+DITHER_FREQUENCY = 1.0  # Hz
 
 #: Commanded speeds below these are too small for a meaningful relative tracking error.
 _TRACKING_MIN_LINEAR = 1e-3  # m/s
@@ -122,7 +127,7 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
         wMs_prev = wMs
         obs: Observation | None = None
         s = e = np.full(5, np.nan)
-        enorm = condition = float("nan")
+        enorm = condition = interaction_error = float("nan")
         try:
             try:
                 obs = exp.imaging.observe(sMo)
@@ -141,7 +146,8 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
                 raise _Stop("converged", f"converged at t = {streak_start:.2f} s (error norm {enorm:.3g} < {tol:g})")
             if k == n_frames - 1:
                 raise _Stop("timeout", message)
-            L_current = exp.interaction(obs, exp.estimator.sMo(flange_pose(world)), M)
+            L_current = exp.interaction(obs, exp.estimator.sMo(flange_pose(world)), M,
+                                        v_measured if k > 0 else None, image_dt)
             L_hat = combine_interaction(L_current, exp.L_star, scene.servo.estimate_at)
             drift = None
             if drift_estimator is not None and L_previous is not None:
@@ -153,6 +159,14 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
             except ValueError as err:
                 raise _Stop("error", f"servo fault at frame {k}: {err}") from None
             twist, condition = out.twist, out.condition
+            if exp.normal_estimator is not None:
+                # Out-of-plane dither while the normals are not learnt: without excitation nothing is.
+                dither = (1.0 - exp.normal_confidence) * probing_twist(t, DITHER_AMPLITUDE, DITHER_FREQUENCY)
+                twist, _ = saturate(twist + dither, exp.law.max_linear_speed, exp.law.max_angular_speed)
+            if recorder is not None and scene.servo.interaction != "boundary":
+                L_exact = exp.exact_interaction(obs)
+                if L_exact is not None:
+                    interaction_error = relative_interaction_error(L_hat, L_exact)
             if not np.all(np.isfinite(twist)):
                 raise _Stop("error", f"non-finite twist at frame {k}")
         except _Stop as stop:
@@ -160,7 +174,8 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
             twist = np.zeros(6)
         seen = obs.contour if obs is not None and np.isfinite(obs.contour).all() else None
         frames.append(FrameRecord(k, t, wMs, wMo, joint_positions(world), seen,
-                                  s, e, enorm, twist.copy(), v_measured, condition, None if obs is None else obs.image))
+                                  s, e, enorm, twist.copy(), v_measured, condition, None if obs is None else obs.image,
+                                  interaction_error))
         if recorder is not None:
             recorder.log_frame(frames[-1], data)
         bar.update(1)
@@ -205,6 +220,13 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
     convergence_time = streak_start if status == "converged" else None
     return RunResult(status, message, status_frame, frames, monitor, convergence_time,
                      time.perf_counter() - wall_start)
+
+
+def relative_interaction_error(L_hat: np.ndarray, L: np.ndarray) -> float:
+    """‖(L̂ − L)/SCALE‖_F / ‖L/SCALE‖_F: how far an estimated interaction matrix is from the exact one."""
+    D = (L_hat - L) / SCALE[:, None]
+    R = L / SCALE[:, None]
+    return float(np.sqrt((D * D).sum() / (R * R).sum()))
 
 
 def _rate_limited(current: np.ndarray, target: np.ndarray, max_dv: float, max_dw: float) -> np.ndarray:

@@ -63,12 +63,14 @@ TWIST_MEAS_LINEAR = "twist/measured/linear_mm_s"
 TWIST_MEAS_ANGULAR = "twist/measured/angular_deg_s"
 JOINTS = "joints/q_deg"
 CONDITION = "servo/condition"
+INTERACTION_ERROR = "servo/interaction_error"
 
 ENTITY_PATHS = (
     ROBOT, ORGAN, ORGAN_MESH, PROBE, PROBE_PLANE, PROBE_PLANE_EDGE, PROBE_CONTOUR, PROBE_STAR,
     PROBE_STAR_PLANE_EDGE, PROBE_STAR_CONTOUR, PROBE_PATH, IMAGE_BMODE, IMAGE_BORDER, IMAGE_CONTOUR,
     IMAGE_CONTOUR_STAR, IMAGE_CENTROID, IMAGE_CENTROID_STAR, *ERROR_ENTITIES, ERROR_NORM,
     TWIST_CMD_LINEAR, TWIST_CMD_ANGULAR, TWIST_MEAS_LINEAR, TWIST_MEAS_ANGULAR, JOINTS, CONDITION,
+    INTERACTION_ERROR,
 )
 """Every fixed entity path (robot geoms add ``world/robot/<body>/<geom>`` below `ROBOT`)."""
 
@@ -226,6 +228,7 @@ def make_blueprint(image_width_m: float, image_depth_m: float) -> rrb.Blueprint:
         rrb.Horizontal(
             rrb.TimeSeriesView(name="scaled error norm", contents=f"/{ERROR_NORM}"),
             rrb.TimeSeriesView(name="cond(L̂)", contents=f"/{CONDITION}"),
+            rrb.TimeSeriesView(name="L̂ error vs exact L", contents=f"/{INTERACTION_ERROR}"),
         ),
         rrb.Horizontal(
             rrb.TimeSeriesView(name="twist v (mm/s): commanded, measured (light)",
@@ -495,6 +498,8 @@ class Recorder:
             log(entity, rr.SeriesLines(names=[label], colors=[color]), static=True)
         log(ERROR_NORM, rr.SeriesLines(names=["‖(s − s*)/SCALE‖"], colors=[(30, 30, 30)]), static=True)
         log(CONDITION, rr.SeriesLines(names=["cond(L̂)"], colors=[(120, 120, 120)]), static=True)
+        log(INTERACTION_ERROR, rr.SeriesLines(names=["‖L̂ − L‖/‖L‖ (scaled rows)"], colors=[(200, 90, 30)]),
+            static=True)
         for entity, names, cols in (
             (TWIST_CMD_LINEAR, ["vx", "vy", "vz"], XYZ_COLORS),
             (TWIST_CMD_ANGULAR, ["ωx", "ωy", "ωz"], XYZ_COLORS),
@@ -559,6 +564,7 @@ class Recorder:
             buf.scalar(entity, t, e)
         buf.scalar(ERROR_NORM, t, rec.error_norm)
         buf.scalar(CONDITION, t, rec.condition)
+        buf.scalar(INTERACTION_ERROR, t, rec.interaction_error)
         twist = np.asarray(rec.twist, float)
         meas = np.asarray(rec.measured_twist, float)
         buf.scalar(TWIST_CMD_LINEAR, t, twist[:3] * MM)

@@ -120,7 +120,7 @@ PositiveVec3 = tuple[Positive, Positive, Positive]
 Joints6 = tuple[Finite, Finite, Finite, Finite, Finite, Finite]
 
 OrganType = Literal["ellipsoid", "egg", "heart", "mesh"]
-InteractionModel = Literal["paper", "boundary"]
+InteractionModel = Literal["paper", "boundary", "estimated"]
 EstimateAt = Literal["current", "desired", "mean"]
 InverseKind = Literal["pinv", "damped"]
 ImagingMode = Literal["geometric", "bmode"]
@@ -318,7 +318,10 @@ class Servo(_Model):
     gain: Positive = Field(1.5, description="λ (1/s), used when adaptive_gain is null.")
     adaptive_gain: AdaptiveGain | None = Field(None, description="λ(‖e‖) instead of a constant gain.")
     interaction: InteractionModel = Field(
-        "paper", description="L̂ model: paper (eqs 7, 20–23, ellipsoid model) or boundary (contour integral)."
+        "paper",
+        description="L̂ model: paper (eqs 7, 20–23, ellipsoid model), boundary (contour integral with the true "
+        "surface normals: the exact L) or estimated (contour integral with normals estimated online from the "
+        "images and the probe's motion: no shape model, no organ pose).",
     )
     estimate_at: EstimateAt = Field("current", description="Where L̂ is evaluated: current, desired or mean.")
     inverse: InverseKind = Field("damped", description="L̂⁺: pinv (eq 29) or damped least squares.")
@@ -519,6 +522,12 @@ class Scene(_Model):
                 "servo.model.semi_axes_m",
                 f"required when servo.interaction is 'paper' and organ.type is {self.organ.type!r} "
                 "(the paper's L̂ needs an ellipsoid approximation)",
+            )
+        if self.servo.interaction == "estimated" and self.servo.estimate_at != "current":
+            raise _FieldIssue(
+                "servo.estimate_at",
+                "must be 'current' with servo.interaction 'estimated' (the normals of the desired section are "
+                "only learnt once the probe is there)",
             )
         if self.duration_s * self.rates.image_hz < 1.0:
             raise _FieldIssue(

@@ -26,6 +26,9 @@ class FrameRecord:
         measured_twist: (6,) achieved probe twist over the last frame interval, same units.
         condition: condition number of the L̂ used at this frame (NaN when lost).
         image: (H, W) uint8 B-mode image, or None in geometric mode.
+        interaction_error: relative error ‖(L̂ − L)/SCALE‖_F / ‖L/SCALE‖_F of the L̂ used against the
+            exact L (boundary form with the true normals), when it was computed (recording on and a
+            model other than the exact one); NaN otherwise.
     """
 
     index: int
@@ -41,3 +44,4 @@ class FrameRecord:
     measured_twist: np.ndarray
     condition: float
     image: np.ndarray | None = None
+    interaction_error: float = float("nan")
