@@ -17,8 +17,10 @@ the same starts (paired trials):
 
 Models: ``paper_exact`` (the paper's L̂, eqs 7, 20–23, with the base semi-axes and the true organ pose;
 for the egg and the heart the base semi-axes are already only an ellipsoid approximation),
-``paper_errors`` (the same with the random errors above) and ``boundary`` (the exact L̂ from the contour
-and the true mesh normals). Organs: the scenes ``ellipsoid_exact``, ``egg_bmode`` and ``heart_bmode``
+``paper_errors`` (the same with the random errors above), ``boundary`` (the exact L̂ from the contour
+and the true mesh normals) and ``estimated`` (the same contour integral with normals learnt online from
+the images and the probe's motion: no shape model, no organ pose).
+Organs: the scenes ``ellipsoid_exact``, ``egg_bmode`` and ``heart_bmode``
 turned into geometric scenes by overrides (``imaging.mode: geometric``, no contour noise, a 20 × 20 cm
 field of view so that only a plane missing the organ, or a section partly behind the probe face (y < 0:
 the probe inside the organ), loses it),
@@ -85,7 +87,7 @@ ORGANS: dict[str, str] = {
     "egg": "scenes/egg_bmode.yaml",
     "heart": "scenes/heart_bmode.yaml",
 }
-MODELS: tuple[str, ...] = ("paper_exact", "paper_errors", "boundary")
+MODELS: tuple[str, ...] = ("paper_exact", "paper_errors", "boundary", "estimated")
 LOOP_STATUSES = ("converged", "timeout", "target_lost", "error")
 
 #: Rates (image_hz, control_hz, physics_dt_s).
@@ -229,7 +231,7 @@ def scene_overrides(spec: TrialSpec, config: SweepConfig, oMs_star: np.ndarray, 
         "rates.image_hz": float(image_hz),
         "rates.control_hz": float(control_hz),
         "rates.physics_dt_s": float(physics_dt),
-        "servo.interaction": "boundary" if spec.model == "boundary" else "paper",
+        "servo.interaction": spec.model if spec.model in ("boundary", "estimated") else "paper",
         "servo.model.organ_pose": None,
         "servo.model.organ_pose_error": None,
     }
