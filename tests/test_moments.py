@@ -97,3 +97,12 @@ def test_cyclic_shift_and_translation(rng):
             expected = sum(comb(i, p) * comb(j, q) * dx ** (i - p) * dy ** (j - q) * M[p, q]
                            for p in range(i + 1) for q in range(j + 1))
             assert Mt[i, j] == pytest.approx(expected, rel=1e-9, abs=1e-22)
+
+
+def test_signed_area_and_centroid(rng):
+    from usvs.moments import centroid, signed_area
+
+    P = star_polygon(rng, 30, (0.4, -0.3))
+    M = polygon_moments(P, order=1)
+    assert signed_area(P) == pytest.approx(M[0, 0]) and signed_area(P[::-1]) == pytest.approx(-M[0, 0])
+    np.testing.assert_allclose(centroid(P[::-1]), [M[1, 0] / M[0, 0], M[0, 1] / M[0, 0]])

@@ -101,3 +101,17 @@ def polygon_moments(contour: np.ndarray, order: int = 4) -> np.ndarray:
     positive, negative = _finishing_factors(order)
     M *= positive if M[0, 0] > 0.0 else negative
     return M
+
+
+def signed_area(contour: np.ndarray) -> float:
+    """Signed area m00 (m²) of the polygon (N, 2), closed implicitly: > 0 when counter-clockwise
+    (the shoelace formula, i.e. Green's theorem for m00)."""
+    x, y = contour[:, 0], contour[:, 1]
+    return 0.5 * float(np.dot(x[:-1], y[1:]) - np.dot(x[1:], y[:-1]) + x[-1] * y[0] - x[0] * y[-1])
+
+
+def centroid(contour: np.ndarray) -> np.ndarray:
+    """Area centroid (xg, yg) (2,) of the polygon (N, 2), either winding: (m10, m01) / m00."""
+    M = polygon_moments(contour, order=1)
+    return np.array([M[1, 0], M[0, 1]]) / M[0, 0]
+

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from usvs.moments import signed_area
+
 
 class SectionError(ValueError):
     """A mesh that cannot be sectioned into closed contours (open, non-manifold or inconsistently wound)."""
@@ -58,12 +60,6 @@ class Section:
 _CUT = np.array([False, True, True, True, True, True, True, False])
 _START = np.array([0, 0, 1, 1, 2, 0, 2, 0], dtype=np.intp)
 _END = np.array([0, 2, 0, 2, 1, 1, 0, 0], dtype=np.intp)
-
-
-def _polygon_area(points: np.ndarray) -> float:
-    """Signed area (m²) of a closed polygon (N, 2), > 0 when counter-clockwise."""
-    x, y = points[:, 0], points[:, 1]
-    return 0.5 * float(np.dot(x[:-1], y[1:]) - np.dot(x[1:], y[:-1]) + x[-1] * y[0] - x[0] * y[-1])
 
 
 class MeshSlicer:
@@ -160,7 +156,7 @@ class MeshSlicer:
         if not keep.all() and keep.sum() >= 3:
             contour, faces = contour[keep], faces[keep]
         normals = self.face_normals[faces] @ sMo[:3, :3].T
-        return Section(contour, normals, faces, _polygon_area(contour), n_loops)
+        return Section(contour, normals, faces, signed_area(contour), n_loops)
 
 
 _SLICERS: dict[int, tuple[weakref.ref, int, MeshSlicer]] = {}

@@ -46,6 +46,7 @@ import cv2
 import numpy as np
 
 from usvs.bmode import BmodeParams, pixel_to_probe, probe_to_pixel
+from usvs.moments import centroid, signed_area
 
 
 class SegmentationLost(RuntimeError):
@@ -120,12 +121,6 @@ def _resample_closed(P: np.ndarray, spacing: float) -> np.ndarray:
     return np.stack([np.interp(t, s, Q[:, 0]), np.interp(t, s, Q[:, 1])], axis=1)
 
 
-def _signed_area(P: np.ndarray) -> float:
-    """Shoelace area of the closed polygon P (n, 2), > 0 counter-clockwise in (x, y) or (u, v)."""
-    x, y = P[:, 0], P[:, 1]
-    return 0.5 * float(x[:-1] @ y[1:] - x[1:] @ y[:-1] + x[-1] * y[0] - x[0] * y[-1])
-
-
 def _component(blur: np.ndarray, level: float, params: SegmentParams,
                seed_uv: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """Mask (uint8) and centroid (2,) (half-resolution pixels) of the bright component at `level`."""
@@ -177,7 +172,7 @@ def _region(image: np.ndarray, params: SegmentParams, seed_uv: np.ndarray | None
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     C = max(contours, key=cv2.contourArea).reshape(-1, 2).astype(float)
     C = 2.0 * C + 0.5  # half-resolution pixel centres → full resolution
-    return C[::-1] if _signed_area(C) < 0 else C
+    return C[::-1] if signed_area(C) < 0 else C
 
 
 @lru_cache(maxsize=32)
@@ -296,7 +291,7 @@ def extract_contour(image: np.ndarray, bmode: BmodeParams, params: SegmentParams
         P = _resample_closed(P + offset[:, None] * nrm, params.spacing_px)
         if np.sort(np.abs(offset))[int(0.9 * (len(offset) - 1))] < 0.5 * params.profile_px:
             break  # the edge was well inside the profiles: another round would only add noise
-    area = _signed_area(P)
+    area = signed_area(P)
     if area < params.min_area_px:
         raise SegmentationLost(f"the organ contour encloses {max(area, 0.0):.0f} px, fewer than "
                                f"min_area_px={params.min_area_px}")
@@ -324,27 +319,18 @@ class ContourTracker:
 
     def extract(self, image: np.ndarray) -> np.ndarray:
         """The contour (N, 2) in metres in {s}, counter-clockwise, of the organ in `image`."""
-        seed = None if self.previous is None else _centroid(self.previous)
+        seed = None if self.previous is None else centroid(self.previous)
         contour = extract_contour(image, self.bmode, self.params, seed)
         if self.previous is not None:
             p = self.bmode.pixel_size_m
-            jump = float(np.hypot(*(_centroid(contour) - seed))) / p
+            jump = float(np.hypot(*(centroid(contour) - seed))) / p
             if jump > self.params.max_centroid_jump_px:
                 raise SegmentationLost(f"contour centroid jumped {jump:.1f} px between frames "
                                        f"(max_centroid_jump_px={self.params.max_centroid_jump_px})")
-            a0, a1 = _signed_area(self.previous), _signed_area(contour)
+            a0, a1 = signed_area(self.previous), signed_area(contour)
             change = abs(a1 - a0) / a0
             if change > self.params.max_area_change:
                 raise SegmentationLost(f"contour area changed by {100 * change:.0f}% between frames "
                                        f"(max_area_change={self.params.max_area_change})")
         self.previous = contour
         return contour
-
-
-def _centroid(P: np.ndarray) -> np.ndarray:
-    """Area centroid (2,) of the polygon P (n, 2)."""
-    x, y = P[:, 0], P[:, 1]
-    xn, yn = np.roll(x, -1), np.roll(y, -1)
-    cross = x * yn - xn * y
-    a = cross.sum() / 2.0
-    return np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (6.0 * a)
