@@ -103,29 +103,29 @@ def _panel_contours(ax, contour_initial, contour_star, contour_reached) -> None:
     ax.set_title("(b) image sections: initial, desired, reached", fontsize=10)
 
 
-def _panel_errors(ax, t: np.ndarray, errors: np.ndarray) -> None:
-    for k in range(5):
-        ax.plot(t, errors[:, k] * PAPER_ERROR_FACTORS[k], color=SERIES_COLORS[k], lw=1.3,
-                label=PAPER_ERROR_LABELS[k])
+def _time_panel(ax, t: np.ndarray, series: np.ndarray, factors, labels, ylabel: str, title: str,
+                dashed_from: int | None = None) -> None:
+    """Columns of `series` (T, k) times `factors` against t, one labelled line each."""
+    for k in range(series.shape[1]):
+        dashed = dashed_from is not None and k >= dashed_from
+        ax.plot(t, series[:, k] * factors[k], color=SERIES_COLORS[k], lw=1.3, ls="--" if dashed else "-",
+                label=labels[k])
     ax.axhline(0.0, color="0.5", lw=0.6)
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("feature error s − s*")
+    ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncol=2)
-    ax.set_title("(c) visual error (cm, cm, rad, cm, cm²)", fontsize=10)
+    ax.set_title(title, fontsize=10)
+
+
+def _panel_errors(ax, t: np.ndarray, errors: np.ndarray) -> None:
+    _time_panel(ax, t, errors, PAPER_ERROR_FACTORS, PAPER_ERROR_LABELS, "feature error s − s*",
+                "(c) visual error (cm, cm, rad, cm, cm²)")
 
 
 def _panel_twist(ax, t: np.ndarray, twists: np.ndarray) -> None:
-    factors = (CM, CM, CM, 1.0, 1.0, 1.0)
-    for k in range(6):
-        ax.plot(t, twists[:, k] * factors[k], color=SERIES_COLORS[k], lw=1.3, ls="-" if k < 3 else "--",
-                label=TWIST_LABELS[k])
-    ax.axhline(0.0, color="0.5", lw=0.6)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("probe velocity (cm/s, rad/s)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, ncol=2)
-    ax.set_title("(d) velocity applied to the probe (commanded twist, {s})", fontsize=10)
+    _time_panel(ax, t, twists, (CM, CM, CM, 1.0, 1.0, 1.0), TWIST_LABELS, "probe velocity (cm/s, rad/s)",
+                "(d) velocity applied to the probe (commanded twist, {s})", dashed_from=3)
 
 
 def write_figure(
