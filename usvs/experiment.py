@@ -17,7 +17,8 @@ import trimesh
 
 from usvs.bmode import BmodeParams, SpeckleField
 from usvs.estimation import PoseEstimator
-from usvs.features import features
+from usvs.features import SCALE, error_norm, feature_error, features
+from usvs.features6 import SCALE6, boundary_interaction6, error_norm6, feature6_error, features6
 from usvs.geometry import inverse
 from usvs.imaging import BmodeImaging, GeometricImaging, Observation, TargetLost
 from usvs.interaction import boundary_interaction, paper_interaction
@@ -47,7 +48,7 @@ class Experiment:
         imaging: the sensor (`GeometricImaging` or `BmodeImaging`).
         estimator: the pose estimate of eq 27; axes_estimate: (3,) semi-axes for the paper's L̂.
         law: the control law; eMs: the true probe calibration.
-        oMs_star: (4, 4) desired probe pose in {o}; s_star: (5,) desired features;
+        oMs_star: (4, 4) desired probe pose in {o}; s_star: (5,) desired features ((6,) with χ);
         desired: the observation at the desired pose; L_star: (5, 6) L̂ at the desired pose, or None
             when the scene evaluates L̂ at the current features only.
         q_initial: (6,) initial joint angles.
@@ -72,9 +73,31 @@ class Experiment:
     normal_estimator: NormalEstimator | None = None
     normal_confidence: float = 0.0
 
+    @property
+    def six(self) -> bool:
+        """Whether the servo uses the sixth feature χ (`usvs.features6`)."""
+        return self.scene.servo.sixth_feature
+
+    def features(self, M: np.ndarray) -> np.ndarray:
+        """The servo's features (5,) or (6,) with χ, from the moments M (order ≥ 3)."""
+        return features6(M) if self.six else features(M)
+
+    def feature_error(self, s: np.ndarray) -> np.ndarray:
+        """s − s* with α wrapped, (5,) or (6,)."""
+        return feature6_error(s, self.s_star) if self.six else feature_error(s, self.s_star)
+
+    def error_norm(self, error: np.ndarray) -> float:
+        """Scaled norm of the error, with SCALE or SCALE6."""
+        return error_norm6(error) if self.six else error_norm(error)
+
+    @property
+    def scale(self) -> np.ndarray:
+        """Feature scales for the law's row scaling: SCALE or SCALE6."""
+        return SCALE6 if self.six else SCALE
+
     def interaction(self, obs: Observation, sMo_estimate: np.ndarray, M: np.ndarray,
                     probe_twist: np.ndarray | None = None, dt: float | None = None) -> np.ndarray:
-        """L̂ (5, 6) of the scene's model at an observation.
+        """L̂ (5, 6) of the scene's model at an observation ((6, 6) with the sixth feature).
 
         paper: eqs 7, 20–23 with the estimated pose sMo_estimate and semi-axes; boundary: the contour
         integral with the observation's true normals (the exact L); estimated: the contour integral
@@ -84,15 +107,18 @@ class Experiment:
         model = self.scene.servo.interaction
         if model == "paper":
             return paper_interaction(M, sMo_estimate, self.axes_estimate)
+        boundary = boundary_interaction6 if self.six else boundary_interaction
         if model == "boundary":
-            return boundary_interaction(obs.contour, obs.normals)
+            return boundary(obs.contour, obs.normals)
         estimate = self.normal_estimator.observe(obs.contour, probe_twist, dt)
         self.normal_confidence = float(estimate.confidence.min())
-        return boundary_interaction(obs.contour, estimate.normals)
+        return boundary(obs.contour, estimate.normals)
 
     def exact_interaction(self, obs: Observation) -> np.ndarray | None:
         """The exact L (5, 6): the boundary form with the true normals, when the observation has them."""
-        return None if obs.normals is None else boundary_interaction(obs.contour, obs.normals)
+        if obs.normals is None:
+            return None
+        return (boundary_interaction6 if self.six else boundary_interaction)(obs.contour, obs.normals)
 
 
 def organ_mesh(scene: Scene) -> trimesh.Trimesh:
@@ -186,7 +212,7 @@ def build_experiment(scene: Scene, scene_path: str | Path) -> Experiment:
         raise SceneError(scene_path, f"no usable desired image: {err}", "desired.pose") from None
     imaging.reset()
     M_star = polygon_moments(desired.contour)
-    s_star = features(M_star)
+    s_star = features6(M_star) if scene.servo.sixth_feature else features(M_star)
 
     experiment = Experiment(scene, scene_path, mesh, world, ik, imaging, estimator, axes_estimate,
                             _servo_law(scene), eMs, oMs_star, s_star, desired, None, q0)

@@ -240,3 +240,66 @@ def boundary_interaction(contour: np.ndarray, normals: np.ndarray) -> np.ndarray
         normals: (N, 3) unit outward surface normals in {s}; normals[k] for segment contour[k] → contour[k+1].
     """
     return feature_jacobian(polygon_moments(contour, order=2)) @ boundary_moment_interaction(contour, normals)
+
+
+@lru_cache(maxsize=16)
+def _gauss_legendre_unit(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes and weights of n-point Gauss–Legendre quadrature on [0, 1]."""
+    nodes, weights = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (nodes + 1.0), 0.5 * weights
+
+
+def boundary_moment_rows(contour: np.ndarray, normals: np.ndarray, indices) -> np.ndarray:
+    """Rows L_mij (K, 6) of any moments m_ij, (i, j) in `indices`, from ṁ_ij = ∮ x^i y^j (ṗ·ν) ds.
+
+    The general-order form of `boundary_moment_interaction` (same normal speed ṗ·ν per twist component,
+    same clamp of sqrt(nx² + ny²) at `MIN_INPLANE_NORMAL`, same sign for either winding). Along an edge
+    the normal speed is linear (ν and n are constant on it) and x^i y^j has degree i + j, so
+    ceil((p + 2)/2) Gauss–Legendre nodes per edge, p the highest order i + j, integrate exactly (3 nodes
+    for order 3).
+
+    Args:
+        contour: (N, 2) polygon in {s}, metres, either winding.
+        normals: (N, 3) unit outward surface normals in {s}; normals[k] belongs to edge k → k+1.
+        indices: K pairs (i, j) of non-negative integers.
+
+    Returns:
+        (K, 6) array, row r = ∂m_ij/∂(vx, vy, vz, ωx, ωy, ωz) for (i, j) = indices[r], in m^(2+i+j) per
+        unit twist component (m/s, rad/s).
+    """
+    idx = np.asarray(indices, dtype=np.intp).reshape(-1, 2)
+    if idx.size == 0 or np.any(idx < 0):
+        raise ValueError(f"indices must be a non-empty list of pairs (i, j) ≥ 0, got {indices!r}")
+    P = np.asarray(contour, dtype=float)
+    n = np.asarray(normals, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 2 or n.shape != (len(P), 3):
+        raise ValueError(f"contour must be (N, 2) and normals (N, 3), got {P.shape} and {n.shape}")
+    i, j = idx[:, 0], idx[:, 1]
+    order = int((i + j).max())
+    t, w = _gauss_legendre_unit((order + 3) // 2)
+    d = np.concatenate((P[1:], P[:1])) - P  # (N, 2) edge vectors k → k+1
+    x = (P[:, 0, None] + d[:, 0, None] * t).ravel()  # (N·q,) node coordinates, edge-major
+    y = (P[:, 1, None] + d[:, 1, None] * t).ravel()
+    dx, dy = (d[:, 0, None] * w).ravel(), (d[:, 1, None] * w).ravel()  # ν·ds·w = (dy, −dx)·w (ccw)
+    inplane = np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1])
+    k = n[:, 2] / np.maximum(inplane, MIN_INPLANE_NORMAL) * np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+    kds = (k[:, None] * w).ravel()  # k·ds·w
+    speed = np.empty((6, len(x)))  # normal speed · ds · w per unit twist component (`boundary_moment_interaction`)
+    np.negative(dy, out=speed[0])  # vx: −νx
+    speed[1] = dx  # vy: −νy
+    np.negative(kds, out=speed[2])  # vz: −k
+    np.multiply(speed[2], y, out=speed[3])  # ωx: −k·y
+    np.multiply(kds, x, out=speed[4])  # ωy: k·x
+    np.multiply(y, dy, out=speed[5])  # ωz: y·νx − x·νy
+    speed[5] += x * dx
+    powers = np.empty((2, order + 1, len(x)))  # x^p and y^p at the nodes
+    powers[:, 0] = 1.0
+    for p in range(1, order + 1):
+        np.multiply(powers[0, p - 1], x, out=powers[0, p])
+        np.multiply(powers[1, p - 1], y, out=powers[1, p])
+    L = (powers[0, i] * powers[1, j]) @ speed.T  # ṁ_ij = Σ x^i y^j (ṗ·ν) ds
+    # The ν columns (vx, vy, ωz) flip with the winding; the k columns do not.
+    signed_area = 0.5 * float(P[:, 0] @ np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) @ P[:, 1])
+    if not signed_area > 0.0:
+        L[:, _NU_COLUMNS] *= -1.0 if signed_area < 0.0 else 0.0
+    return L

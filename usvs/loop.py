@@ -21,8 +21,9 @@ import mujoco
 import numpy as np
 from tqdm import tqdm
 
+from usvs.ellipsoid import wrap_half_pi
 from usvs.experiment import Experiment
-from usvs.features import SCALE, error_norm, feature_error, features
+from usvs.features import SCALE
 from usvs.geometry import inverse, pose_error, twist_exp
 from usvs.imaging import Observation, TargetLost
 from usvs.moments import polygon_moments
@@ -126,7 +127,7 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
         v_measured = measured_twist(wMs_prev, wMs, image_dt) if k > 0 else np.zeros(6)
         wMs_prev = wMs
         obs: Observation | None = None
-        s = e = np.full(5, np.nan)
+        s = e = np.full(len(exp.s_star), np.nan)
         enorm = condition = interaction_error = float("nan")
         try:
             try:
@@ -135,11 +136,11 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
                 raise _Stop("target_lost", f"target lost at frame {k} (t = {t:.2f} s): {err}") from None
             try:
                 M = polygon_moments(obs.contour)
-                s = features(M)
+                s = exp.features(M)
             except ValueError as err:  # NaN/inf or degenerate contour: never let it reach the servo
                 raise _Stop("error", f"unusable contour at frame {k} (t = {t:.2f} s): {err}") from None
-            e = feature_error(s, exp.s_star)
-            enorm = error_norm(e)
+            e = exp.feature_error(s)
+            enorm = exp.error_norm(e)
             streak = streak + 1 if enorm < tol else 0
             streak_start = (t if streak == 1 else streak_start) if streak else None
             if streak >= needed:
@@ -151,11 +152,13 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
             L_hat = combine_interaction(L_current, exp.L_star, scene.servo.estimate_at)
             drift = None
             if drift_estimator is not None and L_previous is not None:
-                ds_dt = feature_error(s, s_previous) / image_dt
+                ds = s - s_previous
+                ds[2] = wrap_half_pi(ds[2])  # α is defined modulo π
+                ds_dt = ds / image_dt
                 drift = drift_estimator.update(ds_dt, L_previous, v_measured)
             s_previous, L_previous = s, L_hat
             try:
-                out = control_twist(L_hat, e, exp.law, drift=drift)
+                out = control_twist(L_hat, e, exp.law, drift=drift, scale=exp.scale)
             except ValueError as err:
                 raise _Stop("error", f"servo fault at frame {k}: {err}") from None
             twist, condition = out.twist, out.condition
@@ -166,16 +169,16 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
             if recorder is not None and scene.servo.interaction != "boundary":
                 L_exact = exp.exact_interaction(obs)
                 if L_exact is not None:
-                    interaction_error = relative_interaction_error(L_hat, L_exact)
+                    interaction_error = relative_interaction_error(L_hat, L_exact, exp.scale)
             if not np.all(np.isfinite(twist)):
                 raise _Stop("error", f"non-finite twist at frame {k}")
         except _Stop as stop:
             status, message, status_frame = stop.status, stop.message, k
             twist = np.zeros(6)
         seen = obs.contour if obs is not None and np.isfinite(obs.contour).all() else None
-        frames.append(FrameRecord(k, t, wMs, wMo, joint_positions(world), seen,
-                                  s, e, enorm, twist.copy(), v_measured, condition, None if obs is None else obs.image,
-                                  interaction_error))
+        frames.append(FrameRecord(k, t, wMs, wMo, joint_positions(world), seen, s[:5], e[:5], enorm, twist.copy(),
+                                  v_measured, condition, None if obs is None else obs.image, interaction_error,
+                                  float(e[5]) if len(e) > 5 else float("nan")))
         if recorder is not None:
             recorder.log_frame(frames[-1], data)
         bar.update(1)
@@ -222,10 +225,10 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
                      time.perf_counter() - wall_start)
 
 
-def relative_interaction_error(L_hat: np.ndarray, L: np.ndarray) -> float:
-    """‖(L̂ − L)/SCALE‖_F / ‖L/SCALE‖_F: how far an estimated interaction matrix is from the exact one."""
-    D = (L_hat - L) / SCALE[:, None]
-    R = L / SCALE[:, None]
+def relative_interaction_error(L_hat: np.ndarray, L: np.ndarray, scale: np.ndarray = SCALE) -> float:
+    """‖(L̂ − L)/scale‖_F / ‖L/scale‖_F: how far an estimated interaction matrix is from the exact one."""
+    D = (L_hat - L) / scale[:, None]
+    R = L / scale[:, None]
     return float(np.sqrt((D * D).sum() / (R * R).sum()))
 
 
@@ -280,7 +283,7 @@ def summary(exp: Experiment, result: RunResult, wall_time_s: float | None = None
         "frames": len(frames),
         "sim_time_s": float(final.t),
         "wall_time_s": float(result.wall_time_s if wall_time_s is None else wall_time_s),
-        "s_star": listed(exp.s_star),
+        "s_star": listed(exp.s_star[:5]),
         "s_initial": listed(None if first is None else first.s),
         "s_final": listed(None if last is None else last.s),
         "error_final": listed(None if last is None else last.error),
@@ -293,6 +296,9 @@ def summary(exp: Experiment, result: RunResult, wall_time_s: float | None = None
         "imaging": exp.scene.imaging.mode,
         "twist_tracking_error": tracking_error(frames),
     }
+    if exp.six:
+        out["sixth_feature"] = {"name": "chi", "star": float(exp.s_star[5]),
+                                "error_final": None if last is None else last.sixth_error}
     out.update(result.monitor.summary())
     out.update(result.extras)
     return out

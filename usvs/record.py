@@ -57,6 +57,7 @@ IMAGE_CENTROID_STAR = "image_plane/centroid_star"
 
 ERROR_ENTITIES = ("errors/xg_mm", "errors/yg_mm", "errors/alpha_deg", "errors/l1_mm", "errors/a_mm2")
 ERROR_NORM = "errors/norm"
+SIXTH_ERROR = "errors/chi"  # the sixth feature χ (usvs.features6), dimensionless, when the servo uses it
 TWIST_CMD_LINEAR = "twist/commanded/linear_mm_s"
 TWIST_CMD_ANGULAR = "twist/commanded/angular_deg_s"
 TWIST_MEAS_LINEAR = "twist/measured/linear_mm_s"
@@ -70,7 +71,7 @@ ENTITY_PATHS = (
     PROBE_STAR_PLANE_EDGE, PROBE_STAR_CONTOUR, PROBE_PATH, IMAGE_BMODE, IMAGE_BORDER, IMAGE_CONTOUR,
     IMAGE_CONTOUR_STAR, IMAGE_CENTROID, IMAGE_CENTROID_STAR, *ERROR_ENTITIES, ERROR_NORM,
     TWIST_CMD_LINEAR, TWIST_CMD_ANGULAR, TWIST_MEAS_LINEAR, TWIST_MEAS_ANGULAR, JOINTS, CONDITION,
-    INTERACTION_ERROR,
+    INTERACTION_ERROR, SIXTH_ERROR,
 )
 """Every fixed entity path (robot geoms add ``world/robot/<body>/<geom>`` below `ROBOT`)."""
 
@@ -227,6 +228,7 @@ def make_blueprint(image_width_m: float, image_depth_m: float) -> rrb.Blueprint:
         ),
         rrb.Horizontal(
             rrb.TimeSeriesView(name="scaled error norm", contents=f"/{ERROR_NORM}"),
+            rrb.TimeSeriesView(name="χ error (sixth feature)", contents=f"/{SIXTH_ERROR}"),
             rrb.TimeSeriesView(name="cond(L̂)", contents=f"/{CONDITION}"),
             rrb.TimeSeriesView(name="L̂ error vs exact L", contents=f"/{INTERACTION_ERROR}"),
         ),
@@ -563,6 +565,7 @@ class Recorder:
         for entity, e in zip(ERROR_ENTITIES, err, strict=True):
             buf.scalar(entity, t, e)
         buf.scalar(ERROR_NORM, t, rec.error_norm)
+        buf.scalar(SIXTH_ERROR, t, rec.sixth_error)
         buf.scalar(CONDITION, t, rec.condition)
         buf.scalar(INTERACTION_ERROR, t, rec.interaction_error)
         twist = np.asarray(rec.twist, float)

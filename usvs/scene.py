@@ -333,6 +333,12 @@ class Servo(_Model):
     max_linear_speed_m_s: Positive = Field(0.05, description="Saturation of ‖(vx, vy, vz)‖ (clinical 5 cm/s).")
     max_angular_speed_rad_s: Positive = Field(0.5, description="Saturation of ‖(ωx, ωy, ωz)‖.")
     model: EstimateModel = Field(EstimateModel(), description="Estimates used by the paper's L̂.")
+    sixth_feature: StrictBool = Field(
+        False,
+        description="Add the principal-axes skew χ of the section (usvs.features6) to the five features: with "
+        "six features the probe pose is locally unique on a non-symmetric organ. Needs servo.interaction "
+        "boundary or estimated.",
+    )
     motion_compensation: StrictBool = Field(
         False,
         description="Add the estimated feature drift of a moving organ to the law: v = −L̂⁺(λe + ∂e/∂t^), with "
@@ -522,6 +528,11 @@ class Scene(_Model):
                 "servo.model.semi_axes_m",
                 f"required when servo.interaction is 'paper' and organ.type is {self.organ.type!r} "
                 "(the paper's L̂ needs an ellipsoid approximation)",
+            )
+        if self.servo.sixth_feature and self.servo.interaction == "paper":
+            raise _FieldIssue(
+                "servo.sixth_feature",
+                "needs servo.interaction 'boundary' or 'estimated' (the paper's model has no row for it)",
             )
         if self.servo.interaction == "estimated" and self.servo.estimate_at != "current":
             raise _FieldIssue(

@@ -21,11 +21,13 @@ class FrameRecord:
         contour: (N, 2) current section contour in {s}, metres; None when the section is lost.
         s: (5,) current features (xg, yg, α, l1, a) in m, m, rad, m, m²; NaN when lost.
         error: (5,) feature error s − s* with α wrapped; NaN when lost.
-        error_norm: scaled error norm (DESIGN.md SCALE); NaN when lost.
+        error_norm: scaled error norm of the features the servo uses (DESIGN.md SCALE, and
+            `usvs.features6.SCALE6` with the sixth feature); NaN when lost.
         twist: (6,) commanded probe twist (vx, vy, vz, ωx, ωy, ωz) in {s}, m/s and rad/s.
         measured_twist: (6,) achieved probe twist over the last frame interval, same units.
         condition: condition number of the L̂ used at this frame (NaN when lost).
         image: (H, W) uint8 B-mode image, or None in geometric mode.
+        sixth_error: error χ − χ* of the sixth feature (dimensionless) when the servo uses it, else NaN.
         interaction_error: relative error ‖(L̂ − L)/SCALE‖_F / ‖L/SCALE‖_F of the L̂ used against the
             exact L (boundary form with the true normals), when it was computed (recording on and a
             model other than the exact one); NaN otherwise.
@@ -45,3 +47,4 @@ class FrameRecord:
     condition: float
     image: np.ndarray | None = None
     interaction_error: float = float("nan")
+    sixth_error: float = float("nan")
