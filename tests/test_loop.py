@@ -90,3 +90,18 @@ def test_estimated_normals_converge_like_the_exact_matrix():
     L_exact = exp.exact_interaction(obs)
     L_est = exp.interaction(obs, None, None, np.zeros(6), 0.04)
     assert relative_interaction_error(L_est, L_exact) < 0.1
+
+
+def test_sixth_feature_reaches_the_desired_pose_not_only_the_image():
+    """On the heart, five features reach the image at another pose; six reach the pose (1 mm, 1°)."""
+    path = TINY.parent / "heart_six.yaml"
+    fast = {"duration_s": 8.0, "rates.control_hz": 125.0, "rates.physics_dt_s": 0.004}
+    errors = {}
+    for six in (False, True):
+        scene = load_scene(path, {**fast, "servo.sixth_feature": six})
+        exp = build_experiment(scene, path)
+        result = run_loop(exp)
+        assert result.status == "converged", result.message
+        errors[six] = summary(exp, result)["probe_pose_error_final"]
+    assert errors[True]["position_m"] < 1e-3 and errors[True]["angle_rad"] < np.deg2rad(1.0)
+    assert errors[False]["angle_rad"] > np.deg2rad(2.0)
