@@ -31,6 +31,12 @@ RUNS = {
     "egg_bmode (paper L̂)": ("egg_bmode.yaml", {}),
     "egg_bmode (exact L̂)": ("egg_bmode.yaml", {"servo.interaction": "boundary"}),
     "heart_bmode (paper L̂)": ("heart_bmode.yaml", {}),
+    "ellipsoid_exact (estimated L̂)": ("ellipsoid_exact.yaml", {"servo.interaction": "estimated"}),
+    "heart_estimated (estimated L̂)": ("heart_estimated.yaml", {}),
+    "heart_six (6 features)": ("heart_six.yaml", {}),
+    "heart_six (5 features)": ("heart_six.yaml", {"servo.sixth_feature": False}),
+    "egg_six (6 features)": ("egg_six.yaml", {}),
+    "egg_six (5 features)": ("egg_six.yaml", {"servo.sixth_feature": False}),
     "ellipsoid_moving (compensated)": ("ellipsoid_moving.yaml", {}),
     "ellipsoid_moving (not compensated)": ("ellipsoid_moving.yaml", {"servo.motion_compensation": False}),
 }
