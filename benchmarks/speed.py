@@ -263,7 +263,7 @@ class _MujocoShim:
 
 
 #: Functions that usvs.loop calls by its own module-level names, timed in the instrumented run.
-_LOOP_NAMES = ("polygon_moments", "features", "feature_error", "error_norm", "control_twist", "combine_interaction",
+_LOOP_NAMES = ("polygon_moments", "control_twist", "combine_interaction",
                "send_joint_targets", "_rate_limited", "twist_exp", "probe_pose", "flange_pose", "measured_twist",
                "joint_positions", "inverse", "FrameRecord")
 
@@ -289,6 +289,9 @@ def instrumented_run(overrides: dict, record: bool, tmp: Path) -> tuple[list[Fra
     exp.imaging.observe = timers.wrap("imaging.observe", exp.imaging.observe)
     exp.interaction = timers.wrap("interaction", exp.interaction)
     exp.estimator.sMo = timers.wrap("estimator.sMo", exp.estimator.sMo)
+    exp.features = timers.wrap("features", exp.features)
+    exp.feature_error = timers.wrap("feature_error", exp.feature_error)
+    exp.error_norm = timers.wrap("error_norm", exp.error_norm)
     for name in _LOOP_NAMES:
         if name in saved:
             setattr(usvs.loop, name, timers.wrap(name, saved[name]))

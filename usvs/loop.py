@@ -81,6 +81,57 @@ def _hold_still(exp: Experiment) -> None:
     send_joint_targets(exp.world, joint_positions(exp.world))
 
 
+class _ArmDriver:
+    """Turns the servo's twist into arm motion between two images.
+
+    The twist is held over the image period: IK at the control rate on a target probe pose that
+    integrates it, ``wMs_target ← wMs_target·exp(v·dt)``, and MuJoCo at the physics rate with the
+    safety monitor after every step. The twist sent to the IK follows the servo's through an
+    acceleration limit (per control tick): a step in the twist would make the arm lag, then overshoot
+    the speed limits while it catches up with its target. Linear and angular parts are limited
+    separately; each stays a convex combination of saturated twists, so the speed limits hold.
+    """
+
+    def __init__(self, exp: Experiment, monitor: SafetyMonitor) -> None:
+        rates, servo = exp.scene.rates, exp.scene.servo
+        self.exp, self.monitor = exp, monitor
+        self.control_dt = 1.0 / rates.control_hz
+        self.steps_per_tick = round(self.control_dt / rates.physics_dt_s)
+        self.max_dv = servo.max_linear_speed_m_s * self.control_dt / RAMP_TIME_S
+        self.max_dw = servo.max_angular_speed_rad_s * self.control_dt / RAMP_TIME_S
+        self.q_target = exp.q_initial.copy()
+        self.wMs_target = exp.ik.forward(self.q_target)
+        self.twist_held = np.zeros(6)
+        self.step_pose: np.ndarray | None = None  # exp(twist_held·dt), recomputed when the held twist changes
+
+    def hold(self, twist: np.ndarray, ticks: int) -> None:
+        """Run `ticks` control ticks towards `twist` (6,); raises `_Stop` on an IK or physics fault."""
+        exp, world = self.exp, self.exp.world
+        model, data = world.model, world.data
+        motion = exp.scene.organ.pose_at if exp.scene.organ.motion is not None else None
+        for _ in range(ticks):
+            limited = _rate_limited(self.twist_held, twist, self.max_dv, self.max_dw)
+            if self.step_pose is None or not np.array_equal(limited, self.twist_held):
+                self.twist_held, self.step_pose = limited, twist_exp(limited * self.control_dt)
+            self.wMs_target = self.wMs_target @ self.step_pose
+            try:
+                q_next = exp.ik.step(self.q_target, self.wMs_target, self.control_dt)
+            except IKFailure as err:
+                raise _Stop("error", f"IK has no solution at t = {data.time:.3f} s: {err}") from None
+            if not np.all(np.isfinite(q_next)):
+                raise _Stop("error", f"non-finite joint target at t = {data.time:.3f} s")
+            send_joint_targets(world, q_next, (q_next - self.q_target) / self.control_dt)
+            self.q_target = q_next
+            for _ in range(self.steps_per_tick):
+                if motion is not None:
+                    set_organ_pose(world, motion(data.time))
+                mujoco.mj_step(model, data)
+                try:
+                    self.monitor.check()
+                except UnsafeState as err:
+                    raise _Stop("error", str(err)) from None
+
+
 def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None, progress: bool = False) -> RunResult:
     """Run the closed loop of an experiment.
 
@@ -91,28 +142,22 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
         progress: show a tqdm progress bar with the error norm.
     """
     scene, world = exp.scene, exp.world
-    model, data = world.model, world.data
+    data = world.data
     rates = scene.rates
     duration_s = scene.duration_s if duration_s is None else duration_s
     image_dt = 1.0 / rates.image_hz
-    control_dt = 1.0 / rates.control_hz
     ticks_per_image = round(rates.control_hz / rates.image_hz)
-    steps_per_tick = round(control_dt / rates.physics_dt_s)
     n_frames = int(np.floor(duration_s * rates.image_hz + 1e-9)) + 1
     tol, needed = scene.convergence.tolerance, scene.convergence.frames
     monitor = SafetyMonitor(world, scene.servo.max_linear_speed_m_s, scene.servo.max_angular_speed_rad_s,
                             exp.ik.max_joint_speed)
     moving = scene.organ.motion is not None
-    max_dv = scene.servo.max_linear_speed_m_s * control_dt / RAMP_TIME_S
-    max_dw = scene.servo.max_angular_speed_rad_s * control_dt / RAMP_TIME_S
 
-    q_target = exp.q_initial.copy()
-    wMs_target = exp.ik.forward(q_target)
+    arm = _ArmDriver(exp, monitor)
     wMs_prev = probe_pose(world)
     frames: list[FrameRecord] = []
     streak, streak_start = 0, None
-    twist = twist_held = np.zeros(6)
-    step_pose = None  # exp(twist_held·dt), recomputed only when the held twist changes
+    twist = np.zeros(6)
     drift_estimator = FeatureDriftEstimator() if scene.servo.motion_compensation else None
     s_previous = L_previous = None
     status, message, status_frame = "timeout", f"not converged within {duration_s:g} s", n_frames - 1
@@ -186,40 +231,13 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
             bar.set_postfix(error=f"{enorm:.3g}")
         if status_frame == k:
             break
-        # Hold the twist over the image period: IK at the control rate, physics at its own.
-        # The twist sent to the IK follows the servo's through an acceleration limit (per control
-        # tick): a step in the twist would make the arm lag, then overshoot the speed limits while it
-        # catches up with its target. Linear and angular parts are limited separately; each stays a
-        # convex combination of saturated twists, so the speed limits hold.
         try:
-            for _ in range(ticks_per_image):
-                limited = _rate_limited(twist_held, twist, max_dv, max_dw)
-                if step_pose is None or not np.array_equal(limited, twist_held):
-                    twist_held, step_pose = limited, twist_exp(limited * control_dt)
-                wMs_target = wMs_target @ step_pose
-                try:
-                    q_next = exp.ik.step(q_target, wMs_target, control_dt)
-                except IKFailure as err:
-                    raise _Stop("error", f"IK has no solution at t = {data.time:.3f} s: {err}") from None
-                if not np.all(np.isfinite(q_next)):
-                    raise _Stop("error", f"non-finite joint target at t = {data.time:.3f} s")
-                send_joint_targets(world, q_next, (q_next - q_target) / control_dt)
-                q_target = q_next
-                for _ in range(steps_per_tick):
-                    if moving:
-                        set_organ_pose(world, scene.organ.pose_at(data.time))
-                    mujoco.mj_step(model, data)
-                    try:
-                        monitor.check()
-                    except UnsafeState as err:
-                        raise _Stop("error", str(err)) from None
+            arm.hold(twist, ticks_per_image)
         except _Stop as stop:
             status, message, status_frame = stop.status, stop.message, k
-            _hold_still(exp)
             break
     bar.close()
-    if status != "converged":
-        _hold_still(exp)
+    _hold_still(exp)
     convergence_time = streak_start if status == "converged" else None
     return RunResult(status, message, status_frame, frames, monitor, convergence_time,
                      time.perf_counter() - wall_start)
