@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import rerun as rr
 from test_loop import CONTRACT_KEYS
@@ -88,4 +89,24 @@ def test_desired_pose_missing_the_organ_is_a_scene_error(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert "desired.pose" in proc.stderr and str(bad) in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out" / "summary.json").exists()
+
+
+def test_non_watertight_mesh_exits_2_naming_the_file(tmp_path):
+    import trimesh
+
+    box = trimesh.creation.box((0.02, 0.02, 0.02))
+    box.update_faces(np.arange(len(box.faces)) != 0)  # drop one face: the mesh is open
+    mesh_file = tmp_path / "open.stl"
+    box.export(mesh_file)
+    text = TINY.read_text()
+    start, end = text.index("organ:"), text.index("initial:")
+    organ = "organ:\n  type: mesh\n  file: open.stl\n  pose: {position_m: [0.45, 0.0, 0.2], rotation_deg: [0, 0, 0]}\n"
+    bad = tmp_path / "open.yaml"
+    bad.write_text(text[:start] + organ + text[end:])
+    proc = usvs_run(bad, "--out", tmp_path / "out", "--set", "servo.interaction=boundary")
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "organ.file" in lines[0] and "open.stl" in lines[0]
+    assert "watertight" in lines[0]
     assert not (tmp_path / "out" / "summary.json").exists()

@@ -168,7 +168,7 @@ def build_experiment(scene: Scene, scene_path: str | Path) -> Experiment:
     try:
         mesh = organ_mesh(scene)
     except OrganError as err:
-        raise SceneError(scene_path, str(err), "organ") from None
+        raise SceneError(scene_path, str(err), "organ.file" if scene.organ.type == "mesh" else "organ") from None
     wMo = scene.organ.pose_at(0.0)
     world = build_world(mesh, wMo, arm_path=scene.robot.model, physics_dt=scene.rates.physics_dt_s)
     ik = ProbeIK(world, max_joint_speed=scene.robot.joint_velocity_limit_rad_s, posture_cost=scene.robot.posture_cost)
@@ -185,24 +185,13 @@ def build_experiment(scene: Scene, scene_path: str | Path) -> Experiment:
             raise SceneError(scene_path, "outside the joint limits of the arm", "initial.joints_rad")
 
     eMs = probe_calibration(world.model)
-    model = scene.servo.model
-    if model.organ_pose is not None:
-        bMo_estimate = model.organ_pose.matrix()
-    elif model.organ_pose_error is not None:
-        bMo_estimate = wMo @ model.organ_pose_error.matrix()
-    else:
-        bMo_estimate = wMo
+    noise = scene.servo.model.pose_noise
     estimator = PoseEstimator(
-        eMs @ scene.probe.calibration_error.matrix(), bMo_estimate,
-        position_noise_m=model.pose_noise.position_m, rotation_noise_rad=np.deg2rad(model.pose_noise.rotation_deg),
-        rng=rng,
+        eMs @ scene.probe.calibration_error.matrix(), scene.estimated_organ_pose(),
+        position_noise_m=noise.position_m, rotation_noise_rad=np.deg2rad(noise.rotation_deg), rng=rng,
     )
-    if model.semi_axes_m is not None:
-        axes_estimate = np.asarray(model.semi_axes_m, float)
-    elif scene.organ.semi_axes_m is not None:
-        axes_estimate = np.asarray(scene.organ.semi_axes_m, float)
-    else:
-        axes_estimate = half_extents(mesh)
+    axes = scene.estimated_semi_axes_m  # None only where the paper's L̂ is not used (validated)
+    axes_estimate = half_extents(mesh) if axes is None else np.asarray(axes, float)
 
     imaging = _imaging(scene, mesh, rng)
     oMs_star = scene.desired.pose.matrix()
