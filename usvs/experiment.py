@@ -74,6 +74,11 @@ class Experiment:
     normal_confidence: float = 0.0
 
     @property
+    def wMs_star(self) -> np.ndarray:
+        """(4, 4) the desired probe pose in the world, at the organ's initial pose."""
+        return self.scene.organ.pose_at(0.0) @ self.oMs_star
+
+    @property
     def six(self) -> bool:
         """Whether the servo uses the sixth feature χ (`usvs.features6`)."""
         return self.scene.servo.sixth_feature

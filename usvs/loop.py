@@ -152,6 +152,7 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
     monitor = SafetyMonitor(world, scene.servo.max_linear_speed_m_s, scene.servo.max_angular_speed_rad_s,
                             exp.ik.max_joint_speed)
     moving = scene.organ.motion is not None
+    wMo_static = scene.organ.pose_at(0.0)
 
     arm = _ArmDriver(exp, monitor)
     wMs_prev = probe_pose(world)
@@ -167,7 +168,7 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
     for k in range(n_frames):
         t = k * image_dt
         wMs = probe_pose(world)
-        wMo = scene.organ.pose_at(data.time) if moving else scene.organ.pose_at(0.0)
+        wMo = scene.organ.pose_at(data.time) if moving else wMo_static
         sMo = inverse(wMs) @ wMo
         v_measured = measured_twist(wMs_prev, wMs, image_dt) if k > 0 else np.zeros(6)
         wMs_prev = wMs

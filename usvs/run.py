@@ -135,11 +135,11 @@ def run(argv: list[str] | None = None) -> int:
     if not args.quiet:
         from usvs.report import print_table
 
-        first = next((f for f in result.frames if np.all(np.isfinite(f.s))), None)
-        last = next((f for f in reversed(result.frames) if np.all(np.isfinite(f.s))), None)
-        nan = np.full(5, np.nan)
-        print(print_table(nan if first is None else first.s, nan if last is None else last.s, exp.s_star,
-                          result.status))
+        def features_of(key: str) -> np.ndarray:  # the summary's lists, None → NaN
+            values = payload[key]
+            return np.full(5, np.nan) if values is None else np.array([np.nan if v is None else v for v in values])
+
+        print(print_table(features_of("s_initial"), features_of("s_final"), exp.s_star[:5], result.status))
         print(f"{result.message}. Outputs in {out_dir}/")
     return EXIT_OK
 
@@ -148,15 +148,14 @@ def _make_recorder(exp, out_dir: Path, *, spawn: bool):
     from usvs.record import Recorder
 
     scene = exp.scene
-    bmode = getattr(exp.imaging, "params", None)
-    wMs_star = scene.organ.pose_at(0.0) @ exp.oMs_star
+    bmode = scene.imaging.bmode if scene.imaging.mode == "bmode" else None
+    width, depth = scene.field_of_view_m
     return Recorder(
         out_dir / "recording.rrd", model=exp.world.model, organ_mesh=exp.mesh,
-        image_width_m=bmode.width_m if bmode else scene.probe.image_width_m,
-        image_depth_m=bmode.depth_m if bmode else scene.probe.image_depth_m,
-        contour_star=exp.desired.contour, s_star=exp.s_star, scene_name=scene.name,
+        image_width_m=width, image_depth_m=depth,
+        contour_star=exp.desired.contour, s_star=exp.s_star[:5], scene_name=scene.name,
         bmode_image_size=(bmode.depth_px, bmode.width_px, bmode.pixel_size_m) if bmode else None,
-        wMs_star=wMs_star, spawn=spawn,
+        wMs_star=exp.wMs_star, spawn=spawn,
     )
 
 
@@ -166,9 +165,8 @@ def _write_figure(exp, result, path: Path) -> None:
     first = next((f.contour for f in result.frames if f.contour is not None), None)
     if first is None:
         first = reached_contour(result.frames)
-    wMs_star = exp.scene.organ.pose_at(0.0) @ exp.oMs_star
     write_figure(result.frames, path, contour_initial=first, contour_star=exp.desired.contour,
-                 title=f"{exp.scene.name}: {result.status}", probe_star=wMs_star[:3, 3])
+                 title=f"{exp.scene.name}: {result.status}", probe_star=exp.wMs_star[:3, 3])
 
 
 def main() -> None:
