@@ -14,15 +14,19 @@ import numpy as np
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def median_time(fn: Callable[[], object], *, repeats: int = 7, number: int = 200) -> dict:
-    """Median, min and max over `repeats` runs of the mean time of `number` calls, in microseconds."""
+def median_time(fn: Callable[[], object], *, repeats: int = 7, number: int = 200,
+                clock: Callable[[], float] = time.perf_counter) -> dict:
+    """Median, min and max over `repeats` runs of the mean time of `number` calls, in microseconds.
+
+    `clock` is wall time by default; `time.process_time` gives CPU time, which does not count the time
+    the process waits for a core on a shared machine."""
     fn()  # warm up caches and lazy imports
     runs = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(number):
             fn()
-        runs.append((time.perf_counter() - t0) / number * 1e6)
+        runs.append((clock() - t0) / number * 1e6)
     return {"median_us": float(np.median(runs)), "min_us": float(min(runs)), "max_us": float(max(runs)),
             "repeats": repeats, "number": number}
 

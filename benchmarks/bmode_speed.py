@@ -144,16 +144,8 @@ def frame_to_frame(field: SpeckleField, trajectories: int, frames: int, seed: in
 
 
 def cpu_time(fn, repeats: int = 5, number: int = 20) -> float:
-    """Median over repeats of the mean process CPU time of `number` calls, in µs: unlike wall time it
-    does not count the time this process waits for a core on a shared machine."""
-    fn()
-    runs = []
-    for _ in range(repeats):
-        t0 = time.process_time()
-        for _ in range(number):
-            fn()
-        runs.append((time.process_time() - t0) / number * 1e6)
-    return float(np.median(runs))
+    """Median CPU time per call in µs (`_timing.median_time` with the process clock)."""
+    return median_time(fn, repeats=repeats, number=number, clock=time.process_time)["median_us"]
 
 
 def save_example(field: SpeckleField) -> None:
