@@ -43,6 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import median_time, print_table, write_results  # noqa: E402
 
 import usvs.loop  # noqa: E402
+import usvs.robot  # noqa: E402
 from usvs.bmode import render_bmode  # noqa: E402
 from usvs.experiment import Experiment, build_experiment, organ_mesh  # noqa: E402
 from usvs.features import error_norm, feature_error, features  # noqa: E402
@@ -253,7 +254,7 @@ def _wrapper_overhead_us(repeats: int) -> float:
 
 
 class _MujocoShim:
-    """Stands in for the `mujoco` module inside usvs.loop: mj_step timed, everything else forwarded."""
+    """Stands in for the `mujoco` module inside usvs.robot: mj_step timed, everything else forwarded."""
 
     def __init__(self, mj_step) -> None:
         self.mj_step = mj_step
@@ -263,9 +264,10 @@ class _MujocoShim:
 
 
 #: Functions that usvs.loop calls by its own module-level names, timed in the instrumented run.
-_LOOP_NAMES = ("polygon_moments", "control_twist", "combine_interaction",
-               "send_joint_targets", "_rate_limited", "twist_exp", "probe_pose", "flange_pose", "measured_twist",
-               "joint_positions", "inverse", "FrameRecord")
+_LOOP_NAMES = ("polygon_moments", "control_twist", "combine_interaction", "_rate_limited", "probe_pose",
+               "flange_pose", "measured_twist", "joint_positions", "inverse", "FrameRecord")
+#: The same for usvs.robot, whose TwistTracker drives the arm between images.
+_ROBOT_NAMES = ("send_joint_targets", "twist_exp")
 
 
 def instrumented_run(overrides: dict, record: bool, tmp: Path) -> tuple[list[FrameRecord], _Timers, float]:
@@ -274,8 +276,8 @@ def instrumented_run(overrides: dict, record: bool, tmp: Path) -> tuple[list[Fra
     frames, the timers and the run's wall time (s)."""
     timers = _Timers()
     exp = _experiment(DEFAULT_SCENE, overrides)
-    saved = {name: getattr(usvs.loop, name) for name in (*_LOOP_NAMES, "mujoco", "SafetyMonitor")
-             if hasattr(usvs.loop, name)}
+    saved = {name: getattr(usvs.loop, name) for name in (*_LOOP_NAMES, "SafetyMonitor") if hasattr(usvs.loop, name)}
+    saved_robot = {name: getattr(usvs.robot, name) for name in (*_ROBOT_NAMES, "mujoco")}
 
     class TimedMonitor(saved["SafetyMonitor"]):
         def __post_init__(self) -> None:
@@ -295,13 +297,17 @@ def instrumented_run(overrides: dict, record: bool, tmp: Path) -> tuple[list[Fra
     for name in _LOOP_NAMES:
         if name in saved:
             setattr(usvs.loop, name, timers.wrap(name, saved[name]))
-    usvs.loop.mujoco = _MujocoShim(timers.wrap("mj_step", mujoco.mj_step))
+    for name in _ROBOT_NAMES:
+        setattr(usvs.robot, name, timers.wrap(name, saved_robot[name]))
+    usvs.robot.mujoco = _MujocoShim(timers.wrap("mj_step", mujoco.mj_step))
     usvs.loop.SafetyMonitor = TimedMonitor
     try:
         result = run_loop(exp, recorder=recorder)
     finally:
         for name, value in saved.items():
             setattr(usvs.loop, name, value)
+        for name, value in saved_robot.items():
+            setattr(usvs.robot, name, value)
         if recorder is not None:
             recorder.close()
     return result.frames, timers, result.wall_time_s

@@ -17,19 +17,18 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-import mujoco
 import numpy as np
 from tqdm import tqdm
 
 from usvs.ellipsoid import wrap_half_pi
 from usvs.experiment import Experiment
 from usvs.features import SCALE
-from usvs.geometry import inverse, pose_error, twist_exp
+from usvs.geometry import inverse, pose_error
 from usvs.imaging import Observation, TargetLost
 from usvs.moments import polygon_moments
 from usvs.monitor import SafetyMonitor, UnsafeState
 from usvs.normal_estimation import probing_twist
-from usvs.robot import IKFailure, measured_twist, send_joint_targets
+from usvs.robot import IKFailure, TwistTracker, measured_twist, send_joint_targets
 from usvs.servo import FeatureDriftEstimator, combine_interaction, control_twist, saturate
 from usvs.trace import FrameRecord
 from usvs.world import flange_pose, joint_positions, probe_pose, set_organ_pose
@@ -82,54 +81,42 @@ def _hold_still(exp: Experiment) -> None:
 
 
 class _ArmDriver:
-    """Turns the servo's twist into arm motion between two images.
+    """Turns the servo's twist into arm motion between two images, with `usvs.robot.TwistTracker`.
 
     The twist is held over the image period: IK at the control rate on a target probe pose that
-    integrates it, ``wMs_target ← wMs_target·exp(v·dt)``, and MuJoCo at the physics rate with the
-    safety monitor after every step. The twist sent to the IK follows the servo's through an
+    integrates it, and MuJoCo at the physics rate with the safety monitor after every step (and the
+    organ moved before it, if it moves). The twist held by the tracker follows the servo's through an
     acceleration limit (per control tick): a step in the twist would make the arm lag, then overshoot
     the speed limits while it catches up with its target. Linear and angular parts are limited
     separately; each stays a convex combination of saturated twists, so the speed limits hold.
     """
 
     def __init__(self, exp: Experiment, monitor: SafetyMonitor) -> None:
-        rates, servo = exp.scene.rates, exp.scene.servo
-        self.exp, self.monitor = exp, monitor
-        self.control_dt = 1.0 / rates.control_hz
-        self.steps_per_tick = round(self.control_dt / rates.physics_dt_s)
-        self.max_dv = servo.max_linear_speed_m_s * self.control_dt / RAMP_TIME_S
-        self.max_dw = servo.max_angular_speed_rad_s * self.control_dt / RAMP_TIME_S
-        self.q_target = exp.q_initial.copy()
-        self.wMs_target = exp.ik.forward(self.q_target)
-        self.twist_held = np.zeros(6)
-        self.step_pose: np.ndarray | None = None  # exp(twist_held·dt), recomputed when the held twist changes
+        servo = exp.scene.servo
+        self.monitor = monitor
+        control_dt = 1.0 / exp.scene.rates.control_hz
+        self.tracker = TwistTracker(exp.world, exp.ik, control_dt, q_target=exp.q_initial)
+        self.max_dv = servo.max_linear_speed_m_s * control_dt / RAMP_TIME_S
+        self.max_dw = servo.max_angular_speed_rad_s * control_dt / RAMP_TIME_S
+        world, organ = exp.world, exp.scene.organ
+        self.move_organ = (lambda: set_organ_pose(world, organ.pose_at(world.data.time))) if organ.motion else None
 
     def hold(self, twist: np.ndarray, ticks: int) -> None:
         """Run `ticks` control ticks towards `twist` (6,); raises `_Stop` on an IK or physics fault."""
-        exp, world = self.exp, self.exp.world
-        model, data = world.model, world.data
-        motion = exp.scene.organ.pose_at if exp.scene.organ.motion is not None else None
+        tracker = self.tracker
+        data = tracker.world.data
         for _ in range(ticks):
-            limited = _rate_limited(self.twist_held, twist, self.max_dv, self.max_dw)
-            if self.step_pose is None or not np.array_equal(limited, self.twist_held):
-                self.twist_held, self.step_pose = limited, twist_exp(limited * self.control_dt)
-            self.wMs_target = self.wMs_target @ self.step_pose
+            limited = _rate_limited(tracker.twist, twist, self.max_dv, self.max_dw)
+            if not np.array_equal(limited, tracker.twist):
+                tracker.hold(limited)
             try:
-                q_next = exp.ik.step(self.q_target, self.wMs_target, self.control_dt)
+                tracker.tick(self.move_organ, self.monitor.check)
             except IKFailure as err:
                 raise _Stop("error", f"IK has no solution at t = {data.time:.3f} s: {err}") from None
-            if not np.all(np.isfinite(q_next)):
-                raise _Stop("error", f"non-finite joint target at t = {data.time:.3f} s")
-            send_joint_targets(world, q_next, (q_next - self.q_target) / self.control_dt)
-            self.q_target = q_next
-            for _ in range(self.steps_per_tick):
-                if motion is not None:
-                    set_organ_pose(world, motion(data.time))
-                mujoco.mj_step(model, data)
-                try:
-                    self.monitor.check()
-                except UnsafeState as err:
-                    raise _Stop("error", str(err)) from None
+            except ValueError as err:
+                raise _Stop("error", f"{err} at t = {data.time:.3f} s") from None
+            except UnsafeState as err:
+                raise _Stop("error", str(err)) from None
 
 
 def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None, progress: bool = False) -> RunResult:

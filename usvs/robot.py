@@ -44,6 +44,7 @@ Both solve the same QP with the same solver (the tests check they agree).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Literal
 
 import daqp
@@ -362,18 +363,35 @@ class TwistTracker:
         self.twist = np.array(v, dtype=float)
         self._displacement = twist_exp(self.twist * self.control_dt)
 
-    def tick(self) -> None:
+    def tick(self, before_step: Callable[[], None] | None = None,
+             after_step: Callable[[], None] | None = None) -> None:
         """One control period: advance the target pose, IK step, actuate, step the physics.
 
+        Args:
+            before_step, after_step: optional calls around every physics step (e.g. moving the organ,
+                a safety check); without them the physics is stepped in one ``mj_step`` call.
+
         Raises:
-            IKFailure: from ``ik.step``; the state is left as before the tick.
+            IKFailure: from ``ik.step``; ValueError: a non-finite joint target (never sent to the
+                actuators). Either way the state is left as before the tick.
         """
         wMs_target = self.wMs_target @ self._displacement
         q_next = self.ik.step(self.q_target, wMs_target, self.control_dt)
+        if not np.all(np.isfinite(q_next)):
+            raise ValueError(f"non-finite joint target {q_next}")
         qdot = (q_next - self.q_target) / self.control_dt if self.velocity_feedforward else None
         send_joint_targets(self.world, q_next, qdot)
-        mujoco.mj_step(self.world.model, self.world.data, nstep=self.n_physics)
         self.q_target, self.wMs_target = q_next, wMs_target
+        model, data = self.world.model, self.world.data
+        if before_step is None and after_step is None:
+            mujoco.mj_step(model, data, nstep=self.n_physics)
+            return
+        for _ in range(self.n_physics):
+            if before_step is not None:
+                before_step()
+            mujoco.mj_step(model, data)
+            if after_step is not None:
+                after_step()
 
     def target_lead(self) -> tuple[float, float]:
         """(m, rad) by which the target pose leads the IK's achieved pose at ``q_target``.
