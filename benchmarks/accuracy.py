@@ -1,7 +1,7 @@
 """Accuracy of the interaction matrices against the exact one, over the workspace.
 
 Ground truth: central finite differences of the exact ellipse features under the probe twist
-(`usvs.ellipsoid.finite_difference_interaction`). Measured, for three ellipsoids (the paper's
+(`usvs.imaging.ellipsoid.finite_difference_interaction`). Measured, for three ellipsoids (the paper's
 (1, 2.5, 4) cm, a near-spheroid (2, 2, 3) cm and the egg estimate (0.56, 0.8, 1.65) cm):
 
 1. `measure_paper_exact`: the paper's L̂ (eqs 7, 20–23) with the exact model (true semi-axes and
@@ -40,7 +40,8 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import RESULTS, write_results  # noqa: E402
 
-from usvs.ellipsoid import (  # noqa: E402
+from usvs.geometry import inverse, make_pose  # noqa: E402
+from usvs.imaging.ellipsoid import (  # noqa: E402
     EllipseSection,
     ellipse_polygon,
     exact_features,
@@ -48,13 +49,12 @@ from usvs.ellipsoid import (  # noqa: E402
     finite_difference_interaction,
     section_normals,
 )
-from usvs.features import SCALE, features  # noqa: E402
-from usvs.geometry import inverse, make_pose  # noqa: E402
-from usvs.interaction import boundary_interaction, paper_interaction  # noqa: E402
-from usvs.moments import polygon_moments  # noqa: E402
-from usvs.organs import ellipsoid_mesh  # noqa: E402
-from usvs.section import section  # noqa: E402
-from usvs.servo import pseudo_inverse  # noqa: E402
+from usvs.imaging.organs import ellipsoid_mesh  # noqa: E402
+from usvs.imaging.section import section  # noqa: E402
+from usvs.vision.features import SCALE, features  # noqa: E402
+from usvs.vision.interaction import boundary_interaction, paper_interaction  # noqa: E402
+from usvs.vision.moments import polygon_moments  # noqa: E402
+from usvs.vision.servo import pseudo_inverse  # noqa: E402
 
 COLUMNS = ("vx", "vy", "vz", "wx", "wy", "wz")
 OUT_OF_PLANE = (2, 3, 4)

@@ -29,12 +29,12 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import RESULTS, median_time, print_table, write_results  # noqa: E402
 
-from usvs.bmode import BmodeParams, SpeckleField, probe_to_pixel, render_bmode  # noqa: E402
-from usvs.ellipsoid import ellipse_polygon, exact_section, section_normals, wrap_half_pi  # noqa: E402
-from usvs.features import features  # noqa: E402
 from usvs.geometry import make_pose, twist_exp  # noqa: E402
-from usvs.moments import polygon_moments  # noqa: E402
-from usvs.segment import ContourTracker, SegmentationLost, extract_contour  # noqa: E402
+from usvs.imaging.bmode import BmodeParams, SpeckleField, probe_to_pixel, render_bmode  # noqa: E402
+from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals, wrap_half_pi  # noqa: E402
+from usvs.imaging.segment import ContourTracker, SegmentationLost, extract_contour  # noqa: E402
+from usvs.vision.features import features  # noqa: E402
+from usvs.vision.moments import polygon_moments  # noqa: E402
 
 cv2.setNumThreads(1)
 AXES = np.array([0.0056, 0.008, 0.0165])

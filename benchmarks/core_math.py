@@ -5,7 +5,7 @@ Goal (issue 2): the whole per-frame math under 0.2 ms median.
 Rows (median over repeats of the mean of many calls, µs):
 - per image frame (25 Hz): polygon_moments, features, paper_interaction, boundary_interaction, the control
   law, whole frames (moments → features → error → L̂ → twist) with either L̂; twist_log and inverse (the
-  measured twist `usvs.robot.measured_twist`), pose_error;
+  measured twist `usvs.sim.robot.measured_twist`), pose_error;
 - per control tick (250 Hz): twist_exp of the held twist;
 - per physics step (500 Hz): SafetyMonitor.check (a small world: the arm and an 80-face organ, at the
   home keyframe after a few steps).
@@ -28,14 +28,14 @@ import trimesh
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import median_time, print_table, write_results  # noqa: E402
 
-from usvs.ellipsoid import ellipse_polygon, exact_section, section_normals  # noqa: E402
-from usvs.features import feature_error, features  # noqa: E402
 from usvs.geometry import inverse, pose_error, pose_from_rotvec, twist_exp, twist_log  # noqa: E402
-from usvs.interaction import boundary_interaction, paper_interaction  # noqa: E402
-from usvs.moments import polygon_moments  # noqa: E402
-from usvs.monitor import SafetyMonitor  # noqa: E402
-from usvs.servo import ServoLaw, control_twist  # noqa: E402
-from usvs.world import build_world, set_joint_positions  # noqa: E402
+from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals  # noqa: E402
+from usvs.sim.monitor import SafetyMonitor  # noqa: E402
+from usvs.sim.world import build_world, set_joint_positions  # noqa: E402
+from usvs.vision.features import feature_error, features  # noqa: E402
+from usvs.vision.interaction import boundary_interaction, paper_interaction  # noqa: E402
+from usvs.vision.moments import polygon_moments  # noqa: E402
+from usvs.vision.servo import ServoLaw, control_twist  # noqa: E402
 
 #: Per-frame budget of the whole servo math, µs (issue 2).
 FRAME_BUDGET_US = 200.0

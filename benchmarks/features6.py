@@ -9,21 +9,21 @@ skewness products, phases, fourth-order ones), all unaffected by the α → α +
 1. Conditioning over random oblique cuts of
    - "heart": the shipped `models/heart.ply` (geodesic frequency 14, 3920 faces),
    - "heart ref": the same surface at frequency 42 (`models/make_heart.py`), the reference shape,
-   - "egg": the shipped `usvs.organs.egg_mesh()` (frequency 10, 2000 faces),
+   - "egg": the shipped `usvs.imaging.organs.egg_mesh()` (frequency 10, 2000 faces),
    - "egg ref": the analytic egg surface (no facets): contour by ray bisection, analytic normals.
-   L is the exact boundary form of the moments (`usvs.interaction.boundary_moment_rows`, true normals)
+   L is the exact boundary form of the moments (`usvs.vision.interaction.boundary_moment_rows`, true normals)
    chained with ∂s6/∂m, here by central differences in (dimensionless) moments, so every candidate is
    treated alike. Each candidate's unit (its SCALE6 entry) is chosen so that its median row norm equals
    that of l1 per 1 mm (pooled over the reference shapes). Reported per shape: median cond of
-   diag(1/SCALE6)·L (rows scaled, as `usvs.servo` does) and the fraction of cuts above 1e4
+   diag(1/SCALE6)·L (rows scaled, as `usvs.vision.servo` does) and the fraction of cuts above 1e4
    ("near-singular"); the same with the columns also scaled to (1 mm, 1 mm, 1 mm, 1°, 1°, 1°) (threshold
    1e3); and the facet error: the median relative change of the s6 row from the shipped mesh to the
    reference shape on the same cut (how much of the row is faceting, a proxy for contour-noise sensitivity).
 2. Convergence domain of the kinematic servo (no robot): sMo ← exp(−v·dt)·sMo with v from
-   `usvs.servo.control_twist`, L̂ the mean of the current and desired exact L, from random offsets of
+   `usvs.vision.servo.control_twist`, L̂ the mean of the current and desired exact L, from random offsets of
    (5 mm, 10°) around random targets of the shipped meshes; outcomes: probe pose reached (1 mm, 1°),
    image only (the features reached at another pose), stuck, section lost; for the 5-feature law, the
-   shipped feature (`usvs.features6`, analytic) and a few candidates.
+   shipped feature (`usvs.vision.features6`, analytic) and a few candidates.
 
     python benchmarks/features6.py [--cuts 400] [--targets 12] [--offsets 5] [--seed 0]
 
@@ -49,14 +49,14 @@ sys.path.insert(0, str(ROOT / "models"))
 import make_heart  # noqa: E402
 from _timing import write_results  # noqa: E402
 
-from usvs.features import SCALE, feature_error, features  # noqa: E402
-from usvs.features6 import SCALE6, boundary_interaction6, features6  # noqa: E402
 from usvs.geometry import inverse, make_pose, pose_error, pose_from_rotvec, twist_exp  # noqa: E402
-from usvs.interaction import boundary_interaction, boundary_moment_rows  # noqa: E402
-from usvs.moments import polygon_moments  # noqa: E402
-from usvs.organs import PAPER_EGG_AXES, egg_mesh, half_extents, heart_mesh  # noqa: E402
-from usvs.section import section  # noqa: E402
-from usvs.servo import ServoLaw, control_twist  # noqa: E402
+from usvs.imaging.organs import PAPER_EGG_AXES, egg_mesh, half_extents, heart_mesh  # noqa: E402
+from usvs.imaging.section import section  # noqa: E402
+from usvs.vision.features import SCALE, feature_error, features  # noqa: E402
+from usvs.vision.features6 import SCALE6, boundary_interaction6, features6  # noqa: E402
+from usvs.vision.interaction import boundary_interaction, boundary_moment_rows  # noqa: E402
+from usvs.vision.moments import polygon_moments  # noqa: E402
+from usvs.vision.servo import ServoLaw, control_twist  # noqa: E402
 
 ORDER = 4
 INDICES = [(i, k - i) for k in range(ORDER + 1) for i in range(k, -1, -1)]
@@ -189,7 +189,7 @@ def fine_heart(frequency: int = 42) -> trimesh.Trimesh:
 
 
 def _egg_implicit(oP: np.ndarray, axes, asymmetry: float) -> tuple[np.ndarray, np.ndarray]:
-    """F (N,) < 0 inside and ∇F (N, 3) of the egg (x/a1)² + (y/a2)² − ρ²(z/a3) in {o} (`usvs.organs`)."""
+    """F (N,) < 0 inside and ∇F (N, 3) of the egg (x/a1)² + (y/a2)² − ρ²(z/a3) in {o} (`usvs.imaging.organs`)."""
     a1, a2, a3 = axes
     w = 2.0 * asymmetry
     x, y, z = oP.T
@@ -334,7 +334,7 @@ def five_feature_conditions(data: dict[str, dict[str, np.ndarray]]) -> dict[str,
 
 
 def chosen_check(data: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, float]]:
-    """Conditioning of `usvs.features6.boundary_interaction6` with SCALE6 (the shipped feature and unit)."""
+    """Conditioning of `usvs.vision.features6.boundary_interaction6` with SCALE6 (the shipped feature and unit)."""
     res = {}
     for kind, d in data.items():
         for suffix, label in (("", kind), ("_ref", f"{kind} ref")):
@@ -364,7 +364,7 @@ def candidate_model(name: str) -> FeatureModel:
 
 
 def shipped_model(contour: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """`usvs.features6`: (s, L) of the shipped sixth feature, analytic."""
+    """`usvs.vision.features6`: (s, L) of the shipped sixth feature, analytic."""
     return features6(polygon_moments(contour, 3)), boundary_interaction6(contour, normals)
 
 
@@ -503,16 +503,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     five = five_feature_conditions(data)
     print("\n5-feature L (5×6, rows scaled) median cond: " + ", ".join(f"{k} {v:.3g}" for k, v in five.items()))
     chosen = chosen_check(data)
-    print(f"\nshipped feature (usvs.features6, SCALE6[5] = {SCALE6[5]:g}):")
+    print(f"\nshipped feature (usvs.vision.features6, SCALE6[5] = {SCALE6[5]:g}):")
     for label, s in chosen.items():
         print(f"  {label:<10} rows: median {s['median_rows']:.3g}, p90 {s['p90_rows']:.3g}, "
               f"> 1e4: {s['near_singular_rows']:.2f} | rows+columns: median {s['median_rows_columns']:.3g}, "
               f"> 1e3: {s['near_singular_rows_columns']:.2f}")
     basins = {}
     if args.targets > 0:
-        models: dict[str, FeatureModel] = {"5 features": five_model, "shipped (usvs.features6)": shipped_model}
+        models: dict[str, FeatureModel] = {"5 features": five_model, "shipped (usvs.vision.features6)": shipped_model}
         models.update({name: candidate_model(name) for name in BASIN_CANDIDATES})
-        scales = {"5 features": SCALE, "shipped (usvs.features6)": SCALE6}
+        scales = {"5 features": SCALE, "shipped (usvs.vision.features6)": SCALE6}
         scales.update({name: np.append(SCALE, results[name]["unit"]) for name in BASIN_CANDIDATES})
         basins = {kind: basin(kind, models, scales, args.targets, args.offsets, args.seed + 1) for kind in kinds}
         print_basin(basins)

@@ -21,12 +21,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import median_time, print_table, write_results  # noqa: E402
 
 from usvs.geometry import make_pose, pose_error, pose_from_rotvec, twist_exp  # noqa: E402
-from usvs.robot import (  # noqa: E402
+from usvs.sim.robot import (  # noqa: E402
     ProbeIK,
     TwistTracker,
     measured_twist,
 )
-from usvs.world import build_world, probe_pose, set_joint_positions  # noqa: E402
+from usvs.sim.world import build_world, probe_pose, set_joint_positions  # noqa: E402
 
 ORGAN_CENTRE = np.array([0.45, 0.0, 0.2])
 CONTROL_DT = 0.004

@@ -1,4 +1,4 @@
-"""Cost and accuracy of the model-free normal estimator (`usvs.normal_estimation`).
+"""Cost and accuracy of the model-free normal estimator (`usvs.vision.normal_estimation`).
 
 Cost (median over repeats of the mean of many calls, µs): one image frame of the loop, i.e.
 `NormalEstimator.observe(contour, twist, dt)` (prepare the new contour, learn from the previous one, the
@@ -8,7 +8,7 @@ its stages; and `boundary_interaction` with the estimated normals, for compariso
 Accuracy (ground truth): after a 3–4 s kinematic sequence (varied twist, 25 Hz), the angle between the
 estimated and the true normals (median / 95th percentile / max, degrees) and the relative error per
 out-of-plane column (vz, ωx, ωy) of `boundary_interaction` with the estimate, rows scaled by
-`usvs.features.SCALE`, against central finite differences of the exact features (ellipsoids) or against
+`usvs.vision.features.SCALE`, against central finite differences of the exact features (ellipsoids) or against
 `boundary_interaction` with the cut faces' normals (meshes: exact for the mesh). Cases: the paper
 ellipsoid on 8 random oblique cuts, exact and with 0.05 mm contour noise; an ellipsoid of the paper's egg
 size; the egg mesh; the heart mesh (arc-length bins).
@@ -31,19 +31,19 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import median_time, print_table, write_results  # noqa: E402
 
-from usvs.ellipsoid import (  # noqa: E402
+from usvs.geometry import inverse, make_pose, twist_exp  # noqa: E402
+from usvs.imaging.ellipsoid import (  # noqa: E402
     ellipse_polygon,
     exact_features,
     exact_section,
     finite_difference_interaction,
     section_normals,
 )
-from usvs.features import SCALE  # noqa: E402
-from usvs.geometry import inverse, make_pose, twist_exp  # noqa: E402
-from usvs.interaction import boundary_interaction  # noqa: E402
-from usvs.normal_estimation import NormalEstimator, _prepare  # noqa: E402
-from usvs.organs import PAPER_EGG_AXES, PAPER_ELLIPSOID_AXES, egg_mesh, heart_mesh  # noqa: E402
-from usvs.section import section  # noqa: E402
+from usvs.imaging.organs import PAPER_EGG_AXES, PAPER_ELLIPSOID_AXES, egg_mesh, heart_mesh  # noqa: E402
+from usvs.imaging.section import section  # noqa: E402
+from usvs.vision.features import SCALE  # noqa: E402
+from usvs.vision.interaction import boundary_interaction  # noqa: E402
+from usvs.vision.normal_estimation import NormalEstimator, _prepare  # noqa: E402
 
 DT = 1.0 / 25.0
 AXES = np.array(PAPER_ELLIPSOID_AXES)

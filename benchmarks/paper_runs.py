@@ -18,9 +18,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import write_results  # noqa: E402
 
-from usvs.experiment import build_experiment  # noqa: E402
-from usvs.loop import run_loop, summary  # noqa: E402
 from usvs.scene import load_scene  # noqa: E402
+from usvs.sim.experiment import build_experiment  # noqa: E402
+from usvs.sim.loop import run_loop, summary  # noqa: E402
 
 SCENES = Path(__file__).resolve().parent.parent / "scenes"
 

@@ -1,7 +1,7 @@
 """Median time of one B-scan section per organ mesh, against trimesh's plane-mesh intersection.
 
 For each shipped organ (paper ellipsoid, egg, heart), random oblique image planes through points
-inside the organ; times `usvs.section.section` (ordered loop, normals, largest loop; slicer cached)
+inside the organ; times `usvs.imaging.section.section` (ordered loop, normals, largest loop; slicer cached)
 and, for reference, `trimesh.intersections.mesh_plane` (unordered segments only) on the same planes.
 Also reports the worst area error of the ellipsoid mesh against the exact ellipse.
 
@@ -22,10 +22,10 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from usvs.ellipsoid import exact_section
 from usvs.geometry import inverse, make_pose
-from usvs.organs import PAPER_ELLIPSOID_AXES, egg_mesh, ellipsoid_mesh, heart_mesh
-from usvs.section import MeshSlicer, section
+from usvs.imaging.ellipsoid import exact_section
+from usvs.imaging.organs import PAPER_ELLIPSOID_AXES, egg_mesh, ellipsoid_mesh, heart_mesh
+from usvs.imaging.section import MeshSlicer, section
 
 OUT = Path(__file__).resolve().parent / "results" / "section_speed.json"
 

@@ -14,7 +14,7 @@ it never stops early), recording off and on (a Recorder writing to a temporary d
 scene's rates (25 Hz images, 250 Hz IK, 2 ms physics) and at control_hz 125; several repeats,
 interleaved, median. "Where the time goes" then puts, per simulated second, the cost predicted from
 the isolated stage medians (calls per simulated second × median) next to the cost measured inside
-the loop: one more run per configuration with every stage wrapped by a timer in place (usvs.loop's
+the loop: one more run per configuration with every stage wrapped by a timer in place (usvs.sim.loop's
 module-level names, the experiment's IK, imaging, interaction and estimator, the recorder), which also
 counts the calls; what the timers do not cover is the loop's own overhead.
 
@@ -42,25 +42,25 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import median_time, print_table, write_results  # noqa: E402
 
-import usvs.loop  # noqa: E402
-import usvs.robot  # noqa: E402
-from usvs.bmode import render_bmode  # noqa: E402
-from usvs.experiment import Experiment, build_experiment, organ_mesh  # noqa: E402
-from usvs.features import error_norm, feature_error, features  # noqa: E402
+import usvs.sim.loop  # noqa: E402
+import usvs.sim.robot  # noqa: E402
 from usvs.geometry import inverse, twist_exp  # noqa: E402
-from usvs.imaging import nearest_segment_normals  # noqa: E402
-from usvs.interaction import boundary_interaction  # noqa: E402
-from usvs.loop import _rate_limited, run_loop  # noqa: E402
-from usvs.moments import polygon_moments  # noqa: E402
-from usvs.monitor import SafetyMonitor  # noqa: E402
-from usvs.record import Recorder  # noqa: E402
-from usvs.robot import measured_twist, send_joint_targets  # noqa: E402
+from usvs.imaging.bmode import render_bmode  # noqa: E402
+from usvs.imaging.section import section  # noqa: E402
+from usvs.imaging.segment import ContourTracker  # noqa: E402
+from usvs.imaging.sensors import nearest_segment_normals  # noqa: E402
+from usvs.output.record import Recorder  # noqa: E402
 from usvs.scene import REPO_ROOT, load_scene  # noqa: E402
-from usvs.section import section  # noqa: E402
-from usvs.segment import ContourTracker  # noqa: E402
-from usvs.servo import combine_interaction, control_twist  # noqa: E402
-from usvs.trace import FrameRecord  # noqa: E402
-from usvs.world import flange_pose, joint_positions, probe_pose  # noqa: E402
+from usvs.sim.experiment import Experiment, build_experiment, organ_mesh  # noqa: E402
+from usvs.sim.loop import _rate_limited, run_loop  # noqa: E402
+from usvs.sim.monitor import SafetyMonitor  # noqa: E402
+from usvs.sim.robot import measured_twist, send_joint_targets  # noqa: E402
+from usvs.sim.trace import FrameRecord  # noqa: E402
+from usvs.sim.world import flange_pose, joint_positions, probe_pose  # noqa: E402
+from usvs.vision.features import error_norm, feature_error, features  # noqa: E402
+from usvs.vision.interaction import boundary_interaction  # noqa: E402
+from usvs.vision.moments import polygon_moments  # noqa: E402
+from usvs.vision.servo import combine_interaction, control_twist  # noqa: E402
 
 DEFAULT_SCENE = REPO_ROOT / "scenes" / "ellipsoid_exact.yaml"
 EGG_SCENE = REPO_ROOT / "scenes" / "egg_bmode.yaml"
@@ -254,7 +254,7 @@ def _wrapper_overhead_us(repeats: int) -> float:
 
 
 class _MujocoShim:
-    """Stands in for the `mujoco` module inside usvs.robot: mj_step timed, everything else forwarded."""
+    """Stands in for the `mujoco` module inside usvs.sim.robot: mj_step timed, everything else forwarded."""
 
     def __init__(self, mj_step) -> None:
         self.mj_step = mj_step
@@ -263,10 +263,10 @@ class _MujocoShim:
         return getattr(mujoco, name)
 
 
-#: Functions that usvs.loop calls by its own module-level names, timed in the instrumented run.
+#: Functions that usvs.sim.loop calls by its own module-level names, timed in the instrumented run.
 _LOOP_NAMES = ("polygon_moments", "control_twist", "combine_interaction", "_rate_limited", "probe_pose",
                "flange_pose", "measured_twist", "joint_positions", "inverse", "FrameRecord")
-#: The same for usvs.robot, whose TwistTracker drives the arm between images.
+#: The same for usvs.sim.robot, whose TwistTracker drives the arm between images.
 _ROBOT_NAMES = ("send_joint_targets", "twist_exp")
 
 
@@ -276,8 +276,9 @@ def instrumented_run(overrides: dict, record: bool, tmp: Path) -> tuple[list[Fra
     frames, the timers and the run's wall time (s)."""
     timers = _Timers()
     exp = _experiment(DEFAULT_SCENE, overrides)
-    saved = {name: getattr(usvs.loop, name) for name in (*_LOOP_NAMES, "SafetyMonitor") if hasattr(usvs.loop, name)}
-    saved_robot = {name: getattr(usvs.robot, name) for name in (*_ROBOT_NAMES, "mujoco")}
+    loop = usvs.sim.loop
+    saved = {name: getattr(loop, name) for name in (*_LOOP_NAMES, "SafetyMonitor") if hasattr(loop, name)}
+    saved_robot = {name: getattr(usvs.sim.robot, name) for name in (*_ROBOT_NAMES, "mujoco")}
 
     class TimedMonitor(saved["SafetyMonitor"]):
         def __post_init__(self) -> None:
@@ -296,18 +297,18 @@ def instrumented_run(overrides: dict, record: bool, tmp: Path) -> tuple[list[Fra
     exp.error_norm = timers.wrap("error_norm", exp.error_norm)
     for name in _LOOP_NAMES:
         if name in saved:
-            setattr(usvs.loop, name, timers.wrap(name, saved[name]))
+            setattr(usvs.sim.loop, name, timers.wrap(name, saved[name]))
     for name in _ROBOT_NAMES:
-        setattr(usvs.robot, name, timers.wrap(name, saved_robot[name]))
-    usvs.robot.mujoco = _MujocoShim(timers.wrap("mj_step", mujoco.mj_step))
-    usvs.loop.SafetyMonitor = TimedMonitor
+        setattr(usvs.sim.robot, name, timers.wrap(name, saved_robot[name]))
+    usvs.sim.robot.mujoco = _MujocoShim(timers.wrap("mj_step", mujoco.mj_step))
+    usvs.sim.loop.SafetyMonitor = TimedMonitor
     try:
         result = run_loop(exp, recorder=recorder)
     finally:
         for name, value in saved.items():
-            setattr(usvs.loop, name, value)
+            setattr(usvs.sim.loop, name, value)
         for name, value in saved_robot.items():
-            setattr(usvs.robot, name, value)
+            setattr(usvs.sim.robot, name, value)
         if recorder is not None:
             recorder.close()
     return result.frames, timers, result.wall_time_s

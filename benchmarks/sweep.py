@@ -1,6 +1,6 @@
 """Monte-Carlo sweep of the closed loop: how often and how fast the servo converges, on Dask.
 
-A trial is one closed-loop run (`usvs.loop.run_loop`, geometric imaging) of one organ with one
+A trial is one closed-loop run (`usvs.sim.loop.run_loop`, geometric imaging) of one organ with one
 interaction model from a random initial probe pose. For each organ and trial index j the random draws
 are made once (seeded by ``(seed, organ, j)``) and shared by every model, so the models are compared on
 the same starts (paired trials):
@@ -257,14 +257,14 @@ _CACHE_STATS = {"mesh_hits": 0, "mesh_builds": 0}
 
 @contextlib.contextmanager
 def _mesh_cache() -> Iterator[None]:
-    """Make `usvs.experiment.build_experiment` reuse the organ meshes this process has built.
+    """Make `usvs.sim.experiment.build_experiment` reuse the organ meshes this process has built.
 
-    `build_experiment` calls `usvs.experiment.organ_mesh(scene)`; while the context is active that name
+    `build_experiment` calls `usvs.sim.experiment.organ_mesh(scene)`; while the context is active that name
     is a memoised version keyed by the scene's ``organ`` section (the mesh depends on nothing else).
-    Keeping the same mesh object also keeps its `usvs.section.MeshSlicer` (cached per mesh object).
+    Keeping the same mesh object also keeps its `usvs.imaging.section.MeshSlicer` (cached per mesh object).
     Meshes are only read by the loop. One thread per worker: no concurrent patching.
     """
-    import usvs.experiment as experiment
+    import usvs.sim.experiment as experiment
 
     original = experiment.organ_mesh
 
@@ -288,9 +288,9 @@ def _mesh_cache() -> Iterator[None]:
 def _base(organ: str, repo: str) -> tuple[Path, np.ndarray, np.ndarray]:
     """(scene path, oMs* (4, 4), base semi-axes (3,) of the paper's model) of an organ, cached."""
     if (organ, repo) not in _BASE:
-        from usvs.experiment import organ_mesh
-        from usvs.organs import half_extents
+        from usvs.imaging.organs import half_extents
         from usvs.scene import load_scene
+        from usvs.sim.experiment import organ_mesh
 
         path = Path(repo) / ORGANS[organ]
         scene = load_scene(path, {"imaging.mode": "geometric"})
@@ -303,10 +303,10 @@ def _base(organ: str, repo: str) -> tuple[Path, np.ndarray, np.ndarray]:
 def run_trial(spec: TrialSpec, config: SweepConfig) -> dict:
     """Run one trial; returns its record (plain JSON-able values). Never raises: a failure of the
     harness itself is recorded with status ``exception`` and its traceback."""
-    from usvs.experiment import build_experiment
     from usvs.geometry import inverse, pose_error
-    from usvs.loop import run_loop, summary
     from usvs.scene import SceneError, load_scene
+    from usvs.sim.experiment import build_experiment
+    from usvs.sim.loop import run_loop, summary
 
     t0, cpu0 = time.perf_counter(), time.process_time()
     draw = spec.draw
@@ -383,11 +383,11 @@ def run_batch(specs: Sequence[TrialSpec], config: SweepConfig) -> list[dict]:
 
 def warm_up(organs: Sequence[str], repo: str) -> None:
     """Import the loop and build each organ's base scene and mesh in this process (before the clock)."""
-    import usvs.loop  # noqa: F401
+    import usvs.sim.loop  # noqa: F401
     from usvs.scene import load_scene
 
     with _mesh_cache():
-        import usvs.experiment as experiment
+        import usvs.sim.experiment as experiment
 
         for organ in organs:
             path, _, _ = _base(organ, repo)

@@ -11,7 +11,8 @@ import pytest
 from matplotlib.path import Path
 from scipy.spatial.transform import Rotation
 
-from usvs.bmode import (
+from usvs.geometry import make_pose
+from usvs.imaging.bmode import (
     ELEVATION_CUTOFF,
     BmodeParams,
     SpeckleField,
@@ -21,8 +22,7 @@ from usvs.bmode import (
     probe_to_pixel,
     render_bmode,
 )
-from usvs.ellipsoid import ellipse_polygon, exact_section, section_normals
-from usvs.geometry import make_pose
+from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals
 
 AXES = np.array([0.0056, 0.008, 0.0165])  # the paper's egg-shaped phantom, estimated (section IV-B)
 SMALL = BmodeParams(width_px=120, depth_px=140)  # 24 × 28 mm: fast tests
@@ -31,7 +31,7 @@ CLEAN = BmodeParams(width_px=120, depth_px=140, noise_std=0.0, boundary_echo=0.0
 
 
 class Cut(NamedTuple):
-    """The exact ellipse section as the loop's `usvs.section.Section` would give it."""
+    """The exact ellipse section as the loop's `usvs.imaging.section.Section` would give it."""
 
     contour: np.ndarray
     normals: np.ndarray

@@ -3,8 +3,8 @@
 import numpy as np
 from conftest import PAPER_AXES, random_cut
 
-from usvs.ellipsoid import ellipse_polygon, exact_section, section_normals, surface_normal
 from usvs.geometry import inverse, make_pose
+from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals, surface_normal
 
 
 def test_section_points_lie_on_ellipsoid_and_plane(rng):

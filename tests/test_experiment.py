@@ -5,16 +5,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from usvs.experiment import build_experiment
 from usvs.geometry import inverse, pose_error
 from usvs.scene import load_scene
-from usvs.world import probe_pose
+from usvs.sim.experiment import build_experiment
+from usvs.sim.world import probe_pose
 
 ROOT = Path(__file__).resolve().parent.parent
-SHIPPED = sorted((ROOT / "scenes").glob("**/*.yaml"))
+from usvs.resources import SCENES_DIR  # noqa: E402
+
+SHIPPED = sorted(SCENES_DIR.glob("**/*.yaml"))
 
 
-@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.relative_to(ROOT / "scenes").as_posix())
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.relative_to(SCENES_DIR).as_posix())
 def test_shipped_scene_builds_at_its_initial_pose(path):
     scene = load_scene(path)
     exp = build_experiment(scene, path)

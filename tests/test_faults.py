@@ -4,16 +4,16 @@ Faults are injected at their source: a sensor that returns a corrupted contour, 
 out of the image plane, a physics state made unstable, IK bounds made infeasible, tight speed limits.
 """
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from usvs.experiment import build_experiment
-from usvs.loop import run_loop, summary
+from usvs.resources import SCENES_DIR
 from usvs.scene import load_scene
+from usvs.sim.experiment import build_experiment
+from usvs.sim.loop import run_loop, summary
 
-TINY = Path(__file__).resolve().parent.parent / "scenes" / "tiny" / "ellipsoid_boundary.yaml"
+TINY = SCENES_DIR / "tiny" / "ellipsoid_boundary.yaml"
 
 
 def experiment(**overrides):

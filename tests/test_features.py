@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 from conftest import PAPER_AXES, random_cut
 
-from usvs.ellipsoid import ellipse_polygon, exact_features, exact_section
-from usvs.features import (
+from usvs.imaging.ellipsoid import ellipse_polygon, exact_features, exact_section
+from usvs.vision.features import (
     MOMENT_INDICES,
     SCALE,
     error_norm,
@@ -11,7 +11,7 @@ from usvs.features import (
     feature_jacobian,
     features,
 )
-from usvs.moments import polygon_moments
+from usvs.vision.moments import polygon_moments
 
 AXES_SETS = [PAPER_AXES, np.array([0.02, 0.02, 0.03]), np.array([0.005, 0.012, 0.009])]
 

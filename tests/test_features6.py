@@ -7,15 +7,18 @@ import numpy as np
 import pytest
 from conftest import PAPER_AXES, random_cut
 
-from usvs.ellipsoid import (
+from usvs.geometry import inverse, pose_error, pose_from_rotvec, twist_exp
+from usvs.imaging.ellipsoid import (
     ellipse_polygon,
     exact_features,
     exact_section,
     finite_difference_interaction,
     section_normals,
 )
-from usvs.features import MOMENT_INDICES, SCALE, feature_error, features
-from usvs.features6 import (
+from usvs.imaging.organs import egg_mesh, half_extents, heart_mesh
+from usvs.imaging.section import section
+from usvs.vision.features import MOMENT_INDICES, SCALE, feature_error, features
+from usvs.vision.features6 import (
     MOMENT6_INDICES,
     SCALE6,
     boundary_interaction6,
@@ -25,12 +28,9 @@ from usvs.features6 import (
     feature6_jacobian,
     features6,
 )
-from usvs.geometry import inverse, pose_error, pose_from_rotvec, twist_exp
-from usvs.interaction import boundary_interaction, boundary_moment_interaction, boundary_moment_rows
-from usvs.moments import polygon_moments
-from usvs.organs import egg_mesh, half_extents, heart_mesh
-from usvs.section import section
-from usvs.servo import ServoLaw, combine_interaction, control_twist
+from usvs.vision.interaction import boundary_interaction, boundary_moment_interaction, boundary_moment_rows
+from usvs.vision.moments import polygon_moments
+from usvs.vision.servo import ServoLaw, combine_interaction, control_twist
 
 ORDER3 = [(i, k - i) for k in range(4) for i in range(k, -1, -1)]
 
@@ -59,7 +59,7 @@ def mesh_features6(mesh):
 
 
 def finite_difference_interaction6(feature_fn, sMo, step):
-    """Central differences (6, 6): `usvs.ellipsoid.finite_difference_interaction` (5 rows, α wrapped) on the
+    """Central differences (6, 6): `usvs.imaging.ellipsoid.finite_difference_interaction` (5 rows, α wrapped) on the
     first five features, and on χ placed in a 5-vector (its slot 0; the wrapped slot 2 stays 0)."""
     L5 = finite_difference_interaction(lambda T: feature_fn(T)[:5], sMo, step)
     L6 = finite_difference_interaction(lambda T: np.array([feature_fn(T)[5], 0.0, 0.0, 0.0, 0.0]), sMo, step)

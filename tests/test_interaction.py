@@ -4,22 +4,22 @@ import numpy as np
 import pytest
 from conftest import PAPER_AXES, random_cut
 
-from usvs.ellipsoid import (
+from usvs.geometry import inverse
+from usvs.imaging.ellipsoid import (
     ellipse_polygon,
     exact_features,
     exact_section,
     finite_difference_interaction,
     section_normals,
 )
-from usvs.features import SCALE, feature_jacobian
-from usvs.geometry import inverse
-from usvs.interaction import (
+from usvs.vision.features import SCALE, feature_jacobian
+from usvs.vision.interaction import (
     MIN_INPLANE_NORMAL,
     boundary_interaction,
     paper_coefficients,
     paper_interaction,
 )
-from usvs.moments import polygon_moments
+from usvs.vision.moments import polygon_moments
 
 AXES_SETS = [PAPER_AXES, np.array([0.02, 0.015, 0.03]), np.array([0.006, 0.008, 0.0165])]
 
@@ -148,7 +148,7 @@ def test_inverse_pose_convention(rng):
 def test_paper_rows_equal_the_term_by_term_equations(rng):
     """`paper_moment_interaction` evaluates eqs 7, 22, 23 as one product; compare with `inplane_columns` and
     `paper_f` called per column (moments of orders above 4 must not enter)."""
-    from usvs.interaction import _I, _J, inplane_columns, paper_f, paper_moment_interaction
+    from usvs.vision.interaction import _I, _J, inplane_columns, paper_f, paper_moment_interaction
 
     for _ in range(10):
         sMo = random_cut(rng, PAPER_AXES)
@@ -169,7 +169,7 @@ def test_paper_rows_equal_the_term_by_term_equations(rng):
 def test_boundary_inplane_columns_are_eq_7_for_either_winding(rng):
     """In-plane columns of the boundary form equal eq 7 (exact for a polygon: moments of order ≤ 3), for
     either winding; the k columns do not depend on the winding."""
-    from usvs.interaction import _I, _J, boundary_moment_interaction, inplane_columns
+    from usvs.vision.interaction import _I, _J, boundary_moment_interaction, inplane_columns
 
     sMo = generic_cuts(rng, PAPER_AXES, 1)[0]
     P = ellipse_polygon(exact_section(PAPER_AXES, sMo), 200)

@@ -1,15 +1,15 @@
 """The closed loop on tiny scenes: convergence, twist tracking, limits, summary contract."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from usvs.experiment import build_experiment
-from usvs.loop import STATUSES, run_loop, summary, tracking_error
+from usvs.resources import SCENES_DIR
 from usvs.scene import load_scene
+from usvs.sim.experiment import build_experiment
+from usvs.sim.loop import STATUSES, run_loop, summary, tracking_error
 
-TINY = Path(__file__).resolve().parent.parent / "scenes" / "tiny"
+TINY = SCENES_DIR / "tiny"
 
 CONTRACT_KEYS = {
     "scene", "status", "frames", "sim_time_s", "wall_time_s", "s_star", "s_initial", "s_final", "error_final",
@@ -83,7 +83,7 @@ def test_estimated_normals_converge_like_the_exact_matrix():
                            **{"servo.interaction": "estimated", "convergence.tolerance": 0.3})
     assert result.status == "converged", result.message
     assert exp.normal_confidence > 0.5
-    from usvs.loop import relative_interaction_error
+    from usvs.sim.loop import relative_interaction_error
 
     last = result.frames[-1]
     obs = exp.imaging.observe(np.linalg.inv(last.wMs) @ last.wMo)

@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from usvs.moments import polygon_moments
+from usvs.vision.moments import polygon_moments
 
 
 def star_polygon(rng, n, center=(0.0, 0.0), radius=1.0):
@@ -100,7 +100,7 @@ def test_cyclic_shift_and_translation(rng):
 
 
 def test_signed_area_and_centroid(rng):
-    from usvs.moments import centroid, signed_area
+    from usvs.vision.moments import centroid, signed_area
 
     P = star_polygon(rng, 30, (0.4, -0.3))
     M = polygon_moments(P, order=1)

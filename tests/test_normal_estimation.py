@@ -10,27 +10,27 @@ import pytest
 from conftest import PAPER_AXES, random_cut
 from scipy.spatial.transform import Rotation
 
-from usvs.ellipsoid import (
+from usvs.geometry import inverse, make_pose, pose_from_rotvec, twist_exp
+from usvs.imaging.ellipsoid import (
     ellipse_polygon,
     exact_features,
     exact_section,
     finite_difference_interaction,
     section_normals,
 )
-from usvs.features import SCALE, error_norm, feature_error, features
-from usvs.geometry import inverse, make_pose, pose_from_rotvec, twist_exp
-from usvs.interaction import boundary_interaction
-from usvs.moments import polygon_moments
-from usvs.normal_estimation import (
+from usvs.imaging.organs import PAPER_EGG_AXES, egg_mesh, heart_mesh
+from usvs.imaging.section import section
+from usvs.vision.features import SCALE, error_norm, feature_error, features
+from usvs.vision.interaction import boundary_interaction
+from usvs.vision.moments import polygon_moments
+from usvs.vision.normal_estimation import (
     MAX_SLOPE,
     NormalEstimate,
     NormalEstimationError,
     NormalEstimator,
     probing_twist,
 )
-from usvs.organs import PAPER_EGG_AXES, egg_mesh, heart_mesh
-from usvs.section import section
-from usvs.servo import ServoLaw, control_twist
+from usvs.vision.servo import ServoLaw, control_twist
 
 DT = 1.0 / 25.0  # the image period of the paper
 N_POINTS = 200

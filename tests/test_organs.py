@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib.util
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,8 +10,8 @@ import shapely
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from usvs.ellipsoid import exact_section
-from usvs.organs import (
+from usvs.imaging.ellipsoid import exact_section
+from usvs.imaging.organs import (
     ELLIPSOID_FREQUENCY,
     HEART_PATH,
     PAPER_EGG_AXES,
@@ -27,9 +26,10 @@ from usvs.organs import (
     make_organ_mesh,
     user_mesh,
 )
-from usvs.section import section, section_loops
+from usvs.imaging.section import section, section_loops
+from usvs.resources import MODELS_DIR
 
-MAKE_HEART = Path(__file__).resolve().parent.parent / "models" / "make_heart.py"
+MAKE_HEART = MODELS_DIR / "make_heart.py"
 
 
 def closed_outward(mesh: trimesh.Trimesh) -> bool:

@@ -1,4 +1,4 @@
-"""Tests for usvs.record: a real MuJoCo model, a recording written to disk and read back with
+"""Tests for usvs.output.record: a real MuJoCo model, a recording written to disk and read back with
 Rerun's chunk reader (`rr.chunk.RrdReader`), checked against MuJoCo's own kinematics and the
 synthetic frames that were logged."""
 
@@ -16,7 +16,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from usvs.geometry import make_pose
-from usvs.record import (
+from usvs.output.record import (
     CONDITION,
     ERROR_ENTITIES,
     ERROR_NORM,
@@ -45,7 +45,7 @@ from usvs.record import (
     geom_trimesh,
     visual_geoms,
 )
-from usvs.trace import FrameRecord
+from usvs.sim.trace import FrameRecord
 
 ARM_XML = """
 <mujoco>

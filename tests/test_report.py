@@ -1,4 +1,4 @@
-"""Tests for usvs.report: the four-panel PNG and the feature table."""
+"""Tests for usvs.output.report: the four-panel PNG and the feature table."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from usvs.geometry import pose_from_rotvec
-from usvs.report import ReportError, print_table, reached_contour, write_figure
-from usvs.trace import FrameRecord
+from usvs.output.report import ReportError, print_table, reached_contour, write_figure
+from usvs.sim.trace import FrameRecord
 
 S_INITIAL = np.array([0.008, 0.045, 0.6, 0.02, 4e-4])
 S_STAR = np.array([-0.003, 0.035, -0.2, 0.014, 2.5e-4])

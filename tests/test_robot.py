@@ -1,4 +1,4 @@
-"""Differential IK (usvs.robot) on the real arm model: mink as reference, MuJoCo as ground truth."""
+"""Differential IK (usvs.sim.robot) on the real arm model: mink as reference, MuJoCo as ground truth."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from usvs.geometry import make_pose, pose_error, pose_from_rotvec, twist_exp
-from usvs.robot import (
+from usvs.sim.robot import (
     UR5E_MAX_JOINT_SPEED,
     IKError,
     IKFailure,
@@ -18,7 +18,7 @@ from usvs.robot import (
     physics_steps_per_control,
     send_joint_targets,
 )
-from usvs.world import World, build_world, joint_positions, probe_pose, set_joint_positions
+from usvs.sim.world import World, build_world, joint_positions, probe_pose, set_joint_positions
 
 ORGAN_CENTRE = np.array([0.45, 0.0, 0.2])
 CONTROL_DT = 0.004  # 250 Hz

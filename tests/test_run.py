@@ -11,7 +11,9 @@ import rerun as rr
 from test_loop import CONTRACT_KEYS
 
 ROOT = Path(__file__).resolve().parent.parent
-TINY = ROOT / "scenes" / "tiny" / "ellipsoid_short.yaml"
+from usvs.resources import SCENES_DIR  # noqa: E402
+
+TINY = SCENES_DIR / "tiny" / "ellipsoid_short.yaml"
 
 
 def usvs_run(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:

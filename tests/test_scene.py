@@ -20,12 +20,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
+import usvs
 from usvs import scene as scene_module
-from usvs.ellipsoid import ellipse_polygon, exact_features, exact_section, finite_difference_interaction
 from usvs.geometry import inverse
+from usvs.imaging.ellipsoid import ellipse_polygon, exact_features, exact_section, finite_difference_interaction
+from usvs.resources import DEFAULT_ARM_PATH, SCENES_DIR
 from usvs.scene import (
     DOCS_PATH,
-    REPO_ROOT,
     SCHEMA_PATH,
     Pose,
     Scene,
@@ -37,7 +38,7 @@ from usvs.scene import (
     scene_reference_table,
 )
 
-SHIPPED = sorted((REPO_ROOT / "scenes").glob("*.yaml")) + sorted((REPO_ROOT / "scenes" / "tiny").glob("*.yaml"))
+SHIPPED = sorted((SCENES_DIR).glob("*.yaml")) + sorted((SCENES_DIR / "tiny").glob("*.yaml"))
 EXPECTED_SHIPPED = {
     "ellipsoid_exact", "ellipsoid_errors", "egg_bmode", "heart_bmode",
     "ellipsoid_short", "ellipsoid_boundary", "bmode_short",
@@ -83,7 +84,7 @@ def test_every_expected_scene_is_shipped():
     assert {p.stem for p in SHIPPED} >= EXPECTED_SHIPPED
 
 
-@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.relative_to(REPO_ROOT).as_posix())
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.relative_to(SCENES_DIR).as_posix())
 def test_shipped_scene_loads(path):
     scene = load_scene(path)
     assert scene.name == path.stem
@@ -136,8 +137,8 @@ def test_shipped_ellipsoid_target_is_generic_and_visible(path):
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
 def test_shipped_scene_images_fit_on_the_real_mesh(path):
     """On the organ mesh the run will use, the initial and desired sections exist and stay in the image."""
-    from usvs.experiment import organ_mesh
-    from usvs.section import leaves_field_of_view, section
+    from usvs.imaging.section import leaves_field_of_view, section
+    from usvs.sim.experiment import organ_mesh
 
     scene = load_scene(path)
     mesh = organ_mesh(scene)
@@ -149,16 +150,16 @@ def test_shipped_scene_images_fit_on_the_real_mesh(path):
 
 def test_default_scene_path():
     path = default_scene_path()
-    assert path == REPO_ROOT / "scenes" / "ellipsoid_exact.yaml"
-    assert path.parent.parent == Path(scene_module.__file__).resolve().parent.parent
+    assert path == SCENES_DIR / "ellipsoid_exact.yaml"
+    assert path.is_file() and path.parent.parent == Path(usvs.__file__).resolve().parent
     scene = load_scene(path)
     assert scene.servo.gain == 1.5 and scene.servo.interaction == "paper"
     assert scene.organ.semi_axes_m == (0.01, 0.025, 0.04)
 
 
 def test_ellipsoid_errors_scene_has_the_papers_errors():
-    exact = load_scene(REPO_ROOT / "scenes" / "ellipsoid_exact.yaml")
-    errors = load_scene(REPO_ROOT / "scenes" / "ellipsoid_errors.yaml")
+    exact = load_scene(SCENES_DIR / "ellipsoid_exact.yaml")
+    errors = load_scene(SCENES_DIR / "ellipsoid_errors.yaml")
     ratio = np.array(errors.servo.model.semi_axes_m) / np.array(errors.organ.semi_axes_m)
     np.testing.assert_allclose(np.abs(ratio - 1.0), 0.5)
     E = errors.servo.model.organ_pose_error
@@ -168,7 +169,7 @@ def test_ellipsoid_errors_scene_has_the_papers_errors():
 
 
 def test_egg_bmode_section_fits_the_papers_image():
-    scene = load_scene(REPO_ROOT / "scenes" / "egg_bmode.yaml")
+    scene = load_scene(SCENES_DIR / "egg_bmode.yaml")
     bmode = scene.imaging.bmode
     assert (bmode.width_px, bmode.depth_px, bmode.pixel_size_m) == (180, 210, 0.0002)
     assert scene.field_of_view_m == pytest.approx((0.036, 0.042))
@@ -581,7 +582,7 @@ def test_minimal_scene_takes_documented_defaults(tmp_path):
     assert (scene.rates.image_hz, scene.rates.control_hz, scene.rates.physics_dt_s) == (25, 250, 0.002)
     assert scene.rates.controls_per_image == 10 and scene.rates.physics_steps_per_control == 2
     assert scene.imaging.mode == "geometric" and scene.record.enabled and scene.record.figure
-    assert scene.robot.model is None and scene.robot.mjcf_path == REPO_ROOT / "models" / "arm.xml"
+    assert scene.robot.model is None and scene.robot.mjcf_path == DEFAULT_ARM_PATH
     assert scene.probe.calibration_error.matrix() == pytest.approx(np.eye(4))
 
 
@@ -680,7 +681,7 @@ def test_overrides(tmp_path):
 
 def test_bmode_section_matches_bmode_params():
     """`BmodeParams(**scene.imaging.bmode.model_dump())` must work and keep the defaults."""
-    from usvs.bmode import BmodeParams
+    from usvs.imaging.bmode import BmodeParams
 
     names = {f.name for f in dataclasses.fields(BmodeParams)}
     assert set(scene_module.BMode.model_fields) == names
@@ -688,7 +689,7 @@ def test_bmode_section_matches_bmode_params():
 
 
 def test_adaptive_gain_matches_servo():
-    from usvs.servo import AdaptiveGain
+    from usvs.vision.servo import AdaptiveGain
 
     names = {f.name for f in dataclasses.fields(AdaptiveGain)}
     assert set(scene_module.AdaptiveGain.model_fields) == names

@@ -9,10 +9,10 @@ import trimesh
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from usvs.ellipsoid import exact_section, section_normals
 from usvs.geometry import inverse, make_pose
-from usvs.organs import ELLIPSOID_FREQUENCY, PAPER_ELLIPSOID_AXES, egg_mesh, ellipsoid_mesh, heart_mesh
-from usvs.section import (
+from usvs.imaging.ellipsoid import exact_section, section_normals
+from usvs.imaging.organs import ELLIPSOID_FREQUENCY, PAPER_ELLIPSOID_AXES, egg_mesh, ellipsoid_mesh, heart_mesh
+from usvs.imaging.section import (
     MeshSlicer,
     Section,
     SectionError,

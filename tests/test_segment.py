@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from usvs.bmode import BmodeParams, SpeckleField, probe_to_pixel, render_bmode
-from usvs.ellipsoid import ellipse_polygon, exact_section, section_normals, wrap_half_pi
-from usvs.features import features
 from usvs.geometry import make_pose
-from usvs.moments import polygon_moments
-from usvs.segment import ContourTracker, SegmentationLost, SegmentParams, extract_contour
+from usvs.imaging.bmode import BmodeParams, SpeckleField, probe_to_pixel, render_bmode
+from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals, wrap_half_pi
+from usvs.imaging.segment import ContourTracker, SegmentationLost, SegmentParams, extract_contour
+from usvs.vision.features import features
+from usvs.vision.moments import polygon_moments
 
 AXES = np.array([0.0056, 0.008, 0.0165])  # section IV-B's egg phantom, semi-axes in metres
 PARAMS = BmodeParams()  # the paper's 180 × 210 px at 0.2 mm

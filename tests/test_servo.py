@@ -2,12 +2,12 @@ import numpy as np
 import pytest
 from conftest import PAPER_AXES
 
-from usvs.ellipsoid import ellipse_polygon, exact_section, section_normals
-from usvs.features import SCALE, error_norm, feature_error, features
 from usvs.geometry import inverse, pose_from_rotvec, twist_exp
-from usvs.interaction import boundary_interaction, paper_interaction
-from usvs.moments import polygon_moments
-from usvs.servo import AdaptiveGain, ServoLaw, combine_interaction, control_twist, pseudo_inverse, saturate
+from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals
+from usvs.vision.features import SCALE, error_norm, feature_error, features
+from usvs.vision.interaction import boundary_interaction, paper_interaction
+from usvs.vision.moments import polygon_moments
+from usvs.vision.servo import AdaptiveGain, ServoLaw, combine_interaction, control_twist, pseudo_inverse, saturate
 
 
 def test_adaptive_gain_parameters():

@@ -1,8 +1,6 @@
-"""The arm model (models/arm.xml) and the composed world (usvs.world): ground truth from MuJoCo."""
+"""The arm model (models/arm.xml) and the composed world (usvs.sim.world): ground truth from MuJoCo."""
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -10,7 +8,8 @@ import pytest
 import trimesh
 
 from usvs.geometry import make_pose, pose_from_rotvec
-from usvs.world import (
+from usvs.resources import MODELS_DIR
+from usvs.sim.world import (
     DEFAULT_ARM_PATH,
     World,
     WorldError,
@@ -40,7 +39,7 @@ def world() -> World:
 
 
 def test_default_arm_path_is_in_the_repository():
-    assert DEFAULT_ARM_PATH == Path(__file__).resolve().parent.parent / "models" / "arm.xml"
+    assert DEFAULT_ARM_PATH == MODELS_DIR / "arm.xml"
     assert DEFAULT_ARM_PATH.is_file()
 
 

@@ -1,110 +1,13 @@
-"""Visual features s = (xg, yg, α, l1, a) from image moments (paper eqs 8, 24, 25, corrected).
+"""Stable import path of the public API (docs/design.md): the implementation lives in `usvs.vision.features`."""
 
-Corrections to the paper (DESIGN.md): α = ½·atan2(2μ11, μ20 − μ02) (eq 8 prints μ20 + μ02), and
-l1 = sqrt((2/a)(μ20 + μ02 + sqrt((μ20 − μ02)² + 4μ11²))) (eq 25 drops the outer square root), so
-that l1 is the semi-major axis of the ellipse with the same second moments, in metres.
-"""
+from usvs.vision.features import (  # noqa: F401
+    FEATURE_NAMES,
+    FEATURE_UNITS,
+    SCALE,
+    error_norm,
+    feature_error,
+    feature_jacobian,
+    features,
+)
 
-from __future__ import annotations
-
-import math
-
-import numpy as np
-
-FEATURE_NAMES = ("xg", "yg", "alpha", "l1", "a")
-FEATURE_UNITS = ("m", "m", "rad", "m", "m^2")
-
-#: Error scale for norms and tolerances: (1 mm, 1 mm, 1°, 1 mm, 10 mm²).
-SCALE = np.array([1e-3, 1e-3, np.deg2rad(1.0), 1e-3, 10e-6])
-
-#: The moments the features depend on, in the column order of `feature_jacobian`.
-MOMENT_INDICES = ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))
-
-_HALF_PI = 0.5 * math.pi
-
-
-def central_moments(M: np.ndarray) -> tuple[float, float, float, float, float, float]:
-    """(a, xg, yg, μ20, μ02, μ11) from the moment array M (M[i, j] = m_ij, order ≥ 2), as plain floats."""
-    (m00, m01, m02), (m10, m11, _), (m20, _, _) = M[:3, :3].tolist()
-    if m00 == 0.0:
-        m00 = np.float64(m00)  # numpy's inf/NaN (with a warning) rather than ZeroDivisionError
-    xg, yg = m10 / m00, m01 / m00
-    return m00, xg, yg, m20 - m00 * xg * xg, m02 - m00 * yg * yg, m11 - m00 * xg * yg
-
-
-def _wrap_half_pi(angle: float) -> float:
-    """`usvs.ellipsoid.wrap_half_pi` for one float: into (−π/2, π/2] (Python's % has numpy's sign rule)."""
-    return _HALF_PI - (_HALF_PI - angle) % math.pi
-
-
-def _sqrt(x: float) -> float:
-    """math.sqrt that returns NaN for negative input (as np.sqrt, without the warning)."""
-    return math.sqrt(x) if x >= 0.0 else math.nan
-
-
-def features(M: np.ndarray) -> np.ndarray:
-    """Features s = (xg, yg, α, l1, a) (5,) in m, m, rad, m, m² from moments M (order ≥ 2).
-
-    Eqs 8, 24, 25 with DESIGN.md's two corrections. α ∈ (−π/2, π/2].
-    """
-    if not M[0, 0] > 0.0:
-        raise ValueError(f"features need a positive area m00, got {M[0, 0]}")
-    a, xg, yg, mu20, mu02, mu11 = central_moments(M)
-    d = mu20 - mu02
-    delta = math.hypot(d, 2.0 * mu11)
-    alpha = _wrap_half_pi(0.5 * math.atan2(2.0 * mu11, d))
-    l1 = _sqrt(2.0 / a * (mu20 + mu02 + delta))
-    return np.array([xg, yg, alpha, l1, a])
-
-
-def feature_error(s: np.ndarray, s_star: np.ndarray) -> np.ndarray:
-    """Error s − s* (5,), with the α component wrapped into (−π/2, π/2] (α is defined modulo π)."""
-    e = np.subtract(s, s_star, dtype=float)
-    e[2] = _wrap_half_pi(float(e[2]))
-    return e
-
-
-def error_norm(error: np.ndarray) -> float:
-    """‖error / SCALE‖: the dimensionless error norm used for tolerances (DESIGN.md)."""
-    scaled = np.asarray(error, dtype=float) / SCALE
-    return math.sqrt(scaled @ scaled)  # what np.linalg.norm computes for a vector
-
-
-def feature_jacobian(M: np.ndarray) -> np.ndarray:
-    """Analytic ∂s/∂m (5, 6): features against the moments of `MOMENT_INDICES`.
-
-    Columns follow (m00, m10, m01, m20, m11, m02). For a circular section (μ20 = μ02, μ11 = 0) α is
-    undefined; its row is then set to zero and the l1 row uses the limit Δ → 0 on one side.
-    """
-    a, xg, yg, mu20, mu02, mu11 = central_moments(M)
-    # Differentials against (m00, m10, m01, m20, m11, m02) of the centred moments (μ20 = m20 − m10²/m00, …):
-    #   dμ20 = (xg², −2xg, 0, 1, 0, 0), dμ02 = (yg², 0, −2yg, 0, 0, 1), dμ11 = (xg·yg, −yg, −xg, 0, 1, 0),
-    # hence of d = μ20 − μ02 and S = μ20 + μ02:
-    xx, yy, xy = xg * xg, yg * yg, xg * yg
-    d_d = (xx - yy, -2.0 * xg, 2.0 * yg, 1.0, 0.0, -1.0)
-    d_S = (xx + yy, -2.0 * xg, -2.0 * yg, 1.0, 0.0, 1.0)
-    d_mu11 = (xy, -yg, -xg, 0.0, 1.0, 0.0)
-
-    d = mu20 - mu02
-    delta2 = d * d + 4.0 * mu11 * mu11
-    delta = _sqrt(delta2)
-    S = mu20 + mu02
-    tiny = 1e-12 * S * S
-    if delta2 > tiny:
-        # α = ½ atan2(2μ11, d): dα = (d·dμ11 − μ11·dd) / Δ²;  Δ = sqrt(d² + 4μ11²): dΔ = (d·dd + 4μ11·dμ11) / Δ.
-        d_alpha = [(d * p - mu11 * q) / delta2 for p, q in zip(d_mu11, d_d, strict=True)]
-        d_delta = [(d * q + 4.0 * mu11 * p) / delta for p, q in zip(d_mu11, d_d, strict=True)]
-    else:
-        d_alpha = d_delta = [0.0] * 6
-    # l1² = (2/a)(S + Δ): d(l1²) = −(2/a²)(S + Δ)·da + (2/a)(dS + dΔ), da = (1, 0, …); dl1 = d(l1²) / (2 l1).
-    two_l1 = 2.0 * _sqrt(2.0 / a * (S + delta))
-    if two_l1 == 0.0:
-        two_l1 = np.float64(two_l1)  # degenerate section: numpy's inf/NaN, as for the other rows
-    c = 2.0 / a
-    d_l1 = [c * (q + r) / two_l1 for q, r in zip(d_S, d_delta, strict=True)]
-    d_l1[0] = (-2.0 / (a * a) * (S + delta) + c * (d_S[0] + d_delta[0])) / two_l1
-    J = [-xg / a, 1.0 / a, 0.0, 0.0, 0.0, 0.0, -yg / a, 0.0, 1.0 / a, 0.0, 0.0, 0.0]
-    J += d_alpha
-    J += d_l1
-    J += (1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    return np.array(J).reshape(5, 6)
+__all__ = ["FEATURE_NAMES", "FEATURE_UNITS", "SCALE", "error_norm", "feature_error", "feature_jacobian", "features"]

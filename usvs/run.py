@@ -106,8 +106,8 @@ def run(argv: list[str] | None = None) -> int:
     wall_start = time.perf_counter()
     try:
         # Imported here so that `--help` and bad scene files answer fast.
-        from usvs.experiment import build_experiment
-        from usvs.loop import run_loop, summary
+        from usvs.sim.experiment import build_experiment
+        from usvs.sim.loop import run_loop, summary
 
         try:
             exp = build_experiment(scene, scene_path)
@@ -133,7 +133,7 @@ def run(argv: list[str] | None = None) -> int:
         return EXIT_INTERNAL
 
     if not args.quiet:
-        from usvs.report import print_table
+        from usvs.output.report import print_table
 
         def features_of(key: str) -> np.ndarray:  # the summary's lists, None → NaN
             values = payload[key]
@@ -145,7 +145,7 @@ def run(argv: list[str] | None = None) -> int:
 
 
 def _make_recorder(exp, out_dir: Path, *, spawn: bool):
-    from usvs.record import Recorder
+    from usvs.output.record import Recorder
 
     scene = exp.scene
     bmode = scene.imaging.bmode if scene.imaging.mode == "bmode" else None
@@ -160,7 +160,7 @@ def _make_recorder(exp, out_dir: Path, *, spawn: bool):
 
 
 def _write_figure(exp, result, path: Path) -> None:
-    from usvs.report import reached_contour, write_figure
+    from usvs.output.report import reached_contour, write_figure
 
     first = next((f.contour for f in result.frames if f.contour is not None), None)
     if first is None:

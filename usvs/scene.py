@@ -42,10 +42,11 @@ from pydantic.fields import FieldInfo
 from pydantic_core import PydanticUndefined
 
 from usvs.geometry import pose_from_rotvec
+from usvs.resources import DEFAULT_ARM_PATH, DEFAULT_SCENE_PATH
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_SCENE = REPO_ROOT / "scenes" / "ellipsoid_exact.yaml"
-DEFAULT_ROBOT_MODEL = REPO_ROOT / "models" / "arm.xml"
+REPO_ROOT = Path(__file__).resolve().parent.parent  # a checkout: docs/ lives here
+DEFAULT_SCENE = DEFAULT_SCENE_PATH
+DEFAULT_ROBOT_MODEL = DEFAULT_ARM_PATH
 MESH_SUFFIXES = (".stl", ".obj", ".ply")
 MAX_PHYSICS_DT_S = 0.005
 _RATE_TOLERANCE = 1e-9
@@ -277,7 +278,7 @@ class Desired(_Model):
 
 
 class AdaptiveGain(_Model):
-    """λ(x) = (λ0 − λ∞)·exp(−λ'0·x/(λ0 − λ∞)) + λ∞ of the scaled error norm x (ViSP; usvs.servo)."""
+    """λ(x) = (λ0 − λ∞)·exp(−λ'0·x/(λ0 − λ∞)) + λ∞ of the scaled error norm x (ViSP; usvs.vision.servo)."""
 
     at_zero: Positive = Field(description="λ0 = λ(0), the gain near convergence (1/s).")
     at_infinity: Positive = Field(description="λ∞, the gain far from convergence (1/s).")
@@ -335,7 +336,7 @@ class Servo(_Model):
     model: EstimateModel = Field(EstimateModel(), description="Estimates used by the paper's L̂.")
     sixth_feature: StrictBool = Field(
         False,
-        description="Add the principal-axes skew χ of the section (usvs.features6) to the five features: with "
+        description="Add the principal-axes skew χ of the section (usvs.vision.features6) to the five features: with "
         "six features the probe pose is locally unique on a non-symmetric organ. Needs servo.interaction "
         "boundary or estimated.",
     )
@@ -402,7 +403,7 @@ class Convergence(_Model):
 
 
 class BMode(_Model):
-    """The simulated B-mode image (the fields of `usvs.bmode.BmodeParams`, same names and defaults).
+    """The simulated B-mode image (the fields of `usvs.imaging.bmode.BmodeParams`, same names and defaults).
 
     The image defines its own field of view, width_px·pixel_size_m by depth_px·pixel_size_m, which
     replaces probe.image_width_m/image_depth_m in bmode mode (`Scene.field_of_view_m`).

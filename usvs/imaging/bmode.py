@@ -1,0 +1,557 @@
+"""Simulated B-mode images of a linear ultrasound probe (the paper's section IV-B images).
+
+The image is the envelope of a complex baseband (IQ) echo signal, log-compressed to 8 bits. The
+physics is the linear convolution model of pulse–echo imaging:
+
+    IQ(x, y) = Σ_j a_j · h_z(z_j) · e^{2i k0 y_j} · g(x − x_j, y − y_j)  +  surface echo  +  noise
+
+- Tissue: point scatterers fixed in the organ frame {o} (`SpeckleField`, 40 per mm³ by default:
+  about 12 per −6 dB resolution cell, the usual criterion for fully developed speckle), circular
+  complex Gaussian amplitudes a_j, all drawn from one seed. Each frame takes those within
+  ±ELEVATION_CUTOFF·σ_e of the image plane whose in-plane position (x_j, y_j) in {s} lies inside the
+  section (exact even–odd test); h_z(z) = exp(−z²/2σ_e²) is the elevation beam profile and
+  e^{2i k0 y_j} (k0 = 2π f/c) the carrier's two-way phase at the scatterer's true depth. The
+  envelope is Rayleigh (fully developed speckle). Because the scatterers belong to the tissue, the
+  speckle moves with the organ in the image, and it decorrelates out of plane as the slab of
+  scatterers changes: the intensity correlation of planes Δz apart is ≈ exp(−Δz²/2σ_e²).
+- PSF: g(x, y) = exp(−x²/2σ_l² − y²/2σ_a²), the envelope of the in-plane pulse–echo PSF, applied
+  by one separable convolution of the scatterer image. The RF carrier (a cosine-modulated Gaussian
+  along y) is carried by the scatterer phase instead of the kernel: at 7.5 MHz its axial period is
+  0.1 mm, below the Nyquist limit of 0.2 mm pixels, so only its baseband equivalent can be sampled
+  on the image grid without aliasing; |IQ| is the envelope of the RF signal. Scatterers are placed
+  on the pixel grid bilinearly at positions rounded to half a pixel (`_splat`).
+- Surface echo: the organ surface is a specular reflector, a line of coherent (constant phase)
+  reflectors along the section contour with amplitude `boundary_echo`·|n_y|^`specular_exponent`
+  times the tissue speckle rms, n the unit outward surface normal in {s}: strongest where the
+  surface faces the beam (n along the beam axis y), vanishing at grazing incidence.
+- Water (outside the section): no scatterers, only electronic noise: complex white Gaussian noise
+  filtered by the PSF, rms `noise_std` times the tissue speckle rms, added before TGC (so TGC
+  amplifies it at depth). Noise frames are crops of a fixed noise bank at random offsets.
+- Attenuation: `attenuation_db_cm_mhz`·f dB per cm, two-way, along the tissue path above each pixel
+  (water is taken as lossless). TGC (`tgc=True`) is a depth-only gain, as on a scanner: at each
+  depth it compensates the mean two-way loss of the image columns that cross the organ.
+- Shadowing (`shadowing=True`): each crossing of the surface removes a fraction `shadow_strength`
+  of the intensity (times the incidence weight) from everything deeper in that column.
+- Log compression: 255 (white) is the tissue speckle rms + WHITE_DB dB (at gain_db = 0), 0 is
+  `dynamic_range_db` below; tissue sits near gray 140, the echo near 200, water near 0.
+
+Pixels exist only here (and in `usvs.imaging.segment`). Image column u (0 … W−1) and row v (0 … H−1) are
+pixel centres at x = (u − (W − 1)/2)·p, y = (v + 1/2)·p in {s} (`pixel_to_probe`,
+`probe_to_pixel`): the image is centred laterally on the probe axis and row 0 covers depths
+[0, p] below the transducer face.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+#: White level of the log compression, in dB above the tissue speckle rms at gain_db = 0.
+WHITE_DB = 20.0
+#: Tissue scatterers are taken within ±ELEVATION_CUTOFF·psf_elevation_m of the image plane.
+ELEVATION_CUTOFF = 2.0
+#: Boundary echo sampling step along the contour, in pixels.
+_BOUNDARY_STEP_PX = 0.5
+
+
+@dataclass(frozen=True)
+class BmodeParams:
+    """Linear-probe B-scan parameters (SI units unless the name says otherwise).
+
+    Attributes:
+        width_px, depth_px: image size W × H in pixels (columns lateral x, rows axial y).
+        pixel_size_m: square pixel side p in metres.
+        frequency_mhz: centre frequency f in MHz (sets the carrier phase and the attenuation).
+        sound_speed_m_s: speed of sound c in m/s.
+        psf_lateral_m, psf_axial_m, psf_elevation_m: standard deviations σ_l, σ_a, σ_e in metres of
+            the Gaussian amplitude envelope of the pulse–echo PSF (FWHM = 2.355 σ).
+        attenuation_db_cm_mhz: tissue attenuation in dB/(cm·MHz), one way.
+        tgc: time-gain compensation (depth-only gain compensating the mean tissue loss).
+        gain_db: overall receive gain in dB.
+        dynamic_range_db: displayed dynamic range of the log compression in dB.
+        boundary_echo: amplitude of the specular surface echo at normal incidence, relative to
+            the tissue speckle rms amplitude.
+        specular_exponent: the echo amplitude goes as |n_y|^specular_exponent.
+        noise_std: electronic noise rms amplitude relative to the tissue speckle rms (before TGC).
+        shadowing: attenuate everything behind the surface echoes.
+        shadow_strength: fraction of the intensity lost at one normal-incidence surface crossing.
+    """
+
+    width_px: int = 180
+    depth_px: int = 210
+    pixel_size_m: float = 2e-4
+    frequency_mhz: float = 7.5
+    sound_speed_m_s: float = 1540.0
+    psf_lateral_m: float = 3e-4
+    psf_axial_m: float = 1.5e-4
+    psf_elevation_m: float = 5e-4
+    attenuation_db_cm_mhz: float = 0.5
+    tgc: bool = True
+    gain_db: float = 0.0
+    dynamic_range_db: float = 50.0
+    boundary_echo: float = 3.0
+    specular_exponent: float = 2.0
+    noise_std: float = 0.02
+    shadowing: bool = False
+    shadow_strength: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("width_px", "depth_px"):
+            if int(getattr(self, name)) < 8:
+                raise ValueError(f"BmodeParams.{name} must be ≥ 8, got {getattr(self, name)}")
+        for name in ("pixel_size_m", "frequency_mhz", "sound_speed_m_s", "psf_lateral_m", "psf_axial_m",
+                     "psf_elevation_m", "dynamic_range_db"):
+            if not float(getattr(self, name)) > 0.0:
+                raise ValueError(f"BmodeParams.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("attenuation_db_cm_mhz", "boundary_echo", "specular_exponent", "noise_std"):
+            if not float(getattr(self, name)) >= 0.0:
+                raise ValueError(f"BmodeParams.{name} must be ≥ 0, got {getattr(self, name)}")
+        if not 0.0 <= self.shadow_strength < 1.0:
+            raise ValueError(f"BmodeParams.shadow_strength must be in [0, 1), got {self.shadow_strength}")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Image shape (H, W) = (depth_px, width_px)."""
+        return int(self.depth_px), int(self.width_px)
+
+    @property
+    def width_m(self) -> float:
+        """Lateral field of view W·p in metres."""
+        return self.width_px * self.pixel_size_m
+
+    @property
+    def depth_m(self) -> float:
+        """Imaging depth H·p in metres."""
+        return self.depth_px * self.pixel_size_m
+
+    @property
+    def wavenumber(self) -> float:
+        """Carrier wavenumber k0 = 2π f / c in rad/m."""
+        return 2.0 * np.pi * self.frequency_mhz * 1e6 / self.sound_speed_m_s
+
+
+# ----------------------------------------------------------------------------------------------
+# Pixel convention
+
+
+def probe_to_pixel(xy: np.ndarray, params: BmodeParams) -> np.ndarray:
+    """Image-plane points (..., 2) (x, y) in metres in {s} → pixel coordinates (..., 2) (u, v).
+
+    u = x/p + (W − 1)/2 (column), v = y/p − 1/2 (row); integer (u, v) are pixel centres.
+    """
+    xy = np.asarray(xy, float)
+    p = params.pixel_size_m
+    return np.stack([xy[..., 0] / p + 0.5 * (params.width_px - 1), xy[..., 1] / p - 0.5], axis=-1)
+
+
+def pixel_to_probe(uv: np.ndarray, params: BmodeParams) -> np.ndarray:
+    """Pixel coordinates (..., 2) (u, v) → image-plane points (..., 2) (x, y) in metres in {s}.
+
+    x = (u − (W − 1)/2)·p, y = (v + 1/2)·p; the inverse of `probe_to_pixel`.
+    """
+    uv = np.asarray(uv, float)
+    p = params.pixel_size_m
+    return np.stack([(uv[..., 0] - 0.5 * (params.width_px - 1)) * p, (uv[..., 1] + 0.5) * p], axis=-1)
+
+
+def _row_crossings(contour_uv: np.ndarray, rows: int, scale: float = 1.0,
+                   origin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Where the closed polygon (pixel coordinates) crosses the horizontal lines v = origin + r/scale,
+    r = 0 … rows−1: row indices r and crossing abscissae u (half-open rule: an edge from v_a to v_b
+    crosses the lines with min ≤ v < max, so every vertex is counted once)."""
+    q = np.asarray(contour_uv, float)
+    x0, y0 = q[:, 0], (q[:, 1] - origin) * scale
+    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    r0 = np.clip(np.ceil(np.minimum(y0, y1)), 0, rows).astype(np.intp)
+    r1 = np.clip(np.ceil(np.maximum(y0, y1)), 0, rows).astype(np.intp)
+    count = r1 - r0
+    e = np.repeat(np.arange(len(q)), count)
+    r = np.repeat(r0, count) + (np.arange(len(e)) - np.repeat(np.cumsum(count) - count, count))
+    return r, x0[e] + (r - y0[e]) * (x1[e] - x0[e]) / (y1[e] - y0[e])
+
+
+def _fill(contour_uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """uint8 raster (1 inside) of a closed polygon in pixel coordinates: pixel centre (u, v) = (j, i)
+    is inside by the even–odd rule (exact, unlike `cv2.fillPoly`, which also takes the pixels the
+    edges touch). Each crossing of a pixel row toggles the pixels to its right."""
+    h, w = shape
+    r, xc = _row_crossings(contour_uv, h)
+    col = np.clip(np.ceil(xc), 0, w).astype(np.intp)
+    toggles = np.bincount(r * (w + 1) + col, minlength=h * (w + 1)).reshape(h, w + 1)[:, :w]
+    return (np.cumsum(toggles, axis=1, dtype=np.int16) & 1).astype(np.uint8)
+
+
+def _inside_points(contour_uv: np.ndarray, u: np.ndarray, v: np.ndarray, bands: int = 16) -> np.ndarray:
+    """Boolean (n,): points (u, v) (pixel coordinates) inside the closed polygon, even–odd rule,
+    exact in u and to 1/`bands` pixel in v (each point is tested on its band's centre line)."""
+    v_min = float(np.min(contour_uv[:, 1]))
+    rows = int(np.ceil((float(np.max(contour_uv[:, 1])) - v_min) * bands)) + 1
+    r, xc = _row_crossings(contour_uv, rows, bands, v_min + 0.5 / bands)  # band b: v = v_min + (b + ½)/bands
+    order = np.lexsort((xc, r))
+    r, xc = r[order], xc[order]
+    per_row = np.bincount(r, minlength=rows)
+    k = int(per_row.max()) if len(r) else 0
+    table = np.full((rows, max(k, 1)), np.inf, np.float32)  # the crossings of each band, sorted
+    table[r, np.arange(len(r)) - np.repeat(np.cumsum(per_row) - per_row, per_row)] = xc
+    # Band b + 1 of a padded table: rows of +inf above and below the polygon (no crossing: outside).
+    b = np.clip((v - np.float32(v_min - 1.0 / bands)) * np.float32(bands), 0, rows + 1).astype(np.intp)
+    table = np.vstack([np.full((1, table.shape[1]), np.inf, np.float32), table,
+                       np.full((1, table.shape[1]), np.inf, np.float32)])
+    if k == 2:  # one span per row (convex-like rows): inside between the two crossings
+        return (table[b, 0] < u) & (u <= table[b, 1])
+    left = np.zeros(len(u), np.uint8)
+    for c in range(k):
+        left += table[b, c] < u
+    return (left & 1).astype(bool)
+
+
+def inside_mask(contour: np.ndarray | None, params: BmodeParams) -> np.ndarray:
+    """Boolean (H, W) mask of the pixels whose centre lies inside the section.
+
+    contour: (N, 2) section contour in metres in {s} (either winding), or None (all False).
+    Exact even–odd rule on the pixel centres.
+    """
+    if contour is None or len(contour) < 3:
+        return np.zeros(params.shape, bool)
+    return _fill(probe_to_pixel(contour, params), params.shape).astype(bool)
+
+
+# ----------------------------------------------------------------------------------------------
+# Tissue scatterers
+
+
+class SpeckleField:
+    """Random point scatterers fixed in the organ frame {o}: the tissue's acoustic texture.
+
+    The box `bounds_m` is divided into cubic cells of side `cell_m`; each cell holds the same number
+    M = round(density·cell³) of scatterers at uniform random positions, with circular complex
+    Gaussian amplitudes of unit mean power. Everything is drawn once from `seed`: the same seed
+    gives the same tissue. Per frame only the cells near the image plane are visited
+    (`near_plane`). Memory ≈ 20 bytes per scatterer.
+
+    Args:
+        seed: random seed.
+        bounds_m: (2, 3) lower and upper corners of the box in {o}, metres (e.g. trimesh
+            ``mesh.bounds`` with a margin). The organ must lie inside: there is no tissue texture
+            outside the box.
+        density_per_m3: scatterer number density (default 40 per mm³).
+        cell_m: cell side in metres (only a speed trade-off: cells are culled against the slab).
+    """
+
+    def __init__(self, seed: int, bounds_m, density_per_m3: float = 4e10, cell_m: float = 1e-3) -> None:
+        bounds = np.asarray(bounds_m, float)
+        if bounds.shape != (2, 3) or not np.all(bounds[1] > bounds[0]):
+            raise ValueError(f"bounds_m must be (2, 3) with upper > lower corner, got {bounds.tolist()}")
+        if not (density_per_m3 > 0.0 and cell_m > 0.0):
+            raise ValueError("density_per_m3 and cell_m must be > 0")
+        self.seed = int(seed)
+        self.cell_m = float(cell_m)
+        n_cells = np.maximum(np.ceil((bounds[1] - bounds[0]) / cell_m).astype(int), 1)
+        self.bounds_m = np.array([bounds[0], bounds[0] + n_cells * cell_m])
+        self.per_cell = max(1, round(density_per_m3 * cell_m**3))
+        self.density_per_m3 = self.per_cell / cell_m**3
+        idx = np.stack(np.meshgrid(*[np.arange(n) for n in n_cells], indexing="ij")).reshape(3, -1)
+        centres = self.bounds_m[0][:, None] + (idx + 0.5) * cell_m  # (3, C)
+        rng = np.random.default_rng(self.seed)
+        jitter = rng.uniform(-0.5, 0.5, (3, centres.shape[1], self.per_cell)) * cell_m
+        # Coordinates first (structure of arrays): (3, 3) @ (3, n) products are BLAS-fast.
+        self._centres = centres.astype(np.float32)
+        self._positions = (centres[:, :, None] + jitter).astype(np.float32)  # (3, C, M) in {o}
+        amp = rng.standard_normal((centres.shape[1], self.per_cell, 2), dtype=np.float32)
+        self._amplitudes = (amp * np.float32(0.5**0.5)).view(np.complex64)[..., 0]  # (C, M)
+
+    @classmethod
+    def for_ellipsoid(cls, axes, seed: int, margin_m: float = 3e-3, **kwargs) -> SpeckleField:
+        """A field covering the ellipsoid of semi-axes `axes` (3,) centred in {o}, plus a margin."""
+        half = np.asarray(axes, float) + margin_m
+        return cls(seed, np.array([-half, half]), **kwargs)
+
+    @classmethod
+    def around(cls, bounds_m, seed: int, margin_m: float = 3e-3, **kwargs) -> SpeckleField:
+        """A field covering the box `bounds_m` (2, 3) in {o} (e.g. trimesh ``mesh.bounds``) plus a margin."""
+        b = np.asarray(bounds_m, float)
+        return cls(seed, np.array([b[0] - margin_m, b[1] + margin_m]), **kwargs)
+
+    @property
+    def n_scatterers(self) -> int:
+        return int(self._amplitudes.size)
+
+    def near_plane(self, sMo: np.ndarray, half_thickness_m: float,
+                   box_xy_m: tuple[float, float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+        """Scatterers within the slab |z| < half_thickness of the image plane and the box in {s}.
+
+        Args:
+            sMo: (4, 4) pose of {o} in {s}.
+            half_thickness_m: slab half-thickness in metres.
+            box_xy_m: (x0, x1, y0, y1) in-plane box in {s}, metres.
+
+        Returns:
+            positions (3, n) float32 in {s} (metres, coordinates first) and amplitudes (n,) complex64.
+        """
+        P, A = self.slab(sMo[:3], half_thickness_m, box_xy_m)
+        x0, x1, y0, y1 = box_xy_m
+        m = (P[0] > x0) & (P[0] < x1) & (P[1] > y0) & (P[1] < y1)
+        return P[:, m], A[m]
+
+    def slab(self, affine: np.ndarray, half_thickness: float, box: tuple[float, float, float, float],
+             region: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Scatterers q with |c(q)| < half_thickness, c = affine(q)[2], mapped by `affine`.
+
+        Args:
+            affine: (3, 4) map from {o} (metres) to output coordinates (a, b, c), e.g. sMo[:3] for
+                {s}; c must be the distance to the image plane.
+            half_thickness: slab half-thickness in the units of c.
+            box: (a0, a1, b0, b1): only the cells that may hold points of this box are visited; the
+                points returned may lie slightly outside it.
+            region: optional (rows, cols) boolean grid over the box, node (i, j) at (a, b) = (j, i)
+                (a0 = b0 = −½): cells whose centre falls on a False node are skipped (pass a mask
+                dilated by the cell half extent).
+
+        Returns:
+            coordinates (3, n) float32 (a, b, c) and amplitudes (n,) complex64.
+        """
+        M = np.asarray(affine, np.float32)
+        R, t = M[:, :3], M[:, 3:]
+        a0, a1, b0, b1 = box
+        r = 0.5 * self.cell_m * np.abs(R).sum(axis=1)  # half extent of a cell along each output axis
+        near = np.flatnonzero(np.abs(R[2] @ self._centres + t[2]) < half_thickness + r[2])
+        c = R[:2] @ self._centres[:, near] + t[:2]
+        ok = (c[0] > a0 - r[0]) & (c[0] < a1 + r[0]) & (c[1] > b0 - r[1]) & (c[1] < b1 + r[1])
+        cells, c = near[ok], c[:, ok]
+        if region is not None:
+            i = np.clip((c[1] + np.float32(0.5)).astype(np.intp), 0, region.shape[0] - 1)
+            j = np.clip((c[0] + np.float32(0.5)).astype(np.intp), 0, region.shape[1] - 1)
+            cells = cells[region[i, j]]
+        P = R @ self._positions[:, cells].reshape(3, -1) + t
+        m = np.abs(P[2]) < half_thickness
+        return P[:, m], self._amplitudes[cells].reshape(-1)[m]
+
+
+# ----------------------------------------------------------------------------------------------
+# Image formation
+
+
+@lru_cache(maxsize=8)
+def _kernels(params: BmodeParams) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Lateral and axial PSF envelope kernels (peak 1, float32), the in-plane integral ∬g² (m²) of
+    the effective kernel of a scatterer (PSF ⊗ splat) and Σg² (pixels) of the sampled 2D kernel."""
+    p = params.pixel_size_m
+
+    def gauss(sigma: float) -> np.ndarray:
+        r = max(1, int(np.ceil(3.0 * sigma / p)))
+        k = np.arange(-r, r + 1) * p
+        return np.exp(-0.5 * (k / sigma) ** 2).astype(np.float32)
+
+    kx, ky = gauss(params.psf_lateral_m), gauss(params.psf_axial_m)
+    sum_g2 = float((kx.astype(float) ** 2).sum() * (ky.astype(float) ** 2).sum())
+    # E|IQ|² = ρ ∫h_z² dz · p² E[Σ_pixels k²], k the kernel of one scatterer: the PSF samples, or
+    # with probability ½ per axis (position rounded to a half pixel) the mean of two neighbours.
+    def mean_square(g: np.ndarray) -> float:
+        g = g.astype(float)
+        return 0.5 * float((g**2).sum() + ((0.5 * (g[1:] + g[:-1])) ** 2).sum() + 0.5 * g[0] ** 2)
+
+    in_plane = p**2 * mean_square(kx) * mean_square(ky)
+    return kx, ky, in_plane, sum_g2
+
+
+def tissue_rms(params: BmodeParams, field: SpeckleField) -> float:
+    """Expected rms amplitude of the tissue IQ signal (no attenuation), the unit of `boundary_echo`."""
+    _, _, in_plane, _ = _kernels(params)
+    return float(np.sqrt(field.density_per_m3 * np.sqrt(np.pi) * params.psf_elevation_m * in_plane))
+
+
+@lru_cache(maxsize=4)
+def _noise_bank(H: int, W: int) -> np.ndarray:
+    """(2H, 2W) circular complex white Gaussian noise of unit power, drawn once (fixed seed); each
+    frame crops an (H, W) window at a random offset and turns it by a random phase, ~20x cheaper
+    than drawing fresh normals."""
+    noise = np.random.default_rng(0x5EED).standard_normal((2 * H, 2 * W, 2), dtype=np.float32)
+    return (noise * np.float32(0.5**0.5)).view(np.complex64)[..., 0]
+
+
+def _splat(h: int, w: int, u: np.ndarray, v: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(h, w) image of weights (n,) (real or complex) splatted at sub-pixel positions (u, v) (pixel
+    units) bilinearly, positions quantised to half a pixel: each weight goes to the nearest node of
+    the half-pixel grid, which a tent filter ([½, 1, ½] per axis) brings back to pixels. That is
+    bilinear interpolation of positions rounded to ½ px, at the cost of one bincount. Points must
+    satisfy −0.25 < u < w − 0.75 and −0.25 < v < h − 0.75."""
+    H2, W2 = 2 * h, 2 * w
+    half = np.float32(0.5)
+    idx = ((v + v + half).astype(np.intp)) * W2 + (u + u + half).astype(np.intp)
+    if np.iscomplexobj(weights):
+        fine = np.empty((H2, W2, 2), np.float32)
+        fine[..., 0] = np.bincount(idx, weights.real, minlength=H2 * W2).reshape(H2, W2)
+        fine[..., 1] = np.bincount(idx, weights.imag, minlength=H2 * W2).reshape(H2, W2)
+    else:
+        fine = np.bincount(idx, weights, minlength=H2 * W2).astype(np.float32).reshape(H2, W2)
+    fine = cv2.sepFilter2D(fine, -1, _TENT, _TENT, borderType=cv2.BORDER_CONSTANT)[::2, ::2]
+    return np.ascontiguousarray(fine).view(np.complex64)[..., 0] if np.iscomplexobj(weights) else fine
+
+
+_TENT = np.array([0.5, 1.0, 0.5], np.float32)
+
+
+def _boundary_samples(contour_uv: np.ndarray, normals: np.ndarray, q: float
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points (u, v) every ≤ _BOUNDARY_STEP_PX along the contour (pixel coordinates) and their
+    reflector weights length·|n_y|^q (length in pixels)."""
+    d = np.roll(contour_uv, -1, axis=0) - contour_uv
+    length = np.hypot(d[:, 0], d[:, 1])
+    n = np.maximum(1, np.ceil(length / _BOUNDARY_STEP_PX).astype(np.intp))
+    seg = np.repeat(np.arange(len(contour_uv)), n)
+    frac = (np.arange(len(seg)) - np.repeat(np.cumsum(n) - n, n) + 0.5) / n[seg]
+    pts = contour_uv[seg] + d[seg] * frac[:, None]
+    weight = (length / n * np.abs(normals[:, 1]) ** q)[seg]
+    return pts[:, 0], pts[:, 1], weight
+
+
+class _Tissue(NamedTuple):
+    """The organ's contribution in a region of interest: reflectivity (tissue scatterers and surface
+    echo, attenuated) and the per-row TGC gain over the whole image."""
+
+    rows: slice
+    cols: slice
+    reflectivity: np.ndarray  # (h, w) complex64, tissue-rms units, before the PSF
+    tgc: np.ndarray  # (H,) float32 amplitude gain
+
+
+def _tissue(section, sMo: np.ndarray, params: BmodeParams, field: SpeckleField) -> _Tissue | None:
+    """Scatterers, surface echo, attenuation and shadowing inside the section's bounding box."""
+    H, W = params.shape
+    p = params.pixel_size_m
+    uv = probe_to_pixel(section.contour, params)
+    lo = np.maximum(np.floor(uv.min(axis=0)).astype(int) - 1, 0)
+    hi = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 1, [W - 1, H - 1])
+    if np.any(hi - lo < 2):
+        return None  # the section is outside the image
+    (u_lo, v_lo), (u_hi, v_hi) = lo, hi
+    h, w = v_hi - v_lo + 1, u_hi - u_lo + 1
+    local = uv - lo  # pixel coordinates in the region of interest
+    mask = _fill(local, (h, w))
+
+    # Tissue: the field's scatterers in the slab whose in-plane position is inside the section,
+    # mapped straight to ROI pixel coordinates (u, v) and elevation z (metres).
+    se = params.psf_elevation_m
+    to_roi = np.diag([1.0 / p, 1.0 / p, 1.0]) @ np.asarray(sMo, float)[:3]
+    to_roi[:2, 3] += [0.5 * (W - 1) - u_lo, -0.5 - v_lo]
+    reach = int(np.ceil(0.5 * field.cell_m * np.abs(to_roi[:2, :3]).sum(axis=1).max())) + 1
+    near = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1, 2 * reach + 1)))
+    P, A = field.slab(to_roi, ELEVATION_CUTOFF * se, (-0.5, w - 0.5, -0.5, h - 0.5), near.view(bool))
+    inside = _inside_points(local, P[0], P[1])
+    if lo[0] == 0 or lo[1] == 0 or hi[0] == W - 1 or hi[1] == H - 1:  # section cut by the image border
+        inside &= (P[0] > -0.25) & (P[0] < w - 0.75) & (P[1] > -0.25) & (P[1] < h - 0.75)
+    u, v, z = P[0, inside], P[1, inside], P[2, inside]
+    phase = (v + np.float32(0.5 + v_lo)) * np.float32(2.0 * params.wavenumber * p)  # 2·k0·y
+    amp = np.exp(z * z * np.float32(-0.5 / se**2)) * np.float32(1.0 / tissue_rms(params, field))
+    weights = np.empty(len(u), np.complex64)
+    weights.real = amp * np.cos(phase)
+    weights.imag = amp * np.sin(phase)
+    weights *= A[inside]
+    R = _splat(h, w, u, v, weights)
+
+    # Specular surface echo: coherent line reflectors along the contour.
+    E = None
+    if params.boundary_echo > 0.0 or params.shadowing:
+        bu, bv, bw = _boundary_samples(local, np.asarray(section.normals, float), params.specular_exponent)
+        ok = (bu > -0.25) & (bu < w - 0.75) & (bv > -0.25) & (bv < h - 0.75)
+        E = _splat(h, w, bu[ok].astype(np.float32), bv[ok].astype(np.float32), bw[ok])
+        # Line density giving a peak of boundary_echo (rms units) for a horizontal surface.
+        R += E * np.float32(params.boundary_echo / (np.sqrt(2.0 * np.pi) * params.psf_lateral_m / p))
+
+    # Two-way attenuation along the tissue path above each pixel centre (no tissue above the box).
+    path_cm = (np.cumsum(mask, axis=0, dtype=np.float32) - np.float32(0.5) * mask) * np.float32(p * 100.0)
+    loss = np.float32(-2.0 * params.attenuation_db_cm_mhz * params.frequency_mhz / 20.0 * np.log(10.0))
+    geometric = np.exp(path_cm * loss)
+    if params.shadowing:
+        crossings = np.cumsum(E, axis=0) - E  # normal-incidence-equivalent crossings above each pixel
+        R *= geometric * np.power(np.float32(1.0 - params.shadow_strength), np.float32(0.5) * crossings)
+    else:
+        R *= geometric
+
+    # TGC: depth-only gain compensating the mean attenuation of the columns crossing the organ.
+    tgc = np.ones(H, np.float32)
+    cols = mask.any(axis=0)
+    if params.tgc and cols.any():
+        tgc[v_lo:v_hi + 1] = 1.0 / geometric[:, cols].mean(axis=1)
+        tgc[v_hi + 1:] = tgc[v_hi]
+    return _Tissue(slice(v_lo, v_hi + 1), slice(u_lo, u_hi + 1), R, tgc)
+
+
+def _iq(section, sMo: np.ndarray, params: BmodeParams, field: SpeckleField,
+        rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
+    """The IQ image (H, W, 2) float32 (real, imaginary) before TGC and the TGC gain (H,)."""
+    H, W = params.shape
+    kx, ky, _, sum_g2 = _kernels(params)
+    if rng is None:
+        rng = np.random.default_rng([field.seed, 1])
+    if params.noise_std > 0.0:
+        oy, ox = rng.integers(0, H), rng.integers(0, W)
+        scale = params.noise_std / np.sqrt(sum_g2) * np.exp(1j * rng.uniform(0.0, 2.0 * np.pi))
+        S = _noise_bank(H, W)[oy:oy + H, ox:ox + W] * np.complex64(scale)
+    else:
+        S = np.zeros((H, W), np.complex64)
+    tgc = np.ones(H, np.float32)
+    if section is not None and len(section.contour) >= 3:
+        tissue = _tissue(section, sMo, params, field)
+        if tissue is not None:
+            S[tissue.rows, tissue.cols] += tissue.reflectivity
+            tgc = tissue.tgc
+    iq = cv2.sepFilter2D(S.view(np.float32).reshape(H, W, 2), -1, kx, ky, borderType=cv2.BORDER_CONSTANT)
+    return iq, tgc
+
+
+def envelope(section, sMo: np.ndarray, params: BmodeParams, field: SpeckleField,
+             rng: np.random.Generator | None = None) -> np.ndarray:
+    """Envelope |IQ| (H, W) float32 after TGC and gain, in units of the tissue speckle rms.
+
+    Args:
+        section: the organ section by the image plane, an object with ``contour`` (N, 2) metres in
+            {s} and ``normals`` (N, 3) unit outward surface normals in {s} (`usvs.imaging.section.Section`),
+            or None when the plane misses the organ (water only).
+        sMo: (4, 4) pose of the organ frame {o} in the probe frame {s} (places the scatterers).
+        params: imaging parameters.
+        field: the organ's scatterers.
+        rng: source of the electronic noise; None draws it from a generator seeded by
+            ``field.seed`` (deterministic images; pass a running generator for frame-to-frame noise).
+    """
+    iq, tgc = _iq(section, sMo, params, field, rng)
+    env = cv2.magnitude(iq[..., 0], iq[..., 1])
+    env *= (tgc * np.float32(10.0 ** (params.gain_db / 20.0)))[:, None]
+    return env
+
+
+def log_compress(env: np.ndarray, params: BmodeParams) -> np.ndarray:
+    """uint8 image (H, W) from an envelope in tissue-rms units: 255 at +WHITE_DB dB, 0 at
+    WHITE_DB − dynamic_range_db dB (the gain is already in the envelope)."""
+    return _compress(env, np.zeros(env.shape[0], np.float32), params)
+
+
+def _compress(env: np.ndarray, row_db: np.ndarray, params: BmodeParams) -> np.ndarray:
+    """uint8 of 20·log10(env) + row_db[:, None] (dB) mapped linearly from [WHITE_DB − DR, WHITE_DB]."""
+    scale = np.float32(255.0 / params.dynamic_range_db)
+    offset = (row_db - np.float32(WHITE_DB - params.dynamic_range_db)) * scale
+    out = cv2.log(cv2.max(env, 1e-6))  # natural log
+    out *= np.float32(20.0 / np.log(10.0)) * scale
+    out += offset[:, None]
+    return np.clip(out, 0.0, 255.0, out=out).astype(np.uint8)
+
+
+def render_bmode(section, sMo: np.ndarray, params: BmodeParams, field: SpeckleField,
+                 rng: np.random.Generator | None = None) -> np.ndarray:
+    """The B-mode image (H, W) = (depth_px, width_px) uint8 of the organ section (see `envelope`):
+    log compression of the envelope with TGC and gain, 255 at +WHITE_DB dB re the tissue rms."""
+    iq, tgc = _iq(section, sMo, params, field, rng)
+    env = cv2.magnitude(iq[..., 0], iq[..., 1])
+    row_db = np.float32(20.0) * np.log10(tgc) + np.float32(params.gain_db)
+    return _compress(env, row_db, params)
+
+
+def gray_to_db(gray: np.ndarray, params: BmodeParams) -> np.ndarray:
+    """Inverse of the log compression: gray levels → dB relative to the tissue speckle rms (at
+    gain 0), float32; values clipped at 0 or 255 map to the ends of the dynamic range."""
+    g = np.asarray(gray, np.float32)
+    return g * np.float32(params.dynamic_range_db / 255.0) + np.float32(WHITE_DB - params.dynamic_range_db)

@@ -1,0 +1,256 @@
+"""Organ meshes in the organ frame {o}: ellipsoid, egg, heart-like, or a user's mesh file.
+
+Every mesh is a closed, watertight, consistently wound `trimesh.Trimesh` in metres with outward
+face normals (positive volume), ready for `usvs.imaging.section`. Frame conventions of {o}:
+
+- ellipsoid: centred at the origin, semi-axes (a1, a2, a3) along x, y, z (paper eq 15);
+- egg: a convex Hügelschäffer egg of revolution stretched to half-widths a1 along x and a2 along
+  y, length 2·a3 along z; the origin is the centre of its bounding box, the blunt end towards −z,
+  the pointed end towards +z;
+- heart: `models/heart.ply` (made by `models/make_heart.py`), about 3 × 2.5 × 4 cm, long axis z,
+  origin at the centre of its bounding box, blunt base towards −z, pointed apex towards +z;
+- user mesh: the frame of the file, scaled to metres (optionally centred on its bounding box).
+
+Curved organs are sampled on a geodesic sphere (an icosahedron, one vertex on each pole, each face
+split into frequency² triangles) mapped onto the surface, then scaled about the origin so that the
+mesh volume equals the exact one: the faces straddle the true surface instead of lying inside it,
+which balances the area error of plane sections (an inscribed mesh under-estimates every section).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.integrate import quad
+
+from usvs.resources import HEART_PATH
+
+# Geodesic frequency of the ellipsoid and the egg: 20·f² faces. With f = 10 (2000 faces) and the volume
+# balance, the area of every plane section that is at least 10 % of the largest section parallel to it is
+# within 0.43 % of the exact ellipse (worst case over 20 000 random oblique planes; ≥ 25 %: 0.21 %,
+# ≥ 50 %: 0.10 %, near-central: 0.04 %; tests/test_organs.py, benchmarks/section_speed.py). An inscribed
+# mesh (f ≈ 28, 8 times the faces) would be needed for the same bound.
+ELLIPSOID_FREQUENCY = 10
+EGG_FREQUENCY = 10
+
+# Paper values (cm in the paper, m here): the simulated ellipsoid (a1, a2, a3) = (1, 2.5, 4) cm and
+# the estimated egg phantom axes (0.56, 0.8, 1.65) cm.
+PAPER_ELLIPSOID_AXES = (0.01, 0.025, 0.04)
+PAPER_EGG_AXES = (0.0056, 0.008, 0.0165)
+
+
+class OrganError(ValueError):
+    """An organ mesh that cannot be built or loaded (bad parameters, unreadable or open mesh file)."""
+
+
+def geodesic_sphere(frequency: int) -> trimesh.Trimesh:
+    """Unit geodesic sphere: an icosahedron with vertices at (0, 0, ±1), each face split into frequency².
+
+    Returns a watertight mesh with 20·frequency² faces and 10·frequency² + 2 vertices, all on the
+    unit sphere, outward normals.
+    """
+    if int(frequency) != frequency or frequency < 1:
+        raise OrganError(f"geodesic frequency must be a positive integer, got {frequency!r}")
+    f = int(frequency)
+    ico = trimesh.creation.icosahedron()
+    # rotate about x so that the vertex (0, 1, φ)/|.| goes to +z
+    verts = np.asarray(ico.vertices, float)
+    top = verts[np.argmax(verts[:, 2] + 1e-3 * verts[:, 1])]
+    theta = np.arctan2(top[1], top[2])
+    c, s = np.cos(theta), np.sin(theta)
+    rot = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    verts = verts @ rot.T
+    # barycentric grid on each face: (i, j) with i + j ≤ f, point = A + i/f (B − A) + j/f (C − A)
+    ij = np.array([(i, j) for i in range(f + 1) for j in range(f + 1 - i)])
+    index = {(i, j): k for k, (i, j) in enumerate(ij)}
+    tri = []
+    for i in range(f):
+        for j in range(f - i):
+            tri.append((index[i, j], index[i + 1, j], index[i, j + 1]))
+            if i + j < f - 1:
+                tri.append((index[i + 1, j], index[i + 1, j + 1], index[i, j + 1]))
+    tri = np.array(tri)
+    A, B, C = (verts[ico.faces[:, k]] for k in range(3))  # (20, 3)
+    u = (ij[:, 0] / f)[None, :, None]
+    v = (ij[:, 1] / f)[None, :, None]
+    pts = A[:, None] + u * (B - A)[:, None] + v * (C - A)[:, None]  # (20, P, 3)
+    pts = pts / np.linalg.norm(pts, axis=2, keepdims=True)
+    faces = (tri[None] + (np.arange(20) * len(ij))[:, None, None]).reshape(-1, 3)
+    pts = pts.reshape(-1, 3)
+    _, first, inverse = np.unique(np.round(pts, 9), axis=0, return_index=True, return_inverse=True)
+    # keep vertices in first-seen order so the mesh is reproducible and independent of rounding order
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    vertices = pts[first[order]]
+    faces = rank[inverse.ravel()][faces]
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
+
+
+def _balance_volume(vertices: np.ndarray, faces: np.ndarray, exact_volume: float) -> np.ndarray:
+    """Vertices scaled about the origin so that the closed mesh encloses exact_volume."""
+    v = trimesh.Trimesh(vertices, faces, process=False).volume
+    return vertices * (exact_volume / v) ** (1.0 / 3.0)
+
+
+def _check_axes(semi_axes: Sequence[float], what: str) -> np.ndarray:
+    axes = np.asarray(semi_axes, dtype=float)
+    if axes.shape != (3,) or not np.all(np.isfinite(axes)) or np.any(axes <= 0):
+        raise OrganError(f"{what} semi_axes must be three positive lengths in metres, got {semi_axes!r}")
+    return axes
+
+
+def ellipsoid_mesh(
+    semi_axes: Sequence[float] = PAPER_ELLIPSOID_AXES, frequency: int = ELLIPSOID_FREQUENCY
+) -> trimesh.Trimesh:
+    """Ellipsoid x²/a1² + y²/a2² + z²/a3² = 1 in {o} (paper eq 15), centred at the origin.
+
+    The unit geodesic sphere, scaled by (1 + δ) so its volume is 4π/3, then by
+    diag(a1, a2, a3). Plane-section area ratios are affine invariant, so the relative area error of a
+    section equals that of the corresponding sphere section, whatever the semi-axes.
+
+    Args:
+        semi_axes: (a1, a2, a3) in metres along the x, y, z axes of {o}.
+        frequency: geodesic frequency; the mesh has 20·frequency² faces.
+    """
+    axes = _check_axes(semi_axes, "ellipsoid")
+    sphere = geodesic_sphere(frequency)
+    unit = _balance_volume(np.asarray(sphere.vertices), np.asarray(sphere.faces), 4.0 * np.pi / 3.0)
+    return trimesh.Trimesh(unit * axes, sphere.faces, process=False)
+
+
+MAX_EGG_ASYMMETRY = 0.15
+
+
+def egg_profile(zeta: np.ndarray, asymmetry: float) -> np.ndarray:
+    """Normalised Hügelschäffer egg radius ρ(ζ) at ζ = z / a3 ∈ [−1, 1] (0 outside).
+
+    ρ(ζ)² = (1 − ζ²) / (1 + 2wζ + w²) with w = 2·asymmetry (the Hügelschäffer shift over the
+    half-length): w = 0 is an ellipse; w > 0 narrows the +z end. The maximum, ρ = 1, is at ζ = −w.
+    """
+    w = 2.0 * asymmetry
+    zeta = np.asarray(zeta, float)
+    return np.sqrt(np.clip((1.0 - zeta**2) / (1.0 + 2.0 * w * zeta + w**2), 0.0, None))
+
+
+def egg_mesh(
+    semi_axes: Sequence[float] = PAPER_EGG_AXES, asymmetry: float = 0.1, frequency: int = EGG_FREQUENCY
+) -> trimesh.Trimesh:
+    """Convex egg in {o}: a Hügelschäffer egg of revolution about z, stretched to an elliptic girth.
+
+    Surface: (x/a1)² + (y/a2)² = ρ(z/a3)² with ρ the normalised Hügelschäffer profile
+    (`egg_profile`): the half-widths are exactly a1 (x) and a2 (y) at the girth z = −2·asymmetry·a3,
+    and z spans [−a3, a3], so the origin is the centre of the bounding box; the blunt end is at −a3,
+    the pointed end at +a3. The profile is concave for every allowed asymmetry, so the egg is convex.
+
+    Args:
+        semi_axes: (a1, a2, a3) in metres: half-widths along x, y and half-length along z.
+        asymmetry: Hügelschäffer shift over the length, from 0 (ellipsoid) to 0.15.
+        frequency: geodesic frequency; the mesh has 20·frequency² faces.
+    """
+    axes = _check_axes(semi_axes, "egg")
+    if not 0.0 <= asymmetry <= MAX_EGG_ASYMMETRY:
+        raise OrganError(f"egg asymmetry must be in [0, {MAX_EGG_ASYMMETRY}], got {asymmetry!r}")
+    sphere = geodesic_sphere(frequency)
+    u = np.asarray(sphere.vertices)
+    # ray from the origin through the ellipsoid point diag(a)·u: p = t·diag(a)·u, with t solving
+    # g(t) = t²(ux² + uy²) − ρ²(t·uz) = 0; g(0) < 0 and the egg lies in the box, so t ∈ (0, √2]
+    lo, hi = np.zeros(len(u)), np.full(len(u), 1.5)
+    s2 = u[:, 0] ** 2 + u[:, 1] ** 2
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        inside = mid**2 * s2 < egg_profile(mid * u[:, 2], asymmetry) ** 2
+        inside &= np.abs(mid * u[:, 2]) < 1.0
+        lo, hi = np.where(inside, mid, lo), np.where(inside, hi, mid)
+    vertices = (0.5 * (lo + hi))[:, None] * u * axes
+    area = quad(lambda zz: float(egg_profile(zz, asymmetry)) ** 2, -1.0, 1.0)[0]
+    volume = np.pi * axes[0] * axes[1] * axes[2] * area
+    vertices = _balance_volume(vertices, np.asarray(sphere.faces), volume)
+    return trimesh.Trimesh(vertices, sphere.faces, process=False)
+
+
+def heart_mesh(path: str | Path = HEART_PATH) -> trimesh.Trimesh:
+    """The shipped heart-like mesh (`models/heart.ply`, from `models/make_heart.py`) in {o}, metres.
+
+    About 3 × 2.5 × 4 cm (x × y × z), origin at the centre of its bounding box, base towards −z,
+    apex towards +z; closed genus-0 surface without cavities.
+    """
+    return user_mesh(path, scale=1.0)
+
+
+def user_mesh(path: str | Path, scale: float = 1.0, center: bool = False) -> trimesh.Trimesh:
+    """Load a closed STL/OBJ/PLY mesh as an organ in {o}.
+
+    Args:
+        path: mesh file; its coordinates define {o}.
+        scale: factor to metres (0.001 for a mesh in mm).
+        center: translate so that the origin is the centre of the bounding box.
+
+    Returns:
+        A watertight mesh with outward normals (inconsistent winding is repaired, an inward-wound mesh
+        is inverted).
+
+    Raises:
+        OrganError: the file is missing or unreadable, holds no triangles, or is not watertight (its
+            plane sections would be open curves); the message names the file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise OrganError(f"{path}: no such mesh file")
+    if not (np.isfinite(scale) and scale > 0):
+        raise OrganError(f"{path}: scale must be a positive number, got {scale!r}")
+    try:
+        mesh = trimesh.load(path, force="mesh")
+    except Exception as exc:  # trimesh raises many exception types for bad files
+        raise OrganError(f"{path}: cannot read the mesh ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise OrganError(f"{path}: the file holds no triangle mesh")
+    if not mesh.is_watertight:
+        raise OrganError(
+            f"{path}: the mesh is not watertight (it has open or non-manifold edges), so its plane "
+            "sections would be open curves; close it first"
+        )
+    if not mesh.is_winding_consistent:
+        trimesh.repair.fix_winding(mesh)
+    if mesh.volume < 0:
+        mesh.invert()
+    if scale != 1.0:
+        mesh.apply_scale(float(scale))
+    if center:
+        mesh.apply_translation(-mesh.bounds.mean(axis=0))
+    return mesh
+
+
+def half_extents(mesh: trimesh.Trimesh) -> np.ndarray:
+    """(3,) half-sizes of the axis-aligned bounding box in {o}, metres (a rough ellipsoid estimate)."""
+    return 0.5 * (mesh.bounds[1] - mesh.bounds[0])
+
+
+ORGAN_KINDS = ("ellipsoid", "egg", "heart", "mesh")
+
+
+def make_organ_mesh(kind: str, **params) -> trimesh.Trimesh:
+    """Build an organ mesh by kind (for the scene loader).
+
+    kind / params:
+        "ellipsoid": semi_axes (m), frequency;
+        "egg": semi_axes (m), asymmetry, frequency;
+        "heart": path (default models/heart.ply);
+        "mesh": path, scale (default 1), center (default False).
+
+    Raises:
+        OrganError: unknown kind, unexpected or bad parameters, bad mesh file.
+    """
+    builders = {"ellipsoid": ellipsoid_mesh, "egg": egg_mesh, "heart": heart_mesh, "mesh": user_mesh}
+    if kind not in builders:
+        raise OrganError(f"unknown organ kind {kind!r}; expected one of {', '.join(ORGAN_KINDS)}")
+    try:
+        return builders[kind](**params)
+    except TypeError as exc:
+        raise OrganError(f"bad parameters for organ kind {kind!r}: {exc}") from exc

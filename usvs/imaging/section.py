@@ -1,0 +1,215 @@
+"""The B-scan section: the closed contour where the image plane z = 0 of {s} cuts an organ mesh.
+
+The mesh is a closed, consistently wound `trimesh.Trimesh` in the organ frame {o} (metres, outward
+face normals); ``sMo`` (4, 4) maps {o} points to {s}. The cut is vectorised in numpy:
+
+1. signed distances d = (sRo p + sto)_z of the vertices to the plane; a vertex exactly on the plane
+   (d == 0) counts as below it (d > 0 is "above"), a consistent tie-break, so every loop still
+   closes and a plane that only touches the mesh misses it;
+2. a face is cut when its three vertices are not all on one side; its segment runs from the edge
+   that the face winding traverses from above to below to the edge traversed from below to above.
+   That orientation has the material on its left in the (x, y) image plane seen from +z, so outer
+   boundaries are counter-clockwise and holes clockwise (paper eq 1 needs no particular winding);
+3. intersection points are computed once per unique mesh edge, so consecutive segments share
+   their endpoints exactly, and a successor array (the end edge of one segment is the start edge of
+   the next) is walked into loops.
+
+Everything that depends only on the mesh (unique edges, the edges of each face, face normals) is
+precomputed once in a `MeshSlicer`; `section` keeps one slicer per mesh object, rebuilt when the
+mesh data change.
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from usvs.vision.moments import signed_area
+
+
+class SectionError(ValueError):
+    """A mesh that cannot be sectioned into closed contours (open, non-manifold or inconsistently wound)."""
+
+
+@dataclass(frozen=True)
+class Section:
+    """One closed loop of the plane section of a mesh, in the image plane of {s}.
+
+    contour: (N, 2) vertices (x, y) in metres in {s}, implicitly closed (contour[N−1] → contour[0]);
+        material on the left: counter-clockwise for an outer boundary.
+    normals: (N, 3) unit outward surface normal in {s} of the mesh face cut by the segment
+        contour[k] → contour[k+1].
+    faces: (N,) index of that mesh face.
+    area: signed area in m² (Green's theorem), > 0 for a counter-clockwise loop.
+    n_loops: number of loops the plane cut in the mesh (this one included, holes counted).
+    """
+
+    contour: np.ndarray
+    normals: np.ndarray
+    faces: np.ndarray
+    area: float
+    n_loops: int
+
+
+# Face side code: bit k set when vertex k of the face is above the plane (d > 0). For a cut face the
+# segment starts on slot START[code] and ends on slot END[code] of the face's edges, slot k being the
+# directed edge (v_k → v_{k+1}): the start edge goes from above to below in the face winding.
+_CUT = np.array([False, True, True, True, True, True, True, False])
+_START = np.array([0, 0, 1, 1, 2, 0, 2, 0], dtype=np.intp)
+_END = np.array([0, 2, 0, 2, 1, 1, 0, 0], dtype=np.intp)
+
+
+class MeshSlicer:
+    """Precomputed plane sections of one closed mesh in {o}.
+
+    Args:
+        mesh: a watertight, consistently wound `trimesh.Trimesh` with outward normals (positive volume).
+
+    Raises:
+        SectionError: when the mesh is open, non-manifold or wound inward.
+    """
+
+    def __init__(self, mesh: trimesh.Trimesh) -> None:
+        if len(mesh.faces) == 0:
+            raise SectionError("cannot section an empty mesh")
+        if not mesh.is_watertight:
+            raise SectionError("cannot section an open mesh: its sections would be open curves")
+        if not mesh.is_winding_consistent:
+            raise SectionError("cannot section a mesh whose face winding is inconsistent")
+        if mesh.volume <= 0.0:
+            raise SectionError("cannot section a mesh wound inward (negative volume): invert it first")
+        self.vertices = np.array(mesh.vertices, dtype=float)  # (V, 3) m in {o}
+        self.faces = np.array(mesh.faces, dtype=np.intp)  # (F, 3)
+        self._f0, self._f1, self._f2 = (np.ascontiguousarray(self.faces[:, k]) for k in range(3))
+        self.face_normals = np.array(mesh.face_normals, dtype=float)  # (F, 3) unit, outward, {o}
+        self.edges = np.array(mesh.edges_unique, dtype=np.intp)  # (E, 2) vertex indices
+        # slot k of face f is the directed edge (v_k -> v_k+1); trimesh lists mesh.edges in that order.
+        self._face_edges_flat = np.array(mesh.edges_unique_inverse, dtype=np.intp)  # (3F,)
+
+    def loops(self, sMo: np.ndarray) -> list[Section]:
+        """All loops of the section by the plane z = 0 of {s}, largest signed area first.
+
+        Args:
+            sMo: (4, 4) pose of {o} in {s}.
+
+        Returns:
+            A list of `Section` (empty when the plane misses the mesh); holes have negative area.
+        """
+        sMo = np.asarray(sMo, dtype=float)
+        d = self.vertices @ sMo[2, :3] + sMo[2, 3]
+        above = (d > 0.0).view(np.uint8)
+        code = above[self._f0] | (above[self._f1] << 1) | (above[self._f2] << 2)
+        cut = np.flatnonzero(_CUT[code])
+        if cut.size == 0:
+            return []
+        cc = code[cut]
+        start_edge = self._face_edges_flat[3 * cut + _START[cc]]
+        end_edge = self._face_edges_flat[3 * cut + _END[cc]]
+        n = cut.size
+        local = np.full(len(self.edges), -1, dtype=np.intp)
+        local[start_edge] = np.arange(n)
+        succ = local[end_edge]
+        if (succ < 0).any():  # a segment ending on an edge where none starts (the walk catches the rest)
+            raise SectionError("non-manifold cut: the mesh is not a closed 2-manifold")
+        # intersection point on each start edge, in {o} then {s}
+        a, b = self.edges[start_edge, 0], self.edges[start_edge, 1]
+        da, db = d[a], d[b]
+        t = (da / (da - db))[:, None]
+        va = self.vertices[a]
+        points = (va + t * (self.vertices[b] - va)) @ sMo[:2, :3].T + sMo[:2, 3]
+        loops = []
+        n_loops = 0
+        succ_list = succ.tolist()
+        visited = bytearray(n)
+        for first in range(n):
+            if visited[first]:
+                continue
+            order = []
+            k = first
+            while not visited[k]:
+                visited[k] = 1
+                order.append(k)
+                k = succ_list[k]
+            if k != first:
+                raise SectionError("non-manifold cut: a loop does not close")
+            n_loops += 1
+            loops.append(np.array(order, dtype=np.intp))
+        sections = [self._make_section(points, cut, order, sMo, n_loops) for order in loops]
+        sections.sort(key=lambda s: s.area, reverse=True)
+        return sections
+
+    def section(self, sMo: np.ndarray) -> Section | None:
+        """The loop of largest (signed) area cut by the plane z = 0 of {s}; None when it misses the mesh."""
+        loops = self.loops(sMo)
+        return loops[0] if loops else None
+
+    def _make_section(
+        self, points: np.ndarray, cut: np.ndarray, order: np.ndarray, sMo: np.ndarray, n_loops: int
+    ) -> Section:
+        contour = points[order]
+        faces = cut[order]
+        # drop zero-length segments (a vertex on the plane yields the same point on two edges)
+        keep = (contour != np.concatenate([contour[1:], contour[:1]])).any(axis=1)
+        if not keep.all() and keep.sum() >= 3:
+            contour, faces = contour[keep], faces[keep]
+        normals = self.face_normals[faces] @ sMo[:3, :3].T
+        return Section(contour, normals, faces, signed_area(contour), n_loops)
+
+
+_SLICERS: dict[int, tuple[weakref.ref, int, MeshSlicer]] = {}
+
+
+def slicer_for(mesh: trimesh.Trimesh) -> MeshSlicer:
+    """The cached `MeshSlicer` of this mesh object, rebuilt when its vertices or faces change."""
+    key = id(mesh)
+    data_hash = hash(mesh)
+    entry = _SLICERS.get(key)
+    if entry is not None and entry[0]() is mesh and entry[1] == data_hash:
+        return entry[2]
+    slicer = MeshSlicer(mesh)
+    _SLICERS[key] = (weakref.ref(mesh, lambda _ref, key=key: _SLICERS.pop(key, None)), data_hash, slicer)
+    return slicer
+
+
+def section(mesh: trimesh.Trimesh, sMo: np.ndarray) -> Section | None:
+    """The B-scan section of a closed mesh: the loop of largest area cut by the plane z = 0 of {s}.
+
+    Args:
+        mesh: closed `trimesh.Trimesh` in {o}, metres, outward normals.
+        sMo: (4, 4) pose of {o} in {s}.
+
+    Returns:
+        The `Section` (contour counter-clockwise, per-segment outward normals in {s}), or None when the
+        plane misses the mesh.
+    """
+    return slicer_for(mesh).section(sMo)
+
+
+def section_loops(mesh: trimesh.Trimesh, sMo: np.ndarray) -> list[Section]:
+    """Every loop cut by the plane z = 0 of {s}, largest signed area first (holes last, negative area)."""
+    return slicer_for(mesh).loops(sMo)
+
+
+def leaves_field_of_view(section_or_contour: Section | np.ndarray | None, width_m: float, depth_m: float) -> bool:
+    """Whether the section is not entirely inside the image.
+
+    The image spans x ∈ [−width/2, width/2], y ∈ [0, depth] in {s} (metres). A missing section (None)
+    or an empty contour counts as having left the field of view.
+
+    Args:
+        section_or_contour: a `Section`, a contour (N, 2) in metres in {s}, or None.
+        width_m: image width (lateral, along x) in metres.
+        depth_m: image depth (axial, along y) in metres.
+    """
+    if section_or_contour is None:
+        return True
+    contour = section_or_contour.contour if isinstance(section_or_contour, Section) else section_or_contour
+    contour = np.asarray(contour, dtype=float)
+    if contour.size == 0:
+        return True
+    x, y = contour[:, 0], contour[:, 1]
+    half = 0.5 * width_m
+    return bool((x < -half).any() or (x > half).any() or (y < 0.0).any() or (y > depth_m).any())

@@ -1,0 +1,138 @@
+"""The probe as a sensor: from the true organ pose in the probe frame to the contour the servo sees.
+
+Two modes (scene `imaging.mode`):
+
+- geometric: the mesh section (`usvs.imaging.section`), optionally with Gaussian noise on the contour points;
+  the field of view is the scene's image width × depth.
+- bmode: a simulated B-mode image of the section (`usvs.imaging.bmode`) and the contour extracted from it
+  (`usvs.imaging.segment`), the paper's realistic-image case; the field of view is the image itself.
+
+Both return an `Observation` or raise `TargetLost`. The surface normals attached to the contour
+are the true ones of the mesh faces the plane cuts ("oracle" normals): with them the boundary form
+of the interaction matrix is exact. For an extracted B-mode contour each segment takes the normal
+of the nearest true section segment.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from usvs.imaging.bmode import BmodeParams, SpeckleField, render_bmode
+from usvs.imaging.section import Section, leaves_field_of_view, section
+from usvs.imaging.segment import ContourTracker, SegmentationLost
+
+
+class TargetLost(RuntimeError):
+    """The organ section is not (fully) visible: the plane misses it, it leaves the field of view,
+    or the contour cannot be extracted from the image."""
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What one image frame gives the servo.
+
+    contour: (N, 2) contour in {s}, metres, counter-clockwise.
+    normals: (N, 3) unit outward surface normals in {s}, one per segment contour[k] → contour[k+1]
+        (None for a B-mode contour when the interaction model does not need them).
+    image: (H, W) uint8 B-mode image, or None in geometric mode.
+    true_section: the exact mesh section (ground truth), for the record.
+    """
+
+    contour: np.ndarray
+    normals: np.ndarray | None
+    image: np.ndarray | None
+    true_section: Section
+
+
+def _true_section(mesh: trimesh.Trimesh, sMo: np.ndarray, width_m: float, depth_m: float) -> Section:
+    cut = section(mesh, sMo)
+    if cut is None:
+        raise TargetLost("the image plane misses the organ")
+    if leaves_field_of_view(cut, width_m, depth_m):
+        raise TargetLost(f"the section leaves the field of view ({width_m * 100:.1f} × {depth_m * 100:.1f} cm)")
+    return cut
+
+
+def nearest_segment_normals(contour: np.ndarray, reference: Section) -> np.ndarray:
+    """(N, 3) normals for the segments of `contour`: the normal of the nearest segment midpoint of
+    `reference` (the true section), found with a k-d tree."""
+    mid = 0.5 * (contour + np.roll(contour, -1, axis=0))
+    ref_mid = 0.5 * (reference.contour + np.roll(reference.contour, -1, axis=0))
+    _, nearest = cKDTree(ref_mid).query(mid)
+    return reference.normals[nearest]
+
+
+class GeometricImaging:
+    """Contours straight from the mesh section.
+
+    Args:
+        mesh: organ mesh in {o}.
+        width_m, depth_m: field of view, x ∈ [−w/2, w/2], y ∈ [0, depth] in {s}.
+        contour_noise_m: std of Gaussian noise added to each contour coordinate, metres.
+        rng: generator for the noise.
+    """
+
+    def __init__(self, mesh: trimesh.Trimesh, width_m: float, depth_m: float, contour_noise_m: float = 0.0,
+                 rng: np.random.Generator | None = None) -> None:
+        self.mesh = mesh
+        self.width_m = width_m
+        self.depth_m = depth_m
+        self.contour_noise_m = contour_noise_m
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+
+    def reset(self) -> None:
+        """Nothing to forget between sequences (kept for symmetry with `BmodeImaging`)."""
+
+    def observe(self, sMo: np.ndarray) -> Observation:
+        """The contour seen at the true organ pose sMo (4, 4); raises `TargetLost`."""
+        cut = _true_section(self.mesh, sMo, self.width_m, self.depth_m)
+        contour = cut.contour
+        if self.contour_noise_m > 0.0:
+            contour = contour + self.rng.normal(0.0, self.contour_noise_m, contour.shape)
+        return Observation(contour, cut.normals, None, cut)
+
+
+class BmodeImaging:
+    """Contours extracted from simulated B-mode images (the paper's sections IV-B and IV-C).
+
+    Args:
+        mesh: organ mesh in {o}.
+        params: image parameters; the image spans width_px·pixel × depth_px·pixel.
+        field: the tissue's scatterers, fixed in {o}.
+        contour_noise_m: extra Gaussian noise on the extracted contour points (a shaky snake), metres.
+        rng: generator for the electronic noise of the image and the contour noise.
+        with_normals: attach surface normals to the extracted contour (only the boundary L̂ needs them);
+            without, `Observation.normals` is None.
+    """
+
+    def __init__(self, mesh: trimesh.Trimesh, params: BmodeParams, field: SpeckleField,
+                 contour_noise_m: float = 0.0, rng: np.random.Generator | None = None,
+                 with_normals: bool = True) -> None:
+        self.mesh = mesh
+        self.params = params
+        self.field = field
+        self.contour_noise_m = contour_noise_m
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.tracker = ContourTracker(params)
+        self.with_normals = with_normals
+
+    def reset(self) -> None:
+        """Forget the previous contour (the next image is a first frame)."""
+        self.tracker.reset()
+
+    def observe(self, sMo: np.ndarray) -> Observation:
+        """Render the image at the true pose sMo, extract the contour; raises `TargetLost`."""
+        cut = _true_section(self.mesh, sMo, self.params.width_m, self.params.depth_m)
+        image = render_bmode(cut, sMo, self.params, self.field, self.rng)
+        try:
+            contour = self.tracker.extract(image)
+        except SegmentationLost as err:
+            raise TargetLost(f"contour extraction failed: {err}") from err
+        if self.contour_noise_m > 0.0:
+            contour = contour + self.rng.normal(0.0, self.contour_noise_m, contour.shape)
+        normals = nearest_segment_normals(contour, cut) if self.with_normals else None
+        return Observation(contour, normals, image, cut)

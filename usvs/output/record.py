@@ -1,0 +1,600 @@
+"""Rerun recording of a closed-loop run (DESIGN.md: output `record`).
+
+One `Recorder` writes ``recording.rrd`` headless (a file sink, no viewer, no network) with, on
+the ``sim_time`` timeline (seconds):
+
+- a 3D scene in the world frame {w}, metres: the robot's visual geoms (static triangle meshes,
+  one entity per body, moved per frame by the body poses), the organ mesh at wMo, the probe
+  frame {s} with its image plane (semi-transparent quad) and the current section contour, the
+  desired probe pose with the desired contour, and the probe path;
+- the image plane in millimetres (x lateral, y = depth pointing down): current and desired
+  contours, centroids, and the B-mode image when the frame has one;
+- time series: the five feature errors, the scaled error norm, the commanded and measured
+  twists, the joint angles and the condition number of L̂.
+
+Entity paths are the module constants below; `ENTITY_PATHS` lists them. A blueprint laying out
+the views is stored with the recording.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from types import TracebackType
+
+import mujoco
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+import trimesh
+
+from usvs.geometry import matrix_from_quat_wxyz
+from usvs.sim.trace import FrameRecord
+from usvs.sim.world import ORGAN_BODY
+
+TIMELINE = "sim_time"
+
+WORLD = "world"
+ROBOT = "world/robot"
+ORGAN = "world/organ"
+ORGAN_MESH = "world/organ/mesh"
+PROBE = "world/probe"
+PROBE_PLANE = "world/probe/image_plane"
+PROBE_PLANE_EDGE = "world/probe/image_plane_edge"
+PROBE_CONTOUR = "world/probe/contour"
+PROBE_STAR = "world/probe_star"
+PROBE_STAR_PLANE_EDGE = "world/probe_star/image_plane_edge"
+PROBE_STAR_CONTOUR = "world/probe_star/contour"
+PROBE_PATH = "world/probe_path"
+
+IMAGE = "image_plane"
+IMAGE_BMODE = "image_plane/bmode"
+IMAGE_BORDER = "image_plane/border"
+IMAGE_CONTOUR = "image_plane/contour"
+IMAGE_CONTOUR_STAR = "image_plane/contour_star"
+IMAGE_CENTROID = "image_plane/centroid"
+IMAGE_CENTROID_STAR = "image_plane/centroid_star"
+
+ERROR_ENTITIES = ("errors/xg_mm", "errors/yg_mm", "errors/alpha_deg", "errors/l1_mm", "errors/a_mm2")
+ERROR_NORM = "errors/norm"
+SIXTH_ERROR = "errors/chi"  # the sixth feature χ (usvs.vision.features6), dimensionless, when the servo uses it
+TWIST_CMD_LINEAR = "twist/commanded/linear_mm_s"
+TWIST_CMD_ANGULAR = "twist/commanded/angular_deg_s"
+TWIST_MEAS_LINEAR = "twist/measured/linear_mm_s"
+TWIST_MEAS_ANGULAR = "twist/measured/angular_deg_s"
+JOINTS = "joints/q_deg"
+CONDITION = "servo/condition"
+INTERACTION_ERROR = "servo/interaction_error"
+
+ENTITY_PATHS = (
+    ROBOT, ORGAN, ORGAN_MESH, PROBE, PROBE_PLANE, PROBE_PLANE_EDGE, PROBE_CONTOUR, PROBE_STAR,
+    PROBE_STAR_PLANE_EDGE, PROBE_STAR_CONTOUR, PROBE_PATH, IMAGE_BMODE, IMAGE_BORDER, IMAGE_CONTOUR,
+    IMAGE_CONTOUR_STAR, IMAGE_CENTROID, IMAGE_CENTROID_STAR, *ERROR_ENTITIES, ERROR_NORM,
+    TWIST_CMD_LINEAR, TWIST_CMD_ANGULAR, TWIST_MEAS_LINEAR, TWIST_MEAS_ANGULAR, JOINTS, CONDITION,
+    INTERACTION_ERROR, SIXTH_ERROR,
+)
+"""Every fixed entity path (robot geoms add ``world/robot/<body>/<geom>`` below `ROBOT`)."""
+
+ERROR_FACTORS = np.array([1e3, 1e3, 180.0 / np.pi, 1e3, 1e6])
+"""SI feature error (m, m, rad, m, m²) → logged units (mm, mm, deg, mm, mm²)."""
+
+MM = 1e3  # metres → millimetres, for the image-plane view
+
+CURRENT_COLOR = (40, 200, 60)
+DESIRED_COLOR = (230, 40, 40)
+PATH_COLOR = (40, 120, 255)
+PLANE_COLOR = (90, 170, 255, 70)
+ORGAN_COLOR = (200, 120, 110, 255)
+XYZ_COLORS = ((230, 60, 60), (60, 180, 60), (60, 100, 230))
+XYZ_COLORS_LIGHT = ((250, 160, 160), (160, 225, 160), (160, 185, 250))
+
+VISIBLE_GEOM_GROUPS = (0, 1, 2)
+"""MuJoCo geom groups drawn (the MuJoCo viewer's defaults; collision geoms usually live in 3)."""
+
+
+class RecordError(RuntimeError):
+    """The recording cannot be written (bad arguments, or logging after `Recorder.close`)."""
+
+
+def bmode_pixel_to_plane(u, v, width: int, pixel_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Image-plane coordinates (x, y) in metres of B-mode pixel centres (column u, row v).
+
+    The one place that fixes the B-mode pixel ↔ {s} mapping: the image is centred laterally on
+    the probe axis and starts at the transducer face, x = (u − (W − 1)/2)·pixel,
+    y = (v + 0.5)·pixel. Works on scalars or arrays; accepts fractional pixels (−0.5 is the
+    outer edge of the first pixel).
+    """
+    u = np.asarray(u, float)
+    v = np.asarray(v, float)
+    return (u - 0.5 * (width - 1)) * pixel_m, (v + 0.5) * pixel_m
+
+
+def bmode_image_transform(width: int, pixel_m: float) -> tuple[np.ndarray, float]:
+    """Placement of a B-mode image in the image-plane view (millimetres).
+
+    Rerun draws pixel (u, v) over the unit square [u, u + 1] × [v, v + 1]; returns the
+    (translation (3,), scale) with ``plane_mm = translation + scale · image_coords`` so that
+    pixel centres land where `bmode_pixel_to_plane` puts them.
+    """
+    x0, y0 = bmode_pixel_to_plane(-0.5, -0.5, width, pixel_m)
+    return np.array([float(x0) * MM, float(y0) * MM, 0.0]), pixel_m * MM
+
+
+def geom_trimesh(model: mujoco.MjModel, geom_id: int) -> trimesh.Trimesh | None:
+    """Triangle mesh of one MuJoCo geom in its body frame (metres), or None for unsupported types.
+
+    Boxes, spheres, ellipsoids, capsules, cylinders, planes (a finite quad: a zero half-size is
+    drawn as 1 m) and meshes are converted; height fields, SDFs and the rest return None.
+    """
+    gtype = int(model.geom_type[geom_id])
+    size = np.asarray(model.geom_size[geom_id], float)
+    G = mujoco.mjtGeom
+    if gtype == G.mjGEOM_BOX:
+        mesh = trimesh.creation.box(extents=2.0 * size)
+    elif gtype == G.mjGEOM_SPHERE:
+        mesh = trimesh.creation.icosphere(subdivisions=2, radius=size[0])
+    elif gtype == G.mjGEOM_ELLIPSOID:
+        mesh = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+        mesh.apply_scale(size)
+    elif gtype == G.mjGEOM_CAPSULE:
+        mesh = trimesh.creation.capsule(height=2.0 * size[1], radius=size[0], count=[16, 16])
+    elif gtype == G.mjGEOM_CYLINDER:
+        mesh = trimesh.creation.cylinder(radius=size[0], height=2.0 * size[1], sections=24)
+    elif gtype == G.mjGEOM_PLANE:
+        hx = size[0] if size[0] > 0 else 1.0
+        hy = size[1] if size[1] > 0 else 1.0
+        vertices = np.array([[-hx, -hy, 0.0], [hx, -hy, 0.0], [hx, hy, 0.0], [-hx, hy, 0.0]])
+        mesh = trimesh.Trimesh(vertices, [[0, 1, 2], [0, 2, 3]], process=False)
+    elif gtype == G.mjGEOM_MESH:
+        mid = int(model.geom_dataid[geom_id])
+        v0, nv = int(model.mesh_vertadr[mid]), int(model.mesh_vertnum[mid])
+        f0, nf = int(model.mesh_faceadr[mid]), int(model.mesh_facenum[mid])
+        mesh = trimesh.Trimesh(model.mesh_vert[v0 : v0 + nv].astype(float),
+                               model.mesh_face[f0 : f0 + nf].astype(np.int64), process=False)
+    else:
+        return None
+    T = np.eye(4)
+    T[:3, :3] = matrix_from_quat_wxyz(model.geom_quat[geom_id])
+    T[:3, 3] = model.geom_pos[geom_id]
+    mesh.apply_transform(T)
+    return mesh
+
+
+def visual_geoms(model: mujoco.MjModel, groups: Sequence[int] = VISIBLE_GEOM_GROUPS) -> list[int]:
+    """Ids of the geoms drawn: group in `groups` and not fully transparent."""
+    return [g for g in range(model.ngeom)
+            if int(model.geom_group[g]) in groups and _geom_rgba(model, g)[3] > 0]
+
+
+def _geom_rgba(model: mujoco.MjModel, geom_id: int) -> np.ndarray:
+    """(4,) colour in [0, 1]: the material's when the geom has one (as MuJoCo renders it)."""
+    mat = int(model.geom_matid[geom_id])
+    return np.asarray(model.mat_rgba[mat] if mat >= 0 else model.geom_rgba[geom_id], float)
+
+
+def _mesh3d(mesh: trimesh.Trimesh, rgba) -> rr.Mesh3D:
+    """Rerun mesh with vertex normals, split at sharp edges so boxes and caps shade flat."""
+    shaded = mesh.smooth_shaded if len(mesh.faces) > 0 else mesh
+    return rr.Mesh3D(
+        vertex_positions=np.asarray(shaded.vertices, np.float32),
+        triangle_indices=np.asarray(shaded.faces, np.uint32),
+        vertex_normals=np.asarray(shaded.vertex_normals, np.float32),
+        albedo_factor=np.clip(np.round(np.asarray(rgba, float) * 255.0), 0, 255).astype(np.uint8),
+    )
+
+
+def _name(model: mujoco.MjModel, obj: mujoco.mjtObj, i: int, prefix: str) -> str:
+    """Entity-path-safe name of a model object, or ``<prefix>_<id>`` when it has none."""
+    name = mujoco.mj_id2name(model, obj, i)
+    return rr.escape_entity_path_part(name) if name else f"{prefix}_{i}"
+
+
+def _strip3(contour: np.ndarray) -> np.ndarray:
+    """(N, 2) closed contour in {s} → (N + 1, 3) line strip at z = 0, float32, closed."""
+    c = np.asarray(contour, np.float32)
+    out = np.zeros((len(c) + 1, 3), np.float32)
+    out[:-1, :2] = c
+    out[-1, :2] = c[0]
+    return out
+
+
+def _strip2_mm(contour: np.ndarray) -> np.ndarray:
+    """(N, 2) closed contour in metres → (N + 1, 2) closed line strip in millimetres, float32."""
+    c = np.asarray(contour, np.float32) * np.float32(MM)
+    return np.vstack([c, c[:1]])
+
+
+def _plane_outline(width_m: float, depth_m: float) -> np.ndarray:
+    """(5, 3) closed outline of the image rectangle x ∈ [−w/2, w/2], y ∈ [0, depth] in {s}."""
+    h = 0.5 * width_m
+    return np.array([[-h, 0, 0], [h, 0, 0], [h, depth_m, 0], [-h, depth_m, 0], [-h, 0, 0]], np.float32)
+
+
+def make_blueprint(image_width_m: float, image_depth_m: float) -> rrb.Blueprint:
+    """Layout: 3D scene and image plane (mm) on the left, time series on the right."""
+    h = 0.5 * image_width_m * MM
+    bounds = rrb.VisualBounds2D(x_range=[-1.05 * h, 1.05 * h], y_range=[-0.05 * h, image_depth_m * MM * 1.05])
+    left = rrb.Vertical(
+        rrb.Spatial3DView(origin=WORLD, name="3D scene (world, m)"),
+        rrb.Spatial2DView(origin=IMAGE, name="Image plane (mm, y = depth down)", visual_bounds=bounds),
+        row_shares=[3, 2],
+    )
+    right = rrb.Vertical(
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="xg, yg, l1 errors (mm)",
+                               contents=[f"/{ERROR_ENTITIES[i]}" for i in (0, 1, 3)]),
+            rrb.TimeSeriesView(name="α error (deg)", contents=f"/{ERROR_ENTITIES[2]}"),
+            rrb.TimeSeriesView(name="area error (mm²)", contents=f"/{ERROR_ENTITIES[4]}"),
+        ),
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="scaled error norm", contents=f"/{ERROR_NORM}"),
+            rrb.TimeSeriesView(name="χ error (sixth feature)", contents=f"/{SIXTH_ERROR}"),
+            rrb.TimeSeriesView(name="cond(L̂)", contents=f"/{CONDITION}"),
+            rrb.TimeSeriesView(name="L̂ error vs exact L", contents=f"/{INTERACTION_ERROR}"),
+        ),
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="twist v (mm/s): commanded, measured (light)",
+                               contents=[f"/{TWIST_CMD_LINEAR}", f"/{TWIST_MEAS_LINEAR}"]),
+            rrb.TimeSeriesView(name="twist ω (deg/s): commanded, measured (light)",
+                               contents=[f"/{TWIST_CMD_ANGULAR}", f"/{TWIST_MEAS_ANGULAR}"]),
+        ),
+        rrb.TimeSeriesView(name="joint angles (deg)", contents=f"/{JOINTS}"),
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(left, right, column_shares=[1, 1]),
+        rrb.TimePanel(timeline=TIMELINE),
+        collapse_panels=False,
+    )
+
+
+_BATCH_KINDS = {
+    "strips3": (rr.LineStrips3D, "strips", (0, 0, 3)),
+    "strips2": (rr.LineStrips2D, "strips", (0, 0, 2)),
+    "points2": (rr.Points2D, "positions", (0, 2)),
+}
+
+
+def _nanos(t: float) -> int:
+    """Seconds → integer nanoseconds, rounded as `rr.set_time` rounds."""
+    return round(1e9 * float(t))
+
+
+def _time_column(nanos: list[int]) -> rr.TimeColumn:
+    return rr.TimeColumn(TIMELINE, duration=np.asarray(nanos, np.int64).astype("timedelta64[ns]"))
+
+
+class _ColumnBuffer:
+    """Per-entity rows at times t (integer nanoseconds of sim_time), sent with `rr.send_columns`
+    in one call per entity.
+
+    Logging a row through `rr.log` costs 40–180 µs (most of it argument conversion); appending
+    here costs ~1–2 µs and a column send of n rows costs about one `rr.log`. Non-finite scalar
+    rows are dropped (a gap in the plot); a None batch row is an empty row (nothing drawn).
+    """
+
+    def __init__(self) -> None:
+        self._scalars: dict[str, tuple[list[int], list[np.ndarray]]] = {}
+        self._poses: dict[str, tuple[list[int], list[np.ndarray], list[np.ndarray], bool]] = {}
+        self._batches: dict[str, tuple[str, list[int], list[np.ndarray | None]]] = {}
+
+    def scalar(self, entity: str, t: int, value) -> None:
+        """One row of scalars (a float or a (k,) array: k series on the entity)."""
+        value = np.atleast_1d(np.asarray(value, float))
+        if not np.all(np.isfinite(value)):
+            return
+        times, rows = self._scalars.setdefault(entity, ([], []))
+        times.append(t)
+        rows.append(value)
+
+    def pose(self, entity: str, t: int, translation, quat_xyzw=None, rotation=None) -> None:
+        """One pose row: translation (3,) with either a quaternion (4,) xyzw or a (3, 3) matrix."""
+        use_quat = quat_xyzw is not None
+        times, trans, rots, _ = self._poses.setdefault(entity, ([], [], [], use_quat))
+        times.append(t)
+        trans.append(np.array(translation, float))
+        rots.append(np.array(quat_xyzw if use_quat else rotation, float))
+
+    def batch(self, entity: str, t: int, kind: str, item: np.ndarray | None) -> None:
+        """One row holding one line strip or point (`_BATCH_KINDS`), or nothing when None."""
+        _, times, rows = self._batches.setdefault(entity, (kind, [], []))
+        times.append(t)
+        rows.append(item)
+
+    def send(self, rec: rr.RecordingStream) -> None:
+        """Send every buffered row and empty the buffer."""
+        for entity, (times, rows) in self._scalars.items():
+            if times:
+                rec.send_columns(entity, indexes=[_time_column(times)],
+                                 columns=rr.Scalars.columns(scalars=np.asarray(rows)))
+        for entity, (times, trans, rots, use_quat) in self._poses.items():
+            if times:
+                rotation = {"quaternion": np.asarray(rots)} if use_quat else {"mat3x3": np.asarray(rots)}
+                rec.send_columns(entity, indexes=[_time_column(times)],
+                                 columns=rr.Transform3D.columns(translation=np.asarray(trans), **rotation))
+        for entity, (kind, times, rows) in self._batches.items():
+            if not times:
+                continue
+            archetype, field, empty_shape = _BATCH_KINDS[kind]
+            items = [r for r in rows if r is not None]
+            values = items if items else np.zeros(empty_shape, np.float32)
+            if kind == "points2" and items:
+                values = np.asarray(items, np.float32)
+            columns = archetype.columns(**{field: values}).partition([0 if r is None else 1 for r in rows])
+            rec.send_columns(entity, indexes=[_time_column(times)], columns=columns)
+        self._scalars.clear()
+        self._poses.clear()
+        self._batches.clear()
+
+
+class Recorder:
+    """Writes one run to a Rerun ``.rrd`` file (static scene at construction, then `log_frame`).
+
+    Args:
+        path: output ``.rrd`` file (parent directories are created).
+        model: the MuJoCo model; its visual geoms (groups 0–2) are logged once, per body.
+        organ_mesh: organ surface in {o}, metres.
+        image_width_m: lateral extent of the image, x ∈ [−w/2, w/2] in {s}.
+        image_depth_m: depth of the image, y ∈ [0, depth] in {s}.
+        contour_star: (M, 2) desired section contour in {s}, metres.
+        s_star: (5,) desired features (xg, yg, α, l1, a), SI.
+        scene_name: recording name.
+        bmode_image_size: (H, W, pixel_m) of the B-mode images, or None (then, if images do
+            come, the pixel size is taken as image_width_m / W).
+        wMs_star: (4, 4) desired probe pose in {w}, or None to skip the desired pose in 3D.
+        joint_names: names of the entries of `FrameRecord.q` (default: the model's hinge and
+            slide joints, in order).
+        path_resolution_m: the probe path gets a new point when the probe origin moved at least
+            this much since the last one (keeps the per-frame path log short).
+        image_jpeg_quality: JPEG-compress B-mode images at this quality (1–100); None logs raw
+            pixels.
+        flush_every: send the buffered poses and time series every this many frames (a live
+            viewer lags by as much); everything is sent on `close`.
+        spawn: also stream to a Rerun viewer spawned for the purpose (needs the ``rerun``
+            executable and a display). Off by default: the recorder is headless.
+        application_id: Rerun application id.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        *,
+        model: mujoco.MjModel,
+        organ_mesh: trimesh.Trimesh,
+        image_width_m: float,
+        image_depth_m: float,
+        contour_star: np.ndarray,
+        s_star: np.ndarray,
+        scene_name: str,
+        bmode_image_size: tuple[int, int, float] | None = None,
+        wMs_star: np.ndarray | None = None,
+        joint_names: Sequence[str] | None = None,
+        path_resolution_m: float = 5e-4,
+        image_jpeg_quality: int | None = None,
+        flush_every: int = 50,
+        spawn: bool = False,
+        application_id: str = "usvs",
+    ) -> None:
+        if image_width_m <= 0 or image_depth_m <= 0:
+            raise RecordError(f"image size must be positive, got {image_width_m} x {image_depth_m} m")
+        contour_star = np.asarray(contour_star, float)
+        if contour_star.ndim != 2 or contour_star.shape[1] != 2 or len(contour_star) < 3:
+            raise RecordError(f"contour_star must be (M ≥ 3, 2), got shape {contour_star.shape}")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._model = model
+        self._width = float(image_width_m)
+        self._depth = float(image_depth_m)
+        self._bmode = bmode_image_size
+        self._path_resolution = float(path_resolution_m)
+        self._jpeg_quality = image_jpeg_quality
+        self._closed = False
+        self._flush_every = max(1, int(flush_every))
+        self._frames_buffered = 0
+        self._buffer = _ColumnBuffer()
+        self._image_placed = False
+        self._last_wMo: np.ndarray | None = None
+        self._path_points: list[np.ndarray] = []
+
+        self._rec = rr.RecordingStream(application_id, send_properties=True)
+        self._rec.set_log_time_enabled(False)
+        self._rec.set_log_tick_enabled(False)
+        blueprint = make_blueprint(self._width, self._depth)
+        if spawn:
+            self._rec.spawn(connect=False)
+            self._rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(self.path)))
+        else:
+            self._rec.save(self.path)
+        self._rec.send_blueprint(blueprint)
+        self._rec.send_recording_name(scene_name)
+
+        self._log_robot_static()
+        self._log_static_scene(organ_mesh, contour_star, np.asarray(s_star, float), wMs_star)
+        self._log_series_styles(joint_names)
+
+    # ----------------------------------------------------------------------------- static
+
+    def _log_robot_static(self) -> None:
+        """Visual geoms as static meshes under ``world/robot/<body>``; poses of fixed bodies."""
+        model, log = self._model, self._rec.log
+        log(WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        by_body: dict[int, list[int]] = {}
+        for g in visual_geoms(model):
+            body = int(model.geom_bodyid[g])
+            if mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body) == ORGAN_BODY:
+                continue  # the organ is logged on its own, under world/organ
+            by_body.setdefault(body, []).append(g)
+        body_names = {b: _name(model, mujoco.mjtObj.mjOBJ_BODY, b, "body") for b in by_body}
+        if len(set(body_names.values())) != len(body_names):  # duplicate names: disambiguate by id
+            body_names = {b: f"{n}_{b}" for b, n in body_names.items()}
+        data0 = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data0)
+        self._moving_bodies: list[tuple[int, str]] = []
+        for b, geoms in by_body.items():
+            entity = f"{ROBOT}/{body_names[b]}"
+            for g in geoms:
+                mesh = geom_trimesh(model, g)
+                if mesh is None:
+                    continue
+                log(f"{entity}/{_name(model, mujoco.mjtObj.mjOBJ_GEOM, g, 'geom')}",
+                    _mesh3d(mesh, _geom_rgba(model, g)), static=True)
+            moving = int(model.body_weldid[b]) != 0 or int(model.body_mocapid[b]) >= 0
+            if moving:
+                self._moving_bodies.append((b, entity))
+            else:
+                log(entity, rr.Transform3D(translation=data0.xpos[b], mat3x3=data0.xmat[b].reshape(3, 3)),
+                    static=True)
+        self._moving_ids = np.array([b for b, _ in self._moving_bodies], int)
+
+    def _log_static_scene(self, organ_mesh: trimesh.Trimesh, contour_star: np.ndarray,
+                          s_star: np.ndarray, wMs_star: np.ndarray | None) -> None:
+        """Organ mesh, probe axes and image plane, desired contour (2D, and 3D at wMs_star)."""
+        log = self._rec.log
+        log(ORGAN_MESH, _mesh3d(organ_mesh, np.array(ORGAN_COLOR) / 255.0), static=True)
+        log(PROBE, rr.TransformAxes3D(axis_length=0.3 * self._width), static=True)
+        h = 0.5 * self._width
+        quad = np.array([[-h, 0, 0], [h, 0, 0], [h, self._depth, 0], [-h, self._depth, 0]], np.float32)
+        log(PROBE_PLANE, rr.Mesh3D(vertex_positions=quad, triangle_indices=[[0, 1, 2], [0, 2, 3]],
+                                   vertex_normals=[[0, 0, 1]] * 4, albedo_factor=PLANE_COLOR,
+                                   face_rendering=rr.components.MeshFaceRendering.DoubleSided), static=True)
+        outline = _plane_outline(self._width, self._depth)
+        log(PROBE_PLANE_EDGE, rr.LineStrips3D([outline], colors=[PLANE_COLOR[:3]], radii=[2e-4]), static=True)
+        if wMs_star is not None:
+            wMs_star = np.asarray(wMs_star, float)
+            log(PROBE_STAR, rr.Transform3D(translation=wMs_star[:3, 3], mat3x3=wMs_star[:3, :3]), static=True)
+            log(PROBE_STAR, rr.TransformAxes3D(axis_length=0.2 * self._width), static=True)
+            log(PROBE_STAR_PLANE_EDGE, rr.LineStrips3D([outline], colors=[DESIRED_COLOR], radii=[1.5e-4]),
+                static=True)
+            log(PROBE_STAR_CONTOUR, rr.LineStrips3D([_strip3(contour_star)], colors=[DESIRED_COLOR],
+                                                    radii=[4e-4]), static=True)
+        # Image plane (mm): border, desired contour and centroid.
+        log(IMAGE_BORDER, rr.LineStrips2D([outline[:, :2] * MM], colors=[(150, 150, 150)], radii=[0.15],
+                                          draw_order=10.0), static=True)
+        log(IMAGE_CONTOUR_STAR, rr.LineStrips2D([_strip2_mm(contour_star)], colors=[DESIRED_COLOR],
+                                                radii=[0.3], draw_order=20.0), static=True)
+        if np.all(np.isfinite(s_star[:2])):
+            log(IMAGE_CENTROID_STAR, rr.Points2D([s_star[:2] * MM], colors=[DESIRED_COLOR], radii=[0.8],
+                                                 draw_order=21.0), static=True)
+        # Styles of the per-frame entities, static so that each frame only carries its geometry.
+        log(PROBE_CONTOUR, rr.LineStrips3D.from_fields(colors=[CURRENT_COLOR], radii=[4e-4]), static=True)
+        log(PROBE_PATH, rr.LineStrips3D.from_fields(colors=[PATH_COLOR], radii=[3e-4]), static=True)
+        log(IMAGE_CONTOUR, rr.LineStrips2D.from_fields(colors=[CURRENT_COLOR], radii=[0.3], draw_order=30.0),
+            static=True)
+        log(IMAGE_CENTROID, rr.Points2D.from_fields(colors=[CURRENT_COLOR], radii=[0.8], draw_order=31.0),
+            static=True)
+        log(IMAGE_BMODE, rr.Image.from_fields(draw_order=0.0), static=True)
+        if self._bmode is not None:
+            self._place_image(int(self._bmode[1]), float(self._bmode[2]))
+
+    def _place_image(self, width_px: int, pixel_m: float) -> None:
+        translation, scale = bmode_image_transform(width_px, pixel_m)
+        self._rec.log(IMAGE_BMODE, rr.Transform3D(translation=translation, scale=[scale, scale, 1.0]),
+                      static=True)
+        self._image_placed = True
+
+    def _log_series_styles(self, joint_names: Sequence[str] | None) -> None:
+        """Static names and colours of the time series."""
+        log = self._rec.log
+        labels = ("xg error (mm)", "yg error (mm)", "α error (deg)", "l1 error (mm)", "area error (mm²)")
+        colors = (XYZ_COLORS[0], XYZ_COLORS[1], (200, 120, 0), XYZ_COLORS[2], (150, 60, 200))
+        for entity, label, color in zip(ERROR_ENTITIES, labels, colors, strict=True):
+            log(entity, rr.SeriesLines(names=[label], colors=[color]), static=True)
+        log(ERROR_NORM, rr.SeriesLines(names=["‖(s − s*)/SCALE‖"], colors=[(30, 30, 30)]), static=True)
+        log(CONDITION, rr.SeriesLines(names=["cond(L̂)"], colors=[(120, 120, 120)]), static=True)
+        log(INTERACTION_ERROR, rr.SeriesLines(names=["‖L̂ − L‖/‖L‖ (scaled rows)"], colors=[(200, 90, 30)]),
+            static=True)
+        for entity, names, cols in (
+            (TWIST_CMD_LINEAR, ["vx", "vy", "vz"], XYZ_COLORS),
+            (TWIST_CMD_ANGULAR, ["ωx", "ωy", "ωz"], XYZ_COLORS),
+            (TWIST_MEAS_LINEAR, ["vx measured", "vy measured", "vz measured"], XYZ_COLORS_LIGHT),
+            (TWIST_MEAS_ANGULAR, ["ωx measured", "ωy measured", "ωz measured"], XYZ_COLORS_LIGHT),
+        ):
+            log(entity, rr.SeriesLines(names=names, colors=list(cols)), static=True)
+        if joint_names is None:
+            kinds = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+            joint_names = [_name(self._model, mujoco.mjtObj.mjOBJ_JOINT, j, "joint")
+                           for j in range(self._model.njnt) if int(self._model.jnt_type[j]) in kinds]
+        log(JOINTS, rr.SeriesLines(names=list(joint_names)), static=True)
+
+    # ----------------------------------------------------------------------------- per frame
+
+    def log_frame(self, rec: FrameRecord, data: mujoco.MjData) -> None:
+        """Log one image frame at ``sim_time = rec.t``: body poses from `data` (xpos, xquat),
+        probe and organ poses, contours, image, probe path and the time series.
+
+        Poses, contours and scalars are buffered and sent as columns every `flush_every` frames
+        and on `close`; images and the probe path are logged at once.
+        """
+        if self._closed:
+            raise RecordError(f"recorder for {self.path} is closed")
+        r = self._rec
+        log = r.log
+        t = _nanos(rec.t)
+        r.set_time(TIMELINE, duration=np.timedelta64(t, "ns"))
+        buf = self._buffer
+
+        # Robot bodies: MuJoCo wxyz → Rerun xyzw.
+        if len(self._moving_ids):
+            pos = data.xpos[self._moving_ids]
+            quat = data.xquat[self._moving_ids][:, [1, 2, 3, 0]]
+            for k, (_, entity) in enumerate(self._moving_bodies):
+                buf.pose(entity, t, pos[k], quat[k])
+        buf.pose(PROBE, t, rec.wMs[:3, 3], None, rec.wMs[:3, :3])
+        if self._last_wMo is None or not np.array_equal(rec.wMo, self._last_wMo):
+            buf.pose(ORGAN, t, rec.wMo[:3, 3], None, rec.wMo[:3, :3])
+            self._last_wMo = np.array(rec.wMo, float)
+
+        origin = np.asarray(rec.wMs[:3, 3], float)
+        if not self._path_points or np.linalg.norm(origin - self._path_points[-1]) >= self._path_resolution:
+            self._path_points.append(origin.copy())
+            if len(self._path_points) >= 2:
+                log(PROBE_PATH, rr.LineStrips3D([np.asarray(self._path_points, np.float32)]))
+
+        found = rec.contour is not None and len(rec.contour) >= 2
+        buf.batch(PROBE_CONTOUR, t, "strips3", _strip3(rec.contour) if found else None)
+        buf.batch(IMAGE_CONTOUR, t, "strips2", _strip2_mm(rec.contour) if found else None)
+        centroid = found and bool(np.all(np.isfinite(rec.s[:2])))
+        buf.batch(IMAGE_CENTROID, t, "points2", np.asarray(rec.s[:2], float) * MM if centroid else None)
+
+        if rec.image is not None:
+            if not self._image_placed:
+                self._place_image(rec.image.shape[1], self._width / rec.image.shape[1])
+            image = rr.Image(np.ascontiguousarray(rec.image), color_model="L")
+            log(IMAGE_BMODE, image.compress(self._jpeg_quality) if self._jpeg_quality else image)
+
+        err = np.asarray(rec.error, float) * ERROR_FACTORS
+        for entity, e in zip(ERROR_ENTITIES, err, strict=True):
+            buf.scalar(entity, t, e)
+        buf.scalar(ERROR_NORM, t, rec.error_norm)
+        buf.scalar(SIXTH_ERROR, t, rec.sixth_error)
+        buf.scalar(CONDITION, t, rec.condition)
+        buf.scalar(INTERACTION_ERROR, t, rec.interaction_error)
+        twist = np.asarray(rec.twist, float)
+        meas = np.asarray(rec.measured_twist, float)
+        buf.scalar(TWIST_CMD_LINEAR, t, twist[:3] * MM)
+        buf.scalar(TWIST_CMD_ANGULAR, t, np.rad2deg(twist[3:]))
+        buf.scalar(TWIST_MEAS_LINEAR, t, meas[:3] * MM)
+        buf.scalar(TWIST_MEAS_ANGULAR, t, np.rad2deg(meas[3:]))
+        buf.scalar(JOINTS, t, np.rad2deg(np.asarray(rec.q, float)))
+
+        self._frames_buffered += 1
+        if self._frames_buffered >= self._flush_every:
+            self._buffer.send(self._rec)
+            self._frames_buffered = 0
+
+    # ----------------------------------------------------------------------------- closing
+
+    def close(self) -> None:
+        """Send buffered columns, flush everything to the file and close the sinks (idempotent)."""
+        if self._closed:
+            return
+        self._buffer.send(self._rec)
+        self._rec.flush()
+        self._rec.disconnect()
+        self._closed = True
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()

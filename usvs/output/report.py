@@ -1,0 +1,191 @@
+"""Static report of a run: the paper's four-panel figure (Figs 3 and 4) and a feature table.
+
+`write_figure` draws, from the per-frame records (`usvs.sim.trace.FrameRecord`):
+(a) the probe 3D trajectory (probe origin in {w}, cm) with start and end markers; (b) the
+initial (green), desired (red) and reached (blue, dashed) section contours in the image plane
+(cm, depth pointing down); (c) the feature errors against time in cm, cm, rad, cm and cm², as
+the paper plots them; (d) the commanded probe twist against time (cm/s and rad/s).
+`print_table` formats initial, final and desired features for the command line.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from usvs.sim.trace import FrameRecord  # noqa: E402
+from usvs.vision.features import feature_error  # noqa: E402
+
+CM = 100.0  # metres → centimetres
+
+#: SI feature error (m, m, rad, m, m²) → the paper's plotting units (cm, cm, rad, cm, cm²).
+PAPER_ERROR_FACTORS = np.array([CM, CM, 1.0, CM, CM * CM])
+PAPER_ERROR_LABELS = ("$x_g$ (cm)", "$y_g$ (cm)", r"$\alpha$ (rad)", "$l_1$ (cm)", "$a$ (cm²)")
+TWIST_LABELS = ("$v_x$ (cm/s)", "$v_y$ (cm/s)", "$v_z$ (cm/s)",
+                r"$\omega_x$ (rad/s)", r"$\omega_y$ (rad/s)", r"$\omega_z$ (rad/s)")
+SERIES_COLORS = ("tab:red", "tab:green", "tab:blue", "tab:orange", "tab:purple", "tab:brown")
+
+#: SI feature → table units (mm, mm, deg, mm, mm²), with names and units for `print_table`.
+TABLE_FACTORS = np.array([1e3, 1e3, 180.0 / np.pi, 1e3, 1e6])
+TABLE_ROWS = (("xg", "mm"), ("yg", "mm"), ("alpha", "deg"), ("l1", "mm"), ("a", "mm^2"))
+
+FIGURE_SIZE_IN = (11.0, 8.5)
+FIGURE_DPI = 150
+
+
+class ReportError(ValueError):
+    """The report cannot be made from the given frames."""
+
+
+def _closed(contour: np.ndarray) -> np.ndarray:
+    """(N, 2) contour → (N + 1, 2) closed polyline."""
+    c = np.asarray(contour, float)
+    return np.vstack([c, c[:1]])
+
+
+def reached_contour(frames: Sequence[FrameRecord]) -> np.ndarray | None:
+    """Contour (N, 2) of the last frame that saw the section, or None if none did."""
+    for rec in reversed(frames):
+        if rec.contour is not None:
+            return rec.contour
+    return None
+
+
+def _panel_trajectory(fig: Figure, spec, frames: Sequence[FrameRecord], probe_star: np.ndarray | None) -> None:
+    ax = fig.add_subplot(spec, projection="3d")
+    p = np.array([rec.wMs[:3, 3] for rec in frames]) * CM
+    ax.plot(p[:, 0], p[:, 1], p[:, 2], color="tab:blue", lw=1.5, label="probe path")
+    ax.scatter(*p[0], color="tab:green", s=40, marker="o", label="start", depthshade=False)
+    ax.scatter(*p[-1], color="tab:blue", s=50, marker="s", label="end", depthshade=False)
+    pts = p
+    if probe_star is not None:
+        star = np.asarray(probe_star, float) * CM
+        ax.scatter(*star, color="tab:red", s=70, marker="*", label="desired", depthshade=False)
+        pts = np.vstack([p, star])
+    # Equal scales on the three axes, so the path's shape is true.
+    centre = 0.5 * (pts.min(0) + pts.max(0))
+    half = max(0.5 * float(np.max(pts.max(0) - pts.min(0))), 0.05)
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_xlabel("x (cm)")
+    ax.set_ylabel("y (cm)")
+    ax.set_zlabel("z (cm)")
+    ax.tick_params(labelsize=7)
+    ax.set_title("(a) probe 3D trajectory (world, cm)", fontsize=10)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(-0.12, 1.0))
+
+
+def _panel_contours(ax, contour_initial, contour_star, contour_reached) -> None:
+    if contour_initial is not None:
+        c = _closed(contour_initial) * CM
+        ax.plot(c[:, 0], c[:, 1], color="tab:green", lw=1.6, label="initial")
+    c = _closed(contour_star) * CM
+    ax.plot(c[:, 0], c[:, 1], color="tab:red", lw=1.6, label="desired")
+    if contour_reached is not None:
+        c = _closed(contour_reached) * CM
+        ax.plot(c[:, 0], c[:, 1], color="tab:blue", lw=1.6, ls="--", label="reached")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.invert_yaxis()  # depth down, as in the B-scan
+    ax.set_xlabel("x (cm, lateral)")
+    ax.set_ylabel("y (cm, depth)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("(b) image sections: initial, desired, reached", fontsize=10)
+
+
+def _time_panel(ax, t: np.ndarray, series: np.ndarray, factors, labels, ylabel: str, title: str,
+                dashed_from: int | None = None) -> None:
+    """Columns of `series` (T, k) times `factors` against t, one labelled line each."""
+    for k in range(series.shape[1]):
+        dashed = dashed_from is not None and k >= dashed_from
+        ax.plot(t, series[:, k] * factors[k], color=SERIES_COLORS[k], lw=1.3, ls="--" if dashed else "-",
+                label=labels[k])
+    ax.axhline(0.0, color="0.5", lw=0.6)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    ax.set_title(title, fontsize=10)
+
+
+def _panel_errors(ax, t: np.ndarray, errors: np.ndarray) -> None:
+    _time_panel(ax, t, errors, PAPER_ERROR_FACTORS, PAPER_ERROR_LABELS, "feature error s − s*",
+                "(c) visual error (cm, cm, rad, cm, cm²)")
+
+
+def _panel_twist(ax, t: np.ndarray, twists: np.ndarray) -> None:
+    _time_panel(ax, t, twists, (CM, CM, CM, 1.0, 1.0, 1.0), TWIST_LABELS, "probe velocity (cm/s, rad/s)",
+                "(d) velocity applied to the probe (commanded twist, {s})", dashed_from=3)
+
+
+def write_figure(
+    frames: Sequence[FrameRecord],
+    path: Path,
+    *,
+    contour_initial: np.ndarray | None,
+    contour_star: np.ndarray,
+    title: str,
+    probe_star: np.ndarray | None = None,
+    dpi: int = FIGURE_DPI,
+) -> Path:
+    """Write the paper's four-panel figure (Figs 3/4) as a PNG and return its path.
+
+    Args:
+        frames: the run's per-frame records, in time order (at least one).
+        path: output ``.png`` (parent directories are created).
+        contour_initial: (N, 2) initial section contour in {s}, metres (None if there was none).
+        contour_star: (M, 2) desired section contour in {s}, metres.
+        title: figure title (scene name, status, ...).
+        probe_star: (3,) desired probe origin in {w}, metres, marked on panel (a) if given.
+        dpi: resolution; the figure is 11 × 8.5 in (1650 × 1275 px at the default 150 dpi).
+    """
+    if len(frames) == 0:
+        raise ReportError("write_figure needs at least one frame")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    t = np.array([rec.t for rec in frames], float)
+    errors = np.array([rec.error for rec in frames], float)
+    twists = np.array([rec.twist for rec in frames], float)
+
+    fig = plt.figure(figsize=FIGURE_SIZE_IN, dpi=dpi)
+    try:
+        grid = fig.add_gridspec(2, 2, left=0.07, right=0.98, bottom=0.07, top=0.9, wspace=0.22, hspace=0.32)
+        _panel_trajectory(fig, grid[0, 0], frames, probe_star)
+        _panel_contours(fig.add_subplot(grid[0, 1]), contour_initial, contour_star, reached_contour(frames))
+        _panel_errors(fig.add_subplot(grid[1, 0]), t, errors)
+        _panel_twist(fig.add_subplot(grid[1, 1]), t, twists)
+        fig.suptitle(title, fontsize=12)
+        fig.savefig(path, dpi=dpi)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def print_table(s_initial: np.ndarray, s_final: np.ndarray, s_star: np.ndarray, status: str) -> str:
+    """Human-readable table of initial, final and desired features and the final error.
+
+    Features (xg, yg, α, l1, a) in SI are shown in mm, mm, deg, mm, mm²; the error column is
+    s_final − s* with α wrapped into (−π/2, π/2]. NaN (a lost section) prints as "—".
+    """
+    s_initial, s_final, s_star = (np.asarray(v, float) for v in (s_initial, s_final, s_star))
+    error = feature_error(s_final, s_star)
+    columns = [v * TABLE_FACTORS for v in (s_initial, s_final, s_star, error)]
+
+    def cell(x: float) -> str:
+        return f"{x:>11.3f}" if np.isfinite(x) else f"{'—':>11}"
+
+    lines = [f"status: {status}",
+             f"{'feature':<14}{'initial':>11}{'final':>11}{'desired':>11}{'final err':>11}"]
+    for k, (name, unit) in enumerate(TABLE_ROWS):
+        lines.append(f"{f'{name} ({unit})':<14}" + "".join(cell(col[k]) for col in columns))
+    return "\n".join(lines)

@@ -1,0 +1,27 @@
+"""Files shipped inside the package: the arm model, the heart mesh and the shipped scenes.
+
+Found with `importlib.resources`, so a regular (non-editable) `pip install .` runs the shipped scenes
+from any folder. `models/` holds the MJCF and meshes (with the script that generates each generated
+mesh), `scenes/` the YAML scenes (`scenes/tiny/` the short ones the tests run).
+"""
+
+from __future__ import annotations
+
+from importlib.resources import files
+from pathlib import Path
+
+PACKAGE_ROOT = Path(str(files("usvs")))
+MODELS_DIR = PACKAGE_ROOT / "models"
+SCENES_DIR = PACKAGE_ROOT / "scenes"
+
+DEFAULT_ARM_PATH = MODELS_DIR / "arm.xml"
+"""The UR5e-like arm with its probe (`models/arm.xml`)."""
+HEART_PATH = MODELS_DIR / "heart.ply"
+"""The heart-like organ mesh (`models/heart.ply`, made by `models/make_heart.py`)."""
+DEFAULT_SCENE_PATH = SCENES_DIR / "ellipsoid_exact.yaml"
+"""The scene `python -m usvs.run` runs without argument (the paper's simulation A)."""
+
+
+def shipped_scenes() -> list[Path]:
+    """Every shipped scene file (`scenes/*.yaml`, then `scenes/tiny/*.yaml`), sorted."""
+    return sorted(SCENES_DIR.glob("*.yaml")) + sorted((SCENES_DIR / "tiny").glob("*.yaml"))

@@ -1,0 +1,44 @@
+# yaml-language-server: $schema=../../docs/scene.schema.json
+#
+# Paper simulation B (section IV-B, Fig. 6): an egg-shaped object seen in simulated B-mode images of
+# 180 × 210 pixels of 0.2 mm (3.6 × 4.2 cm), the contour extracted from the image, gain λ = 0.3. The
+# paper's L̂ uses its rough estimates: semi-axes (0.56, 0.8, 1.65) cm and an organ position off by
+# (2, −2, 3) mm (the paper gives its estimate as ᵇpₒ = (1.72, 2.69, 2.4, 0, 0, 0) (cm, deg) in its own
+# frames; here it is an offset on the true pose).
+#
+# The egg's half extents are (0.6, 0.8, 1.6) cm, long axis along the organ z axis, vertical in the world.
+# The probe face is ≈ 2 cm above the centre so that the section (≤ 3.2 cm long) fits in the image; the
+# desired cut is oblique, 3 mm from the centre. Convergence tolerance is looser than in geometric mode:
+# the extracted contour is noisy. The closed loop converges in ≈ 15 s (python -m usvs.run, when this
+# file was written).
+name: egg_bmode
+description: "Paper simulation B (Fig. 6): egg in B-mode images, rough estimates, lambda = 0.3."
+seed: 0
+duration_s: 40.0
+organ:
+  type: egg
+  semi_axes_m: [0.006, 0.008, 0.016]
+  pose: {position_m: [0.45, 0.0, 0.2], rotation_deg: [0.0, 0.0, 0.0]}
+initial:
+  pose: {position_m: [0.004, -0.003, 0.022], rotation_deg: [-85.5, 7.5, -24.2]}
+desired:
+  pose: {position_m: [-0.002, -0.0034, 0.0196], rotation_deg: [-68.3, 18.3, -26.1]}
+servo:
+  gain: 0.3
+  interaction: paper
+  model:
+    semi_axes_m: [0.0056, 0.008, 0.0165]
+    organ_pose_error: {position_m: [0.002, -0.002, 0.003], rotation_deg: [0.0, 0.0, 0.0]}
+rates:
+  image_hz: 25
+  control_hz: 250
+  physics_dt_s: 0.002
+convergence:
+  tolerance: 0.5
+  frames: 10
+imaging:
+  mode: bmode
+  bmode:
+    width_px: 180
+    depth_px: 210
+    pixel_size_m: 0.0002

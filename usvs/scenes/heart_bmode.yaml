@@ -1,0 +1,44 @@
+# yaml-language-server: $schema=../../docs/scene.schema.json
+#
+# The paper's in-vitro experiment (section IV-C, Fig. 8) in simulation: a heart-like mesh seen in B-mode
+# images, a shaky contour (0.3 mm Gaussian noise on every contour point, like the paper's active snake
+# "very shaky due to the ultrasound noise"), gain λ = 0.07. The paper's L̂ uses its rough ellipsoid
+# approximation of the rabbit heart, semi-axes (1.3, 1, 1.8) cm, and a rough organ pose (here: 3 to 4 mm
+# and about 7° off the true one).
+#
+# The heart mesh (models/heart.ply) is 3 × 2.5 × 4 cm, centred on {o}, long axis along the organ z axis
+# (vertical, apex up). The image is 240 × 280 pixels of 0.2 mm (4.8 × 5.6 cm) so the section fits with
+# margin; the probe face is ≈ 2.6 cm above the centre and the desired cut is oblique, 4 mm from it.
+# λ = 0.07 is slow (time constant ≈ 14 s), hence the long duration: the closed loop converges to the
+# tolerance in ≈ 52 s (python -m usvs.run, when this file was written).
+name: heart_bmode
+description: "Paper in-vitro experiment (Fig. 8) in simulation: heart mesh, B-mode, noisy contour, lambda = 0.07."
+seed: 0
+duration_s: 120.0
+organ:
+  type: heart
+  pose: {position_m: [0.45, 0.0, 0.2], rotation_deg: [0.0, 0.0, 0.0]}
+initial:
+  pose: {position_m: [-0.00165, 0.00257, 0.02657], rotation_deg: [-76.8, 24.2, -20.8]}
+desired:
+  pose: {position_m: [-0.0025, -0.0043, 0.0252], rotation_deg: [-68.3, 18.3, -26.1]}
+servo:
+  gain: 0.07
+  interaction: paper
+  model:
+    semi_axes_m: [0.013, 0.010, 0.018]
+    organ_pose_error: {position_m: [0.003, -0.002, 0.004], rotation_deg: [5.0, -4.0, 3.0]}
+rates:
+  image_hz: 25
+  control_hz: 250
+  physics_dt_s: 0.002
+convergence:
+  tolerance: 1.0
+  frames: 10
+imaging:
+  mode: bmode
+  contour_noise_m: 0.0003
+  bmode:
+    width_px: 240
+    depth_px: 280
+    pixel_size_m: 0.0002

@@ -1,0 +1,142 @@
+"""Safety checks run on every physics step: numerical faults, MuJoCo warnings, joint and speed limits.
+
+A servo that drives a probe against a patient must fail safe and say why. `SafetyMonitor.check`
+reads the state after each `mj_step`, counts limit violations for the summary, and raises
+`UnsafeState` on faults after which the simulation cannot be trusted (NaN/inf state, MuJoCo
+warnings such as a bad QACC, which MuJoCo otherwise answers by silently resetting the state).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from usvs.sim.world import World
+
+#: Relative slack on the speed limits before a step counts as a violation (none: the servo saturates
+#: its twist below the limits, see `usvs.sim.experiment.SPEED_HEADROOM`).
+SPEED_SLACK = 0.0
+#: Slack on joint position limits, radians (MuJoCo's soft limits let a joint sink this far in).
+JOINT_LIMIT_SLACK = 1e-3
+
+
+class UnsafeState(RuntimeError):
+    """The simulated state is no longer trustworthy (non-finite values or a MuJoCo warning)."""
+
+
+@dataclass
+class SafetyMonitor:
+    """Counts limit violations and detects faults, one physics step at a time.
+
+    Attributes:
+        max_linear_speed: probe speed limit, m/s; max_angular_speed: rad/s.
+        max_joint_speed: (6,) joint speed limits, rad/s.
+        steps: physics steps checked so far.
+        max_probe_speed, max_probe_angular_speed: largest probe speeds seen (m/s, rad/s).
+        max_joint_speed_seen: largest |q̇| over the joints (rad/s).
+        speed_limit_violations: steps where the probe exceeded a speed limit (with `SPEED_SLACK`).
+        joint_limit_violations: steps where a joint left its range (with `JOINT_LIMIT_SLACK`).
+        joint_speed_limit_violations: steps where a joint exceeded its speed limit (with `SPEED_SLACK`).
+    """
+
+    world: World
+    max_linear_speed: float
+    max_angular_speed: float
+    max_joint_speed: np.ndarray
+    steps: int = 0
+    max_probe_speed: float = 0.0
+    max_probe_angular_speed: float = 0.0
+    max_joint_speed_seen: float = 0.0
+    speed_limit_violations: int = 0
+    joint_limit_violations: int = 0
+    joint_speed_limit_violations: int = 0
+    _velocity: np.ndarray = field(default_factory=lambda: np.zeros(6), repr=False)
+
+    def __post_init__(self) -> None:
+        self.max_joint_speed = np.broadcast_to(np.asarray(self.max_joint_speed, float), (6,)).copy()
+        data, w = self.world.data, self.world
+        # Everything `check` reads is prepared once: attribute access on MjData builds a new view every
+        # time, fancy indexing copies, and numpy calls on 6-vectors cost more than the arithmetic, so the
+        # checks below run on plain Python floats.
+        self._model, self._data = w.model, data
+        self._site_type, self._site_id = mujoco.mjtObj.mjOBJ_SITE, int(w.probe_site_id)
+        self._warning_view = data.warning.number  # (mjNWARNING,) counters, a live view
+        self._warnings = self._warning_view.tolist()
+        self._qpos, self._qvel, self._ctrl = data.qpos, data.qvel, data.ctrl
+        self._q_idx, self._v_idx = w.qpos_adr, w.dof_adr
+        self._q_view = _range_view(data.qpos, w.qpos_adr)  # live views when the addresses are contiguous
+        self._v_view = _range_view(data.qvel, w.dof_adr)
+        self._lower = (w.joint_limits[:, 0] - JOINT_LIMIT_SLACK).tolist()
+        self._upper = (w.joint_limits[:, 1] + JOINT_LIMIT_SLACK).tolist()
+        self._joint_speed_limit = (self.max_joint_speed * (1.0 + SPEED_SLACK)).tolist()
+        self._linear_limit_sq = (self.max_linear_speed * (1.0 + SPEED_SLACK)) ** 2
+        self._angular_limit_sq = (self.max_angular_speed * (1.0 + SPEED_SLACK)) ** 2
+        self._max_linear_sq = 0.0
+        self._max_angular_sq = 0.0
+
+    def check(self) -> None:
+        """Check the state after one physics step; raise `UnsafeState` on a fault.
+
+        In order: MuJoCo warnings (raise), non-finite joint state or actuator command (raise), joint
+        range (count), joint speed (record the maximum, count), probe linear and angular speed in {s}
+        (record the maxima, count).
+        """
+        self.steps += 1
+        if self._warning_view.tolist() != self._warnings:
+            changed = np.flatnonzero(self._warning_view != np.array(self._warnings))
+            names = ", ".join(mujoco.mjtWarning(int(i)).name for i in changed)
+            raise UnsafeState(f"MuJoCo warning {names} at t = {self._data.time:.3f} s")
+        q = (self._qpos[self._q_idx] if self._q_view is None else self._q_view).tolist()
+        qdot = (self._qvel[self._v_idx] if self._v_view is None else self._v_view).tolist()
+        if not math.isfinite(sum(q) + sum(qdot) + sum(self._ctrl.tolist())):  # NaN and inf propagate into the sum
+            raise UnsafeState(f"non-finite joint state or actuator command at t = {self._data.time:.3f} s")
+        for x, lower, upper in zip(q, self._lower, self._upper, strict=True):
+            if x < lower or x > upper:
+                self.joint_limit_violations += 1
+                break
+        speed = [abs(x) for x in qdot]
+        fastest = max(speed)
+        if fastest > self.max_joint_speed_seen:
+            self.max_joint_speed_seen = fastest
+        for x, limit in zip(speed, self._joint_speed_limit, strict=True):
+            if x > limit:
+                self.joint_speed_limit_violations += 1
+                break
+        # Probe velocity in its own frame: (ω, v), local coordinates.
+        mujoco.mj_objectVelocity(self._model, self._data, self._site_type, self._site_id, self._velocity, 1)
+        wx, wy, wz, vx, vy, vz = self._velocity.tolist()
+        angular_sq, linear_sq = wx * wx + wy * wy + wz * wz, vx * vx + vy * vy + vz * vz
+        if linear_sq > self._max_linear_sq:
+            self._max_linear_sq = linear_sq
+            self.max_probe_speed = math.sqrt(linear_sq)
+        if angular_sq > self._max_angular_sq:
+            self._max_angular_sq = angular_sq
+            self.max_probe_angular_speed = math.sqrt(angular_sq)
+        if linear_sq > self._linear_limit_sq or angular_sq > self._angular_limit_sq:
+            self.speed_limit_violations += 1
+
+    def summary(self) -> dict:
+        """The counters, for summary.json."""
+        return {
+            "physics_steps_checked": self.steps,
+            "max_probe_speed_m_s": self.max_probe_speed,
+            "max_probe_angular_speed_rad_s": self.max_probe_angular_speed,
+            "max_joint_speed_rad_s": float(self.max_joint_speed_seen),
+            "speed_limit_violations": self.speed_limit_violations,
+            "joint_limit_violations": self.joint_limit_violations,
+            "joint_speed_limit_violations": self.joint_speed_limit_violations,
+        }
+
+
+def _range_view(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
+    """array[index] as a view (it follows later writes) when index is a contiguous increasing range, else None."""
+    index = np.asarray(index)
+    if index.ndim != 1 or len(index) == 0:
+        return None
+    start = int(index[0])
+    if not np.array_equal(index, np.arange(start, start + len(index))):
+        return None
+    return array[start : start + len(index)]

@@ -1,0 +1,411 @@
+"""Robot side of the loop: mink differential IK on the probe frame, and the joint actuators.
+
+The servo outputs a probe body twist v (6,) in {s} (DESIGN.md), at the image rate. The robot side
+turns it into joint targets at the control rate (250 Hz) and lets MuJoCo's position actuators track
+them (physics at 2 ms):
+
+.. code-block:: python
+
+    ik = ProbeIK(world)
+    q0 = ik.solve_pose(wMs_start)                  # static IK, once (IKError if unreachable)
+    set_joint_positions(world, q0)                 # usvs.sim.world: teleport the arm there, at rest
+    tracker = TwistTracker(world, ik, control_dt=0.004)
+    for each image:                                # 25 Hz
+        wMs = probe_pose(world)                    # true probe pose → section → features → v
+        tracker.hold(v)                            # v held until the next image
+        for _ in range(10):                        # 250 Hz
+            tracker.tick()                         # target · exp(v dt) → IK → ctrl → 2 × mj_step
+        v_measured = measured_twist(wMs, probe_pose(world), 0.04)
+
+``TwistTracker.tick`` is the whole per-tick recipe: ``wMs_target ← wMs_target · exp(v·dt)``,
+``q_target ← ik.step(q_target, wMs_target, dt)``, ``data.ctrl ← q_target`` (+ velocity
+feedforward), ``mj_step`` × n. ``exp(v·dt)`` is computed once per ``hold``, not per tick.
+
+Why the IK starts from the previous joint *target*, not from the measured q: the commanded probe
+trajectory then lives entirely in the IK (a smooth, exact integration of the commanded twist through
+the kinematics), and the position actuators track that smooth joint trajectory with a small constant
+lag. Starting from the measured q instead would feed the actuator tracking error back into the IK:
+the joint targets would then depend on the physics transient (the lag re-enters every tick), and the
+velocity limit would bound the distance to the *measured* q rather than the commanded joint speed.
+With no contacts (the probe images through water) the measured q stays within the PD lag of the
+target, so nothing is lost; re-synchronise (``TwistTracker.resync``: q_target = measured q,
+wMs_target = its probe pose) only after a teleport or an ``IKFailure``.
+
+Differential IK (one tick): the QP of mink,
+``min_Δq ½‖W_f(J Δq + e)‖² + ½‖W_p(Δq + q − q_home)‖²``
+s.t. joint position limits (mink ``ConfigurationLimit``) and joint speed limits (mink
+``VelocityLimit``), with ``e = log(wMs(q)⁻¹ · wMs_target)`` the body-frame pose error of the
+``FrameTask`` (gain 1: dead-beat) and ``PostureTask`` towards the home keyframe (low cost, a
+regulariser: the arm has no redundancy for a 6-D probe task). All limits are boxes on Δq, so the
+default ``backend="direct"`` hands the same H, c and bounds straight to daqp as simple bounds,
+skipping qpsolvers' generic problem assembly; ``backend="mink"`` calls ``mink.solve_ik``.
+Both solve the same QP with the same solver (the tests check they agree).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Literal
+
+import daqp
+import mink
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from usvs.geometry import inverse, make_pose, pose_error, twist_exp, twist_log
+from usvs.sim.world import JOINT_NAMES, PROBE_SITE, World, joint_positions
+
+UR5E_MAX_JOINT_SPEED = np.pi
+"""rad/s, the UR5e data-sheet joint speed limit (180°/s, all six joints)."""
+
+_DAQP_OPTIMAL = (1, 2)  # daqp exitflags: 1 optimal, 2 soft-optimal
+
+
+class IKError(RuntimeError):
+    """Static IK (``ProbeIK.solve_pose``) did not reach the requested probe pose."""
+
+
+class IKFailure(RuntimeError):
+    """One differential IK step (``ProbeIK.step``) had no QP solution (e.g. infeasible limits)."""
+
+
+class ProbeIK:
+    """Differential IK of the probe site ``probe`` ({s}) with mink, solver daqp.
+
+    Args:
+        world: the world whose model the IK uses (the IK keeps its own ``mink.Configuration``,
+            hence its own MjData: it never touches ``world.data``).
+        max_joint_speed: joint speed limit in rad/s, a scalar or (6,) for joint1..joint6.
+        position_cost: FrameTask cost on the position error (per metre).
+        orientation_cost: FrameTask cost on the orientation error (per radian).
+        posture_cost: PostureTask cost towards the home keyframe (per radian), small.
+        limit_gain: mink ``ConfigurationLimit`` gain in (0, 1]: fraction of the distance to a
+            joint limit allowed per step.
+        backend: ``"direct"`` (same QP passed straight to daqp, fast) or ``"mink"``
+            (``mink.solve_ik`` through qpsolvers).
+    """
+
+    def __init__(
+        self,
+        world: World,
+        *,
+        max_joint_speed: float | npt.ArrayLike = UR5E_MAX_JOINT_SPEED,
+        position_cost: float = 1.0,
+        orientation_cost: float = 1.0,
+        posture_cost: float = 1e-4,
+        limit_gain: float = 0.95,
+        backend: Literal["direct", "mink"] = "direct",
+    ) -> None:
+        if backend not in ("direct", "mink"):
+            raise ValueError(f"backend must be 'direct' or 'mink', got {backend!r}")
+        speed = np.broadcast_to(np.asarray(max_joint_speed, dtype=float), (6,)).copy()
+        if not np.all(speed > 0.0):
+            raise ValueError(f"max_joint_speed must be > 0 rad/s, got {speed}")
+        model = world.model
+        if model.nq != 6 or model.nv != 6 or not np.array_equal(world.qpos_adr, np.arange(6)):
+            raise ValueError("ProbeIK expects a model whose only joints are joint1..joint6, in order")
+
+        self.world = world
+        self.model = model
+        self.backend = backend
+        self.max_joint_speed = speed
+        self.home_q = world.home_q.copy()
+        self.configuration = mink.Configuration(model, self.home_q)
+        self.frame_task = mink.FrameTask(
+            PROBE_SITE, "site", position_cost=position_cost, orientation_cost=orientation_cost, gain=1.0
+        )
+        self.posture_task = mink.PostureTask(model, cost=posture_cost)
+        self.posture_task.set_target(self.home_q)
+        self.configuration_limit = mink.ConfigurationLimit(model, gain=limit_gain)
+        self.velocity_limit = mink.VelocityLimit(
+            model, {name: float(s) for name, s in zip(JOINT_NAMES, speed, strict=True)}
+        )
+        self.limits: list[mink.Limit] = [self.configuration_limit, self.velocity_limit]
+        # Static IK: same frame task, Levenberg-Marquardt damping instead of the posture pull (which
+        # would bias the fixed point of a non-redundant arm), and only the position limits.
+        self._pose_task = mink.FrameTask(
+            PROBE_SITE, "site", position_cost=1.0, orientation_cost=1.0, gain=1.0, lm_damping=1.0
+        )
+        # Box bounds of the direct backend (all limited dofs are the 6 hinges).
+        self._q_lower = self.configuration_limit.lower.copy()
+        self._q_upper = self.configuration_limit.upper.copy()
+        self._v_max = np.empty(6)
+        self._v_max[self.velocity_limit.indices] = self.velocity_limit.limit
+        self._gain_q_lower = limit_gain * self._q_lower
+        self._gain_q_upper = limit_gain * self._q_upper
+        self._diag = np.diag_indices(6)
+        self._no_rows = np.zeros((0, 6))
+
+    # ------------------------------------------------------------------ kinematics
+    def forward(self, q: np.ndarray) -> np.ndarray:
+        """wMs (4, 4): probe pose at joint angles q (6,) rad, by the IK's own forward kinematics."""
+        self.configuration.update(np.asarray(q, dtype=float))
+        data = self.configuration.data
+        sid = self.world.probe_site_id
+        return make_pose(data.site_xmat[sid].reshape(3, 3), data.site_xpos[sid])
+
+    # ------------------------------------------------------------------ control rate
+    def step(self, q: np.ndarray, wMs_target: np.ndarray, dt: float) -> np.ndarray:
+        """One differential IK step: joint target q_next (6,) rad moving the probe towards wMs_target.
+
+        Args:
+            q: (6,) joint angles to start from, rad: the previous joint target (see module doc).
+            wMs_target: (4, 4) target probe pose in the world.
+            dt: control period in s; joint displacements obey |Δq_i| ≤ max_joint_speed_i · dt.
+
+        Returns:
+            q_next = q + Δq, with Δq the QP solution (dead-beat towards the target, within limits).
+
+        Raises:
+            IKFailure: the QP has no solution (e.g. q outside its limits by more than one step).
+        """
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0 s, got {dt}")
+        q = np.asarray(q, dtype=float)
+        self.configuration.update(q)
+        self.frame_task.transform_target_to_world = _se3(wMs_target)
+        if self.backend == "mink":
+            try:
+                velocity = mink.solve_ik(
+                    self.configuration,
+                    [self.frame_task, self.posture_task],
+                    dt,
+                    solver="daqp",
+                    limits=self.limits,
+                )
+            except mink.NoSolutionFound as exc:
+                raise IKFailure(_failure_message(q, wMs_target, dt, str(exc))) from exc
+            return q + velocity * dt
+        delta_q = self._solve_box_qp(q, self.frame_task, True, self._v_max * dt)
+        if delta_q is None:
+            raise IKFailure(_failure_message(q, wMs_target, dt, "daqp found no solution"))
+        return q + delta_q
+
+    def _solve_box_qp(
+        self, q: np.ndarray, frame_task: mink.FrameTask, posture: bool, step_bound: np.ndarray
+    ) -> np.ndarray | None:
+        """mink's IK QP with box limits, solved by daqp with simple bounds; None when infeasible.
+
+        The terms ``mink.solve_ik`` stacks, written out for hinge joints:
+        H = W_fᵀW_f + diag(c_p²) + (μ_f + μ_p + 10⁻¹²) I and c = −W_fᵀẽ_f + c_p²·g_p·(q − q_home),
+        with (W_f, ẽ_f, μ_f) the frame task's own weighted residual (``compute_qp_residual``,
+        mink's error and Jacobian), c_p, g_p the posture task's cost and gain (its Jacobian is
+        the identity, its error q − q_home); bounds
+        max(−step_bound, g·(q_min − q)) ≤ Δq ≤ min(step_bound, g·(q_max − q)) are mink's
+        ConfigurationLimit and VelocityLimit rows (step_bound = v_max·dt).
+        """
+        weighted_jacobian, weighted_error, mu = frame_task.compute_qp_residual(self.configuration)
+        H = weighted_jacobian.T @ weighted_jacobian
+        c = weighted_error @ weighted_jacobian
+        c *= -1.0
+        mu += 1e-12  # mink.solve_ik's default global damping
+        if posture:
+            task = self.posture_task
+            cost_sq = task.cost * task.cost
+            posture_error = q - task.target_q
+            if task.gain != 1.0:
+                posture_error *= task.gain
+            c += cost_sq * posture_error
+            if task.lm_damping > 0.0:
+                mu += task.lm_damping * float(cost_sq @ (posture_error * posture_error))
+            H[self._diag] += cost_sq + mu
+        else:
+            H[self._diag] += mu
+        gain = self.configuration_limit.gain
+        gq = gain * q
+        upper = np.minimum(step_bound, self._gain_q_upper - gq)
+        lower = np.maximum(-step_bound, self._gain_q_lower - gq)
+        x, _, exitflag, _ = daqp.solve(H, c, self._no_rows, upper, lower)
+        if exitflag not in _DAQP_OPTIMAL:
+            return None
+        return x
+
+    # ------------------------------------------------------------------ static IK
+    def solve_pose(
+        self,
+        wMs_target: np.ndarray,
+        q0: np.ndarray | None = None,
+        *,
+        tol_m: float = 1e-5,
+        tol_rad: float = 1e-4,
+        max_iters: int = 200,
+        max_step_rad: float = 0.5,
+    ) -> np.ndarray:
+        """Joint angles q (6,) rad placing the probe at wMs_target (4, 4), by iterated IK.
+
+        Damped Gauss-Newton steps on the same frame task (Levenberg-Marquardt damping
+        μ = ‖e‖², trust region |Δq_i| ≤ max_step_rad per iteration, joint limits enforced),
+        starting from q0 (default: the home keyframe, which selects the elbow-up, wrist-down
+        branch). Stops when the position error ≤ tol_m (m) and the rotation error ≤ tol_rad.
+
+        Raises:
+            IKError: not reached within max_iters (unreachable pose, joint limits, or a
+                singularity on the way), with the remaining error in the message.
+        """
+        wMs_target = np.asarray(wMs_target, dtype=float)
+        q = (self.home_q if q0 is None else np.asarray(q0, dtype=float)).copy()
+        self._pose_task.set_target(_se3(wMs_target))
+        bound = np.full(6, float(max_step_rad))
+        err_m, err_rad = np.inf, np.inf
+        for _ in range(max_iters + 1):
+            err_m, err_rad = pose_error(self.forward(q), wMs_target)
+            if err_m <= tol_m and err_rad <= tol_rad:
+                return self._polish(q, wMs_target, bound, err_m, err_rad)
+            delta_q = self._solve_box_qp(q, self._pose_task, False, bound)
+            if delta_q is None:
+                break
+            q = q + delta_q
+        raise IKError(
+            f"probe pose not reached after {max_iters} IK iterations: remaining error "
+            f"{err_m * 1e3:.3g} mm, {np.degrees(err_rad):.3g} deg (tolerance {tol_m * 1e3:.3g} mm, "
+            f"{np.degrees(tol_rad):.3g} deg); target position {np.round(wMs_target[:3, 3], 4)} m "
+            f"in the world — out of reach, beyond the joint limits, or across a singularity"
+        )
+
+    def _polish(
+        self, q: np.ndarray, wMs_target: np.ndarray, bound: np.ndarray, err_m: float, err_rad: float
+    ) -> np.ndarray:
+        """One more Gauss-Newton step once within tolerance (quadratic convergence: far below it)."""
+        delta_q = self._solve_box_qp(q, self._pose_task, False, bound)
+        if delta_q is None:
+            return q
+        q_next = q + delta_q
+        next_m, next_rad = pose_error(self.forward(q_next), wMs_target)
+        return q_next if next_m <= err_m and next_rad <= err_rad else q
+
+
+def _se3(T: np.ndarray) -> mink.SE3:
+    """mink SE3 from a 4x4 pose (MuJoCo's fast matrix → wxyz quaternion)."""
+    wxyz_xyz = np.empty(7)
+    mujoco.mju_mat2Quat(wxyz_xyz[:4], np.ascontiguousarray(T[:3, :3]).ravel())
+    wxyz_xyz[4:] = T[:3, 3]
+    return mink.SE3(wxyz_xyz=wxyz_xyz)
+
+
+def _failure_message(q: np.ndarray, wMs_target: np.ndarray, dt: float, why: str) -> str:
+    return (
+        f"differential IK found no joint step ({why}) at q = {np.round(q, 4)} rad, dt = {dt} s, "
+        f"target probe position {np.round(wMs_target[:3, 3], 4)} m: the joint angles are probably "
+        f"outside their limits by more than one speed-limited step"
+    )
+
+
+# ---------------------------------------------------------------------- actuation and the loop tick
+def send_joint_targets(world: World, q_target: np.ndarray, qdot_target: np.ndarray | None = None) -> None:
+    """Set the position actuators' targets (``data.ctrl``) for joint targets q_target (6,) rad.
+
+    With qdot_target (6,) rad/s, the target is fed forward by ``world.servo_lag · qdot_target``:
+    a MuJoCo position servo applies kp(ctrl − q) − kv q̇ (and the joint damping −d q̇), so with
+    ctrl = q* + (kv + d)/kp · q̇* the force is kp(q* − q) + (kv + d)(q̇* − q̇), a PD on the
+    tracking error with no steady lag at constant joint speed. Without it, ctrl = q_target.
+    """
+    ctrl = q_target if qdot_target is None else q_target + world.servo_lag * qdot_target
+    world.data.ctrl[world.actuator_ids] = ctrl
+
+
+def physics_steps_per_control(world: World, control_dt: float) -> int:
+    """Number of physics steps per control period; control_dt must be a multiple of the timestep."""
+    n = round(control_dt / world.model.opt.timestep)
+    if n < 1 or abs(n * world.model.opt.timestep - control_dt) > 1e-9 * max(control_dt, 1.0):
+        raise ValueError(
+            f"control period {control_dt} s is not a whole multiple of the physics timestep "
+            f"{world.model.opt.timestep} s"
+        )
+    return n
+
+
+class TwistTracker:
+    """The joint-target state of the control loop: follows a held probe twist at the control rate.
+
+    State: ``q_target`` (6,) rad, the last joint target sent to the servos, and ``wMs_target``
+    (4, 4), the target probe pose it was solved for (the commanded twist integrated from the start).
+    Starts from the measured joint angles (or ``q_target``), at rest, with a zero twist.
+
+    Args:
+        world: the simulated world (its ``data`` is stepped by ``tick``).
+        ik: the differential IK.
+        control_dt: control period in s, a whole multiple of the physics timestep.
+        velocity_feedforward: feed the IK joint speed (q_next − q_target)/dt forward to the servos
+            (``send_joint_targets``), removing their steady lag behind the target.
+        q_target: (6,) initial joint target in rad (default: the measured joint angles).
+    """
+
+    def __init__(
+        self,
+        world: World,
+        ik: ProbeIK,
+        control_dt: float,
+        *,
+        velocity_feedforward: bool = True,
+        q_target: np.ndarray | None = None,
+    ) -> None:
+        self.world = world
+        self.ik = ik
+        self.control_dt = float(control_dt)
+        self.n_physics = physics_steps_per_control(world, control_dt)
+        self.velocity_feedforward = velocity_feedforward
+        self.twist = np.zeros(6)
+        self._displacement = np.eye(4)
+        self.q_target = np.empty(6)
+        self.wMs_target = np.eye(4)
+        self.resync(q_target)
+
+    def resync(self, q_target: np.ndarray | None = None) -> None:
+        """Restart the targets from q_target (default: the measured joint angles), e.g. after a
+        teleport or an ``IKFailure``: ``wMs_target`` becomes the probe pose at q_target."""
+        q = joint_positions(self.world) if q_target is None else np.asarray(q_target, dtype=float)
+        self.q_target = q.copy()
+        self.wMs_target = self.ik.forward(q)
+
+    def hold(self, v: np.ndarray) -> None:
+        """Command the probe body twist v (6,) in {s} (m/s, rad/s) until the next ``hold``."""
+        self.twist = np.array(v, dtype=float)
+        self._displacement = twist_exp(self.twist * self.control_dt)
+
+    def tick(self, before_step: Callable[[], None] | None = None,
+             after_step: Callable[[], None] | None = None) -> None:
+        """One control period: advance the target pose, IK step, actuate, step the physics.
+
+        Args:
+            before_step, after_step: optional calls around every physics step (e.g. moving the organ,
+                a safety check); without them the physics is stepped in one ``mj_step`` call.
+
+        Raises:
+            IKFailure: from ``ik.step``; ValueError: a non-finite joint target (never sent to the
+                actuators). Either way the state is left as before the tick.
+        """
+        wMs_target = self.wMs_target @ self._displacement
+        q_next = self.ik.step(self.q_target, wMs_target, self.control_dt)
+        if not np.all(np.isfinite(q_next)):
+            raise ValueError(f"non-finite joint target {q_next}")
+        qdot = (q_next - self.q_target) / self.control_dt if self.velocity_feedforward else None
+        send_joint_targets(self.world, q_next, qdot)
+        self.q_target, self.wMs_target = q_next, wMs_target
+        model, data = self.world.model, self.world.data
+        if before_step is None and after_step is None:
+            mujoco.mj_step(model, data, nstep=self.n_physics)
+            return
+        for _ in range(self.n_physics):
+            if before_step is not None:
+                before_step()
+            mujoco.mj_step(model, data)
+            if after_step is not None:
+                after_step()
+
+    def target_lead(self) -> tuple[float, float]:
+        """(m, rad) by which the target pose leads the IK's achieved pose at ``q_target``.
+
+        Near zero while the joint speed limits are not hit; it grows when they saturate (the
+        target keeps integrating the twist) and shrinks back once they release.
+        """
+        return pose_error(self.ik.forward(self.q_target), self.wMs_target)
+
+
+def measured_twist(wMs_prev: np.ndarray, wMs: np.ndarray, dt: float) -> np.ndarray:
+    """Probe body twist (6,) in {s} (m/s, rad/s) from two poses dt apart: log(wMs_prev⁻¹ · wMs) / dt.
+
+    The exact constant twist that carries wMs_prev to wMs in dt (DESIGN: oMs ← oMs · exp(v dt));
+    for a static organ it is also the twist relative to the organ.
+    """
+    return twist_log(inverse(wMs_prev) @ wMs) / dt

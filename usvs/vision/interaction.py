@@ -1,0 +1,305 @@
+"""Interaction matrices: ṡ = L_s v for the probe body twist v = (vx, vy, vz, ωx, ωy, ωz) in {s}.
+
+Two models of the out-of-plane columns (vz, ωx, ωy), both with the exact in-plane columns of eq 7:
+
+- "paper" (eqs 10–23): the surface normal from an ellipsoid model with estimated semi-axes and pose,
+  scaled as in eq 17 and projected as in eq 11. Approximate even when the model is exact
+  (DESIGN.md); it is the paper's method and the baseline.
+- "boundary": ṁ_ij = ∮ x^i y^j (ṗ·ν) ds with the contour's true normal speed; exact with the true
+  surface normals (the mesh faces the plane cuts), model-free with estimated ones.
+
+L_s = (∂s/∂m)·L_m, the moment rows L_m stacked in `features.MOMENT_INDICES` order.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from usvs.vision.features import MOMENT_INDICES, feature_jacobian
+from usvs.vision.moments import polygon_moments
+
+#: Smallest in-plane norm sqrt(nx² + ny²) of the surface normal used by the boundary form. Where the
+#: surface is nearly tangent to the image plane the contour's normal speed −nz·vpz/sqrt(nx² + ny²)
+#: diverges; the factor is evaluated with the norm clamped to this value (≈ 3° from tangency), which
+#: bounds |nz|/sqrt(nx² + ny²) by about 20.
+MIN_INPLANE_NORMAL = 0.05
+
+
+def inplane_columns(M: np.ndarray, i, j) -> np.ndarray:
+    """(m_vx, m_vy, m_ωz) of moment m_ij (eq 7), exact for any section; i, j may be integer arrays
+    (then the result is (len, 3))."""
+    i, j = np.asarray(i), np.asarray(j)
+    order = M.shape[0] - 1
+    Mp = np.zeros((order + 3, order + 3))  # Mp[i + 1, j + 1] = m_ij, zero at index −1
+    Mp[1 : order + 2, 1 : order + 2] = M
+    cols = [-i * Mp[i, j + 1], -j * Mp[i + 1, j], i * Mp[i, j + 2] - j * Mp[i + 2, j]]
+    return np.stack(cols, axis=-1)
+
+
+def paper_coefficients(sMo: np.ndarray, axes) -> tuple[np.ndarray, np.ndarray]:
+    """The coefficients A1..A6 and B1..B6 of eq 21 (each (6,)) from eqs 18–20.
+
+    ñ = sRo·C·sRoᵀ·(sP − sto) with C = r·diag(1/a1², 1/a2², 1/a3²), r = (a1 + a2 + a3)/3 and sP = (x, y, 0):
+    ñx·ñz = −(A1x² + A2xy + A3y² + A4x + A5y + A6), ñy·ñz = −(B1x² + … + B6).
+
+    Args:
+        sMo: (4, 4) estimated pose of the organ frame in {s}.
+        axes: (3,) estimated semi-axes (a1, a2, a3) in metres.
+    """
+    A, B = _paper_coefficients(sMo, axes)
+    return np.array(A), np.array(B)
+
+
+def _paper_coefficients(sMo: np.ndarray, axes) -> tuple[list[float], list[float]]:
+    """`paper_coefficients` as two lists of 6 plain floats (the per-frame path)."""
+    a1, a2, a3 = np.asarray(axes, dtype=float).tolist()
+    r = (a1 + a2 + a3) / 3.0
+    c1, c2, c3 = r / (a1 * a1), r / (a2 * a2), r / (a3 * a3)
+    (r00, r01, r02, t0), (r10, r11, r12, t1), (r20, r21, r22, t2), _ = np.asarray(sMo, dtype=float).tolist()
+    # Q = R·C·Rᵀ (symmetric): Q_kl = Σ_m c_m·R_km·R_lm; only rows 0, 1, 2 against columns 0, 1, 2 are needed.
+    q00 = c1 * r00 * r00 + c2 * r01 * r01 + c3 * r02 * r02
+    q01 = c1 * r00 * r10 + c2 * r01 * r11 + c3 * r02 * r12
+    q02 = c1 * r00 * r20 + c2 * r01 * r21 + c3 * r02 * r22
+    q11 = c1 * r10 * r10 + c2 * r11 * r11 + c3 * r12 * r12
+    q12 = c1 * r10 * r20 + c2 * r11 * r21 + c3 * r12 * r22
+    q22 = c1 * r20 * r20 + c2 * r21 * r21 + c3 * r22 * r22
+    # ñ = Q[:, 0]·x + Q[:, 1]·y + c with c = −Q·t
+    e0 = -(q00 * t0 + q01 * t1 + q02 * t2)
+    e1 = -(q01 * t0 + q11 * t1 + q12 * t2)
+    e2 = -(q02 * t0 + q12 * t1 + q22 * t2)
+
+    def product(p0: float, p1: float, ck: float) -> list[float]:
+        """Coefficients of −ñ_k·ñz in the monomials (x², xy, y², x, y, 1); ñ_k = p0·x + p1·y + ck."""
+        return [
+            -(p0 * q02),
+            -(p0 * q12 + p1 * q02),
+            -(p1 * q12),
+            -(p0 * e2 + ck * q02),
+            -(p1 * e2 + ck * q12),
+            -(ck * e2),
+        ]
+
+    return product(q00, q01, e0), product(q01, q11, e1)
+
+
+def paper_f(M: np.ndarray, A: np.ndarray, B: np.ndarray, i, j):
+    """f_mij of eq 23 (needs moments up to order i + j + 1); i, j may be integer arrays."""
+    i, j = np.asarray(i), np.asarray(j)
+    order = M.shape[0] - 1
+    if np.any(i + j + 1 > order):
+        raise ValueError(f"f_mij needs moments up to order {int(np.max(i + j)) + 1}, got order {order}")
+    Mp = np.zeros((order + 4, order + 4))  # Mp[i + 1, j + 1] = m_ij, zero at index −1 and beyond
+    Mp[1 : order + 2, 1 : order + 2] = M
+
+    def m(di, dj):
+        return Mp[i + 1 + di, j + 1 + dj]
+
+    A1, A2, A3, A4, A5, A6 = A
+    B1, B2, B3, B4, B5, B6 = B
+    return (
+        i * (A6 * m(-1, 0) + A5 * m(-1, 1) + A3 * m(-1, 2))
+        + j * (B6 * m(0, -1) + B4 * m(1, -1) + B1 * m(2, -1))
+        + (B2 * (j + 1) + A1 * (i + 2)) * m(1, 0)
+        + (B3 * (j + 2) + A2 * (i + 1)) * m(0, 1)
+        + (B5 * (j + 1) + A4 * (i + 1)) * m(0, 0)
+    )
+
+
+_I, _J = np.array(MOMENT_INDICES).T
+
+
+def _paper_moment_rows(M: np.ndarray, A, B) -> np.ndarray:
+    """Rows L_mij (6, 6) of the moments in `MOMENT_INDICES` from eqs 7, 22, 23 term by term (the readable
+    reference of `paper_moment_interaction`, which evaluates the same rows as one product)."""
+    L = np.empty((len(MOMENT_INDICES), 6))
+    L[:, [0, 1, 5]] = inplane_columns(M, _I, _J)
+    L[:, 2] = paper_f(M, A, B, _I, _J)  # m_vz = f_mij
+    L[:, 3] = paper_f(M, A, B, _I, _J + 1)  # m_ωx = f_m(i, j+1)
+    L[:, 4] = -paper_f(M, A, B, _I + 1, _J)  # m_ωy = −f_m(i+1, j)
+    return L
+
+
+@lru_cache(maxsize=1)
+def _paper_operator() -> np.ndarray:
+    """(36, 25·13) integer matrix W with L_m.ravel() = W @ (m ⊗ c), m = M[:5, :5].ravel() and
+    c = (1, A1..A6, B1..B6).
+
+    The rows of eqs 7, 22, 23 are linear in the moments for the in-plane columns and bilinear in the moments
+    and the coefficients of eq 21 for the out-of-plane ones (they use moments up to order 4 only), so W is
+    read off `_paper_moment_rows` at unit moments and unit coefficients.
+    """
+    zero = np.zeros(6)
+    W = np.zeros((36, 25, 13))
+    for p in range(25):
+        if sum(divmod(p, 5)) > 4:
+            continue  # m_ij with i + j > 4 does not enter
+        E = np.zeros((5, 5))
+        E.flat[p] = 1.0
+        base = _paper_moment_rows(E, zero, zero)  # in-plane columns (eq 7); the f terms vanish
+        W[:, p, 0] = base.ravel()
+        for r in range(12):
+            coeff = np.zeros(12)
+            coeff[r] = 1.0
+            W[:, p, 1 + r] = (_paper_moment_rows(E, coeff[:6], coeff[6:]) - base).ravel()
+    return W.reshape(36, 25 * 13)
+
+
+def paper_moment_interaction(M: np.ndarray, sMo: np.ndarray, axes) -> np.ndarray:
+    """Rows L_mij (6, 6) of the moments in `MOMENT_INDICES` (eqs 7, 22, 23); M needs order ≥ 4."""
+    if M.shape[0] < 5:
+        raise ValueError(f"the paper's interaction matrix needs moments up to order 4, got order {M.shape[0] - 1}")
+    A, B = _paper_coefficients(sMo, axes)
+    c = np.array([1.0, *A, *B])
+    # Eqs 7, 22, 23 for all six moments at once: L_m = W·(m ⊗ c) (see `_paper_operator`).
+    return (_paper_operator() @ np.outer(M[:5, :5], c).ravel()).reshape(6, 6)
+
+
+def paper_interaction(M: np.ndarray, sMo: np.ndarray, axes) -> np.ndarray:
+    """The paper's L_s (5, 6) for s = (xg, yg, α, l1, a): eqs 7 and 20–23 with the given estimates.
+
+    Args:
+        M: moments (order ≥ 4) of the current (or desired) section, from `polygon_moments`.
+        sMo: (4, 4) estimated organ pose in {s} (eq 27).
+        axes: (3,) estimated ellipsoid semi-axes in metres.
+    """
+    return feature_jacobian(M) @ paper_moment_interaction(M, sMo, axes)
+
+
+def _boundary_operator() -> np.ndarray:
+    """(12, 2) K for `boundary_moment_interaction`: rows 0–5 act on vertex k, rows 6–11 on vertex k+1."""
+    t = 0.5 + np.array([-0.5, 0.5]) / np.sqrt(3.0)  # 2-point Gauss–Legendre on [0, 1], weights ½
+    K = np.zeros((12, 2))
+    K[0:2, 0], K[6:8, 0] = 1.0 - t, t  # x(t)
+    K[2:4, 1], K[8:10, 1] = 1.0 - t, t  # y(t)
+    K[4, 0], K[10, 0] = -0.5, 0.5  # ½dx
+    K[5, 1], K[11, 1] = -0.5, 0.5  # ½dy
+    return K
+
+
+_BOUNDARY_OPERATOR = _boundary_operator()
+_NU_COLUMNS = [0, 1, 5]
+
+
+def boundary_moment_interaction(contour: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Rows L_mij (6, 6) from the contour integral ṁ_ij = ∮ x^i y^j (ṗ·ν) ds.
+
+    The normal speed ṗ·ν of the contour is, per unit twist component,
+      vx: −νx,  vy: −νy,  ωz: y·νx − x·νy      (the rigid in-plane field (−vx + yωz, −vy − xωz)),
+      vz: −k,   ωx: −k·y, ωy: k·x             with k = nz / sqrt(nx² + ny²) (vpz = vz + yωx − xωy, eq 10),
+    where ν is the outward normal of the polygon edge and n the unit outward surface normal on it. The
+    in-plane norm sqrt(nx² + ny²) is clamped below at `MIN_INPLANE_NORMAL`. The speed is linear along
+    each edge, so 2-point Gauss–Legendre quadrature per edge is exact for moments of order ≤ 2.
+
+    Args:
+        contour: (N, 2) polygon in {s}, metres, either winding.
+        normals: (N, 3) unit outward surface normals in {s}; normals[k] belongs to edge k → k+1.
+    """
+    P = np.asarray(contour, dtype=float)
+    n = np.asarray(normals, dtype=float)
+    N = len(P)
+    # Per edge k → k+1 (rows, one product): x and y at the two nodes t± = ½ ± ½/√3, then ½dx, ½dy.
+    H = _BOUNDARY_OPERATOR @ np.concatenate((P, P[:1])).T  # (12, N + 1): start parts, then end parts
+    G = H[:6, :-1] + H[6:, 1:]  # (6, N): x(t−), x(t+), y(t−), y(t+), ½dx, ½dy
+    x, y = G[0:2], G[2:4]  # (2, N) each: node-major, as the weight and speed rows below
+    half_dx, half_dy = G[4], G[5]  # ν·ds = (dy, −dx) for a counter-clockwise contour; ½ the node weight
+    # (sqrt of the sum of squares rather than np.hypot: same value for these magnitudes, 2x faster)
+    inplane = np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1])
+    kds = n[:, 2] / np.maximum(inplane, MIN_INPLANE_NORMAL) * np.sqrt(half_dx * half_dx + half_dy * half_dy)
+    minus_kds = -kds  # k·ds·½ and its negative
+
+    weights = np.empty((6, 2, N))  # x^i y^j at the nodes: 1, x, y, x², xy, y²
+    weights[0] = 1.0
+    weights[1] = x
+    weights[2] = y
+    np.multiply(x, x, out=weights[3])
+    np.multiply(x, y, out=weights[4])
+    np.multiply(y, y, out=weights[5])
+    speed = np.empty((6, 2, N))  # normal speed · ds · ½ per unit twist component (see above)
+    np.negative(half_dy, out=speed[0])  # vx: −νx
+    speed[1] = half_dx  # vy: −νy
+    speed[2] = minus_kds  # vz: −k
+    np.multiply(y, minus_kds, out=speed[3])  # ωx: −k·y
+    np.multiply(x, kds, out=speed[4])  # ωy: k·x
+    np.multiply(y, half_dy, out=speed[5])  # ωz: y·νx − x·νy
+    speed[5] += x * half_dx
+    L = weights.reshape(6, 2 * N) @ speed.reshape(6, 2 * N).T  # ṁ_ij = Σ x^i y^j (ṗ·ν) ds
+    # The ν columns (vx, vy, ωz) flip with the winding; the k columns do not. L[1, 0] = −∮ x dy = −(signed area).
+    signed_area = -L[1, 0]
+    if not signed_area > 0.0:
+        L[:, _NU_COLUMNS] *= -1.0 if signed_area < 0.0 else 0.0
+    return L
+
+
+def boundary_interaction(contour: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """The exact (with true normals) L_s (5, 6) from the boundary form (DESIGN.md).
+
+    Args:
+        contour: (N, 2) section polygon in {s}, metres, either winding.
+        normals: (N, 3) unit outward surface normals in {s}; normals[k] for segment contour[k] → contour[k+1].
+    """
+    return feature_jacobian(polygon_moments(contour, order=2)) @ boundary_moment_interaction(contour, normals)
+
+
+@lru_cache(maxsize=16)
+def _gauss_legendre_unit(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes and weights of n-point Gauss–Legendre quadrature on [0, 1]."""
+    nodes, weights = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (nodes + 1.0), 0.5 * weights
+
+
+def boundary_moment_rows(contour: np.ndarray, normals: np.ndarray, indices) -> np.ndarray:
+    """Rows L_mij (K, 6) of any moments m_ij, (i, j) in `indices`, from ṁ_ij = ∮ x^i y^j (ṗ·ν) ds.
+
+    The general-order form of `boundary_moment_interaction` (same normal speed ṗ·ν per twist component,
+    same clamp of sqrt(nx² + ny²) at `MIN_INPLANE_NORMAL`, same sign for either winding). Along an edge
+    the normal speed is linear (ν and n are constant on it) and x^i y^j has degree i + j, so
+    ceil((p + 2)/2) Gauss–Legendre nodes per edge, p the highest order i + j, integrate exactly (3 nodes
+    for order 3).
+
+    Args:
+        contour: (N, 2) polygon in {s}, metres, either winding.
+        normals: (N, 3) unit outward surface normals in {s}; normals[k] belongs to edge k → k+1.
+        indices: K pairs (i, j) of non-negative integers.
+
+    Returns:
+        (K, 6) array, row r = ∂m_ij/∂(vx, vy, vz, ωx, ωy, ωz) for (i, j) = indices[r], in m^(2+i+j) per
+        unit twist component (m/s, rad/s).
+    """
+    idx = np.asarray(indices, dtype=np.intp).reshape(-1, 2)
+    if idx.size == 0 or np.any(idx < 0):
+        raise ValueError(f"indices must be a non-empty list of pairs (i, j) ≥ 0, got {indices!r}")
+    P = np.asarray(contour, dtype=float)
+    n = np.asarray(normals, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 2 or n.shape != (len(P), 3):
+        raise ValueError(f"contour must be (N, 2) and normals (N, 3), got {P.shape} and {n.shape}")
+    i, j = idx[:, 0], idx[:, 1]
+    order = int((i + j).max())
+    t, w = _gauss_legendre_unit((order + 3) // 2)
+    d = np.concatenate((P[1:], P[:1])) - P  # (N, 2) edge vectors k → k+1
+    x = (P[:, 0, None] + d[:, 0, None] * t).ravel()  # (N·q,) node coordinates, edge-major
+    y = (P[:, 1, None] + d[:, 1, None] * t).ravel()
+    dx, dy = (d[:, 0, None] * w).ravel(), (d[:, 1, None] * w).ravel()  # ν·ds·w = (dy, −dx)·w (ccw)
+    inplane = np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1])
+    k = n[:, 2] / np.maximum(inplane, MIN_INPLANE_NORMAL) * np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+    kds = (k[:, None] * w).ravel()  # k·ds·w
+    speed = np.empty((6, len(x)))  # normal speed · ds · w per unit twist component (`boundary_moment_interaction`)
+    np.negative(dy, out=speed[0])  # vx: −νx
+    speed[1] = dx  # vy: −νy
+    np.negative(kds, out=speed[2])  # vz: −k
+    np.multiply(speed[2], y, out=speed[3])  # ωx: −k·y
+    np.multiply(kds, x, out=speed[4])  # ωy: k·x
+    np.multiply(y, dy, out=speed[5])  # ωz: y·νx − x·νy
+    speed[5] += x * dx
+    powers = np.empty((2, order + 1, len(x)))  # x^p and y^p at the nodes
+    powers[:, 0] = 1.0
+    for p in range(1, order + 1):
+        np.multiply(powers[0, p - 1], x, out=powers[0, p])
+        np.multiply(powers[1, p - 1], y, out=powers[1, p])
+    L = (powers[0, i] * powers[1, j]) @ speed.T  # ṁ_ij = Σ x^i y^j (ṗ·ν) ds
+    # The ν columns (vx, vy, ωz) flip with the winding; the k columns do not.
+    signed_area = 0.5 * float(P[:, 0] @ np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) @ P[:, 1])
+    if not signed_area > 0.0:
+        L[:, _NU_COLUMNS] *= -1.0 if signed_area < 0.0 else 0.0
+    return L

@@ -1,0 +1,206 @@
+"""The moment servo: v = −λ·L̂⁺·(s − s*) (paper eq 28) with the options users of visual servoing expect.
+
+- L̂ at the current features, the desired ones, or their mean (`combine_interaction`).
+- Plain pseudo-inverse (eq 29) or damped least squares when L̂ is ill-conditioned.
+- A constant gain or an adaptive gain λ(x) of the scaled error norm x = ‖(s − s*)/SCALE‖.
+- A saturation that scales the whole twist, so its direction is kept, to the linear and angular limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal, NamedTuple
+
+import numpy as np
+from scipy.linalg.lapack import dgesdd as _dgesdd
+
+from usvs.vision.features import SCALE
+
+EstimateAt = Literal["current", "desired", "mean"]
+Inverse = Literal["pinv", "damped"]
+
+_SCALE_COLUMN = SCALE[:, None]
+
+
+@dataclass(frozen=True)
+class AdaptiveGain:
+    """λ(x) = (λ0 − λ∞)·exp(−λ'0·x / (λ0 − λ∞)) + λ∞ (the ViSP adaptive gain).
+
+    λ(0) = at_zero, λ(∞) = at_infinity and dλ/dx(0) = −slope_at_zero, where x is the scaled error norm
+    (DESIGN.md SCALE, dimensionless). High gain near convergence, low gain far from it.
+    """
+
+    at_zero: float
+    at_infinity: float
+    slope_at_zero: float
+
+    def __post_init__(self) -> None:
+        if not (self.at_zero > 0 and self.at_infinity > 0 and self.slope_at_zero >= 0):
+            raise ValueError("adaptive gain needs at_zero > 0, at_infinity > 0 and slope_at_zero ≥ 0")
+
+    def __call__(self, x: float) -> float:
+        span = self.at_zero - self.at_infinity
+        if span == 0.0:
+            return self.at_zero
+        return span * float(np.exp(-self.slope_at_zero * x / span)) + self.at_infinity
+
+
+@dataclass(frozen=True)
+class ServoLaw:
+    """Parameters of the control law (eq 28).
+
+    gain: λ > 0 (1/s), or an `AdaptiveGain`.
+    inverse: "pinv" (eq 29 via SVD) or "damped" (damped least squares, σ/(σ² + μ) with
+        μ = damping·σ_max², so `damping` is relative and unit-free).
+        Both act on the row-scaled system (L̂/SCALE)·v = −λ·e/SCALE: for a full-row-rank L̂ this leaves
+        the pseudo-inverse solution of eq 29 unchanged (row scaling cancels in Lᵀ(LLᵀ)⁻¹) but makes
+        the singular values, the condition number and the damping independent of the feature units.
+    max_linear_speed: limit on ‖(vx, vy, vz)‖ in m/s; max_angular_speed: on ‖(ωx, ωy, ωz)‖ in rad/s.
+    """
+
+    gain: float | AdaptiveGain = 1.0
+    inverse: Inverse = "damped"
+    damping: float = 1e-9
+    max_linear_speed: float = 0.05
+    max_angular_speed: float = 0.5
+
+
+class ServoOutput(NamedTuple):
+    """twist (6,) in {s} (m/s, rad/s) after saturation; raw_twist before it; gain used; condition
+    number σ_max/σ_min of the row-scaled L̂/SCALE; saturation factor in (0, 1]."""
+
+    twist: np.ndarray
+    raw_twist: np.ndarray
+    gain: float
+    condition: float
+    saturation: float
+
+
+def combine_interaction(L_current: np.ndarray | None, L_desired: np.ndarray | None, at: EstimateAt) -> np.ndarray:
+    """L̂ at the current features, the desired ones, or the mean of both (5, 6)."""
+    if at == "current":
+        return L_current
+    if at == "desired":
+        return L_desired
+    if at == "mean":
+        return 0.5 * (L_current + L_desired)
+    raise ValueError(f"estimate_at must be current, desired or mean, got {at!r}")
+
+
+def _svd(L: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Thin SVD (U, σ, Vᵀ) by LAPACK's gesdd, as ``np.linalg.svd(L, full_matrices=False)`` but without
+    its Python-side overhead (about half the time of a 5x6 SVD)."""
+    U, sigma, Vt, info = _dgesdd(L, compute_uv=1, full_matrices=0)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"SVD did not converge (LAPACK gesdd info = {info})")
+    return U, sigma, Vt
+
+
+def _inverted_singular_values(sigma: np.ndarray, inverse: Inverse, damping: float) -> tuple[np.ndarray, float]:
+    """(the factors that replace σ in L̂⁺ = V·diag(·)·Uᵀ, condition number σ_max/σ_min)."""
+    smax, smin = float(sigma[0]), float(sigma[-1])
+    condition = smax / smin if smin > 0 else float("inf")
+    if inverse == "damped":
+        inv = sigma / (sigma**2 + damping * smax**2)
+    elif inverse == "pinv":
+        inv = np.where(sigma > 1e-12 * smax, 1.0 / np.where(sigma > 0, sigma, 1.0), 0.0)
+    else:
+        raise ValueError(f"inverse must be pinv or damped, got {inverse!r}")
+    return inv, condition
+
+
+def pseudo_inverse(L: np.ndarray, inverse: Inverse = "pinv", damping: float = 0.0) -> tuple[np.ndarray, float]:
+    """(L̂⁺ (6, 5), condition number) by SVD; "damped" uses σ/(σ² + damping·σ_max²)."""
+    U, sigma, Vt = _svd(np.asarray(L, dtype=float))
+    inv, condition = _inverted_singular_values(sigma, inverse, damping)
+    return (Vt.T * inv) @ U.T, condition
+
+
+def saturate(twist: np.ndarray, max_linear: float, max_angular: float) -> tuple[np.ndarray, float]:
+    """Scale the whole twist by k ≤ 1 so that ‖v‖ ≤ max_linear and ‖ω‖ ≤ max_angular; returns (twist, k)."""
+    vx, vy, vz, wx, wy, wz = twist.tolist()
+    lin = math.sqrt(vx * vx + vy * vy + vz * vz)
+    ang = math.sqrt(wx * wx + wy * wy + wz * wz)
+    k = min(1.0, max_linear / lin if lin > 0 else 1.0, max_angular / ang if ang > 0 else 1.0)
+    return twist * k, k
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """np.isfinite(a).all(), by the sum first: a finite sum proves every entry finite (NaN and inf propagate)."""
+    return math.isfinite(a.sum()) or bool(np.isfinite(a).all())
+
+
+def control_twist(L_hat: np.ndarray, error: np.ndarray, law: ServoLaw, *, drift: np.ndarray | None = None,
+                  scale: np.ndarray | None = None) -> ServoOutput:
+    """v = −λ·L̂⁺·(s − s*) (eq 28), saturated; with a drift estimate, v = −L̂⁺·(λ·(s − s*) + ∂e/∂t^).
+
+    Args:
+        L_hat: (k, 6) estimated interaction matrix (k = 5 for the paper's features).
+        error: (k,) s − s* with α wrapped (`features.feature_error`).
+        law: the law's parameters.
+        drift: (k,) optional estimate of the part of ṡ not caused by the probe (a moving organ), in
+            feature units per second; the classic compensation term for a moving target.
+        scale: (k,) feature scales for the row scaling and the adaptive gain; default `SCALE` (k = 5).
+    """
+    L_hat, error = np.asarray(L_hat, dtype=float), np.asarray(error, dtype=float)
+    if scale is None:
+        if error.shape != (5,):
+            raise ValueError(f"pass the feature scales (scale=...) for a {error.shape[0]}-feature law")
+        scale_column = _SCALE_COLUMN
+        scale = SCALE
+    else:
+        scale = np.asarray(scale, dtype=float)
+        scale_column = scale[:, None]
+    if not (_all_finite(L_hat) and _all_finite(error)):
+        raise ValueError("interaction matrix or feature error is not finite")
+    if drift is not None and not _all_finite(np.asarray(drift, dtype=float)):
+        raise ValueError("feature drift estimate is not finite")
+    scaled_error = error / scale
+    if isinstance(law.gain, AdaptiveGain):
+        gain = law.gain(math.sqrt(scaled_error @ scaled_error))  # = error_norm(error)
+    else:
+        gain = float(law.gain)
+    # Eq 28 on the row-scaled system (ServoLaw): v = −λ·V·diag(inv)·Uᵀ·(e/SCALE), L̂/SCALE = U·diag(σ)·Vᵀ.
+    U, sigma, Vt = _svd(L_hat / scale_column)
+    inv, condition = _inverted_singular_values(sigma, law.inverse, law.damping)
+    target = gain * scaled_error
+    if drift is not None:
+        target = target + np.asarray(drift, dtype=float) / scale
+    raw = Vt.T @ (inv * (U.T @ target))
+    raw *= -1.0
+    twist, k = saturate(raw, law.max_linear_speed, law.max_angular_speed)
+    return ServoOutput(twist, raw, gain, condition, k)
+
+
+class FeatureDriftEstimator:
+    """Estimate of the feature drift ∂e/∂t caused by a moving organ, for `control_twist(drift=...)`.
+
+    Between two images the features change by ṡ·dt = (L·v_probe + ∂e/∂t)·dt, where v_probe is the
+    probe's own measured twist (relative to the world) and ∂e/∂t what the organ's motion adds. The
+    estimate is the part of the measured ṡ that L̂·v_probe does not explain, low-pass filtered:
+    d ← d + β·((Δs/Δt − L̂·v_probe) − d).
+
+    Args:
+        smoothing: β in (0, 1], the weight of the newest measurement (1: no filtering).
+    """
+
+    def __init__(self, smoothing: float = 0.3) -> None:
+        if not 0.0 < smoothing <= 1.0:
+            raise ValueError(f"smoothing must be in (0, 1], got {smoothing}")
+        self.smoothing = smoothing
+        self.drift: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the estimate (e.g. after the target was lost)."""
+        self.drift = None
+
+    def update(self, ds_dt: np.ndarray, L_hat: np.ndarray, probe_twist: np.ndarray) -> np.ndarray:
+        """New estimate (k,) from the measured feature rate ds_dt (k,) (α difference wrapped), the L̂
+        (k, 6) used over the interval and the probe's measured twist (6,) in {s}."""
+        measured = np.asarray(ds_dt, dtype=float) - np.asarray(L_hat, dtype=float) @ np.asarray(probe_twist, float)
+        if self.drift is None:
+            self.drift = measured
+        else:
+            self.drift = self.drift + self.smoothing * (measured - self.drift)
+        return self.drift
