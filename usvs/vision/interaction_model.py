@@ -1,0 +1,153 @@
+"""Interaction models: how the servo gets its L̂ (k, 6) at each image (scene ``servo.interaction``).
+
+Built in (`INTERACTION_MODELS`), for any `usvs.vision.feature_set.FeatureSet`:
+
+- ``paper``: the paper's ellipsoid model (eqs 7, 20–23) at the pose estimated by the robot (eq 27) with
+  estimated semi-axes: the paper's method and baseline;
+- ``boundary``: the exact boundary form with the true surface normals of the section (an oracle: the exact L);
+- ``estimated``: the boundary form with normals learnt online from the contours and the probe's measured
+  motion (`usvs.vision.normal_estimation`): no shape model, no organ pose. While the normals are not learnt
+  it asks for an out-of-plane excitation (`InteractionModel.excitation`), without which nothing is.
+
+A new model subclasses `InteractionModel` and registers itself by name; `from_scene` builds it from the
+scene (the default calls the constructor with the feature set alone).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+
+from usvs.registry import Registry
+from usvs.vision.feature_set import FeatureSet
+from usvs.vision.normal_estimation import NormalEstimator, probing_twist
+
+if TYPE_CHECKING:
+    import trimesh
+
+    from usvs.imaging.sensors import Observation
+    from usvs.scene import Scene
+
+#: Out-of-plane dither of the estimated model while its normals are not learnt, scaled by 1 − confidence.
+DITHER_AMPLITUDE = 2e-3  # m/s
+DITHER_FREQUENCY = 1.0  # Hz
+
+
+class InteractionModel(ABC):
+    """L̂ (k, 6) of a feature set at one observation.
+
+    Class attributes:
+        uses_true_normals: the observations must carry the true surface normals of the section (an oracle
+            sensor); a model that uses them only to report its own error says so with `reports_error`.
+    """
+
+    uses_true_normals: ClassVar[bool] = False
+
+    def __init__(self, feature_set: FeatureSet) -> None:
+        self.feature_set = feature_set
+
+    @classmethod
+    def from_scene(cls, feature_set: FeatureSet, scene: Scene, mesh: trimesh.Trimesh) -> InteractionModel:
+        """The model the scene asks for (mesh: the organ in {o}, for models that need a shape prior)."""
+        return cls(feature_set)
+
+    @abstractmethod
+    def interaction(self, obs: Observation, M: np.ndarray, sMo_estimate: np.ndarray,
+                    probe_twist: np.ndarray | None = None, dt: float | None = None) -> np.ndarray:
+        """L̂ (k, 6) at an observation.
+
+        Args:
+            obs: the contour (N, 2) m in {s} and, for oracle models, its true normals (N, 3).
+            M: the contour's moments (`usvs.vision.moments.polygon_moments`).
+            sMo_estimate: (4, 4) the robot's estimate of the organ pose in {s} (eq 27).
+            probe_twist: (6,) the probe's measured twist over the last image interval (None on the first frame).
+            dt: that interval, s.
+        """
+
+    def excitation(self, t: float) -> np.ndarray | None:
+        """A twist (6,) to add to the servo's at time t (s) so that the model can learn, or None."""
+        return None
+
+    @property
+    def reports_error(self) -> bool:
+        """Whether the recording compares this L̂ with the exact L (every model but the exact one)."""
+        return True
+
+
+INTERACTION_MODELS: Registry[type[InteractionModel]] = Registry("interaction model")
+
+
+@INTERACTION_MODELS.register("paper")
+class PaperModel(InteractionModel):
+    """The paper's model (eqs 7, 20–23) with the estimated pose and semi-axes (3,) m of the ellipsoid."""
+
+    def __init__(self, feature_set: FeatureSet, axes: np.ndarray) -> None:
+        super().__init__(feature_set)
+        self.axes = np.asarray(axes, float)
+
+    @classmethod
+    def from_scene(cls, feature_set: FeatureSet, scene: Scene, mesh: trimesh.Trimesh) -> PaperModel:
+        """Semi-axes from the scene's estimate, else the half extents of the mesh's bounding box."""
+        axes = scene.estimated_semi_axes_m
+        return cls(feature_set, 0.5 * (mesh.bounds[1] - mesh.bounds[0]) if axes is None else axes)
+
+    def interaction(self, obs: Observation, M: np.ndarray, sMo_estimate: np.ndarray,
+                    probe_twist: np.ndarray | None = None, dt: float | None = None) -> np.ndarray:
+        return self.feature_set.paper_interaction(M, sMo_estimate, self.axes)
+
+
+@INTERACTION_MODELS.register("boundary")
+class ExactModel(InteractionModel):
+    """The exact L: the boundary form with the observation's true surface normals."""
+
+    uses_true_normals = True
+
+    def interaction(self, obs: Observation, M: np.ndarray, sMo_estimate: np.ndarray,
+                    probe_twist: np.ndarray | None = None, dt: float | None = None) -> np.ndarray:
+        return self.feature_set.boundary_interaction(obs.contour, obs.normals)
+
+    @property
+    def reports_error(self) -> bool:
+        return False
+
+
+@INTERACTION_MODELS.register("estimated")
+class EstimatedModel(InteractionModel):
+    """The boundary form with normals learnt online (model-free); `confidence` ∈ [0, 1] says how well.
+
+    The true normals reach it only for the recorded comparison with the exact L, never its estimate.
+    """
+
+    uses_true_normals = True  # for the recorded L̂ error only
+
+    def __init__(self, feature_set: FeatureSet, estimator: NormalEstimator) -> None:
+        super().__init__(feature_set)
+        self.estimator = estimator
+        self.confidence = 0.0
+
+    @classmethod
+    def from_scene(cls, feature_set: FeatureSet, scene: Scene, mesh: trimesh.Trimesh) -> EstimatedModel:
+        """Normals parametrised by direction on a convex organ, by arc length otherwise; smoothed across
+        bins when the contours are noisy."""
+        from usvs.imaging.organs import ORGAN_KINDS
+        from usvs.imaging.sensors import IMAGING_MODES
+
+        convex = ORGAN_KINDS.get(scene.organ.type).convex
+        noisy = IMAGING_MODES.get(scene.imaging.mode).noisy_contours or scene.imaging.contour_noise_m > 0.0
+        estimator = NormalEstimator(parametrisation="normal" if convex else "arclength", smoothing=3 if noisy else 0)
+        return cls(feature_set, estimator)
+
+    def interaction(self, obs: Observation, M: np.ndarray, sMo_estimate: np.ndarray,
+                    probe_twist: np.ndarray | None = None, dt: float | None = None) -> np.ndarray:
+        estimate = self.estimator.observe(obs.contour, probe_twist, dt)
+        self.confidence = float(estimate.confidence.min())
+        return self.feature_set.boundary_interaction(obs.contour, estimate.normals)
+
+    def excitation(self, t: float) -> np.ndarray:
+        """Out-of-plane dither scaled by 1 − confidence: without excitation the normals are not learnt."""
+        return (1.0 - self.confidence) * probing_twist(t, DITHER_AMPLITUDE, DITHER_FREQUENCY)
+
+
+INTERACTION_MODELS.seal_builtins()
