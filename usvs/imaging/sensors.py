@@ -15,7 +15,9 @@ of the nearest true section segment.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import trimesh
@@ -24,6 +26,10 @@ from scipy.spatial import cKDTree
 from usvs.imaging.bmode import BmodeParams, SpeckleField, render_bmode
 from usvs.imaging.section import Section, leaves_field_of_view, section
 from usvs.imaging.segment import ContourTracker, SegmentationLost
+from usvs.registry import Registry
+
+if TYPE_CHECKING:
+    from usvs.scene import Scene
 
 
 class TargetLost(RuntimeError):
@@ -66,7 +72,35 @@ def nearest_segment_normals(contour: np.ndarray, reference: Section) -> np.ndarr
     return reference.normals[nearest]
 
 
-class GeometricImaging:
+class Imaging(ABC):
+    """The probe as a sensor (scene ``imaging.mode``): `observe` gives the contour at the true organ pose.
+
+    Class attributes:
+        noisy_contours: the contours carry measurement noise (models that learn from them smooth more).
+    """
+
+    noisy_contours: ClassVar[bool] = False
+
+    @classmethod
+    @abstractmethod
+    def from_scene(cls, scene: Scene, mesh: trimesh.Trimesh, rng: np.random.Generator,
+                   with_normals: bool) -> Imaging:
+        """The sensor of the scene for the organ mesh in {o}; with_normals: attach the true surface normals
+        to each observation (for an oracle interaction model or for reporting the L̂ error)."""
+
+    @abstractmethod
+    def observe(self, sMo: np.ndarray) -> Observation:
+        """The contour seen at the true organ pose sMo (4, 4); raises `TargetLost`."""
+
+    def reset(self) -> None:  # noqa: B027 (an optional hook: a stateless sensor has nothing to forget)
+        """Forget what the previous images taught (the next image is a first frame)."""
+
+
+IMAGING_MODES: Registry[type[Imaging]] = Registry("imaging mode")
+
+
+@IMAGING_MODES.register("geometric")
+class GeometricImaging(Imaging):
     """Contours straight from the mesh section.
 
     Args:
@@ -84,8 +118,11 @@ class GeometricImaging:
         self.contour_noise_m = contour_noise_m
         self.rng = rng if rng is not None else np.random.default_rng(0)
 
-    def reset(self) -> None:
-        """Nothing to forget between sequences (kept for symmetry with `BmodeImaging`)."""
+    @classmethod
+    def from_scene(cls, scene: Scene, mesh: trimesh.Trimesh, rng: np.random.Generator,
+                   with_normals: bool) -> GeometricImaging:
+        """The scene's field of view and contour noise (the mesh section always has its normals)."""
+        return cls(mesh, scene.probe.image_width_m, scene.probe.image_depth_m, scene.imaging.contour_noise_m, rng)
 
     def observe(self, sMo: np.ndarray) -> Observation:
         """The contour seen at the true organ pose sMo (4, 4); raises `TargetLost`."""
@@ -96,7 +133,8 @@ class GeometricImaging:
         return Observation(contour, cut.normals, None, cut)
 
 
-class BmodeImaging:
+@IMAGING_MODES.register("bmode")
+class BmodeImaging(Imaging):
     """Contours extracted from simulated B-mode images (the paper's sections IV-B and IV-C).
 
     Args:
@@ -120,6 +158,18 @@ class BmodeImaging:
         self.tracker = ContourTracker(params)
         self.with_normals = with_normals
 
+    noisy_contours = True
+
+    @classmethod
+    def from_scene(cls, scene: Scene, mesh: trimesh.Trimesh, rng: np.random.Generator,
+                   with_normals: bool) -> BmodeImaging:
+        """The scene's B-mode parameters; tissue scatterers fixed in {o} over the mesh's bounds with a margin
+        of three elevation widths (+ 2 mm), seeded by the scene's seed."""
+        params = BmodeParams(**scene.imaging.bmode.model_dump())
+        margin = 3.0 * params.psf_elevation_m + 2e-3
+        field = SpeckleField(scene.seed, mesh.bounds + np.array([[-margin], [margin]]))
+        return cls(mesh, params, field, scene.imaging.contour_noise_m, rng, with_normals=with_normals)
+
     def reset(self) -> None:
         """Forget the previous contour (the next image is a first frame)."""
         self.tracker.reset()
@@ -136,3 +186,6 @@ class BmodeImaging:
             contour = contour + self.rng.normal(0.0, self.contour_noise_m, contour.shape)
         normals = nearest_segment_normals(contour, cut) if self.with_normals else None
         return Observation(contour, normals, image, cut)
+
+
+IMAGING_MODES.seal_builtins()

@@ -4,18 +4,27 @@
 - Plain pseudo-inverse (eq 29) or damped least squares when L̂ is ill-conditioned.
 - A constant gain or an adaptive gain λ(x) of the scaled error norm x = ‖(s − s*)/SCALE‖.
 - A saturation that scales the whole twist, so its direction is kept, to the linear and angular limits.
+
+The law is an extension point (`CONTROL_LAWS`, scene ``servo.law``): a `ControlLaw` turns L̂ at the current
+image (and at the desired one, where the law evaluates it there) and the feature error into a twist. The
+built-in ``pseudo_inverse`` is eq 28 with the options above.
 """
 
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Literal, NamedTuple
+from typing import TYPE_CHECKING, Literal, NamedTuple
 
 import numpy as np
 from scipy.linalg.lapack import dgesdd as _dgesdd
 
+from usvs.registry import Registry
 from usvs.vision.features import SCALE
+
+if TYPE_CHECKING:
+    from usvs.scene import Scene
 
 EstimateAt = Literal["current", "desired", "mean"]
 Inverse = Literal["pinv", "damped"]
@@ -204,3 +213,78 @@ class FeatureDriftEstimator:
         else:
             self.drift = self.drift + self.smoothing * (measured - self.drift)
         return self.drift
+
+
+#: The servo saturates its twist at this fraction of the scene's speed limits: the arm lags while it
+#: accelerates and briefly exceeds the commanded speed while it catches up (a few per cent).
+SPEED_HEADROOM = 0.9
+
+
+class ControlLaw(ABC):
+    """Twist from L̂ and the feature error, at each image (eq 28 for the built-in law).
+
+    Attributes:
+        max_linear_speed, max_angular_speed: the law's saturation of ‖v‖ (m/s) and ‖ω‖ (rad/s); an
+            excitation added to its twist is saturated to the same limits.
+        uses_desired_interaction: whether `twist` needs L̂ at the desired image (computed once, at the start).
+    """
+
+    max_linear_speed: float
+    max_angular_speed: float
+    uses_desired_interaction: bool = False
+
+    @classmethod
+    @abstractmethod
+    def from_scene(cls, scene: Scene) -> ControlLaw:
+        """The law of the scene's ``servo`` section."""
+
+    def interaction(self, L_current: np.ndarray, L_desired: np.ndarray | None) -> np.ndarray:
+        """Where L̂ is evaluated: from L̂ (k, 6) at the current image and at the desired one (None unless
+        `uses_desired_interaction`), the L̂ (k, 6) the law applies. Default: the current one."""
+        return L_current
+
+    @abstractmethod
+    def twist(self, L_hat: np.ndarray, error: np.ndarray, scale: np.ndarray,
+              drift: np.ndarray | None = None) -> ServoOutput:
+        """The twist for L̂ (k, 6) (from `interaction`), error (k,) = s − s* and its scales (k,); drift (k,):
+        the estimated feature drift of a moving organ (feature units per second), or None."""
+
+
+CONTROL_LAWS: Registry[type[ControlLaw]] = Registry("control law")
+
+
+@CONTROL_LAWS.register("pseudo_inverse")
+class PseudoInverseLaw(ControlLaw):
+    """v = −λ·L̂⁺·(s − s*) (eq 28) with `ServoLaw`'s options, L̂ at the current features, the desired ones or
+    their mean (`combine_interaction`)."""
+
+    def __init__(self, law: ServoLaw, estimate_at: EstimateAt = "current") -> None:
+        self.law = law
+        self.estimate_at = estimate_at
+        self.max_linear_speed = law.max_linear_speed
+        self.max_angular_speed = law.max_angular_speed
+        self.uses_desired_interaction = estimate_at != "current"
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> PseudoInverseLaw:
+        """The scene's gain, inverse and damping; the saturation `SPEED_HEADROOM` below its speed limits, room
+        for the arm's tracking transients."""
+        servo = scene.servo
+        gain = servo.gain
+        if servo.adaptive_gain is not None:
+            g = servo.adaptive_gain
+            gain = AdaptiveGain(g.at_zero, g.at_infinity, g.slope_at_zero)
+        law = ServoLaw(gain=gain, inverse=servo.inverse, damping=servo.damping,
+                       max_linear_speed=SPEED_HEADROOM * servo.max_linear_speed_m_s,
+                       max_angular_speed=SPEED_HEADROOM * servo.max_angular_speed_rad_s)
+        return cls(law, servo.estimate_at)
+
+    def interaction(self, L_current: np.ndarray, L_desired: np.ndarray | None) -> np.ndarray:
+        return combine_interaction(L_current, L_desired, self.estimate_at)
+
+    def twist(self, L_hat: np.ndarray, error: np.ndarray, scale: np.ndarray,
+              drift: np.ndarray | None = None) -> ServoOutput:
+        return control_twist(L_hat, error, self.law, drift=drift, scale=scale)
+
+
+CONTROL_LAWS.seal_builtins()
