@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from usvs.errors import UsvsError
 from usvs.sim.world import World
 
 #: Relative slack on the speed limits before a step counts as a violation (none: the servo saturates
@@ -23,7 +24,7 @@ SPEED_SLACK = 0.0
 JOINT_LIMIT_SLACK = 1e-3
 
 
-class UnsafeState(RuntimeError):
+class UnsafeState(UsvsError, RuntimeError):
     """The simulated state is no longer trustworthy (non-finite values or a MuJoCo warning)."""
 
 

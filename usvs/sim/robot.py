@@ -1,6 +1,6 @@
 """Robot side of the loop: mink differential IK on the probe frame, and the joint actuators.
 
-The servo outputs a probe body twist v (6,) in {s} (DESIGN.md), at the image rate. The robot side
+The servo outputs a probe body twist v (6,) in {s} (docs/design.md), at the image rate. The robot side
 turns it into joint targets at the control rate (250 Hz) and lets MuJoCo's position actuators track
 them (physics at 2 ms):
 
@@ -53,8 +53,9 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from usvs.errors import UsvsError
 from usvs.geometry import inverse, make_pose, pose_error, twist_exp, twist_log
-from usvs.sim.world import JOINT_NAMES, PROBE_SITE, World, joint_positions
+from usvs.sim.world import World, WorldError, joint_positions
 
 UR5E_MAX_JOINT_SPEED = np.pi
 """rad/s, the UR5e data-sheet joint speed limit (180°/s, all six joints)."""
@@ -62,21 +63,22 @@ UR5E_MAX_JOINT_SPEED = np.pi
 _DAQP_OPTIMAL = (1, 2)  # daqp exitflags: 1 optimal, 2 soft-optimal
 
 
-class IKError(RuntimeError):
+class IKError(UsvsError, RuntimeError):
     """Static IK (``ProbeIK.solve_pose``) did not reach the requested probe pose."""
 
 
-class IKFailure(RuntimeError):
+class IKFailure(UsvsError, RuntimeError):
     """One differential IK step (``ProbeIK.step``) had no QP solution (e.g. infeasible limits)."""
 
 
 class ProbeIK:
-    """Differential IK of the probe site ``probe`` ({s}) with mink, solver daqp.
+    """Differential IK of the world's probe site ({s}, ``world.arm.probe_site``) with mink, solver daqp.
 
     Args:
         world: the world whose model the IK uses (the IK keeps its own ``mink.Configuration``,
-            hence its own MjData: it never touches ``world.data``).
-        max_joint_speed: joint speed limit in rad/s, a scalar or (6,) for joint1..joint6.
+            hence its own MjData: it never touches ``world.data``); its model's only joints must be
+            the 6 arm joints ``world.joint_names``, in that qpos order.
+        max_joint_speed: joint speed limit in rad/s, a scalar or (6,) for the joints ``world.joint_names``.
         position_cost: FrameTask cost on the position error (per metre).
         orientation_cost: FrameTask cost on the orientation error (per radian).
         posture_cost: PostureTask cost towards the home keyframe (per radian), small.
@@ -103,8 +105,12 @@ class ProbeIK:
         if not np.all(speed > 0.0):
             raise ValueError(f"max_joint_speed must be > 0 rad/s, got {speed}")
         model = world.model
+        names, probe_site = world.joint_names, world.arm.probe_site
         if model.nq != 6 or model.nv != 6 or not np.array_equal(world.qpos_adr, np.arange(6)):
-            raise ValueError("ProbeIK expects a model whose only joints are joint1..joint6, in order")
+            raise WorldError(
+                f"{world.arm.model_path}: ProbeIK needs a model whose only joints are {', '.join(names)}, "
+                f"in this qpos order (nq = {model.nq}, nv = {model.nv}, qpos addresses {world.qpos_adr.tolist()})"
+            )
 
         self.world = world
         self.model = model
@@ -113,19 +119,19 @@ class ProbeIK:
         self.home_q = world.home_q.copy()
         self.configuration = mink.Configuration(model, self.home_q)
         self.frame_task = mink.FrameTask(
-            PROBE_SITE, "site", position_cost=position_cost, orientation_cost=orientation_cost, gain=1.0
+            probe_site, "site", position_cost=position_cost, orientation_cost=orientation_cost, gain=1.0
         )
         self.posture_task = mink.PostureTask(model, cost=posture_cost)
         self.posture_task.set_target(self.home_q)
         self.configuration_limit = mink.ConfigurationLimit(model, gain=limit_gain)
         self.velocity_limit = mink.VelocityLimit(
-            model, {name: float(s) for name, s in zip(JOINT_NAMES, speed, strict=True)}
+            model, {name: float(s) for name, s in zip(names, speed, strict=True)}
         )
         self.limits: list[mink.Limit] = [self.configuration_limit, self.velocity_limit]
         # Static IK: same frame task, Levenberg-Marquardt damping instead of the posture pull (which
         # would bias the fixed point of a non-redundant arm), and only the position limits.
         self._pose_task = mink.FrameTask(
-            PROBE_SITE, "site", position_cost=1.0, orientation_cost=1.0, gain=1.0, lm_damping=1.0
+            probe_site, "site", position_cost=1.0, orientation_cost=1.0, gain=1.0, lm_damping=1.0
         )
         # Box bounds of the direct backend (all limited dofs are the 6 hinges).
         self._q_lower = self.configuration_limit.lower.copy()
