@@ -36,9 +36,9 @@ physics is the linear convolution model of pulse–echo imaging:
   `dynamic_range_db` below; tissue sits near gray 140, the echo near 200, water near 0.
 
 Pixels exist only here (and in `usvs.imaging.segment`). Image column u (0 … W−1) and row v (0 … H−1) are
-pixel centres at x = (u − (W − 1)/2)·p, y = (v + 1/2)·p in {s} (`pixel_to_probe`,
-`probe_to_pixel`): the image is centred laterally on the probe axis and row 0 covers depths
-[0, p] below the transducer face.
+pixel centres at x = (u − (W − 1)/2)·p, y = (v + 1/2)·p in {s} (`pixel_to_plane`, `plane_to_pixel`;
+on (..., 2) arrays `pixel_to_probe`, `probe_to_pixel`): the image is centred laterally on the probe
+axis and row 0 covers depths [0, p] below the transducer face.
 """
 
 from __future__ import annotations
@@ -138,24 +138,39 @@ class BmodeParams:
 # Pixel convention
 
 
+def pixel_to_plane(u, v, width_px: int, pixel_size_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The B-mode pixel → {s} convention, the one definition of it: pixel centre (column u, row v) → (x, y).
+
+    x = (u − (W − 1)/2)·p, y = (v + 1/2)·p in metres, W = width_px, p = pixel_size_m: the image is centred
+    laterally on the probe axis and row 0 covers depths [0, p] below the transducer face. u, v: scalars or
+    arrays (broadcast), fractional pixels allowed (−0.5 is the outer edge of the first pixel).
+    """
+    u, v = np.asarray(u, float), np.asarray(v, float)
+    return (u - 0.5 * (width_px - 1)) * pixel_size_m, (v + 0.5) * pixel_size_m
+
+
+def plane_to_pixel(x, y, width_px: int, pixel_size_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse of `pixel_to_plane`: (x, y) in metres in {s} → (u, v) = (x/p + (W − 1)/2, y/p − 1/2)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    return x / pixel_size_m + 0.5 * (width_px - 1), y / pixel_size_m - 0.5
+
+
 def probe_to_pixel(xy: np.ndarray, params: BmodeParams) -> np.ndarray:
     """Image-plane points (..., 2) (x, y) in metres in {s} → pixel coordinates (..., 2) (u, v).
 
-    u = x/p + (W − 1)/2 (column), v = y/p − 1/2 (row); integer (u, v) are pixel centres.
+    u = x/p + (W − 1)/2 (column), v = y/p − 1/2 (row) (`plane_to_pixel`); integer (u, v) are pixel centres.
     """
     xy = np.asarray(xy, float)
-    p = params.pixel_size_m
-    return np.stack([xy[..., 0] / p + 0.5 * (params.width_px - 1), xy[..., 1] / p - 0.5], axis=-1)
+    return np.stack(plane_to_pixel(xy[..., 0], xy[..., 1], params.width_px, params.pixel_size_m), axis=-1)
 
 
 def pixel_to_probe(uv: np.ndarray, params: BmodeParams) -> np.ndarray:
     """Pixel coordinates (..., 2) (u, v) → image-plane points (..., 2) (x, y) in metres in {s}.
 
-    x = (u − (W − 1)/2)·p, y = (v + 1/2)·p; the inverse of `probe_to_pixel`.
+    x = (u − (W − 1)/2)·p, y = (v + 1/2)·p (`pixel_to_plane`); the inverse of `probe_to_pixel`.
     """
     uv = np.asarray(uv, float)
-    p = params.pixel_size_m
-    return np.stack([(uv[..., 0] - 0.5 * (params.width_px - 1)) * p, (uv[..., 1] + 0.5) * p], axis=-1)
+    return np.stack(pixel_to_plane(uv[..., 0], uv[..., 1], params.width_px, params.pixel_size_m), axis=-1)
 
 
 def _row_crossings(contour_uv: np.ndarray, rows: int, scale: float = 1.0,

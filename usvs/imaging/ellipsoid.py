@@ -2,7 +2,7 @@
 
 The ellipsoid has semi-axes (a1, a2, a3) along the x, y, z axes of the organ frame {o}, centred at
 its origin (paper eq 15). The image plane is z = 0 of the probe frame {s}. Its section is an exact
-ellipse, so exact features exist (DESIGN.md) and their central finite differences give the true
+ellipse, so exact features exist (docs/design.md) and their central finite differences give the true
 interaction matrix.
 """
 
@@ -13,6 +13,7 @@ from typing import NamedTuple
 import numpy as np
 
 from usvs.geometry import inverse, twist_exp
+from usvs.vision.features import wrap_half_pi  # also re-exported from here (tests, loop)
 
 
 class EllipseSection(NamedTuple):
@@ -26,11 +27,6 @@ class EllipseSection(NamedTuple):
     semi_axes: np.ndarray
     angle: float
     area: float
-
-
-def wrap_half_pi(angle: float | np.ndarray) -> float | np.ndarray:
-    """Wrap an orientation defined modulo π into (−π/2, π/2]."""
-    return np.pi / 2 - np.mod(np.pi / 2 - angle, np.pi)
 
 
 def exact_section(axes, sMo: np.ndarray) -> EllipseSection | None:
@@ -58,7 +54,7 @@ def exact_section(axes, sMo: np.ndarray) -> EllipseSection | None:
 
 
 def exact_features(ell: EllipseSection) -> np.ndarray:
-    """Features s = (xg, yg, α, l1, a) of an elliptic section (DESIGN.md): l1 = A, a = πAB."""
+    """Features s = (xg, yg, α, l1, a) of an elliptic section (docs/design.md): l1 = A, a = πAB."""
     return np.array([ell.center[0], ell.center[1], ell.angle, ell.semi_axes[0], ell.area])
 
 
@@ -91,7 +87,7 @@ def section_normals(axes, sMo: np.ndarray, contour: np.ndarray) -> np.ndarray:
 
 
 def finite_difference_interaction(feature_fn, sMo: np.ndarray, step: float = 1e-6) -> np.ndarray:
-    """Central finite differences (5, 6) of features under the probe twist (DESIGN.md convention).
+    """Central finite differences (5, 6) of features under the probe twist (docs/design.md convention).
 
     feature_fn(sMo) -> (5,) features; the pose moves as ``sMo ← exp(−v dt)·sMo``, so column k is
     (s(exp(−e_k h)·sMo) − s(exp(e_k h)·sMo)) / 2h, with the α difference wrapped.

@@ -26,6 +26,7 @@ import numpy as np
 import trimesh
 from scipy.integrate import quad
 
+from usvs.errors import UsvsError
 from usvs.resources import HEART_PATH
 
 # Geodesic frequency of the ellipsoid and the egg: 20·f² faces. With f = 10 (2000 faces) and the volume
@@ -42,7 +43,7 @@ PAPER_ELLIPSOID_AXES = (0.01, 0.025, 0.04)
 PAPER_EGG_AXES = (0.0056, 0.008, 0.0165)
 
 
-class OrganError(ValueError):
+class OrganError(UsvsError, ValueError):
     """An organ mesh that cannot be built or loaded (bad parameters, unreadable or open mesh file)."""
 
 

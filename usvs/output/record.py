@@ -29,6 +29,7 @@ import rerun.blueprint as rrb
 import trimesh
 
 from usvs.geometry import matrix_from_quat_wxyz
+from usvs.imaging.bmode import pixel_to_plane
 from usvs.sim.trace import FrameRecord
 from usvs.sim.world import ORGAN_BODY
 
@@ -99,14 +100,12 @@ class RecordError(RuntimeError):
 def bmode_pixel_to_plane(u, v, width: int, pixel_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Image-plane coordinates (x, y) in metres of B-mode pixel centres (column u, row v).
 
-    The one place that fixes the B-mode pixel ↔ {s} mapping: the image is centred laterally on
-    the probe axis and starts at the transducer face, x = (u − (W − 1)/2)·pixel,
+    The B-mode convention of `usvs.imaging.bmode.pixel_to_plane` (the one definition): the image is
+    centred laterally on the probe axis and starts at the transducer face, x = (u − (W − 1)/2)·pixel,
     y = (v + 0.5)·pixel. Works on scalars or arrays; accepts fractional pixels (−0.5 is the
     outer edge of the first pixel).
     """
-    u = np.asarray(u, float)
-    v = np.asarray(v, float)
-    return (u - 0.5 * (width - 1)) * pixel_m, (v + 0.5) * pixel_m
+    return pixel_to_plane(u, v, width, pixel_m)
 
 
 def bmode_image_transform(width: int, pixel_m: float) -> tuple[np.ndarray, float]:

@@ -1,6 +1,6 @@
 """Visual features s = (xg, yg, α, l1, a) from image moments (paper eqs 8, 24, 25, corrected).
 
-Corrections to the paper (DESIGN.md): α = ½·atan2(2μ11, μ20 − μ02) (eq 8 prints μ20 + μ02), and
+Corrections to the paper (docs/design.md): α = ½·atan2(2μ11, μ20 − μ02) (eq 8 prints μ20 + μ02), and
 l1 = sqrt((2/a)(μ20 + μ02 + sqrt((μ20 − μ02)² + 4μ11²))) (eq 25 drops the outer square root), so
 that l1 is the semi-major axis of the ellipse with the same second moments, in metres.
 """
@@ -32,9 +32,15 @@ def central_moments(M: np.ndarray) -> tuple[float, float, float, float, float, f
     return m00, xg, yg, m20 - m00 * xg * xg, m02 - m00 * yg * yg, m11 - m00 * xg * yg
 
 
-def _wrap_half_pi(angle: float) -> float:
-    """`usvs.imaging.ellipsoid.wrap_half_pi` for one float: into (−π/2, π/2] (Python's % has numpy's sign rule)."""
-    return _HALF_PI - (_HALF_PI - angle) % math.pi
+def wrap_half_pi(angle: float | np.ndarray) -> float | np.ndarray:
+    """Wrap an orientation defined modulo π (α, in radians) into (−π/2, π/2]; float or array of any shape.
+
+    π/2 − ((π/2 − angle) mod π). A float (np.float64 included) takes Python's %, which has numpy's sign
+    rule and gives the same bits as np.mod, without the ufunc overhead; anything else goes through np.mod.
+    """
+    if isinstance(angle, float):
+        return _HALF_PI - (_HALF_PI - angle) % math.pi
+    return _HALF_PI - np.mod(_HALF_PI - angle, math.pi)
 
 
 def _sqrt(x: float) -> float:
@@ -45,14 +51,14 @@ def _sqrt(x: float) -> float:
 def features(M: np.ndarray) -> np.ndarray:
     """Features s = (xg, yg, α, l1, a) (5,) in m, m, rad, m, m² from moments M (order ≥ 2).
 
-    Eqs 8, 24, 25 with DESIGN.md's two corrections. α ∈ (−π/2, π/2].
+    Eqs 8, 24, 25 with the two corrections of docs/design.md. α ∈ (−π/2, π/2].
     """
     if not M[0, 0] > 0.0:
         raise ValueError(f"features need a positive area m00, got {M[0, 0]}")
     a, xg, yg, mu20, mu02, mu11 = central_moments(M)
     d = mu20 - mu02
     delta = math.hypot(d, 2.0 * mu11)
-    alpha = _wrap_half_pi(0.5 * math.atan2(2.0 * mu11, d))
+    alpha = wrap_half_pi(0.5 * math.atan2(2.0 * mu11, d))
     l1 = _sqrt(2.0 / a * (mu20 + mu02 + delta))
     return np.array([xg, yg, alpha, l1, a])
 
@@ -60,12 +66,12 @@ def features(M: np.ndarray) -> np.ndarray:
 def feature_error(s: np.ndarray, s_star: np.ndarray) -> np.ndarray:
     """Error s − s* (5,), with the α component wrapped into (−π/2, π/2] (α is defined modulo π)."""
     e = np.subtract(s, s_star, dtype=float)
-    e[2] = _wrap_half_pi(float(e[2]))
+    e[2] = wrap_half_pi(float(e[2]))
     return e
 
 
 def error_norm(error: np.ndarray) -> float:
-    """‖error / SCALE‖: the dimensionless error norm used for tolerances (DESIGN.md)."""
+    """‖error / SCALE‖: the dimensionless error norm used for tolerances (docs/design.md)."""
     scaled = np.asarray(error, dtype=float) / SCALE
     return math.sqrt(scaled @ scaled)  # what np.linalg.norm computes for a vector
 

@@ -16,8 +16,13 @@ import numpy as np
 
 
 @lru_cache(maxsize=16)
-def _gauss_legendre_unit(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Nodes and weights of n-point Gauss–Legendre quadrature on [0, 1]."""
+def gauss_legendre_unit(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes t (n,) and weights w (n,) of n-point Gauss–Legendre quadrature on [0, 1] (Σ w = 1).
+
+    Exact for polynomials of degree ≤ 2n − 1. The one quadrature rule of the package: the edge integrals
+    of `polygon_moments` and of the boundary form in `usvs.vision.interaction`. Cached: the arrays are
+    shared, do not modify them.
+    """
     nodes, weights = np.polynomial.legendre.leggauss(n)
     return 0.5 * (nodes + 1.0), 0.5 * weights
 
@@ -31,7 +36,7 @@ def _vertex_operator(order: int) -> np.ndarray:
     the quantities of edge k → k+1 are S[:, k] + E[:, k + 1]: x(t) = (1 − t)·x_k + t·x_k+1, same for y,
     and w·dy = w·(y_k+1 − y_k), for the Gauss–Legendre nodes t and weights w on [0, 1].
     """
-    t, w = _gauss_legendre_unit((order + 3) // 2)  # exact for degree order + 1
+    t, w = gauss_legendre_unit((order + 3) // 2)  # exact for degree order + 1
     n = len(t)
     K = np.zeros((2 + 6 * n, 2))
     K[0, 0] = K[1, 1] = 1.0

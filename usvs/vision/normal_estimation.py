@@ -1,6 +1,6 @@
 """Model-free online estimation of the organ's surface normals along the section contour.
 
-The boundary form of the interaction matrix (DESIGN.md, `usvs.vision.interaction.boundary_interaction`) needs,
+The boundary form of the interaction matrix (docs/design.md, `usvs.vision.interaction.boundary_interaction`) needs,
 on each contour segment, only the slope factor k = nz / sqrt(nx² + ny²) of the unit outward surface
 normal n = (nx, ny, nz) in {s}: the in-plane direction of n is the contour's outward normal ν, so
 ρ = 1/sqrt(1 + k²) and n = (ρ·ν, k·ρ). This module learns k from successive contours and the probe's
@@ -8,7 +8,7 @@ measured motion: no shape model, no organ pose, only the relative motion of the 
 
 Measurement: one linear equation in k per contour vertex and frame. Between two images dt apart the
 probe body twist v (relative to the organ, in {s}) moves organ points as p' = T·p, T = exp(−v·dt)
-(DESIGN.md). An old contour vertex p = (x, y, 0) goes to p' = (q, h): q its rigidly moved image point,
+(docs/design.md). An old contour vertex p = (x, y, 0) goes to p' = (q, h): q its rigidly moved image point,
 h = (T·p)_z = −vpz·dt + O(dt²) its height above the new plane (vpz = vz + y·ωx − x·ωy, paper eq 10).
 Sliding down the surface from p' to the new plane z = 0 along the moved in-plane normal ν' = R·ν moves
 the point by τ = ∫₀^h k(z) dz, so the new contour crosses the line q + τ·ν' at τ = k·h (+ c·h²/2 with the
@@ -217,6 +217,31 @@ def probing_twist(t: float, amplitude_m_s: float = 1e-3, frequency_hz: float = 1
     return v
 
 
+def _check_options(n_bins: int, forgetting: float, prior_weight: float, trend_length: float | None,
+                   parametrisation: str, search_window: int, normal_span: int, smoothing: int, max_points: int,
+                   max_displacement: float, neighbour_weight: float) -> None:
+    """Raise `NormalEstimationError` for an option of `NormalEstimator` out of its range (its docstring)."""
+    if int(n_bins) != n_bins or n_bins < 4:
+        raise NormalEstimationError(f"n_bins must be an integer ≥ 4, got {n_bins!r}")
+    if not 0.0 < forgetting <= 1.0:
+        raise NormalEstimationError(f"forgetting must be in (0, 1], got {forgetting!r}")
+    if not prior_weight > 0.0:
+        raise NormalEstimationError(f"prior_weight must be > 0 (m²), got {prior_weight!r}")
+    if trend_length is not None and not trend_length > 0.0:
+        raise NormalEstimationError(f"trend_length must be > 0 (m) or None, got {trend_length!r}")
+    if parametrisation not in ("normal", "arclength"):
+        raise NormalEstimationError(
+            f"parametrisation must be 'normal' or 'arclength', got {parametrisation!r}")
+    for name, value, least in (("search_window", search_window, 1), ("normal_span", normal_span, 1),
+                               ("smoothing", smoothing, 0), ("max_points", max_points, 8)):
+        if int(value) != value or value < least:
+            raise NormalEstimationError(f"{name} must be an integer ≥ {least}, got {value!r}")
+    if not max_displacement > 0.0:
+        raise NormalEstimationError(f"max_displacement must be > 0 (m), got {max_displacement!r}")
+    if not neighbour_weight >= 0.0:
+        raise NormalEstimationError(f"neighbour_weight must be ≥ 0, got {neighbour_weight!r}")
+
+
 class NormalEstimator:
     """Online, model-free estimate of the surface normals along the section contour (module docstring).
 
@@ -265,25 +290,8 @@ class NormalEstimator:
         gated_forgetting: bool = True,
         neighbour_weight: float = 0.05,
     ) -> None:
-        if int(n_bins) != n_bins or n_bins < 4:
-            raise NormalEstimationError(f"n_bins must be an integer ≥ 4, got {n_bins!r}")
-        if not 0.0 < forgetting <= 1.0:
-            raise NormalEstimationError(f"forgetting must be in (0, 1], got {forgetting!r}")
-        if not prior_weight > 0.0:
-            raise NormalEstimationError(f"prior_weight must be > 0 (m²), got {prior_weight!r}")
-        if trend_length is not None and not trend_length > 0.0:
-            raise NormalEstimationError(f"trend_length must be > 0 (m) or None, got {trend_length!r}")
-        if parametrisation not in ("normal", "arclength"):
-            raise NormalEstimationError(
-                f"parametrisation must be 'normal' or 'arclength', got {parametrisation!r}")
-        for name, value, least in (("search_window", search_window, 1), ("normal_span", normal_span, 1),
-                                   ("smoothing", smoothing, 0), ("max_points", max_points, 8)):
-            if int(value) != value or value < least:
-                raise NormalEstimationError(f"{name} must be an integer ≥ {least}, got {value!r}")
-        if not max_displacement > 0.0:
-            raise NormalEstimationError(f"max_displacement must be > 0 (m), got {max_displacement!r}")
-        if not neighbour_weight >= 0.0:
-            raise NormalEstimationError(f"neighbour_weight must be ≥ 0, got {neighbour_weight!r}")
+        _check_options(n_bins, forgetting, prior_weight, trend_length, parametrisation, search_window, normal_span,
+                       smoothing, max_points, max_displacement, neighbour_weight)
         self.n_bins = int(n_bins)
         self.neighbour_weight = float(neighbour_weight)
         self.forgetting = float(forgetting)
@@ -455,7 +463,7 @@ class NormalEstimator:
             old = _prepare(contour_prev, self.normal_span, self.smoothing, "contour_prev")
             u_old = self._parameters(old, self.phi)[0]
         new = _prepare(contour, self.normal_span, self.smoothing)
-        T = twist_exp(-v * dt)  # p_new = T·p_old for organ points, {s} coordinates (DESIGN.md)
+        T = twist_exp(-v * dt)  # p_new = T·p_old for organ points, {s} coordinates (docs/design.md)
         if T[2, 0] != 0.0 or T[2, 1] != 0.0 or T[2, 3] != 0.0:  # some out-of-plane motion
             self._learn(old, u_old, new, T, -v[3:] * dt)
         elif not self.gated_forgetting:  # plain forgetting happens at every update
@@ -486,7 +494,36 @@ class NormalEstimator:
 
         theta: (3,) rotation vector of T (−ω·dt).
         """
-        nb, W = self.n_bins, self.prior_weight
+        u, nu, hm, ht = self._measure(old, u_old, new, T)
+        S, hat = self._bin_sums(u, hm, ht)
+        delta = self._rotation_shift(theta, nu, hat)
+        # prediction 2 (trend): refer k to the new plane, k' = k − c·h̄ (the old plane is at z = h̄):
+        # I ← S⁻ᵀ·I·S⁻¹, g ← S⁻ᵀ·g with S = [[1, −h̄], [0, 1]]; both predictions together:
+        I00, I01, I11, g0, g1 = self._X
+        if self.trend_length is not None:
+            hbar = S[1] / np.maximum(S[0], 1e-12)
+            I01n = I01 + hbar * I00
+            I11n, g1n = I11 + hbar * (I01 + I01n), g1 + hbar * g0 + delta * I01n
+            X = np.array([I00, I01n, I11n, g0 + delta * I00, g1n])
+        else:
+            X = np.array([I00, I01, I11, g0 + delta * I00, g1])
+        # forgetting, gated by the new information, then the new measurements
+        e = S[2]
+        lam = 1.0 - (1.0 - self.forgetting) * (e / (e + self.prior_weight) if self.gated_forgetting else 1.0)
+        X *= lam
+        X += S[2:]
+        self._X = X
+        self._solved = None
+
+    def _measure(
+        self, old: _Contour, u_old: np.ndarray, new: _Contour, T: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The measurements of the move T on (at most `max_points`) vertices of the old contour.
+
+        Returns (u, ν, h, h·τ), each (n,): the vertices' bin coordinates, their outward normals (complex),
+        their heights h above the new plane (m) and h·τ (m²), τ the displacement along the moved normal to
+        the new contour; both zero for a rejected measurement (no crossing within `max_displacement`).
+        """
         P, nu, cum = old.P, old.nu_vertex, old.cum
         stride = -(-len(P) // self.max_points)
         if stride > 1:
@@ -513,47 +550,44 @@ class NormalEstimator:
         rows = np.arange(n)
         ok = absT[rows, best] <= self.max_displacement  # no crossing in the window: inf, rejected
         hm = h * ok  # rejected measurements (and their h for h̄) count as zero
-        ht = hm * np.where(ok, tau[rows, best], 0.0)
+        return u_old, nu, hm, hm * np.where(ok, tau[rows, best], 0.0)
 
-        # per-bin sums with hat weights: S = H (nb, n) @ Q (n, 7)
-        i0, i1, f = _hat(u_old, self._wrap)
+    def _bin_sums(
+        self, u: np.ndarray, hm: np.ndarray, ht: np.ndarray
+    ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Hat-weighted per-bin sums S (7, n_bins) of the measurements (h, h·τ) (n,) at bin coordinates u:
+        rows Σw, Σw·h, then the new information I00, I01, I11, g0, g1 (`_scales`); and the hat (i0, i1, f)."""
+        nb, n = self.n_bins, len(u)
+        i0, i1, f = _hat(u, self._wrap)
+        rows = np.arange(n)
         H = np.zeros(nb * n)
         H[i0 * n + rows] = 1.0 - f
         H[i1 * n + rows] = f
         # per vertex (1, h, h², h³/2, h⁴/4, h·τ, h²·τ/2): the regressor (h, h²/2) of τ = ∫₀^h (k + c·z) dz
         h2 = hm * hm
         Q = np.array([np.ones(n), hm, h2, h2 * hm, h2 * h2, ht, ht * hm])
-        S = Q @ H.reshape(nb, n).T * self._scales  # (7, nb): Σw, Σw·h, then the new information
+        return Q @ H.reshape(nb, n).T * self._scales, (i0, i1, f)
 
-        # prediction 1: each bin's normal turns with the probe, n' = R·n; to first order in θ,
-        # k' = k + (1 + k²)·(θx·νy − θy·νx), ν the bin's in-plane normal direction; g += I·(δ, 0)
+    def _rotation_shift(
+        self, theta: np.ndarray, nu: np.ndarray, hat: tuple[np.ndarray, np.ndarray, np.ndarray]
+    ) -> np.ndarray:
+        """Prediction 1, δk (n_bins,): each bin's normal turns with the probe, n' = R·n; to first order in θ,
+        k' = k + (1 + k²)·(θx·νy − θy·νx), ν the bin's in-plane normal direction (the data get g += I·(δ, 0)).
+
+        theta: (3,) rotation vector −ω·dt; nu (n,) and hat: the measurement vertices' normals and hat weights.
+        """
+        nb = self.n_bins
         k_hat = self._solve()[0]
         if self.parametrisation == "normal":  # ν_b = exp(i·(ψ_b + φ))
             c, s = math.cos(self.phi), math.sin(self.phi)
             tx, ty = float(theta[0]), float(theta[1])
             cross = (tx * s - ty * c) * self._cos_psi + (tx * c + ty * s) * self._sin_psi
         else:
+            i0, i1, f = hat
             nbx = np.bincount(i0, (1.0 - f) * nu.real, nb) + np.bincount(i1, f * nu.real, nb)
             nby = np.bincount(i0, (1.0 - f) * nu.imag, nb) + np.bincount(i1, f * nu.imag, nb)
             cross = (theta[0] * nby - theta[1] * nbx) / np.maximum(np.hypot(nbx, nby), 1e-12)
-        delta = (1.0 + k_hat * k_hat) * cross
-        # prediction 2 (trend): refer k to the new plane, k' = k − c·h̄ (the old plane is at z = h̄):
-        # I ← S⁻ᵀ·I·S⁻¹, g ← S⁻ᵀ·g with S = [[1, −h̄], [0, 1]]; both predictions together:
-        I00, I01, I11, g0, g1 = self._X
-        if self.trend_length is not None:
-            hbar = S[1] / np.maximum(S[0], 1e-12)
-            I01n = I01 + hbar * I00
-            I11n, g1n = I11 + hbar * (I01 + I01n), g1 + hbar * g0 + delta * I01n
-            X = np.array([I00, I01n, I11n, g0 + delta * I00, g1n])
-        else:
-            X = np.array([I00, I01, I11, g0 + delta * I00, g1])
-        # forgetting, gated by the new information, then the new measurements
-        e = S[2]
-        lam = 1.0 - (1.0 - self.forgetting) * (e / (e + W) if self.gated_forgetting else 1.0)
-        X *= lam
-        X += S[2:]
-        self._X = X
-        self._solved = None
+        return (1.0 + k_hat * k_hat) * cross
 
     def _evaluate(self, c: _Contour, u_mid: np.ndarray) -> NormalEstimate:
         i0, i1, f = _hat(u_mid, self._wrap)
