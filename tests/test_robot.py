@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import mink
 import numpy as np
 import pytest
 import trimesh
+from test_world import MENAGERIE_ARM, MENAGERIE_JOINTS, MENAGERIE_PATH
 
 from usvs.geometry import make_pose, pose_error, pose_from_rotvec, twist_exp
 from usvs.sim.robot import (
@@ -18,7 +21,7 @@ from usvs.sim.robot import (
     physics_steps_per_control,
     send_joint_targets,
 )
-from usvs.sim.world import World, build_world, joint_positions, probe_pose, set_joint_positions
+from usvs.sim.world import World, WorldError, build_world, joint_positions, probe_pose, set_joint_positions
 
 ORGAN_CENTRE = np.array([0.45, 0.0, 0.2])
 CONTROL_DT = 0.004  # 250 Hz
@@ -230,3 +233,73 @@ def test_tracker_integrates_the_held_twist_and_survives_ik_failure(world, ik):
     np.testing.assert_allclose(tracker.q_target, joint_positions(world))
     np.testing.assert_allclose(tracker.wMs_target, probe_pose(world), atol=1e-12)
     set_joint_positions(world, world.home_q)
+
+
+
+# ---------------------------------------------------------------------- another arm, through ArmConfig
+@pytest.fixture(scope="module")
+def menagerie_world() -> World:
+    """The Menagerie-named arm (tests/data/ur5e_menagerie_style.xml) with its probe added by MjSpec."""
+    mesh = trimesh.creation.icosphere(subdivisions=1, radius=0.03)
+    return build_world(mesh, make_pose(None, ORGAN_CENTRE), MENAGERIE_ARM, physics_dt=0.002)
+
+
+def test_ik_uses_the_worlds_names(menagerie_world):
+    ik = ProbeIK(menagerie_world, max_joint_speed=np.arange(1.0, 7.0))
+    assert ik.frame_task.frame_name == MENAGERIE_ARM.probe_site
+    m = menagerie_world.model
+    dofs = [m.jnt_dofadr[m.joint(n).id] for n in MENAGERIE_JOINTS]
+    np.testing.assert_array_equal(ik.velocity_limit.indices, dofs)
+    np.testing.assert_array_equal(ik._v_max[dofs], np.arange(1.0, 7.0))
+
+
+def test_menagerie_ik_solves_a_pose_and_steps_like_the_default_arm(world, ik, menagerie_world):
+    """Same kinematics as models/arm.xml: the same static IK and the same differential IK steps."""
+    other = ProbeIK(menagerie_world)
+    R_home = other.forward(menagerie_world.home_q)[:3, :3]
+    target = probe_pose_above_organ(R_home, np.radians(25.0), np.radians(135.0), 0.04, np.radians(30.0))
+    q = other.solve_pose(target)
+    err_m, err_rad = pose_error(other.forward(q), target)
+    assert err_m <= 1e-5 and err_rad <= 1e-4
+    set_joint_positions(menagerie_world, q)
+    assert pose_error(probe_pose(menagerie_world), target)[0] <= 1e-5  # MuJoCo's own data agrees
+    nearby = target @ pose_from_rotvec([0.002, -0.001, 0.003], [0.01, -0.02, 0.01])
+    q_default = q.copy()
+    for _ in range(10):
+        q_next = other.step(q, nearby, CONTROL_DT)
+        np.testing.assert_allclose(q_next, ik.step(q_default, nearby, CONTROL_DT), atol=1e-9)
+        q = q_default = q_next
+    err_m, err_rad = pose_error(other.forward(q), nearby)
+    assert err_m < 1e-7 and err_rad < 1e-6
+    set_joint_positions(menagerie_world, menagerie_world.home_q)
+
+
+def test_menagerie_probe_tracks_a_commanded_twist(menagerie_world):
+    """A short TwistTracker run on the Menagerie-named arm: the probe moves with the commanded twist."""
+    ik = ProbeIK(menagerie_world)
+    v = np.array([0.005, 0.01, -0.008, -0.05, 0.08, 0.1])
+    twists, lags = track_constant_twist(menagerie_world, ik, v, 0.4)
+    steady = twists[-25:]  # the last 0.1 s
+    assert np.linalg.norm(steady[:, :3] - v[:3], axis=1).max() < 0.01 * np.linalg.norm(v[:3])
+    assert np.linalg.norm(steady[:, 3:] - v[3:], axis=1).max() < 0.01 * np.linalg.norm(v[3:])
+    assert lags[-25:, 0].max() < 1e-4 and lags[-25:, 1].max() < 1e-3  # on the integrated target pose
+    set_joint_positions(menagerie_world, menagerie_world.home_q)
+
+
+def test_ik_refuses_a_model_with_other_joints(tmp_path):
+    extra = '<body name="extra" pos="1 0 0"><inertial pos="0 0 0" mass="0.1" diaginertia="1e-4 1e-4 1e-4"/>'
+    extra += '<joint name="extra" axis="0 0 1"/></body></worldbody>'
+    path = tmp_path / "extra_joint.xml"
+    path.write_text(MENAGERIE_PATH.read_text().replace("</worldbody>", extra).replace('qpos="', 'qpos="0 ', 1))
+    arm = dataclasses.replace(MENAGERIE_ARM, model_path=path)
+    world = build_world(trimesh.creation.icosphere(1, radius=0.03), np.eye(4), arm)
+    with pytest.raises(WorldError, match="only joints are shoulder_pan_joint, .*, wrist_3_joint, in this") as info:
+        ProbeIK(world)
+    assert str(info.value).startswith(f"{path}: ") and "nq = 7" in str(info.value)
+
+
+def test_ik_errors_are_usvs_errors():
+    from usvs.errors import UsvsError
+
+    for error in (IKError, IKFailure):
+        assert issubclass(error, UsvsError) and issubclass(error, RuntimeError)

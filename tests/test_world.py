@@ -1,6 +1,14 @@
-"""The arm model (models/arm.xml) and the composed world (usvs.sim.world): ground truth from MuJoCo."""
+"""The arm model (models/arm.xml) and the composed world (usvs.sim.world): ground truth from MuJoCo.
+
+Also a second arm written with other names (tests/data/ur5e_menagerie_style.xml: Menagerie joint
+names, an ``attachment_site`` flange, no probe site), used through an `ArmConfig`.
+"""
 
 from __future__ import annotations
+
+import dataclasses
+import re
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -11,6 +19,7 @@ from usvs.geometry import make_pose, pose_from_rotvec
 from usvs.resources import MODELS_DIR
 from usvs.sim.world import (
     DEFAULT_ARM_PATH,
+    ArmConfig,
     World,
     WorldError,
     build_world,
@@ -24,6 +33,21 @@ from usvs.sim.world import (
 )
 
 ORGAN_CENTRE = np.array([0.45, 0.0, 0.2])
+MENAGERIE_PATH = Path(__file__).parent / "data" / "ur5e_menagerie_style.xml"
+MENAGERIE_JOINTS = (
+    "shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint",
+)
+EMS = pose_from_rotvec([0.0, 0.0, 0.15], [np.pi / 2, 0.0, 0.0])
+"""The probe calibration of models/arm.xml: y_s = flange z, the face 15 cm out along it."""
+MENAGERIE_ARM = ArmConfig(
+    model_path=MENAGERIE_PATH,
+    joint_names=MENAGERIE_JOINTS,
+    flange_site="attachment_site",
+    probe_site="probe",
+    home_keyframe="ready",
+    probe_offset=EMS,
+)
+"""The Menagerie-style arm with the probe of models/arm.xml added by MjSpec."""
 
 
 def small_organ() -> trimesh.Trimesh:
@@ -227,3 +251,146 @@ def test_set_joint_positions_is_a_rest_state(world):
     assert np.all(world.data.qvel == 0)
     np.testing.assert_allclose(world.data.ctrl[world.actuator_ids], q)
     set_joint_positions(world, world.home_q)
+
+
+
+# ---------------------------------------------------------------------- another arm, through ArmConfig
+@pytest.fixture(scope="module")
+def menagerie_world() -> World:
+    return build_world(small_organ(), pose_from_rotvec(ORGAN_CENTRE, [0.2, -0.1, 0.3]), MENAGERIE_ARM)
+
+
+def test_default_config_is_the_repository_arm_and_gives_the_same_world(world):
+    assert world.arm == ArmConfig() and world.joint_names == tuple(f"joint{i}" for i in range(1, 7))
+    wMo = pose_from_rotvec(ORGAN_CENTRE, [0.2, -0.1, 0.3])
+    by_config = build_world(small_organ(), wMo, ArmConfig())
+    for other in (by_config, build_world(small_organ(), wMo, arm_path=DEFAULT_ARM_PATH)):
+        assert other.arm == world.arm
+        np.testing.assert_array_equal(other.data.qpos, world.home_q)
+        np.testing.assert_array_equal(probe_calibration(other), probe_calibration(world.model))
+        np.testing.assert_array_equal(other.model.site_pos, world.model.site_pos)
+
+
+def test_menagerie_arm_builds_with_its_names(menagerie_world):
+    w, m = menagerie_world, menagerie_world.model
+    assert w.arm == MENAGERIE_ARM and w.joint_names == MENAGERIE_JOINTS
+    assert (m.nq, m.nv, m.nu) == (6, 6, 6)
+    joint_ids = [m.joint(n).id for n in MENAGERIE_JOINTS]
+    np.testing.assert_array_equal(w.qpos_adr, m.jnt_qposadr[joint_ids])
+    # The actuators are listed wrist first and named after no joint: found by the joint they drive.
+    assert w.actuator_ids.tolist() == [5, 4, 3, 2, 1, 0]
+    np.testing.assert_array_equal(m.actuator_trnid[w.actuator_ids, 0], joint_ids)
+    assert m.actuator(int(w.actuator_ids[0])).name == "shoulder_pan"
+    np.testing.assert_array_equal(w.home_q, m.key("ready").qpos)
+    np.testing.assert_array_equal(w.data.qpos, w.home_q)
+    np.testing.assert_array_equal(w.data.ctrl[w.actuator_ids], w.home_q)
+    # The probe site was added on the flange's body, with a massless visual geom that collides with nothing.
+    assert w.flange_site_id == m.site("attachment_site").id
+    assert m.site_bodyid[w.probe_site_id] == m.site_bodyid[w.flange_site_id] == m.body("wrist_3_link").id
+    assert m.body_mass[m.body("wrist_3_link").id] == pytest.approx(0.365)
+    assert np.all(m.geom_contype == 0) and np.all(m.geom_conaffinity == 0)
+
+
+def test_menagerie_probe_pose_is_flange_pose_times_ems(menagerie_world, rng):
+    w = menagerie_world
+    np.testing.assert_allclose(probe_calibration(w), EMS, atol=1e-12)
+    for _ in range(5):
+        set_joint_positions(w, w.home_q + rng.uniform(-1.5, 1.5, 6))
+        np.testing.assert_allclose(flange_pose(w) @ EMS, probe_pose(w), atol=1e-12)
+    set_joint_positions(w, w.home_q)
+
+
+def test_menagerie_arm_has_the_kinematics_of_the_default_arm(world, menagerie_world, rng):
+    """Same kinematics and the same probe calibration: the same probe pose at every q."""
+    for q in [world.home_q] + [world.home_q + rng.uniform(-1, 1, 6) for _ in range(3)]:
+        set_joint_positions(world, q)
+        set_joint_positions(menagerie_world, q)
+        np.testing.assert_allclose(probe_pose(menagerie_world), probe_pose(world), atol=1e-12)
+    np.testing.assert_allclose(menagerie_world.servo_lag, world.servo_lag, rtol=1e-12)
+    set_joint_positions(world, world.home_q)
+    set_joint_positions(menagerie_world, menagerie_world.home_q)
+    wMs = probe_pose(menagerie_world)  # the `ready` keyframe is the default arm's home: probe down at 30 cm
+    np.testing.assert_allclose(wMs[:3, 1], [0.0, 0.0, -1.0], atol=1e-8)
+    np.testing.assert_allclose(wMs[:3, 3], [0.45, 0.0, 0.30], atol=1e-6)
+
+
+def test_no_home_keyframe_starts_at_qpos0():
+    w = build_world(small_organ(), np.eye(4), dataclasses.replace(MENAGERIE_ARM, home_keyframe=None))
+    np.testing.assert_array_equal(w.home_q, np.zeros(6))
+    np.testing.assert_array_equal(w.data.qpos, np.zeros(6))
+    np.testing.assert_array_equal(w.data.ctrl, np.zeros(6))
+
+
+def test_arm_config_is_a_value():
+    same = dataclasses.replace(MENAGERIE_ARM, probe_offset=EMS.tolist(), joint_names=list(MENAGERIE_JOINTS))
+    assert same == MENAGERIE_ARM and hash(same) == hash(MENAGERIE_ARM)
+    assert same != dataclasses.replace(MENAGERIE_ARM, probe_offset=EMS @ make_pose(None, [0, 0, 1e-3]))
+    assert isinstance(same.joint_names, tuple) and not same.probe_offset.flags.writeable
+    assert ArmConfig(model_path=None).model_path == DEFAULT_ARM_PATH
+
+
+def _variant(path: Path, old: str, new: str) -> Path:
+    """A copy of the Menagerie-style arm at path, with one text replacement (which must occur)."""
+    text = MENAGERIE_PATH.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new))
+    return path
+
+
+def _bad_configs(tmp_path: Path) -> list[tuple[dict, str]]:
+    """(ArmConfig changes from MENAGERIE_ARM, expected message pattern) for every kind of bad arm."""
+    slide = _variant(tmp_path / "slide.xml", '<joint name="wrist_3_joint"', '<joint type="slide" name="wrist_3_joint"')
+    wrist_2 = '<general class="size1" name="wrist_2" joint="wrist_2_joint"/>'
+    motor = _variant(tmp_path / "motor.xml", wrist_2, '<motor name="wrist_2" joint="wrist_2_joint"/>')
+    twice = _variant(tmp_path / "twice.xml", wrist_2, wrist_2 + wrist_2.replace('"wrist_2"', '"wrist_2_bis"'))
+    not_joint6 = MENAGERIE_JOINTS[:5] + ("joint6",)
+    return [
+        ({"joint_names": not_joint6}, re.escape("no joint named 'joint6' (ArmConfig.joint_names)")),
+        ({"flange_site": "tool0"}, re.escape("no site named 'tool0' (ArmConfig.flange_site)")),
+        ({"flange_site": "tool0", "probe_offset": None}, re.escape("no site named 'probe' (ArmConfig.probe_site)")),
+        ({"home_keyframe": "home"}, re.escape("no keyframe named 'home' (ArmConfig.home_keyframe)")),
+        ({"probe_site": "attachment_site"}, "already has a site named 'attachment_site'"),
+        ({"model_path": slide}, "joint 'wrist_3_joint' must be a hinge joint, it is a slide joint"),
+        ({"model_path": motor}, r"'wrist_2_joint' needs exactly one position actuator .* found 0 \(and 1 other"),
+        ({"model_path": twice}, r"'wrist_2_joint' needs exactly one position actuator .* found 2$"),
+        ({"model_path": DEFAULT_ARM_PATH, "joint_names": ArmConfig().joint_names}, "already has a site named 'probe'"),
+    ]
+
+
+def test_bad_arm_configs_raise_world_error_naming_file_and_element(tmp_path):
+    for changes, message in _bad_configs(tmp_path):
+        arm = dataclasses.replace(MENAGERIE_ARM, **changes)
+        with pytest.raises(WorldError, match=message) as info:
+            build_world(small_organ(), np.eye(4), arm)
+        text = str(info.value)
+        assert text.startswith(f"{arm.model_path}: ") and "\n" not in text, text
+
+
+def test_bad_arm_config_values_raise_world_error():
+    cases = [
+        ({"joint_names": MENAGERIE_JOINTS[:5]}, "6 distinct joints"),
+        ({"joint_names": MENAGERIE_JOINTS[:5] + MENAGERIE_JOINTS[:1]}, "6 distinct joints"),
+        ({"probe_offset": np.eye(3)}, r"finite \(4, 4\) eMs, got shape \(3, 3\)"),
+        ({"probe_offset": np.diag([1.0, 1.0, -1.0, 1.0])}, "rigid transform"),
+        ({"probe_offset": "probe"}, r"not a \(4, 4\) array"),
+    ]
+    for changes, message in cases:
+        with pytest.raises(WorldError, match=message) as info:
+            dataclasses.replace(MENAGERIE_ARM, **changes)
+        assert str(info.value).startswith(f"{MENAGERIE_PATH}: ") and "\n" not in str(info.value)
+    with pytest.raises(WorldError, match="not both"):
+        build_world(small_organ(), np.eye(4), MENAGERIE_ARM, arm_path=MENAGERIE_PATH)
+    with pytest.raises(WorldError, match=re.escape(f"{MENAGERIE_PATH}: no site named 'flange'")):
+        bare = mujoco.MjModel.from_xml_path(str(MENAGERIE_PATH))
+        probe_calibration(bare, dataclasses.replace(MENAGERIE_ARM, flange_site="flange"))
+
+
+def test_errors_are_usvs_errors(tmp_path):
+    from usvs.errors import UsvsError
+
+    assert issubclass(WorldError, UsvsError) and issubclass(WorldError, ValueError)
+    broken = tmp_path / "broken.xml"
+    broken.write_text("<mujoco><worldbody><body>")
+    with pytest.raises(WorldError, match="cannot read the arm model") as info:
+        build_world(small_organ(), np.eye(4), arm_path=broken)
+    assert "\n" not in str(info.value)

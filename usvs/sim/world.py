@@ -282,6 +282,7 @@ def _need(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str, path: Path, fiel
     i = mujoco.mj_name2id(model, obj, name)
     if i < 0:
         kind = obj.name.removeprefix("mjOBJ_").lower()
+        kind = "keyframe" if kind == "key" else kind
         raise WorldError(f"{path}: no {kind} named {name!r}" + (f" (ArmConfig.{field})" if field else ""))
     return int(i)
 
