@@ -18,7 +18,9 @@ from usvs.imaging.bmode import (
     SpeckleField,
     envelope,
     inside_mask,
+    pixel_to_plane,
     pixel_to_probe,
+    plane_to_pixel,
     probe_to_pixel,
     render_bmode,
 )
@@ -83,6 +85,14 @@ def test_pixel_convention_round_trips():
     np.testing.assert_allclose(corners, [[-(W - 1) / 2 * p, p / 2], [(W - 1) / 2 * p, (H - 0.5) * p]])
     xy = np.random.default_rng(0).uniform(-0.01, 0.02, (50, 2))
     np.testing.assert_allclose(pixel_to_probe(probe_to_pixel(xy, SMALL), SMALL), xy, atol=1e-15)
+    # the (u, v) form is the same convention: scalars and broadcast arrays, fractional pixels
+    x, y = pixel_to_plane(-0.5, np.array([-0.5, H - 0.5]), W, p)
+    np.testing.assert_allclose(x, -W / 2 * p)
+    np.testing.assert_allclose(y, [0.0, H * p])
+    uv = np.random.default_rng(1).uniform(-1.0, W, (50, 2))
+    assert np.array_equal(np.stack(pixel_to_plane(uv[:, 0], uv[:, 1], W, p), axis=-1), pixel_to_probe(uv, SMALL))
+    np.testing.assert_allclose(np.stack(plane_to_pixel(*pixel_to_plane(uv[:, 0], uv[:, 1], W, p), W, p), -1), uv,
+                               atol=1e-12)
 
 
 def test_inside_mask_is_exact_on_pixel_centres():

@@ -36,3 +36,11 @@ def test_normals_are_outward_and_perpendicular_to_contour(rng):
     outward = (n[:, :2] * (P - P.mean(axis=0))).sum(axis=1)
     assert np.all(outward > 0)
     assert np.allclose(surface_normal(PAPER_AXES, np.array([[0.01, 0, 0]])), [[1, 0, 0]])
+
+
+def test_wrap_half_pi_is_the_features_one():
+    """One implementation: the ground-truth module re-exports the features' wrap_half_pi."""
+    import usvs.imaging.ellipsoid as ellipsoid
+    import usvs.vision.features as features
+
+    assert ellipsoid.wrap_half_pi is features.wrap_half_pi

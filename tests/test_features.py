@@ -10,6 +10,7 @@ from usvs.vision.features import (
     feature_error,
     feature_jacobian,
     features,
+    wrap_half_pi,
 )
 from usvs.vision.moments import polygon_moments
 
@@ -50,6 +51,19 @@ def test_alpha_wraps_around_half_pi():
     assert feature_error(np.array([0, 0, 0.1, 0, 0]), np.zeros(5))[2] == pytest.approx(0.1)
     e = feature_error(np.array([0, 0, np.pi / 2, 0, 0]), np.zeros(5))[2]
     assert -np.pi / 2 < e <= np.pi / 2
+
+
+def test_wrap_half_pi_floats_and_arrays_agree():
+    """The float fast path and the array path give the same bits, into (−π/2, π/2], with π/2 kept."""
+    a = np.concatenate([np.random.default_rng(0).uniform(-20.0, 20.0, 2000), [np.pi / 2, -np.pi / 2, 0.0, np.pi]])
+    w = wrap_half_pi(a)
+    assert isinstance(w, np.ndarray) and w.shape == a.shape
+    assert np.all((w > -np.pi / 2) & (w <= np.pi / 2))
+    np.testing.assert_allclose(np.mod(w - a + np.pi / 2, np.pi), np.pi / 2, atol=1e-12)  # w ≡ a mod π
+    scalars = [wrap_half_pi(float(x)) for x in a]
+    assert all(type(x) is float for x in scalars)
+    assert np.array_equal(scalars, w)
+    assert wrap_half_pi(np.pi / 2) == np.pi / 2 and wrap_half_pi(-np.pi / 2) == np.pi / 2
 
 
 def test_error_norm_uses_scale():

@@ -180,3 +180,19 @@ def test_boundary_inplane_columns_are_eq_7_for_either_winding(rng):
                                rtol=1e-10, atol=tol[[0, 1, 5]].max())
     Q, nQ = P[::-1], np.roll(n[::-1], -1, axis=0)  # reversed edges keep their normals
     np.testing.assert_allclose(boundary_moment_interaction(Q, nQ), L, rtol=1e-10, atol=tol.max())
+
+
+def test_boundary_rows_do_not_depend_on_the_quadrature_order(rng):
+    """The low-order rows are the same whether the edge integral takes 2 nodes (order ≤ 2) or more (asked
+    together with moments of order 4 and 6): every rule with enough nodes is exact, so they agree to rounding."""
+    from usvs.vision.features import MOMENT_INDICES
+    from usvs.vision.interaction import boundary_moment_interaction, boundary_moment_rows
+
+    sMo = generic_cuts(rng, PAPER_AXES, 1)[0]
+    P = ellipse_polygon(exact_section(PAPER_AXES, sMo), 150)
+    n = section_normals(PAPER_AXES, sMo, P)
+    L2 = boundary_moment_interaction(P, n)
+    for extra in ((2, 2), (3, 3)):  # 3 and 4 nodes per edge
+        L = boundary_moment_rows(P, n, [*MOMENT_INDICES, extra])
+        np.testing.assert_allclose(L[:-1], L2, rtol=0, atol=1e-13 * np.abs(L2).max())
+        assert np.abs(L[-1]).max() > 0.0

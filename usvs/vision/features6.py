@@ -1,7 +1,7 @@
 """A sixth feature that makes the probe pose locally unique: s = (xg, yg, α, l1, a, χ).
 
 The five features of the paper (eqs 8, 24, 25) leave one direction of out-of-plane motion free: a
-one-parameter family of probe poses cuts sections with the same (a, l1) (DESIGN.md). For a non-symmetric
+one-parameter family of probe poses cuts sections with the same (a, l1) (docs/design.md). For a non-symmetric
 organ a feature of the section's shape beyond its second moments removes it. The one used here is the
 principal-axes skew χ, built from the centred complex moments c_pq = ∬ (x̃ + iỹ)^p (x̃ − iỹ)^q dx dy
 (x̃ = x − xg, ỹ = y − yg):
@@ -169,8 +169,9 @@ def boundary_interaction6(contour: np.ndarray, normals: np.ndarray) -> np.ndarra
     """The exact (with true normals) L_s (6, 6) of s = (xg, yg, α, l1, a, χ) from the boundary form.
 
     L_s = (∂s/∂m)·L_m with L_m the rows of the moments of order ≤ 3 from ṁ_ij = ∮ x^i y^j (ṗ·ν) ds
-    (`usvs.vision.interaction.boundary_moment_rows`, 3-point Gauss–Legendre per edge, exact for order 3). Rows 0–4
-    equal `usvs.vision.interaction.boundary_interaction`.
+    (`usvs.vision.interaction.boundary_moment_rows`, the one implementation of the boundary form; 3-point
+    Gauss–Legendre per edge, exact for order 3). Rows 0–4 equal `usvs.vision.interaction.boundary_interaction`
+    to rounding (that one integrates with 2 nodes).
 
     Args:
         contour: (N, 2) section polygon in {s}, metres, either winding.

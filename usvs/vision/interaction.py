@@ -4,7 +4,7 @@ Two models of the out-of-plane columns (vz, ωx, ωy), both with the exact in-pl
 
 - "paper" (eqs 10–23): the surface normal from an ellipsoid model with estimated semi-axes and pose,
   scaled as in eq 17 and projected as in eq 11. Approximate even when the model is exact
-  (DESIGN.md); it is the paper's method and the baseline.
+  (docs/design.md); it is the paper's method and the baseline.
 - "boundary": ṁ_ij = ∮ x^i y^j (ṗ·ν) ds with the contour's true normal speed; exact with the true
   surface normals (the mesh faces the plane cuts), model-free with estimated ones.
 
@@ -18,7 +18,7 @@ from functools import lru_cache
 import numpy as np
 
 from usvs.vision.features import MOMENT_INDICES, feature_jacobian
-from usvs.vision.moments import polygon_moments
+from usvs.vision.moments import gauss_legendre_unit, polygon_moments
 
 #: Smallest in-plane norm sqrt(nx² + ny²) of the surface normal used by the boundary form. Where the
 #: surface is nearly tangent to the image plane the contour's normal speed −nz·vpz/sqrt(nx² + ny²)
@@ -167,73 +167,83 @@ def paper_interaction(M: np.ndarray, sMo: np.ndarray, axes) -> np.ndarray:
     return feature_jacobian(M) @ paper_moment_interaction(M, sMo, axes)
 
 
-def _boundary_operator() -> np.ndarray:
-    """(12, 2) K for `boundary_moment_interaction`: rows 0–5 act on vertex k, rows 6–11 on vertex k+1."""
-    t = 0.5 + np.array([-0.5, 0.5]) / np.sqrt(3.0)  # 2-point Gauss–Legendre on [0, 1], weights ½
-    K = np.zeros((12, 2))
-    K[0:2, 0], K[6:8, 0] = 1.0 - t, t  # x(t)
-    K[2:4, 1], K[8:10, 1] = 1.0 - t, t  # y(t)
-    K[4, 0], K[10, 0] = -0.5, 0.5  # ½dx
-    K[5, 1], K[11, 1] = -0.5, 0.5  # ½dy
+@lru_cache(maxsize=8)
+def _boundary_operator(q: int) -> np.ndarray:
+    """(4q + 4, 2) matrix K for H = K·Qᵀ, Q the (N + 1, 2) closed vertex list, q Gauss–Legendre nodes per edge.
+
+    Rows 0 … 2q + 1 of H are the start-vertex parts and rows 2q + 2 … the end-vertex parts of the per-edge
+    quantities (x(t_1..q), y(t_1..q), dx, dy), so that with S = H[: 2q + 2], E = H[2q + 2 :] the quantities
+    of edge k → k+1 are S[:, k] + E[:, k + 1]: x(t) = (1 − t)·x_k + t·x_k+1, same for y, and
+    dx = x_k+1 − x_k, dy = y_k+1 − y_k, for the nodes t of `usvs.vision.moments.gauss_legendre_unit`.
+    """
+    t, _ = gauss_legendre_unit(q)
+    K = np.zeros((4 * q + 4, 2))
+    start, end = K[: 2 * q + 2], K[2 * q + 2 :]
+    start[:q, 0], end[:q, 0] = 1.0 - t, t  # x(t)
+    start[q : 2 * q, 1], end[q : 2 * q, 1] = 1.0 - t, t  # y(t)
+    start[2 * q, 0], end[2 * q, 0] = -1.0, 1.0  # dx
+    start[2 * q + 1, 1], end[2 * q + 1, 1] = -1.0, 1.0  # dy
     return K
 
 
-_BOUNDARY_OPERATOR = _boundary_operator()
 _NU_COLUMNS = [0, 1, 5]
 
 
-def boundary_moment_interaction(contour: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """Rows L_mij (6, 6) from the contour integral ṁ_ij = ∮ x^i y^j (ṗ·ν) ds.
+def _boundary_rows(P: np.ndarray, n: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Rows L_mij (K, 6) of the moments (i[r], j[r]) from ṁ_ij = ∮ x^i y^j (ṗ·ν) ds: the one implementation
+    of the boundary form (`boundary_moment_rows` has the contract; inputs are not checked here).
 
-    The normal speed ṗ·ν of the contour is, per unit twist component,
-      vx: −νx,  vy: −νy,  ωz: y·νx − x·νy      (the rigid in-plane field (−vx + yωz, −vy − xωz)),
-      vz: −k,   ωx: −k·y, ωy: k·x             with k = nz / sqrt(nx² + ny²) (vpz = vz + yωx − xωy, eq 10),
-    where ν is the outward normal of the polygon edge and n the unit outward surface normal on it. The
-    in-plane norm sqrt(nx² + ny²) is clamped below at `MIN_INPLANE_NORMAL`. The speed is linear along
-    each edge, so 2-point Gauss–Legendre quadrature per edge is exact for moments of order ≤ 2.
-
-    Args:
-        contour: (N, 2) polygon in {s}, metres, either winding.
-        normals: (N, 3) unit outward surface normals in {s}; normals[k] belongs to edge k → k+1.
+    P: (N, 2) polygon in {s}, metres, either winding; n: (N, 3) unit outward surface normals in {s}, n[k] on
+    edge k → k+1; i, j: (K,) non-negative integer arrays.
     """
-    P = np.asarray(contour, dtype=float)
-    n = np.asarray(normals, dtype=float)
-    N = len(P)
-    # Per edge k → k+1 (rows, one product): x and y at the two nodes t± = ½ ± ½/√3, then ½dx, ½dy.
-    H = _BOUNDARY_OPERATOR @ np.concatenate((P, P[:1])).T  # (12, N + 1): start parts, then end parts
-    G = H[:6, :-1] + H[6:, 1:]  # (6, N): x(t−), x(t+), y(t−), y(t+), ½dx, ½dy
-    x, y = G[0:2], G[2:4]  # (2, N) each: node-major, as the weight and speed rows below
-    half_dx, half_dy = G[4], G[5]  # ν·ds = (dy, −dx) for a counter-clockwise contour; ½ the node weight
+    order = int((i + j).max())
+    q = (order + 3) // 2  # exact: x^i y^j (degree ≤ order) times a normal speed linear along the edge
+    _, w = gauss_legendre_unit(q)
+    # Per edge k → k+1 (rows, one product): x and y at the q nodes, then dx, dy.
+    H = _boundary_operator(q) @ np.concatenate((P, P[:1])).T  # (4q + 4, N + 1): start parts, then end parts
+    G = H[: 2 * q + 2, :-1] + H[2 * q + 2 :, 1:]  # (2q + 2, N)
+    x, y = G[:q], G[q : 2 * q]  # (q, N) each: node-major, as the weight and speed rows below
+    dx, dy = G[2 * q], G[2 * q + 1]  # ν·ds = (dy, −dx) for a counter-clockwise contour
+    wdx, wdy = w[:, None] * dx, w[:, None] * dy  # (q, N): times the node weight
+    # k·ds per edge, k = nz / sqrt(nx² + ny²) with the in-plane norm clamped at MIN_INPLANE_NORMAL
     # (sqrt of the sum of squares rather than np.hypot: same value for these magnitudes, 2x faster)
     inplane = np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1])
-    kds = n[:, 2] / np.maximum(inplane, MIN_INPLANE_NORMAL) * np.sqrt(half_dx * half_dx + half_dy * half_dy)
-    minus_kds = -kds  # k·ds·½ and its negative
+    kds = w[:, None] * (n[:, 2] / np.maximum(inplane, MIN_INPLANE_NORMAL) * np.sqrt(dx * dx + dy * dy))
 
-    weights = np.empty((6, 2, N))  # x^i y^j at the nodes: 1, x, y, x², xy, y²
-    weights[0] = 1.0
-    weights[1] = x
-    weights[2] = y
-    np.multiply(x, x, out=weights[3])
-    np.multiply(x, y, out=weights[4])
-    np.multiply(y, y, out=weights[5])
-    speed = np.empty((6, 2, N))  # normal speed · ds · ½ per unit twist component (see above)
-    np.negative(half_dy, out=speed[0])  # vx: −νx
-    speed[1] = half_dx  # vy: −νy
-    speed[2] = minus_kds  # vz: −k
-    np.multiply(y, minus_kds, out=speed[3])  # ωx: −k·y
+    speed = np.empty((6, q, len(P)))  # normal speed · ds · w per unit twist component (`boundary_moment_rows`)
+    np.negative(wdy, out=speed[0])  # vx: −νx
+    speed[1] = wdx  # vy: −νy
+    np.negative(kds, out=speed[2])  # vz: −k
+    np.multiply(y, speed[2], out=speed[3])  # ωx: −k·y
     np.multiply(x, kds, out=speed[4])  # ωy: k·x
-    np.multiply(y, half_dy, out=speed[5])  # ωz: y·νx − x·νy
-    speed[5] += x * half_dx
-    L = weights.reshape(6, 2 * N) @ speed.reshape(6, 2 * N).T  # ṁ_ij = Σ x^i y^j (ṗ·ν) ds
-    # The ν columns (vx, vy, ωz) flip with the winding; the k columns do not. L[1, 0] = −∮ x dy = −(signed area).
-    signed_area = -L[1, 0]
+    np.multiply(y, wdy, out=speed[5])  # ωz: y·νx − x·νy
+    speed[5] += x * wdx
+    powers = np.empty((2, order + 1, q * len(P)))  # x^p and y^p at the nodes
+    powers[:, 0] = 1.0
+    for p in range(1, order + 1):
+        np.multiply(powers[0, p - 1], x.ravel(), out=powers[0, p])
+        np.multiply(powers[1, p - 1], y.ravel(), out=powers[1, p])
+    L = (powers[0, i] * powers[1, j]) @ speed.reshape(6, -1).T  # ṁ_ij = Σ x^i y^j (ṗ·ν) ds
+    # The ν columns (vx, vy, ωz) flip with the winding; the k columns do not. ∮ x dy = the signed area.
+    signed_area = float(x.ravel() @ wdy.ravel())
     if not signed_area > 0.0:
         L[:, _NU_COLUMNS] *= -1.0 if signed_area < 0.0 else 0.0
     return L
 
 
+def boundary_moment_interaction(contour: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Rows L_mij (6, 6) of the moments in `MOMENT_INDICES` from the boundary form (`boundary_moment_rows`;
+    2-point Gauss–Legendre per edge, exact for these moments of order ≤ 2).
+
+    Args:
+        contour: (N, 2) polygon in {s}, metres, either winding.
+        normals: (N, 3) unit outward surface normals in {s}; normals[k] belongs to edge k → k+1.
+    """
+    return _boundary_rows(np.asarray(contour, dtype=float), np.asarray(normals, dtype=float), _I, _J)
+
+
 def boundary_interaction(contour: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """The exact (with true normals) L_s (5, 6) from the boundary form (DESIGN.md).
+    """The exact (with true normals) L_s (5, 6) from the boundary form (docs/design.md).
 
     Args:
         contour: (N, 2) section polygon in {s}, metres, either winding.
@@ -242,21 +252,19 @@ def boundary_interaction(contour: np.ndarray, normals: np.ndarray) -> np.ndarray
     return feature_jacobian(polygon_moments(contour, order=2)) @ boundary_moment_interaction(contour, normals)
 
 
-@lru_cache(maxsize=16)
-def _gauss_legendre_unit(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Nodes and weights of n-point Gauss–Legendre quadrature on [0, 1]."""
-    nodes, weights = np.polynomial.legendre.leggauss(n)
-    return 0.5 * (nodes + 1.0), 0.5 * weights
-
-
 def boundary_moment_rows(contour: np.ndarray, normals: np.ndarray, indices) -> np.ndarray:
     """Rows L_mij (K, 6) of any moments m_ij, (i, j) in `indices`, from ṁ_ij = ∮ x^i y^j (ṗ·ν) ds.
 
-    The general-order form of `boundary_moment_interaction` (same normal speed ṗ·ν per twist component,
-    same clamp of sqrt(nx² + ny²) at `MIN_INPLANE_NORMAL`, same sign for either winding). Along an edge
-    the normal speed is linear (ν and n are constant on it) and x^i y^j has degree i + j, so
-    ceil((p + 2)/2) Gauss–Legendre nodes per edge, p the highest order i + j, integrate exactly (3 nodes
-    for order 3).
+    The normal speed ṗ·ν of the contour is, per unit twist component,
+      vx: −νx,  vy: −νy,  ωz: y·νx − x·νy      (the rigid in-plane field (−vx + yωz, −vy − xωz)),
+      vz: −k,   ωx: −k·y, ωy: k·x             with k = nz / sqrt(nx² + ny²) (vpz = vz + yωx − xωy, eq 10),
+    where ν is the outward normal of the polygon edge and n the unit outward surface normal on it. Near
+    tangency (nx² + ny² → 0) k diverges: the in-plane norm sqrt(nx² + ny²) is clamped below at
+    `MIN_INPLANE_NORMAL`, so |k| ≤ 1/MIN_INPLANE_NORMAL = 20 (n is not renormalised). The ν columns
+    (vx, vy, ωz) take the sign of the winding so that either winding gives the rows of the enclosed region;
+    the k columns do not depend on it. Along an edge the normal speed is linear (ν and n are constant on
+    it) and x^i y^j has degree i + j, so ceil((p + 2)/2) Gauss–Legendre nodes per edge, p the highest order
+    i + j, integrate exactly (2 nodes up to order 2, 3 for order 3).
 
     Args:
         contour: (N, 2) polygon in {s}, metres, either winding.
@@ -266,6 +274,9 @@ def boundary_moment_rows(contour: np.ndarray, normals: np.ndarray, indices) -> n
     Returns:
         (K, 6) array, row r = ∂m_ij/∂(vx, vy, vz, ωx, ωy, ωz) for (i, j) = indices[r], in m^(2+i+j) per
         unit twist component (m/s, rad/s).
+
+    Raises:
+        ValueError: empty or negative indices, or shapes other than (N, 2) and (N, 3).
     """
     idx = np.asarray(indices, dtype=np.intp).reshape(-1, 2)
     if idx.size == 0 or np.any(idx < 0):
@@ -274,32 +285,4 @@ def boundary_moment_rows(contour: np.ndarray, normals: np.ndarray, indices) -> n
     n = np.asarray(normals, dtype=float)
     if P.ndim != 2 or P.shape[1] != 2 or n.shape != (len(P), 3):
         raise ValueError(f"contour must be (N, 2) and normals (N, 3), got {P.shape} and {n.shape}")
-    i, j = idx[:, 0], idx[:, 1]
-    order = int((i + j).max())
-    t, w = _gauss_legendre_unit((order + 3) // 2)
-    d = np.concatenate((P[1:], P[:1])) - P  # (N, 2) edge vectors k → k+1
-    x = (P[:, 0, None] + d[:, 0, None] * t).ravel()  # (N·q,) node coordinates, edge-major
-    y = (P[:, 1, None] + d[:, 1, None] * t).ravel()
-    dx, dy = (d[:, 0, None] * w).ravel(), (d[:, 1, None] * w).ravel()  # ν·ds·w = (dy, −dx)·w (ccw)
-    inplane = np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1])
-    k = n[:, 2] / np.maximum(inplane, MIN_INPLANE_NORMAL) * np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
-    kds = (k[:, None] * w).ravel()  # k·ds·w
-    speed = np.empty((6, len(x)))  # normal speed · ds · w per unit twist component (`boundary_moment_interaction`)
-    np.negative(dy, out=speed[0])  # vx: −νx
-    speed[1] = dx  # vy: −νy
-    np.negative(kds, out=speed[2])  # vz: −k
-    np.multiply(speed[2], y, out=speed[3])  # ωx: −k·y
-    np.multiply(kds, x, out=speed[4])  # ωy: k·x
-    np.multiply(y, dy, out=speed[5])  # ωz: y·νx − x·νy
-    speed[5] += x * dx
-    powers = np.empty((2, order + 1, len(x)))  # x^p and y^p at the nodes
-    powers[:, 0] = 1.0
-    for p in range(1, order + 1):
-        np.multiply(powers[0, p - 1], x, out=powers[0, p])
-        np.multiply(powers[1, p - 1], y, out=powers[1, p])
-    L = (powers[0, i] * powers[1, j]) @ speed.T  # ṁ_ij = Σ x^i y^j (ṗ·ν) ds
-    # The ν columns (vx, vy, ωz) flip with the winding; the k columns do not.
-    signed_area = 0.5 * float(P[:, 0] @ np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) @ P[:, 1])
-    if not signed_area > 0.0:
-        L[:, _NU_COLUMNS] *= -1.0 if signed_area < 0.0 else 0.0
-    return L
+    return _boundary_rows(P, n, idx[:, 0], idx[:, 1])
