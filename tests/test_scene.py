@@ -37,13 +37,14 @@ from usvs.scene import (
     scene_json_schema,
     scene_reference_table,
 )
+from usvs.scene.errors import is_model, unwrap
 
 SHIPPED = sorted((SCENES_DIR).glob("*.yaml")) + sorted((SCENES_DIR / "tiny").glob("*.yaml"))
 EXPECTED_SHIPPED = {
     "ellipsoid_exact", "ellipsoid_errors", "egg_bmode", "heart_bmode",
     "ellipsoid_short", "ellipsoid_boundary", "bmode_short",
 }  # fmt: skip
-SCALE = np.array([1e-3, 1e-3, np.deg2rad(1.0), 1e-3, 1e-5])  # DESIGN.md error scale
+SCALE = np.array([1e-3, 1e-3, np.deg2rad(1.0), 1e-3, 1e-5])  # docs/design.md error scale
 TWIST_UNIT = np.array([1e-3, 1e-3, 1e-3, np.deg2rad(1.0), np.deg2rad(1.0), np.deg2rad(1.0)])  # 1 mm, 1°
 
 MINIMAL = """\
@@ -137,11 +138,11 @@ def test_shipped_ellipsoid_target_is_generic_and_visible(path):
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
 def test_shipped_scene_images_fit_on_the_real_mesh(path):
     """On the organ mesh the run will use, the initial and desired sections exist and stay in the image."""
+    from usvs.imaging.organs import build_organ_mesh
     from usvs.imaging.section import leaves_field_of_view, section
-    from usvs.sim.experiment import organ_mesh
 
     scene = load_scene(path)
-    mesh = organ_mesh(scene)
+    mesh = build_organ_mesh(scene.organ)
     for pose in (scene.initial.pose, scene.desired.pose):
         cut = section(mesh, inverse(pose.matrix()))
         assert cut is not None
@@ -718,8 +719,8 @@ def test_schema_describes_the_fields():
 def _dotted_fields(model, prefix=""):
     for name, info in model.model_fields.items():
         yield prefix + name
-        inner, _ = scene_module._unwrap(info.annotation)
-        if scene_module._is_model(inner) and inner is not Pose:
+        inner, _ = unwrap(info.annotation)
+        if is_model(inner) and inner is not Pose:
             yield from _dotted_fields(inner, prefix + name + ".")
 
 

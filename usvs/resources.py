@@ -2,7 +2,8 @@
 
 Found with `importlib.resources`, so a regular (non-editable) `pip install .` runs the shipped scenes
 from any folder. `models/` holds the MJCF and meshes (with the script that generates each generated
-mesh), `scenes/` the YAML scenes (`scenes/tiny/` the short ones the tests run).
+mesh), `scenes/` the YAML scenes (`scenes/tiny/` the short ones the tests run), found by file or by name
+(`shipped_scene("egg_bmode")`).
 """
 
 from __future__ import annotations
@@ -25,3 +26,11 @@ DEFAULT_SCENE_PATH = SCENES_DIR / "ellipsoid_exact.yaml"
 def shipped_scenes() -> list[Path]:
     """Every shipped scene file (`scenes/*.yaml`, then `scenes/tiny/*.yaml`), sorted."""
     return sorted(SCENES_DIR.glob("*.yaml")) + sorted((SCENES_DIR / "tiny").glob("*.yaml"))
+
+
+def shipped_scene(name: str) -> Path | None:
+    """The shipped scene called `name` (``egg_bmode``, ``tiny/bmode_short``, with or without ``.yaml``), or None."""
+    if not name or Path(name).is_absolute() or ".." in Path(name).parts:
+        return None
+    file = SCENES_DIR / (name if name.endswith(".yaml") else f"{name}.yaml")
+    return file if file.is_file() else None

@@ -43,7 +43,7 @@ axis and row 0 covers depths [0, p] below the transducer face.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -62,56 +62,61 @@ _BOUNDARY_STEP_PX = 0.5
 class BmodeParams:
     """Linear-probe B-scan parameters (SI units unless the name says otherwise).
 
-    Attributes:
-        width_px, depth_px: image size W × H in pixels (columns lateral x, rows axial y).
-        pixel_size_m: square pixel side p in metres.
-        frequency_mhz: centre frequency f in MHz (sets the carrier phase and the attenuation).
-        sound_speed_m_s: speed of sound c in m/s.
-        psf_lateral_m, psf_axial_m, psf_elevation_m: standard deviations σ_l, σ_a, σ_e in metres of
-            the Gaussian amplitude envelope of the pulse–echo PSF (FWHM = 2.355 σ).
-        attenuation_db_cm_mhz: tissue attenuation in dB/(cm·MHz), one way.
-        tgc: time-gain compensation (depth-only gain compensating the mean tissue loss).
-        gain_db: overall receive gain in dB.
-        dynamic_range_db: displayed dynamic range of the log compression in dB.
-        boundary_echo: amplitude of the specular surface echo at normal incidence, relative to
-            the tissue speckle rms amplitude.
-        specular_exponent: the echo amplitude goes as |n_y|^specular_exponent.
-        noise_std: electronic noise rms amplitude relative to the tissue speckle rms (before TGC).
-        shadowing: attenuate everything behind the surface echoes.
-        shadow_strength: fraction of the intensity lost at one normal-incidence surface crossing.
+    This is the one definition of the B-mode parameters: each field's metadata holds its
+    ``description`` and its bounds (``gt``, ``ge``, ``lt``, ``le``), checked here and turned into the
+    scene section ``imaging.bmode`` (same names, defaults, bounds and descriptions; `usvs.scene`).
+    The image columns are lateral (x), the rows axial (y); the PSF σ are the standard deviations of
+    the Gaussian amplitude envelope of the pulse–echo PSF (FWHM = 2.355 σ).
+
+    Raises:
+        ValueError: a field outside its bounds (the message names it).
     """
 
-    width_px: int = 180
-    depth_px: int = 210
-    pixel_size_m: float = 2e-4
-    frequency_mhz: float = 7.5
-    sound_speed_m_s: float = 1540.0
-    psf_lateral_m: float = 3e-4
-    psf_axial_m: float = 1.5e-4
-    psf_elevation_m: float = 5e-4
-    attenuation_db_cm_mhz: float = 0.5
-    tgc: bool = True
-    gain_db: float = 0.0
-    dynamic_range_db: float = 50.0
-    boundary_echo: float = 3.0
-    specular_exponent: float = 2.0
-    noise_std: float = 0.02
-    shadowing: bool = False
-    shadow_strength: float = 0.5
+    width_px: int = field(default=180, metadata={
+        "description": "Image width W (lateral, x) in pixels, ≥ 8.", "ge": 8})
+    depth_px: int = field(default=210, metadata={
+        "description": "Image depth H (axial, y) in pixels, ≥ 8.", "ge": 8})
+    pixel_size_m: float = field(default=0.0002, metadata={
+        "description": "Square pixel side (0.2 mm in the paper).", "gt": 0})
+    frequency_mhz: float = field(default=7.5, metadata={
+        "description": "Centre frequency (carrier phase and attenuation).", "gt": 0})
+    sound_speed_m_s: float = field(default=1540.0, metadata={
+        "description": "Speed of sound.", "gt": 0})
+    psf_lateral_m: float = field(default=0.0003, metadata={
+        "description": "σ of the Gaussian pulse–echo PSF, lateral (x).", "gt": 0})
+    psf_axial_m: float = field(default=0.00015, metadata={
+        "description": "σ of the PSF, axial (y).", "gt": 0})
+    psf_elevation_m: float = field(default=0.0005, metadata={
+        "description": "σ of the PSF, elevation (z): the slice thickness.", "gt": 0})
+    attenuation_db_cm_mhz: float = field(default=0.5, metadata={
+        "description": "Tissue attenuation, one way.", "ge": 0})
+    tgc: bool = field(default=True, metadata={
+        "description": "Time-gain compensation of the mean tissue loss."})
+    gain_db: float = field(default=0.0, metadata={
+        "description": "Overall receive gain."})
+    dynamic_range_db: float = field(default=50.0, metadata={
+        "description": "Displayed dynamic range of the log compression.", "gt": 0})
+    boundary_echo: float = field(default=3.0, metadata={
+        "description": "Specular echo amplitude of the organ wall at normal incidence, relative to the speckle rms.",
+        "ge": 0})
+    specular_exponent: float = field(default=2.0, metadata={
+        "description": "The wall echo goes as |n_y|^specular_exponent.", "ge": 0})
+    noise_std: float = field(default=0.02, metadata={
+        "description": "Electronic noise rms relative to the speckle rms (before TGC).", "ge": 0})
+    shadowing: bool = field(default=False, metadata={
+        "description": "Attenuate everything behind the wall echoes."})
+    shadow_strength: float = field(default=0.5, metadata={
+        "description": "Fraction of the intensity lost at one normal-incidence wall crossing, in [0, 1).",
+        "ge": 0, "lt": 1})
 
     def __post_init__(self) -> None:
-        for name in ("width_px", "depth_px"):
-            if int(getattr(self, name)) < 8:
-                raise ValueError(f"BmodeParams.{name} must be ≥ 8, got {getattr(self, name)}")
-        for name in ("pixel_size_m", "frequency_mhz", "sound_speed_m_s", "psf_lateral_m", "psf_axial_m",
-                     "psf_elevation_m", "dynamic_range_db"):
-            if not float(getattr(self, name)) > 0.0:
-                raise ValueError(f"BmodeParams.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("attenuation_db_cm_mhz", "boundary_echo", "specular_exponent", "noise_std"):
-            if not float(getattr(self, name)) >= 0.0:
-                raise ValueError(f"BmodeParams.{name} must be ≥ 0, got {getattr(self, name)}")
-        if not 0.0 <= self.shadow_strength < 1.0:
-            raise ValueError(f"BmodeParams.shadow_strength must be in [0, 1), got {self.shadow_strength}")
+        tests = {"gt": (">", lambda x, b: x > b), "ge": ("≥", lambda x, b: x >= b), "lt": ("<", lambda x, b: x < b),
+                 "le": ("≤", lambda x, b: x <= b)}
+        for f in fields(self):
+            value, bounds = getattr(self, f.name), [(key, f.metadata[key]) for key in tests if key in f.metadata]
+            if not all(tests[key][1](float(value), bound) for key, bound in bounds):  # NaN fails every bound
+                wanted = " and ".join(f"{tests[key][0]} {bound}" for key, bound in bounds)
+                raise ValueError(f"BmodeParams.{f.name} must be {wanted}, got {value}")
 
     @property
     def shape(self) -> tuple[int, int]:

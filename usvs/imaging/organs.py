@@ -15,19 +15,31 @@ Curved organs are sampled on a geodesic sphere (an icosahedron, one vertex on ea
 split into frequency² triangles) mapped onto the surface, then scaled about the origin so that the
 mesh volume equals the exact one: the faces straddle the true surface instead of lying inside it,
 which balances the area error of plane sections (an inscribed mesh under-estimates every section).
+
+The kinds a scene's ``organ.type`` names are registered in `ORGAN_KINDS` (an `OrganKind` each: the
+builder from the scene's organ section, whether the kind is convex, which optional organ fields it
+requires or accepts); a new kind is one registration. `build_organ_mesh` builds the mesh of a scene's
+organ section, `make_organ_mesh` one by kind and keyword parameters.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import trimesh
 from scipy.integrate import quad
 
-from usvs.errors import UsvsError
+from usvs.errors import RegistryError, UsvsError
+from usvs.registry import Registry
 from usvs.resources import HEART_PATH
+
+if TYPE_CHECKING:
+    from usvs.scene import Organ
 
 # Geodesic frequency of the ellipsoid and the egg: 20·f² faces. With f = 10 (2000 faces) and the volume
 # balance, the area of every plane section that is at least 10 % of the largest section parallel to it is
@@ -233,25 +245,95 @@ def half_extents(mesh: trimesh.Trimesh) -> np.ndarray:
     return 0.5 * (mesh.bounds[1] - mesh.bounds[0])
 
 
-ORGAN_KINDS = ("ellipsoid", "egg", "heart", "mesh")
+@dataclass(frozen=True)
+class OrganKind:
+    """One value of the scene's ``organ.type``: how to build the mesh, and what the scene must give.
+
+    Attributes:
+        build: the scene's ``organ`` section (`usvs.scene.Organ`) → the closed mesh in {o}, metres;
+            raises `OrganError`.
+        convex: whether every mesh of this kind is convex (the estimated interaction model then
+            parametrises the normals by direction, `usvs.vision.interaction_model`).
+        requires: optional organ fields this kind needs (``semi_axes_m``, ``file``).
+        accepts: further optional organ fields it may take (``resolution_m``, ``scale``); every other
+            optional field must stay at its default (the scene validator says so, naming the field).
+        make: the builder by keyword parameters (`make_organ_mesh`), or None.
+    """
+
+    build: Callable[[Organ], trimesh.Trimesh]
+    convex: bool
+    requires: tuple[str, ...] = ()
+    accepts: tuple[str, ...] = ()
+    make: Callable[..., trimesh.Trimesh] | None = None
+
+    @property
+    def takes(self) -> tuple[str, ...]:
+        """Every optional organ field this kind uses: `requires` then `accepts`."""
+        return self.requires + self.accepts
+
+
+ORGAN_KINDS: Registry[OrganKind] = Registry("organ kind")
+
+#: Edge length of a unit geodesic sphere of subdivision frequency f is about this over f.
+_GEODESIC_EDGE = 1.05
+
+
+def _geodesic_params(organ: Organ) -> dict:
+    """Keyword parameters of `ellipsoid_mesh` / `egg_mesh` for an organ section: semi-axes, and the
+    geodesic frequency whose edges are about ``resolution_m`` long (when given)."""
+    params: dict = {"semi_axes": organ.semi_axes_m}
+    if organ.resolution_m is not None:
+        params["frequency"] = max(2, math.ceil(_GEODESIC_EDGE * max(organ.semi_axes_m) / organ.resolution_m))
+    return params
+
+
+ORGAN_KINDS.register("ellipsoid", OrganKind(
+    build=lambda organ: ellipsoid_mesh(**_geodesic_params(organ)), convex=True,
+    requires=("semi_axes_m",), accepts=("resolution_m",), make=ellipsoid_mesh))
+ORGAN_KINDS.register("egg", OrganKind(
+    build=lambda organ: egg_mesh(**_geodesic_params(organ)), convex=True,
+    requires=("semi_axes_m",), accepts=("resolution_m",), make=egg_mesh))
+ORGAN_KINDS.register("heart", OrganKind(build=lambda organ: heart_mesh(), convex=False, make=heart_mesh))
+ORGAN_KINDS.register("mesh", OrganKind(
+    build=lambda organ: user_mesh(organ.file, scale=organ.scale), convex=False,
+    requires=("file",), accepts=("scale",), make=user_mesh))
+ORGAN_KINDS.seal_builtins()
+
+
+def organ_kind(kind: str) -> OrganKind:
+    """The registered organ kind `kind`; raises `OrganError` naming the registered ones."""
+    try:
+        return ORGAN_KINDS.get(kind)
+    except RegistryError as exc:
+        raise OrganError(str(exc)) from None
+
+
+def build_organ_mesh(organ: Organ) -> trimesh.Trimesh:
+    """The organ mesh in {o}, metres, of a scene's ``organ`` section (`usvs.scene.Organ`).
+
+    Raises:
+        OrganError: unknown kind, or a mesh that cannot be built or loaded (the message says why).
+    """
+    return organ_kind(organ.type).build(organ)
 
 
 def make_organ_mesh(kind: str, **params) -> trimesh.Trimesh:
-    """Build an organ mesh by kind (for the scene loader).
+    """Build an organ mesh by kind and keyword parameters (tests, benchmarks).
 
     kind / params:
         "ellipsoid": semi_axes (m), frequency;
         "egg": semi_axes (m), asymmetry, frequency;
         "heart": path (default models/heart.ply);
-        "mesh": path, scale (default 1), center (default False).
+        "mesh": path, scale (default 1), center (default False);
+        a registered kind: the parameters of its `OrganKind.make`.
 
     Raises:
-        OrganError: unknown kind, unexpected or bad parameters, bad mesh file.
+        OrganError: unknown kind (or one without `make`), unexpected or bad parameters, bad mesh file.
     """
-    builders = {"ellipsoid": ellipsoid_mesh, "egg": egg_mesh, "heart": heart_mesh, "mesh": user_mesh}
-    if kind not in builders:
-        raise OrganError(f"unknown organ kind {kind!r}; expected one of {', '.join(ORGAN_KINDS)}")
+    make = organ_kind(kind).make
+    if make is None:
+        raise OrganError(f"organ kind {kind!r} has no keyword builder (OrganKind.make)")
     try:
-        return builders[kind](**params)
+        return make(**params)
     except TypeError as exc:
         raise OrganError(f"bad parameters for organ kind {kind!r}: {exc}") from exc

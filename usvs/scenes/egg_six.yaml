@@ -2,13 +2,13 @@
 #
 # Beyond the paper: full 6-DOF positioning. With the five features of the paper many probe poses give the
 # same section, so the probe reaches the desired image but not the desired pose. A sixth feature, the
-# chiral principal-axes skew χ of the section (usvs.features6), makes the pose locally unique on this
+# chiral principal-axes skew χ of the section (feature set paper_chi), makes the pose locally unique on this
 # egg, whose two half-widths differ and whose ends differ: it keeps only mirror symmetries, which χ, being
 # chiral, tells apart. The mesh is refined (0.8 mm edges) because χ, a third-order feature, is sensitive
 # to facets. Its interaction row comes from the exact boundary form, and L̂ is taken at the mean of the
 # current and desired features (the largest convergence domain for six features).
 # Compare the final probe pose error with the five-feature law:
-#   python -m usvs.run scenes/egg_six.yaml --set servo.sixth_feature=false
+#   python -m usvs.run egg_six --set servo.features=paper
 name: egg_six
 description: "Egg (fine mesh), six features (chi), exact L at the mean: reach the desired probe pose."
 seed: 0
@@ -29,7 +29,7 @@ servo:
   gain: 1.5
   interaction: boundary
   estimate_at: mean
-  sixth_feature: true
+  features: paper_chi
 rates:
   image_hz: 25
   control_hz: 250

@@ -4,7 +4,7 @@
 # translation of 4 mm amplitude along the world z axis (and 1.5 mm along x) at 0.25 Hz (15 breaths a
 # minute). The probe starts at the desired pose and must keep the desired section. The exact (boundary)
 # interaction matrix is used, with the feature-drift compensation on: v = −L̂⁺(λe + ∂e/∂t^). Compare with
-#   python -m usvs.run scenes/ellipsoid_moving.yaml --set servo.motion_compensation=false
+#   python -m usvs.run ellipsoid_moving --set servo.motion_compensation=false
 name: ellipsoid_moving
 description: "Moving organ (4 mm, 0.25 Hz): keep the desired section, with motion compensation."
 seed: 0

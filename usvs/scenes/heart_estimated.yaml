@@ -2,10 +2,10 @@
 #
 # Beyond the paper: model-free servoing on the heart-like mesh. The interaction matrix is the exact
 # boundary form, but with surface normals estimated online from the successive contours and the probe's
-# measured motion (usvs.normal_estimation): no ellipsoid model, no organ pose. A small out-of-plane
+# measured motion (usvs.vision.normal_estimation): no ellipsoid model, no organ pose. A small out-of-plane
 # dither runs until the normals are learnt. The recording shows the L̂ error against the exact L
 # (servo/interaction_error). Compare with the paper's L̂ on its rough ellipsoid (1.3, 1, 1.8) cm:
-#   python -m usvs.run scenes/heart_estimated.yaml --set servo.interaction=paper
+#   python -m usvs.run heart_estimated --set servo.interaction=paper
 # The tolerance is 0.05 (not 0.01 as on the ellipsoid): with the estimated normals the last 0.03 of
 # scaled error (0.3 mm² of area, all else below 0.005) decays very slowly, because near convergence the
 # probe barely moves out of plane, the estimate is no longer refined, and the area row, where the slope

@@ -2,11 +2,11 @@
 #
 # Beyond the paper: full 6-DOF positioning. With the five features of the paper many probe poses give the
 # same section, so the probe reaches the desired image but not the desired pose. A sixth feature, the
-# chiral principal-axes skew χ of the section (usvs.features6), makes the pose locally unique on this
+# chiral principal-axes skew χ of the section (feature set paper_chi), makes the pose locally unique on this
 # non-symmetric heart mesh; its interaction row comes from the exact boundary form, and L̂ is taken at
 # the mean of the current and desired features (the largest convergence domain for six features).
 # Compare the final probe pose error with the five-feature law:
-#   python -m usvs.run scenes/heart_six.yaml --set servo.sixth_feature=false
+#   python -m usvs.run heart_six --set servo.features=paper
 name: heart_six
 description: "Heart mesh, six features (chi), exact L at the mean: reach the desired probe pose, not only the image."
 seed: 0
@@ -25,7 +25,7 @@ servo:
   gain: 1.5
   interaction: boundary
   estimate_at: mean
-  sixth_feature: true
+  features: paper_chi
 rates:
   image_hz: 25
   control_hz: 250

@@ -1,0 +1,526 @@
+"""The scene model: one frozen pydantic model per section of a scene file, and `Scene`, the whole file.
+
+A scene gives the organ (kind, size, pose in the world, optional periodic motion), the probe's
+field of view and calibration error, the start and goal poses of the probe, the control law, its
+features and its model errors (the paper's estimated semi-axes and organ pose, eq 27), the loop
+rates, the convergence test, the imaging mode (geometric section or simulated B-mode), the robot
+and what to record. Everything is SI (m, rad, s, Hz) except angles in poses, given in degrees for
+readability (`rotation_deg`, a θu rotation vector like the paper's ᵇpₒ). `docs/scenes.md` is the
+reference.
+
+Frames (docs/design.md): world {w} = robot base {b}, flange {e}, probe {s}, organ {o}. Probe poses
+are oMs (the probe in the organ frame); the organ pose is wMo.
+
+Names of extension points are checked against their registries (`usvs.registry`): ``organ.type``
+(`usvs.imaging.organs.ORGAN_KINDS`), ``servo.features`` (`usvs.vision.feature_set.FEATURE_SETS`),
+``servo.interaction`` (`usvs.vision.interaction_model.INTERACTION_MODELS`), ``servo.law``
+(`usvs.vision.servo.CONTROL_LAWS`), ``imaging.mode`` (`usvs.imaging.sensors.IMAGING_MODES`).
+``imaging.bmode`` is generated from `usvs.imaging.bmode.BmodeParams`.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+
+import numpy as np
+from pydantic import Field, ValidationInfo, field_validator, model_validator
+
+from usvs.geometry import pose_from_rotvec
+from usvs.imaging.bmode import BmodeParams
+from usvs.resources import DEFAULT_ARM_PATH
+from usvs.scene.errors import FieldIssue, format_number
+from usvs.scene.values import (
+    Count,
+    Finite,
+    Joints6,
+    NonNegative,
+    Positive,
+    PositiveVec3,
+    RegistryName,
+    SceneModel,
+    StrictBool,
+    Vec3,
+    model_from_dataclass,
+    resolve_path,
+)
+
+if TYPE_CHECKING:
+    from usvs.sim.world import ArmConfig
+
+DEFAULT_ROBOT_MODEL = DEFAULT_ARM_PATH
+MESH_SUFFIXES = (".stl", ".obj", ".ply")
+MAX_PHYSICS_DT_S = 0.005
+_RATE_TOLERANCE = 1e-9
+
+_ORGAN_KINDS = RegistryName("usvs.imaging.organs", "ORGAN_KINDS")
+OrganType = Annotated[str, _ORGAN_KINDS]
+_FEATURE_SETS = RegistryName("usvs.vision.feature_set", "FEATURE_SETS")
+FeatureSetName = Annotated[str, _FEATURE_SETS]
+InteractionModelName = Annotated[str, RegistryName("usvs.vision.interaction_model", "INTERACTION_MODELS")]
+ControlLawName = Annotated[str, RegistryName("usvs.vision.servo", "CONTROL_LAWS")]
+ImagingModeName = Annotated[str, RegistryName("usvs.imaging.sensors", "IMAGING_MODES")]
+EstimateAt = Literal["current", "desired", "mean"]
+InverseKind = Literal["pinv", "damped"]
+Name = Annotated[str, Field(strict=True, min_length=1)]
+JointNames6 = tuple[Name, Name, Name, Name, Name, Name]
+
+#: The optional organ fields an organ kind requires or accepts (`OrganKind.requires`, `.accepts`), in the
+#: order they are checked: field → (what to give where it is required, why it is refused elsewhere).
+_KIND_FIELDS = {
+    "semi_axes_m": ("three positive lengths in m", "must be null for type {kind!r} (its size comes from its mesh)"),
+    "file": ("an STL, OBJ or PLY file", "only for type {takers} (got a file for type {kind!r})"),
+    "resolution_m": ("a positive length in m", "must be null for type {kind!r} (its mesh file defines the mesh)"),
+    "scale": ("a positive factor", "only for type {takers} (must be 1.0 for type {kind!r})"),
+}
+
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+
+
+def _is_integer_ratio(a: float, b: float) -> bool:
+    ratio = a / b
+    return abs(ratio - round(ratio)) <= _RATE_TOLERANCE * max(1.0, ratio)
+
+
+# ---------------------------------------------------------------------------------------------
+# Sections of the scene file.
+
+
+class Pose(SceneModel):
+    """A rigid pose aMb: position in metres and θu rotation vector in degrees (the paper's ᵇpₒ)."""
+
+    position_m: Vec3 = Field(description="Translation (x, y, z) of frame b in frame a.")
+    rotation_deg: Vec3 = Field(
+        (0.0, 0.0, 0.0), description="θu rotation vector (θux, θuy, θuz): axis u times angle θ, in degrees."
+    )
+
+    def matrix(self) -> np.ndarray:
+        """(4, 4) homogeneous pose aMb."""
+        return pose_from_rotvec(np.asarray(self.position_m, float), np.deg2rad(np.asarray(self.rotation_deg, float)))
+
+
+_ZERO_POSE = Pose(position_m=(0.0, 0.0, 0.0), rotation_deg=(0.0, 0.0, 0.0))
+
+
+class Motion(SceneModel):
+    """Periodic organ motion: wto(t) = wto + amplitude_m · sin(2π·frequency_hz·t + phase_rad), in {w}."""
+
+    amplitude_m: Vec3 = Field(description="Amplitude of the translation along the world x, y, z axes.")
+    frequency_hz: Positive = Field(0.25, description="Frequency of the motion (0.25 Hz: 15 breaths a minute).")
+    phase_rad: Finite = Field(0.0, description="Phase at t = 0.")
+
+    def offset(self, t: float) -> np.ndarray:
+        """(3,) translation of the organ at time t (s), in metres in {w}."""
+        return np.asarray(self.amplitude_m, float) * math.sin(2.0 * math.pi * self.frequency_hz * t + self.phase_rad)
+
+
+class Organ(SceneModel):
+    """The imaged object: its shape, size and pose wMo in the world (= robot base)."""
+
+    type: OrganType = Field(
+        description="Shape: ellipsoid (exact quadric, meshed), egg (ellipsoid with one end swollen), "
+        "heart (a generated heart-like mesh), mesh (your own STL/OBJ/PLY file)."
+    )
+    semi_axes_m: PositiveVec3 | None = Field(
+        None,
+        description="Semi-axes (a1, a2, a3) along the organ x, y, z axes (egg: half extents). Required for "
+        "ellipsoid and egg; must be null for heart and mesh, whose size comes from their mesh.",
+    )
+    file: Path | None = Field(
+        None,
+        description="Mesh file (STL/OBJ/PLY) for type mesh, relative to the scene file; must exist. "
+        "Null for the other types.",
+    )
+    scale: Positive = Field(1.0, description="Factor on the mesh vertices (0.001 for a mesh in mm); type mesh only.")
+    resolution_m: Positive | None = Field(
+        None,
+        description="Target edge length of the generated surface mesh (ellipsoid, egg); null = the mesh "
+        "builder's default. Coarse meshes make tests fast. Must be null for heart and mesh (fixed files).",
+    )
+    pose: Pose = Field(description="wMo: the organ frame in the world (= robot base) frame.")
+    motion: Motion | None = Field(None, description="Optional periodic translation of the organ; null = static.")
+
+    _resolve_file = field_validator("file", mode="after")(resolve_path)
+
+    @model_validator(mode="after")
+    def _check_shape(self) -> Organ:
+        """The optional fields are those the kind takes (`usvs.imaging.organs.OrganKind`), in `_KIND_FIELDS` order."""
+        kinds = _ORGAN_KINDS.registry
+        kind = kinds.get(self.type)
+        for name, (hint, refusal) in _KIND_FIELDS.items():
+            given = getattr(self, name) != type(self).model_fields[name].default
+            if name in kind.requires and not given:
+                raise FieldIssue(name, f"required for type {self.type!r} ({hint})")
+            if given and name not in kind.takes:
+                takers = " or ".join(repr(n) for n in kinds.names() if name in kinds.get(n).takes)
+                raise FieldIssue(name, refusal.format(kind=self.type, takers=takers or "none"))
+            if name == "file" and given:
+                self._check_file()
+        return self
+
+    def _check_file(self) -> None:
+        if self.file.suffix.lower() not in MESH_SUFFIXES:
+            raise FieldIssue("file", f"must be an .stl, .obj or .ply file (got {self.file.name!r})")
+        if not self.file.is_file():
+            raise FieldIssue("file", f"mesh file not found: {self.file}")
+
+    def pose_at(self, t: float) -> np.ndarray:
+        """(4, 4) wMo at time t (s): the pose plus the periodic motion, if any."""
+        wMo = self.pose.matrix()
+        if self.motion is not None:
+            wMo[:3, 3] += self.motion.offset(t)
+        return wMo
+
+
+class Probe(SceneModel):
+    """The 2D probe: geometric field of view and the calibration error of eMs."""
+
+    image_width_m: Positive = Field(0.12, description="Field of view width: x ∈ [−w/2, w/2] in {s} (geometric mode).")
+    image_depth_m: Positive = Field(0.12, description="Field of view depth: y ∈ [0, depth] in {s} (geometric mode).")
+    calibration_error: Pose = Field(
+        _ZERO_POSE,
+        description="Error on the probe calibration eMs used by the pose estimator (eq 27): "
+        "eMs_est = eMs · calibration_error.",
+    )
+
+
+class Initial(SceneModel):
+    """Start of the run: exactly one of a probe pose (solved by IK) or joint angles."""
+
+    pose: Pose | None = Field(None, description="oMs at start: the probe in the organ frame, reached by IK.")
+    joints_rad: Joints6 | None = Field(None, description="Or the 6 joint angles of the arm at start.")
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> Initial:
+        if self.pose is None and self.joints_rad is None:
+            raise FieldIssue("pose", "give exactly one of initial.pose or initial.joints_rad (got neither)")
+        if self.pose is not None and self.joints_rad is not None:
+            raise FieldIssue("joints_rad", "give exactly one of initial.pose or initial.joints_rad (got both)")
+        return self
+
+
+class Desired(SceneModel):
+    """The goal: the probe pose where the desired image s* is "learned" (the paper's teaching step)."""
+
+    pose: Pose = Field(description="oMs where s* is taken: the probe in the organ frame.")
+
+
+class AdaptiveGain(SceneModel):
+    """λ(x) = (λ0 − λ∞)·exp(−λ'0·x/(λ0 − λ∞)) + λ∞ of the scaled error norm x (ViSP; usvs.vision.servo)."""
+
+    at_zero: Positive = Field(description="λ0 = λ(0), the gain near convergence (1/s).")
+    at_infinity: Positive = Field(description="λ∞, the gain far from convergence (1/s).")
+    slope_at_zero: NonNegative = Field(description="λ'0 = −dλ/dx at x = 0 (1/s per unit of scaled error norm).")
+
+
+class PoseNoise(SceneModel):
+    """Standard deviations of the Gaussian noise added to the pose estimate sMo at every frame."""
+
+    position_m: NonNegative = Field(0.0, description="Std of the noise on each translation component.")
+    rotation_deg: NonNegative = Field(0.0, description="Std of the noise on each θu component.")
+
+
+class EstimateModel(SceneModel):
+    """The paper's modelling errors: the estimates the paper's L̂ is computed with (eqs 20–27)."""
+
+    semi_axes_m: PositiveVec3 | None = Field(
+        None,
+        description="Estimated ellipsoid semi-axes (a1, a2, a3). Null = the true ones (ellipsoid only); "
+        "required for egg, heart and mesh when servo.interaction is paper.",
+    )
+    organ_pose: Pose | None = Field(None, description="Absolute estimate of bMo; null = the true pose.")
+    organ_pose_error: Pose | None = Field(
+        None, description="Or a relative error: bMo_est = bMo_true · organ_pose_error. Not with organ_pose."
+    )
+    pose_noise: PoseNoise = Field(PoseNoise(), description="Per-frame Gaussian noise on the pose estimate.")
+
+    @model_validator(mode="after")
+    def _one_pose_estimate(self) -> EstimateModel:
+        if self.organ_pose is not None and self.organ_pose_error is not None:
+            raise FieldIssue("organ_pose_error", "give organ_pose or organ_pose_error, not both")
+        return self
+
+
+class Servo(SceneModel):
+    """The control law v = −λ·L̂⁺·(s − s*) (eq 28) and its interaction-matrix model."""
+
+    gain: Positive = Field(1.5, description="λ (1/s), used when adaptive_gain is null.")
+    adaptive_gain: AdaptiveGain | None = Field(None, description="λ(‖e‖) instead of a constant gain.")
+    features: FeatureSetName = Field(
+        "paper",
+        description="Feature set s (usvs.vision.feature_set): paper (the paper's five, eqs 1, 8, 24, 25) or paper_chi "
+        "(the five and the principal-axes skew χ of the section, usvs.vision.features6: with six features the probe "
+        "pose is locally unique on a non-symmetric organ; no paper model, so servo.interaction boundary or "
+        "estimated).",
+    )
+    law: ControlLawName = Field(
+        "pseudo_inverse", description="Control law (usvs.vision.servo): pseudo_inverse, v = −λ·L̂⁺·(s − s*) (eq 28)."
+    )
+    interaction: InteractionModelName = Field(
+        "paper",
+        description="L̂ model: paper (eqs 7, 20–23, ellipsoid model), boundary (contour integral with the true "
+        "surface normals: the exact L) or estimated (contour integral with normals estimated online from the "
+        "images and the probe's motion: no shape model, no organ pose).",
+    )
+    estimate_at: EstimateAt = Field("current", description="Where L̂ is evaluated: current, desired or mean.")
+    inverse: InverseKind = Field("damped", description="L̂⁺: pinv (eq 29) or damped least squares.")
+    damping: NonNegative = Field(
+        1.0e-9,
+        description="Damped least squares μ relative to σ_max² of the row-scaled L̂/SCALE: σ/(σ² + damping·σ_max²); "
+        "acts only where the condition number exceeds about 1/sqrt(damping).",
+    )
+    max_linear_speed_m_s: Positive = Field(0.05, description="Saturation of ‖(vx, vy, vz)‖ (clinical 5 cm/s).")
+    max_angular_speed_rad_s: Positive = Field(0.5, description="Saturation of ‖(ωx, ωy, ωz)‖.")
+    model: EstimateModel = Field(EstimateModel(), description="Estimates used by the paper's L̂.")
+    motion_compensation: StrictBool = Field(
+        False,
+        description="Add the estimated feature drift of a moving organ to the law: v = −L̂⁺(λe + ∂e/∂t^), with "
+        "∂e/∂t^ the low-pass filtered part of ṡ not explained by the probe's own measured motion.",
+    )
+
+    @property
+    def sixth_feature(self) -> bool:
+        """Transitional (until usvs.sim.experiment reads `features`): whether the features add χ (paper_chi)."""
+        return self.features == "paper_chi"
+
+
+class Rates(SceneModel):
+    """Loop rates: image (servo) ≤ control (IK) ≤ physics, with integer ratios."""
+
+    image_hz: Positive = Field(25.0, description="Image and servo rate (25 Hz in the paper).")
+    control_hz: Positive = Field(250.0, description="IK rate; the twist is held between images.")
+    physics_dt_s: Positive = Field(0.002, description=f"MuJoCo time step, ≤ {MAX_PHYSICS_DT_S} s.")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Rates:
+        if self.physics_dt_s > MAX_PHYSICS_DT_S:
+            raise FieldIssue("physics_dt_s", f"must be <= {MAX_PHYSICS_DT_S} (got {self.physics_dt_s!r})")
+        if self.control_hz < self.image_hz:
+            raise FieldIssue(
+                "control_hz", f"must be >= rates.image_hz = {format_number(self.image_hz)} (got {self.control_hz!r})"
+            )
+        physics_hz = 1.0 / self.physics_dt_s
+        if self.control_hz > physics_hz * (1 + _RATE_TOLERANCE):
+            raise FieldIssue(
+                "physics_dt_s",
+                f"must be <= 1/rates.control_hz = {format_number(1.0 / self.control_hz)} (got {self.physics_dt_s!r})",
+            )
+        if not _is_integer_ratio(physics_hz, self.control_hz):
+            raise FieldIssue(
+                "physics_dt_s",
+                f"1/physics_dt_s = {format_number(physics_hz)} Hz must be an integer multiple of rates.control_hz = "
+                f"{format_number(self.control_hz)} Hz",
+            )
+        if not _is_integer_ratio(self.control_hz, self.image_hz):
+            raise FieldIssue(
+                "control_hz",
+                f"must be an integer multiple of rates.image_hz = {format_number(self.image_hz)} "
+                f"(ratio {format_number(self.control_hz / self.image_hz)})",
+            )
+        return self
+
+    @property
+    def physics_steps_per_control(self) -> int:
+        """Number of MuJoCo steps per IK step."""
+        return round(1.0 / (self.physics_dt_s * self.control_hz))
+
+    @property
+    def controls_per_image(self) -> int:
+        """Number of IK steps per image frame."""
+        return round(self.control_hz / self.image_hz)
+
+
+class Convergence(SceneModel):
+    """When the servo counts as converged."""
+
+    tolerance: Positive = Field(
+        0.01, description="Scaled error norm ‖(s − s*)/SCALE‖ (docs/design.md: 1 mm, 1 mm, 1°, 1 mm, 10 mm²)."
+    )
+    frames: Count = Field(5, description="Consecutive image frames below the tolerance.")
+
+
+class _BModeMethods(SceneModel):
+    """Methods of the ``imaging.bmode`` section, whose fields are generated from `BmodeParams`."""
+
+    def params(self) -> BmodeParams:
+        """The `usvs.imaging.bmode.BmodeParams` of this section."""
+        return BmodeParams(**self.model_dump())
+
+    @property
+    def width_m(self) -> float:
+        """Image width in metres."""
+        return self.params().width_m
+
+    @property
+    def depth_m(self) -> float:
+        """Image depth in metres."""
+        return self.params().depth_m
+
+
+BMode = model_from_dataclass(
+    BmodeParams,
+    "BMode",
+    _BModeMethods,
+    """The simulated B-mode image: the fields of `usvs.imaging.bmode.BmodeParams` (names, defaults, bounds).
+
+    The image defines its own field of view, width_px·pixel_size_m by depth_px·pixel_size_m, which
+    replaces probe.image_width_m/image_depth_m in bmode mode (`Scene.field_of_view_m`).
+    """,
+)
+
+
+class Imaging(SceneModel):
+    """How the section contour is obtained."""
+
+    mode: ImagingModeName = Field(
+        "geometric", description="geometric (exact mesh section) or bmode (simulated image + contour extraction)."
+    )
+    contour_noise_m: NonNegative = Field(0.0, description="Std of Gaussian noise on each contour point.")
+    bmode: BMode = Field(BMode(), description="B-mode image parameters (used in bmode mode).")
+
+
+class Robot(SceneModel):
+    """The arm and its differential IK."""
+
+    model: Path | None = Field(
+        None, description="MJCF file, relative to the scene file; null = models/arm.xml of the repository."
+    )
+    joint_velocity_limit_rad_s: Positive = Field(1.5, description="Joint speed limit in the IK.")
+    posture_cost: NonNegative = Field(0.001, description="Weight of the posture task (keeps the arm near home).")
+    joints: JointNames6 = Field(
+        ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6"),
+        description="The 6 hinge joints of the arm, base to flange, each driven by a position actuator.",
+    )
+    flange_site: Name = Field("flange", description="Site of the flange frame {e} in the MJCF.")
+    probe_site: Name = Field("probe", description="Site of the probe frame {s} (added by probe_offset if given).")
+    home_keyframe: Name | None = Field(
+        "home", description="Keyframe the arm starts at and the IK's posture task pulls to; null = the model's qpos0."
+    )
+    probe_offset: Pose | None = Field(
+        None,
+        description="eMs: attach the probe site at this pose of the flange site (the MJCF must then have no site "
+        "named probe_site); null = the MJCF has the probe site.",
+    )
+
+    _resolve_model = field_validator("model", mode="after")(resolve_path)
+
+    @model_validator(mode="after")
+    def _model_exists(self) -> Robot:
+        if self.model is not None and not self.model.is_file():
+            raise FieldIssue("model", f"MJCF file not found: {self.model}")
+        if len(set(self.joints)) != len(self.joints):
+            raise FieldIssue("joints", f"must be distinct joint names (got {', '.join(self.joints)})")
+        return self
+
+    def arm_config(self) -> ArmConfig:
+        """The `usvs.sim.world.ArmConfig` of this section (probe_offset as a (4, 4) eMs)."""
+        from usvs.sim.world import ArmConfig
+
+        offset = None if self.probe_offset is None else self.probe_offset.matrix()
+        return ArmConfig(model_path=self.mjcf_path, joint_names=self.joints, flange_site=self.flange_site,
+                         probe_site=self.probe_site, home_keyframe=self.home_keyframe, probe_offset=offset)
+
+    @property
+    def mjcf_path(self) -> Path:
+        """The MJCF file to load: `model`, or the repository's models/arm.xml."""
+        return self.model if self.model is not None else DEFAULT_ROBOT_MODEL
+
+
+class Record(SceneModel):
+    """Outputs of a run."""
+
+    enabled: StrictBool = Field(True, description="Write the Rerun recording (recording.rrd).")
+    figure: StrictBool = Field(True, description="Write the paper's four-panel figure (figure.png).")
+
+
+class Scene(SceneModel):
+    """One whole experiment (a validated scene file). Immutable; paths are absolute."""
+
+    name: str = Field(
+        "scene",
+        description="Run name, used for the output folder runs/<name>/; default: the scene file's stem. "
+        "Letters, digits, '_', '.', '-'.",
+        json_schema_extra=lambda schema: (schema.pop("default", None), schema.update(pattern=NAME_RE.pattern)),
+    )
+    description: str = Field("", description="Free text.")
+    seed: Annotated[int, Field(strict=True, ge=0)] = Field(0, description="Seed of every random draw of the run.")
+    duration_s: Positive = Field(30.0, description="Simulated duration (the run may stop earlier when converged).")
+    organ: Organ = Field(description="The imaged object.")
+    probe: Probe = Field(Probe(), description="The 2D ultrasound probe.")
+    initial: Initial = Field(description="Where the probe starts.")
+    desired: Desired = Field(description="Where the desired image is taken.")
+    servo: Servo = Field(Servo(), description="The control law.")
+    rates: Rates = Field(Rates(), description="Loop rates.")
+    convergence: Convergence = Field(Convergence(), description="Convergence test.")
+    imaging: Imaging = Field(Imaging(), description="How the contour is obtained.")
+    robot: Robot = Field(Robot(), description="The arm.")
+    record: Record = Field(Record(), description="Outputs.")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_name(cls, data: Any, info: ValidationInfo) -> Any:
+        if isinstance(data, dict) and "name" not in data:
+            stem = (info.context or {}).get("stem")
+            if stem:
+                data = {"name": re.sub(r"[^A-Za-z0-9_.\-]", "_", stem).lstrip("_.-") or "scene", **data}
+        return data
+
+    @field_validator("name", mode="after")
+    @classmethod
+    def _check_name(cls, value: str) -> str:
+        if not NAME_RE.match(value):
+            raise ValueError(f"may contain only letters, digits, '_', '.' and '-' (got {value!r})")
+        return value
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> Scene:
+        paper = self.servo.interaction == "paper"
+        if paper and self.organ.type != "ellipsoid" and self.servo.model.semi_axes_m is None:
+            raise FieldIssue(
+                "servo.model.semi_axes_m",
+                f"required when servo.interaction is 'paper' and organ.type is {self.organ.type!r} "
+                "(the paper's L̂ needs an ellipsoid approximation)",
+            )
+        feature_sets = _FEATURE_SETS.registry
+        if paper and not feature_sets.get(self.servo.features).has_paper_model:
+            with_model = ", ".join(repr(n) for n in feature_sets.names() if feature_sets.get(n).has_paper_model)
+            raise FieldIssue(
+                "servo.features",
+                f"{self.servo.features!r} has no paper model: needs servo.interaction 'boundary' or 'estimated', "
+                f"or servo.features with one ({with_model}) (the paper's model has no rows for its features)",
+            )
+        if self.servo.interaction == "estimated" and self.servo.estimate_at != "current":
+            raise FieldIssue(
+                "servo.estimate_at",
+                "must be 'current' with servo.interaction 'estimated' (the normals of the desired section are "
+                "only learnt once the probe is there)",
+            )
+        if self.duration_s * self.rates.image_hz < 1.0:
+            raise FieldIssue(
+                "duration_s", f"must cover at least one image frame (>= {format_number(1.0 / self.rates.image_hz)} s)"
+            )
+        return self
+
+    @property
+    def field_of_view_m(self) -> tuple[float, float]:
+        """(width, depth) of the image in metres: the probe's in geometric mode, the B-mode image's in bmode."""
+        if self.imaging.mode == "bmode":
+            return (self.imaging.bmode.width_m, self.imaging.bmode.depth_m)
+        return (self.probe.image_width_m, self.probe.image_depth_m)
+
+    @property
+    def estimated_semi_axes_m(self) -> tuple[float, float, float] | None:
+        """Semi-axes the paper's L̂ uses: servo.model.semi_axes_m, else the true ones of an ellipsoid, else None."""
+        if self.servo.model.semi_axes_m is not None:
+            return self.servo.model.semi_axes_m
+        return self.organ.semi_axes_m if self.organ.type == "ellipsoid" else None
+
+    def estimated_organ_pose(self) -> np.ndarray:
+        """(4, 4) bMo_est, the constant organ pose estimate of eq 27 (without the per-frame noise)."""
+        model = self.servo.model
+        if model.organ_pose is not None:
+            return model.organ_pose.matrix()
+        bMo = self.organ.pose.matrix()
+        return bMo @ model.organ_pose_error.matrix() if model.organ_pose_error is not None else bMo
