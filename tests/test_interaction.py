@@ -196,3 +196,26 @@ def test_boundary_rows_do_not_depend_on_the_quadrature_order(rng):
         L = boundary_moment_rows(P, n, [*MOMENT_INDICES, extra])
         np.testing.assert_allclose(L[:-1], L2, rtol=0, atol=1e-13 * np.abs(L2).max())
         assert np.abs(L[-1]).max() > 0.0
+
+
+def test_paper_model_is_the_boundary_form_with_its_two_approximations(rng):
+    """Eqs 10–23 equal the exact boundary form with the contour's normal speed multiplied by |ñ|²·(nx² + ny²):
+    the factor nx² + ny² of the tangent-plane projection (eq 11) and |ñ|² of the scaled normal (eq 17). With
+    the true normal speed (factor 1) they differ by tens of per cent on an exactly known ellipsoid."""
+    from usvs.vision.interaction import boundary_moment_interaction, paper_moment_interaction
+
+    axes = np.asarray(PAPER_AXES)
+    for sMo in generic_cuts(rng, axes, 3):
+        P = ellipse_polygon(exact_section(axes, sMo), 4000)
+        n = section_normals(axes, sMo, P)
+        mid = np.c_[0.5 * (P + np.roll(P, -1, axis=0)), np.zeros(len(P))]
+        R, t = sMo[:3, :3], sMo[:3, 3]
+        n_tilde = (mid - t) @ (R @ np.diag(axes.mean() / axes**2) @ R.T).T  # eq 20 (Q symmetric)
+        inplane = np.hypot(n[:, 0], n[:, 1])
+        k = n[:, 2] / inplane * (n_tilde**2).sum(axis=1) * inplane**2  # the paper's slope factor
+        rho = 1.0 / np.sqrt(1.0 + k * k)
+        n_paper = np.c_[n[:, :2] / inplane[:, None] * rho[:, None], k * rho]
+        L_paper = paper_moment_interaction(polygon_moments(P, order=4), sMo, axes)[:, 2:5]
+        scale = np.abs(L_paper).max()
+        np.testing.assert_allclose(boundary_moment_interaction(P, n_paper)[:, 2:5], L_paper, rtol=0, atol=1e-6 * scale)
+        assert np.abs(boundary_moment_interaction(P, n)[:, 2:5] - L_paper).max() > 0.05 * scale
