@@ -14,9 +14,12 @@ from usvs.imaging.ellipsoid import exact_section
 from usvs.imaging.organs import (
     ELLIPSOID_FREQUENCY,
     HEART_PATH,
+    ORGAN_KINDS,
     PAPER_EGG_AXES,
     PAPER_ELLIPSOID_AXES,
     OrganError,
+    OrganKind,
+    build_organ_mesh,
     egg_mesh,
     egg_profile,
     ellipsoid_mesh,
@@ -28,6 +31,7 @@ from usvs.imaging.organs import (
 )
 from usvs.imaging.section import section, section_loops
 from usvs.resources import MODELS_DIR
+from usvs.scene import Organ, Pose
 
 MAKE_HEART = MODELS_DIR / "make_heart.py"
 
@@ -229,3 +233,49 @@ def test_make_organ_mesh_dispatches_and_reports_bad_input():
         make_organ_mesh("ellipsoid", radius=3)
     with pytest.raises(OrganError, match="semi_axes"):
         make_organ_mesh("ellipsoid", semi_axes=(0.01, -0.02, 0.03))
+
+
+# ---------------------------------------------------------------------------------------------
+# The organ kinds a scene names (ORGAN_KINDS) and the mesh of a scene's organ section
+
+
+def organ_section(**fields) -> Organ:
+    return Organ(pose=Pose(position_m=(0.45, 0.0, 0.2)), **fields)
+
+
+def test_builtin_organ_kinds():
+    assert ORGAN_KINDS.builtin_names() == ("ellipsoid", "egg", "heart", "mesh")
+    assert {name: ORGAN_KINDS.get(name).convex for name in ORGAN_KINDS.names()} == {
+        "ellipsoid": True, "egg": True, "heart": False, "mesh": False}  # fmt: skip
+    assert ORGAN_KINDS.get("ellipsoid").takes == ("semi_axes_m", "resolution_m")
+    assert ORGAN_KINDS.get("mesh").requires == ("file",) and ORGAN_KINDS.get("heart").takes == ()
+
+
+def test_build_organ_mesh_from_the_scene_section(tmp_path):
+    axes = (0.01, 0.025, 0.04)
+    default = build_organ_mesh(organ_section(type="ellipsoid", semi_axes_m=axes))
+    np.testing.assert_array_equal(default.vertices, ellipsoid_mesh(axes).vertices)
+    # resolution_m picks the geodesic frequency: edges ≈ 1.05 · max(axes) / frequency
+    coarse = build_organ_mesh(organ_section(type="egg", semi_axes_m=axes, resolution_m=0.01))
+    assert len(coarse.faces) == 20 * 5**2
+    np.testing.assert_array_equal(coarse.vertices, egg_mesh(axes, frequency=5).vertices)
+    assert len(build_organ_mesh(organ_section(type="ellipsoid", semi_axes_m=axes, resolution_m=1.0)).faces) == 80
+    assert len(build_organ_mesh(organ_section(type="heart")).faces) == len(heart_mesh().faces)
+    box = tmp_path / "box.stl"
+    trimesh.creation.box((20.0, 30.0, 40.0)).export(box)
+    mesh = build_organ_mesh(organ_section(type="mesh", file=box, scale=0.001))
+    np.testing.assert_allclose(half_extents(mesh), (0.01, 0.015, 0.02))
+
+
+def test_a_registered_organ_kind_is_one_registration():
+    cube = OrganKind(build=lambda organ: trimesh.creation.box((0.02, 0.02, 0.02)), convex=True,
+                     make=lambda side=0.02: trimesh.creation.box((side, side, side)))
+    with ORGAN_KINDS.scoped():
+        ORGAN_KINDS.register("cube", cube)
+        assert build_organ_mesh(organ_section(type="cube")).is_convex
+        assert half_extents(make_organ_mesh("cube", side=0.04)) == pytest.approx([0.02] * 3)
+        assert ORGAN_KINDS.builtin_names() == ("ellipsoid", "egg", "heart", "mesh")
+    assert "cube" not in ORGAN_KINDS
+    with pytest.raises(OrganError, match="unknown organ kind 'cube'; expected one of ellipsoid, egg, heart, mesh"):
+        make_organ_mesh("cube")
+

@@ -264,6 +264,17 @@ BAD_CASES = [
     ("bad-enum", _mutated(_set("organ.type", "cube")), "organ.type", "'ellipsoid', 'egg', 'heart', 'mesh'"),
     ("bad-enum-servo", _mutated(_set("servo.interaction", "magic")), "servo.interaction", "'paper', 'boundary'"),
     ("bad-enum-mode", _mutated(_set("imaging.mode", "xray")), "imaging.mode", "'geometric', 'bmode'"),
+    ("bad-enum-type", _mutated(_set("organ.type", 3)), "organ.type", "must be one of 'ellipsoid', 'egg', 'heart', "
+     "'mesh' (got 3)"),
+    ("bad-features", _mutated(_set("servo.features", "sift")), "servo.features", "'paper', 'paper_chi' (got 'sift')"),
+    ("bad-law", _mutated(_set("servo.law", "magic")), "servo.law", "'pseudo_inverse' (got 'magic')"),
+    ("paper-chi-with-paper-model", _mutated(_set("servo.features", "paper_chi")), "servo.features",
+     "'paper_chi' has no paper model: needs servo.interaction 'boundary' or 'estimated'"),
+    ("old-sixth-feature", _mutated(_set("servo.sixth_feature", True)), "servo.sixth_feature", "unknown key"),
+    ("duplicate-joints", _mutated(_set("robot.joints", ["j1", "j2", "j3", "j4", "j5", "j1"])), "robot.joints",
+     "distinct"),
+    ("five-joints", _mutated(_set("robot.joints", ["j1", "j2", "j3", "j4", "j5"])), "robot.joints",
+     "must be a list of 6 strings"),
     ("zero-image-rate", _mutated(_set("rates.image_hz", 0)), "rates.image_hz", "> 0"),
     ("control-below-image", _mutated(_set("rates.control_hz", 10)), "rates.control_hz", ">= rates.image_hz"),
     ("control-not-multiple", _mutated(_set("rates.image_hz", 30)), "rates.control_hz", "integer multiple"),
@@ -680,13 +691,39 @@ def test_overrides(tmp_path):
         load_scene(path, overrides={"organ.type.x": 1})
 
 
-def test_bmode_section_matches_bmode_params():
-    """`BmodeParams(**scene.imaging.bmode.model_dump())` must work and keep the defaults."""
+def test_bmode_section_is_generated_from_bmode_params():
+    """Same names (in order), defaults, descriptions and bounds: `BmodeParams` is the one definition."""
     from usvs.imaging.bmode import BmodeParams
 
-    names = {f.name for f in dataclasses.fields(BmodeParams)}
-    assert set(scene_module.BMode.model_fields) == names
+    fields = dataclasses.fields(BmodeParams)
+    assert list(scene_module.BMode.model_fields) == [f.name for f in fields]
+    for f in fields:
+        info = scene_module.BMode.model_fields[f.name]
+        assert info.default == f.default and info.description == f.metadata["description"], f.name
+    assert scene_module.BMode().params() == BmodeParams()
     assert BmodeParams(**scene_module.BMode().model_dump()) == BmodeParams()
+    bmode = scene_module.BMode(width_px=100, pixel_size_m=0.0003)
+    assert bmode.params() == BmodeParams(width_px=100, pixel_size_m=0.0003)
+    assert (bmode.width_m, bmode.depth_m) == (bmode.params().width_m, bmode.params().depth_m)
+    # every bound of the dataclass is a bound of the scene field, with the scene's one-line message
+    for f in fields:
+        for key, delta in (("gt", 0.0), ("ge", -1.0), ("lt", 0.0), ("le", 1.0)):
+            if key in f.metadata:
+                bad = f.metadata[key] + delta
+                with pytest.raises(ValueError, match=f.name):
+                    BmodeParams(**{f.name: bad})
+                with pytest.raises(ValidationError):
+                    scene_module.BMode(**{f.name: bad})
+
+
+def test_bmode_bounds_give_the_scene_messages(tmp_path):
+    for key, value, words in (("width_px", 4, "must be >= 8 (got 4)"), ("pixel_size_m", 0.0, "must be > 0 (got 0.0)"),
+                              ("shadow_strength", 1.0, "must be < 1 (got 1.0)"), ("tgc", "yes", "true or false"),
+                              ("noise_std", -0.1, "must be >= 0 (got -0.1)"), ("gain_db", math.inf, "finite")):
+        path = write(tmp_path, _mutated(_set(f"imaging.bmode.{key}", value)))
+        with pytest.raises(SceneError) as info:
+            load_scene(path)
+        assert info.value.field == f"imaging.bmode.{key}" and words in info.value.reason, str(info.value)
 
 
 def test_adaptive_gain_matches_servo():
@@ -714,6 +751,24 @@ def test_schema_describes_the_fields():
     assert all(d.get("additionalProperties") is False for d in schema["$defs"].values() if d.get("type") == "object")
     organ = schema["$defs"]["Organ"]["properties"]
     assert organ["type"]["enum"] == ["ellipsoid", "egg", "heart", "mesh"]
+
+
+def test_schema_enums_are_the_registries_builtin_names():
+    from usvs.imaging.organs import ORGAN_KINDS, OrganKind
+    from usvs.vision.feature_set import FEATURE_SETS, PaperFeatures
+
+    with FEATURE_SETS.scoped(), ORGAN_KINDS.scoped():
+        FEATURE_SETS.register("plugin_features", PaperFeatures)
+        ORGAN_KINDS.register("plugin_organ", OrganKind(build=lambda organ: trimesh.creation.icosphere(), convex=True))
+        schema = scene_json_schema()
+        table = scene_reference_table()
+    assert schema["$defs"]["Servo"]["properties"]["features"]["enum"] == ["paper", "paper_chi"]
+    assert schema["$defs"]["Servo"]["properties"]["interaction"]["enum"] == ["paper", "boundary", "estimated"]
+    assert schema["$defs"]["Servo"]["properties"]["law"]["enum"] == ["pseudo_inverse"]
+    assert schema["$defs"]["Imaging"]["properties"]["mode"]["enum"] == ["geometric", "bmode"]
+    assert schema["$defs"]["Organ"]["properties"]["type"]["enum"] == ["ellipsoid", "egg", "heart", "mesh"]
+    assert "plugin" not in json.dumps(schema) and "plugin" not in table
+    assert schema == scene_json_schema()
 
 
 def _dotted_fields(model, prefix=""):
@@ -750,3 +805,98 @@ def test_cli(tmp_path, capsys):
     assert capsys.readouterr().err == f"{bad}: servo.gain: must be > 0 (got -1.0)\n"
     assert scene_module.main(["--schema"]) == 0
     assert json.loads(capsys.readouterr().out) == json.loads(json.dumps(scene_json_schema()))
+
+
+# ---------------------------------------------------------------------------------------------
+# Registries, robot fields, shipped scenes by name
+
+
+class _CentroidArea:
+    """A plugin feature set (only what the scene validator reads: no paper model)."""
+
+    has_paper_model = False
+
+
+def test_a_plugin_feature_set_is_accepted_while_registered(tmp_path):
+    from usvs.vision.feature_set import FEATURE_SETS
+
+    path = write(tmp_path, _mutated(_set("servo", {"features": "centroid_area", "interaction": "boundary"})))
+    with FEATURE_SETS.scoped():
+        FEATURE_SETS.register("centroid_area", _CentroidArea)
+        assert load_scene(path).servo.features == "centroid_area"
+        paper = write(tmp_path, _mutated(_set("servo.features", "centroid_area")), "paper.yaml")
+        with pytest.raises(SceneError) as info:
+            load_scene(paper)  # the paper interaction model needs a feature set with a paper model
+        assert info.value.field == "servo.features" and "has no paper model" in info.value.reason
+        assert "servo.features with one ('paper')" in info.value.reason
+    with pytest.raises(SceneError) as info:
+        load_scene(path)
+    assert info.value.field == "servo.features"
+    assert info.value.reason == "must be one of 'paper', 'paper_chi' (got 'centroid_area')"
+
+
+def test_a_plugin_organ_kind_is_accepted_while_registered(tmp_path):
+    from usvs.imaging.organs import ORGAN_KINDS, OrganKind, build_organ_mesh
+
+    cube = OrganKind(build=lambda organ: trimesh.creation.box((0.02, 0.02, 0.02)), convex=True,
+                     requires=("semi_axes_m",))
+    organ = {"type": "cube", "semi_axes_m": [0.01, 0.01, 0.01], "pose": {"position_m": [0.45, 0.0, 0.2]}}
+    path = write(tmp_path, _mutated(_all(_set("organ", organ), _set("servo.model.semi_axes_m", [0.01] * 3))))
+    with ORGAN_KINDS.scoped():
+        ORGAN_KINDS.register("cube", cube)
+        scene = load_scene(path)
+        assert scene.organ.type == "cube" and len(build_organ_mesh(scene.organ).faces) == 12
+        # its fields are checked from its registration, with the built-in kinds' messages
+        for mutate, field, words in (
+            (_drop("organ.semi_axes_m"), "organ.semi_axes_m", "required for type 'cube'"),
+            (_set("organ.resolution_m", 0.001), "organ.resolution_m", "must be null for type 'cube'"),
+            (_set("organ.scale", 2.0), "organ.scale", "only for type 'mesh' (must be 1.0 for type 'cube')"),
+        ):
+            data = yaml.safe_load(path.read_text(encoding="utf-8"))
+            mutate(data)
+            with pytest.raises(SceneError) as info:
+                load_scene(write(tmp_path, yaml.safe_dump(data), "cube_bad.yaml"))
+            assert info.value.field == field and words in info.value.reason, str(info.value)
+    with pytest.raises(SceneError) as info:
+        load_scene(path)
+    assert info.value.field == "organ.type" and "(got 'cube')" in info.value.reason
+
+
+def test_scene_error_is_a_usvs_error():
+    from usvs.errors import UsvsError
+
+    assert issubclass(SceneError, UsvsError) and issubclass(SceneError, ValueError)
+
+
+def test_robot_section_gives_the_arm_config(tmp_path):
+    from usvs.sim.world import ArmConfig
+
+    assert scene_module.Robot().arm_config() == ArmConfig()
+    robot = {"joints": ["a", "b", "c", "d", "e", "f"], "flange_site": "tool0", "probe_site": "us_probe",
+             "home_keyframe": None, "probe_offset": {"position_m": [0.0, 0.0, 0.15], "rotation_deg": [90, 0, 0]}}
+    config = load_scene(write(tmp_path, _mutated(_set("robot", robot)))).robot.arm_config()
+    assert config.joint_names == ("a", "b", "c", "d", "e", "f") and config.home_keyframe is None
+    assert (config.flange_site, config.probe_site, config.model_path) == ("tool0", "us_probe", DEFAULT_ARM_PATH)
+    np.testing.assert_allclose(config.probe_offset, Pose(**robot["probe_offset"]).matrix())
+
+
+def test_shipped_scene_by_name(tmp_path, monkeypatch, capsys):
+    assert load_scene("egg_bmode") == load_scene(SCENES_DIR / "egg_bmode.yaml")
+    short = load_scene("tiny/bmode_short", {"duration_s": 1.0})
+    assert short.name == "bmode_short" and short.duration_s == 1.0
+    assert load_scene("egg_bmode.yaml").name == "egg_bmode"
+    with pytest.raises(SceneError) as info:
+        load_scene("no_such_scene")
+    assert str(info.value) == "no_such_scene: scene file not found"
+    # an existing file wins over the shipped scene of the same name
+    monkeypatch.chdir(tmp_path)
+    write(tmp_path, "name: mine\n" + MINIMAL, "egg_bmode")
+    assert load_scene("egg_bmode").name == "mine"
+    monkeypatch.chdir(SCENES_DIR.parent)
+    assert scene_module.main(["ellipsoid_exact", "tiny/ellipsoid_short"]) == 0
+    assert "ellipsoid_exact: ok" in capsys.readouterr().out
+
+
+def test_docs_live_in_the_checkout():
+    assert DOCS_PATH.is_file() and SCHEMA_PATH.is_file()
+    assert DOCS_PATH.parent.parent == Path(usvs.__file__).resolve().parent.parent

@@ -280,11 +280,6 @@ class Servo(SceneModel):
         "∂e/∂t^ the low-pass filtered part of ṡ not explained by the probe's own measured motion.",
     )
 
-    @property
-    def sixth_feature(self) -> bool:
-        """Transitional (until usvs.sim.experiment reads `features`): whether the features add χ (paper_chi)."""
-        return self.features == "paper_chi"
-
 
 class Rates(SceneModel):
     """Loop rates: image (servo) ≤ control (IK) ≤ physics, with integer ratios."""
