@@ -8,10 +8,11 @@ out of the image plane, a physics state made unstable, IK bounds made infeasible
 import numpy as np
 import pytest
 
+from usvs.output.summary import summary
 from usvs.resources import SCENES_DIR
 from usvs.scene import load_scene
 from usvs.sim.experiment import build_experiment
-from usvs.sim.loop import run_loop, summary
+from usvs.sim.loop import run_loop
 
 TINY = SCENES_DIR / "tiny" / "ellipsoid_boundary.yaml"
 

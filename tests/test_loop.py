@@ -4,10 +4,11 @@
 import numpy as np
 import pytest
 
+from usvs.output.summary import summary, tracking_error
 from usvs.resources import SCENES_DIR
 from usvs.scene import load_scene
 from usvs.sim.experiment import build_experiment
-from usvs.sim.loop import STATUSES, run_loop, summary, tracking_error
+from usvs.sim.loop import STATUSES, run_loop
 
 TINY = SCENES_DIR / "tiny"
 
@@ -82,14 +83,15 @@ def test_estimated_normals_converge_like_the_exact_matrix():
     exp, result = run_tiny("ellipsoid_boundary.yaml", duration_s=6.0,
                            **{"servo.interaction": "estimated", "convergence.tolerance": 0.3})
     assert result.status == "converged", result.message
-    assert exp.normal_confidence > 0.5
-    from usvs.sim.loop import relative_interaction_error
+    assert exp.model.confidence > 0.5
+    from usvs.sim.step import relative_interaction_error
+    from usvs.vision.moments import polygon_moments
 
     last = result.frames[-1]
     obs = exp.imaging.observe(np.linalg.inv(last.wMs) @ last.wMo)
     L_exact = exp.exact_interaction(obs)
-    L_est = exp.interaction(obs, None, None, np.zeros(6), 0.04)
-    assert relative_interaction_error(L_est, L_exact) < 0.1
+    L_est = exp.model.interaction(obs, polygon_moments(obs.contour), None, np.zeros(6), 0.04)
+    assert relative_interaction_error(L_est, L_exact, exp.feature_set.scale) < 0.1
 
 
 def test_sixth_feature_reaches_the_desired_pose_not_only_the_image():
@@ -98,7 +100,7 @@ def test_sixth_feature_reaches_the_desired_pose_not_only_the_image():
     fast = {"duration_s": 8.0, "rates.control_hz": 125.0, "rates.physics_dt_s": 0.004}
     errors = {}
     for six in (False, True):
-        scene = load_scene(path, {**fast, "servo.sixth_feature": six})
+        scene = load_scene(path, {**fast, "servo.features": "paper_chi" if six else "paper"})
         exp = build_experiment(scene, path)
         result = run_loop(exp)
         assert result.status == "converged", result.message

@@ -106,8 +106,9 @@ def run(argv: list[str] | None = None) -> int:
     wall_start = time.perf_counter()
     try:
         # Imported here so that `--help` and bad scene files answer fast.
+        from usvs.output.summary import summary
         from usvs.sim.experiment import build_experiment
-        from usvs.sim.loop import run_loop, summary
+        from usvs.sim.loop import run_loop
 
         try:
             exp = build_experiment(scene, scene_path)
@@ -137,9 +138,11 @@ def run(argv: list[str] | None = None) -> int:
 
         def features_of(key: str) -> np.ndarray:  # the summary's lists, None → NaN
             values = payload[key]
-            return np.full(5, np.nan) if values is None else np.array([np.nan if v is None else v for v in values])
+            return np.full(len(exp.s_star), np.nan) if values is None else np.array(
+                [np.nan if v is None else v for v in values])
 
-        print(print_table(features_of("s_initial"), features_of("s_final"), exp.s_star[:5], result.status))
+        print(print_table(features_of("s_initial"), features_of("s_final"), exp.s_star, result.status,
+                          exp.feature_set))
         print(f"{result.message}. Outputs in {out_dir}/")
     return EXIT_OK
 
@@ -153,7 +156,7 @@ def _make_recorder(exp, out_dir: Path, *, spawn: bool):
     return Recorder(
         out_dir / "recording.rrd", model=exp.world.model, organ_mesh=exp.mesh,
         image_width_m=width, image_depth_m=depth,
-        contour_star=exp.desired.contour, s_star=exp.s_star[:5], scene_name=scene.name,
+        contour_star=exp.desired.contour, s_star=exp.s_star, feature_set=exp.feature_set, scene_name=scene.name,
         bmode_image_size=(bmode.depth_px, bmode.width_px, bmode.pixel_size_m) if bmode else None,
         wMs_star=exp.wMs_star, spawn=spawn,
     )
@@ -166,7 +169,8 @@ def _write_figure(exp, result, path: Path) -> None:
     if first is None:
         first = reached_contour(result.frames)
     write_figure(result.frames, path, contour_initial=first, contour_star=exp.desired.contour,
-                 title=f"{exp.scene.name}: {result.status}", probe_star=exp.wMs_star[:3, 3])
+                 title=f"{exp.scene.name}: {result.status}", probe_star=exp.wMs_star[:3, 3],
+                 feature_set=exp.feature_set)
 
 
 def main() -> None:

@@ -9,8 +9,8 @@ the ``sim_time`` timeline (seconds):
   desired probe pose with the desired contour, and the probe path;
 - the image plane in millimetres (x lateral, y = depth pointing down): current and desired
   contours, centroids, and the B-mode image when the frame has one;
-- time series: the five feature errors, the scaled error norm, the commanded and measured
-  twists, the joint angles and the condition number of L̂.
+- time series: the error of each feature of the run's feature set (`error_entity`), the scaled error
+  norm, the commanded and measured twists, the joint angles and the condition number of L̂.
 
 Entity paths are the module constants below; `ENTITY_PATHS` lists them. A blueprint laying out
 the views is stored with the recording.
@@ -32,6 +32,7 @@ from usvs.geometry import matrix_from_quat_wxyz
 from usvs.imaging.bmode import pixel_to_plane
 from usvs.sim.trace import FrameRecord
 from usvs.sim.world import ORGAN_BODY
+from usvs.vision.feature_set import FeatureSet, PaperFeatures
 
 TIMELINE = "sim_time"
 
@@ -56,9 +57,7 @@ IMAGE_CONTOUR_STAR = "image_plane/contour_star"
 IMAGE_CENTROID = "image_plane/centroid"
 IMAGE_CENTROID_STAR = "image_plane/centroid_star"
 
-ERROR_ENTITIES = ("errors/xg_mm", "errors/yg_mm", "errors/alpha_deg", "errors/l1_mm", "errors/a_mm2")
 ERROR_NORM = "errors/norm"
-SIXTH_ERROR = "errors/chi"  # the sixth feature χ (usvs.vision.features6), dimensionless, when the servo uses it
 TWIST_CMD_LINEAR = "twist/commanded/linear_mm_s"
 TWIST_CMD_ANGULAR = "twist/commanded/angular_deg_s"
 TWIST_MEAS_LINEAR = "twist/measured/linear_mm_s"
@@ -67,17 +66,31 @@ JOINTS = "joints/q_deg"
 CONDITION = "servo/condition"
 INTERACTION_ERROR = "servo/interaction_error"
 
+
+def error_entity(name: str, unit: str) -> str:
+    """Entity path of one feature's error series, in its display unit: ``errors/xg_mm``, ``errors/alpha_deg``,
+    ``errors/a_mm2``, ``errors/chi`` (dimensionless)."""
+    suffix = unit.replace("^2", "2")
+    return f"errors/{name}_{suffix}" if suffix else f"errors/{name}"
+
+
+def error_series(feature_set: FeatureSet) -> list[tuple[str, str, float, str]]:
+    """(entity, feature name, SI → display factor, display unit) of each feature, in the set's order."""
+    return [(error_entity(name, unit), name, factor, unit) for name, factor, unit in feature_set.display()]
+
+
+ERROR_ENTITIES = tuple(entity for entity, *_ in error_series(PaperFeatures()))
+"""The error series of the paper's five features (xg, yg, α, l1, a)."""
+
 ENTITY_PATHS = (
     ROBOT, ORGAN, ORGAN_MESH, PROBE, PROBE_PLANE, PROBE_PLANE_EDGE, PROBE_CONTOUR, PROBE_STAR,
     PROBE_STAR_PLANE_EDGE, PROBE_STAR_CONTOUR, PROBE_PATH, IMAGE_BMODE, IMAGE_BORDER, IMAGE_CONTOUR,
     IMAGE_CONTOUR_STAR, IMAGE_CENTROID, IMAGE_CENTROID_STAR, *ERROR_ENTITIES, ERROR_NORM,
     TWIST_CMD_LINEAR, TWIST_CMD_ANGULAR, TWIST_MEAS_LINEAR, TWIST_MEAS_ANGULAR, JOINTS, CONDITION,
-    INTERACTION_ERROR, SIXTH_ERROR,
+    INTERACTION_ERROR,
 )
-"""Every fixed entity path (robot geoms add ``world/robot/<body>/<geom>`` below `ROBOT`)."""
-
-ERROR_FACTORS = np.array([1e3, 1e3, 180.0 / np.pi, 1e3, 1e6])
-"""SI feature error (m, m, rad, m, m²) → logged units (mm, mm, deg, mm, mm²)."""
+"""Every fixed entity path for the paper's feature set (robot geoms add ``world/robot/<body>/<geom>``
+below `ROBOT`; another feature set has its own `error_entity` paths)."""
 
 MM = 1e3  # metres → millimetres, for the image-plane view
 
@@ -88,6 +101,9 @@ PLANE_COLOR = (90, 170, 255, 70)
 ORGAN_COLOR = (200, 120, 110, 255)
 XYZ_COLORS = ((230, 60, 60), (60, 180, 60), (60, 100, 230))
 XYZ_COLORS_LIGHT = ((250, 160, 160), (160, 225, 160), (160, 185, 250))
+ERROR_COLORS = (XYZ_COLORS[0], XYZ_COLORS[1], (200, 120, 0), XYZ_COLORS[2], (150, 60, 200), (120, 60, 30),
+                (90, 90, 90), (0, 150, 150))
+"""Colours of the feature error series, in the feature set's order (cycled beyond eight)."""
 
 VISIBLE_GEOM_GROUPS = (0, 1, 2)
 """MuJoCo geom groups drawn (the MuJoCo viewer's defaults; collision geoms usually live in 3)."""
@@ -209,8 +225,19 @@ def _plane_outline(width_m: float, depth_m: float) -> np.ndarray:
     return np.array([[-h, 0, 0], [h, 0, 0], [h, depth_m, 0], [-h, depth_m, 0], [-h, 0, 0]], np.float32)
 
 
-def make_blueprint(image_width_m: float, image_depth_m: float) -> rrb.Blueprint:
-    """Layout: 3D scene and image plane (mm) on the left, time series on the right."""
+def _error_panels(feature_set: FeatureSet) -> list[rrb.TimeSeriesView]:
+    """One time-series panel per display unit of the feature errors (mm, deg, mm², dimensionless)."""
+    by_unit: dict[str, list[tuple[str, str]]] = {}
+    for entity, name, _, unit in error_series(feature_set):
+        by_unit.setdefault(unit, []).append((entity, name))
+    return [rrb.TimeSeriesView(name=f"{', '.join(n for _, n in items)} error{'s' if len(items) > 1 else ''}"
+                               + (f" ({unit})" if unit else ""), contents=[f"/{e}" for e, _ in items])
+            for unit, items in by_unit.items()]
+
+
+def make_blueprint(image_width_m: float, image_depth_m: float, feature_set: FeatureSet | None = None) -> rrb.Blueprint:
+    """Layout: 3D scene and image plane (mm) on the left, time series on the right (the feature errors of
+    `feature_set`, default the paper's five)."""
     h = 0.5 * image_width_m * MM
     bounds = rrb.VisualBounds2D(x_range=[-1.05 * h, 1.05 * h], y_range=[-0.05 * h, image_depth_m * MM * 1.05])
     left = rrb.Vertical(
@@ -219,15 +246,9 @@ def make_blueprint(image_width_m: float, image_depth_m: float) -> rrb.Blueprint:
         row_shares=[3, 2],
     )
     right = rrb.Vertical(
-        rrb.Horizontal(
-            rrb.TimeSeriesView(name="xg, yg, l1 errors (mm)",
-                               contents=[f"/{ERROR_ENTITIES[i]}" for i in (0, 1, 3)]),
-            rrb.TimeSeriesView(name="α error (deg)", contents=f"/{ERROR_ENTITIES[2]}"),
-            rrb.TimeSeriesView(name="area error (mm²)", contents=f"/{ERROR_ENTITIES[4]}"),
-        ),
+        rrb.Horizontal(*_error_panels(feature_set or PaperFeatures())),
         rrb.Horizontal(
             rrb.TimeSeriesView(name="scaled error norm", contents=f"/{ERROR_NORM}"),
-            rrb.TimeSeriesView(name="χ error (sixth feature)", contents=f"/{SIXTH_ERROR}"),
             rrb.TimeSeriesView(name="cond(L̂)", contents=f"/{CONDITION}"),
             rrb.TimeSeriesView(name="L̂ error vs exact L", contents=f"/{INTERACTION_ERROR}"),
         ),
@@ -325,6 +346,16 @@ class _ColumnBuffer:
         self._batches.clear()
 
 
+def _checked_arguments(image_width_m: float, image_depth_m: float, contour_star: np.ndarray) -> np.ndarray:
+    """The desired contour as an (M ≥ 3, 2) float array; raises `RecordError` for a bad image size or contour."""
+    if image_width_m <= 0 or image_depth_m <= 0:
+        raise RecordError(f"image size must be positive, got {image_width_m} x {image_depth_m} m")
+    contour_star = np.asarray(contour_star, float)
+    if contour_star.ndim != 2 or contour_star.shape[1] != 2 or len(contour_star) < 3:
+        raise RecordError(f"contour_star must be (M ≥ 3, 2), got shape {contour_star.shape}")
+    return contour_star
+
+
 class Recorder:
     """Writes one run to a Rerun ``.rrd`` file (static scene at construction, then `log_frame`).
 
@@ -335,7 +366,7 @@ class Recorder:
         image_width_m: lateral extent of the image, x ∈ [−w/2, w/2] in {s}.
         image_depth_m: depth of the image, y ∈ [0, depth] in {s}.
         contour_star: (M, 2) desired section contour in {s}, metres.
-        s_star: (5,) desired features (xg, yg, α, l1, a), SI.
+        s_star: (k,) desired features of `feature_set`, SI.
         scene_name: recording name.
         bmode_image_size: (H, W, pixel_m) of the B-mode images, or None (then, if images do
             come, the pixel size is taken as image_width_m / W).
@@ -351,6 +382,7 @@ class Recorder:
         spawn: also stream to a Rerun viewer spawned for the purpose (needs the ``rerun``
             executable and a display). Off by default: the recorder is headless.
         application_id: Rerun application id.
+        feature_set: the run's feature set (names and units of the error series); default the paper's.
     """
 
     def __init__(
@@ -372,12 +404,9 @@ class Recorder:
         flush_every: int = 50,
         spawn: bool = False,
         application_id: str = "usvs",
+        feature_set: FeatureSet | None = None,
     ) -> None:
-        if image_width_m <= 0 or image_depth_m <= 0:
-            raise RecordError(f"image size must be positive, got {image_width_m} x {image_depth_m} m")
-        contour_star = np.asarray(contour_star, float)
-        if contour_star.ndim != 2 or contour_star.shape[1] != 2 or len(contour_star) < 3:
-            raise RecordError(f"contour_star must be (M ≥ 3, 2), got shape {contour_star.shape}")
+        contour_star = _checked_arguments(image_width_m, image_depth_m, contour_star)
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._model = model
@@ -393,11 +422,15 @@ class Recorder:
         self._image_placed = False
         self._last_wMo: np.ndarray | None = None
         self._path_points: list[np.ndarray] = []
+        feature_set = feature_set or PaperFeatures()
+        self._error_series = error_series(feature_set)
+        names = feature_set.names
+        self._centroid_index = [names.index("xg"), names.index("yg")] if {"xg", "yg"} <= set(names) else None
 
         self._rec = rr.RecordingStream(application_id, send_properties=True)
         self._rec.set_log_time_enabled(False)
         self._rec.set_log_tick_enabled(False)
-        blueprint = make_blueprint(self._width, self._depth)
+        blueprint = make_blueprint(self._width, self._depth, feature_set)
         if spawn:
             self._rec.spawn(connect=False)
             self._rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(self.path)))
@@ -470,8 +503,9 @@ class Recorder:
                                           draw_order=10.0), static=True)
         log(IMAGE_CONTOUR_STAR, rr.LineStrips2D([_strip2_mm(contour_star)], colors=[DESIRED_COLOR],
                                                 radii=[0.3], draw_order=20.0), static=True)
-        if np.all(np.isfinite(s_star[:2])):
-            log(IMAGE_CENTROID_STAR, rr.Points2D([s_star[:2] * MM], colors=[DESIRED_COLOR], radii=[0.8],
+        centroid_star = self._centroid(s_star)
+        if centroid_star is not None:
+            log(IMAGE_CENTROID_STAR, rr.Points2D([centroid_star * MM], colors=[DESIRED_COLOR], radii=[0.8],
                                                  draw_order=21.0), static=True)
         # Styles of the per-frame entities, static so that each frame only carries its geometry.
         log(PROBE_CONTOUR, rr.LineStrips3D.from_fields(colors=[CURRENT_COLOR], radii=[4e-4]), static=True)
@@ -484,6 +518,13 @@ class Recorder:
         if self._bmode is not None:
             self._place_image(int(self._bmode[1]), float(self._bmode[2]))
 
+    def _centroid(self, s: np.ndarray) -> np.ndarray | None:
+        """(xg, yg) (2,) m from a feature vector, when the set has them and they are finite."""
+        if self._centroid_index is None:
+            return None
+        xy = np.asarray(s, float)[self._centroid_index]
+        return xy if np.all(np.isfinite(xy)) else None
+
     def _place_image(self, width_px: int, pixel_m: float) -> None:
         translation, scale = bmode_image_transform(width_px, pixel_m)
         self._rec.log(IMAGE_BMODE, rr.Transform3D(translation=translation, scale=[scale, scale, 1.0]),
@@ -493,10 +534,9 @@ class Recorder:
     def _log_series_styles(self, joint_names: Sequence[str] | None) -> None:
         """Static names and colours of the time series."""
         log = self._rec.log
-        labels = ("xg error (mm)", "yg error (mm)", "α error (deg)", "l1 error (mm)", "area error (mm²)")
-        colors = (XYZ_COLORS[0], XYZ_COLORS[1], (200, 120, 0), XYZ_COLORS[2], (150, 60, 200))
-        for entity, label, color in zip(ERROR_ENTITIES, labels, colors, strict=True):
-            log(entity, rr.SeriesLines(names=[label], colors=[color]), static=True)
+        for k, (entity, name, _, unit) in enumerate(self._error_series):
+            label = f"{name} error ({unit})" if unit else f"{name} error"
+            log(entity, rr.SeriesLines(names=[label], colors=[ERROR_COLORS[k % len(ERROR_COLORS)]]), static=True)
         log(ERROR_NORM, rr.SeriesLines(names=["‖(s − s*)/SCALE‖"], colors=[(30, 30, 30)]), static=True)
         log(CONDITION, rr.SeriesLines(names=["cond(L̂)"], colors=[(120, 120, 120)]), static=True)
         log(INTERACTION_ERROR, rr.SeriesLines(names=["‖L̂ − L‖/‖L‖ (scaled rows)"], colors=[(200, 90, 30)]),
@@ -525,13 +565,19 @@ class Recorder:
         """
         if self._closed:
             raise RecordError(f"recorder for {self.path} is closed")
-        r = self._rec
-        log = r.log
         t = _nanos(rec.t)
-        r.set_time(TIMELINE, duration=np.timedelta64(t, "ns"))
-        buf = self._buffer
+        self._rec.set_time(TIMELINE, duration=np.timedelta64(t, "ns"))
+        self._log_poses(rec, data, t)
+        self._log_section(rec, t)
+        self._log_series(rec, t)
+        self._frames_buffered += 1
+        if self._frames_buffered >= self._flush_every:
+            self._buffer.send(self._rec)
+            self._frames_buffered = 0
 
-        # Robot bodies: MuJoCo wxyz → Rerun xyzw.
+    def _log_poses(self, rec: FrameRecord, data: mujoco.MjData, t: int) -> None:
+        """Robot bodies (MuJoCo wxyz → Rerun xyzw), probe, organ (when it moved) and the probe path."""
+        buf = self._buffer
         if len(self._moving_ids):
             pos = data.xpos[self._moving_ids]
             quat = data.xquat[self._moving_ids][:, [1, 2, 3, 0]]
@@ -541,30 +587,32 @@ class Recorder:
         if self._last_wMo is None or not np.array_equal(rec.wMo, self._last_wMo):
             buf.pose(ORGAN, t, rec.wMo[:3, 3], None, rec.wMo[:3, :3])
             self._last_wMo = np.array(rec.wMo, float)
-
         origin = np.asarray(rec.wMs[:3, 3], float)
         if not self._path_points or np.linalg.norm(origin - self._path_points[-1]) >= self._path_resolution:
             self._path_points.append(origin.copy())
             if len(self._path_points) >= 2:
-                log(PROBE_PATH, rr.LineStrips3D([np.asarray(self._path_points, np.float32)]))
+                self._rec.log(PROBE_PATH, rr.LineStrips3D([np.asarray(self._path_points, np.float32)]))
 
+    def _log_section(self, rec: FrameRecord, t: int) -> None:
+        """The contour (3D and image plane), its centroid and the B-mode image, when the frame has them."""
+        buf = self._buffer
         found = rec.contour is not None and len(rec.contour) >= 2
         buf.batch(PROBE_CONTOUR, t, "strips3", _strip3(rec.contour) if found else None)
         buf.batch(IMAGE_CONTOUR, t, "strips2", _strip2_mm(rec.contour) if found else None)
-        centroid = found and bool(np.all(np.isfinite(rec.s[:2])))
-        buf.batch(IMAGE_CENTROID, t, "points2", np.asarray(rec.s[:2], float) * MM if centroid else None)
-
+        centroid = self._centroid(rec.s) if found else None
+        buf.batch(IMAGE_CENTROID, t, "points2", None if centroid is None else centroid * MM)
         if rec.image is not None:
             if not self._image_placed:
                 self._place_image(rec.image.shape[1], self._width / rec.image.shape[1])
             image = rr.Image(np.ascontiguousarray(rec.image), color_model="L")
-            log(IMAGE_BMODE, image.compress(self._jpeg_quality) if self._jpeg_quality else image)
+            self._rec.log(IMAGE_BMODE, image.compress(self._jpeg_quality) if self._jpeg_quality else image)
 
-        err = np.asarray(rec.error, float) * ERROR_FACTORS
-        for entity, e in zip(ERROR_ENTITIES, err, strict=True):
-            buf.scalar(entity, t, e)
+    def _log_series(self, rec: FrameRecord, t: int) -> None:
+        """Feature errors (display units), error norm, cond(L̂), L̂ error, twists (mm/s, deg/s), joints (deg)."""
+        buf = self._buffer
+        for (entity, _, factor, _), e in zip(self._error_series, np.asarray(rec.error, float), strict=True):
+            buf.scalar(entity, t, e * factor)
         buf.scalar(ERROR_NORM, t, rec.error_norm)
-        buf.scalar(SIXTH_ERROR, t, rec.sixth_error)
         buf.scalar(CONDITION, t, rec.condition)
         buf.scalar(INTERACTION_ERROR, t, rec.interaction_error)
         twist = np.asarray(rec.twist, float)
@@ -574,11 +622,6 @@ class Recorder:
         buf.scalar(TWIST_MEAS_LINEAR, t, meas[:3] * MM)
         buf.scalar(TWIST_MEAS_ANGULAR, t, np.rad2deg(meas[3:]))
         buf.scalar(JOINTS, t, np.rad2deg(np.asarray(rec.q, float)))
-
-        self._frames_buffered += 1
-        if self._frames_buffered >= self._flush_every:
-            self._buffer.send(self._rec)
-            self._frames_buffered = 0
 
     # ----------------------------------------------------------------------------- closing
 

@@ -3,8 +3,8 @@
 `write_figure` draws, from the per-frame records (`usvs.sim.trace.FrameRecord`):
 (a) the probe 3D trajectory (probe origin in {w}, cm) with start and end markers; (b) the
 initial (green), desired (red) and reached (blue, dashed) section contours in the image plane
-(cm, depth pointing down); (c) the feature errors against time in cm, cm, rad, cm and cm², as
-the paper plots them; (d) the commanded probe twist against time (cm/s and rad/s).
+(cm, depth pointing down); (c) the feature errors against time in cm, cm, rad, cm and cm² (the paper's five; the run's
+feature set in general), as the paper plots them; (d) the commanded probe twist against time (cm/s and rad/s).
 `print_table` formats initial, final and desired features for the command line.
 """
 
@@ -22,20 +22,17 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from usvs.sim.trace import FrameRecord  # noqa: E402
-from usvs.vision.features import feature_error  # noqa: E402
+from usvs.vision.feature_set import FeatureSet, PaperFeatures  # noqa: E402
 
 CM = 100.0  # metres → centimetres
 
-#: SI feature error (m, m, rad, m, m²) → the paper's plotting units (cm, cm, rad, cm, cm²).
-PAPER_ERROR_FACTORS = np.array([CM, CM, 1.0, CM, CM * CM])
-PAPER_ERROR_LABELS = ("$x_g$ (cm)", "$y_g$ (cm)", r"$\alpha$ (rad)", "$l_1$ (cm)", "$a$ (cm²)")
+#: SI unit → (factor, unit) of the paper's plots (Figs 3, 4: cm, rad, cm²).
+PAPER_PLOT_UNITS = {"m": (CM, "cm"), "rad": (1.0, "rad"), "m^2": (CM * CM, "cm²"), "1": (1.0, "")}
+#: Feature names → math labels for the plots (others are shown as they are named).
+FEATURE_LABELS = {"xg": "$x_g$", "yg": "$y_g$", "alpha": r"$\alpha$", "l1": "$l_1$", "a": "$a$", "chi": r"$\chi$"}
 TWIST_LABELS = ("$v_x$ (cm/s)", "$v_y$ (cm/s)", "$v_z$ (cm/s)",
                 r"$\omega_x$ (rad/s)", r"$\omega_y$ (rad/s)", r"$\omega_z$ (rad/s)")
 SERIES_COLORS = ("tab:red", "tab:green", "tab:blue", "tab:orange", "tab:purple", "tab:brown")
-
-#: SI feature → table units (mm, mm, deg, mm, mm²), with names and units for `print_table`.
-TABLE_FACTORS = np.array([1e3, 1e3, 180.0 / np.pi, 1e3, 1e6])
-TABLE_ROWS = (("xg", "mm"), ("yg", "mm"), ("alpha", "deg"), ("l1", "mm"), ("a", "mm^2"))
 
 FIGURE_SIZE_IN = (11.0, 8.5)
 FIGURE_DPI = 150
@@ -108,8 +105,8 @@ def _time_panel(ax, t: np.ndarray, series: np.ndarray, factors, labels, ylabel: 
     """Columns of `series` (T, k) times `factors` against t, one labelled line each."""
     for k in range(series.shape[1]):
         dashed = dashed_from is not None and k >= dashed_from
-        ax.plot(t, series[:, k] * factors[k], color=SERIES_COLORS[k], lw=1.3, ls="--" if dashed else "-",
-                label=labels[k])
+        ax.plot(t, series[:, k] * factors[k], color=SERIES_COLORS[k % len(SERIES_COLORS)], lw=1.3,
+                ls="--" if dashed else "-", label=labels[k])
     ax.axhline(0.0, color="0.5", lw=0.6)
     ax.set_xlabel("time (s)")
     ax.set_ylabel(ylabel)
@@ -118,9 +115,14 @@ def _time_panel(ax, t: np.ndarray, series: np.ndarray, factors, labels, ylabel: 
     ax.set_title(title, fontsize=10)
 
 
-def _panel_errors(ax, t: np.ndarray, errors: np.ndarray) -> None:
-    _time_panel(ax, t, errors, PAPER_ERROR_FACTORS, PAPER_ERROR_LABELS, "feature error s − s*",
-                "(c) visual error (cm, cm, rad, cm, cm²)")
+def _panel_errors(ax, t: np.ndarray, errors: np.ndarray, feature_set: FeatureSet) -> None:
+    """The feature errors in the paper's plotting units (cm, rad, cm²; the paper's five: Figs 3c, 4c)."""
+    plotted = [PAPER_PLOT_UNITS.get(unit, (1.0, unit)) for unit in feature_set.units]
+    labels = [FEATURE_LABELS.get(name, name) + (f" ({unit})" if unit else "")
+              for name, (_, unit) in zip(feature_set.names, plotted, strict=True)]
+    units = ", ".join(unit or "1" for _, unit in plotted)
+    _time_panel(ax, t, errors, [factor for factor, _ in plotted], labels, "feature error s − s*",
+                f"(c) visual error ({units})")
 
 
 def _panel_twist(ax, t: np.ndarray, twists: np.ndarray) -> None:
@@ -137,6 +139,7 @@ def write_figure(
     title: str,
     probe_star: np.ndarray | None = None,
     dpi: int = FIGURE_DPI,
+    feature_set: FeatureSet | None = None,
 ) -> Path:
     """Write the paper's four-panel figure (Figs 3/4) as a PNG and return its path.
 
@@ -148,6 +151,7 @@ def write_figure(
         title: figure title (scene name, status, ...).
         probe_star: (3,) desired probe origin in {w}, metres, marked on panel (a) if given.
         dpi: resolution; the figure is 11 × 8.5 in (1650 × 1275 px at the default 150 dpi).
+        feature_set: the features of `FrameRecord.error`; default the paper's five.
     """
     if len(frames) == 0:
         raise ReportError("write_figure needs at least one frame")
@@ -162,7 +166,7 @@ def write_figure(
         grid = fig.add_gridspec(2, 2, left=0.07, right=0.98, bottom=0.07, top=0.9, wspace=0.22, hspace=0.32)
         _panel_trajectory(fig, grid[0, 0], frames, probe_star)
         _panel_contours(fig.add_subplot(grid[0, 1]), contour_initial, contour_star, reached_contour(frames))
-        _panel_errors(fig.add_subplot(grid[1, 0]), t, errors)
+        _panel_errors(fig.add_subplot(grid[1, 0]), t, errors, feature_set or PaperFeatures())
         _panel_twist(fig.add_subplot(grid[1, 1]), t, twists)
         fig.suptitle(title, fontsize=12)
         fig.savefig(path, dpi=dpi)
@@ -171,21 +175,27 @@ def write_figure(
     return path
 
 
-def print_table(s_initial: np.ndarray, s_final: np.ndarray, s_star: np.ndarray, status: str) -> str:
-    """Human-readable table of initial, final and desired features and the final error.
+def print_table(s_initial: np.ndarray, s_final: np.ndarray, s_star: np.ndarray, status: str,
+                feature_set: FeatureSet | None = None) -> str:
+    """Human-readable table of initial, final and desired features (k,) and the final error.
 
-    Features (xg, yg, α, l1, a) in SI are shown in mm, mm, deg, mm, mm²; the error column is
-    s_final − s* with α wrapped into (−π/2, π/2]. NaN (a lost section) prints as "—".
+    One row per feature of `feature_set` (default the paper's five), in its display unit (mm, deg, mm²,
+    …); the error column is s_final − s* with angles wrapped into (−π/2, π/2]. NaN (a lost section)
+    prints as "—".
     """
+    feature_set = feature_set or PaperFeatures()
     s_initial, s_final, s_star = (np.asarray(v, float) for v in (s_initial, s_final, s_star))
-    error = feature_error(s_final, s_star)
-    columns = [v * TABLE_FACTORS for v in (s_initial, s_final, s_star, error)]
+    error = feature_set.error(s_final, s_star)
+    rows = feature_set.display()
+    factors = np.array([factor for _, factor, _ in rows])
+    columns = [v * factors for v in (s_initial, s_final, s_star, error)]
 
     def cell(x: float) -> str:
         return f"{x:>11.3f}" if np.isfinite(x) else f"{'—':>11}"
 
     lines = [f"status: {status}",
              f"{'feature':<14}{'initial':>11}{'final':>11}{'desired':>11}{'final err':>11}"]
-    for k, (name, unit) in enumerate(TABLE_ROWS):
-        lines.append(f"{f'{name} ({unit})':<14}" + "".join(cell(col[k]) for col in columns))
+    for k, (name, _, unit) in enumerate(rows):
+        label = f"{name} ({unit})" if unit else name
+        lines.append(f"{label:<14}" + "".join(cell(col[k]) for col in columns))
     return "\n".join(lines)

@@ -1,5 +1,6 @@
 """What the closed loop records at each image frame: the data that `record` (Rerun) and
-`report` (figure, summary) consume. Plain arrays, SI units, frames as in DESIGN.md."""
+`report` (figure, summary) consume. Plain arrays, SI units, frames as in docs/design.md. Built with
+keywords; the feature vectors follow the run's feature set (`usvs.vision.feature_set`)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class FrameRecord:
     """One image frame of the closed loop.
 
@@ -19,15 +20,14 @@ class FrameRecord:
         wMo: (4, 4) true organ pose in the world frame (moves only in moving-organ scenes).
         q: (6,) joint angles in radians.
         contour: (N, 2) current section contour in {s}, metres; None when the section is lost.
-        s: (5,) current features (xg, yg, α, l1, a) in m, m, rad, m, m²; NaN when lost.
-        error: (5,) feature error s − s* with α wrapped; NaN when lost.
-        error_norm: scaled error norm of the features the servo uses (DESIGN.md SCALE, and
-            `usvs.vision.features6.SCALE6` with the sixth feature); NaN when lost.
+        s: (k,) current features of the run's feature set, in its order and SI units (the paper's set:
+            xg, yg, α, l1, a in m, m, rad, m, m²); NaN when lost.
+        error: (k,) feature error s − s* with angles wrapped; NaN when lost.
+        error_norm: scaled error norm ‖(s − s*)/scale‖ with the feature set's scales; NaN when lost.
         twist: (6,) commanded probe twist (vx, vy, vz, ωx, ωy, ωz) in {s}, m/s and rad/s.
         measured_twist: (6,) achieved probe twist over the last frame interval, same units.
         condition: condition number of the L̂ used at this frame (NaN when lost).
         image: (H, W) uint8 B-mode image, or None in geometric mode.
-        sixth_error: error χ − χ* of the sixth feature (dimensionless) when the servo uses it, else NaN.
         interaction_error: relative error ‖(L̂ − L)/SCALE‖_F / ‖L/SCALE‖_F of the L̂ used against the
             exact L (boundary form with the true normals), when it was computed (recording on and a
             model other than the exact one); NaN otherwise.
@@ -47,4 +47,3 @@ class FrameRecord:
     condition: float
     image: np.ndarray | None = None
     interaction_error: float = float("nan")
-    sixth_error: float = float("nan")

@@ -1,0 +1,78 @@
+"""The arm between two images: the servo's twist held, rate limited, through mink IK into MuJoCo.
+
+`ArmDriver.hold` runs the control ticks of one image period with `usvs.sim.robot.TwistTracker`: IK at the
+control rate on a target probe pose that integrates the held twist, MuJoCo at the physics rate, the
+safety monitor after every physics step (and the organ moved before it, if it moves). The twist held by
+the tracker follows the servo's through an acceleration limit (per control tick): a step in the twist
+would make the arm lag, then overshoot the speed limits while it catches up with its target. Linear and
+angular parts are limited separately; each stays a convex combination of saturated twists, so the speed
+limits hold.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from usvs.sim.experiment import Experiment
+from usvs.sim.monitor import SafetyMonitor, UnsafeState
+from usvs.sim.robot import IKFailure, TwistTracker, send_joint_targets
+from usvs.sim.step import Stop
+from usvs.sim.world import joint_positions, set_organ_pose
+
+#: The twist sent to the IK may go from rest to the speed limits in no less than this (s): its
+#: acceleration limits are (max linear speed, max angular speed) / RAMP_TIME_S.
+RAMP_TIME_S = 0.2
+
+
+def rate_limited(current: np.ndarray, target: np.ndarray, max_dv: float, max_dw: float) -> np.ndarray:
+    """Move the twist (6,) from `current` towards `target` by at most max_dv (linear part, m/s) and
+    max_dw (angular part, rad/s) in norm."""
+    step = target - current
+    dv, dw = np.linalg.norm(step[:3]), np.linalg.norm(step[3:])
+    if dv > max_dv:
+        step[:3] *= max_dv / dv
+    if dw > max_dw:
+        step[3:] *= max_dw / dw
+    return current + step
+
+
+class ArmDriver:
+    """Turns the servo's twist into arm motion between two images.
+
+    Args:
+        exp: the experiment; its world starts at `exp.q_initial`.
+        monitor: the safety monitor checked after every physics step.
+    """
+
+    def __init__(self, exp: Experiment, monitor: SafetyMonitor) -> None:
+        servo = exp.scene.servo
+        self.world = exp.world
+        self.monitor = monitor
+        control_dt = 1.0 / exp.scene.rates.control_hz
+        self.ticks_per_image = round(exp.scene.rates.control_hz / exp.scene.rates.image_hz)
+        self.tracker = TwistTracker(exp.world, exp.ik, control_dt, q_target=exp.q_initial)
+        self.max_dv = servo.max_linear_speed_m_s * control_dt / RAMP_TIME_S
+        self.max_dw = servo.max_angular_speed_rad_s * control_dt / RAMP_TIME_S
+        world, organ = exp.world, exp.scene.organ
+        self.move_organ = (lambda: set_organ_pose(world, organ.pose_at(world.data.time))) if organ.motion else None
+
+    def hold(self, twist: np.ndarray) -> Stop | None:
+        """Run one image period of control ticks towards `twist` (6,); a `Stop` on an IK or physics fault."""
+        tracker, data = self.tracker, self.world.data
+        try:
+            for _ in range(self.ticks_per_image):
+                limited = rate_limited(tracker.twist, twist, self.max_dv, self.max_dw)
+                if not np.array_equal(limited, tracker.twist):
+                    tracker.hold(limited)
+                tracker.tick(self.move_organ, self.monitor.check)
+        except IKFailure as err:
+            return Stop("error", f"IK has no solution at t = {data.time:.3f} s: {err}")
+        except ValueError as err:
+            return Stop("error", f"{err} at t = {data.time:.3f} s")
+        except UnsafeState as err:
+            return Stop("error", str(err))
+        return None
+
+    def hold_still(self) -> None:
+        """Stop the arm where it is: position targets at the measured joints, no velocity feed-forward."""
+        send_joint_targets(self.world, joint_positions(self.world))

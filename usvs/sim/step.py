@@ -1,0 +1,182 @@
+"""One image frame of the closed loop: observe → moments → features → L̂ → twist (paper section III).
+
+`ServoStep.run` reads the current MuJoCo state (the true probe and organ poses, to simulate the image),
+and returns the frame's `FrameRecord` and, when the run must stop at this frame, a `Stop`. What reaches
+the servo is only what a real robot knows: the contour from the sensor, the moments and features of that
+contour, the robot's own pose estimate (eq 27: flange kinematics × its calibration belief) and the probe's
+measured motion between images. The true section reaches the servo only through an oracle interaction
+model (``boundary``) and otherwise only the recorded L̂ error.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from usvs.geometry import inverse
+from usvs.imaging.sensors import Observation, TargetLost
+from usvs.sim.experiment import Experiment
+from usvs.sim.robot import measured_twist
+from usvs.sim.trace import FrameRecord
+from usvs.sim.world import flange_pose, joint_positions, probe_pose
+from usvs.vision.moments import polygon_moments
+from usvs.vision.servo import FeatureDriftEstimator, ServoOutput, saturate
+
+STATUSES = ("converged", "timeout", "target_lost", "error")
+"""The run's status (docs/design.md run contract)."""
+
+
+class Stop(NamedTuple):
+    """Why the run stops: status (one of `STATUSES`) and a message in words."""
+
+    status: str
+    message: str
+
+
+class _Servoed(NamedTuple):
+    s: np.ndarray
+    error: np.ndarray
+    error_norm: float
+    twist: np.ndarray
+    condition: float
+    interaction_error: float
+
+
+class _StopFrame(Exception):
+    """Raised inside `ServoStep` to end the frame with a `Stop`, with what the frame had computed."""
+
+    def __init__(self, status: str, message: str, servoed: _Servoed | None = None) -> None:
+        super().__init__(message)
+        self.stop = Stop(status, message)
+        self.servoed = servoed
+
+
+class ConvergenceTest:
+    """Converged once the error norm stays below `tolerance` for `frames` consecutive images."""
+
+    def __init__(self, tolerance: float, frames: int) -> None:
+        self.tolerance, self.frames = tolerance, frames
+        self.streak, self.streak_start = 0, None
+
+    def update(self, t: float, error_norm: float) -> bool:
+        """Record the error norm of the image at time t (s); True when the run has converged."""
+        self.streak = self.streak + 1 if error_norm < self.tolerance else 0
+        self.streak_start = (t if self.streak == 1 else self.streak_start) if self.streak else None
+        return self.streak >= self.frames
+
+
+def relative_interaction_error(L_hat: np.ndarray, L: np.ndarray, scale: np.ndarray) -> float:
+    """‖(L̂ − L)/scale‖_F / ‖L/scale‖_F: how far an estimated interaction matrix (k, 6) is from the exact one."""
+    D = (L_hat - L) / scale[:, None]
+    R = L / scale[:, None]
+    return float(np.sqrt((D * D).sum() / (R * R).sum()))
+
+
+class ServoStep:
+    """The per-frame work of the loop, with the little state it keeps between frames.
+
+    Args:
+        exp: the experiment; its world is read, never stepped, here.
+        duration_s: simulated duration, s; n_frames: frames in the run (the last one is a timeout unless the
+            run converged there).
+        score_interaction: also compute the recorded L̂ error against the exact L (ground truth, for the record).
+    """
+
+    def __init__(self, exp: Experiment, duration_s: float, n_frames: int, *, score_interaction: bool = False) -> None:
+        scene = exp.scene
+        self.exp = exp
+        self.n_frames = n_frames
+        self.image_dt = 1.0 / scene.rates.image_hz
+        self.convergence = ConvergenceTest(scene.convergence.tolerance, scene.convergence.frames)
+        self.timeout = Stop("timeout", f"not converged within {duration_s:g} s")
+        self.score_interaction = score_interaction and exp.model.reports_error
+        self.drift_estimator = FeatureDriftEstimator() if scene.servo.motion_compensation else None
+        self.wMo_static = scene.organ.pose_at(0.0)
+        self.wMs_previous: np.ndarray | None = None
+        self.s_previous = self.L_previous = None
+
+    def run(self, k: int) -> tuple[FrameRecord, Stop | None]:
+        """Frame k: the record (twist zero when it stops) and the stop, if the run ends here."""
+        exp, world = self.exp, self.exp.world
+        t = k * self.image_dt
+        wMs = probe_pose(world)
+        organ = exp.scene.organ
+        wMo = organ.pose_at(world.data.time) if organ.motion is not None else self.wMo_static
+        v_measured = measured_twist(self.wMs_previous, wMs, self.image_dt) if k > 0 else np.zeros(6)
+        self.wMs_previous = wMs
+        nan = np.full(len(exp.s_star), np.nan)
+        out, obs, stop = _Servoed(nan, nan, float("nan"), np.zeros(6), float("nan"), float("nan")), None, None
+        try:
+            obs = self._observe(k, t, inverse(wMs) @ wMo)
+            out = self._servo(k, t, obs, v_measured)
+        except _StopFrame as frame_stop:
+            stop, out = frame_stop.stop, (frame_stop.servoed or out)._replace(twist=np.zeros(6))
+        seen = obs.contour if obs is not None and np.isfinite(obs.contour).all() else None
+        record = FrameRecord(
+            index=k, t=t, wMs=wMs, wMo=wMo, q=joint_positions(world), contour=seen, s=out.s, error=out.error,
+            error_norm=out.error_norm, twist=out.twist.copy(), measured_twist=v_measured, condition=out.condition,
+            image=None if obs is None else obs.image, interaction_error=out.interaction_error,
+        )
+        return record, stop
+
+    @property
+    def convergence_time_s(self) -> float | None:
+        """Simulated time at which the final streak below tolerance began (None unless converged)."""
+        return self.convergence.streak_start
+
+    def _observe(self, k: int, t: float, sMo: np.ndarray) -> Observation:
+        try:
+            return self.exp.imaging.observe(sMo)
+        except TargetLost as err:
+            raise _StopFrame("target_lost", f"target lost at frame {k} (t = {t:.2f} s): {err}") from None
+
+    def _servo(self, k: int, t: float, obs: Observation, v_measured: np.ndarray) -> _Servoed:
+        """Features, error and, unless the run stops at this frame, L̂ and the twist."""
+        exp, fs = self.exp, self.exp.feature_set
+        try:
+            M = polygon_moments(obs.contour, fs.moment_order)
+            s = fs.features(M)
+        except ValueError as err:  # NaN/inf or degenerate contour: never let it reach the servo
+            raise _StopFrame("error", f"unusable contour at frame {k} (t = {t:.2f} s): {err}") from None
+        e = fs.error(s, exp.s_star)
+        enorm = fs.error_norm(e)
+        partial = _Servoed(s, e, enorm, np.zeros(6), float("nan"), float("nan"))
+        if self.convergence.update(t, enorm):
+            tol = self.convergence.tolerance
+            raise _StopFrame("converged", f"converged at t = {self.convergence.streak_start:.2f} s "
+                                          f"(error norm {enorm:.3g} < {tol:g})", partial)
+        if k == self.n_frames - 1:
+            raise _StopFrame(*self.timeout, partial)
+        sMo_estimate = exp.estimator.sMo(flange_pose(exp.world))
+        L_current = exp.model.interaction(obs, M, sMo_estimate, v_measured if k > 0 else None, self.image_dt)
+        L_hat = exp.law.interaction(L_current, exp.L_star)
+        command = self._twist(k, t, L_hat, s, e, v_measured, partial)
+        interaction_error = float("nan")
+        if self.score_interaction:
+            L_exact = exp.exact_interaction(obs)
+            if L_exact is not None:
+                interaction_error = relative_interaction_error(L_hat, L_exact, fs.scale)
+        servoed = _Servoed(s, e, enorm, command.twist, command.condition, interaction_error)
+        if not np.all(np.isfinite(command.twist)):
+            raise _StopFrame("error", f"non-finite twist at frame {k}", servoed)
+        return servoed
+
+    def _twist(self, k: int, t: float, L_hat: np.ndarray, s: np.ndarray, e: np.ndarray,
+               v_measured: np.ndarray, partial: _Servoed) -> ServoOutput:
+        """The law's twist, with the drift of a moving organ and the model's excitation added."""
+        exp = self.exp
+        drift = None
+        if self.drift_estimator is not None and self.L_previous is not None:
+            ds_dt = exp.feature_set.error(s, self.s_previous) / self.image_dt  # angles defined modulo π
+            drift = self.drift_estimator.update(ds_dt, self.L_previous, v_measured)
+        self.s_previous, self.L_previous = s, L_hat
+        try:
+            out = exp.law.twist(L_hat, e, exp.feature_set.scale, drift)
+        except ValueError as err:
+            raise _StopFrame("error", f"servo fault at frame {k}: {err}", partial) from None
+        excitation = exp.model.excitation(t)
+        if excitation is not None:
+            twist, _ = saturate(out.twist + excitation, exp.law.max_linear_speed, exp.law.max_angular_speed)
+            out = out._replace(twist=twist)
+        return out
