@@ -900,3 +900,16 @@ def test_shipped_scene_by_name(tmp_path, monkeypatch, capsys):
 def test_docs_live_in_the_checkout():
     assert DOCS_PATH.is_file() and SCHEMA_PATH.is_file()
     assert DOCS_PATH.parent.parent == Path(usvs.__file__).resolve().parent.parent
+
+
+def test_registries_do_not_import_the_scene_package():
+    """The scene validates against the registries; their modules must not need `usvs.scene` to import."""
+    import subprocess
+    import sys
+
+    modules = ["usvs.imaging.organs", "usvs.vision.feature_set", "usvs.vision.interaction_model", "usvs.vision.servo",
+               "usvs.imaging.sensors"]
+    code = (f"import sys\nfor m in {modules!r}: __import__(m)\n"
+            "print(sorted(m for m in sys.modules if m.startswith('usvs.scene')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

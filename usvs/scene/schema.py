@@ -101,7 +101,7 @@ class Pose(SceneModel):
         return pose_from_rotvec(np.asarray(self.position_m, float), np.deg2rad(np.asarray(self.rotation_deg, float)))
 
 
-_ZERO_POSE = Pose(position_m=(0.0, 0.0, 0.0), rotation_deg=(0.0, 0.0, 0.0))
+ZERO_POSE = Pose(position_m=(0.0, 0.0, 0.0), rotation_deg=(0.0, 0.0, 0.0))
 
 
 class Motion(SceneModel):
@@ -120,8 +120,8 @@ class Organ(SceneModel):
     """The imaged object: its shape, size and pose wMo in the world (= robot base)."""
 
     type: OrganType = Field(
-        description="Shape: ellipsoid (exact quadric, meshed), egg (ellipsoid with one end swollen), "
-        "heart (a generated heart-like mesh), mesh (your own STL/OBJ/PLY file)."
+        description="Shape, an organ kind (usvs.imaging.organs.ORGAN_KINDS): ellipsoid (exact quadric, meshed), egg "
+        "(ellipsoid with one end swollen), heart (a generated heart-like mesh), mesh (your own STL/OBJ/PLY file)."
     )
     semi_axes_m: PositiveVec3 | None = Field(
         None,
@@ -180,7 +180,7 @@ class Probe(SceneModel):
     image_width_m: Positive = Field(0.12, description="Field of view width: x ∈ [−w/2, w/2] in {s} (geometric mode).")
     image_depth_m: Positive = Field(0.12, description="Field of view depth: y ∈ [0, depth] in {s} (geometric mode).")
     calibration_error: Pose = Field(
-        _ZERO_POSE,
+        ZERO_POSE,
         description="Error on the probe calibration eMs used by the pose estimator (eq 27): "
         "eMs_est = eMs · calibration_error.",
     )
