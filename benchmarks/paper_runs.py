@@ -1,28 +1,21 @@
 """The shipped scenes, headless: the paper's runs reproduced (and compared with the exact L̂).
 
-    python benchmarks/paper_runs.py [--only NAME ...]
+    python benchmarks/paper_runs.py [--only NAME ...] [--results DIR]
 
 Prints one row per run (status, convergence time, error norms and their ratio, final feature errors,
-final probe pose error, wall time and real-time factor) and writes benchmarks/results/paper_runs.json.
+final probe pose error, wall time and real-time factor) and writes paper_runs.json in the results folder
+(default benchmarks/results here). Each run is `usvs.analysis.runs.run_scene` on a shipped scene.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
-import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import write_results  # noqa: E402
-
-from usvs.scene import load_scene  # noqa: E402
-from usvs.sim.experiment import build_experiment  # noqa: E402
-from usvs.sim.loop import run_loop, summary  # noqa: E402
-
-SCENES = Path(__file__).resolve().parent.parent / "scenes"
+from usvs.analysis.runs import run_scene
+from usvs.analysis.timing import add_results_option, write_results
+from usvs.resources import SCENES_DIR
 
 RUNS = {
     "ellipsoid_exact (paper L̂)": ("ellipsoid_exact.yaml", {}),
@@ -34,28 +27,18 @@ RUNS = {
     "ellipsoid_exact (estimated L̂)": ("ellipsoid_exact.yaml", {"servo.interaction": "estimated"}),
     "heart_estimated (estimated L̂)": ("heart_estimated.yaml", {}),
     "heart_six (6 features)": ("heart_six.yaml", {}),
-    "heart_six (5 features)": ("heart_six.yaml", {"servo.sixth_feature": False}),
+    "heart_six (5 features)": ("heart_six.yaml", {"servo.features": "paper"}),
     "egg_six (6 features)": ("egg_six.yaml", {}),
-    "egg_six (5 features)": ("egg_six.yaml", {"servo.sixth_feature": False}),
+    "egg_six (5 features)": ("egg_six.yaml", {"servo.features": "paper"}),
     "ellipsoid_moving (compensated)": ("ellipsoid_moving.yaml", {}),
     "ellipsoid_moving (not compensated)": ("ellipsoid_moving.yaml", {"servo.motion_compensation": False}),
 }
 
 
-def run_one(file: str, overrides: dict) -> dict:
-    path = SCENES / file
-    scene = load_scene(path, {**overrides, "record.enabled": False})
-    t0 = time.perf_counter()
-    exp = build_experiment(scene, path)
-    result = run_loop(exp)
-    out = summary(exp, result, wall_time_s=time.perf_counter() - t0)
-    out["real_time_factor"] = out["sim_time_s"] / out["wall_time_s"]
-    return out
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--only", nargs="*", default=None, help="run names containing these words")
+    add_results_option(parser)
     args = parser.parse_args()
     results = {}
     header = (f"{'run':<36}{'status':<11}{'t_conv s':>9}{'e0':>8}{'e_final':>9}{'ratio':>9}{'rms':>7}"
@@ -64,7 +47,7 @@ def main() -> None:
     for name, (file, overrides) in RUNS.items():
         if args.only and not any(word in name for word in args.only):
             continue
-        out = run_one(file, overrides)
+        out = run_scene(SCENES_DIR / file, overrides)
         results[name] = out
         ratio = out["error_norm_final"] / out["error_norm_initial"] if out["error_norm_initial"] else float("nan")
         t_conv = out["convergence_time_s"]
@@ -73,7 +56,7 @@ def main() -> None:
               f"{out['probe_pose_error_final']['position_m'] * 1e3:>8.2f}"
               f"{np.rad2deg(out['probe_pose_error_final']['angle_rad']):>7.2f}"
               f"{out['wall_time_s']:>8.2f}{out['real_time_factor']:>6.0f}")
-    print("wrote", write_results("paper_runs", results))
+    print("wrote", write_results("paper_runs", results, args.results))
 
 
 if __name__ == "__main__":

@@ -4,15 +4,15 @@ import numpy as np
 import pytest
 from conftest import PAPER_AXES, random_cut
 
+from usvs.analysis.accuracy import column_errors
+from usvs.analysis.cuts import exact_L
 from usvs.geometry import inverse
 from usvs.imaging.ellipsoid import (
     ellipse_polygon,
-    exact_features,
     exact_section,
-    finite_difference_interaction,
     section_normals,
 )
-from usvs.vision.features import SCALE, feature_jacobian
+from usvs.vision.features import feature_jacobian
 from usvs.vision.interaction import (
     MIN_INPLANE_NORMAL,
     boundary_interaction,
@@ -22,16 +22,6 @@ from usvs.vision.interaction import (
 from usvs.vision.moments import polygon_moments
 
 AXES_SETS = [PAPER_AXES, np.array([0.02, 0.015, 0.03]), np.array([0.006, 0.008, 0.0165])]
-
-
-def exact_L(axes, sMo):
-    return finite_difference_interaction(lambda T: exact_features(exact_section(axes, T)), sMo, step=1e-6)
-
-
-def column_errors(L, L_ref):
-    """Relative error per column, rows scaled by SCALE so that all features weigh alike."""
-    D, R = L / SCALE[:, None], L_ref / SCALE[:, None]
-    return np.linalg.norm(D - R, axis=0) / np.linalg.norm(R, axis=0)
 
 
 def generic_cuts(rng, axes, n):

@@ -7,20 +7,17 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
-from conftest import PAPER_AXES, random_cut
+from conftest import PAPER_AXES
 from scipy.spatial.transform import Rotation
 
+from usvs.analysis.accuracy import angles_deg, column_errors
+from usvs.analysis.cuts import exact_L
+from usvs.analysis.normals_study import egg_case, feed_ellipsoid, feed_mesh
+from usvs.analysis.normals_study import random_case as generic_case
 from usvs.geometry import inverse, make_pose, pose_from_rotvec, twist_exp
-from usvs.imaging.ellipsoid import (
-    ellipse_polygon,
-    exact_features,
-    exact_section,
-    finite_difference_interaction,
-    section_normals,
-)
+from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals
 from usvs.imaging.organs import PAPER_EGG_AXES, egg_mesh, heart_mesh
-from usvs.imaging.section import section
-from usvs.vision.features import SCALE, error_norm, feature_error, features
+from usvs.vision.features import error_norm, feature_error, features
 from usvs.vision.interaction import boundary_interaction
 from usvs.vision.moments import polygon_moments
 from usvs.vision.normal_estimation import (
@@ -34,53 +31,14 @@ from usvs.vision.servo import ServoLaw, control_twist
 
 DT = 1.0 / 25.0  # the image period of the paper
 N_POINTS = 200
-#: Twist amplitudes (m/s, rad/s) of the test sequences: a probe sweeping at a few mm/s and a few °/s.
-AMPLITUDE = np.array([1e-3, 1e-3, 2e-3, 0.05, 0.05, 0.03])
-
-
-def column_errors(L: np.ndarray, L_ref: np.ndarray) -> np.ndarray:
-    """Relative error per column (6,), rows scaled by SCALE so that all features weigh alike."""
-    D, R = L / SCALE[:, None], L_ref / SCALE[:, None]
-    return np.linalg.norm(D - R, axis=0) / np.linalg.norm(R, axis=0)
-
-
-def angles_deg(n: np.ndarray, m: np.ndarray) -> np.ndarray:
-    return np.degrees(np.arccos(np.clip(np.sum(n * m, axis=1), -1.0, 1.0)))
-
-
-def generic_case(seed: int, axes=PAPER_AXES) -> tuple[np.ndarray, Callable[[float], np.ndarray]]:
-    """A clearly elliptic oblique cut and a varied twist: each component a sinusoid of random frequency
-    (0.4–2.5 rad/s) and phase."""
-    rng = np.random.default_rng(seed)
-    while True:
-        sMo = random_cut(rng, axes, depth=0.5)
-        A, B = exact_section(axes, sMo).semi_axes
-        if (A - B) / A > 0.1 and B > 0.004:
-            break
-    freq, phase = rng.uniform(0.4, 2.5, 6), rng.uniform(0.0, 2.0 * np.pi, 6)
-    return sMo, lambda t: AMPLITUDE * np.sin(freq * t + phase)
 
 
 def run_ellipsoid(est: NormalEstimator, sMo: np.ndarray, twist: Callable[[float], np.ndarray], frames: int,
                   axes=PAPER_AXES, noise: float = 0.0, seed: int = 0) -> np.ndarray:
     """Feed `frames` successive exact sections to the estimator, the probe moving by twist(t) between
     them (sMo ← exp(−v·dt)·sMo); returns the pose of the last frame."""
-    rng = np.random.default_rng(seed)
-    prev = v = None
-    for k in range(frames):
-        P = ellipse_polygon(exact_section(axes, sMo), N_POINTS)
-        if noise:
-            P = P + rng.normal(0.0, noise, P.shape)
-        if prev is not None:
-            est.update(prev, P, v, DT)
-        v = twist(k * DT)
-        prev, last = P, sMo
-        sMo = twist_exp(-v * DT) @ sMo
-    return last
-
-
-def exact_L(axes, sMo: np.ndarray) -> np.ndarray:
-    return finite_difference_interaction(lambda T: exact_features(exact_section(axes, T)), sMo)
+    return feed_ellipsoid(est, axes, sMo, twist, frames, noise=noise, rng=np.random.default_rng(seed),
+                          n_points=N_POINTS)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
@@ -115,15 +73,6 @@ def test_arclength_parametrisation_also_recovers_the_normals():
     assert np.median(ang) < 0.6 and np.percentile(ang, 95) < 3.0
     err = column_errors(boundary_interaction(P, est.normals(P)), exact_L(PAPER_AXES, sMo))
     assert np.all(err[2:5] < 0.08)
-
-
-def egg_case() -> tuple[np.ndarray, Callable[[float], np.ndarray]]:
-    """An oblique cut along the long axis of an organ of the paper's egg size, and a slower twist."""
-    R = Rotation.from_euler("xyz", [-80.0, 15.0, -25.0], degrees=True).as_matrix()
-    sMo = inverse(make_pose(R, R @ np.array([0.0, -0.015, 0.0]) + np.array([0.001, -5e-4, 3e-3])))
-    amp = np.array([0.5e-3, 0.5e-3, 1e-3, 0.04, 0.04, 0.03])
-    freq, phase = np.array([0.7, 0.5, 1.9, 1.3, 1.1, 0.9]), np.arange(6.0)
-    return sMo, lambda t: amp * np.sin(freq * t + phase)
 
 
 def test_small_organ_with_egg_axes():
@@ -202,16 +151,8 @@ def test_egg_mesh_sections(egg):
     smooth and the true normals are faceted (a few degrees between neighbouring faces), so the angle
     error is dominated by the facets; the boundary form with the estimate is within 8 % per column of the
     one with the true face normals (which is exact for the mesh)."""
-    sMo, twist = egg_case()
     est = NormalEstimator()
-    prev = v = None
-    for k in range(100):
-        cut = section(egg, sMo)
-        if prev is not None:
-            est.update(prev, cut.contour, v, DT)
-        v = twist(k * DT)
-        prev, last = cut.contour, cut
-        sMo = twist_exp(-v * DT) @ sMo
+    last = feed_mesh(est, egg, *egg_case(), frames=100)
     got = est.estimate(last.contour)
     ang = angles_deg(got.normals, last.normals)
     assert np.median(ang) < 2.5 and np.percentile(ang, 95) < 6.0
@@ -228,13 +169,7 @@ def test_heart_mesh_sections_with_arclength_bins():
     sMo = inverse(make_pose(R, R @ np.array([0.0, -0.02, 0.0]) + np.array([0.001, -5e-4, 3e-3])))
     _, twist = egg_case()
     est = NormalEstimator(parametrisation="arclength")
-    prev = v = None
-    for k in range(100):
-        cut = section(mesh, sMo)
-        if prev is not None:
-            est.update(prev, cut.contour, v, DT)
-        v, prev, last = twist(k * DT), cut.contour, cut
-        sMo = twist_exp(-v * DT) @ sMo
+    last = feed_mesh(est, mesh, sMo, twist, frames=100)
     z = last.contour @ [1.0, 1j]
     e = np.roll(z, -1) - z
     assert np.any(np.angle(np.roll(e, -1) / e) < 0.0)  # not convex

@@ -1,0 +1,196 @@
+"""The measurement helpers behind the benchmarks (`usvs.analysis`): statistics against known values,
+accuracy metrics against exact models, the sweep's draws and aggregates, the timing and results files."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+
+from usvs.analysis.accuracy import angles_deg, column_errors, stability
+from usvs.analysis.basin import outcome, random_offset, shipped_model
+from usvs.analysis.cuts import cut_pose, exact_L, make_cut, random_cut, support_distance
+from usvs.analysis.kinematic import kinematic_servo, servo_error
+from usvs.analysis.sweep import MODELS, SweepConfig, draw_trial, make_specs
+from usvs.analysis.sweep_stats import aggregate, binned_stats, cell_stats, wilson_interval
+from usvs.analysis.timing import median_time, results_dir, write_results
+from usvs.geometry import inverse, pose_error
+from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals
+from usvs.imaging.organs import egg_mesh
+from usvs.imaging.section import section
+from usvs.vision.features6 import SCALE6
+from usvs.vision.interaction import boundary_interaction, paper_interaction
+from usvs.vision.moments import polygon_moments
+
+AXES = np.array([0.01, 0.025, 0.04])
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Statistics
+
+
+def test_wilson_interval_known_values():
+    """5/10 → [0.2366, 0.7634] and 10/10 → [n/(n + z²), 1] = [0.7225, 1] (the textbook 95 % Wilson intervals)."""
+    lo, hi = wilson_interval(5, 10)
+    assert lo == pytest.approx(0.23659, abs=1e-5) and hi == pytest.approx(0.76341, abs=1e-5)
+    lo, hi = wilson_interval(10, 10)
+    assert lo == pytest.approx(10 / (10 + 1.96**2), abs=1e-12) and hi == 1.0
+    assert wilson_interval(0, 0) == (None, None)
+
+
+def _record(organ: str, model: str, status: str, *, offset_mm: float, t_conv: float | None = None,
+            e_final: float = 0.05) -> dict:
+    valid = status != "invalid"
+    return {"organ": organ, "model": model, "status": status, "valid": valid, "converged": status == "converged",
+            "convergence_time_s": t_conv, "error_norm_final": e_final if valid else None,
+            "error_ratio": 0.01 if valid else None, "final_position_error_mm": 0.5, "final_angle_error_deg": 0.2,
+            "wall_s": 1.0, "offset_position_mm": offset_mm, "offset_angle_deg": 5.0}
+
+
+def test_aggregate_on_hand_made_trials():
+    """Two converged, one timeout (final norm above 1), one invalid: success 2/3 of valid, the invalid one
+    counted apart; per-bin stats split by the initial offset, the last bin closed."""
+    records = [
+        _record("egg", "boundary", "converged", offset_mm=1.0, t_conv=2.0),
+        _record("egg", "boundary", "converged", offset_mm=9.0, t_conv=4.0),
+        _record("egg", "boundary", "timeout", offset_mm=10.0, e_final=3.0),
+        _record("egg", "boundary", "invalid", offset_mm=2.0),
+    ]
+    agg = aggregate(records, ["egg"], ["boundary"], np.array([0.0, 5.0, 10.0]), np.array([0.0, 10.0]))
+    cell = agg["cells"]["egg/boundary"]
+    assert (cell["trials"], cell["valid"], cell["invalid"], cell["converged"]) == (4, 3, 1, 2)
+    assert cell["success_rate"] == pytest.approx(2 / 3)
+    assert cell["success_ci95"] == list(wilson_interval(2, 3))
+    assert cell["final_below_1"] == 2 and cell["statuses"]["timeout"] == 1
+    assert cell["convergence_time_median_s"] == pytest.approx(3.0)
+    low, high = cell["by_position_offset_mm"]
+    assert (low["trials"], low["converged"]) == (2, 1)
+    assert (high["trials"], high["converged"]) == (2, 1)  # 10 mm falls in the closed last bin
+    assert agg["all"]["trials"] == 4 and agg["per_model"]["boundary"]["converged"] == 2
+
+
+def test_binned_stats_of_nothing():
+    out = binned_stats([], "offset_angle_deg", np.array([0.0, 1.0]))
+    assert out[0]["trials"] == 0 and out[0]["success_rate"] is None
+    assert cell_stats([])["success_ci95"] == [None, None]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Accuracy metrics
+
+
+def test_column_errors_by_hand():
+    L = np.arange(1.0, 31.0).reshape(5, 6)
+    assert np.allclose(column_errors(2.0 * L, L), 1.0)
+    assert np.all(column_errors(L, L) == 0.0)
+    off = L.copy()
+    off[:, 4] *= 1.1
+    assert np.allclose(column_errors(off, L), [0, 0, 0, 0, 0.1, 0])
+
+
+def test_column_errors_of_the_exact_model_are_small_on_an_ellipsoid(rng):
+    """The boundary form with the analytic normals on a fine exact polygon is the exact L (< 0.5 % per
+    column); the paper's L̂ with the exact model is exact in plane (vx, vy, ωz) only."""
+    for _ in range(5):
+        sMo = random_cut(rng, AXES, depth=0.5)
+        P = ellipse_polygon(exact_section(AXES, sMo), 2000)
+        L_ref = exact_L(AXES, sMo)
+        assert np.all(column_errors(boundary_interaction(P, section_normals(AXES, sMo, P)), L_ref) < 5e-3)
+        paper = column_errors(paper_interaction(polygon_moments(P), sMo, AXES), L_ref)
+        assert np.all(paper[[0, 1, 5]] < 1e-4)
+
+
+def test_stability_of_the_exact_matrix_and_of_a_flipped_one(rng):
+    """L·L⁺ = I for a full-row-rank L: both margins 1; flipping the sign of L̂ makes it unstable."""
+    L = exact_L(AXES, cut_pose(AXES, (1.0, 1.0, 1.0), 0.3, 0.2))
+    assert stability(L, L) == pytest.approx((1.0, 1.0), abs=1e-9)
+    assert stability(L, -L)[0] == pytest.approx(-1.0, abs=1e-9)
+
+
+def test_angles_deg():
+    n = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    m = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    assert np.allclose(angles_deg(n, m), [0.0, 90.0])
+
+
+def test_cut_pose_offset_and_normal_are_recovered():
+    normal = np.array([1.0, 2.0, 2.0]) / 3.0
+    cut = make_cut(AXES, cut_pose(AXES, normal, 0.5, 0.4))
+    assert cut.offset == pytest.approx(0.5, abs=1e-12)
+    assert np.allclose(cut.normal_o, normal)
+    assert support_distance(AXES, np.array([0.0, 0.0, 1.0])) == pytest.approx(0.04)
+    assert make_cut(AXES, cut_pose(AXES, normal, 1.2, 0.0)) is None  # the plane misses the ellipsoid
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Kinematic servo
+
+
+def test_kinematic_servo_with_six_features_reaches_the_pose():
+    """From a small offset (5 mm, 10°) around a central cut of the egg, the 6-feature servo reaches the
+    desired probe pose (1 mm, 1°) — the reason for the sixth feature."""
+    mesh = egg_mesh()
+    sMo_star = cut_pose(np.array([0.0056, 0.008, 0.0165]), (1.0, 0.2, 0.1), 0.1, 0.3)
+    sec = section(mesh, sMo_star)
+    s_star, L_star = shipped_model(sec.contour, sec.normals)
+    sMo0 = inverse(inverse(sMo_star) @ random_offset(np.random.default_rng(3)))
+    sMo, norm = kinematic_servo(mesh, sMo0, s_star, L_star, shipped_model, SCALE6)
+    dist, angle = pose_error(inverse(sMo), inverse(sMo_star))
+    assert outcome(norm, dist, angle) == "pose"
+
+
+def test_servo_error_wraps_angles():
+    s, s_star = np.array([0, 0, 1.5, 0, 0, 1.5]), np.array([0, 0, -1.5, 0, 0, -1.5])
+    e = servo_error(s, s_star, angle_sixth=True)
+    assert e[2] == pytest.approx(3.0 - math.pi) and e[5] == pytest.approx(3.0 - math.pi)
+    assert servo_error(s, s_star)[5] == pytest.approx(3.0)
+    assert outcome(math.inf, 0.0, 0.0) == "lost" and outcome(1e-4, 0.01, 0.0) == "image only"
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The sweep's draws
+
+
+def _config(**kw: object) -> SweepConfig:
+    base = {"duration_s": 1.0, "gain": None, "tolerance": None, "convergence_frames": None,
+            "rates": (25.0, 250.0, 0.002), "max_position_m": 0.015, "max_angle_rad": math.radians(20.0),
+            "axes_error": 0.5, "orientation_error_rad": math.radians(30.0), "position_error_m": 0.01, "seed": 0}
+    return SweepConfig(**{**base, **kw})
+
+
+def test_draws_depend_on_seed_organ_and_index_only():
+    config = _config()
+    a = draw_trial(config, "egg", 3)
+    assert a == draw_trial(config, "egg", 3) and a != draw_trial(config, "egg", 4)
+    assert a != draw_trial(config, "heart", 3) and a != draw_trial(_config(seed=1), "egg", 3)
+    assert np.linalg.norm(a.offset_position_m) <= 0.015
+    assert np.linalg.norm(a.offset_rotvec_rad) <= math.radians(20.0)
+    assert np.all(np.abs(np.array(a.axes_factor) - 1.0) <= 0.5)
+    specs = make_specs(config, ["egg", "ellipsoid"], list(MODELS), 2)
+    assert len(specs) == 2 * 2 * len(MODELS) and specs[0].organ == "egg" and specs[-1].organ == "ellipsoid"
+    assert len({s.draw for s in specs if s.organ == "egg" and s.index == 1}) == 1  # paired across models
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Timing and results
+
+
+def test_median_time_calls_and_keys():
+    calls = []
+    out = median_time(lambda: calls.append(1), repeats=3, number=4, clock=time.perf_counter)
+    assert len(calls) == 1 + 3 * 4  # one warm-up call
+    assert set(out) == {"median_us", "min_us", "max_us", "repeats", "number"}
+    assert out["min_us"] <= out["median_us"] <= out["max_us"]
+
+
+def test_results_go_under_the_working_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path = write_results("unit", {"x": 1})
+    assert path == tmp_path / "benchmarks" / "results" / "unit.json"
+    payload = json.loads(path.read_text())
+    assert payload["benchmark"] == "unit" and payload["results"] == {"x": 1}
+    assert write_results("unit", {}, tmp_path / "elsewhere").parent == tmp_path / "elsewhere"
+    assert results_dir("rel") == tmp_path / "rel"

@@ -1,0 +1,165 @@
+"""One closed-loop run with every stage wrapped by a timer, in place: the stages' in-loop cost and call
+counts, to compare with their isolated medians (`usvs.analysis.stage_timing`).
+
+This is the one place that reaches into the loop's internals: it replaces, for the duration of one run,
+the module-level names that `usvs.sim.loop` and `usvs.sim.robot` call (`LOOP_NAMES`, `ROBOT_NAMES`,
+``mujoco.mj_step`` and ``SafetyMonitor``) and the experiment's IK, imaging, interaction, estimator and
+feature callables; names a module does not have are skipped. Times in s unless named ``_us`` (µs).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import mujoco
+
+import usvs.sim.loop
+import usvs.sim.robot
+from usvs.analysis.loop_timing import DEFAULT_SCENE, experiment, recorder
+from usvs.analysis.timing import median_time
+from usvs.loop import run_loop
+from usvs.sim.trace import FrameRecord
+
+
+class Timers:
+    """Call counts and total wall time (s) of wrapped callables, by name."""
+
+    def __init__(self) -> None:
+        self.calls: dict[str, int] = {}
+        self.seconds: dict[str, float] = {}
+
+    def wrap(self, name: str, fn: Callable) -> Callable:
+        """`fn` with its calls counted and timed under `name`."""
+        calls, seconds, clock = self.calls, self.seconds, time.perf_counter
+        calls.setdefault(name, 0)
+        seconds.setdefault(name, 0.0)
+
+        def timed(*args: object, **kwargs: object) -> object:
+            t0 = clock()
+            out = fn(*args, **kwargs)
+            seconds[name] += clock() - t0
+            calls[name] += 1
+            return out
+
+        return timed
+
+
+def wrapper_overhead_us(repeats: int) -> float:
+    """Extra time per call (µs) that a `Timers` wrapper adds to a no-op."""
+    def noop() -> None:
+        return None
+
+    wrapped = Timers().wrap("noop", noop)
+    return (median_time(wrapped, repeats=repeats, number=20000)["median_us"]
+            - median_time(noop, repeats=repeats, number=20000)["median_us"])
+
+
+class MujocoShim:
+    """Stands in for the `mujoco` module inside usvs.sim.robot: mj_step timed, everything else forwarded."""
+
+    def __init__(self, mj_step: Callable) -> None:
+        self.mj_step = mj_step
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(mujoco, name)
+
+
+#: Functions that usvs.sim.loop calls by its own module-level names, timed in the instrumented run.
+LOOP_NAMES = ("polygon_moments", "control_twist", "combine_interaction", "_rate_limited", "probe_pose",
+               "flange_pose", "measured_twist", "joint_positions", "inverse", "FrameRecord")
+#: The same for usvs.sim.robot, whose TwistTracker drives the arm between images.
+ROBOT_NAMES = ("send_joint_targets", "twist_exp")
+
+
+def instrumented_run(overrides: dict, record: bool, tmp: Path) -> tuple[list[FrameRecord], Timers, float]:
+    """One run with every stage wrapped by a timer, in place (the wrappers add ~0.3 µs per call):
+    the stages' in-loop cost and call counts, to compare with their isolated medians. Returns the
+    frames, the timers and the run's wall time (s)."""
+    timers = Timers()
+    exp = experiment(DEFAULT_SCENE, overrides)
+    loop = usvs.sim.loop
+    saved = {name: getattr(loop, name) for name in (*LOOP_NAMES, "SafetyMonitor") if hasattr(loop, name)}
+    saved_robot = {name: getattr(usvs.sim.robot, name) for name in (*ROBOT_NAMES, "mujoco")}
+
+    class TimedMonitor(saved["SafetyMonitor"]):
+        def __post_init__(self) -> None:
+            super().__post_init__()
+            self.check = timers.wrap("safety check", super().check)
+
+    rec = recorder(exp, tmp / f"instrumented_{len(list(tmp.iterdir()))}.rrd") if record else None
+    if rec is not None:
+        rec.log_frame = timers.wrap("record frame", rec.log_frame)
+    exp.ik.step = timers.wrap("ik.step", exp.ik.step)
+    exp.imaging.observe = timers.wrap("imaging.observe", exp.imaging.observe)
+    exp.interaction = timers.wrap("interaction", exp.interaction)
+    exp.estimator.sMo = timers.wrap("estimator.sMo", exp.estimator.sMo)
+    exp.features = timers.wrap("features", exp.features)
+    exp.feature_error = timers.wrap("feature_error", exp.feature_error)
+    exp.error_norm = timers.wrap("error_norm", exp.error_norm)
+    for name in LOOP_NAMES:
+        if name in saved:
+            setattr(usvs.sim.loop, name, timers.wrap(name, saved[name]))
+    for name in ROBOT_NAMES:
+        setattr(usvs.sim.robot, name, timers.wrap(name, saved_robot[name]))
+    usvs.sim.robot.mujoco = MujocoShim(timers.wrap("mj_step", mujoco.mj_step))
+    usvs.sim.loop.SafetyMonitor = TimedMonitor
+    try:
+        result = run_loop(exp, recorder=rec)
+    finally:
+        for name, value in saved.items():
+            setattr(usvs.sim.loop, name, value)
+        for name, value in saved_robot.items():
+            setattr(usvs.sim.robot, name, value)
+        if rec is not None:
+            rec.close()
+    return result.frames, timers, result.wall_time_s
+
+
+#: Budget items → the names timed in the instrumented run that make them up.
+IN_LOOP = {
+    "geometric observe (section + FOV)": ("imaging.observe",),
+    "polygon moments (order 4)": ("polygon_moments",),
+    "features": ("features",),
+    "paper L̂ (eqs 7, 20-23)": ("interaction",),
+    "control law (eq 28)": ("control_twist",),
+    "pose estimate (FK + eq 27)": ("flange_pose", "estimator.sMo"),
+    "frame glue (loop.py, per image)": ("probe_pose", "inverse", "measured_twist", "feature_error", "error_norm",
+                                        "combine_interaction", "joint_positions", "FrameRecord"),
+    "IK step (ProbeIK.step)": ("ik.step",),
+    "tick glue (loop.py, per IK tick)": ("_rate_limited", "send_joint_targets"),
+    "twist_exp (held twist)": ("twist_exp",),
+    "physics step (mj_step)": ("mj_step",),
+    "safety check (SafetyMonitor.check)": ("safety check",),
+    "record one frame (geometric)": ("record frame",),
+}
+
+
+def where_the_time_goes(rows: dict[str, dict], timers: Timers, sim_s: float, instrumented_wall_s: float,
+                        loop: dict, record: bool) -> dict:
+    """Per budget item: calls per simulated second (counted in the instrumented run), the cost
+    predicted from the isolated median, and the cost measured in the loop (µs per simulated second)."""
+    items = {}
+    for name, parts in IN_LOOP.items():
+        if name == "record one frame (geometric)" and not record:
+            continue
+        calls = timers.calls.get(parts[0], 0) / sim_s
+        items[name] = {
+            "calls_per_sim_s": calls,
+            "isolated_us_per_sim_s": calls * rows[name]["median_us"],
+            "in_loop_us_per_sim_s": sum(timers.seconds.get(p, 0.0) for p in parts) / sim_s * 1e6,
+        }
+    instrumented = instrumented_wall_s / sim_s * 1e6
+    for v in items.values():
+        v["percent_of_instrumented_run"] = 100.0 * v["in_loop_us_per_sim_s"] / instrumented
+    return {
+        "items": items,
+        "isolated_sum_us_per_sim_s": sum(v["isolated_us_per_sim_s"] for v in items.values()),
+        "in_loop_sum_us_per_sim_s": sum(v["in_loop_us_per_sim_s"] for v in items.values()),
+        "instrumented_run_us_per_sim_s": instrumented,
+        "measured_median_us_per_sim_s": 1e6 * loop["wall_s_median"] / loop["sim_time_s"],
+        "measured_best_us_per_sim_s": 1e6 * loop["wall_s_min"] / loop["sim_time_s"],
+    }
+
+
