@@ -1,6 +1,6 @@
 """Rigid transforms: 4x4 homogeneous poses, twists and rotation conversions.
 
-Notation follows DESIGN.md: ``aMb`` is the 4x4 pose of frame b expressed in frame a. A twist
+Notation follows docs/design.md: ``aMb`` is the 4x4 pose of frame b expressed in frame a. A twist
 ``v = (vx, vy, vz, wx, wy, wz)`` is a body twist (metres/s, rad/s). Quaternions are wxyz
 (MuJoCo, mink) unless a name says ``xyzw`` (Rerun).
 
@@ -67,7 +67,7 @@ def twist_exp(twist: np.ndarray) -> np.ndarray:
     """SE(3) exponential of a twist (6,) = (v, ω), already multiplied by its duration.
 
     Returns the 4x4 displacement ``exp([v, ω]^)``: for a body twist of frame s held for dt,
-    ``oMs(t + dt) = oMs(t) @ twist_exp(v * dt)`` (DESIGN.md).
+    ``oMs(t + dt) = oMs(t) @ twist_exp(v * dt)`` (docs/design.md).
 
     With θ = ‖ω‖, W = [ω]× and W² = ωωᵀ − θ²I:
     R = I + A·W + B·W², t = V·v with V = I + B·W + C·W², A = sin θ/θ, B = (1 − cos θ)/θ²,

@@ -3,9 +3,10 @@
     python -m usvs.run [SCENE.yaml] [--out DIR] [--duration S] [--no-record] [--seed N] [--spawn]
                        [--set FIELD=VALUE ...]
 
-Without a scene it runs the default scene (`scenes/ellipsoid_exact.yaml`, the paper's simulation A
-with the exact model). Outputs in DIR (default `runs/<scene name>/`): `summary.json` (always, the run
-contract of DESIGN.md), `recording.rrd` (Rerun) and `figure.png` (the paper's four panels) unless
+Without a scene it runs the default scene (the shipped `ellipsoid_exact`, the paper's simulation A
+with the exact model); SCENE is a YAML file or the name of a shipped scene (`egg_bmode`,
+`tiny/bmode_short`). Outputs in DIR (default `runs/<scene name>/`): `summary.json` (always, the run
+contract of docs/design.md), `recording.rrd` (Rerun) and `figure.png` (the paper's four panels) unless
 --no-record. Exit codes: 0 the run ran (its status is in the summary), 2 bad scene file or arguments
 (one line on stderr naming the file and the field), 1 internal failure.
 """
@@ -68,7 +69,7 @@ def _override(text: str) -> tuple[str, object]:
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = _ArgumentParser(prog="python -m usvs.run", description=__doc__.split("\n\n")[0])
     parser.add_argument("scene", nargs="?", type=Path, default=None,
-                        help="scene YAML file (default: scenes/ellipsoid_exact.yaml)")
+                        help="scene YAML file, or a shipped scene's name such as egg_bmode (default: ellipsoid_exact)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: runs/<scene name>/)")
     parser.add_argument("--duration", type=_positive_float, default=None,
                         help="simulated seconds (overrides the scene)")

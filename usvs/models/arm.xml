@@ -7,7 +7,7 @@
   joints at zero the body frames are aligned with the world, the upper arm and forearm point along
   +x and the flange points along +y. Masses follow the UR5e data sheet; inertias are cylinders.
 
-  Frames (see shared DESIGN.md): site `flange` is {e} (z out of the tool flange); site `probe` is
+  Frames (see docs/design.md): site `flange` is {e} (z out of the tool flange); site `probe` is
   {s}, at the centre of the transducer face: x lateral (along the array) = flange x, y axial (out of
   the face, into the medium) = flange z, z = x × y (elevation) = -flange y.
 

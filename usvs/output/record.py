@@ -1,4 +1,4 @@
-"""Rerun recording of a closed-loop run (DESIGN.md: output `record`).
+"""Rerun recording of a closed-loop run (docs/design.md: output `record`).
 
 One `Recorder` writes ``recording.rrd`` headless (a file sink, no viewer, no network) with, on
 the ``sim_time`` timeline (seconds):

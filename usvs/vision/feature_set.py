@@ -108,12 +108,6 @@ class PaperFeatures(FeatureSet):
     def features(self, M: np.ndarray) -> np.ndarray:
         return five.features(M)
 
-    def error(self, s: np.ndarray, s_star: np.ndarray) -> np.ndarray:
-        return five.feature_error(s, s_star)
-
-    def error_norm(self, error: np.ndarray) -> float:
-        return five.error_norm(error)
-
     def boundary_interaction(self, contour: np.ndarray, normals: np.ndarray) -> np.ndarray:
         return boundary_interaction(contour, normals)
 
@@ -129,16 +123,9 @@ class PaperChiFeatures(FeatureSet):
     units = six.FEATURE6_UNITS
     scale = six.SCALE6
     angles = (2,)
-    moment_order = 4
 
     def features(self, M: np.ndarray) -> np.ndarray:
         return six.features6(M)
-
-    def error(self, s: np.ndarray, s_star: np.ndarray) -> np.ndarray:
-        return six.feature6_error(s, s_star)
-
-    def error_norm(self, error: np.ndarray) -> float:
-        return six.error_norm6(error)
 
     def boundary_interaction(self, contour: np.ndarray, normals: np.ndarray) -> np.ndarray:
         return six.boundary_interaction6(contour, normals)

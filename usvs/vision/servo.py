@@ -37,7 +37,7 @@ class AdaptiveGain:
     """λ(x) = (λ0 − λ∞)·exp(−λ'0·x / (λ0 − λ∞)) + λ∞ (the ViSP adaptive gain).
 
     λ(0) = at_zero, λ(∞) = at_infinity and dλ/dx(0) = −slope_at_zero, where x is the scaled error norm
-    (DESIGN.md SCALE, dimensionless). High gain near convergence, low gain far from it.
+    (docs/design.md SCALE, dimensionless). High gain near convergence, low gain far from it.
     """
 
     at_zero: float
