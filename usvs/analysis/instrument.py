@@ -2,23 +2,29 @@
 counts, to compare with their isolated medians (`usvs.analysis.stage_timing`).
 
 This is the one place that reaches into the loop's internals: it replaces, for the duration of one run,
-the module-level names that `usvs.sim.loop` and `usvs.sim.robot` call (`LOOP_NAMES`, `ROBOT_NAMES`,
-``mujoco.mj_step`` and ``SafetyMonitor``) and the experiment's IK, imaging, interaction, estimator and
-feature callables; names a module does not have are skipped. Times in s unless named ``_us`` (µs).
+the module-level names that `usvs.sim.step`, `usvs.sim.driver` and `usvs.sim.robot` call (`PATCHED_NAMES`,
+``mujoco.mj_step``), the loop's ``SafetyMonitor``, and the experiment's IK, imaging, interaction model,
+estimator, feature-set and control-law methods; names a module does not have are skipped. Times in s
+unless named ``_us`` (µs).
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import ModuleType
 
 import mujoco
 
+import usvs.sim.driver
 import usvs.sim.loop
 import usvs.sim.robot
+import usvs.sim.step
 from usvs.analysis.loop_timing import DEFAULT_SCENE, experiment, recorder
 from usvs.analysis.timing import median_time
+from usvs.experiment import Experiment
 from usvs.loop import run_loop
 from usvs.sim.trace import FrameRecord
 
@@ -66,11 +72,53 @@ class MujocoShim:
         return getattr(mujoco, name)
 
 
-#: Functions that usvs.sim.loop calls by its own module-level names, timed in the instrumented run.
-LOOP_NAMES = ("polygon_moments", "control_twist", "combine_interaction", "_rate_limited", "probe_pose",
-               "flange_pose", "measured_twist", "joint_positions", "inverse", "FrameRecord")
-#: The same for usvs.sim.robot, whose TwistTracker drives the arm between images.
-ROBOT_NAMES = ("send_joint_targets", "twist_exp")
+#: Module-level names the loop's parts call, by module, timed in the instrumented run: the per-frame step,
+#: the arm driver and the twist tracker (whose ``mujoco`` is replaced by `MujocoShim`).
+PATCHED_NAMES: dict[ModuleType, tuple[str, ...]] = {
+    usvs.sim.step: ("polygon_moments", "probe_pose", "flange_pose", "measured_twist", "joint_positions", "inverse",
+                    "FrameRecord"),
+    usvs.sim.driver: ("rate_limited",),
+    usvs.sim.robot: ("send_joint_targets", "twist_exp"),
+}
+
+
+def _wrap_experiment(exp: Experiment, timers: Timers) -> None:
+    """Time the experiment's own parts, on this experiment only: IK, imaging, L̂ model, pose estimate,
+    features and their error, and the control law."""
+    fs, law = exp.feature_set, exp.law
+    exp.ik.step = timers.wrap("ik.step", exp.ik.step)
+    exp.imaging.observe = timers.wrap("imaging.observe", exp.imaging.observe)
+    exp.model.interaction = timers.wrap("interaction", exp.model.interaction)
+    exp.estimator.sMo = timers.wrap("estimator.sMo", exp.estimator.sMo)
+    fs.features = timers.wrap("features", fs.features)
+    fs.error = timers.wrap("feature_error", fs.error)
+    fs.error_norm = timers.wrap("error_norm", fs.error_norm)
+    law.twist = timers.wrap("law.twist", law.twist)
+    law.interaction = timers.wrap("law.interaction", law.interaction)
+
+
+@contextlib.contextmanager
+def _patched(timers: Timers) -> Iterator[None]:
+    """Replace the `PATCHED_NAMES` (names a module lacks are skipped), ``mujoco`` in the tracker and the
+    loop's `SafetyMonitor` by timed versions; restore them on exit."""
+    timed = {(m, n): getattr(m, n) for m, names in PATCHED_NAMES.items() for n in names if hasattr(m, n)}
+    saved = {**timed, (usvs.sim.robot, "mujoco"): usvs.sim.robot.mujoco,
+             (usvs.sim.loop, "SafetyMonitor"): usvs.sim.loop.SafetyMonitor}
+
+    class TimedMonitor(usvs.sim.loop.SafetyMonitor):
+        def __post_init__(self) -> None:
+            super().__post_init__()
+            self.check = timers.wrap("safety check", super().check)
+
+    for (module, name), value in timed.items():
+        setattr(module, name, timers.wrap(name, value))
+    usvs.sim.robot.mujoco = MujocoShim(timers.wrap("mj_step", mujoco.mj_step))
+    usvs.sim.loop.SafetyMonitor = TimedMonitor
+    try:
+        yield
+    finally:
+        for (module, name), value in saved.items():
+            setattr(module, name, value)
 
 
 def instrumented_run(overrides: dict, record: bool, tmp: Path) -> tuple[list[FrameRecord], Timers, float]:
@@ -79,39 +127,14 @@ def instrumented_run(overrides: dict, record: bool, tmp: Path) -> tuple[list[Fra
     frames, the timers and the run's wall time (s)."""
     timers = Timers()
     exp = experiment(DEFAULT_SCENE, overrides)
-    loop = usvs.sim.loop
-    saved = {name: getattr(loop, name) for name in (*LOOP_NAMES, "SafetyMonitor") if hasattr(loop, name)}
-    saved_robot = {name: getattr(usvs.sim.robot, name) for name in (*ROBOT_NAMES, "mujoco")}
-
-    class TimedMonitor(saved["SafetyMonitor"]):
-        def __post_init__(self) -> None:
-            super().__post_init__()
-            self.check = timers.wrap("safety check", super().check)
-
+    _wrap_experiment(exp, timers)
     rec = recorder(exp, tmp / f"instrumented_{len(list(tmp.iterdir()))}.rrd") if record else None
     if rec is not None:
         rec.log_frame = timers.wrap("record frame", rec.log_frame)
-    exp.ik.step = timers.wrap("ik.step", exp.ik.step)
-    exp.imaging.observe = timers.wrap("imaging.observe", exp.imaging.observe)
-    exp.interaction = timers.wrap("interaction", exp.interaction)
-    exp.estimator.sMo = timers.wrap("estimator.sMo", exp.estimator.sMo)
-    exp.features = timers.wrap("features", exp.features)
-    exp.feature_error = timers.wrap("feature_error", exp.feature_error)
-    exp.error_norm = timers.wrap("error_norm", exp.error_norm)
-    for name in LOOP_NAMES:
-        if name in saved:
-            setattr(usvs.sim.loop, name, timers.wrap(name, saved[name]))
-    for name in ROBOT_NAMES:
-        setattr(usvs.sim.robot, name, timers.wrap(name, saved_robot[name]))
-    usvs.sim.robot.mujoco = MujocoShim(timers.wrap("mj_step", mujoco.mj_step))
-    usvs.sim.loop.SafetyMonitor = TimedMonitor
     try:
-        result = run_loop(exp, recorder=rec)
+        with _patched(timers):
+            result = run_loop(exp, recorder=rec)
     finally:
-        for name, value in saved.items():
-            setattr(usvs.sim.loop, name, value)
-        for name, value in saved_robot.items():
-            setattr(usvs.sim.robot, name, value)
         if rec is not None:
             rec.close()
     return result.frames, timers, result.wall_time_s
@@ -123,12 +146,12 @@ IN_LOOP = {
     "polygon moments (order 4)": ("polygon_moments",),
     "features": ("features",),
     "paper L̂ (eqs 7, 20-23)": ("interaction",),
-    "control law (eq 28)": ("control_twist",),
+    "control law (eq 28)": ("law.twist",),
     "pose estimate (FK + eq 27)": ("flange_pose", "estimator.sMo"),
     "frame glue (loop.py, per image)": ("probe_pose", "inverse", "measured_twist", "feature_error", "error_norm",
-                                        "combine_interaction", "joint_positions", "FrameRecord"),
+                                        "law.interaction", "joint_positions", "FrameRecord"),
     "IK step (ProbeIK.step)": ("ik.step",),
-    "tick glue (loop.py, per IK tick)": ("_rate_limited", "send_joint_targets"),
+    "tick glue (loop.py, per IK tick)": ("rate_limited", "send_joint_targets"),
     "twist_exp (held twist)": ("twist_exp",),
     "physics step (mj_step)": ("mj_step",),
     "safety check (SafetyMonitor.check)": ("safety check",),

@@ -6,7 +6,8 @@ scene): mesh section per organ, polygon moments, features, the paper and boundar
 check, twist_exp of the held twist, a B-mode image (`egg_bmode`) and its contour extraction, and one
 recorded frame (Recorder.log_frame into a temporary .rrd, replaying the frames of a real run so that the
 probe path grows as it does in a run); plus the loop's own glue per image frame and per control tick.
-The glue copies what `usvs.sim.loop` does per frame and per tick, so it names a few of its internals.
+The glue copies what the loop does per frame (`usvs.sim.step`) and per tick (`usvs.sim.driver`), so it names
+a few of their internals.
 """
 
 from __future__ import annotations
@@ -26,24 +27,17 @@ from usvs.analysis.timing import median_time, timing_stats
 from usvs.experiment import Experiment
 from usvs.geometry import inverse, twist_exp
 from usvs.imaging.bmode import render_bmode
+from usvs.imaging.organs import build_organ_mesh
 from usvs.imaging.section import Section, section
 from usvs.imaging.segment import ContourTracker
 from usvs.imaging.sensors import Observation, nearest_segment_normals
 from usvs.scene import load_scene
-from usvs.sim.experiment import organ_mesh
-from usvs.sim.loop import _rate_limited
+from usvs.sim.driver import RAMP_TIME_S, rate_limited
 from usvs.sim.monitor import SafetyMonitor
 from usvs.sim.robot import measured_twist, send_joint_targets
 from usvs.sim.trace import FrameRecord
 from usvs.sim.world import flange_pose, joint_positions, probe_pose
-from usvs.vision.features import error_norm, feature_error, features
-from usvs.vision.interaction import boundary_interaction
 from usvs.vision.moments import polygon_moments
-from usvs.vision.servo import combine_interaction, control_twist
-
-#: Ramp time of the loop's rate limiter (s), `usvs.sim.loop.RAMP_TIME_S` at the time of writing; only the
-#: cost of the limiter matters here.
-RAMP_S = 0.2
 
 
 def replay_time(exp: Experiment, frames: list[FrameRecord], tmp: Path, repeats: int,
@@ -99,13 +93,14 @@ def frame_inputs(exp: Experiment) -> FrameInputs:
     wMo = exp.scene.organ.pose_at(0.0)
     wMs = probe_pose(world)
     sMo = inverse(wMs) @ wMo
+    fs = exp.feature_set
     obs = exp.imaging.observe(sMo)
-    M = polygon_moments(obs.contour)
-    s = features(M)
-    e = feature_error(s, exp.s_star)
+    M = polygon_moments(obs.contour, fs.moment_order)
+    s = fs.features(M)
+    e = fs.error(s, exp.s_star)
     sMo_hat = exp.estimator.sMo(flange_pose(world))
-    L_hat = exp.interaction(obs, sMo_hat, M)
-    twist = control_twist(L_hat, e, exp.law).twist
+    L_hat = exp.law.interaction(exp.model.interaction(obs, M, sMo_hat), exp.L_star)
+    twist = exp.law.twist(L_hat, e, fs.scale).twist
     q = exp.q_initial.copy()
     wMs_target = exp.ik.forward(q) @ twist_exp(twist * control_dt)
     send_joint_targets(world, q)
@@ -117,22 +112,22 @@ def glue(exp: Experiment, x: FrameInputs) -> tuple[Callable[[], None], Callable[
     calls per control tick that the instrumented run times (the rest is "loop overhead" there)."""
     scene, world = exp.scene, exp.world
     wMs_prev = x.wMs.copy()
-    max_dv = scene.servo.max_linear_speed_m_s * x.control_dt / RAMP_S
-    max_dw = scene.servo.max_angular_speed_rad_s * x.control_dt / RAMP_S
+    max_dv = scene.servo.max_linear_speed_m_s * x.control_dt / RAMP_TIME_S
+    max_dw = scene.servo.max_angular_speed_rad_s * x.control_dt / RAMP_TIME_S
     held = 0.9 * x.twist
 
     def frame_glue() -> None:
         wMs_now = probe_pose(world)
-        sMo_now = inverse(wMs_now) @ x.wMo
+        inverse(wMs_now) @ x.wMo
         measured_twist(wMs_prev, wMs_now, 1.0 / scene.rates.image_hz)
-        err = feature_error(x.s, exp.s_star)
-        error_norm(err)
-        combine_interaction(x.L_hat, exp.L_star, scene.servo.estimate_at)
-        FrameRecord(0, 0.0, wMs_now, sMo_now, joint_positions(world), x.obs.contour, x.s, err, 0.0, x.twist.copy(),
-                    x.twist, 1.0, None)
+        err = exp.feature_set.error(x.s, exp.s_star)
+        exp.feature_set.error_norm(err)
+        exp.law.interaction(x.L_hat, exp.L_star)
+        FrameRecord(index=0, t=0.0, wMs=wMs_now, wMo=x.wMo, q=joint_positions(world), contour=x.obs.contour, s=x.s,
+                    error=err, error_norm=0.0, twist=x.twist.copy(), measured_twist=x.twist, condition=1.0)
 
     def tick_glue() -> None:
-        _rate_limited(held, x.twist, max_dv, max_dw)
+        rate_limited(held, x.twist, max_dv, max_dw)
         send_joint_targets(world, x.q, (x.q - x.q) / x.control_dt)
 
     return frame_glue, tick_glue
@@ -140,7 +135,7 @@ def glue(exp: Experiment, x: FrameInputs) -> tuple[Callable[[], None], Callable[
 
 def servo_rows(exp: Experiment, x: FrameInputs, repeats: int) -> dict[str, dict]:
     """Rows of the per-frame and per-tick stages of the default scene, in the loop's order."""
-    world = exp.world
+    world, fs = exp.world, exp.feature_set
     monitor = SafetyMonitor(world, exp.scene.servo.max_linear_speed_m_s, exp.scene.servo.max_angular_speed_rad_s,
                             exp.ik.max_joint_speed)
     frame_glue, tick_glue = glue(exp, x)
@@ -150,11 +145,11 @@ def servo_rows(exp: Experiment, x: FrameInputs, repeats: int) -> dict[str, dict]
 
     return {
         "geometric observe (section + FOV)": timed(lambda: exp.imaging.observe(x.sMo), 300),
-        "polygon moments (order 4)": timed(lambda: polygon_moments(x.obs.contour), 500),
-        "features": timed(lambda: features(x.M), 2000),
-        "paper L̂ (eqs 7, 20-23)": timed(lambda: exp.interaction(x.obs, x.sMo_hat, x.M), 500),
-        "boundary L̂": timed(lambda: boundary_interaction(x.obs.contour, x.obs.normals), 500),
-        "control law (eq 28)": timed(lambda: control_twist(x.L_hat, x.e, exp.law), 1000),
+        "polygon moments (order 4)": timed(lambda: polygon_moments(x.obs.contour, fs.moment_order), 500),
+        "features": timed(lambda: fs.features(x.M), 2000),
+        "paper L̂ (eqs 7, 20-23)": timed(lambda: exp.model.interaction(x.obs, x.M, x.sMo_hat), 500),
+        "boundary L̂": timed(lambda: fs.boundary_interaction(x.obs.contour, x.obs.normals), 500),
+        "control law (eq 28)": timed(lambda: exp.law.twist(x.L_hat, x.e, fs.scale), 1000),
         "pose estimate (FK + eq 27)": timed(lambda: exp.estimator.sMo(flange_pose(world)), 2000),
         "frame glue (loop.py, per image)": timed(frame_glue, 1000),
         "IK step (ProbeIK.step)": timed(lambda: exp.ik.step(x.q, x.wMs_target, x.control_dt), 1000),
@@ -225,7 +220,7 @@ def stage_timings(frames: list[FrameRecord], tmp: Path, repeats: int) -> tuple[d
     x = frame_inputs(exp)
     b = bmode_inputs()
     heart_scene = load_scene(HEART_SCENE)
-    heart = organ_mesh(heart_scene)
+    heart = build_organ_mesh(heart_scene.organ)
     heart_sMo = inverse(heart_scene.desired.pose.matrix())
     ell_sMo_star = inverse(exp.oMs_star)
     sections = {
