@@ -34,14 +34,9 @@ CUT_DEPTH = 0.6
 
 def fine_heart(frequency: int = 42) -> trimesh.Trimesh:
     """The heart surface of `usvs/models/make_heart.py` at a higher geodesic frequency (20·f² faces)."""
-    import usvs.models.make_heart as make_heart
+    from usvs.models.make_heart import make_heart
 
-    saved = make_heart.FREQUENCY
-    make_heart.FREQUENCY = frequency
-    try:
-        return make_heart.make_heart()
-    finally:
-        make_heart.FREQUENCY = saved
+    return make_heart(frequency)
 
 
 def rows_of_section(contour: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -24,12 +24,11 @@ module functions, so Dask sends them by reference; this module does not import D
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 import time
 import traceback
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -219,35 +218,18 @@ _BASE: dict[tuple[str, str], tuple[Path, np.ndarray, np.ndarray]] = {}
 _CACHE_STATS = {"mesh_hits": 0, "mesh_builds": 0}
 
 
-@contextlib.contextmanager
-def _mesh_cache() -> Iterator[None]:
-    """Make `usvs.experiment.build_experiment` reuse the organ meshes this process has built.
-
-    `build_experiment` builds the mesh with `usvs.imaging.organs.build_organ_mesh(scene.organ)`, looked up
-    in `usvs.sim.experiment`; while the context is active that name is a memoised version keyed by the
-    ``organ`` section without its pose and motion (the mesh depends on nothing else). Keeping the same mesh
-    object also keeps its `usvs.imaging.section.MeshSlicer` (cached per mesh object). Meshes are only read
-    by the loop. One thread per worker: no concurrent patching. (Internal: the patched name.)
-    """
-    import usvs.sim.experiment as experiment
-
-    original = experiment.build_organ_mesh
-
-    def cached(organ: Organ) -> trimesh.Trimesh:
-        key = organ.model_dump_json(exclude={"pose", "motion"})
-        mesh = _MESHES.get(key)
-        if mesh is None:
-            mesh = _MESHES[key] = original(organ)
-            _CACHE_STATS["mesh_builds"] += 1
-        else:
-            _CACHE_STATS["mesh_hits"] += 1
-        return mesh
-
-    experiment.build_organ_mesh = cached
-    try:
-        yield
-    finally:
-        experiment.build_organ_mesh = original
+def cached_mesh(organ: Organ) -> trimesh.Trimesh:
+    """The organ mesh of an ``organ`` section, built once per process: keyed by the section without its pose
+    and motion (the mesh depends on nothing else). Keeping the same mesh object also keeps its
+    `usvs.imaging.section.MeshSlicer` (cached per mesh object). Meshes are only read by the loop."""
+    key = organ.model_dump_json(exclude={"pose", "motion"})
+    mesh = _MESHES.get(key)
+    if mesh is None:
+        mesh = _MESHES[key] = build_organ_mesh(organ)
+        _CACHE_STATS["mesh_builds"] += 1
+    else:
+        _CACHE_STATS["mesh_hits"] += 1
+    return mesh
 
 
 def scene_path(organ: str, scenes_dir: str | Path = SCENES_DIR) -> Path:
@@ -321,7 +303,7 @@ def run_trial(spec: TrialSpec, config: SweepConfig) -> dict:
     try:
         scene = load_scene(path, scene_overrides(spec, config, oMs_star, base_axes))
         try:
-            exp = build_experiment(scene, path)
+            exp = build_experiment(scene, path, mesh=cached_mesh(scene.organ))
         except SceneError as err:
             record.update(status="invalid", invalid_reason=f"build: {err.field}: {err.reason}")
             return _finish(record, t0, time.perf_counter(), cpu0)
@@ -347,18 +329,14 @@ def _finish(record: dict, t0: float, t_built: float, cpu0: float) -> dict:
 
 def run_batch(specs: Sequence[TrialSpec], config: SweepConfig) -> list[dict]:
     """The Dask task: several trials in a row (one organ), with the process's mesh cache."""
-    with _mesh_cache():
-        return [run_trial(spec, config) for spec in specs]
+    return [run_trial(spec, config) for spec in specs]
 
 
 def warm_up(organs: Sequence[str], scenes_dir: str) -> None:
     """Import the loop and build each organ's base scene and mesh in this process (before the clock)."""
-    import usvs.sim.experiment as experiment
-
-    with _mesh_cache():
-        for organ in organs:
-            path, _, _ = _base(organ, scenes_dir)
-            experiment.build_organ_mesh(load_scene(path, {"imaging.mode": "geometric"}).organ)
+    for organ in organs:
+        path, _, _ = _base(organ, scenes_dir)
+        cached_mesh(load_scene(path, {"imaging.mode": "geometric"}).organ)
 
 
 def worker_environment() -> dict:

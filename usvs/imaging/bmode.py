@@ -58,6 +58,11 @@ ELEVATION_CUTOFF = 2.0
 _BOUNDARY_STEP_PX = 0.5
 
 
+def _param(default: float | bool, description: str, **bounds: float):
+    """A `BmodeParams` field: its default, its description and its bounds (gt, ge, lt, le) as metadata."""
+    return field(default=default, metadata={"description": description, **bounds})
+
+
 @dataclass(frozen=True)
 class BmodeParams:
     """Linear-probe B-scan parameters (SI units unless the name says otherwise).
@@ -72,42 +77,25 @@ class BmodeParams:
         ValueError: a field outside its bounds (the message names it).
     """
 
-    width_px: int = field(default=180, metadata={
-        "description": "Image width W (lateral, x) in pixels, ≥ 8.", "ge": 8})
-    depth_px: int = field(default=210, metadata={
-        "description": "Image depth H (axial, y) in pixels, ≥ 8.", "ge": 8})
-    pixel_size_m: float = field(default=0.0002, metadata={
-        "description": "Square pixel side (0.2 mm in the paper).", "gt": 0})
-    frequency_mhz: float = field(default=7.5, metadata={
-        "description": "Centre frequency (carrier phase and attenuation).", "gt": 0})
-    sound_speed_m_s: float = field(default=1540.0, metadata={
-        "description": "Speed of sound.", "gt": 0})
-    psf_lateral_m: float = field(default=0.0003, metadata={
-        "description": "σ of the Gaussian pulse–echo PSF, lateral (x).", "gt": 0})
-    psf_axial_m: float = field(default=0.00015, metadata={
-        "description": "σ of the PSF, axial (y).", "gt": 0})
-    psf_elevation_m: float = field(default=0.0005, metadata={
-        "description": "σ of the PSF, elevation (z): the slice thickness.", "gt": 0})
-    attenuation_db_cm_mhz: float = field(default=0.5, metadata={
-        "description": "Tissue attenuation, one way.", "ge": 0})
-    tgc: bool = field(default=True, metadata={
-        "description": "Time-gain compensation of the mean tissue loss."})
-    gain_db: float = field(default=0.0, metadata={
-        "description": "Overall receive gain."})
-    dynamic_range_db: float = field(default=50.0, metadata={
-        "description": "Displayed dynamic range of the log compression.", "gt": 0})
-    boundary_echo: float = field(default=3.0, metadata={
-        "description": "Specular echo amplitude of the organ wall at normal incidence, relative to the speckle rms.",
-        "ge": 0})
-    specular_exponent: float = field(default=2.0, metadata={
-        "description": "The wall echo goes as |n_y|^specular_exponent.", "ge": 0})
-    noise_std: float = field(default=0.02, metadata={
-        "description": "Electronic noise rms relative to the speckle rms (before TGC).", "ge": 0})
-    shadowing: bool = field(default=False, metadata={
-        "description": "Attenuate everything behind the wall echoes."})
-    shadow_strength: float = field(default=0.5, metadata={
-        "description": "Fraction of the intensity lost at one normal-incidence wall crossing, in [0, 1).",
-        "ge": 0, "lt": 1})
+    width_px: int = _param(180, "Image width W (lateral, x) in pixels, ≥ 8.", ge=8)
+    depth_px: int = _param(210, "Image depth H (axial, y) in pixels, ≥ 8.", ge=8)
+    pixel_size_m: float = _param(0.0002, "Square pixel side (0.2 mm in the paper).", gt=0)
+    frequency_mhz: float = _param(7.5, "Centre frequency (carrier phase and attenuation).", gt=0)
+    sound_speed_m_s: float = _param(1540.0, "Speed of sound.", gt=0)
+    psf_lateral_m: float = _param(0.0003, "σ of the Gaussian pulse–echo PSF, lateral (x).", gt=0)
+    psf_axial_m: float = _param(0.00015, "σ of the PSF, axial (y).", gt=0)
+    psf_elevation_m: float = _param(0.0005, "σ of the PSF, elevation (z): the slice thickness.", gt=0)
+    attenuation_db_cm_mhz: float = _param(0.5, "Tissue attenuation, one way.", ge=0)
+    tgc: bool = _param(True, "Time-gain compensation of the mean tissue loss.")
+    gain_db: float = _param(0.0, "Overall receive gain.")
+    dynamic_range_db: float = _param(50.0, "Displayed dynamic range of the log compression.", gt=0)
+    boundary_echo: float = _param(
+        3.0, "Specular echo amplitude of the organ wall at normal incidence, relative to the speckle rms.", ge=0)
+    specular_exponent: float = _param(2.0, "The wall echo goes as |n_y|^specular_exponent.", ge=0)
+    noise_std: float = _param(0.02, "Electronic noise rms relative to the speckle rms (before TGC).", ge=0)
+    shadowing: bool = _param(False, "Attenuate everything behind the wall echoes.")
+    shadow_strength: float = _param(
+        0.5, "Fraction of the intensity lost at one normal-incidence wall crossing, in [0, 1).", ge=0, lt=1)
 
     def __post_init__(self) -> None:
         tests = {"gt": (">", lambda x, b: x > b), "ge": ("≥", lambda x, b: x >= b), "lt": ("<", lambda x, b: x < b),

@@ -1,6 +1,6 @@
 """Generate models/heart.ply: a smooth, asymmetric, heart-like closed mesh of rabbit-heart size.
 
-Deterministic: `python models/make_heart.py` rewrites the same file. The surface is the unit
+Deterministic: `python usvs/models/make_heart.py` rewrites the same file. The surface is the unit
 geodesic sphere (`usvs.imaging.organs.geodesic_sphere`, frequency 14: 3920 faces) mapped height by height:
 the point (x, y, z) of the sphere keeps its height ζ = z and its azimuth φ, and moves to the
 cross-section at that height, a star-shaped closed curve
@@ -60,9 +60,9 @@ def heart_vertices(sphere_vertices: np.ndarray) -> np.ndarray:
     return np.stack([r * np.cos(phi + twist) + bend, r * np.sin(phi + twist), zeta], axis=1)
 
 
-def make_heart() -> trimesh.Trimesh:
+def make_heart(frequency: int = FREQUENCY) -> trimesh.Trimesh:
     """The heart mesh in {o}, metres, outward normals, bounding box SIZE_M centred at the origin."""
-    sphere = geodesic_sphere(FREQUENCY)
+    sphere = geodesic_sphere(frequency)
     v = heart_vertices(np.asarray(sphere.vertices))
     lo, hi = v.min(axis=0), v.max(axis=0)
     v = (v - 0.5 * (lo + hi)) * (SIZE_M / (hi - lo))

@@ -126,11 +126,15 @@ def _desired_interaction(exp: Experiment, wMo: np.ndarray) -> np.ndarray:
     return exp.model.interaction(exp.desired, M_star, exp.estimator.sMo(flange_pose(exp.world)))
 
 
-def build_experiment(scene: Scene, scene_path: str | Path) -> Experiment:
-    """Build every part of the run; raises `SceneError` naming the field for problems found here."""
+def build_experiment(scene: Scene, scene_path: str | Path, *, mesh: trimesh.Trimesh | None = None) -> Experiment:
+    """Build every part of the run; raises `SceneError` naming the field for problems found here.
+
+    mesh: the organ mesh in {o} when the caller already has it (a sweep reuses one per organ; it is only
+    read); default built from the scene's ``organ`` section.
+    """
     scene_path = Path(scene_path)
     rng = np.random.default_rng(scene.seed)
-    mesh = _organ_mesh(scene, scene_path)
+    mesh = _organ_mesh(scene, scene_path) if mesh is None else mesh
     wMo = scene.organ.pose_at(0.0)
     world = build_world(mesh, wMo, scene.robot.arm_config(), physics_dt=scene.rates.physics_dt_s)
     ik = ProbeIK(world, max_joint_speed=scene.robot.joint_velocity_limit_rad_s, posture_cost=scene.robot.posture_cost)

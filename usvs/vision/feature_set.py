@@ -97,38 +97,22 @@ FEATURE_SETS: Registry[type[FeatureSet]] = Registry("feature set")
 
 @FEATURE_SETS.register("paper")
 class PaperFeatures(FeatureSet):
-    """s = (xg, yg, α, l1, a): the paper's five features (`usvs.vision.features`)."""
+    """s = (xg, yg, α, l1, a): the paper's five features (`usvs.vision.features`), with the paper's model."""
 
-    names = five.FEATURE_NAMES
-    units = five.FEATURE_UNITS
-    scale = five.SCALE
-    angles = (2,)
+    names, units, scale, angles = five.FEATURE_NAMES, five.FEATURE_UNITS, five.SCALE, (2,)
     has_paper_model = True
-
-    def features(self, M: np.ndarray) -> np.ndarray:
-        return five.features(M)
-
-    def boundary_interaction(self, contour: np.ndarray, normals: np.ndarray) -> np.ndarray:
-        return boundary_interaction(contour, normals)
-
-    def paper_interaction(self, M: np.ndarray, sMo: np.ndarray, axes: np.ndarray) -> np.ndarray:
-        return paper_interaction(M, sMo, axes)
+    features = staticmethod(five.features)
+    boundary_interaction = staticmethod(boundary_interaction)
+    paper_interaction = staticmethod(paper_interaction)
 
 
 @FEATURE_SETS.register("paper_chi")
 class PaperChiFeatures(FeatureSet):
     """s = (xg, yg, α, l1, a, χ): the paper's five and the principal-axes skew χ (`usvs.vision.features6`)."""
 
-    names = six.FEATURE6_NAMES
-    units = six.FEATURE6_UNITS
-    scale = six.SCALE6
-    angles = (2,)
-
-    def features(self, M: np.ndarray) -> np.ndarray:
-        return six.features6(M)
-
-    def boundary_interaction(self, contour: np.ndarray, normals: np.ndarray) -> np.ndarray:
-        return six.boundary_interaction6(contour, normals)
+    names, units, scale, angles = six.FEATURE6_NAMES, six.FEATURE6_UNITS, six.SCALE6, (2,)
+    features = staticmethod(six.features6)
+    boundary_interaction = staticmethod(six.boundary_interaction6)
 
 
 FEATURE_SETS.seal_builtins()
