@@ -1,0 +1,88 @@
+"""Generate models/kidney.ply and models/kidney_tiny.ply: a CT-like, bean-shaped kidney with a hilum.
+
+Deterministic: `python -m usvs.models.make_kidney` (needs scikit-image, the extra ``anatomy``) rewrites the
+same files. The shape (`kidney_field`, organ frame {o}, metres) is a bean about 11 × 6 × 5 cm:
+
+- an ellipsoid with semi-axes (3.0, 2.5, 5.5) cm along x (medial → lateral), y (posterior → anterior) and
+  z (lower → upper pole);
+- bent: the poles lean towards the medial side −x by BEND_M·(z/a3)², which makes the medial border concave;
+- tapered: the upper pole is wider than the lower one (cross-section scaled by 1 + TAPER·z/a3), and the
+  anterior face bulges more than the posterior one (y scaled by 1 + SKEW·x/a1 above the hilum);
+- the hilum: a smooth carve of an ellipsoid on the medial border, below the middle and turned towards the
+  front (it opens anteromedially, as in a real kidney);
+- seeded surface bumps (`voxel_organ.bumps`), so no plane is a mirror plane.
+
+The surface is then voxelised like a CT segmentation (`voxel_organ.label_volume`, voxel PITCH_M: 1.2 mm
+in-plane, 2 mm slices along z) and marching-cubed (`voxel_organ.marching_cubes_mesh`); kidney_tiny.ply
+uses TINY_PITCH_M (6 mm) for the tests. The origin of {o} is the centre of the voxel grid (near the
+kidney's centre); the voxel staircase stays on the surface.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from usvs.models.voxel_organ import (
+    Field,
+    bumps,
+    ellipsoid_field,
+    export_meshes,
+    smooth_subtract,
+    voxel_organ_mesh,
+)
+
+SEMI_AXES_M = np.array([0.030, 0.025, 0.055])
+BEND_M = 0.012  # medial lean of the poles
+TAPER = 0.10  # upper pole wider than the lower one
+SKEW = 0.12  # anterior bulge, growing laterally
+HILUM_SEMI_AXES_M = (0.016, 0.011, 0.020)
+HILUM_CENTRE_M = (-0.034, 0.004, -0.006)
+HILUM_ROTATION_DEG = (0.0, 0.0, 25.0)  # opens towards +y (anterior)
+HILUM_BLEND_M = 0.006
+SEED = 14
+BUMP_COUNT, BUMP_HEIGHT_M, BUMP_WIDTH_M = 10, 0.002, 0.02
+HALF_SIZE_M = (0.045, 0.040, 0.065)  # sampled box (half-sizes), larger than the kidney
+PITCH_M = (0.0012, 0.0012, 0.002)
+TINY_PITCH_M = (0.006, 0.006, 0.006)
+
+OUT_DIR = Path(__file__).resolve().parent
+
+
+def bean_field() -> Field:
+    """φ of the bent, tapered, skewed ellipsoid (before the hilum and the bumps)."""
+    ellipsoid = ellipsoid_field(SEMI_AXES_M)
+    a1, _, a3 = SEMI_AXES_M
+
+    def field(points: np.ndarray) -> np.ndarray:
+        x, y, z = points.T
+        zeta = np.clip(z / a3, -1.5, 1.5)
+        widen = 1.0 + TAPER * zeta
+        xb = (x + BEND_M * zeta**2) / widen
+        yb = y / (widen * (1.0 + SKEW * np.clip(xb / a1, -1.0, 1.0) * (y > 0)))
+        return ellipsoid(np.stack([xb, yb, z], axis=1))
+
+    return field
+
+
+def kidney_field() -> Field:
+    """φ (m, negative inside) of the kidney in {o}: the bean, carved by the hilum, with seeded bumps."""
+    hilum = ellipsoid_field(HILUM_SEMI_AXES_M, HILUM_CENTRE_M, HILUM_ROTATION_DEG)
+    carved = smooth_subtract(bean_field(), hilum, HILUM_BLEND_M)
+    return bumps(carved, SEED, BUMP_COUNT, 2.0 * SEMI_AXES_M, BUMP_HEIGHT_M, BUMP_WIDTH_M)
+
+
+def make_kidney(pitch_m=PITCH_M) -> trimesh.Trimesh:
+    """The kidney mesh in {o}, metres, outward normals, voxelised at pitch_m (3,) m and marching-cubed."""
+    return voxel_organ_mesh(kidney_field(), HALF_SIZE_M, pitch_m)
+
+
+def main(out_dir: Path = OUT_DIR) -> list[Path]:
+    """Write kidney.ply and kidney_tiny.ply into out_dir; returns their paths."""
+    return export_meshes({"kidney": make_kidney(PITCH_M), "kidney_tiny": make_kidney(TINY_PITCH_M)}, out_dir)
+
+
+if __name__ == "__main__":
+    main()
