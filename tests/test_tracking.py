@@ -1,0 +1,153 @@
+"""Loop tracking (usvs.imaging.tracking) on synthetic polygons, a torus and real cuts of the CT-like liver."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from shapely.geometry import Polygon
+
+from usvs.geometry import inverse, make_pose, pose_from_rotvec, twist_exp
+from usvs.imaging.section import Section, section, section_loops
+from usvs.imaging.tracking import LoopTracker, TrackEvent, overlap_areas, polygon_iou
+from usvs.resources import MODELS_DIR
+from usvs.vision.moments import signed_area
+
+# image plane of {s} = the plane y = c of the torus frame: x_s = x_o, y_s = z_o, z_s = −y_o
+TORUS_R = np.column_stack([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+MAJOR, MINOR = 0.03, 0.01
+
+
+def loop(contour) -> Section:
+    """A synthetic loop (no mesh behind it): contour (N, 2) m, counter-clockwise."""
+    contour = np.asarray(contour, dtype=float)
+    n = len(contour)
+    return Section(contour, np.zeros((n, 3)), np.zeros(n, dtype=np.intp), signed_area(contour), 1)
+
+
+def rectangle(x0: float, x1: float, y0: float = 0.02, y1: float = 0.05) -> np.ndarray:
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+
+
+@pytest.fixture(scope="module")
+def torus() -> trimesh.Trimesh:
+    return trimesh.creation.torus(major_radius=MAJOR, minor_radius=MINOR, major_sections=64, minor_sections=32)
+
+
+@pytest.fixture(scope="module")
+def liver() -> trimesh.Trimesh:
+    return trimesh.load(MODELS_DIR / "liver.ply", force="mesh")
+
+
+def random_polygon(rng: np.random.Generator, centre) -> np.ndarray:
+    t = np.sort(rng.uniform(0.0, 2.0 * np.pi, 12))
+    r = rng.uniform(0.5, 1.5, 12) * 0.02
+    return np.column_stack([r * np.cos(t), r * np.sin(t)]) + centre
+
+
+def test_overlap_areas_match_exact_polygon_areas(rng):
+    for _ in range(30):
+        a, b = random_polygon(rng, (0.0, 0.05)), random_polygon(rng, rng.normal(0.0, 0.01, 2) + (0.0, 0.05))
+        inter, area_a, area_b = overlap_areas([a], [b])
+        pa, pb = Polygon(a), Polygon(b)
+        assert area_a[0] == pytest.approx(pa.area, rel=0.02)
+        assert area_b[0] == pytest.approx(pb.area, rel=0.02)
+        assert inter[0, 0] == pytest.approx(pa.intersection(pb).area, rel=0.03, abs=1e-3 * pa.area)
+        assert polygon_iou(a, b) == pytest.approx(pa.intersection(pb).area / pa.union(pb).area, abs=0.01)
+
+
+def test_synthetic_split_merge_switch_and_loss():
+    whole = loop(rectangle(0.0, 0.04))
+    tracker = LoopTracker(whole)
+    assert tracker.update([whole]).event is TrackEvent.NONE
+    left, right = loop(rectangle(0.0, 0.025)), loop(rectangle(0.028, 0.04))
+    result = tracker.update([right, left])
+    assert result.event is TrackEvent.SPLIT and result.section is left and result.n_loops == 2
+    assert tracker.update([right, left]).event is TrackEvent.NONE
+    assert tracker.update([whole]).event is TrackEvent.MERGE
+    moved = loop(rectangle(0.025, 0.065))  # IoU with the last one 15/65
+    result = tracker.update([moved])
+    assert result.event is TrackEvent.SWITCH and result.iou == pytest.approx(15 / 65, abs=0.01)
+    far = loop(rectangle(0.1, 0.12))
+    result = tracker.update([far])
+    assert result.event is TrackEvent.LOST and result.section is None
+    assert tracker.tracked is moved  # the last tracked loop is kept
+    assert tracker.update([]).event is TrackEvent.LOST
+
+
+def test_holes_are_ignored_and_the_target_must_be_outer():
+    outer = loop(rectangle(0.0, 0.04))
+    hole = loop(rectangle(0.01, 0.03, 0.03, 0.04)[::-1])
+    tracker = LoopTracker(outer)
+    result = tracker.update([outer, hole])
+    assert result.event is TrackEvent.NONE and result.n_loops == 1
+    with pytest.raises(ValueError, match="outer"):
+        LoopTracker(hole)
+
+
+def torus_pose(angle: float) -> np.ndarray:
+    """sMo of a plane parallel to the torus axis (5 mm from it), turned by `angle` about the axis and rocked."""
+    oMs = pose_from_rotvec((0, 0, 0), (0, 0, angle)) @ make_pose(TORUS_R, (0.0, 0.005, 0.0))
+    return inverse(oMs @ pose_from_rotvec((0, 0, 0), (0.1 * np.sin(20 * angle), 0, 0)))
+
+
+def test_torus_tracker_keeps_its_disc_where_the_largest_loop_flips(torus):
+    start = [s for s in section_loops(torus, torus_pose(0.0)) if s.area > 0]
+    assert len(start) == 2
+    tracker = LoopTracker(max(start, key=lambda s: s.contour[:, 0].mean()))
+    largest_side, tracked_side = [], []
+    for angle in np.linspace(0.0, 0.5, 26):
+        result = tracker.track(torus, torus_pose(angle))
+        assert result.event is TrackEvent.NONE and result.n_loops == 2
+        tracked_side.append(np.sign(result.section.contour[:, 0].mean()))
+        largest_side.append(np.sign(section(torus, torus_pose(angle)).contour[:, 0].mean()))
+    assert set(tracked_side) == {1.0}
+    assert set(largest_side) == {-1.0, 1.0}  # the two discs have equal areas: the largest loop flickers
+
+
+def test_torus_sweep_merges_then_loses_and_splits_back(torus):
+    def sweep(offsets):
+        tracker = LoopTracker.at_pose(torus, inverse(make_pose(TORUS_R, (0, offsets[0], 0))))
+        return [tracker.track(torus, inverse(make_pose(TORUS_R, (0, c, 0)))).event for c in offsets]
+
+    out = sweep(np.arange(0.0, 0.0455, 0.001))  # two discs until R − r = 20 mm, one loop until R + r
+    assert out.count(TrackEvent.MERGE) == 1 and out.index(TrackEvent.MERGE) in (20, 21)
+    assert all(e is TrackEvent.LOST for e in out[41:]) and TrackEvent.SPLIT not in out
+    back = sweep(np.arange(0.035, -0.0005, -0.001))
+    assert back.count(TrackEvent.SPLIT) == 1 and TrackEvent.MERGE not in back and TrackEvent.LOST not in back
+
+
+def test_liver_lobes_merge_and_split_along_a_sweep(liver):
+    def sweep(heights):
+        tracker = LoopTracker.at_pose(liver, inverse(make_pose(None, (0, 0, heights[0]))))
+        return [tracker.track(liver, inverse(make_pose(None, (0, 0, z)))) for z in heights]
+
+    up = sweep(np.arange(-0.010, 0.004, 0.001))  # two lobes below the top of the fissure, one above
+    assert up[0].n_loops >= 2 and up[-1].n_loops == 1
+    assert [r.event for r in up].count(TrackEvent.MERGE) == 1
+    assert {r.event for r in up} <= {TrackEvent.NONE, TrackEvent.MERGE}
+    down = sweep(np.arange(0.003, -0.011, -0.001))
+    assert [r.event for r in down].count(TrackEvent.SPLIT) == 1
+    assert {r.event for r in down} <= {TrackEvent.NONE, TrackEvent.SPLIT}
+
+
+def shared_faces(a: Section, b: Section) -> int:
+    return len(np.intersect1d(a.faces, b.faces))
+
+
+def test_liver_tracker_follows_the_loop_sharing_the_mesh_faces(liver, rng):
+    """Ground truth of "the same loop" between two close cuts: the loop cutting the most of the same faces."""
+    oMs = make_pose(None, (0.0, 0.0, -0.006))
+    tracker = LoopTracker.at_pose(liver, inverse(oMs), loop=1)  # the left lobe, not the largest loop
+    previous, checked = tracker.tracked, 0
+    for _ in range(60):
+        oMs = oMs @ twist_exp(np.concatenate([rng.normal(0, 0.0003, 3), rng.normal(0, 0.004, 3)]))
+        loops = [s for s in section_loops(liver, inverse(oMs)) if s.area > 0]
+        result = tracker.update(loops)
+        counts = [shared_faces(previous, s) for s in loops]
+        if result.event is TrackEvent.NONE and max(counts) > 0:
+            assert shared_faces(previous, result.section) == max(counts)
+            checked += 1
+        previous = result.section or previous
+    assert checked >= 50
+    assert tracker.tracked.area < max(s.area for s in loops)  # still on the smaller lobe
