@@ -6,7 +6,7 @@
 #   - an organ pose estimate bMo_est = bMo · E, with E a rotation of 30° about the organ x axis
 #     (θu = (30, 0, 0)°) and a translation error of +1 cm on each axis of {o}.
 # The paper reports convergence despite these errors. The error directions matter: with this choice the
-# closed loop converges in ≈ 31 s (python -m usvs.run, when this file was written), and a kinematic
+# closed loop converges in ≈ 25 s (24.6 s: python -m usvs.run at commit 191ec01), and a kinematic
 # check still converges with any signs of the 1 cm offsets; many other rotation axes of the same 30°
 # make the section leave the image.
 name: ellipsoid_errors

@@ -10,7 +10,7 @@
 # centre. The desired cut is a generic oblique plane 4.9 mm from the centre (normal (0.60, 0.72, 0.34)
 # in {o}): the true L_s has full rank 5 there (a cut through the centre or parallel to a principal plane
 # would not). From the initial pose the scaled error norm is ≈ 18; the closed loop with the arm
-# converges in ≈ 15 s (python -m usvs.run, when this file was written). The reached pose may differ
+# converges in ≈ 14 s (13.9 s: python -m usvs.run at commit 191ec01). The reached pose may differ
 # from the desired one: many poses give the same ellipse (paper, section IV-A).
 name: ellipsoid_exact
 description: "Paper simulation A (Fig. 3): exact ellipsoid (1, 2.5, 4) cm, exact model, lambda = 1.5."
