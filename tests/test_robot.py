@@ -12,6 +12,7 @@ from test_world import MENAGERIE_ARM, MENAGERIE_JOINTS, MENAGERIE_PATH
 
 from usvs.geometry import make_pose, pose_error, pose_from_rotvec, twist_exp
 from usvs.sim.robot import (
+    JOINT_HEADROOM,
     UR5E_MAX_JOINT_SPEED,
     IKError,
     IKFailure,
@@ -93,8 +94,10 @@ def test_step_limits_joint_speed(world):
     far = ik.forward(q) @ pose_from_rotvec([0.1, -0.05, 0.08], [0.5, 0.3, -0.4])
     q_next = ik.step(q, far, CONTROL_DT)
     dq = np.abs(q_next - q)
-    assert np.all(dq <= speed * CONTROL_DT + 1e-12)
-    assert np.any(np.isclose(dq, speed * CONTROL_DT, rtol=1e-9))  # the limit is what stopped it
+    bound = JOINT_HEADROOM * speed * CONTROL_DT  # the IK keeps a headroom below the limit for the servos
+    assert np.all(dq <= bound + 1e-12)
+    assert np.any(np.isclose(dq, bound, rtol=1e-9))  # the limit is what stopped it
+    np.testing.assert_allclose(ik.joint_step_bound(CONTROL_DT), bound)
     assert ProbeIK(world).max_joint_speed.tolist() == [UR5E_MAX_JOINT_SPEED] * 6
 
 
@@ -250,7 +253,7 @@ def test_ik_uses_the_worlds_names(menagerie_world):
     m = menagerie_world.model
     dofs = [m.jnt_dofadr[m.joint(n).id] for n in MENAGERIE_JOINTS]
     np.testing.assert_array_equal(ik.velocity_limit.indices, dofs)
-    np.testing.assert_array_equal(ik._v_max[dofs], np.arange(1.0, 7.0))
+    np.testing.assert_allclose(ik.joint_step_bound(1.0)[dofs], JOINT_HEADROOM * np.arange(1.0, 7.0))
 
 
 def test_menagerie_ik_solves_a_pose_and_steps_like_the_default_arm(world, ik, menagerie_world):

@@ -7,6 +7,11 @@ the tracker follows the servo's through an acceleration limit (per control tick)
 would make the arm lag, then overshoot the speed limits while it catches up with its target. Linear and
 angular parts are limited separately; each stays a convex combination of saturated twists, so the speed
 limits hold.
+
+Near a singularity of the arm the held twist is first scaled down, whole, by the
+`usvs.sim.motion_limits.SingularityGuard` (condition number of the probe Jacobian, MoveIt Servo's slow-down
+and hard-stop thresholds); the IK bounds the probe's twist and the joint steps, the tracker rate-limits the
+actuator targets, and the monitor stops the run (a protective stop) if a measured speed still exceeds a limit.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import numpy as np
 
 from usvs.sim.experiment import Experiment
 from usvs.sim.monitor import SafetyMonitor, UnsafeState
+from usvs.sim.motion_limits import SingularityGuard
 from usvs.sim.robot import IKFailure, TwistTracker, send_joint_targets
 from usvs.sim.step import Stop
 from usvs.sim.world import joint_positions, set_organ_pose
@@ -40,14 +46,20 @@ class ArmDriver:
     """Turns the servo's twist into arm motion between two images.
 
     Args:
-        exp: the experiment; its world starts at `exp.q_initial`.
+        exp: the experiment; its world starts at `exp.q_initial`. Its IK gets the scene's probe speed limits
+            (`usvs.sim.robot.ProbeIK.limit_twist`) when it has none.
         monitor: the safety monitor checked after every physics step.
+        guard: the singularity slow-down (default `SingularityGuard()`).
     """
 
-    def __init__(self, exp: Experiment, monitor: SafetyMonitor) -> None:
+    def __init__(self, exp: Experiment, monitor: SafetyMonitor, guard: SingularityGuard | None = None) -> None:
         servo = exp.scene.servo
         self.world = exp.world
         self.monitor = monitor
+        self.guard = SingularityGuard() if guard is None else guard
+        self.ik = exp.ik
+        if exp.ik.twist_limit is None:
+            exp.ik.limit_twist(servo.max_linear_speed_m_s, servo.max_angular_speed_rad_s)
         control_dt = 1.0 / exp.scene.rates.control_hz
         self.ticks_per_image = round(exp.scene.rates.control_hz / exp.scene.rates.image_hz)
         self.tracker = TwistTracker(exp.world, exp.ik, control_dt, q_target=exp.q_initial)
@@ -61,7 +73,7 @@ class ArmDriver:
         tracker, data = self.tracker, self.world.data
         try:
             for _ in range(self.ticks_per_image):
-                limited = rate_limited(tracker.twist, twist, self.max_dv, self.max_dw)
+                limited = rate_limited(tracker.twist, twist * self.singularity_scale(twist), self.max_dv, self.max_dw)
                 if not np.array_equal(limited, tracker.twist):
                     tracker.hold(limited)
                 tracker.tick(self.move_organ, self.monitor.check)
@@ -72,6 +84,11 @@ class ArmDriver:
         except UnsafeState as err:
             return Stop("error", str(err))
         return None
+
+    def singularity_scale(self, twist: np.ndarray) -> float:
+        """The guard's factor in [0, 1] for the twist (6,) at the current joint target."""
+        q, ik = self.tracker.q_target, self.ik
+        return self.guard.scale(ik.probe_jacobian(q), twist, lambda dq: ik.probe_jacobian(q + dq))
 
     def hold_still(self) -> None:
         """Stop the arm where it is: position targets at the measured joints, no velocity feed-forward."""

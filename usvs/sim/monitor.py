@@ -1,9 +1,13 @@
 """Safety checks run on every physics step: numerical faults, MuJoCo warnings, joint and speed limits.
 
 A servo that drives a probe against a patient must fail safe and say why. `SafetyMonitor.check`
-reads the state after each `mj_step`, counts limit violations for the summary, and raises
-`UnsafeState` on faults after which the simulation cannot be trusted (NaN/inf state, MuJoCo
-warnings such as a bad QACC, which MuJoCo otherwise answers by silently resetting the state).
+reads the state after each `mj_step` and raises `UnsafeState` on faults after which the simulation
+cannot be trusted (NaN/inf state, MuJoCo warnings such as a bad QACC, which MuJoCo otherwise answers by
+silently resetting the state), and `ProtectiveStop` (an `UnsafeState`) on the first step where a limit is
+exceeded: a joint outside its range, a joint faster than its speed limit, the probe faster than its linear
+or angular limit (measured: the probe site's velocity in {s}). The message names the limit, the value and
+the time; the loop then holds the arm and the run ends with status ``error``. The counters (the maxima,
+the violations: at most one, the step that stopped the run) go into the summary.
 """
 
 from __future__ import annotations
@@ -28,9 +32,13 @@ class UnsafeState(UsvsError, RuntimeError):
     """The simulated state is no longer trustworthy (non-finite values or a MuJoCo warning)."""
 
 
+class ProtectiveStop(UnsafeState):
+    """A measured joint position, joint speed or probe speed exceeded its limit: the arm must stop."""
+
+
 @dataclass
 class SafetyMonitor:
-    """Counts limit violations and detects faults, one physics step at a time.
+    """Stops on limit violations and faults, one physics step at a time, and keeps the maxima.
 
     Attributes:
         max_linear_speed: probe speed limit, m/s; max_angular_speed: rad/s.
@@ -79,11 +87,11 @@ class SafetyMonitor:
         self._max_angular_sq = 0.0
 
     def check(self) -> None:
-        """Check the state after one physics step; raise `UnsafeState` on a fault.
+        """Check the state after one physics step; raise `UnsafeState` on a fault, `ProtectiveStop` on a limit.
 
-        In order: MuJoCo warnings (raise), non-finite joint state or actuator command (raise), joint
-        range (count), joint speed (record the maximum, count), probe linear and angular speed in {s}
-        (record the maxima, count).
+        In order: MuJoCo warnings, non-finite joint state or actuator command, joint range (each lower and
+        upper limit), joint speed (record the maximum), probe linear and angular speed in {s} (record the
+        maxima). A limit exceeded is counted, then raised.
         """
         self.steps += 1
         if self._warning_view.tolist() != self._warnings:
@@ -94,18 +102,22 @@ class SafetyMonitor:
         qdot = (self._qvel[self._v_idx] if self._v_view is None else self._v_view).tolist()
         if not math.isfinite(sum(q) + sum(qdot) + sum(self._ctrl.tolist())):  # NaN and inf propagate into the sum
             raise UnsafeState(f"non-finite joint state or actuator command at t = {self._data.time:.3f} s")
-        for x, lower, upper in zip(q, self._lower, self._upper, strict=True):
+        for i, (x, lower, upper) in enumerate(zip(q, self._lower, self._upper, strict=True)):
             if x < lower or x > upper:
                 self.joint_limit_violations += 1
-                break
+                side, bound = (("lower", lower + JOINT_LIMIT_SLACK) if x < lower
+                               else ("upper", upper - JOINT_LIMIT_SLACK))
+                self._stop(f"joint {self.world.joint_names[i]} at {x:.4f} rad is beyond its {side} limit "
+                           f"{bound:.4f} rad")
         speed = [abs(x) for x in qdot]
         fastest = max(speed)
         if fastest > self.max_joint_speed_seen:
             self.max_joint_speed_seen = fastest
-        for x, limit in zip(speed, self._joint_speed_limit, strict=True):
+        for i, (x, limit) in enumerate(zip(speed, self._joint_speed_limit, strict=True)):
             if x > limit:
                 self.joint_speed_limit_violations += 1
-                break
+                self._stop(f"joint {self.world.joint_names[i]} speed {x:.4g} rad/s exceeds its limit "
+                           f"{self.max_joint_speed[i]:.4g} rad/s")
         # Probe velocity in its own frame: (ω, v), local coordinates.
         mujoco.mj_objectVelocity(self._model, self._data, self._site_type, self._site_id, self._velocity, 1)
         wx, wy, wz, vx, vy, vz = self._velocity.tolist()
@@ -118,6 +130,14 @@ class SafetyMonitor:
             self.max_probe_angular_speed = math.sqrt(angular_sq)
         if linear_sq > self._linear_limit_sq or angular_sq > self._angular_limit_sq:
             self.speed_limit_violations += 1
+            if linear_sq > self._linear_limit_sq:
+                self._stop(f"probe linear speed {math.sqrt(linear_sq):.4g} m/s exceeds the limit "
+                           f"{self.max_linear_speed:.4g} m/s")
+            self._stop(f"probe angular speed {math.sqrt(angular_sq):.4g} rad/s exceeds the limit "
+                       f"{self.max_angular_speed:.4g} rad/s")
+
+    def _stop(self, what: str) -> None:
+        raise ProtectiveStop(f"protective stop: {what} at t = {self._data.time:.3f} s")
 
     def summary(self) -> dict:
         """The counters, for summary.json."""

@@ -40,6 +40,19 @@ regulariser: the arm has no redundancy for a 6-D probe task). All limits are box
 default ``backend="direct"`` hands the same H, c and bounds straight to daqp as simple bounds,
 skipping qpsolvers' generic problem assembly; ``backend="mink"`` calls ``mink.solve_ik``.
 Both solve the same QP with the same solver (the tests check they agree).
+
+With probe speed limits (``max_linear_speed``, ``max_angular_speed`` or `ProbeIK.limit_twist`) the QP also
+bounds the probe's twist step J·Δq by polytopes inscribed in the speed balls
+(`usvs.sim.motion_limits.twist_rows`: general constraints of daqp in the direct backend, the mink limit
+`ProbeTwistLimit` in the mink one). Every speed limit the IK enforces is taken at a headroom below its value
+(``IK_HEADROOM`` for the probe, ``JOINT_HEADROOM`` for the joints):
+the position actuators track the joint targets with a small transient, and the measured speeds must stay
+within the limits themselves.
+
+Motion without jumps: the actuator targets move at most (joint speed bound)·dt per control period
+(`TwistTracker.tick` rate-limits ``ctrl``, velocity feed-forward included), and the tracker starts at
+rest: its target pose is the IK's fixed point at the start joints (`ProbeIK.rest_target`: the posture
+task's pull, balanced), so a zero twist leaves the arm exactly where it is.
 """
 
 from __future__ import annotations
@@ -55,10 +68,23 @@ import numpy.typing as npt
 
 from usvs.errors import UsvsError
 from usvs.geometry import inverse, make_pose, pose_error, twist_exp, twist_log
+from usvs.sim.motion_limits import JointAccelerationLimit, ProbeTwistLimit, twist_rows
 from usvs.sim.world import World, WorldError, joint_positions
 
 UR5E_MAX_JOINT_SPEED = np.pi
 """rad/s, the UR5e data-sheet joint speed limit (180°/s, all six joints)."""
+
+IK_HEADROOM = 0.97
+"""The IK commands probe speeds up to this fraction of their limits (the rest is for tracking)."""
+JOINT_HEADROOM = 0.9
+"""The IK commands joint speeds up to this fraction of their limits: coupled joints (a wrist near alignment)
+overshoot a speed target by up to about 7 % while their servos settle."""
+JOINT_RAMP_TIME_S = 0.25
+"""s: the IK's joint acceleration limit takes a joint from rest to its speed limit in no less than this."""
+POSTURE_TIME_S = 2.0
+"""s: time constant of the posture task (its gain is dt / POSTURE_TIME_S per step). The arm has no redundancy
+for the probe task, so the posture only pulls where the frame task is blind: in the null directions of a
+singular arm, where a dead-beat pull (gain 1) would spin the joints at their speed limit."""
 
 _DAQP_OPTIMAL = (1, 2)  # daqp exitflags: 1 optimal, 2 soft-optimal
 
@@ -78,7 +104,13 @@ class ProbeIK:
         world: the world whose model the IK uses (the IK keeps its own ``mink.Configuration``,
             hence its own MjData: it never touches ``world.data``); its model's only joints must be
             the 6 arm joints ``world.joint_names``, in that qpos order.
-        max_joint_speed: joint speed limit in rad/s, a scalar or (6,) for the joints ``world.joint_names``.
+        max_joint_speed: joint speed limit in rad/s, a scalar or (6,) for the joints ``world.joint_names``;
+            the IK bounds each joint step by ``JOINT_HEADROOM`` · max_joint_speed · dt.
+        max_joint_acceleration: rad/s², scalar or (6,), the bound on the change of the joint speed targets
+            between ticks when `step` is given the last step (default max_joint_speed / JOINT_RAMP_TIME_S).
+        max_linear_speed, max_angular_speed: probe speed limits, m/s and rad/s, both or neither (None: the
+            probe twist is not bounded here); the IK bounds J·Δq by the polytopes of ``IK_HEADROOM`` times
+            them (see `limit_twist`).
         position_cost: FrameTask cost on the position error (per metre).
         orientation_cost: FrameTask cost on the orientation error (per radian).
         posture_cost: PostureTask cost towards the home keyframe (per radian), small.
@@ -98,6 +130,9 @@ class ProbeIK:
         posture_cost: float = 1e-4,
         limit_gain: float = 0.95,
         backend: Literal["direct", "mink"] = "direct",
+        max_joint_acceleration: float | npt.ArrayLike | None = None,
+        max_linear_speed: float | None = None,
+        max_angular_speed: float | None = None,
     ) -> None:
         if backend not in ("direct", "mink"):
             raise ValueError(f"backend must be 'direct' or 'mink', got {backend!r}")
@@ -125,9 +160,14 @@ class ProbeIK:
         self.posture_task.set_target(self.home_q)
         self.configuration_limit = mink.ConfigurationLimit(model, gain=limit_gain)
         self.velocity_limit = mink.VelocityLimit(
-            model, {name: float(s) for name, s in zip(names, speed, strict=True)}
+            model, {name: JOINT_HEADROOM * float(s) for name, s in zip(names, speed, strict=True)}
         )
         self.limits: list[mink.Limit] = [self.configuration_limit, self.velocity_limit]
+        self.twist_limit: ProbeTwistLimit | None = None
+        accel = speed / JOINT_RAMP_TIME_S if max_joint_acceleration is None else max_joint_acceleration
+        self.acceleration_limit = JointAccelerationLimit(np.broadcast_to(np.asarray(accel, float), (6,)).copy())
+        if max_linear_speed is not None or max_angular_speed is not None:
+            self.limit_twist(max_linear_speed, max_angular_speed)
         # Static IK: same frame task, Levenberg-Marquardt damping instead of the posture pull (which
         # would bias the fixed point of a non-redundant arm), and only the position limits.
         self._pose_task = mink.FrameTask(
@@ -137,11 +177,22 @@ class ProbeIK:
         self._q_lower = self.configuration_limit.lower.copy()
         self._q_upper = self.configuration_limit.upper.copy()
         self._v_max = np.empty(6)
-        self._v_max[self.velocity_limit.indices] = self.velocity_limit.limit
+        self._v_max[self.velocity_limit.indices] = self.velocity_limit.limit  # JOINT_HEADROOM · max_joint_speed
         self._gain_q_lower = limit_gain * self._q_lower
         self._gain_q_upper = limit_gain * self._q_upper
         self._diag = np.diag_indices(6)
         self._no_rows = np.zeros((0, 6))
+        self._probe_jacobian = np.zeros((6, 6))
+
+    def limit_twist(self, max_linear_speed: float | None, max_angular_speed: float | None) -> None:
+        """Bound the probe twist step of every `step`: ‖J_v Δq‖ ≤ v·dt and ‖J_ω Δq‖ ≤ ω·dt by inscribed
+        polytopes (`usvs.sim.motion_limits.twist_rows`), v, ω = ``IK_HEADROOM`` × the limits (m/s, rad/s)."""
+        if max_linear_speed is None or max_angular_speed is None:
+            raise ValueError("give both max_linear_speed and max_angular_speed")
+        limit = ProbeTwistLimit(self.world.arm.probe_site, IK_HEADROOM * max_linear_speed,
+                                IK_HEADROOM * max_angular_speed)
+        self.limits = [lim for lim in self.limits if not isinstance(lim, ProbeTwistLimit)] + [limit]
+        self.twist_limit = limit
 
     # ------------------------------------------------------------------ kinematics
     def forward(self, q: np.ndarray) -> np.ndarray:
@@ -151,14 +202,26 @@ class ProbeIK:
         sid = self.world.probe_site_id
         return make_pose(data.site_xmat[sid].reshape(3, 3), data.site_xpos[sid])
 
+    def probe_jacobian(self, q: np.ndarray | None = None) -> np.ndarray:
+        """(6, 6) body Jacobian of the probe site in {s} (rows v, ω) at q (6,) rad; None: at the q of the
+        last `step` or `probe_jacobian` call (a copy)."""
+        if q is not None:
+            self.configuration.update(np.asarray(q, dtype=float))
+            self._probe_jacobian = self.configuration.get_frame_jacobian(self.world.probe_site_id, "site")
+        return self._probe_jacobian.copy()
+
     # ------------------------------------------------------------------ control rate
-    def step(self, q: np.ndarray, wMs_target: np.ndarray, dt: float) -> np.ndarray:
+    def step(self, q: np.ndarray, wMs_target: np.ndarray, dt: float, last_step: np.ndarray | None = None) -> np.ndarray:
         """One differential IK step: joint target q_next (6,) rad moving the probe towards wMs_target.
 
         Args:
             q: (6,) joint angles to start from, rad: the previous joint target (see module doc).
             wMs_target: (4, 4) target probe pose in the world.
-            dt: control period in s; joint displacements obey |Δq_i| ≤ max_joint_speed_i · dt.
+            dt: control period in s; joint displacements obey |Δq_i| ≤ JOINT_HEADROOM · max_joint_speed_i · dt,
+                and with probe speed limits the twist step J·Δq stays in their polytopes.
+            last_step: (6,) rad, the previous tick's Δq: when given, |Δq − last_step| ≤ a_max·dt² as well
+                (`JointAccelerationLimit`), dropped if that makes the QP infeasible (e.g. braking before a
+                joint limit: the position limits come first).
 
         Returns:
             q_next = q + Δq, with Δq the QP solution (dead-beat towards the target, within limits).
@@ -171,27 +234,40 @@ class ProbeIK:
         q = np.asarray(q, dtype=float)
         self.configuration.update(q)
         self.frame_task.transform_target_to_world = _se3(wMs_target)
-        if self.backend == "mink":
-            try:
-                velocity = mink.solve_ik(
-                    self.configuration,
-                    [self.frame_task, self.posture_task],
-                    dt,
-                    solver="daqp",
-                    limits=self.limits,
-                )
-            except mink.NoSolutionFound as exc:
-                raise IKFailure(_failure_message(q, wMs_target, dt, str(exc))) from exc
-            return q + velocity * dt
-        delta_q = self._solve_box_qp(q, self.frame_task, True, self._v_max * dt)
+        self.posture_task.gain = min(1.0, dt / POSTURE_TIME_S)
+        self._probe_jacobian = jacobian = self.configuration.get_frame_jacobian(self.world.probe_site_id, "site")
+        self.acceleration_limit.last_step = None if last_step is None else np.asarray(last_step, dtype=float)
+        solve = self._solve_mink if self.backend == "mink" else self._solve_direct
+        delta_q = solve(q, jacobian, dt)
+        if delta_q is None and last_step is not None:
+            self.acceleration_limit.last_step = None
+            delta_q = solve(q, jacobian, dt)
         if delta_q is None:
             raise IKFailure(_failure_message(q, wMs_target, dt, "daqp found no solution"))
         return q + delta_q
 
+    def _solve_mink(self, q: np.ndarray, jacobian: np.ndarray, dt: float) -> np.ndarray | None:
+        """Δq (6,) by ``mink.solve_ik`` with every limit (the acceleration limit while active); None: infeasible."""
+        del q, jacobian  # in the configuration already
+        try:
+            velocity = mink.solve_ik(self.configuration, [self.frame_task, self.posture_task], dt, solver="daqp",
+                                     limits=[*self.limits, self.acceleration_limit])
+        except mink.NoSolutionFound:
+            return None
+        return velocity * dt
+
+    def _solve_direct(self, q: np.ndarray, jacobian: np.ndarray, dt: float) -> np.ndarray | None:
+        """Δq (6,) by the same QP handed straight to daqp (`_solve_box_qp`); None: infeasible."""
+        limit = self.twist_limit
+        rows = None if limit is None else twist_rows(jacobian, dt, limit.max_linear, limit.max_angular)
+        return self._solve_box_qp(q, self.frame_task, True, self._v_max * dt, rows, self.acceleration_limit.bounds(dt))
+
     def _solve_box_qp(
-        self, q: np.ndarray, frame_task: mink.FrameTask, posture: bool, step_bound: np.ndarray
+        self, q: np.ndarray, frame_task: mink.FrameTask, posture: bool, step_bound: np.ndarray,
+        rows: tuple[np.ndarray, np.ndarray] | None = None,
+        step_box: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray | None:
-        """mink's IK QP with box limits, solved by daqp with simple bounds; None when infeasible.
+        """mink's IK QP with box limits (and general rows −b ≤ A·Δq ≤ b), solved by daqp; None when infeasible.
 
         The terms ``mink.solve_ik`` stacks, written out for hinge joints:
         H = W_fᵀW_f + diag(c_p²) + (μ_f + μ_p + 10⁻¹²) I and c = −W_fᵀẽ_f + c_p²·g_p·(q − q_home),
@@ -199,7 +275,9 @@ class ProbeIK:
         mink's error and Jacobian), c_p, g_p the posture task's cost and gain (its Jacobian is
         the identity, its error q − q_home); bounds
         max(−step_bound, g·(q_min − q)) ≤ Δq ≤ min(step_bound, g·(q_max − q)) are mink's
-        ConfigurationLimit and VelocityLimit rows (step_bound = v_max·dt).
+        ConfigurationLimit and VelocityLimit rows (step_bound = v_max·dt); rows = (A, b): the probe
+        twist polytopes (`usvs.sim.motion_limits.twist_rows`, mink's ``ProbeTwistLimit``); step_box =
+        (lower, upper): more bounds on Δq (``JointAccelerationLimit.bounds``).
         """
         weighted_jacobian, weighted_error, mu = frame_task.compute_qp_residual(self.configuration)
         H = weighted_jacobian.T @ weighted_jacobian
@@ -222,10 +300,48 @@ class ProbeIK:
         gq = gain * q
         upper = np.minimum(step_bound, self._gain_q_upper - gq)
         lower = np.maximum(-step_bound, self._gain_q_lower - gq)
-        x, _, exitflag, _ = daqp.solve(H, c, self._no_rows, upper, lower)
+        if step_box is not None:
+            lower, upper = np.maximum(lower, step_box[0]), np.minimum(upper, step_box[1])
+            if np.any(lower > upper):
+                return None
+        if rows is None:
+            x, _, exitflag, _ = daqp.solve(H, c, self._no_rows, upper, lower)
+        else:
+            A, b = rows
+            x, _, exitflag, _ = daqp.solve(H, c, A, np.concatenate([upper, b]), np.concatenate([lower, -b]))
         if exitflag not in _DAQP_OPTIMAL:
             return None
         return x
+
+    def joint_step_bound(self, dt: float) -> np.ndarray:
+        """(6,) rad: the largest joint step of one control period dt, ``JOINT_HEADROOM`` · max_joint_speed · dt."""
+        return self._v_max * dt
+
+    def rest_target(self, q: np.ndarray, dt: float, *, iters: int = 8, tol_rad: float = 1e-12) -> np.ndarray:
+        """wMs_target (4, 4) at which `step` from q (6,) rad leaves q where it is: the IK's fixed point.
+
+        The posture task pulls the QP's solution slightly off the frame target (the arm has no redundancy),
+        so the target must lead the probe pose at q by that pull, b = J·Δq with e = b (a few µm at the default
+        costs). Iterated from wMs(q): e ← e − log(wMs(q)⁻¹·wMs(q + Δq)) until |Δq| ≤ tol_rad. Where no such
+        target exists nearby (at a singularity the posture pull moves joints the probe does not see), or the
+        step fails (q outside its limits), the best target tried (at worst wMs(q)).
+        """
+        q = np.asarray(q, dtype=float)
+        wMs = self.forward(q)
+        error, best, best_moved = np.zeros(6), wMs, np.inf
+        for _ in range(iters):
+            target = wMs @ twist_exp(error)
+            try:
+                q_next = self.step(q, target, dt)
+            except IKFailure:
+                break
+            moved = float(np.max(np.abs(q_next - q)))
+            if moved < best_moved:
+                best, best_moved = target, moved
+            if moved <= tol_rad:
+                break
+            error = error - twist_log(inverse(wMs) @ self.forward(q_next))
+        return best
 
     # ------------------------------------------------------------------ static IK
     def solve_pose(
@@ -298,16 +414,30 @@ def _failure_message(q: np.ndarray, wMs_target: np.ndarray, dt: float, why: str)
 
 
 # ---------------------------------------------------------------------- actuation and the loop tick
-def send_joint_targets(world: World, q_target: np.ndarray, qdot_target: np.ndarray | None = None) -> None:
-    """Set the position actuators' targets (``data.ctrl``) for joint targets q_target (6,) rad.
+def send_joint_targets(
+    world: World,
+    q_target: np.ndarray,
+    qdot_target: np.ndarray | None = None,
+    *,
+    last_ctrl: np.ndarray | None = None,
+    max_step: np.ndarray | None = None,
+) -> np.ndarray:
+    """Set the position actuators' targets (``data.ctrl``) for joint targets q_target (6,) rad; returns them.
 
     With qdot_target (6,) rad/s, the target is fed forward by ``world.servo_lag · qdot_target``:
     a MuJoCo position servo applies kp(ctrl − q) − kv q̇ (and the joint damping −d q̇), so with
     ctrl = q* + (kv + d)/kp · q̇* the force is kp(q* − q) + (kv + d)(q̇* − q̇), a PD on the
     tracking error with no steady lag at constant joint speed. Without it, ctrl = q_target.
+
+    With last_ctrl (6,) and max_step (6,) rad, the targets move at most max_step from last_ctrl: the
+    servos never see a jump (a change of q̇* would step the feed-forward term), and since the servo is a
+    low-pass filter of ctrl, the joints follow a target that moves no faster than max_step per period.
     """
     ctrl = q_target if qdot_target is None else q_target + world.servo_lag * qdot_target
+    if last_ctrl is not None and max_step is not None:
+        ctrl = np.clip(ctrl, last_ctrl - max_step, last_ctrl + max_step)
     world.data.ctrl[world.actuator_ids] = ctrl
+    return ctrl
 
 
 def physics_steps_per_control(world: World, control_dt: float) -> int:
@@ -324,9 +454,10 @@ def physics_steps_per_control(world: World, control_dt: float) -> int:
 class TwistTracker:
     """The joint-target state of the control loop: follows a held probe twist at the control rate.
 
-    State: ``q_target`` (6,) rad, the last joint target sent to the servos, and ``wMs_target``
-    (4, 4), the target probe pose it was solved for (the commanded twist integrated from the start).
-    Starts from the measured joint angles (or ``q_target``), at rest, with a zero twist.
+    State: ``q_target`` (6,) rad, the last joint target of the IK, ``wMs_target`` (4, 4), the target
+    probe pose it was solved for (the commanded twist integrated from the start), and ``ctrl`` (6,) rad,
+    the actuator targets last sent (``q_target`` fed forward, moving at most the IK's joint step bound per
+    tick). Starts from the measured joint angles (or ``q_target``), at rest, with a zero twist.
 
     Args:
         world: the simulated world (its ``data`` is stepped by ``tick``).
@@ -351,6 +482,7 @@ class TwistTracker:
         self.control_dt = float(control_dt)
         self.n_physics = physics_steps_per_control(world, control_dt)
         self.velocity_feedforward = velocity_feedforward
+        self._max_step = ik.joint_step_bound(self.control_dt)
         self.twist = np.zeros(6)
         self._displacement = np.eye(4)
         self.q_target = np.empty(6)
@@ -359,10 +491,14 @@ class TwistTracker:
 
     def resync(self, q_target: np.ndarray | None = None) -> None:
         """Restart the targets from q_target (default: the measured joint angles), e.g. after a
-        teleport or an ``IKFailure``: ``wMs_target`` becomes the probe pose at q_target."""
+        teleport or an ``IKFailure``: ``wMs_target`` becomes the IK's rest target at q_target (the probe
+        pose there, offset by the posture pull: `ProbeIK.rest_target`), so a zero twist holds the arm still;
+        ``ctrl`` restarts from the actuators' current targets."""
         q = joint_positions(self.world) if q_target is None else np.asarray(q_target, dtype=float)
         self.q_target = q.copy()
-        self.wMs_target = self.ik.forward(q)
+        self.wMs_target = self.ik.rest_target(q, self.control_dt)
+        self.ctrl = self.world.data.ctrl[self.world.actuator_ids].copy()
+        self.last_step = np.zeros(6)
 
     def hold(self, v: np.ndarray) -> None:
         """Command the probe body twist v (6,) in {s} (m/s, rad/s) until the next ``hold``."""
@@ -382,12 +518,13 @@ class TwistTracker:
                 actuators). Either way the state is left as before the tick.
         """
         wMs_target = self.wMs_target @ self._displacement
-        q_next = self.ik.step(self.q_target, wMs_target, self.control_dt)
+        q_next = self.ik.step(self.q_target, wMs_target, self.control_dt, self.last_step)
         if not np.all(np.isfinite(q_next)):
             raise ValueError(f"non-finite joint target {q_next}")
-        qdot = (q_next - self.q_target) / self.control_dt if self.velocity_feedforward else None
-        send_joint_targets(self.world, q_next, qdot)
-        self.q_target, self.wMs_target = q_next, wMs_target
+        step = q_next - self.q_target
+        qdot = step / self.control_dt if self.velocity_feedforward else None
+        self.ctrl = send_joint_targets(self.world, q_next, qdot, last_ctrl=self.ctrl, max_step=self._max_step)
+        self.q_target, self.wMs_target, self.last_step = q_next, wMs_target, step
         model, data = self.world.model, self.world.data
         if before_step is None and after_step is None:
             mujoco.mj_step(model, data, nstep=self.n_physics)
