@@ -1,14 +1,23 @@
 """summary.json: what a run did, every key of the run contract (docs/design.md) and a few more.
 
 The feature vectors (`s_star`, `s_initial`, `s_final`, `error_final`) hold the run's feature set in its
-own order, named by `feature_names`; `error_norm_*` use the set's scales.
+own order, named by `feature_names`; `error_norm_*` use the set's scales. `wall_time_s` is the whole run's
+wall time when the caller gives it (the command line: imports to outputs), `loop_wall_time_s` the loop's own.
+`scene_record` adds what the run was asked to do (the resolved scene, overrides, seed, duration);
+`stub_summary` stands for a run that produced no result (interrupted, or an internal failure outside the
+loop); `warnings` lists what a user must not miss, worst first.
 """
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+
 import numpy as np
 
 from usvs.geometry import inverse, pose_error
+from usvs.scene import Scene
+from usvs.scene.loader import scene_file
 from usvs.sim.experiment import Experiment
 from usvs.sim.loop import RunResult
 from usvs.sim.trace import FrameRecord
@@ -57,6 +66,7 @@ def summary(exp: Experiment, result: RunResult, wall_time_s: float | None = None
         "frames": len(frames),
         "sim_time_s": float(final.t),
         "wall_time_s": float(result.wall_time_s if wall_time_s is None else wall_time_s),
+        "loop_wall_time_s": float(result.wall_time_s),
         "feature_set": exp.scene.servo.features,
         "feature_names": list(exp.feature_set.names),
         "s_star": listed(exp.s_star),
@@ -75,4 +85,69 @@ def summary(exp: Experiment, result: RunResult, wall_time_s: float | None = None
     }
     out.update(result.monitor.summary())
     out.update(result.extras)
+    return out
+
+
+#: A median twist-tracking error above this (relative) is a warning.
+TRACKING_WARNING = 0.2
+#: Statuses whose message is itself a warning (the run stopped for a reason other than its end).
+STOP_STATUSES = ("error", "target_lost", "interrupted")
+
+
+def scene_record(scene: Scene, scene_path: str | Path, overrides: dict, duration_s: float) -> dict:
+    """What the run was asked to do: the scene as given on the command line, its file and the SHA-256 of the file's
+    bytes, the resolved scene after overrides (a JSON mapping), the overrides as given (dotted keys), the seed and
+    the simulated duration actually run (s)."""
+    file = scene_file(scene_path)
+    try:
+        digest = hashlib.sha256(file.read_bytes()).hexdigest()
+    except OSError:
+        digest = None
+    return {
+        "scene_argument": str(scene_path),
+        "scene_file": str(file.resolve()),
+        "scene_sha256": digest,
+        "scene_resolved": scene.model_dump(mode="json"),
+        "overrides": {key: _jsonable(value) for key, value in overrides.items()},
+        "seed": scene.seed,
+        "duration_s": float(duration_s),
+    }
+
+
+def _jsonable(value):
+    """A YAML-read override value as JSON can hold it (dates and other scalars as text)."""
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    return str(value)
+
+
+def stub_summary(scene_name: str, status: str, message: str, **fields) -> dict:
+    """summary.json of a run without a `RunResult` (interrupted, or failed outside the loop): the run contract's
+    keys with null figures, `status` and `message` as given, plus `fields`."""
+    out = dict.fromkeys(("status_frame", "sim_time_s", "s_star", "s_initial", "s_final", "error_final",
+                         "error_norm_initial", "error_norm_final", "convergence_time_s", "probe_pose_error_final",
+                         "max_probe_speed_m_s", "max_probe_angular_speed_rad_s", "joint_limit_violations"))
+    out.update({"scene": scene_name, "status": status, "message": message, "frames": 0})
+    out.update(fields)
+    return out
+
+
+def warnings(payload: dict) -> list[str]:
+    """What went wrong or nearly so, worst first: a stop (error, protective or safety stop, target lost,
+    interruption), limit violations (every ``*_violations`` counter), a median twist-tracking error above
+    `TRACKING_WARNING`."""
+    out = []
+    if payload.get("status") in STOP_STATUSES:
+        out.append(str(payload.get("message")))
+    for key, value in payload.items():
+        if key.endswith("_violations") and isinstance(value, int) and value > 0:
+            out.append(f"{value} {key.replace('_', ' ')[: -len(' violations')]} violation(s)")
+    for part, stats in (payload.get("twist_tracking_error") or {}).items():
+        median = (stats or {}).get("median")
+        if median is not None and median > TRACKING_WARNING:
+            out.append(f"{part} twist tracking error {median:.0%} (median)")
     return out
