@@ -5,6 +5,7 @@ out of the image plane, a physics state made unstable, IK bounds made infeasible
 """
 
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -13,6 +14,8 @@ from usvs.resources import SCENES_DIR
 from usvs.scene import load_scene
 from usvs.sim.experiment import build_experiment
 from usvs.sim.loop import run_loop
+from usvs.sim.monitor import ProtectiveStop, SafetyMonitor
+from usvs.sim.step import ConvergenceTest
 
 TINY = SCENES_DIR / "tiny" / "ellipsoid_boundary.yaml"
 
@@ -135,3 +138,80 @@ def test_converges_with_contour_and_pose_noise():
                                     "servo.model.pose_noise": {"position_m": 1e-3, "rotation_deg": 1.0}})
     result = run_loop(build_experiment(scene, tiny_paper))
     assert result.status == "converged", result.message
+
+
+# ---------------------------------------------------------------------- protective stop (issue 12)
+def monitor_at_rest():
+    """A monitor on the tiny scene's world, arm at rest at its start (limits 5 cm/s, 0.5 rad/s, 1.5 rad/s)."""
+    exp = experiment()
+    servo = exp.scene.servo
+    return exp, SafetyMonitor(exp.world, servo.max_linear_speed_m_s, servo.max_angular_speed_rad_s,
+                              exp.ik.max_joint_speed)
+
+
+@pytest.mark.parametrize("side", ["lower", "upper"])
+@pytest.mark.parametrize("joint", range(6))
+def test_monitor_stops_on_each_joint_limit(joint, side):
+    """Every joint, both ends of its range: a joint just beyond it is a protective stop naming it."""
+    exp, monitor = monitor_at_rest()
+    world = exp.world
+    lower, upper = world.joint_limits[joint]
+    world.data.qpos[world.qpos_adr[joint]] = lower - 0.01 if side == "lower" else upper + 0.01
+    with pytest.raises(ProtectiveStop, match=f"joint {world.joint_names[joint]} at .* beyond its {side} limit"):
+        monitor.check()
+    assert monitor.joint_limit_violations == 1
+    world.data.qpos[world.qpos_adr[joint]] = lower + 0.01 if side == "lower" else upper - 0.01  # inside: fine
+    monitor.check()
+
+
+@pytest.mark.parametrize("joint", range(6))
+def test_monitor_stops_on_each_joint_speed(joint):
+    exp, monitor = monitor_at_rest()
+    world = exp.world
+    world.data.qvel[world.dof_adr[joint]] = -1.51  # limit 1.5 rad/s
+    with pytest.raises(ProtectiveStop, match=rf"joint {world.joint_names[joint]} speed 1\.51 rad/s exceeds its limit "
+                                             r"1\.5 rad/s at t = \d+\.\d{3} s"):
+        monitor.check()
+    assert monitor.joint_speed_limit_violations == 1 and monitor.max_joint_speed_seen == pytest.approx(1.51)
+
+
+@pytest.mark.parametrize("part", ["linear", "angular"])
+def test_monitor_stops_on_the_probe_speed(part):
+    """A joint speed that moves the probe just over one of its limits (measured at the probe site, in {s})."""
+    exp, monitor = monitor_at_rest()
+    world = exp.world
+    limit = 0.05 if part == "linear" else 0.5
+    twist = np.zeros(6)  # (v, ω) in {s}: only the part under test moves
+    (twist[:3] if part == "linear" else twist[3:])[:] = np.array([0.6, 0.0, 0.8]) * 1.01 * limit
+    world.data.qvel[world.dof_adr] = np.linalg.solve(exp.ik.probe_jacobian(exp.q_initial), twist)
+    mujoco.mj_forward(world.model, world.data)
+    unit = "m/s" if part == "linear" else "rad/s"
+    with pytest.raises(ProtectiveStop, match=f"probe {part} speed .* {unit} exceeds the limit"):
+        monitor.check()
+    assert monitor.speed_limit_violations == 1
+    speed = monitor.max_probe_speed if part == "linear" else monitor.max_probe_angular_speed
+    assert speed == pytest.approx(1.01 * limit, rel=1e-6)
+
+
+# ---------------------------------------------------------------------- the stop frame of convergence
+def test_convergence_test_stops_on_the_frame_that_completes_the_streak():
+    """frames = 3: converged exactly at the third frame in a row below tolerance, never one frame late,
+    and the streak restarts after a frame above it."""
+    test = ConvergenceTest(tolerance=1.0, frames=3)
+    norms = [5.0, 0.5, 0.5, 2.0, 0.9, 0.8, 0.7, 0.6]
+    done = [test.update(0.04 * k, e) for k, e in enumerate(norms)]
+    assert done == [False, False, False, False, False, False, True, True]
+    assert test.streak_start == pytest.approx(0.04 * 4)
+
+
+def test_run_stops_on_the_frame_the_error_stayed_below_tolerance_long_enough():
+    exp = experiment(duration_s=2.0)
+    result = run_loop(exp)
+    assert result.status == "converged", result.message
+    tolerance, n = exp.scene.convergence.tolerance, exp.scene.convergence.frames
+    norms = np.array([f.error_norm for f in result.frames])
+    k = result.status_frame
+    assert k == len(result.frames) - 1
+    assert np.all(norms[k - n + 1 : k + 1] < tolerance)  # the streak is complete at k ...
+    assert not np.all(norms[k - n : k] < tolerance)  # ... and was not one frame earlier: not one frame late
+    assert result.convergence_time_s == pytest.approx(result.frames[k - n + 1].t)

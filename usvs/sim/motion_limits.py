@@ -125,10 +125,10 @@ class SingularityGuard:
         right singular vector moves the probe along +u; if κ grows there (``jacobian_at(δq)`` gives the
         Jacobian at q + δq), +u points to the singularity; the twist approaches it when twist · (±u) > 0.
         """
-        U, sigma, Vt = np.linalg.svd(jacobian)
-        kappa = sigma[0] / sigma[-1] if sigma[-1] > 0.0 else np.inf
+        kappa = condition_number(jacobian)
         if kappa <= self.slow_down:
             return 1.0
+        U, _, Vt = np.linalg.svd(jacobian)
         towards = U[:, -1]
         if condition_number(jacobian_at(self.probe_step_rad * Vt[-1])) < kappa:
             towards = -towards
