@@ -105,6 +105,9 @@ ERROR_COLORS = (XYZ_COLORS[0], XYZ_COLORS[1], (200, 120, 0), XYZ_COLORS[2], (150
                 (90, 90, 90), (0, 150, 150))
 """Colours of the feature error series, in the feature set's order (cycled beyond eight)."""
 
+FLUSH_TIMEOUT_S = 10.0
+"""Longest wait for the file sink to write what was logged (`Recorder.sync`); a sink stuck on a full disk never ends."""
+
 VISIBLE_GEOM_GROUPS = (0, 1, 2)
 """MuJoCo geom groups drawn (the MuJoCo viewer's defaults; collision geoms usually live in 3)."""
 
@@ -625,14 +628,29 @@ class Recorder:
 
     # ----------------------------------------------------------------------------- closing
 
+    def sync(self, timeout_s: float = FLUSH_TIMEOUT_S) -> None:
+        """Wait until everything logged so far is in the file.
+
+        Raises:
+            RecordError: the file sink failed (a full disk, a file size limit) or did not finish within
+                `timeout_s` (a sink stuck on a failed write never finishes).
+        """
+        try:
+            self._rec.flush(timeout_sec=timeout_s)
+        except RuntimeError as err:  # Rerun: "File-writer thread shut down prematurely", or the timeout
+            raise RecordError(f"{self.path}: the recording cannot be written (is the disk full?): {err}") from None
+
     def close(self) -> None:
-        """Send buffered columns, flush everything to the file and close the sinks (idempotent)."""
+        """Send buffered columns, flush everything to the file (`sync`) and close the sinks (idempotent); the sinks
+        are closed even when the flush fails."""
         if self._closed:
             return
-        self._buffer.send(self._rec)
-        self._rec.flush()
-        self._rec.disconnect()
         self._closed = True
+        try:
+            self._buffer.send(self._rec)
+            self.sync()
+        finally:
+            self._rec.disconnect()
 
     def __enter__(self) -> Recorder:
         return self
