@@ -12,7 +12,9 @@ from test_world import MENAGERIE_ARM, MENAGERIE_JOINTS, MENAGERIE_PATH
 
 from usvs.geometry import make_pose, pose_error, pose_from_rotvec, twist_exp
 from usvs.sim.robot import (
+    IK_HEADROOM,
     JOINT_HEADROOM,
+    LEAD_TIME_S,
     UR5E_MAX_JOINT_SPEED,
     IKError,
     IKFailure,
@@ -160,6 +162,55 @@ def test_send_joint_targets_feeds_velocity_forward(world):
     qdot = np.linspace(-0.5, 0.5, 6)
     send_joint_targets(world, q, qdot)
     np.testing.assert_allclose(world.data.ctrl[world.actuator_ids], q + world.servo_lag * qdot)
+    set_joint_positions(world, world.home_q)
+
+
+def test_send_joint_targets_moves_at_most_max_step(world):
+    last = world.home_q.copy()
+    max_step = np.full(6, 1e-3)
+    ctrl = send_joint_targets(world, last + np.linspace(-0.01, 0.01, 6), last_ctrl=last, max_step=max_step)
+    np.testing.assert_allclose(ctrl - last, np.clip(np.linspace(-0.01, 0.01, 6), -1e-3, 1e-3))
+    np.testing.assert_array_equal(world.data.ctrl[world.actuator_ids], ctrl)
+    set_joint_positions(world, world.home_q)
+
+
+def test_tracker_starts_at_rest_and_its_actuator_targets_never_jump(world):
+    """A zero twist leaves the joint targets exactly where they are (the IK's rest target balances the posture
+    pull); a sudden 5 cm/s, 0.5 rad/s twist moves every actuator target by at most the IK's joint step bound
+    per tick, feed-forward included, and the joint steps change by at most a_max·dt² per tick."""
+    ik = ProbeIK(world, posture_cost=1e-2)  # a strong posture pull: without the rest target the arm would drift
+    set_joint_positions(world, world.home_q + np.array([0.3, -0.2, 0.4, 0.1, 0.2, -0.3]))
+    tracker = TwistTracker(world, ik, CONTROL_DT)
+    q0 = tracker.q_target.copy()
+    for _ in range(5):
+        tracker.tick()
+    np.testing.assert_allclose(tracker.q_target, q0, atol=1e-12)
+    tracker.hold(np.array([0.05, 0.0, 0.0, 0.0, 0.5, 0.0]))
+    bound = ik.joint_step_bound(CONTROL_DT)
+    change = ik.acceleration_limit.max_acceleration * CONTROL_DT**2
+    last_ctrl, last_step = tracker.ctrl.copy(), np.zeros(6)
+    for _ in range(50):
+        q = tracker.q_target.copy()
+        tracker.tick()
+        assert np.all(np.abs(tracker.ctrl - last_ctrl) <= bound + 1e-12)
+        assert np.all(np.abs((tracker.q_target - q) - last_step) <= change + 1e-12)
+        last_ctrl, last_step = tracker.ctrl.copy(), tracker.q_target - q
+    assert np.abs(tracker.ctrl - q0).max() > 0.05  # it did move (rad)
+    set_joint_positions(world, world.home_q)
+
+
+def test_tracker_target_never_runs_away_from_the_ik(world):
+    """A twist far beyond the probe speed limits: the IK moves at the limits, and the target pose leads it by
+    no more than LEAD_TIME_S of motion at those limits (it would otherwise integrate the whole twist)."""
+    ik = ProbeIK(world, max_linear_speed=0.05, max_angular_speed=0.5)
+    set_joint_positions(world, world.home_q)
+    tracker = TwistTracker(world, ik, CONTROL_DT)
+    tracker.hold(np.array([1.0, 0.0, 0.0, 0.0, 0.0, 5.0]))
+    for _ in range(50):
+        tracker.tick()
+    lead_m, lead_rad = tracker.target_lead()
+    assert lead_m <= IK_HEADROOM * 0.05 * LEAD_TIME_S + 1e-9 and lead_rad <= IK_HEADROOM * 0.5 * LEAD_TIME_S + 1e-9
+    assert lead_m > 0.5 * IK_HEADROOM * 0.05 * LEAD_TIME_S  # the cap is what held it
     set_joint_positions(world, world.home_q)
 
 

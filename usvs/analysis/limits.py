@@ -2,10 +2,10 @@
 
 The runs: every shipped scene (for a short duration), two singular starts of the tiny scene (the elbow
 straight, q3 = 0; the wrist aligned, q5 = 0) with the organ moved under the probe so the image is the
-tiny scene's, and a gain sweep on the tiny scene. The speeds are the safety monitor's maxima over every
-physics step (`usvs.sim.monitor.SafetyMonitor`: probe site velocity in {s}, joint speeds |q̇|), so they
-are the measured motion, not the commanded one. ``settling`` runs the arm with a zero twist from its
-start: the probe must stay at rest.
+tiny scene's, and gain sweeps on the tiny scene and (3 s) on ellipsoid_exact. The speeds are the safety
+monitor's maxima over every physics step (`usvs.sim.monitor.SafetyMonitor`: probe site velocity in {s},
+joint speeds |q̇|), so they are the measured motion, not the commanded one. ``settling`` runs the arm
+with a zero twist from its start: the probe must stay at rest.
 
 .. code-block:: python
 
@@ -32,11 +32,11 @@ from usvs.sim.robot import ProbeIK
 from usvs.sim.world import build_world
 
 TINY = SCENES_DIR / "tiny" / "ellipsoid_short.yaml"
-"""The tiny scene of the singular starts and the gain sweep."""
+"""The tiny scene of the singular starts, the gain sweep and the settling."""
 ELBOW_STRAIGHT_Q = (-0.5418, -1.3432, 0.0, 1.2821, -1.2039, -1.4306)
 """rad, the start of issue 12 with the elbow straight (q3 = 0: the arm at the edge of its workspace)."""
 GAINS = (0.1, 0.5, 1.5, 5.0, 15.0, 50.0)
-"""λ (1/s) of the gain sweep."""
+"""λ (1/s) of the gain sweeps."""
 SPEED_KEYS = ("max_probe_speed_m_s", "max_probe_angular_speed_rad_s", "max_joint_speed_rad_s")
 
 
@@ -53,7 +53,8 @@ def start_at_joints(path: str | Path, q0: np.ndarray) -> dict:
     (and the desired pose keeps its place relative to the organ) while the arm starts at q0.
     """
     scene = load_scene(path)
-    world = build_world(trimesh.creation.box((0.01, 0.01, 0.01)), np.eye(4), scene.robot.arm_config(), physics_dt=scene.rates.physics_dt_s)
+    box = trimesh.creation.box((0.01, 0.01, 0.01))  # the kinematics need a world, not the organ
+    world = build_world(box, np.eye(4), scene.robot.arm_config(), physics_dt=scene.rates.physics_dt_s)
     wMs = ProbeIK(world).forward(np.asarray(q0, float))
     wMo = wMs @ inverse(scene.initial.pose.matrix())
     return {"organ.pose": _pose_field(wMo), "initial.pose": None, "initial.joints_rad": [float(x) for x in q0]}
@@ -94,25 +95,29 @@ def settling_speed(path: str | Path = TINY, duration_s: float = 0.5) -> dict:
     return {key: value for key, value in monitor.summary().items() if key in SPEED_KEYS}
 
 
-def measure_all(duration_s: float = 2.0, scenes: list[str] | None = None) -> dict[str, dict]:
-    """Every row: shipped scenes (`duration_s` each), the singular starts, the gain sweep, the settling."""
+def measure_all(duration_s: float | None = 2.0, scenes: list[str] | None = None) -> dict[str, dict]:
+    """Every row: shipped scenes (`duration_s` each; None: their own), the singular starts, the gain sweep on
+    the tiny scene and its settling."""
     rows: dict[str, dict] = {}
     shipped = sorted(SCENES_DIR.glob("*.yaml")) if scenes is None else [SCENES_DIR / f"{s}.yaml" for s in scenes]
     for path in shipped:
-        rows[path.stem] = measure_run(path, {"duration_s": duration_s})
+        rows[path.stem] = measure_run(path, None if duration_s is None else {"duration_s": duration_s})
     rows["tiny elbow straight (q3 = 0)"] = measure_run(TINY, start_at_joints(TINY, np.array(ELBOW_STRAIGHT_Q)))
     rows["tiny wrist aligned (q5 = 0)"] = measure_run(TINY, start_at_joints(TINY, wrist_aligned_q()))
     for gain in GAINS:
         rows[f"tiny λ = {gain:g}"] = measure_run(TINY, {"servo.gain": gain})
+    far = SCENES_DIR / "ellipsoid_exact.yaml"  # a start far from the goal: the servo saturates at high gains
+    for gain in GAINS:
+        rows[f"ellipsoid_exact λ = {gain:g} (3 s)"] = measure_run(far, {"servo.gain": gain, "duration_s": 3.0})
     rows["tiny settling (zero twist)"] = settling_speed()
     return rows
 
 
 def print_rows(rows: dict[str, dict]) -> None:
     """One line per run: each maximum against its limit, the violation count and the status."""
-    print(f"{'run':<34}{'probe m/s':>18}{'probe rad/s':>16}{'joint rad/s':>16}{'viol':>7}  status")
+    print(f"{'run':<38}{'probe m/s':>18}{'probe rad/s':>16}{'joint rad/s':>16}{'viol':>7}  status")
     for name, row in rows.items():
         lin = f"{row['max_probe_speed_m_s']:.4f}/{row.get('limit_linear_m_s', float('nan')):.3g}"
         ang = f"{row['max_probe_angular_speed_rad_s']:.3f}/{row.get('limit_angular_rad_s', float('nan')):.3g}"
         joint = f"{row['max_joint_speed_rad_s']:.3f}/{row.get('limit_joint_rad_s', float('nan')):.3g}"
-        print(f"{name:<34}{lin:>18}{ang:>16}{joint:>16}{row.get('violations', ''):>7}  {row.get('status', '')}")
+        print(f"{name:<38}{lin:>18}{ang:>16}{joint:>16}{row.get('violations', ''):>7}  {row.get('status', '')}")

@@ -58,7 +58,6 @@ class ArmDriver:
         self.monitor = monitor
         self.guard = SingularityGuard() if guard is None else guard
         self.ik = exp.ik
-        self._stepped = False
         if exp.ik.twist_limit is None:
             exp.ik.limit_twist(servo.max_linear_speed_m_s, servo.max_angular_speed_rad_s)
         control_dt = 1.0 / exp.scene.rates.control_hz
@@ -87,12 +86,9 @@ class ArmDriver:
         return None
 
     def singularity_scale(self, twist: np.ndarray) -> float:
-        """The guard's factor in [0, 1] for the twist (6,), from the probe Jacobian of the IK's last step (at the
-        joint target one tick back: the IK has it already), or at the joint target before the first tick."""
+        """The guard's factor in [0, 1] for the twist (6,) at the current joint target."""
         q, ik = self.tracker.q_target, self.ik
-        jacobian = ik.probe_jacobian() if self._stepped else ik.probe_jacobian(q)
-        self._stepped = True
-        return self.guard.scale(jacobian, twist, lambda dq: ik.probe_jacobian(q + dq))
+        return self.guard.scale(ik.probe_jacobian(q), twist, lambda dq: ik.probe_jacobian(q + dq))
 
     def hold_still(self) -> None:
         """Stop the arm where it is: position targets at the measured joints, no velocity feed-forward."""

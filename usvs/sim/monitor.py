@@ -21,8 +21,9 @@ import numpy as np
 from usvs.errors import UsvsError
 from usvs.sim.world import World
 
-#: Relative slack on the speed limits before a step counts as a violation (none: the servo saturates
-#: its twist below the limits, see `usvs.sim.experiment.SPEED_HEADROOM`).
+#: Relative slack on the speed limits before a step counts as a violation (none: the servo saturates its
+#: twist below the limits, `usvs.vision.servo.SPEED_HEADROOM`, and the IK commands the probe and the joints
+#: below them, `usvs.sim.robot.IK_HEADROOM` and `JOINT_HEADROOM`).
 SPEED_SLACK = 0.0
 #: Slack on joint position limits, radians (MuJoCo's soft limits let a joint sink this far in).
 JOINT_LIMIT_SLACK = 1e-3

@@ -121,18 +121,19 @@ class SingularityGuard:
 
         1 while κ ≤ slow_down or while the twist leads away from the singularity; else
         (hard_stop − κ)/(hard_stop − slow_down), clipped to [0, 1]. Towards or away: u, the left singular
-        vector of σ_min, is the probe direction the arm is losing; a joint step ``probe_step_rad`` along its
-        right singular vector moves the probe along +u; if κ grows there (``jacobian_at(δq)`` gives the
-        Jacobian at q + δq), +u points to the singularity; the twist approaches it when twist · (±u) > 0.
+        vector of σ_min, is the probe direction the arm is losing; a joint step along its right singular
+        vector v moves the probe along +u. κ is compared at q ± ``probe_step_rad``·v (``jacobian_at(δq)``
+        gives the Jacobian at q + δq; the symmetric test holds even when the step crosses the singularity):
+        +u points to the singularity where κ is larger, and the twist approaches it when twist · (±u) > 0.
+        On a tie (exactly singular) every twist counts as approaching.
         """
         kappa = condition_number(jacobian)
         if kappa <= self.slow_down:
             return 1.0
         U, _, Vt = np.linalg.svd(jacobian)
-        towards = U[:, -1]
-        if condition_number(jacobian_at(self.probe_step_rad * Vt[-1])) < kappa:
-            towards = -towards
-        if float(twist @ towards) <= 0.0:
+        step = self.probe_step_rad * Vt[-1]
+        plus, minus = condition_number(jacobian_at(step)), condition_number(jacobian_at(-step))
+        if plus != minus and float(twist @ U[:, -1]) * (plus - minus) <= 0.0:
             return 1.0
         return float(np.clip((self.hard_stop - kappa) / (self.hard_stop - self.slow_down), 0.0, 1.0))
 

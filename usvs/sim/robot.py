@@ -81,6 +81,8 @@ JOINT_HEADROOM = 0.9
 overshoot a speed target by up to about 7 % while their servos settle."""
 JOINT_RAMP_TIME_S = 0.25
 """s: the IK's joint acceleration limit takes a joint from rest to its speed limit in no less than this."""
+LEAD_TIME_S = 0.04
+"""s: the tracker's target pose leads the IK's pose by at most this much motion at the probe speed limits."""
 POSTURE_TIME_S = 2.0
 """s: time constant of the posture task (its gain is dt / POSTURE_TIME_S per step). The arm has no redundancy
 for the probe task, so the posture only pulls where the frame task is blind: in the null directions of a
@@ -134,19 +136,9 @@ class ProbeIK:
         max_linear_speed: float | None = None,
         max_angular_speed: float | None = None,
     ) -> None:
-        if backend not in ("direct", "mink"):
-            raise ValueError(f"backend must be 'direct' or 'mink', got {backend!r}")
-        speed = np.broadcast_to(np.asarray(max_joint_speed, dtype=float), (6,)).copy()
-        if not np.all(speed > 0.0):
-            raise ValueError(f"max_joint_speed must be > 0 rad/s, got {speed}")
+        speed = _checked_arguments(world, backend, max_joint_speed)
         model = world.model
         names, probe_site = world.joint_names, world.arm.probe_site
-        if model.nq != 6 or model.nv != 6 or not np.array_equal(world.qpos_adr, np.arange(6)):
-            raise WorldError(
-                f"{world.arm.model_path}: ProbeIK needs a model whose only joints are {', '.join(names)}, "
-                f"in this qpos order (nq = {model.nq}, nv = {model.nv}, qpos addresses {world.qpos_adr.tolist()})"
-            )
-
         self.world = world
         self.model = model
         self.backend = backend
@@ -397,6 +389,22 @@ class ProbeIK:
         return q_next if next_m <= err_m and next_rad <= err_rad else q
 
 
+def _checked_arguments(world: World, backend: str, max_joint_speed: float | npt.ArrayLike) -> np.ndarray:
+    """The joint speed limits (6,) rad/s, after checking the backend name, the limits and the world's joints."""
+    if backend not in ("direct", "mink"):
+        raise ValueError(f"backend must be 'direct' or 'mink', got {backend!r}")
+    speed = np.broadcast_to(np.asarray(max_joint_speed, dtype=float), (6,)).copy()
+    if not np.all(speed > 0.0):
+        raise ValueError(f"max_joint_speed must be > 0 rad/s, got {speed}")
+    model = world.model
+    if model.nq != 6 or model.nv != 6 or not np.array_equal(world.qpos_adr, np.arange(6)):
+        raise WorldError(
+            f"{world.arm.model_path}: ProbeIK needs a model whose only joints are {', '.join(world.joint_names)}, "
+            f"in this qpos order (nq = {model.nq}, nv = {model.nv}, qpos addresses {world.qpos_adr.tolist()})"
+        )
+    return speed
+
+
 def _se3(T: np.ndarray) -> mink.SE3:
     """mink SE3 from a 4x4 pose (MuJoCo's fast matrix → wxyz quaternion)."""
     wxyz_xyz = np.empty(7)
@@ -517,7 +525,7 @@ class TwistTracker:
             IKFailure: from ``ik.step``; ValueError: a non-finite joint target (never sent to the
                 actuators). Either way the state is left as before the tick.
         """
-        wMs_target = self.wMs_target @ self._displacement
+        wMs_target = self._capped(self.wMs_target @ self._displacement)
         q_next = self.ik.step(self.q_target, wMs_target, self.control_dt, self.last_step)
         if not np.all(np.isfinite(q_next)):
             raise ValueError(f"non-finite joint target {q_next}")
@@ -535,6 +543,23 @@ class TwistTracker:
             mujoco.mj_step(model, data)
             if after_step is not None:
                 after_step()
+
+    def _capped(self, wMs_target: np.ndarray) -> np.ndarray:
+        """The target pose, pulled back to at most LEAD_TIME_S of motion at the probe speed limits ahead of the
+        pose at ``q_target``: where the IK cannot follow (a singular direction, a saturated limit) the target
+        would otherwise run away with the held twist, and the IK would chase it at full speed afterwards."""
+        limit = self.ik.twist_limit
+        if limit is None:
+            return wMs_target
+        wMs = self.ik.forward(self.q_target)
+        lead = twist_log(inverse(wMs) @ wMs_target)
+        v, w = np.linalg.norm(lead[:3]), np.linalg.norm(lead[3:])
+        v_cap, w_cap = limit.max_linear * LEAD_TIME_S, limit.max_angular * LEAD_TIME_S
+        if v <= v_cap and w <= w_cap:
+            return wMs_target
+        lead[:3] *= min(1.0, v_cap / v) if v > 0.0 else 1.0
+        lead[3:] *= min(1.0, w_cap / w) if w > 0.0 else 1.0
+        return wMs @ twist_exp(lead)
 
     def target_lead(self) -> tuple[float, float]:
         """(m, rad) by which the target pose leads the IK's achieved pose at ``q_target``.
