@@ -27,9 +27,11 @@ from usvs.imaging.organs import (
     half_extents,
     heart_mesh,
     make_organ_mesh,
+    mesh_file_faces,
     user_mesh,
 )
 from usvs.imaging.section import section, section_loops
+from usvs.limits import BudgetError
 from usvs.resources import MODELS_DIR
 from usvs.scene import Organ, Pose
 
@@ -279,3 +281,55 @@ def test_a_registered_organ_kind_is_one_registration():
     with pytest.raises(OrganError, match="unknown organ kind 'cube'; expected one of ellipsoid, egg, heart, mesh"):
         make_organ_mesh("cube")
 
+
+
+# ---------------------------------------------------------------------------------------------
+# Face budget: estimates made without building, checked against what is built
+
+
+@pytest.mark.parametrize(("kind", "axes", "resolution"), [
+    ("ellipsoid", (0.01, 0.025, 0.04), None), ("ellipsoid", (0.01, 0.025, 0.04), 0.004),
+    ("egg", (0.006, 0.008, 0.016), 0.002), ("egg", (0.006, 0.008, 0.016), None), ("heart", None, None)])
+def test_face_estimate_is_the_built_mesh_faces(kind, axes, resolution):
+    organ = organ_section(type=kind, semi_axes_m=axes, resolution_m=resolution)
+    assert ORGAN_KINDS.get(kind).faces(organ) == len(build_organ_mesh(organ).faces)
+
+
+def test_mesh_file_faces_from_headers_and_a_lower_bound_otherwise(tmp_path):
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.02)  # 1280 faces
+    for suffix in ("stl", "ply"):
+        path = tmp_path / f"organ.{suffix}"
+        sphere.export(path)
+        assert mesh_file_faces(path) == 1280, suffix
+    obj = tmp_path / "organ.obj"
+    sphere.export(obj)
+    assert 1 <= mesh_file_faces(obj) <= 1280
+
+
+def test_face_budget_is_checked_before_building_and_names_the_field(tmp_path):
+    fine = organ_section(type="ellipsoid", semi_axes_m=(0.01, 0.025, 0.04), resolution_m=0.004)
+    with pytest.raises(BudgetError) as info:
+        build_organ_mesh(fine, max_faces=1000)
+    assert info.value.field == "organ.resolution_m" and info.value.needed == 2420
+    path = tmp_path / "organ.stl"
+    trimesh.creation.icosphere(subdivisions=3, radius=0.02).export(path)
+    with pytest.raises(BudgetError, match="1.28e.03 mesh faces in organ.stl exceed the budget of 100"):
+        user_mesh(path, max_faces=100)
+
+
+def test_an_unphysical_mesh_size_names_the_scale(tmp_path):
+    path = tmp_path / "organ.stl"
+    trimesh.creation.icosphere(subdivisions=2, radius=0.02).export(path)
+    with pytest.raises(OrganError) as info:
+        build_organ_mesh(organ_section(type="mesh", file=path, scale=1000.0))
+    assert info.value.field == "scale" and "40 x 40 x 40 m" in str(info.value)
+
+
+def test_speckle_estimate_is_the_field_size():
+    from usvs.imaging.bmode import SpeckleField, speckle_elements
+
+    bounds = np.array([[-0.004, -0.003, -0.0052], [0.004, 0.0031, 0.005]])
+    assert speckle_elements(bounds) == SpeckleField(0, bounds).n_scatterers
+    with pytest.raises(BudgetError) as info:
+        SpeckleField(0, bounds, max_elements=1000)
+    assert info.value.field == "imaging.bmode.psf_elevation_m"

@@ -50,6 +50,8 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
+from usvs import limits
+
 #: White level of the log compression, in dB above the tissue speckle rms at gain_db = 0.
 WHITE_DB = 20.0
 #: Tissue scatterers are taken within ±ELEVATION_CUTOFF·psf_elevation_m of the image plane.
@@ -79,12 +81,14 @@ class BmodeParams:
 
     width_px: int = _param(180, "Image width W (lateral, x) in pixels, ≥ 8.", ge=8)
     depth_px: int = _param(210, "Image depth H (axial, y) in pixels, ≥ 8.", ge=8)
-    pixel_size_m: float = _param(0.0002, "Square pixel side (0.2 mm in the paper).", gt=0)
+    pixel_size_m: float = _param(0.0002, "Square pixel side (0.2 mm in the paper), 1 µm to 1 cm.", ge=1e-6, le=0.01)
     frequency_mhz: float = _param(7.5, "Centre frequency (carrier phase and attenuation).", gt=0)
     sound_speed_m_s: float = _param(1540.0, "Speed of sound.", gt=0)
-    psf_lateral_m: float = _param(0.0003, "σ of the Gaussian pulse–echo PSF, lateral (x).", gt=0)
-    psf_axial_m: float = _param(0.00015, "σ of the PSF, axial (y).", gt=0)
-    psf_elevation_m: float = _param(0.0005, "σ of the PSF, elevation (z): the slice thickness.", gt=0)
+    psf_lateral_m: float = _param(0.0003, "σ of the Gaussian pulse–echo PSF, lateral (x), 1 µm to 10 cm.",
+                                  ge=1e-6, le=0.1)
+    psf_axial_m: float = _param(0.00015, "σ of the PSF, axial (y), 1 µm to 10 cm.", ge=1e-6, le=0.1)
+    psf_elevation_m: float = _param(0.0005, "σ of the PSF, elevation (z): the slice thickness, 1 µm to 10 cm.",
+                                    ge=1e-6, le=0.1)
     attenuation_db_cm_mhz: float = _param(0.5, "Tissue attenuation, one way.", ge=0)
     tgc: bool = _param(True, "Time-gain compensation of the mean tissue loss.")
     gain_db: float = _param(0.0, "Overall receive gain.")
@@ -232,6 +236,27 @@ def inside_mask(contour: np.ndarray | None, params: BmodeParams) -> np.ndarray:
 # Tissue scatterers
 
 
+def speckle_elements(bounds_m, density_per_m3: float = 4e10, cell_m: float = 1e-3) -> float:
+    """Scatterers a `SpeckleField` over the box `bounds_m` (2, 3) would hold, computed without allocating
+    (a float: inf when the box is absurdly large).
+
+    Raises:
+        ValueError: bounds not (2, 3) finite with upper > lower corner, or density or cell not > 0.
+    """
+    bounds = np.asarray(bounds_m, float)
+    if bounds.shape != (2, 3) or not np.all(np.isfinite(bounds)) or not np.all(bounds[1] > bounds[0]):
+        raise ValueError(f"bounds_m must be (2, 3) finite with upper > lower corner, got {bounds.tolist()}")
+    if not (density_per_m3 > 0.0 and cell_m > 0.0):
+        raise ValueError("density_per_m3 and cell_m must be > 0")
+    n_cells = np.maximum(np.ceil((bounds[1] - bounds[0]) / cell_m), 1.0)
+    return float(np.prod(n_cells) * max(1, round(density_per_m3 * cell_m**3)))
+
+
+def speckle_margin_m(psf_elevation_m: float) -> float:
+    """Margin of tissue around the organ's bounding box: three elevation widths and 2 mm (metres)."""
+    return 3.0 * psf_elevation_m + 2e-3
+
+
 class SpeckleField:
     """Random point scatterers fixed in the organ frame {o}: the tissue's acoustic texture.
 
@@ -248,14 +273,18 @@ class SpeckleField:
             outside the box.
         density_per_m3: scatterer number density (default 40 per mm³).
         cell_m: cell side in metres (only a speed trade-off: cells are culled against the slab).
+        max_elements: budget of scatterers (`usvs.limits.SPECKLE_ELEMENTS`), checked before allocating.
+
+    Raises:
+        ValueError: bad bounds, density or cell; `usvs.limits.BudgetError`: more scatterers than `max_elements`.
     """
 
-    def __init__(self, seed: int, bounds_m, density_per_m3: float = 4e10, cell_m: float = 1e-3) -> None:
+    def __init__(self, seed: int, bounds_m, density_per_m3: float = 4e10, cell_m: float = 1e-3,
+                 max_elements: int = limits.SPECKLE_ELEMENTS) -> None:
         bounds = np.asarray(bounds_m, float)
-        if bounds.shape != (2, 3) or not np.all(bounds[1] > bounds[0]):
-            raise ValueError(f"bounds_m must be (2, 3) with upper > lower corner, got {bounds.tolist()}")
-        if not (density_per_m3 > 0.0 and cell_m > 0.0):
-            raise ValueError("density_per_m3 and cell_m must be > 0")
+        limits.check(speckle_elements(bounds, density_per_m3, cell_m), "speckle_elements", max_elements,
+                     what="speckle scatterers", hint="use a smaller imaging.bmode.psf_elevation_m or organ",
+                     field="imaging.bmode.psf_elevation_m")
         self.seed = int(seed)
         self.cell_m = float(cell_m)
         n_cells = np.maximum(np.ceil((bounds[1] - bounds[0]) / cell_m).astype(int), 1)

@@ -34,6 +34,7 @@ import numpy as np
 import trimesh
 from scipy.integrate import quad
 
+from usvs import limits
 from usvs.errors import RegistryError, UsvsError
 from usvs.registry import Registry
 from usvs.resources import HEART_PATH
@@ -56,7 +57,18 @@ PAPER_EGG_AXES = (0.0056, 0.008, 0.0165)
 
 
 class OrganError(UsvsError, ValueError):
-    """An organ mesh that cannot be built or loaded (bad parameters, unreadable or open mesh file)."""
+    """An organ mesh that cannot be built or loaded (bad parameters, unreadable or open mesh file).
+
+    Attributes:
+        field: the scene's organ field to blame (``file``, ``scale``, ``semi_axes_m``), when known.
+    """
+
+    def __init__(self, message: str, field: str | None = None) -> None:
+        super().__init__(message)
+        self.field = field
+
+    def __reduce__(self) -> tuple:  # picklable (dask) despite the extra attribute
+        return (type(self), (str(self), self.field))
 
 
 def geodesic_sphere(frequency: int) -> trimesh.Trimesh:
@@ -197,13 +209,16 @@ def heart_mesh(path: str | Path = HEART_PATH) -> trimesh.Trimesh:
     return user_mesh(path, scale=1.0)
 
 
-def user_mesh(path: str | Path, scale: float = 1.0, center: bool = False) -> trimesh.Trimesh:
+def user_mesh(path: str | Path, scale: float = 1.0, center: bool = False,
+              max_faces: int | None = limits.MESH_FACES) -> trimesh.Trimesh:
     """Load a closed STL/OBJ/PLY mesh as an organ in {o}.
 
     Args:
         path: mesh file; its coordinates define {o}.
         scale: factor to metres (0.001 for a mesh in mm).
         center: translate so that the origin is the centre of the bounding box.
+        max_faces: budget of faces (`usvs.limits.MESH_FACES`), checked before parsing (`mesh_file_faces`)
+            and after; None: no check (the caller checks).
 
     Returns:
         A watertight mesh with outward normals (inconsistent winding is repaired, an inward-wound mesh
@@ -212,22 +227,29 @@ def user_mesh(path: str | Path, scale: float = 1.0, center: bool = False) -> tri
     Raises:
         OrganError: the file is missing or unreadable, holds no triangles, or is not watertight (its
             plane sections would be open curves); the message names the file.
+        BudgetError: more faces than `max_faces` (or a file too large to hold at most that many).
     """
     path = Path(path)
     if not path.is_file():
-        raise OrganError(f"{path}: no such mesh file")
+        raise OrganError(f"{path}: no such mesh file (or not a regular file)", "file")
     if not (np.isfinite(scale) and scale > 0):
-        raise OrganError(f"{path}: scale must be a positive number, got {scale!r}")
+        raise OrganError(f"{path}: scale must be a positive number, got {scale!r}", "scale")
+    if max_faces is not None:
+        limits.check(mesh_file_faces(path), "mesh_faces", max_faces, what=f"mesh faces in {path.name}",
+                     hint="decimate the mesh file", field="organ.file")
     try:
         mesh = trimesh.load(path, force="mesh")
     except Exception as exc:  # trimesh raises many exception types for bad files
-        raise OrganError(f"{path}: cannot read the mesh ({type(exc).__name__}: {exc})") from exc
+        raise OrganError(f"{path}: cannot read the mesh ({type(exc).__name__}: {exc})", "file") from exc
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise OrganError(f"{path}: the file holds no triangle mesh")
+        raise OrganError(f"{path}: the file holds no triangle mesh", "file")
+    if max_faces is not None:
+        limits.check(len(mesh.faces), "mesh_faces", max_faces, what=f"mesh faces in {path.name}",
+                     hint="decimate the mesh file", field="organ.file")
     if not mesh.is_watertight:
         raise OrganError(
             f"{path}: the mesh is not watertight (it has open or non-manifold edges), so its plane "
-            "sections would be open curves; close it first"
+            "sections would be open curves; close it first", "file"
         )
     if not mesh.is_winding_consistent:
         trimesh.repair.fix_winding(mesh)
@@ -238,6 +260,48 @@ def user_mesh(path: str | Path, scale: float = 1.0, center: bool = False) -> tri
     if center:
         mesh.apply_translation(-mesh.bounds.mean(axis=0))
     return mesh
+
+
+_PLY_HEADER_BYTES = 1 << 16
+
+
+def _ply_header_faces(head: bytes) -> int | None:
+    """The face count of a PLY header (``element face N``), if `head` holds one."""
+    if not head.startswith(b"ply"):
+        return None
+    for line in head.split(b"end_header", 1)[0].splitlines():
+        words = line.split()
+        if len(words) == 3 and words[0] == b"element" and words[1] == b"face" and words[2].isdigit():
+            return int(words[2])
+    return None
+
+
+def mesh_file_faces(path: str | Path) -> int:
+    """The faces a mesh file holds, known without parsing it: the count of a binary STL (from its header,
+    when the file size agrees with it) or of a PLY header; otherwise a lower bound from the file size
+    (`usvs.limits.MESH_FILE_BYTES_PER_FACE`, more than any text format takes per face).
+
+    Raises:
+        OrganError: the file cannot be read.
+    """
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as file:
+            head = file.read(_PLY_HEADER_BYTES)
+    except OSError as exc:
+        raise OrganError(f"{path}: cannot read the mesh ({exc.strerror or exc})", "file") from None
+    if len(head) >= 84:
+        count = int.from_bytes(head[80:84], "little")
+        if size == 84 + 50 * count:
+            return count
+    ply = _ply_header_faces(head)
+    return ply if ply is not None else math.ceil(size / limits.MESH_FILE_BYTES_PER_FACE)
+
+
+def geodesic_faces(frequency: int) -> int:
+    """Faces of `geodesic_sphere(frequency)`: 20·frequency²."""
+    return 20 * int(frequency) ** 2
 
 
 def half_extents(mesh: trimesh.Trimesh) -> np.ndarray:
@@ -258,6 +322,8 @@ class OrganKind:
         accepts: further optional organ fields it may take (``resolution_m``, ``scale``); every other
             optional field must stay at its default (the scene validator says so, naming the field).
         make: the builder by keyword parameters (`make_organ_mesh`), or None.
+        faces: the organ section → the number of faces its mesh will have (or a lower bound), computed
+            without building it, for the face budget (`estimated_faces`); None: known only once built.
     """
 
     build: Callable[[Organ], trimesh.Trimesh]
@@ -265,6 +331,7 @@ class OrganKind:
     requires: tuple[str, ...] = ()
     accepts: tuple[str, ...] = ()
     make: Callable[..., trimesh.Trimesh] | None = None
+    faces: Callable[[Organ], int] | None = None
 
     @property
     def takes(self) -> tuple[str, ...]:
@@ -278,25 +345,32 @@ ORGAN_KINDS: Registry[OrganKind] = Registry("organ kind")
 _GEODESIC_EDGE = 1.05
 
 
-def _geodesic_params(organ: Organ) -> dict:
-    """Keyword parameters of `ellipsoid_mesh` / `egg_mesh` for an organ section: semi-axes, and the
-    geodesic frequency whose edges are about ``resolution_m`` long (when given)."""
-    params: dict = {"semi_axes": organ.semi_axes_m}
-    if organ.resolution_m is not None:
-        params["frequency"] = max(2, math.ceil(_GEODESIC_EDGE * max(organ.semi_axes_m) / organ.resolution_m))
-    return params
+def _geodesic_frequency(organ: Organ, default: int) -> int:
+    """The geodesic frequency whose edges are about ``resolution_m`` long (`default` when not given)."""
+    if organ.resolution_m is None:
+        return default
+    ratio = _GEODESIC_EDGE * max(organ.semi_axes_m) / organ.resolution_m
+    return max(2, math.ceil(min(ratio, 1e12)))  # capped so that an absurd ratio is a number, not an overflow
+
+
+def _geodesic_params(organ: Organ, default: int) -> dict:
+    """Keyword parameters of `ellipsoid_mesh` / `egg_mesh` for an organ section: semi-axes and frequency."""
+    return {"semi_axes": organ.semi_axes_m, "frequency": _geodesic_frequency(organ, default)}
 
 
 ORGAN_KINDS.register("ellipsoid", OrganKind(
-    build=lambda organ: ellipsoid_mesh(**_geodesic_params(organ)), convex=True,
-    requires=("semi_axes_m",), accepts=("resolution_m",), make=ellipsoid_mesh))
+    build=lambda organ: ellipsoid_mesh(**_geodesic_params(organ, ELLIPSOID_FREQUENCY)), convex=True,
+    requires=("semi_axes_m",), accepts=("resolution_m",), make=ellipsoid_mesh,
+    faces=lambda organ: geodesic_faces(_geodesic_frequency(organ, ELLIPSOID_FREQUENCY))))
 ORGAN_KINDS.register("egg", OrganKind(
-    build=lambda organ: egg_mesh(**_geodesic_params(organ)), convex=True,
-    requires=("semi_axes_m",), accepts=("resolution_m",), make=egg_mesh))
-ORGAN_KINDS.register("heart", OrganKind(build=lambda organ: heart_mesh(), convex=False, make=heart_mesh))
+    build=lambda organ: egg_mesh(**_geodesic_params(organ, EGG_FREQUENCY)), convex=True,
+    requires=("semi_axes_m",), accepts=("resolution_m",), make=egg_mesh,
+    faces=lambda organ: geodesic_faces(_geodesic_frequency(organ, EGG_FREQUENCY))))
+ORGAN_KINDS.register("heart", OrganKind(build=lambda organ: heart_mesh(), convex=False, make=heart_mesh,
+                                        faces=lambda organ: mesh_file_faces(HEART_PATH)))
 ORGAN_KINDS.register("mesh", OrganKind(
-    build=lambda organ: user_mesh(organ.file, scale=organ.scale), convex=False,
-    requires=("file",), accepts=("scale",), make=user_mesh))
+    build=lambda organ: user_mesh(organ.file, scale=organ.scale, max_faces=None), convex=False,
+    requires=("file",), accepts=("scale",), make=user_mesh, faces=lambda organ: mesh_file_faces(organ.file)))
 ORGAN_KINDS.seal_builtins()
 
 
@@ -308,13 +382,48 @@ def organ_kind(kind: str) -> OrganKind:
         raise OrganError(str(exc)) from None
 
 
-def build_organ_mesh(organ: Organ) -> trimesh.Trimesh:
+def faces_driver(organ: Organ) -> str:
+    """The organ field that sets the number of faces, for the budget's message."""
+    if organ.file is not None:
+        return "organ.file"
+    return "organ.resolution_m" if organ.resolution_m is not None else "organ.type"
+
+
+def check_faces(organ: Organ, max_faces: int = limits.MESH_FACES) -> None:
+    """Raise `BudgetError` if the organ's mesh would have more than `max_faces` faces (without building it;
+    nothing is checked for a kind that cannot say, `OrganKind.faces`)."""
+    kind = organ_kind(organ.type)
+    if kind.faces is not None:
+        hint = "use a coarser organ.resolution_m" if organ.resolution_m is not None else "use a smaller mesh"
+        limits.check(kind.faces(organ), "mesh_faces", max_faces, what="mesh faces", hint=hint,
+                     field=faces_driver(organ))
+
+
+def _check_size(organ: Organ, mesh: trimesh.Trimesh) -> None:
+    """OrganError unless every bounding-box side is within [MIN_SIZE_M, 2·MAX_SIZE_M] (physical sizes)."""
+    sides = mesh.bounds[1] - mesh.bounds[0]
+    if not (np.all(np.isfinite(sides)) and sides.min() >= limits.MIN_SIZE_M and sides.max() <= 2 * limits.MAX_SIZE_M):
+        field = "scale" if organ.file is not None else "semi_axes_m"
+        raise OrganError(
+            f"the organ mesh measures {' x '.join(f'{x:.3g}' for x in sides)} m: every side must be within "
+            f"[{limits.MIN_SIZE_M:g}, {2 * limits.MAX_SIZE_M:g}] m (check the mesh units and organ.scale)", field)
+
+
+def build_organ_mesh(organ: Organ, max_faces: int = limits.MESH_FACES) -> trimesh.Trimesh:
     """The organ mesh in {o}, metres, of a scene's ``organ`` section (`usvs.scene.Organ`).
 
+    The face count is checked against `max_faces` before building (`check_faces`) and after.
+
     Raises:
-        OrganError: unknown kind, or a mesh that cannot be built or loaded (the message says why).
+        OrganError: unknown kind, a mesh that cannot be built or loaded, or one whose size is not physical
+            (the message says why; `OrganError.field` names the organ field).
+        BudgetError: more faces than `max_faces`.
     """
-    return organ_kind(organ.type).build(organ)
+    check_faces(organ, max_faces)
+    mesh = organ_kind(organ.type).build(organ)
+    limits.check(len(mesh.faces), "mesh_faces", max_faces, what="mesh faces", field=faces_driver(organ))
+    _check_size(organ, mesh)
+    return mesh
 
 
 def make_organ_mesh(kind: str, **params) -> trimesh.Trimesh:
