@@ -34,6 +34,7 @@ from usvs.scene import (
     default_scene_path,
     docs_with_table,
     load_scene,
+    parse_yaml_value,
     scene_json_schema,
     scene_reference_table,
 )
@@ -254,8 +255,8 @@ BAD_CASES = [
         "finite",
     ),  # fmt: skip
     ("negative-gain", _mutated(_set("servo.gain", -1.0)), "servo.gain", "must be > 0 (got -1.0)"),
-    ("zero-size", _mutated(_set("organ.semi_axes_m", [0.01, 0.0, 0.04])), "organ.semi_axes_m[1]", "> 0"),
-    ("negative-width", _mutated(_set("probe.image_width_m", -0.1)), "probe.image_width_m", "> 0"),
+    ("zero-size", _mutated(_set("organ.semi_axes_m", [0.01, 0.0, 0.04])), "organ.semi_axes_m[1]", ">= 1e-05"),
+    ("negative-width", _mutated(_set("probe.image_width_m", -0.1)), "probe.image_width_m", ">= 1e-05"),
     ("zero-duration", _mutated(_set("duration_s", 0)), "duration_s", "> 0"),
     ("negative-noise", _mutated(_set("imaging.contour_noise_m", -1e-4)), "imaging.contour_noise_m", ">= 0"),
     ("negative-seed", _mutated(_set("seed", -3)), "seed", ">= 0"),
@@ -275,7 +276,7 @@ BAD_CASES = [
      "distinct"),
     ("five-joints", _mutated(_set("robot.joints", ["j1", "j2", "j3", "j4", "j5"])), "robot.joints",
      "must be a list of 6 strings"),
-    ("zero-image-rate", _mutated(_set("rates.image_hz", 0)), "rates.image_hz", "> 0"),
+    ("zero-image-rate", _mutated(_set("rates.image_hz", 0)), "rates.image_hz", ">= 0.001"),
     ("control-below-image", _mutated(_set("rates.control_hz", 10)), "rates.control_hz", ">= rates.image_hz"),
     ("control-not-multiple", _mutated(_set("rates.image_hz", 30)), "rates.control_hz", "integer multiple"),
     ("physics-not-multiple", _mutated(_set("rates.physics_dt_s", 0.003)), "rates.physics_dt_s", "integer multiple"),
@@ -541,11 +542,12 @@ def _rodrigues(rotvec: np.ndarray) -> np.ndarray:
     return np.eye(3) + math.sin(theta) * K + (1.0 - math.cos(theta)) * K @ K
 
 
-FINITE = st.floats(min_value=-1e3, max_value=1e3, allow_nan=False, allow_infinity=False)
+POSITION = st.floats(min_value=-5.0, max_value=5.0, allow_nan=False, allow_infinity=False)
+ANGLE = st.floats(min_value=-360.0, max_value=360.0, allow_nan=False, allow_infinity=False)
 
 
 @settings(max_examples=200, deadline=None)
-@given(position=st.tuples(FINITE, FINITE, FINITE), rotation=st.tuples(FINITE, FINITE, FINITE))
+@given(position=st.tuples(POSITION, POSITION, POSITION), rotation=st.tuples(ANGLE, ANGLE, ANGLE))
 def test_pose_matrix_is_a_rigid_transform(position, rotation):
     T = Pose(position_m=position, rotation_deg=rotation).matrix()
     assert T.shape == (4, 4)
@@ -717,7 +719,8 @@ def test_bmode_section_is_generated_from_bmode_params():
 
 
 def test_bmode_bounds_give_the_scene_messages(tmp_path):
-    for key, value, words in (("width_px", 4, "must be >= 8 (got 4)"), ("pixel_size_m", 0.0, "must be > 0 (got 0.0)"),
+    for key, value, words in (("width_px", 4, "must be >= 8 (got 4)"),
+                              ("pixel_size_m", 0.0, "must be >= 1e-06 (got 0.0)"),
                               ("shadow_strength", 1.0, "must be < 1 (got 1.0)"), ("tgc", "yes", "true or false"),
                               ("noise_std", -0.1, "must be >= 0 (got -0.1)"), ("gain_db", math.inf, "finite")):
         path = write(tmp_path, _mutated(_set(f"imaging.bmode.{key}", value)))
@@ -913,3 +916,58 @@ def test_registries_do_not_import_the_scene_package():
             "print(sorted(m for m in sys.modules if m.startswith('usvs.scene')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+# ---------------------------------------------------------------------------------------------
+# Format version, budgets, YAML 1.2 scalars
+
+
+def test_version_absent_is_one_and_every_shipped_scene_says_so(tmp_path):
+    assert "version" not in minimal_dict()
+    assert load_scene(write(tmp_path, yaml.safe_dump(minimal_dict()))).version == 1
+    for path in sorted(SCENES_DIR.rglob("*.yaml")):
+        assert yaml.safe_load(path.read_text())["version"] == 1, path
+
+
+def test_an_older_version_is_migrated_when_a_migration_exists(tmp_path, monkeypatch):
+    from usvs.scene import versions
+
+    def rename_gain(data: dict) -> dict:  # a hypothetical version 0 that called servo.gain "lambda"
+        servo = dict(data.pop("servo", {}))
+        servo["gain"] = servo.pop("lambda")
+        return {**data, "servo": servo}
+
+    data = {**minimal_dict(), "version": 0, "servo": {"lambda": 0.7}}
+    path = write(tmp_path, yaml.safe_dump(data))
+    with pytest.raises(SceneError, match="version: scene format version 0 is not supported"):
+        load_scene(path)
+    monkeypatch.setitem(versions.MIGRATIONS, 0, rename_gain)
+    scene = load_scene(path)
+    assert scene.version == 1 and scene.servo.gain == 0.7
+
+
+def test_a_budget_refuses_and_the_limits_section_raises_it(tmp_path):
+    data = minimal_dict()
+    data["organ"]["resolution_m"] = 1e-4  # f = ceil(1.05 * 0.04 / 1e-4) = 420: 20 f² = 3 528 000 faces
+    path = write(tmp_path, yaml.safe_dump(data))
+    with pytest.raises(SceneError) as info:
+        load_scene(path)
+    assert info.value.field == "organ.resolution_m"
+    assert info.value.reason.startswith("3.53e+06 mesh faces exceed the budget of 2e+06 (limits.mesh_faces)")
+    data["limits"] = {"mesh_faces": 4_000_000}
+    assert load_scene(write(tmp_path, yaml.safe_dump(data))).limits.mesh_faces == 4_000_000
+
+
+def test_overrides_with_yaml11_values_are_refused_with_their_field(tmp_path):
+    path = write(tmp_path, yaml.safe_dump(minimal_dict()))
+    with pytest.raises(SceneError) as info:
+        load_scene(path, {"servo.gain": parse_yaml_value("1:30")})
+    assert info.value.field == "servo.gain" and "YAML 1.1 reads it as 90" in info.value.reason
+    with pytest.raises(SceneError, match=r"servo.gain: must be a number \(got '1:30'\)"):
+        load_scene(path, {"servo.gain": parse_yaml_value("'1:30'")})  # quoted: text, refused as text
+
+
+@pytest.mark.parametrize(("text", "value"), [("1e-6", 1e-6), ("-0.5", -0.5), ("25", 25), (".5", 0.5),
+                                             ("true", True), ("FALSE", False), ("null", None), ("'yes'", "yes")])
+def test_yaml12_scalars_read_as_written(text, value):
+    assert parse_yaml_value(text) == value and type(parse_yaml_value(text)) is type(value)

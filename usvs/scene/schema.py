@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 import numpy as np
 from pydantic import Field, ValidationInfo, field_validator, model_validator
 
+from usvs import limits
 from usvs.geometry import pose_from_rotvec
 from usvs.imaging.bmode import BmodeParams
 from usvs.resources import DEFAULT_ARM_PATH
@@ -37,12 +38,14 @@ from usvs.scene.values import (
     Finite,
     Joints6,
     NonNegative,
+    Position,
     Positive,
-    PositiveVec3,
     RegistryName,
+    Rotation,
     SceneModel,
+    Size,
+    SizeVec3,
     StrictBool,
-    Vec3,
     model_from_dataclass,
     resolve_path,
 )
@@ -53,6 +56,9 @@ if TYPE_CHECKING:
 DEFAULT_ROBOT_MODEL = DEFAULT_ARM_PATH
 MESH_SUFFIXES = (".stl", ".obj", ".ply")
 MAX_PHYSICS_DT_S = 0.005
+MIN_PHYSICS_DT_S = 1e-6
+SCENE_VERSION = 1
+"""The scene format version this code reads and writes (`usvs.scene.versions` migrates older ones)."""
 _RATE_TOLERANCE = 1e-9
 
 _ORGAN_KINDS = RegistryName("usvs.imaging.organs", "ORGAN_KINDS")
@@ -65,6 +71,12 @@ ImagingModeName = Annotated[str, RegistryName("usvs.imaging.sensors", "IMAGING_M
 EstimateAt = Literal["current", "desired", "mean"]
 InverseKind = Literal["pinv", "damped"]
 Name = Annotated[str, Field(strict=True, min_length=1)]
+MotionFrequency = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=10.0)]
+MeshScale = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=1e-6, le=1e3)]
+NoiseLength = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0, le=1.0)]
+NoiseAngle = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0, le=180.0)]
+Rate = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=1e-3, le=1e6)]
+PhysicsStep = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=MIN_PHYSICS_DT_S)]
 JointNames6 = tuple[Name, Name, Name, Name, Name, Name]
 
 #: The optional organ fields an organ kind requires or accepts (`OrganKind.requires`, `.accepts`), in the
@@ -81,7 +93,7 @@ NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
 
 def _is_integer_ratio(a: float, b: float) -> bool:
     ratio = a / b
-    return abs(ratio - round(ratio)) <= _RATE_TOLERANCE * max(1.0, ratio)
+    return math.isfinite(ratio) and abs(ratio - round(ratio)) <= _RATE_TOLERANCE * max(1.0, ratio)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -91,9 +103,10 @@ def _is_integer_ratio(a: float, b: float) -> bool:
 class Pose(SceneModel):
     """A rigid pose aMb: position in metres and θu rotation vector in degrees (the paper's ᵇpₒ)."""
 
-    position_m: Vec3 = Field(description="Translation (x, y, z) of frame b in frame a.")
-    rotation_deg: Vec3 = Field(
-        (0.0, 0.0, 0.0), description="θu rotation vector (θux, θuy, θuz): axis u times angle θ, in degrees."
+    position_m: Position = Field(description="Translation (x, y, z) of frame b in frame a, each within ±5 m.")
+    rotation_deg: Rotation = Field(
+        (0.0, 0.0, 0.0),
+        description="θu rotation vector (θux, θuy, θuz): axis u times angle θ, in degrees, each within ±360.",
     )
 
     def matrix(self) -> np.ndarray:
@@ -107,8 +120,10 @@ ZERO_POSE = Pose(position_m=(0.0, 0.0, 0.0), rotation_deg=(0.0, 0.0, 0.0))
 class Motion(SceneModel):
     """Periodic organ motion: wto(t) = wto + amplitude_m · sin(2π·frequency_hz·t + phase_rad), in {w}."""
 
-    amplitude_m: Vec3 = Field(description="Amplitude of the translation along the world x, y, z axes.")
-    frequency_hz: Positive = Field(0.25, description="Frequency of the motion (0.25 Hz: 15 breaths a minute).")
+    amplitude_m: Position = Field(description="Amplitude of the translation along the world x, y, z axes.")
+    frequency_hz: MotionFrequency = Field(
+        0.25, description="Frequency of the motion (0.25 Hz: 15 breaths a minute), at most 10 Hz."
+    )
     phase_rad: Finite = Field(0.0, description="Phase at t = 0.")
 
     def offset(self, t: float) -> np.ndarray:
@@ -123,18 +138,20 @@ class Organ(SceneModel):
         description="Shape, an organ kind (usvs.imaging.organs.ORGAN_KINDS): ellipsoid (exact quadric, meshed), egg "
         "(ellipsoid with one end swollen), heart (a generated heart-like mesh), mesh (your own STL/OBJ/PLY file)."
     )
-    semi_axes_m: PositiveVec3 | None = Field(
+    semi_axes_m: SizeVec3 | None = Field(
         None,
-        description="Semi-axes (a1, a2, a3) along the organ x, y, z axes (egg: half extents). Required for "
-        "ellipsoid and egg; must be null for heart and mesh, whose size comes from their mesh.",
+        description="Semi-axes (a1, a2, a3) along the organ x, y, z axes (egg: half extents), 10 µm to 10 m. "
+        "Required for ellipsoid and egg; must be null for heart and mesh, whose size comes from their mesh.",
     )
     file: Path | None = Field(
         None,
         description="Mesh file (STL/OBJ/PLY) for type mesh, relative to the scene file; must exist. "
         "Null for the other types.",
     )
-    scale: Positive = Field(1.0, description="Factor on the mesh vertices (0.001 for a mesh in mm); type mesh only.")
-    resolution_m: Positive | None = Field(
+    scale: MeshScale = Field(
+        1.0, description="Factor on the mesh vertices (0.001 for a mesh in mm), 1e-6 to 1000; type mesh only."
+    )
+    resolution_m: Size | None = Field(
         None,
         description="Target edge length of the generated surface mesh (ellipsoid, egg); null = the mesh "
         "builder's default. Coarse meshes make tests fast. Must be null for heart and mesh (fixed files).",
@@ -177,8 +194,8 @@ class Organ(SceneModel):
 class Probe(SceneModel):
     """The 2D probe: geometric field of view and the calibration error of eMs."""
 
-    image_width_m: Positive = Field(0.12, description="Field of view width: x ∈ [−w/2, w/2] in {s} (geometric mode).")
-    image_depth_m: Positive = Field(0.12, description="Field of view depth: y ∈ [0, depth] in {s} (geometric mode).")
+    image_width_m: Size = Field(0.12, description="Field of view width: x ∈ [−w/2, w/2] in {s} (geometric mode).")
+    image_depth_m: Size = Field(0.12, description="Field of view depth: y ∈ [0, depth] in {s} (geometric mode).")
     calibration_error: Pose = Field(
         ZERO_POSE,
         description="Error on the probe calibration eMs used by the pose estimator (eq 27): "
@@ -218,14 +235,14 @@ class AdaptiveGain(SceneModel):
 class PoseNoise(SceneModel):
     """Standard deviations of the Gaussian noise added to the pose estimate sMo at every frame."""
 
-    position_m: NonNegative = Field(0.0, description="Std of the noise on each translation component.")
-    rotation_deg: NonNegative = Field(0.0, description="Std of the noise on each θu component.")
+    position_m: NoiseLength = Field(0.0, description="Std of the noise on each translation component, at most 1 m.")
+    rotation_deg: NoiseAngle = Field(0.0, description="Std of the noise on each θu component, at most 180.")
 
 
 class EstimateModel(SceneModel):
     """The paper's modelling errors: the estimates the paper's L̂ is computed with (eqs 20–27)."""
 
-    semi_axes_m: PositiveVec3 | None = Field(
+    semi_axes_m: SizeVec3 | None = Field(
         None,
         description="Estimated ellipsoid semi-axes (a1, a2, a3). Null = the true ones (ellipsoid only); "
         "required for egg, heart and mesh when servo.interaction is paper.",
@@ -284,9 +301,11 @@ class Servo(SceneModel):
 class Rates(SceneModel):
     """Loop rates: image (servo) ≤ control (IK) ≤ physics, with integer ratios."""
 
-    image_hz: Positive = Field(25.0, description="Image and servo rate (25 Hz in the paper).")
-    control_hz: Positive = Field(250.0, description="IK rate; the twist is held between images.")
-    physics_dt_s: Positive = Field(0.002, description=f"MuJoCo time step, ≤ {MAX_PHYSICS_DT_S} s.")
+    image_hz: Rate = Field(25.0, description="Image and servo rate (25 Hz in the paper), 0.001 Hz to 1 MHz.")
+    control_hz: Rate = Field(250.0, description="IK rate; the twist is held between images.")
+    physics_dt_s: PhysicsStep = Field(
+        0.002, description=f"MuJoCo time step, {MIN_PHYSICS_DT_S:g} to {MAX_PHYSICS_DT_S} s."
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> Rates:
@@ -372,7 +391,7 @@ class Imaging(SceneModel):
     mode: ImagingModeName = Field(
         "geometric", description="geometric (exact mesh section) or bmode (simulated image + contour extraction)."
     )
-    contour_noise_m: NonNegative = Field(0.0, description="Std of Gaussian noise on each contour point.")
+    contour_noise_m: NoiseLength = Field(0.0, description="Std of Gaussian noise on each contour point, at most 1 m.")
     bmode: BMode = Field(BMode(), description="B-mode image parameters (used in bmode mode).")
 
 
@@ -404,7 +423,10 @@ class Robot(SceneModel):
     @model_validator(mode="after")
     def _model_exists(self) -> Robot:
         if self.model is not None and not self.model.is_file():
-            raise FieldIssue("model", f"MJCF file not found: {self.model}")
+            raise FieldIssue("model", f"MJCF file not found (or not a regular file): {self.model}")
+        if self.model is not None and self.model.stat().st_size > limits.MJCF_FILE_BYTES:
+            raise FieldIssue("model", f"MJCF file larger than {limits.MJCF_FILE_BYTES} bytes "
+                             f"(usvs.limits.MJCF_FILE_BYTES): {self.model}")
         if len(set(self.joints)) != len(self.joints):
             raise FieldIssue("joints", f"must be distinct joint names (got {', '.join(self.joints)})")
         return self
@@ -430,6 +452,25 @@ class Record(SceneModel):
     figure: StrictBool = Field(True, description="Write the paper's four-panel figure (figure.png).")
 
 
+class Limits(SceneModel):
+    """Budgets of the sizes that drive a run's memory and time (`usvs.limits`), checked before allocating.
+
+    A scene over a budget is refused with a line saying what it would need; this section raises a budget
+    explicitly. The scene file's own size and nesting caps cannot be raised from inside the file.
+    """
+
+    mesh_faces: Count = Field(limits.MESH_FACES, description="Faces of the organ mesh, generated or loaded.")
+    image_pixels: Count = Field(limits.IMAGE_PIXELS, description="Pixels of one B-mode image.")
+    speckle_elements: Count = Field(limits.SPECKLE_ELEMENTS, description="Scatterers of the B-mode speckle field.")
+    frames: Count = Field(limits.FRAMES, description="Image frames of a run (duration × image rate).")
+    physics_steps: Count = Field(limits.PHYSICS_STEPS, description="MuJoCo steps of a run (duration / step).")
+    physics_steps_per_image: Count = Field(limits.PHYSICS_STEPS_PER_IMAGE, description="MuJoCo steps per image.")
+    recording_bytes: Count = Field(limits.RECORDING_BYTES, description="Estimated size of the Rerun recording.")
+    memory_bytes: Count = Field(
+        limits.MEMORY_BYTES, description="Estimated memory of the mesh, the speckle field and the frames kept."
+    )
+
+
 class Scene(SceneModel):
     """One whole experiment (a validated scene file). Immutable; paths are absolute."""
 
@@ -438,6 +479,9 @@ class Scene(SceneModel):
         description="Run name, used for the output folder runs/<name>/; default: the scene file's stem. "
         "Letters, digits, '_', '.', '-'.",
         json_schema_extra=lambda schema: (schema.pop("default", None), schema.update(pattern=NAME_RE.pattern)),
+    )
+    version: Annotated[int, Field(strict=True, ge=1, le=SCENE_VERSION)] = Field(
+        SCENE_VERSION, description="Scene format version (absent: 1); a newer one needs a newer usvs."
     )
     description: str = Field("", description="Free text.")
     seed: Annotated[int, Field(strict=True, ge=0)] = Field(0, description="Seed of every random draw of the run.")
@@ -452,6 +496,7 @@ class Scene(SceneModel):
     imaging: Imaging = Field(Imaging(), description="How the contour is obtained.")
     robot: Robot = Field(Robot(), description="The arm.")
     record: Record = Field(Record(), description="Outputs.")
+    limits: Limits = Field(Limits(), description="Resource budgets (raise one to allow a larger run).")
 
     @model_validator(mode="before")
     @classmethod
@@ -496,6 +541,9 @@ class Scene(SceneModel):
             raise FieldIssue(
                 "duration_s", f"must cover at least one image frame (>= {format_number(1.0 / self.rates.image_hz)} s)"
             )
+        from usvs.scene.budgets import check_budgets  # imports the organ kinds
+
+        check_budgets(self)
         return self
 
     @property

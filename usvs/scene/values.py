@@ -1,7 +1,9 @@
 """Value types of scene fields: strict finite numbers, names checked against a registry, and sections
 generated from a dataclass.
 
-Numbers are strict (no strings, no booleans, no NaN/inf) and positive where physical. A field named
+Numbers are strict (no strings, no booleans, no NaN/inf), positive where physical and within physically
+meaningful ranges (`usvs.limits`): a size between 10 µm and 10 m (`Size`), a position within 5 m
+(`Position`), a rotation component within ±360° (`Angle`). A field named
 from a `usvs.registry.Registry` (``servo.features``, ``organ.type``, …) accepts every registered name,
 including plugins registered at run time, and its JSON schema lists the built-in names
 (`Registry.builtin_names`). A section such as ``imaging.bmode`` is generated from the dataclass that
@@ -22,6 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, GetCoreSchemaHandler, GetJson
 from pydantic import create_model as _create_model
 from pydantic_core import CoreSchema, core_schema
 
+from usvs import limits
 from usvs.registry import Registry
 from usvs.scene.errors import describe_value
 
@@ -31,8 +34,14 @@ NonNegative = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
 Count = Annotated[int, Field(strict=True, ge=1)]
 StrictBool = Annotated[bool, Field(strict=True)]
 StrictStr = Annotated[str, Field(strict=True)]
+Size = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=limits.MIN_SIZE_M, le=limits.MAX_SIZE_M)]
+Coordinate = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-limits.MAX_POSITION_M,
+                                    le=limits.MAX_POSITION_M)]
+Angle = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-limits.MAX_ANGLE_DEG, le=limits.MAX_ANGLE_DEG)]
 Vec3 = tuple[Finite, Finite, Finite]
-PositiveVec3 = tuple[Positive, Positive, Positive]
+Position = tuple[Coordinate, Coordinate, Coordinate]
+Rotation = tuple[Angle, Angle, Angle]
+SizeVec3 = tuple[Size, Size, Size]
 Joints6 = tuple[Finite, Finite, Finite, Finite, Finite, Finite]
 
 

@@ -11,6 +11,7 @@
 # desired cut is oblique, 3 mm from the centre. Convergence tolerance is looser than in geometric mode:
 # the extracted contour is noisy. The closed loop converges in ≈ 16 s (16.0 s: python -m usvs.run at
 # commit 191ec01).
+version: 1
 name: egg_bmode
 description: "Paper simulation B (Fig. 6): egg in B-mode images, rough estimates, lambda = 0.3."
 seed: 0

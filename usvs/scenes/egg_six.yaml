@@ -9,6 +9,7 @@
 # current and desired features (the largest convergence domain for six features).
 # Compare the final probe pose error with the five-feature law:
 #   python -m usvs.run egg_six --set servo.features=paper
+version: 1
 name: egg_six
 description: "Egg (fine mesh), six features (chi), exact L at the mean: reach the desired probe pose."
 seed: 0

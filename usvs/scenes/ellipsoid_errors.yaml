@@ -9,6 +9,7 @@
 # closed loop converges in ≈ 25 s (24.6 s: python -m usvs.run at commit 191ec01), and a kinematic
 # check still converges with any signs of the 1 cm offsets; many other rotation axes of the same 30°
 # make the section leave the image.
+version: 1
 name: ellipsoid_errors
 description: "Paper simulation A with errors (Fig. 4): +50 % semi-axes, 30 deg and 1 cm per axis on bMo."
 seed: 0

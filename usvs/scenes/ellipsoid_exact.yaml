@@ -12,6 +12,7 @@
 # would not). From the initial pose the scaled error norm is ≈ 18; the closed loop with the arm
 # converges in ≈ 14 s (13.9 s: python -m usvs.run at commit 191ec01). The reached pose may differ
 # from the desired one: many poses give the same ellipse (paper, section IV-A).
+version: 1
 name: ellipsoid_exact
 description: "Paper simulation A (Fig. 3): exact ellipsoid (1, 2.5, 4) cm, exact model, lambda = 1.5."
 seed: 0

@@ -5,6 +5,7 @@
 # minute). The probe starts at the desired pose and must keep the desired section. The exact (boundary)
 # interaction matrix is used, with the feature-drift compensation on: v = −L̂⁺(λe + ∂e/∂t^). Compare with
 #   python -m usvs.run ellipsoid_moving --set servo.motion_compensation=false
+version: 1
 name: ellipsoid_moving
 description: "Moving organ (4 mm, 0.25 Hz): keep the desired section, with motion compensation."
 seed: 0

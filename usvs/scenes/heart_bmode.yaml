@@ -11,6 +11,7 @@
 # margin; the probe face is ≈ 2.6 cm above the centre and the desired cut is oblique, 4 mm from it.
 # λ = 0.07 is slow (time constant ≈ 14 s), hence the long duration: the closed loop converges to the
 # tolerance in ≈ 44 s (44.0 s: python -m usvs.run at commit 191ec01).
+version: 1
 name: heart_bmode
 description: "Paper in-vitro experiment (Fig. 8) in simulation: heart mesh, B-mode, noisy contour, lambda = 0.07."
 seed: 0

@@ -10,6 +10,7 @@
 # scaled error (0.3 mm² of area, all else below 0.005) decays very slowly, because near convergence the
 # probe barely moves out of plane, the estimate is no longer refined, and the area row, where the slope
 # factors of the two sides nearly cancel, is the least accurate one.
+version: 1
 name: heart_estimated
 description: "Heart mesh, geometric sections, model-free L̂ from online normal estimation, lambda = 1.5."
 seed: 0

@@ -7,6 +7,7 @@
 # the mean of the current and desired features (the largest convergence domain for six features).
 # Compare the final probe pose error with the five-feature law:
 #   python -m usvs.run heart_six --set servo.features=paper
+version: 1
 name: heart_six
 description: "Heart mesh, six features (chi), exact L at the mean: reach the desired probe pose, not only the image."
 seed: 0

@@ -3,6 +3,7 @@
 # Tiny test scene: egg_bmode.yaml in 2 s with a small B-mode image (96 × 96 pixels of 0.4 mm, 3.84 cm
 # square), a coarse egg mesh (2 mm edges), slow loop rates, a start close to the goal (≈ 3 mm, 3.4°;
 # scaled error norm ≈ 7.6) and a higher gain than the paper's 0.3.
+version: 1
 name: bmode_short
 description: "Test: egg in small B-mode images, paper interaction, 2 s."
 duration_s: 2.0

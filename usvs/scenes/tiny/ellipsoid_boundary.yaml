@@ -3,6 +3,7 @@
 # Tiny test scene: ellipsoid_short.yaml with the boundary (contour integral) interaction matrix built
 # from the true surface normals of the mesh faces the image plane cuts: exact up to the meshing, so it
 # should converge faster than the paper's L̂ from the same start.
+version: 1
 name: ellipsoid_boundary
 description: "Test: boundary interaction on a coarse ellipsoid, 2 s."
 duration_s: 2.0

@@ -4,6 +4,7 @@
 # (25 / 100 / 200 Hz), a start close to the goal (≈ 2 mm, 2°; scaled error norm ≈ 8) and a high gain,
 # so the loop runs in a few seconds of wall time. Loose tolerance: the paper's L̂ is approximate and the
 # coarse mesh is not an exact ellipsoid.
+version: 1
 name: ellipsoid_short
 description: "Test: paper interaction on a coarse ellipsoid, 2 s."
 duration_s: 2.0
