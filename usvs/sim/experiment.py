@@ -6,11 +6,13 @@ chosen by name from its registry (`usvs.registry`): the feature set (``servo.fea
 interaction model (``servo.interaction``), the control law (``servo.law``), the imaging mode
 (``imaging.mode``) and the organ kind (``organ.type``), so a new one is added without editing this file.
 Problems that only show once the scene is built (the desired image plane misses the organ, the initial
-pose is out of reach) are reported as `SceneError`s naming the field.
+pose is out of reach, the arm model is not a valid MJCF, a mesh file over the face budget or of an
+unphysical size, a speckle field over its budget) are reported as `SceneError`s naming the field.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,10 +22,11 @@ import trimesh
 from usvs.geometry import inverse
 from usvs.imaging.organs import OrganError, build_organ_mesh
 from usvs.imaging.sensors import IMAGING_MODES, Imaging, Observation, TargetLost
+from usvs.limits import BudgetError
 from usvs.scene import Scene, SceneError
 from usvs.sim.estimation import PoseEstimator
 from usvs.sim.robot import IKError, ProbeIK
-from usvs.sim.world import World, build_world, flange_pose, probe_calibration, set_joint_positions
+from usvs.sim.world import World, WorldError, build_world, flange_pose, probe_calibration, set_joint_positions
 from usvs.vision.feature_set import FeatureSet, make_feature_set
 from usvs.vision.interaction_model import INTERACTION_MODELS, InteractionModel
 from usvs.vision.moments import polygon_moments
@@ -78,9 +81,36 @@ class Experiment:
 
 def _organ_mesh(scene: Scene, scene_path: Path) -> trimesh.Trimesh:
     try:
-        return build_organ_mesh(scene.organ)
+        return build_organ_mesh(scene.organ, scene.limits.mesh_faces)
+    except BudgetError as err:
+        raise SceneError(scene_path, str(err), err.field or "organ") from None
     except OrganError as err:
-        raise SceneError(scene_path, str(err), "organ.file" if scene.organ.file is not None else "organ") from None
+        field = err.field or ("file" if scene.organ.file is not None else None)
+        raise SceneError(scene_path, str(err), f"organ.{field}" if field else "organ") from None
+
+
+#: ArmConfig field (named in a WorldError as "(ArmConfig.<field>)") → the scene field that sets it.
+_ARM_FIELDS = {"joint_names": "robot.joints", "flange_site": "robot.flange_site", "probe_site": "robot.probe_site",
+               "home_keyframe": "robot.home_keyframe", "probe_offset": "robot.probe_offset"}
+
+
+def _world(scene: Scene, scene_path: Path, mesh: trimesh.Trimesh, wMo: np.ndarray) -> World:
+    """The MuJoCo world; a `WorldError` (bad arm model, names, offset) becomes a `SceneError` naming the field."""
+    try:
+        return build_world(mesh, wMo, scene.robot.arm_config(), physics_dt=scene.rates.physics_dt_s)
+    except WorldError as err:
+        named = re.search(r"ArmConfig\.(\w+)", str(err))
+        field = _ARM_FIELDS.get(named.group(1), "robot.model") if named else "robot.model"
+        raise SceneError(scene_path, str(err), field) from None
+
+
+def _imaging(scene: Scene, scene_path: Path, mesh: trimesh.Trimesh, rng: np.random.Generator,
+             with_normals: bool) -> Imaging:
+    """The scene's imaging mode; a size over its budget (the speckle field) becomes a `SceneError`."""
+    try:
+        return IMAGING_MODES.get(scene.imaging.mode).from_scene(scene, mesh, rng, with_normals=with_normals)
+    except BudgetError as err:
+        raise SceneError(scene_path, str(err), err.field or f"limits.{err.budget}") from None
 
 
 def _initial_joints(scene: Scene, scene_path: Path, world: World, ik: ProbeIK, wMo: np.ndarray) -> np.ndarray:
@@ -136,7 +166,7 @@ def build_experiment(scene: Scene, scene_path: str | Path, *, mesh: trimesh.Trim
     rng = np.random.default_rng(scene.seed)
     mesh = _organ_mesh(scene, scene_path) if mesh is None else mesh
     wMo = scene.organ.pose_at(0.0)
-    world = build_world(mesh, wMo, scene.robot.arm_config(), physics_dt=scene.rates.physics_dt_s)
+    world = _world(scene, scene_path, mesh, wMo)
     ik = ProbeIK(world, max_joint_speed=scene.robot.joint_velocity_limit_rad_s, posture_cost=scene.robot.posture_cost)
     q0 = _initial_joints(scene, scene_path, world, ik, wMo)
     eMs = probe_calibration(world)
@@ -145,7 +175,7 @@ def build_experiment(scene: Scene, scene_path: str | Path, *, mesh: trimesh.Trim
     feature_set = make_feature_set(scene.servo.features)
     model = INTERACTION_MODELS.get(scene.servo.interaction).from_scene(feature_set, scene, mesh)
     law = CONTROL_LAWS.get(scene.servo.law).from_scene(scene)
-    imaging = IMAGING_MODES.get(scene.imaging.mode).from_scene(scene, mesh, rng, with_normals=model.uses_true_normals)
+    imaging = _imaging(scene, scene_path, mesh, rng, model.uses_true_normals)
     desired = _desired_observation(scene, scene_path, imaging)
     s_star = feature_set.features(polygon_moments(desired.contour, feature_set.moment_order))
 

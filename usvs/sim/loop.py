@@ -24,7 +24,7 @@ from tqdm import tqdm
 from usvs.sim.driver import ArmDriver
 from usvs.sim.experiment import Experiment
 from usvs.sim.monitor import SafetyMonitor
-from usvs.sim.step import STATUSES, ServoStep, Stop, relative_interaction_error
+from usvs.sim.step import STATUSES, ServoStep, Stop, internal_error, relative_interaction_error
 from usvs.sim.trace import FrameRecord
 
 __all__ = ["STATUSES", "RunResult", "relative_interaction_error", "run_loop"]
@@ -37,7 +37,8 @@ class RunResult:
     status: one of `STATUSES`; message: why it stopped, in words; status_frame: the image frame at
     which it stopped; frames: one `FrameRecord` per image frame; monitor: the safety counters;
     convergence_time_s: simulated time at which the final streak below tolerance began (None if not
-    converged); wall_time_s: wall-clock duration of the loop.
+    converged); wall_time_s: wall-clock duration of the loop; exception: the unexpected exception (a bug)
+    that stopped the run with status ``error``, None otherwise (the command line exits 1 with its traceback).
     """
 
     status: str
@@ -48,6 +49,7 @@ class RunResult:
     convergence_time_s: float | None
     wall_time_s: float
     extras: dict = field(default_factory=dict)
+    exception: Exception | None = None
 
 
 def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None, progress: bool = False) -> RunResult:
@@ -68,22 +70,35 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
     arm = ArmDriver(exp, monitor)
     frames: list[FrameRecord] = []
     stop, stop_frame = Stop("timeout", step.timeout.message), n_frames - 1
+    exception: Exception | None = None
     wall_start = time.perf_counter()
     with tqdm(total=n_frames, disable=not progress, unit="frame", leave=False) as bar:
         for k in range(n_frames):
-            record, frame_stop = step.run(k)
-            frames.append(record)
-            if recorder is not None:
-                recorder.log_frame(record, exp.world.data)
+            try:
+                frame_stop = _frame(k, step, arm, frames, recorder)
+            except Exception as exc:  # a bug: stop here, hold the arm, say which frame and what was raised
+                frame_stop, exception = internal_error(k, k * step.image_dt, exc), exc
             bar.update(1)
-            if k % 10 == 0:
-                bar.set_postfix(error=f"{record.error_norm:.3g}")
-            if frame_stop is None:
-                frame_stop = arm.hold(record.twist)
+            if k % 10 == 0 and frames:
+                bar.set_postfix(error=f"{frames[-1].error_norm:.3g}")
             if frame_stop is not None:
                 stop, stop_frame = frame_stop, k
                 break
-    arm.hold_still()
+    try:
+        arm.hold_still()
+    except Exception as exc:
+        if exception is None:
+            stop, exception = internal_error(stop_frame, stop_frame * step.image_dt, exc), exc
     converged_at = step.convergence_time_s if stop.status == "converged" else None
     return RunResult(stop.status, stop.message, stop_frame, frames, monitor, converged_at,
-                     time.perf_counter() - wall_start)
+                     time.perf_counter() - wall_start, exception=exception)
+
+
+def _frame(k: int, step: ServoStep, arm: ArmDriver, frames: list[FrameRecord], recorder) -> Stop | None:
+    """Image frame k: the servo step (its record appended to `frames` and logged), then the arm driven for one
+    image period; the stop if the run ends at this frame."""
+    record, frame_stop = step.run(k)
+    frames.append(record)
+    if recorder is not None:
+        recorder.log_frame(record, step.exp.world.data)
+    return frame_stop if frame_stop is not None else arm.hold(record.twist)

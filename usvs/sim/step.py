@@ -34,6 +34,13 @@ class Stop(NamedTuple):
     message: str
 
 
+def internal_error(k: int, t: float, exc: BaseException) -> Stop:
+    """The `Stop` of an unexpected exception (a bug) at frame k, time t (s): status error, naming the exception
+    in one line: ``internal error at frame 12 (t = 0.480 s): ZeroDivisionError: float division by zero``."""
+    detail = " ".join(str(exc).split())
+    return Stop("error", f"internal error at frame {k} (t = {t:.3f} s): {type(exc).__name__}: {detail}")
+
+
 class _Servoed(NamedTuple):
     s: np.ndarray
     error: np.ndarray
