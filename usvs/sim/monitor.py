@@ -103,22 +103,16 @@ class SafetyMonitor:
         qdot = (self._qvel[self._v_idx] if self._v_view is None else self._v_view).tolist()
         if not math.isfinite(sum(q) + sum(qdot) + sum(self._ctrl.tolist())):  # NaN and inf propagate into the sum
             raise UnsafeState(f"non-finite joint state or actuator command at t = {self._data.time:.3f} s")
-        for i, (x, lower, upper) in enumerate(zip(q, self._lower, self._upper, strict=True)):
+        for x, lower, upper in zip(q, self._lower, self._upper, strict=True):
             if x < lower or x > upper:
-                self.joint_limit_violations += 1
-                side, bound = (("lower", lower + JOINT_LIMIT_SLACK) if x < lower
-                               else ("upper", upper - JOINT_LIMIT_SLACK))
-                self._stop(f"joint {self.world.joint_names[i]} at {x:.4f} rad is beyond its {side} limit "
-                           f"{bound:.4f} rad")
+                self._joint_range_stop(q)
         speed = [abs(x) for x in qdot]
         fastest = max(speed)
         if fastest > self.max_joint_speed_seen:
             self.max_joint_speed_seen = fastest
-        for i, (x, limit) in enumerate(zip(speed, self._joint_speed_limit, strict=True)):
+        for x, limit in zip(speed, self._joint_speed_limit, strict=True):
             if x > limit:
-                self.joint_speed_limit_violations += 1
-                self._stop(f"joint {self.world.joint_names[i]} speed {x:.4g} rad/s exceeds its limit "
-                           f"{self.max_joint_speed[i]:.4g} rad/s")
+                self._joint_speed_stop(speed)
         # Probe velocity in its own frame: (ω, v), local coordinates.
         mujoco.mj_objectVelocity(self._model, self._data, self._site_type, self._site_id, self._velocity, 1)
         wx, wy, wz, vx, vy, vz = self._velocity.tolist()
@@ -136,6 +130,21 @@ class SafetyMonitor:
                            f"{self.max_linear_speed:.4g} m/s")
             self._stop(f"probe angular speed {math.sqrt(angular_sq):.4g} rad/s exceeds the limit "
                        f"{self.max_angular_speed:.4g} rad/s")
+
+    def _joint_range_stop(self, q: list[float]) -> None:
+        """Count and raise for the first joint of q (6,) rad outside its range (lower or upper limit)."""
+        self.joint_limit_violations += 1
+        i = next(i for i, (x, lo, hi) in enumerate(zip(q, self._lower, self._upper, strict=True)) if x < lo or x > hi)
+        side, bound = ("lower", self._lower[i] + JOINT_LIMIT_SLACK) if q[i] < self._lower[i] else \
+            ("upper", self._upper[i] - JOINT_LIMIT_SLACK)
+        self._stop(f"joint {self.world.joint_names[i]} at {q[i]:.4f} rad is beyond its {side} limit {bound:.4f} rad")
+
+    def _joint_speed_stop(self, speed: list[float]) -> None:
+        """Count and raise for the first joint whose speed (6,) rad/s exceeds its limit."""
+        self.joint_speed_limit_violations += 1
+        i = next(i for i, (x, limit) in enumerate(zip(speed, self._joint_speed_limit, strict=True)) if x > limit)
+        self._stop(f"joint {self.world.joint_names[i]} speed {speed[i]:.4g} rad/s exceeds its limit "
+                   f"{self.max_joint_speed[i]:.4g} rad/s")
 
     def _stop(self, what: str) -> None:
         raise ProtectiveStop(f"protective stop: {what} at t = {self._data.time:.3f} s")
