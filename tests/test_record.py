@@ -4,6 +4,7 @@ synthetic frames that were logged."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections import defaultdict
 from pathlib import Path
 
@@ -12,18 +13,23 @@ import numpy as np
 import pyarrow as pa
 import pytest
 import rerun as rr
+import rerun.blueprint as rrb
 import trimesh
 from scipy.spatial.transform import Rotation
 
 from usvs.geometry import make_pose
 from usvs.output.record import (
+    CLOSE_UP_MARGIN,
     CONDITION,
     ERROR_ENTITIES,
     ERROR_NORM,
+    FOV_Y_DEG,
+    IMAGE,
     IMAGE_BMODE,
     IMAGE_CENTROID,
     IMAGE_CONTOUR,
     IMAGE_CONTOUR_STAR,
+    INTERACTION_ERROR,
     JOINTS,
     ORGAN,
     ORGAN_MESH,
@@ -42,10 +48,20 @@ from usvs.output.record import (
     RecordError,
     bmode_image_transform,
     bmode_pixel_to_plane,
+    close_up,
+    close_up_points,
+    error_entity,
+    error_series,
+    eye_direction,
+    fit_distance,
     geom_trimesh,
+    make_blueprint,
+    records_interaction_error,
     visual_geoms,
 )
+from usvs.output.report import RunLabel
 from usvs.sim.trace import FrameRecord
+from usvs.vision.feature_set import PaperChiFeatures, PaperFeatures
 
 ARM_XML = """
 <mujoco>
@@ -337,3 +353,204 @@ def test_closed_recorder_refuses_frames_and_bad_arguments_raise(model, tmp_path)
                  scene_name="x")
     # Without flush_every boundaries inside the run, close() still writes every frame.
     assert len(read_back(path)[JOINTS]["Scalars:scalars"]) == 2
+
+
+# ----------------------------------------------------------------------------- blueprint and close-up
+
+
+def blueprint_views(part) -> list:
+    """The views (leaves) of a blueprint or container, depth first."""
+    if isinstance(part, rrb.Blueprint):
+        return blueprint_views(part.root_container)
+    if hasattr(part, "class_identifier"):
+        return [part]
+    return [view for child in part.contents for view in blueprint_views(child)]
+
+
+def view_contents(view) -> list[str]:
+    return [view.contents] if isinstance(view.contents, str) else list(view.contents)
+
+
+def shown_entities(bp: rrb.Blueprint) -> set[str]:
+    """Entity paths (without the leading /) the time-series panels show."""
+    return {c.lstrip("/") for v in blueprint_views(bp) if v.class_identifier == "TimeSeries" for c in view_contents(v)}
+
+
+LABEL = RunLabel("egg", "estimated", "paper_chi", "bmode", (("servo.gain", 2.0), ("seed", 3)))
+
+
+@pytest.mark.parametrize("features", [PaperFeatures(), PaperChiFeatures()])
+def test_blueprint_error_panels_follow_the_feature_set(features):
+    bp = make_blueprint(WIDTH, DEPTH, features)
+    shown = shown_entities(bp)
+    assert {entity for entity, *_ in error_series(features)} <= shown
+    chi = error_entity("chi", "")
+    assert (chi in shown) == ("chi" in features.names)
+    assert len(features.names) == (6 if chi in shown else 5)
+
+
+def test_blueprint_shows_the_interaction_error_only_when_the_run_computes_it():
+    assert INTERACTION_ERROR in shown_entities(make_blueprint(WIDTH, DEPTH, interaction_error=True))
+    without = make_blueprint(WIDTH, DEPTH, interaction_error=False)
+    assert INTERACTION_ERROR not in shown_entities(without)
+    assert {ERROR_NORM, CONDITION, JOINTS, TWIST_CMD_LINEAR, TWIST_MEAS_ANGULAR} <= shown_entities(without)
+
+
+@pytest.mark.parametrize("bmode", [False, True])
+def test_blueprint_image_view_hides_the_bmode_entity_in_geometric_mode(bmode):
+    views = blueprint_views(make_blueprint(WIDTH, DEPTH, bmode=bmode))
+    (image_view,) = [v for v in views if v.class_identifier == "2D"]
+    assert image_view.origin == IMAGE
+    assert (f"- /{IMAGE_BMODE}" in view_contents(image_view)) == (not bmode)
+    assert ("B-mode" in image_view.name) == bmode
+
+
+def test_blueprint_titles_name_the_model_features_and_imaging_and_the_eye_is_set():
+    eye = close_up(np.array([[-0.01, -0.02, -0.03], [0.01, 0.02, 0.03]]), make_pose(translation=(0.4, 0, 0.2)),
+                   make_pose(translation=(0.4, 0, 0.25)) @ make_pose(Rotation.from_euler("x", 90, degrees=True)
+                                                                     .as_matrix()), WIDTH, DEPTH)
+    views = blueprint_views(make_blueprint(WIDTH, DEPTH, PaperChiFeatures(), label=LABEL, bmode=True, eye=eye))
+    close, overview = [v for v in views if v.class_identifier == "3D"]
+    for word in ("estimated", "paper_chi", "bmode"):
+        assert word in close.name
+    assert "arm" in overview.name.lower() and "EyeControls3D" not in overview.properties
+    controls = close.properties["EyeControls3D"]
+    np.testing.assert_allclose(controls.position.as_arrow_array().to_pylist()[0], eye.eye, atol=1e-6)
+    np.testing.assert_allclose(controls.look_target.as_arrow_array().to_pylist()[0], eye.target, atol=1e-6)
+    names = {v.name for v in views}
+    assert "cond(L^ estimated)" in names and "L^ estimated error vs exact L" in names
+
+
+def probe_pose(rng: np.random.Generator, organ_centre: np.ndarray) -> np.ndarray:
+    """A probe above the organ looking roughly down (depth y_s ≈ −z), randomly turned and tilted."""
+    R = Rotation.from_euler("zyx", rng.uniform([-np.pi, -0.4, -0.4], [np.pi, 0.4, 0.4])).as_matrix()
+    down = R @ Rotation.from_euler("x", 90, degrees=True).as_matrix()  # y_s = −z before R
+    return make_pose(down, organ_centre + rng.uniform([-0.01, -0.01, 0.04], [0.01, 0.01, 0.06]))
+
+
+def test_close_up_aims_at_the_organ_centre_and_frames_organ_plane_and_probe_tightly():
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        bounds = np.sort(rng.uniform(-0.04, 0.04, (2, 3)), axis=0)
+        wMo = make_pose(Rotation.random(random_state=rng).as_matrix(), rng.uniform([0.3, -0.2, 0.1], [0.6, 0.2, 0.3]))
+        centre = wMo[:3, :3] @ bounds.mean(0) + wMo[:3, 3]
+        wMs = probe_pose(rng, centre)
+        eye = close_up(bounds, wMo, wMs, WIDTH, DEPTH, base_w=np.zeros(3))
+        np.testing.assert_allclose(eye.target, centre, atol=1e-12)
+        points = close_up_points(bounds, wMo, wMs, WIDTH, DEPTH)
+        # The 8 box corners map to the organ's box in {w}; the plane corners and probe origin are at wMs.
+        np.testing.assert_allclose(np.linalg.inv(wMo)[:3] @ np.c_[points[:8], np.ones(8)].T,
+                                   np.array([[x, y, z] for x in bounds[:, 0] for y in bounds[:, 1]
+                                             for z in bounds[:, 2]]).T, atol=1e-12)
+        np.testing.assert_allclose(points[12], wMs[:3, 3])
+        sight = (eye.target - eye.eye) / np.linalg.norm(eye.target - eye.eye)
+        angles = np.degrees(np.arccos(np.clip(
+            (points - eye.eye) @ sight / np.linalg.norm(points - eye.eye, axis=1), -1, 1)))
+        assert angles.max() <= 0.5 * FOV_Y_DEG  # everything in view ...
+        assert angles.max() >= 0.5 * FOV_Y_DEG / (CLOSE_UP_MARGIN + 0.05)  # ... and not from far away
+        # Close: a distance of the order of the scene, not of the arm (metres).
+        assert np.linalg.norm(eye.eye - eye.target) < 4.0 * max(eye.radius_m, 0.05)
+
+
+def test_eye_direction_sees_the_plane_face_on_from_above_and_away_from_the_arm():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        centre = rng.uniform([0.3, -0.3, 0.1], [0.6, 0.3, 0.3])
+        wMs = probe_pose(rng, centre)
+        away = centre.copy()
+        away[2] = 0.0
+        d = eye_direction(wMs[:3, :3], away)
+        x_s, y_s, z_s = wMs[:3, :3].T
+        assert np.isclose(np.linalg.norm(d), 1.0)
+        assert d @ -y_s > 0  # above the plane, on the probe's side
+        assert abs(d @ z_s) > np.cos(np.radians(45))  # the contours face the eye
+        assert np.sign(d @ z_s) == np.sign(z_s @ away) and np.sign(d @ x_s) == np.sign(x_s @ away)
+
+
+def test_fit_distance_is_the_least_distance_holding_every_point():
+    rng = np.random.default_rng(5)
+    points = rng.normal(size=(30, 3))
+    u = np.array([0.3, -0.2, 0.9])
+    d = fit_distance(points, np.zeros(3), u, 50.0)
+    u = u / np.linalg.norm(u)
+
+    def max_angle(distance: float) -> float:
+        eye = distance * u
+        rel = points - eye
+        return float(np.degrees(np.arccos(np.min(rel @ -u / np.linalg.norm(rel, axis=1)))))
+
+    assert max_angle(d) == pytest.approx(25.0, abs=1e-6)
+    assert max_angle(0.99 * d) > 25.0 and max_angle(1.01 * d) < 25.0
+
+
+def stored_blueprint(path: Path) -> dict[str, dict[str, list]]:
+    """{entity: {component: value}} of the blueprint stored in a recording."""
+    reader = rr.chunk.RrdReader(path)
+    out: dict[str, dict[str, list]] = defaultdict(dict)
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        rb = chunk.to_record_batch()
+        for name in rb.schema.names:
+            if name.startswith(("ViewBlueprint:", "EyeControls3D:", "ViewContents:")):
+                out[chunk.entity_path][name] = rb.column(name).to_pylist()[-1]
+    return out
+
+
+def test_geometric_recording_has_no_image_entity_and_its_blueprint_aims_at_the_organ(model, tmp_path):
+    frames, states = make_frames(model)
+    frames = [dataclasses.replace(f, image=None) for f in frames[:3]]
+    wMo = make_pose(translation=(0.2, 0.0, 0.05))
+    organ = trimesh.creation.icosphere(1, 0.02)
+    organ.apply_translation([0.01, 0.0, 0.0])
+    path = tmp_path / "geometric.rrd"
+    data = mujoco.MjData(model)
+    with Recorder(path, model=model, organ_mesh=organ, image_width_m=WIDTH, image_depth_m=DEPTH,
+                  contour_star=ellipse((0.0, 0.035), 0.012, 0.006, 0.3), s_star=np.array([0, 0.035, 0.3, 0.012, 2e-4]),
+                  scene_name="test_scene", wMs_star=make_pose(translation=(0.2, 0.0, 0.1)), wMo=wMo,
+                  label=dataclasses.replace(LABEL, features="paper", imaging="geometric"),
+                  interaction_error=False) as rec:
+        for frame, (xpos, xquat, _) in zip(frames, states[:3], strict=True):
+            data.xpos[:], data.xquat[:] = xpos, xquat
+            rec.log_frame(frame, data)
+    assert IMAGE_BMODE not in read_back(path)
+    blueprint = stored_blueprint(path)
+    titles = [c["ViewBlueprint:display_name"][0] for c in blueprint.values() if "ViewBlueprint:display_name" in c]
+    assert not any("error vs exact L" in t for t in titles)
+    assert any("L^ estimated" in t and "geometric" in t for t in titles)
+    (eye,) = [c for c in blueprint.values() if "EyeControls3D:look_target" in c]
+    np.testing.assert_allclose(eye["EyeControls3D:look_target"][0], [0.21, 0.0, 0.05], atol=1e-6)
+    reader = rr.chunk.RrdReader(path)
+    names = [chunk.to_record_batch().column(n).to_pylist() for chunk in reader.stream(store=reader.recordings()[0])
+             for n in chunk.to_record_batch().schema.names if n.endswith(":name") and "RecordingInfo" in n]
+    assert names[-1] == [["test_scene (servo.gain=2.0, seed=3)"]]
+
+
+TINY = {"paper": ("ellipsoid_short", {}), "boundary": ("ellipsoid_short", {"servo.interaction": "boundary"}),
+        "estimated": ("ellipsoid_short", {"servo.interaction": "estimated"}), "paper_bmode": ("bmode_short", {})}
+
+
+@pytest.mark.parametrize("case", list(TINY))
+def test_the_interaction_error_panel_is_there_exactly_when_the_run_records_the_error(case, tmp_path):
+    """Real runs of the tiny scenes: the L̂-error series has values iff `records_interaction_error`, and the
+    blueprint shows its panel iff so (paper and estimated in geometric mode; not the exact model, not B-mode)."""
+    from usvs.resources import SCENES_DIR
+    from usvs.scene import load_scene
+    from usvs.sim.experiment import build_experiment
+    from usvs.sim.loop import run_loop
+
+    name, overrides = TINY[case]
+    scene_file = SCENES_DIR / "tiny" / f"{name}.yaml"
+    scene = load_scene(scene_file, overrides)
+    exp = build_experiment(scene, scene_file)
+    scored = records_interaction_error(exp)
+    assert scored == (case in ("paper", "estimated"))
+    width, depth = scene.field_of_view_m
+    path = tmp_path / "run.rrd"
+    with Recorder(path, model=exp.world.model, organ_mesh=exp.mesh, image_width_m=width, image_depth_m=depth,
+                  contour_star=exp.desired.contour, s_star=exp.s_star, scene_name=scene.name, wMs_star=exp.wMs_star,
+                  wMo=scene.organ.pose_at(0.0), label=RunLabel.of(scene, overrides), interaction_error=scored) as rec:
+        run_loop(exp, duration_s=0.2, recorder=rec, progress=False)
+    rows = read_back(path)[INTERACTION_ERROR].get("Scalars:scalars", [])
+    assert bool(rows) == scored
+    titles = [c["ViewBlueprint:display_name"][0] for c in stored_blueprint(path).values()
+              if "ViewBlueprint:display_name" in c]
+    assert any("error vs exact L" in t for t in titles) == scored

@@ -1,13 +1,16 @@
-"""Tests for usvs.output.report: the four-panel PNG and the feature table."""
+"""Tests for usvs.output.report: the four-panel PNG, the feature table and the run's label."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
 
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
 from usvs.geometry import pose_from_rotvec
-from usvs.output.report import ReportError, print_table, reached_contour, write_figure
+from usvs.output.report import ReportError, RunLabel, print_table, reached_contour, write_figure
 from usvs.sim.trace import FrameRecord
 
 S_INITIAL = np.array([0.008, 0.045, 0.6, 0.02, 4e-4])
@@ -96,3 +99,48 @@ def test_print_table_shows_values_in_mm_deg_mm2_and_wraps_alpha():
     lost = print_table(S_INITIAL, np.full(5, np.nan), s_star, "target_lost")
     assert lost.splitlines()[0] == "status: target_lost"
     assert lost.count("—") == 10  # final and error columns of the five rows
+
+
+def title_lines(path) -> int:
+    """Lines of the centred title: runs of rows with dark pixels at the top of the page's middle tenth (between the
+    panels' own titles)."""
+    img = mpimg.imread(path)
+    h, w = img.shape[:2]
+    band = img[: int(0.12 * h), int(0.45 * w): int(0.55 * w), :3].mean(axis=2) < 0.5
+    inked = band.any(axis=1).astype(int)
+    return int(np.count_nonzero(np.diff(np.r_[0, inked]) == 1))
+
+
+def test_run_label_of_a_scene_with_overrides_and_the_figure_title_says_it(tmp_path):
+    from usvs.resources import SCENES_DIR
+    from usvs.scene import load_scene
+
+    overrides = {"servo.interaction": "boundary", "servo.gain": 2.5, "seed": 4}
+    scene = load_scene(SCENES_DIR / "tiny" / "bmode_short.yaml", overrides)
+    label = RunLabel.of(scene, overrides)
+    assert (label.scene, label.interaction, label.features, label.imaging) == (scene.name, "boundary", "paper",
+                                                                                "bmode")
+    assert label.setup == "L̂ boundary · features paper · bmode imaging"
+    assert label.setup_text("L^").startswith("L^ boundary")
+    assert label.overrides_text == "servo.interaction=boundary, servo.gain=2.5, seed=4"
+    assert label.details == [label.setup, f"overrides: {label.overrides_text}"]
+    assert label.title("converged") == (f"{scene.name}: converged — {label.setup}\n"
+                                        f"overrides: {label.overrides_text}")
+    bare = RunLabel.of(load_scene(SCENES_DIR / "tiny" / "ellipsoid_short.yaml"))
+    assert bare.overrides == () and bare.details == ["L̂ paper · features paper · geometric imaging"]
+    assert bare.title() == f"{bare.scene} — {bare.setup}"
+    assert RunLabel("s", "paper", "paper", "geometric", (("probe.x", [1, 2]), ("flag", True))).overrides_text \
+        == "probe.x=[1, 2], flag=true"
+    frames = make_frames(n=20)
+    figure = {"contour_initial": frames[0].contour, "contour_star": ellipse_of(S_STAR), "title": "x: converged",
+              "dpi": 80}
+    assert title_lines(write_figure(frames, tmp_path / "plain.png", **figure)) == 1
+    assert title_lines(write_figure(frames, tmp_path / "bare.png", label=bare, **figure)) == 2
+    assert title_lines(write_figure(frames, tmp_path / "label.png", label=label, **figure)) == 3
+
+
+def test_report_imports_without_matplotlib():
+    """The label and the table come without matplotlib (only write_figure imports it)."""
+    code = "import sys, usvs.output.report, usvs.output.record; print('matplotlib' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

@@ -13,14 +13,19 @@ the ``sim_time`` timeline (seconds):
   norm, the commanded and measured twists, the joint angles and the condition number of L̂.
 
 Entity paths are the module constants below; `ENTITY_PATHS` lists them. A blueprint laying out
-the views is stored with the recording.
+the views is stored with the recording (`make_blueprint`): a 3D close-up whose eye (`close_up`) looks from
+the desired probe pose's side at the organ centre, framing the probe, its image plane and the organ; the
+image plane; a smaller 3D view of the whole arm; and only the time-series panels the run has data for.
+Its titles name the run's L̂ model, feature set and imaging mode (`usvs.output.report.RunLabel`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -30,6 +35,7 @@ import trimesh
 
 from usvs.geometry import matrix_from_quat_wxyz
 from usvs.imaging.bmode import pixel_to_plane
+from usvs.output.report import RunLabel
 from usvs.sim.trace import FrameRecord
 from usvs.sim.world import ORGAN_BODY
 from usvs.vision.feature_set import FeatureSet, PaperFeatures
@@ -93,17 +99,33 @@ ENTITY_PATHS = (
 below `ROBOT`; another feature set has its own `error_entity` paths)."""
 
 MM = 1e3  # metres → millimetres, for the image-plane view
+L_HAT = "L^"
+"""L̂ in the viewer's titles and legends (its font draws the combining circumflex of "L̂" over the L)."""
 
 CURRENT_COLOR = (40, 200, 60)
 DESIRED_COLOR = (230, 40, 40)
 PATH_COLOR = (40, 120, 255)
 PLANE_COLOR = (90, 170, 255, 70)
-ORGAN_COLOR = (200, 120, 110, 255)
+ORGAN_COLOR = (200, 120, 110, 170)
+"""Translucent: the section contour on its surface shows through in 3D."""
+CONTOUR_RADIUS_3D_M = 7e-4
+CURRENT_RADIUS_MM = 0.35
+DESIRED_RADIUS_MM = 0.9
+"""The desired contour is drawn wider, below the current one: both show when they coincide (a converged run)."""
 XYZ_COLORS = ((230, 60, 60), (60, 180, 60), (60, 100, 230))
 XYZ_COLORS_LIGHT = ((250, 160, 160), (160, 225, 160), (160, 185, 250))
 ERROR_COLORS = (XYZ_COLORS[0], XYZ_COLORS[1], (200, 120, 0), XYZ_COLORS[2], (150, 60, 200), (120, 60, 30),
                 (90, 90, 90), (0, 150, 150))
 """Colours of the feature error series, in the feature set's order (cycled beyond eight)."""
+
+FOV_Y_DEG = 55.0
+"""Vertical field of view of a Rerun 3D view's eye (the viewer's default), degrees."""
+CLOSE_UP_MARGIN = 1.1
+"""Eye distance of the close-up over the least one at which organ, image plane and probe fit the view."""
+EYE_ELEVATION = 0.6
+"""Weight of the probe's back (−y_s, away from the depth) in the close-up's eye direction (plane normal: 1)."""
+EYE_SIDEWAYS = 0.35
+"""Weight of the probe's lateral axis x_s in the close-up's eye direction (a slanted view of the plane)."""
 
 FLUSH_TIMEOUT_S = 10.0
 """Longest wait for the file sink to write what was logged (`Recorder.sync`); a sink stuck on a full disk never ends."""
@@ -238,23 +260,129 @@ def _error_panels(feature_set: FeatureSet) -> list[rrb.TimeSeriesView]:
             for unit, items in by_unit.items()]
 
 
-def make_blueprint(image_width_m: float, image_depth_m: float, feature_set: FeatureSet | None = None) -> rrb.Blueprint:
-    """Layout: 3D scene and image plane (mm) on the left, time series on the right (the feature errors of
-    `feature_set`, default the paper's five)."""
+@dataclass(frozen=True)
+class CloseUp:
+    """An orbital eye of a Rerun 3D view, in {w}, metres.
+
+    Attributes:
+        eye: (3,) the eye's position; target: (3,) the point it looks at and orbits around;
+        up: (3,) the eye's up axis (world +z); radius_m: radius about `target` of the points it frames.
+    """
+
+    eye: np.ndarray
+    target: np.ndarray
+    up: np.ndarray
+    radius_m: float
+
+    def controls(self) -> rrb.EyeControls3D:
+        """The blueprint's eye controls for this eye (orbital, so the user can still turn around the target)."""
+        return rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=self.eye, look_target=self.target,
+                                 eye_up=self.up)
+
+
+def close_up_points(organ_bounds_o: np.ndarray, wMo: np.ndarray, wMs: np.ndarray, image_width_m: float,
+                    image_depth_m: float) -> np.ndarray:
+    """(13, 3) points of {w} the close-up must show: the 8 corners of the organ's bounding box (`organ_bounds_o`
+    (2, 3) in {o}, as `trimesh.Trimesh.bounds`) at wMo, the 4 corners of the image plane and the probe origin at wMs."""
+    lo, hi = np.asarray(organ_bounds_o, float)
+    corners_o = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    plane_s = _plane_outline(image_width_m, image_depth_m)[:4].astype(float)
+    wMo, wMs = np.asarray(wMo, float), np.asarray(wMs, float)
+    return np.vstack([corners_o @ wMo[:3, :3].T + wMo[:3, 3], plane_s @ wMs[:3, :3].T + wMs[:3, 3], wMs[:3, 3]])
+
+
+def eye_direction(wRs: np.ndarray, away_w: np.ndarray) -> np.ndarray:
+    """(3,) unit direction from the target to the eye, for a probe orientation wRs (3, 3).
+
+    Mostly along the image plane's normal z_s (the contours are seen face on), tilted towards the probe's back
+    −y_s by `EYE_ELEVATION` (the probe is seen above the plane) and along x_s by `EYE_SIDEWAYS`. The signs of z_s
+    and x_s are those pointing along `away_w` (3,) (from the arm's base to the organ), so the eye is on the far side
+    of the organ from the arm and the arm does not hide it; a zero component takes +.
+    """
+    x_s, y_s, z_s = np.asarray(wRs, float).T
+    away = np.asarray(away_w, float)
+    normal = z_s if z_s @ away >= 0 else -z_s
+    lateral = x_s if x_s @ away >= 0 else -x_s
+    d = normal - EYE_ELEVATION * y_s + EYE_SIDEWAYS * lateral
+    return d / np.linalg.norm(d)
+
+
+def fit_distance(points: np.ndarray, target: np.ndarray, direction: np.ndarray, fov_y_deg: float = FOV_Y_DEG) -> float:
+    """Least distance d of an eye at target + d·direction whose cone of half-angle fov/2 about the line of sight
+    holds every point (N, 3).
+
+    A point p at a = (p − target)·u along the unit direction u and b = ‖p − target − a·u‖ off the axis is in the
+    cone when b ≤ (d − a)·tan(fov/2): d = max over the points of a + b / tan(fov/2) (and at least 0).
+    """
+    u = np.asarray(direction, float) / np.linalg.norm(direction)
+    rel = np.asarray(points, float) - np.asarray(target, float)
+    a = rel @ u
+    b = np.linalg.norm(rel - np.outer(a, u), axis=1)
+    return max(float(np.max(a + b / np.tan(0.5 * np.deg2rad(fov_y_deg)))), 0.0)
+
+
+def close_up(organ_bounds_o: np.ndarray, wMo: np.ndarray, wMs: np.ndarray, image_width_m: float,
+             image_depth_m: float, *, base_w: np.ndarray | None = None, fov_y_deg: float = FOV_Y_DEG) -> CloseUp:
+    """The eye of the 3D close-up: looking at the organ centre from the side of the probe pose wMs (4, 4).
+
+    The target is the centre of the organ's bounding box at wMo (4, 4); the eye is along `eye_direction` at
+    `CLOSE_UP_MARGIN` times the `fit_distance` of `close_up_points` (the vertical field of view is the narrow one
+    of a view wider than tall). base_w (3,): the arm's base in {w} (default the world origin).
+    """
+    lo, hi = np.asarray(organ_bounds_o, float)
+    wMo = np.asarray(wMo, float)
+    target = wMo[:3, :3] @ (0.5 * (lo + hi)) + wMo[:3, 3]
+    points = close_up_points(organ_bounds_o, wMo, wMs, image_width_m, image_depth_m)
+    away = target - (np.zeros(3) if base_w is None else np.asarray(base_w, float))
+    away[2] = 0.0
+    direction = eye_direction(np.asarray(wMs, float)[:3, :3], away)
+    distance = CLOSE_UP_MARGIN * fit_distance(points, target, direction, fov_y_deg)
+    radius = float(np.max(np.linalg.norm(points - target, axis=1)))
+    return CloseUp(target + distance * direction, target, np.array([0.0, 0.0, 1.0]), radius)
+
+
+def _servo_panels(label: RunLabel | None, interaction_error: bool) -> list[rrb.TimeSeriesView]:
+    """Error norm, cond(L̂) and, when the run computes it, the L̂ error against the exact L."""
+    model = f" {label.interaction}" if label is not None else ""
+    panels = [rrb.TimeSeriesView(name="scaled error norm", contents=f"/{ERROR_NORM}"),
+              rrb.TimeSeriesView(name=f"cond({L_HAT}{model})", contents=f"/{CONDITION}")]
+    if interaction_error:
+        panels.append(rrb.TimeSeriesView(name=f"{L_HAT}{model} error vs exact L", contents=f"/{INTERACTION_ERROR}"))
+    return panels
+
+
+def _spatial_views(image_width_m: float, image_depth_m: float, label: RunLabel | None, bmode: bool,
+                   eye: CloseUp | None) -> rrb.Vertical:
+    """The 3D close-up above the image plane (mm) and the whole arm side by side."""
     h = 0.5 * image_width_m * MM
     bounds = rrb.VisualBounds2D(x_range=[-1.05 * h, 1.05 * h], y_range=[-0.05 * h, image_depth_m * MM * 1.05])
-    left = rrb.Vertical(
-        rrb.Spatial3DView(origin=WORLD, name="3D scene (world, m)"),
-        rrb.Spatial2DView(origin=IMAGE, name="Image plane (mm, y = depth down)", visual_bounds=bounds),
+    setup = label.setup_text(L_HAT) if label is not None else "probe, image plane, organ"
+    image = "B-mode" if bmode else "exact section"
+    return rrb.Vertical(
+        rrb.Spatial3DView(origin=WORLD, name=f"3D: {setup}",
+                          eye_controls=None if eye is None else eye.controls()),
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin=IMAGE, name=f"Image (mm, {image}): current green, desired red",
+                              visual_bounds=bounds,
+                              contents=["$origin/**"] if bmode else ["$origin/**", f"- /{IMAGE_BMODE}"]),
+            rrb.Spatial3DView(origin=WORLD, name="Whole arm (m)"),
+            column_shares=[3, 2],
+        ),
         row_shares=[3, 2],
     )
+
+
+def make_blueprint(image_width_m: float, image_depth_m: float, feature_set: FeatureSet | None = None, *,
+                   label: RunLabel | None = None, interaction_error: bool = True, bmode: bool = False,
+                   eye: CloseUp | None = None) -> rrb.Blueprint:
+    """Layout: on the left the 3D close-up (eye `eye`, or Rerun's automatic one), the image plane (mm) and the whole
+    arm; on the right the time series: the feature errors of `feature_set` (default the paper's five) by unit, the
+    error norm, cond(L̂), the L̂ error vs the exact L (only if `interaction_error`: the run computes it), the twists
+    and the joints. `label` names the L̂ model, the feature set and the imaging mode in the titles; `bmode`: the run
+    has B-mode images (else the image plane shows the exact section only)."""
     right = rrb.Vertical(
         rrb.Horizontal(*_error_panels(feature_set or PaperFeatures())),
-        rrb.Horizontal(
-            rrb.TimeSeriesView(name="scaled error norm", contents=f"/{ERROR_NORM}"),
-            rrb.TimeSeriesView(name="cond(L̂)", contents=f"/{CONDITION}"),
-            rrb.TimeSeriesView(name="L̂ error vs exact L", contents=f"/{INTERACTION_ERROR}"),
-        ),
+        rrb.Horizontal(*_servo_panels(label, interaction_error)),
         rrb.Horizontal(
             rrb.TimeSeriesView(name="twist v (mm/s): commanded, measured (light)",
                                contents=[f"/{TWIST_CMD_LINEAR}", f"/{TWIST_MEAS_LINEAR}"]),
@@ -264,10 +392,18 @@ def make_blueprint(image_width_m: float, image_depth_m: float, feature_set: Feat
         rrb.TimeSeriesView(name="joint angles (deg)", contents=f"/{JOINTS}"),
     )
     return rrb.Blueprint(
-        rrb.Horizontal(left, right, column_shares=[1, 1]),
-        rrb.TimePanel(timeline=TIMELINE),
-        collapse_panels=False,
+        rrb.Horizontal(_spatial_views(image_width_m, image_depth_m, label, bmode, eye), right, column_shares=[1, 1]),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
     )
+
+
+def records_interaction_error(exp: Any) -> bool:
+    """Whether a recorded run of `exp` (`usvs.sim.experiment.Experiment`) scores its L̂ against the exact L, as
+    `usvs.sim.step.ServoStep` does: the model reports its error and the sensor gives the true normals (the desired
+    observation has them)."""
+    return bool(exp.model.reports_error and exp.desired.normals is not None)
 
 
 _BATCH_KINDS = {
@@ -386,6 +522,12 @@ class Recorder:
             executable and a display). Off by default: the recorder is headless.
         application_id: Rerun application id.
         feature_set: the run's feature set (names and units of the error series); default the paper's.
+        wMo: (4, 4) the organ's pose in {w} at the start: with `wMs_star`, aims the 3D close-up (`close_up`) at the
+            organ from the desired probe pose; without it, the close-up looks at the desired image plane's centre.
+        label: what produced the run (`RunLabel`: L̂ model, feature set, imaging mode, overrides), for the titles
+            and the recording's name.
+        interaction_error: the run computes the L̂ error against the exact L (`records_interaction_error`);
+            without it the recording has no such panel.
     """
 
     def __init__(
@@ -408,6 +550,9 @@ class Recorder:
         spawn: bool = False,
         application_id: str = "usvs",
         feature_set: FeatureSet | None = None,
+        wMo: np.ndarray | None = None,
+        label: RunLabel | None = None,
+        interaction_error: bool = True,
     ) -> None:
         contour_star = _checked_arguments(image_width_m, image_depth_m, contour_star)
         self.path = Path(path)
@@ -433,20 +578,40 @@ class Recorder:
         self._rec = rr.RecordingStream(application_id, send_properties=True)
         self._rec.set_log_time_enabled(False)
         self._rec.set_log_tick_enabled(False)
-        blueprint = make_blueprint(self._width, self._depth, feature_set)
+        blueprint = make_blueprint(self._width, self._depth, feature_set, label=label,
+                                   interaction_error=interaction_error, bmode=bmode_image_size is not None,
+                                   eye=self._close_up(organ_mesh, wMo, wMs_star))
         if spawn:
             self._rec.spawn(connect=False)
             self._rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(self.path)))
         else:
             self._rec.save(self.path)
         self._rec.send_blueprint(blueprint)
-        self._rec.send_recording_name(scene_name)
+        self._rec.send_recording_name(scene_name if label is None or not label.overrides
+                                      else f"{scene_name} ({label.overrides_text})")
 
         self._log_robot_static()
         self._log_static_scene(organ_mesh, contour_star, np.asarray(s_star, float), wMs_star)
         self._log_series_styles(joint_names)
 
     # ----------------------------------------------------------------------------- static
+
+    def _close_up(self, organ_mesh: trimesh.Trimesh, wMo: np.ndarray | None,
+                  wMs_star: np.ndarray | None) -> CloseUp | None:
+        """The close-up's eye from the desired probe pose (None without one: Rerun frames the scene itself)."""
+        if wMs_star is None:
+            return None
+        bounds = organ_mesh.bounds
+        if wMo is None:  # no organ pose: aim at the desired image plane's centre instead
+            bounds, wMo = np.array([[-0.5 * self._width, 0.0, 0.0], [0.5 * self._width, self._depth, 0.0]]), wMs_star
+        return close_up(bounds, wMo, wMs_star, self._width, self._depth, base_w=self._arm_base())
+
+    def _arm_base(self) -> np.ndarray | None:
+        """(3,) position in {w} of the root body of the first joint's chain (the arm's base), or None."""
+        if self._model.njnt == 0:
+            return None
+        root = int(self._model.body_rootid[int(self._model.jnt_bodyid[0])])
+        return np.array(self._model.body_pos[root], float)
 
     def _log_robot_static(self) -> None:
         """Visual geoms as static meshes under ``world/robot/<body>``; poses of fixed bodies."""
@@ -500,25 +665,26 @@ class Recorder:
             log(PROBE_STAR_PLANE_EDGE, rr.LineStrips3D([outline], colors=[DESIRED_COLOR], radii=[1.5e-4]),
                 static=True)
             log(PROBE_STAR_CONTOUR, rr.LineStrips3D([_strip3(contour_star)], colors=[DESIRED_COLOR],
-                                                    radii=[4e-4]), static=True)
+                                                    radii=[CONTOUR_RADIUS_3D_M]), static=True)
         # Image plane (mm): border, desired contour and centroid.
         log(IMAGE_BORDER, rr.LineStrips2D([outline[:, :2] * MM], colors=[(150, 150, 150)], radii=[0.15],
                                           draw_order=10.0), static=True)
         log(IMAGE_CONTOUR_STAR, rr.LineStrips2D([_strip2_mm(contour_star)], colors=[DESIRED_COLOR],
-                                                radii=[0.3], draw_order=20.0), static=True)
+                                                radii=[DESIRED_RADIUS_MM], draw_order=20.0), static=True)
         centroid_star = self._centroid(s_star)
         if centroid_star is not None:
             log(IMAGE_CENTROID_STAR, rr.Points2D([centroid_star * MM], colors=[DESIRED_COLOR], radii=[0.8],
                                                  draw_order=21.0), static=True)
         # Styles of the per-frame entities, static so that each frame only carries its geometry.
-        log(PROBE_CONTOUR, rr.LineStrips3D.from_fields(colors=[CURRENT_COLOR], radii=[4e-4]), static=True)
+        log(PROBE_CONTOUR, rr.LineStrips3D.from_fields(colors=[CURRENT_COLOR], radii=[CONTOUR_RADIUS_3D_M]),
+            static=True)
         log(PROBE_PATH, rr.LineStrips3D.from_fields(colors=[PATH_COLOR], radii=[3e-4]), static=True)
-        log(IMAGE_CONTOUR, rr.LineStrips2D.from_fields(colors=[CURRENT_COLOR], radii=[0.3], draw_order=30.0),
+        log(IMAGE_CONTOUR, rr.LineStrips2D.from_fields(colors=[CURRENT_COLOR], radii=[CURRENT_RADIUS_MM],
+                                                       draw_order=30.0),
             static=True)
         log(IMAGE_CENTROID, rr.Points2D.from_fields(colors=[CURRENT_COLOR], radii=[0.8], draw_order=31.0),
             static=True)
-        log(IMAGE_BMODE, rr.Image.from_fields(draw_order=0.0), static=True)
-        if self._bmode is not None:
+        if self._bmode is not None:  # geometric runs have no image entity
             self._place_image(int(self._bmode[1]), float(self._bmode[2]))
 
     def _centroid(self, s: np.ndarray) -> np.ndarray | None:
@@ -529,7 +695,9 @@ class Recorder:
         return xy if np.all(np.isfinite(xy)) else None
 
     def _place_image(self, width_px: int, pixel_m: float) -> None:
+        """The image's draw order (below the contours) and placement in the image plane (mm)."""
         translation, scale = bmode_image_transform(width_px, pixel_m)
+        self._rec.log(IMAGE_BMODE, rr.Image.from_fields(draw_order=0.0), static=True)
         self._rec.log(IMAGE_BMODE, rr.Transform3D(translation=translation, scale=[scale, scale, 1.0]),
                       static=True)
         self._image_placed = True
@@ -541,8 +709,8 @@ class Recorder:
             label = f"{name} error ({unit})" if unit else f"{name} error"
             log(entity, rr.SeriesLines(names=[label], colors=[ERROR_COLORS[k % len(ERROR_COLORS)]]), static=True)
         log(ERROR_NORM, rr.SeriesLines(names=["‖(s − s*)/SCALE‖"], colors=[(30, 30, 30)]), static=True)
-        log(CONDITION, rr.SeriesLines(names=["cond(L̂)"], colors=[(120, 120, 120)]), static=True)
-        log(INTERACTION_ERROR, rr.SeriesLines(names=["‖L̂ − L‖/‖L‖ (scaled rows)"], colors=[(200, 90, 30)]),
+        log(CONDITION, rr.SeriesLines(names=[f"cond({L_HAT})"], colors=[(120, 120, 120)]), static=True)
+        log(INTERACTION_ERROR, rr.SeriesLines(names=[f"‖{L_HAT} − L‖/‖L‖ (scaled rows)"], colors=[(200, 90, 30)]),
             static=True)
         for entity, names, cols in (
             (TWIST_CMD_LINEAR, ["vx", "vy", "vz"], XYZ_COLORS),
@@ -605,7 +773,7 @@ class Recorder:
         centroid = self._centroid(rec.s) if found else None
         buf.batch(IMAGE_CENTROID, t, "points2", None if centroid is None else centroid * MM)
         if rec.image is not None:
-            if not self._image_placed:
+            if not self._image_placed:  # images without a declared size: the pixel spans the width
                 self._place_image(rec.image.shape[1], self._width / rec.image.shape[1])
             image = rr.Image(np.ascontiguousarray(rec.image), color_model="L")
             self._rec.log(IMAGE_BMODE, image.compress(self._jpeg_quality) if self._jpeg_quality else image)

@@ -1,28 +1,30 @@
-"""Static report of a run: the paper's four-panel figure (Figs 3 and 4) and a feature table.
+"""Static report of a run: the paper's four-panel figure (Figs 3 and 4), a feature table and the run's label.
 
 `write_figure` draws, from the per-frame records (`usvs.sim.trace.FrameRecord`):
 (a) the probe 3D trajectory (probe origin in {w}, cm) with start and end markers; (b) the
 initial (green), desired (red) and reached (blue, dashed) section contours in the image plane
 (cm, depth pointing down); (c) the feature errors against time in cm, cm, rad, cm and cm² (the paper's five; the run's
 feature set in general), as the paper plots them; (d) the commanded probe twist against time (cm/s and rad/s).
-`print_table` formats initial, final and desired features for the command line.
+`print_table` formats initial, final and desired features for the command line. `RunLabel` says what produced a
+run (L̂ model, feature set, imaging mode, overrides) for the figure's title and the recording's view titles.
+Matplotlib is imported by `write_figure` only, so the label and the table come without it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import json
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
+from usvs.sim.trace import FrameRecord
+from usvs.vision.feature_set import FeatureSet, PaperFeatures
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-
-from usvs.sim.trace import FrameRecord  # noqa: E402
-from usvs.vision.feature_set import FeatureSet, PaperFeatures  # noqa: E402
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 CM = 100.0  # metres → centimetres
 
@@ -40,6 +42,59 @@ FIGURE_DPI = 150
 
 class ReportError(ValueError):
     """The report cannot be made from the given frames."""
+
+
+def _override_text(field: str, value: Any) -> str:
+    """``field=value`` as typed after ``--set`` (strings bare, the rest as JSON: ``[1, 2]``, ``true``, ``null``)."""
+    return f"{field}={value if isinstance(value, str) else json.dumps(value, default=str)}"
+
+
+@dataclass(frozen=True)
+class RunLabel:
+    """What produced a run, for titles: the scene, the L̂ model, the feature set, the imaging mode and the overrides.
+
+    Attributes:
+        scene: the scene's name; interaction: ``servo.interaction`` (paper, boundary, estimated, …);
+        features: ``servo.features`` (paper, paper_chi, …); imaging: ``imaging.mode`` (geometric, bmode, …);
+        overrides: the command line's (field, value) pairs in their order (``--set``, ``--seed``, …).
+    """
+
+    scene: str
+    interaction: str
+    features: str
+    imaging: str
+    overrides: tuple[tuple[str, Any], ...] = ()
+
+    @classmethod
+    def of(cls, scene: Any, overrides: Mapping[str, Any] | Iterable[tuple[str, Any]] = ()) -> RunLabel:
+        """The label of a validated `usvs.scene.Scene` run with `overrides` (a mapping or (field, value) pairs)."""
+        pairs = overrides.items() if isinstance(overrides, Mapping) else overrides
+        return cls(scene.name, scene.servo.interaction, scene.servo.features, scene.imaging.mode,
+                   tuple((str(k), v) for k, v in pairs))
+
+    @property
+    def setup(self) -> str:
+        """``L̂ paper · features paper · geometric imaging``."""
+        return self.setup_text()
+
+    def setup_text(self, matrix: str = "L̂") -> str:
+        """The setup with the interaction matrix written `matrix` (the Rerun viewer's font wants ``L^``)."""
+        return f"{matrix} {self.interaction} · features {self.features} · {self.imaging} imaging"
+
+    @property
+    def overrides_text(self) -> str:
+        """``servo.gain=2, seed=3``, or ``""`` without overrides."""
+        return ", ".join(_override_text(k, v) for k, v in self.overrides)
+
+    @property
+    def details(self) -> list[str]:
+        """Lines under a title: the setup, then ``overrides: …`` when there are any."""
+        return [self.setup, *([f"overrides: {self.overrides_text}"] if self.overrides else [])]
+
+    def title(self, status: str | None = None) -> str:
+        """``scene: status — L̂ … · features … · … imaging``, with a second line ``overrides: …`` when there are any."""
+        head = self.scene if status is None else f"{self.scene}: {status}"
+        return "\n".join([f"{head} — {self.setup}", *self.details[1:]])
 
 
 def _closed(contour: np.ndarray) -> np.ndarray:
@@ -140,6 +195,7 @@ def write_figure(
     probe_star: np.ndarray | None = None,
     dpi: int = FIGURE_DPI,
     feature_set: FeatureSet | None = None,
+    label: RunLabel | None = None,
 ) -> Path:
     """Write the paper's four-panel figure (Figs 3/4) as a PNG and return its path.
 
@@ -152,7 +208,14 @@ def write_figure(
         probe_star: (3,) desired probe origin in {w}, metres, marked on panel (a) if given.
         dpi: resolution; the figure is 11 × 8.5 in (1650 × 1275 px at the default 150 dpi).
         feature_set: the features of `FrameRecord.error`; default the paper's five.
+        label: what produced the run: its L̂ model, feature set, imaging mode and overrides are added below
+            `title` (one or two more lines).
     """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     if len(frames) == 0:
         raise ReportError("write_figure needs at least one frame")
     path = Path(path)
@@ -163,12 +226,15 @@ def write_figure(
 
     fig = plt.figure(figsize=FIGURE_SIZE_IN, dpi=dpi)
     try:
-        grid = fig.add_gridspec(2, 2, left=0.07, right=0.98, bottom=0.07, top=0.9, wspace=0.22, hspace=0.32)
+        extra_lines = len(label.details) if label is not None else 0  # the title's lines below `title`
+        grid = fig.add_gridspec(2, 2, left=0.07, right=0.98, bottom=0.07, top=0.9 - 0.03 * extra_lines, wspace=0.22,
+                                hspace=0.32)
         _panel_trajectory(fig, grid[0, 0], frames, probe_star)
         _panel_contours(fig.add_subplot(grid[0, 1]), contour_initial, contour_star, reached_contour(frames))
         _panel_errors(fig.add_subplot(grid[1, 0]), t, errors, feature_set or PaperFeatures())
         _panel_twist(fig.add_subplot(grid[1, 1]), t, twists)
-        fig.suptitle(title, fontsize=12)
+        fig.suptitle(title if label is None else "\n".join([title, *label.details]),
+                     fontsize=12 if label is None else 10)
         fig.savefig(path, dpi=dpi)
     finally:
         plt.close(fig)
