@@ -1,8 +1,10 @@
 """`python -m usvs.run` end to end on a tiny scene: exit codes, summary contract, recording, figure."""
 
+import hashlib
 import json
 import subprocess
 import sys
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -112,3 +114,100 @@ def test_non_watertight_mesh_exits_2_naming_the_file(tmp_path):
     assert len(lines) == 1 and "organ.file" in lines[0] and "open.stl" in lines[0]
     assert "watertight" in lines[0]
     assert not (tmp_path / "out" / "summary.json").exists()
+
+
+def test_summary_records_what_produced_the_run(tmp_path):
+    out = tmp_path / "run"
+    proc = usvs_run(TINY, "--out", out, "--no-record", "--duration", "0.4", "--seed", "3", "--set", "servo.gain=2.5")
+    assert proc.returncode == 0, proc.stderr
+    assert "\r" not in proc.stderr  # no progress bar when stderr is not a terminal
+    s = json.loads((out / "summary.json").read_text())
+    assert s["overrides"] == {"servo.gain": 2.5, "seed": 3}
+    assert s["seed"] == 3 and s["duration_s"] == 0.4 and s["sim_time_s"] <= 0.4 + 1e-9
+    resolved = s["scene_resolved"]
+    assert resolved["servo"]["gain"] == 2.5 and resolved["seed"] == 3 and resolved["name"] == "ellipsoid_short"
+    assert resolved["organ"]["semi_axes_m"] == [0.01, 0.025, 0.04]  # the file's own values, resolved
+    assert s["scene_file"] == str(TINY.resolve())
+    assert s["scene_sha256"] == hashlib.sha256(TINY.read_bytes()).hexdigest()
+    prov = s["provenance"]
+    assert "-m usvs.run" in prov["command"] and "servo.gain=2.5" in prov["command"]
+    for name in ("mujoco", "mink", "numpy", "trimesh", "rerun-sdk", "usvs"):
+        assert prov["versions"][name] == metadata.version(name)
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True)
+    if head.returncode == 0:  # run from this checkout
+        assert prov["git"]["commit"] == head.stdout.strip() and isinstance(prov["git"]["dirty"], bool)
+    timings = s["timings"]
+    stages = {"startup_s", "scene_s", "imports_s", "build_s", "loop_s", "recording_s", "figure_s", "total_s"}
+    assert stages <= timings.keys()
+    assert timings["recording_s"] is None and timings["figure_s"] is None  # --no-record
+    assert timings["total_s"] == s["wall_time_s"]
+    assert sum(v for k, v in timings.items() if k != "total_s" and v is not None) <= timings["total_s"]
+    assert 0 < s["loop_wall_time_s"] <= timings["loop_s"] <= s["wall_time_s"]
+    assert s["outputs"] == ["summary.json"]
+
+
+def test_quiet_prints_one_line_with_status_ratio_and_folder(tmp_path):
+    out = tmp_path / "run"
+    proc = usvs_run(TINY, "--out", out, "--no-record", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 1
+    ratio = s["error_norm_final"] / s["error_norm_initial"]
+    assert lines[0].startswith(f"{s['status']}: error norm ") and f"(ratio {ratio:.2g})" in lines[0]
+    assert lines[0].endswith(f"; outputs in {out}/")
+    assert "\r" not in proc.stderr
+
+
+def test_final_line_names_the_first_warning_worst_first():
+    from usvs.run import final_line
+
+    payload = {"status": "converged", "message": "converged at t = 1 s", "error_norm_initial": 10.0,
+               "error_norm_final": 0.5, "speed_limit_violations": 0, "joint_limit_violations": 3,
+               "twist_tracking_error": {"linear": {"median": 1.09}, "angular": {"median": 0.05}}}
+    line = final_line(payload, Path("runs/x/1"))
+    assert line == ("converged: error norm 10 → 0.5 (ratio 0.05); warning: 3 joint limit violation(s) (+1 more); "
+                    "outputs in runs/x/1/")
+    payload.update(joint_limit_violations=0)
+    assert "warning: linear twist tracking error 109% (median);" in final_line(payload, Path("o"))
+    payload.update(status="error", message="protective stop: probe speed 0.07 m/s > 0.05 m/s at t = 2 s")
+    assert "warning: protective stop: probe speed" in final_line(payload, Path("o"))
+    payload.update(status="converged", twist_tracking_error={})
+    assert "; no warnings;" in final_line(payload, Path("o"))
+
+
+BUGGY_RUN = """
+import sys
+from usvs.vision.feature_set import FEATURE_SETS, PaperFeatures
+
+class Buggy(PaperFeatures):
+    calls = 0
+
+    def features(self, M):
+        type(self).calls += 1
+        if type(self).calls > {calls}:
+            raise ZeroDivisionError("a planted bug")
+        return PaperFeatures.features(M)
+
+FEATURE_SETS.register("buggy", Buggy)
+from usvs.run import run
+sys.exit(run(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("calls, where", [(0, "build"), (8, "loop")])
+def test_a_bug_exits_1_with_the_traceback_and_an_error_summary(tmp_path, calls, where):
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-c", BUGGY_RUN.format(calls=calls), str(TINY), "--out", str(out),
+                           "--quiet", "--set", "servo.features=buggy"], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" in proc.stderr and "a planted bug" in proc.stderr.strip().splitlines()[-1]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "error" and "ZeroDivisionError" in s["message"]
+    assert s["exception"]["type"] == "ZeroDivisionError"
+    if where == "build":
+        assert s["frames"] == 0 and "build_experiment" in proc.stderr
+    else:  # raised inside the loop (captured into the result by the loop, or raised through it)
+        assert "usvs/sim/step.py" in proc.stderr
+    assert proc.stdout.startswith("error:")

@@ -19,9 +19,10 @@ USAGE = __doc__.split("\n\n")[1].rstrip()
 
 
 def _run(argv: list[str]) -> int:
+    from usvs.output.provenance import Timings
     from usvs.run import run
 
-    return run(argv, prog="usvs run")
+    return run(argv, prog="usvs run", timings=Timings.since_process_start())
 
 
 def _check(argv: list[str]) -> int:
@@ -54,7 +55,11 @@ def _sweep(argv: list[str]) -> int:
                   file=sys.stderr)
             return 2
         main = runpy.run_path(str(script))["main"]
-    return int(main(argv) or 0)
+    program, sys.argv[0] = sys.argv[0], "usvs sweep"  # the script's argparse names itself after argv[0]
+    try:
+        return int(main(argv) or 0)
+    finally:
+        sys.argv[0] = program
 
 
 COMMANDS: dict[str, Callable[[list[str]], int]] = {"run": _run, "check": _check, "sweep": _sweep, "runs": _runs}

@@ -83,14 +83,34 @@ def provenance(started_at: float) -> dict:
     }
 
 
+def process_age_s() -> float | None:
+    """Seconds since this process started (Linux: ``/proc/self/stat`` start time against CLOCK_BOOTTIME, to the
+    clock tick), or None where that cannot be read."""
+    try:
+        fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+        start_s = int(fields[19]) / os.sysconf("SC_CLK_TCK")  # field 22, starttime, counted after the name
+        return max(0.0, time.clock_gettime(time.CLOCK_BOOTTIME) - start_s)
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None
+
+
 class Timings:
     """Wall-clock seconds of the stages of a run: ``lap(name)`` closes the stage begun at the previous lap
-    (or at construction); `as_dict` adds ``total_s``, the time since construction."""
+    (or at construction); `as_dict` adds ``total_s``, the time since construction. `since_process_start`
+    begins with a ``startup_s`` stage: the interpreter's start and the imports before the run (when known)."""
 
     def __init__(self, start: float | None = None) -> None:
         self._start = time.perf_counter() if start is None else start
         self._last = self._start
         self.stages: dict[str, float] = {}
+
+    @classmethod
+    def since_process_start(cls) -> Timings:
+        age = process_age_s()
+        timings = cls(None if age is None else time.perf_counter() - age)
+        if age is not None:
+            timings.lap("startup")
+        return timings
 
     def lap(self, name: str) -> float:
         """Record stage `name` (summed if recorded twice) as ``<name>_s``; returns its seconds."""
