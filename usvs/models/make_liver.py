@@ -14,7 +14,7 @@ x right → left, y posterior → anterior, z caudal → cranial):
 - seeded surface bumps (`voxel_organ.bumps`), so no plane is a mirror plane.
 
 Voxelised like a CT segmentation (`voxel_organ.label_volume`, PITCH_M: 1.5 mm in-plane, 2.5 mm slices
-along z) and marching-cubed (`voxel_organ.marching_cubes_mesh`); liver_tiny.ply uses TINY_PITCH_M (7 mm).
+along z) and marching-cubed (`voxel_organ.marching_cubes_mesh`); liver_tiny.ply uses TINY_PITCH_M (6 mm).
 The origin of {o} is the centre of the voxel grid.
 """
 
@@ -44,7 +44,7 @@ SEED = 15
 BUMP_COUNT, BUMP_HEIGHT_M, BUMP_WIDTH_M = 14, 0.002, 0.02
 HALF_SIZE_M = (0.065, 0.050, 0.045)  # sampled box (half-sizes), larger than the organ
 PITCH_M = (0.0015, 0.0015, 0.0025)
-TINY_PITCH_M = (0.007, 0.007, 0.007)
+TINY_PITCH_M = (0.006, 0.006, 0.006)
 
 OUT_DIR = Path(__file__).resolve().parent
 
