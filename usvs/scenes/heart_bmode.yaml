@@ -10,7 +10,7 @@
 # (vertical, apex up). The image is 240 × 280 pixels of 0.2 mm (4.8 × 5.6 cm) so the section fits with
 # margin; the probe face is ≈ 2.6 cm above the centre and the desired cut is oblique, 4 mm from it.
 # λ = 0.07 is slow (time constant ≈ 14 s), hence the long duration: the closed loop converges to the
-# tolerance in ≈ 44 s (44.0 s: python -m usvs.run at commit 191ec01).
+# tolerance in ≈ 47 s (46.9 s: python -m usvs.run at commit 53ca3c0).
 version: 1
 name: heart_bmode
 description: "Paper in-vitro experiment (Fig. 8) in simulation: heart mesh, B-mode, noisy contour, lambda = 0.07."
