@@ -495,6 +495,16 @@ def _checked_arguments(image_width_m: float, image_depth_m: float, contour_star:
     return contour_star
 
 
+def _centroid_index(names: Sequence[str]) -> list[int] | None:
+    """Indices of (xg, yg) in a feature set's names, or None when it has not both."""
+    return [names.index("xg"), names.index("yg")] if {"xg", "yg"} <= set(names) else None
+
+
+def _recording_name(scene_name: str, label: RunLabel | None) -> str:
+    """The scene's name, with the overrides in parentheses when there are any."""
+    return scene_name if label is None or not label.overrides else f"{scene_name} ({label.overrides_text})"
+
+
 class Recorder:
     """Writes one run to a Rerun ``.rrd`` file (static scene at construction, then `log_frame`).
 
@@ -558,8 +568,7 @@ class Recorder:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._model = model
-        self._width = float(image_width_m)
-        self._depth = float(image_depth_m)
+        self._width, self._depth = float(image_width_m), float(image_depth_m)
         self._bmode = bmode_image_size
         self._path_resolution = float(path_resolution_m)
         self._jpeg_quality = image_jpeg_quality
@@ -572,23 +581,21 @@ class Recorder:
         self._path_points: list[np.ndarray] = []
         feature_set = feature_set or PaperFeatures()
         self._error_series = error_series(feature_set)
-        names = feature_set.names
-        self._centroid_index = [names.index("xg"), names.index("yg")] if {"xg", "yg"} <= set(names) else None
+        self._centroid_index = _centroid_index(feature_set.names)
 
         self._rec = rr.RecordingStream(application_id, send_properties=True)
         self._rec.set_log_time_enabled(False)
         self._rec.set_log_tick_enabled(False)
+        eye = self._close_up(organ_mesh, wMo, wMs_star)
         blueprint = make_blueprint(self._width, self._depth, feature_set, label=label,
-                                   interaction_error=interaction_error, bmode=bmode_image_size is not None,
-                                   eye=self._close_up(organ_mesh, wMo, wMs_star))
+                                   interaction_error=interaction_error, bmode=self._bmode is not None, eye=eye)
         if spawn:
             self._rec.spawn(connect=False)
             self._rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(self.path)))
         else:
             self._rec.save(self.path)
         self._rec.send_blueprint(blueprint)
-        self._rec.send_recording_name(scene_name if label is None or not label.overrides
-                                      else f"{scene_name} ({label.overrides_text})")
+        self._rec.send_recording_name(_recording_name(scene_name, label))
 
         self._log_robot_static()
         self._log_static_scene(organ_mesh, contour_star, np.asarray(s_star, float), wMs_star)
