@@ -17,17 +17,13 @@ from usvs.imaging.poses import principal_frame
 from usvs.imaging.section import section, section_loops
 from usvs.imaging.tracking import overlap_areas
 from usvs.models import make_kidney, make_liver
+from usvs.models.voxel_organ import export_organ
 from usvs.resources import MODELS_DIR
 from usvs.vision.features6 import features6
 from usvs.vision.moments import polygon_moments
 
-#: name → (generator module, voxel pitch (3,) m)
-ORGANS = {
-    "kidney": (make_kidney, make_kidney.PITCH_M),
-    "kidney_tiny": (make_kidney, make_kidney.TINY_PITCH_M),
-    "liver": (make_liver, make_liver.PITCH_M),
-    "liver_tiny": (make_liver, make_liver.TINY_PITCH_M),
-}
+#: file name → voxel pitch (3,) m
+ORGANS = {**make_kidney.PITCHES_M, **make_liver.PITCHES_M}
 FOV_M = 0.12  # the default 12 × 12 cm image
 
 
@@ -53,9 +49,10 @@ def organ(request) -> tuple[str, trimesh.Trimesh]:
 
 
 @pytest.mark.skipif(importlib.util.find_spec("skimage") is None, reason="needs scikit-image (extra: anatomy)")
-@pytest.mark.parametrize("module", [make_kidney, make_liver], ids=["kidney", "liver"])
-def test_generators_reproduce_the_committed_meshes(module, tmp_path):
-    paths = module.main(tmp_path)
+@pytest.mark.parametrize("module, field", [(make_kidney, "kidney_field"), (make_liver, "liver_field")],
+                         ids=["kidney", "liver"])
+def test_generators_reproduce_the_committed_meshes(module, field, tmp_path):
+    paths = export_organ(getattr(module, field)(), module.HALF_SIZE_M, module.PITCHES_M, tmp_path)
     assert len(paths) == 2
     for path in paths:
         generated, committed = canonical(trimesh.load(path, force="mesh")), canonical(load(path.stem))
@@ -84,7 +81,7 @@ def test_sizes_in_metres():
 
 def test_voxel_staircase_in_the_vertex_coordinates(organ):
     name, mesh = organ
-    half = 0.5 * np.asarray(ORGANS[name][1])
+    half = 0.5 * np.asarray(ORGANS[name])
     steps = np.asarray(mesh.vertices) / half
     np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)  # every vertex on the half-pitch lattice
     assert len(np.unique(np.round(mesh.face_normals, 6), axis=0)) < 300  # terraces: few face orientations

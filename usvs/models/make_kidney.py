@@ -14,27 +14,25 @@ same files. The shape (`kidney_field`, organ frame {o}, metres) is a bean about 
   front (it opens anteromedially, as in a real kidney);
 - seeded surface bumps (`voxel_organ.bumps`), so no plane is a mirror plane.
 
-The surface is then voxelised like a CT segmentation (`voxel_organ.label_volume`, voxel PITCH_M: 1.2 mm
+The surface is then voxelised like a CT segmentation (`voxel_organ.label_volume`, voxel pitch PITCHES_M: 1.2 mm
 in-plane, 2 mm slices along z) and marching-cubed (`voxel_organ.marching_cubes_mesh`); kidney_tiny.ply
-uses TINY_PITCH_M (6 mm) for the tests. The origin of {o} is the centre of the voxel grid (near the
-kidney's centre); the voxel staircase stays on the surface.
+at 6 mm is for the tests (another pitch: ``voxel_organ_mesh(kidney_field(), HALF_SIZE_M, pitch)``). The
+origin of {o} is the centre of the voxel grid (near the kidney's centre); the voxel staircase stays on the
+surface.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
-import trimesh
 
 from usvs.models.voxel_organ import (
     Field,
     bumps,
     ellipsoid_field,
-    export_meshes,
+    export_organ,
     smooth_subtract,
-    voxel_organ_mesh,
 )
+from usvs.resources import MODELS_DIR
 
 SEMI_AXES_M = np.array([0.029, 0.023, 0.055])
 BEND_M = 0.012  # medial lean of the poles
@@ -46,13 +44,9 @@ HILUM_SEMI_AXES_M = (0.016, 0.011, 0.020)
 HILUM_CENTRE_M = (-0.034, 0.006, -0.010)
 HILUM_ROTATION_DEG = (0.0, 0.0, 35.0)  # opens towards +y (anterior)
 HILUM_BLEND_M = 0.006
-SEED = 14
-BUMP_COUNT, BUMP_HEIGHT_M, BUMP_WIDTH_M = 10, 0.002, 0.02
+BUMPS = {"seed": 14, "count": 10, "height_m": 0.002, "width_m": 0.02}  # `voxel_organ.bumps`
 HALF_SIZE_M = (0.045, 0.040, 0.065)  # sampled box (half-sizes), larger than the kidney
-PITCH_M = (0.0012, 0.0012, 0.002)
-TINY_PITCH_M = (0.006, 0.006, 0.006)
-
-OUT_DIR = Path(__file__).resolve().parent
+PITCHES_M = {"kidney": (0.0012, 0.0012, 0.002), "kidney_tiny": (0.006, 0.006, 0.006)}  # file name → voxel pitch (m)
 
 
 def bean_field() -> Field:
@@ -78,18 +72,8 @@ def kidney_field() -> Field:
     """φ (m, negative inside) of the kidney in {o}: the bean, carved by the hilum, with seeded bumps."""
     hilum = ellipsoid_field(HILUM_SEMI_AXES_M, HILUM_CENTRE_M, HILUM_ROTATION_DEG)
     carved = smooth_subtract(bean_field(), hilum, HILUM_BLEND_M)
-    return bumps(carved, SEED, BUMP_COUNT, 2.0 * SEMI_AXES_M, BUMP_HEIGHT_M, BUMP_WIDTH_M)
-
-
-def make_kidney(pitch_m=PITCH_M) -> trimesh.Trimesh:
-    """The kidney mesh in {o}, metres, outward normals, voxelised at pitch_m (3,) m and marching-cubed."""
-    return voxel_organ_mesh(kidney_field(), HALF_SIZE_M, pitch_m)
-
-
-def main(out_dir: Path = OUT_DIR) -> list[Path]:
-    """Write kidney.ply and kidney_tiny.ply into out_dir; returns their paths."""
-    return export_meshes({"kidney": make_kidney(PITCH_M), "kidney_tiny": make_kidney(TINY_PITCH_M)}, out_dir)
+    return bumps(carved, box_m=2.0 * SEMI_AXES_M, **BUMPS)
 
 
 if __name__ == "__main__":
-    main()
+    export_organ(kidney_field(), HALF_SIZE_M, PITCHES_M, MODELS_DIR)

@@ -13,26 +13,22 @@ x right → left, y posterior → anterior, z caudal → cranial):
   of the right lobe (concavities: some cuts give several loops, others a notched loop);
 - seeded surface bumps (`voxel_organ.bumps`), so no plane is a mirror plane.
 
-Voxelised like a CT segmentation (`voxel_organ.label_volume`, PITCH_M: 1.5 mm in-plane, 2.5 mm slices
-along z) and marching-cubed (`voxel_organ.marching_cubes_mesh`); liver_tiny.ply uses TINY_PITCH_M (6 mm).
+Voxelised like a CT segmentation (`voxel_organ.label_volume`, PITCHES_M: 1.5 mm in-plane, 2.5 mm slices
+along z) and marching-cubed (`voxel_organ.marching_cubes_mesh`); liver_tiny.ply at 6 mm.
 The origin of {o} is the centre of the voxel grid.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import trimesh
-
 from usvs.models.voxel_organ import (
     Field,
     bumps,
     ellipsoid_field,
-    export_meshes,
+    export_organ,
     smooth_subtract,
     smooth_union,
-    voxel_organ_mesh,
 )
+from usvs.resources import MODELS_DIR
 
 RIGHT_LOBE = ((0.032, 0.036, 0.030), (-0.016, 0.0, 0.0), (0.0, 0.0, 8.0))  # semi-axes, centre (m), xyz Euler (deg)
 LEFT_LOBE = ((0.030, 0.026, 0.016), (0.026, -0.006, 0.004), (-6.0, 14.0, -12.0))
@@ -40,13 +36,9 @@ CAUDATE = ((0.012, 0.010, 0.016), (-0.004, 0.028, -0.004), (10.0, 0.0, 0.0))
 FISSURE = ((0.007, 0.060, 0.030), (0.004, -0.004, -0.024), (0.0, 8.0, 6.0))
 FOSSA = ((0.010, 0.016, 0.010), (-0.020, -0.028, -0.026), (20.0, 0.0, 0.0))
 LOBE_BLEND_M, CAUDATE_BLEND_M, CARVE_BLEND_M = 0.008, 0.004, 0.003
-SEED = 15
-BUMP_COUNT, BUMP_HEIGHT_M, BUMP_WIDTH_M = 14, 0.002, 0.02
+BUMPS = {"seed": 15, "count": 14, "height_m": 0.002, "width_m": 0.02}  # `voxel_organ.bumps`
 HALF_SIZE_M = (0.065, 0.050, 0.045)  # sampled box (half-sizes), larger than the organ
-PITCH_M = (0.0015, 0.0015, 0.0025)
-TINY_PITCH_M = (0.006, 0.006, 0.006)
-
-OUT_DIR = Path(__file__).resolve().parent
+PITCHES_M = {"liver": (0.0015, 0.0015, 0.0025), "liver_tiny": (0.006, 0.006, 0.006)}  # file name → voxel pitch (m)
 
 
 def liver_field() -> Field:
@@ -55,18 +47,8 @@ def liver_field() -> Field:
     lobes = smooth_union(lobes, ellipsoid_field(*CAUDATE), CAUDATE_BLEND_M)
     carved = smooth_subtract(lobes, ellipsoid_field(*FISSURE), CARVE_BLEND_M)
     carved = smooth_subtract(carved, ellipsoid_field(*FOSSA), CARVE_BLEND_M)
-    return bumps(carved, SEED, BUMP_COUNT, (0.1, 0.08, 0.06), BUMP_HEIGHT_M, BUMP_WIDTH_M)
-
-
-def make_liver(pitch_m=PITCH_M) -> trimesh.Trimesh:
-    """The liver-like mesh in {o}, metres, outward normals, voxelised at pitch_m (3,) m and marching-cubed."""
-    return voxel_organ_mesh(liver_field(), HALF_SIZE_M, pitch_m)
-
-
-def main(out_dir: Path = OUT_DIR) -> list[Path]:
-    """Write liver.ply and liver_tiny.ply into out_dir; returns their paths."""
-    return export_meshes({"liver": make_liver(PITCH_M), "liver_tiny": make_liver(TINY_PITCH_M)}, out_dir)
+    return bumps(carved, box_m=(0.1, 0.08, 0.06), **BUMPS)
 
 
 if __name__ == "__main__":
-    main()
+    export_organ(liver_field(), HALF_SIZE_M, PITCHES_M, MODELS_DIR)

@@ -88,7 +88,7 @@ def smooth_subtract(a: Field, b: Field, k_m: float) -> Field:
     return field
 
 
-def bumps(base: Field, seed: int, count: int, box_m, height_m: float, width_m: float) -> Field:
+def bumps(base: Field, *, seed: int, count: int, box_m, height_m: float, width_m: float) -> Field:
     """φ of `base` with `count` seeded Gaussian bumps: φ − Σ hᵢ·exp(−‖p − cᵢ‖²/wᵢ²).
 
     Centres uniform in the box ±box_m/2 (3,) m, heights uniform in ±height_m (m, outward when positive),
@@ -161,10 +161,13 @@ def voxel_organ_mesh(field: Field, half_size_m, pitch_m) -> trimesh.Trimesh:
     return marching_cubes_mesh(label_volume(field, half_size_m, pitch_m))
 
 
-def export_meshes(meshes: dict[str, trimesh.Trimesh], out_dir: Path) -> list[Path]:
-    """Write each mesh as ``out_dir/NAME.ply`` (binary PLY) and print one line per file; returns the paths."""
+def export_organ(field: Field, half_size_m, pitches_m: dict[str, tuple[float, float, float]],
+                 out_dir: Path) -> list[Path]:
+    """Write ``out_dir/NAME.ply`` (binary PLY) of φ voxelised at each pitch (`voxel_organ_mesh`; pitches_m: file
+    name → pitch (3,) m) and print one line per file; returns the paths."""
     paths = []
-    for name, mesh in meshes.items():
+    for name, pitch in pitches_m.items():
+        mesh = voxel_organ_mesh(field, half_size_m, pitch)
         path = Path(out_dir) / f"{name}.ply"
         mesh.export(path, encoding="binary")
         print(f"{path}: {len(mesh.faces)} faces, extents {np.round(mesh.extents * 1e3, 1)} mm, "
