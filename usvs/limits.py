@@ -16,6 +16,8 @@ organ.resolution_m``.
 
 from __future__ import annotations
 
+import math
+
 from usvs.errors import UsvsError
 
 SCENE_FILE_BYTES = 1 << 20
@@ -81,7 +83,8 @@ class BudgetError(UsvsError, ValueError):
                  field: str | None = None) -> None:
         self.budget, self.needed, self.allowed, self.field = budget, needed, allowed, field
         self._args = (what, needed, budget, allowed, hint, field)
-        message = f"{needed:.3g} {what} exceed the budget of {allowed:.3g} (limits.{budget})"
+        count = f"{needed:.3g}" if math.isfinite(needed) else "more than 1e308"
+        message = f"{count} {what} exceed the budget of {allowed:.3g} (limits.{budget})"
         super().__init__(message + (f"; raise it or {hint}" if hint else "; raise it"))
 
     def __reduce__(self) -> tuple:
