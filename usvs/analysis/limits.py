@@ -76,6 +76,7 @@ def measure_run(path: str | Path, overrides: dict | None = None) -> dict:
     row = {key: out[key] for key in SPEED_KEYS}
     row.update(
         status=out["status"], message=out["message"], sim_time_s=out.get("sim_time_s"),
+        convergence_time_s=out.get("convergence_time_s"), error_norm_final=out.get("error_norm_final"),
         limit_linear_m_s=scene.servo.max_linear_speed_m_s, limit_angular_rad_s=scene.servo.max_angular_speed_rad_s,
         limit_joint_rad_s=float(np.max(exp.ik.max_joint_speed)),
         violations=out["speed_limit_violations"] + out["joint_speed_limit_violations"] + out["joint_limit_violations"],
@@ -115,9 +116,13 @@ def measure_all(duration_s: float | None = 2.0, scenes: list[str] | None = None)
 
 def print_rows(rows: dict[str, dict]) -> None:
     """One line per run: each maximum against its limit, the violation count and the status."""
-    print(f"{'run':<38}{'probe m/s':>18}{'probe rad/s':>16}{'joint rad/s':>16}{'viol':>7}  status")
+    print(f"{'run':<38}{'probe m/s':>18}{'probe rad/s':>16}{'joint rad/s':>16}{'viol':>7}  status (at s, final error)")
     for name, row in rows.items():
         lin = f"{row['max_probe_speed_m_s']:.4f}/{row.get('limit_linear_m_s', float('nan')):.3g}"
         ang = f"{row['max_probe_angular_speed_rad_s']:.3f}/{row.get('limit_angular_rad_s', float('nan')):.3g}"
         joint = f"{row['max_joint_speed_rad_s']:.3f}/{row.get('limit_joint_rad_s', float('nan')):.3g}"
-        print(f"{name:<38}{lin:>18}{ang:>16}{joint:>16}{row.get('violations', ''):>7}  {row.get('status', '')}")
+        status = row.get("status", "")
+        if row.get("convergence_time_s") is not None:
+            status += f" ({row['convergence_time_s']:.2f} s"
+            status += f", {row['error_norm_final']:.3g})" if row.get("error_norm_final") is not None else ")"
+        print(f"{name:<38}{lin:>18}{ang:>16}{joint:>16}{row.get('violations', ''):>7}  {status}")
