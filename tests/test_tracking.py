@@ -73,6 +73,10 @@ def test_synthetic_split_merge_switch_and_loss():
     assert result.event is TrackEvent.LOST and result.section is None
     assert tracker.tracked is moved  # the last tracked loop is kept
     assert tracker.update([]).event is TrackEvent.LOST
+    nearer = loop(rectangle(0.07, 0.09))
+    result = tracker.update([far, nearer], allow_jump=True)  # a first frame: nearest centroid, never lost
+    assert result.event is TrackEvent.SWITCH and result.section is nearer and result.iou == 0.0
+    assert tracker.update([], allow_jump=True).event is TrackEvent.LOST
 
 
 def test_holes_are_ignored_and_the_target_must_be_outer():

@@ -12,7 +12,8 @@ followed last; it reports a topology change as a `TrackEvent`:
 - SWITCH: no split or merge, but the followed loop's IoU with the last tracked one is below min_iou
   (the section changed too much between two frames to call it the same loop without doubt);
 - LOST: no current loop overlaps the last tracked one (or the plane cuts nothing): the target is lost,
-  and the tracker keeps its last loop.
+  and the tracker keeps its last loop (with ``allow_jump``, e.g. on a first frame, it follows the loop of
+  nearest centroid instead and reports SWITCH, unless the plane cuts nothing).
 
 When several apply, the first in the order LOST, SPLIT, MERGE, SWITCH is reported. Two loops "overlap"
 when their intersection is at least min_share of the smaller one's area (a loop nested in the hole of
@@ -128,8 +129,13 @@ class LoopTracker:
             raise ValueError(f"the plane cuts {len(outer)} outer loop(s): no loop number {loop}")
         return cls(outer[loop], **options)
 
-    def update(self, loops: Sequence[Section]) -> TrackResult:
-        """Follow the tracked loop into this frame's loops (any order; holes, with negative area, are ignored)."""
+    def update(self, loops: Sequence[Section], allow_jump: bool = False) -> TrackResult:
+        """Follow the tracked loop into this frame's loops (any order; holes, with negative area, are ignored).
+
+        allow_jump: when no loop overlaps the last tracked one, follow the loop of nearest centroid (reported as
+        SWITCH) instead of reporting LOST: for a first frame far from the target, e.g. the initial pose of a run
+        whose target is the loop at the desired pose.
+        """
         outer = [s for s in loops if s.area > 0]
         if not outer:
             return TrackResult(None, TrackEvent.LOST, 0.0, 0)
@@ -138,7 +144,10 @@ class LoopTracker:
         iou = inter[t] / np.maximum(area_prev[t] + area_cur - inter[t], 1e-300)
         best = int(np.argmax(iou))
         if iou[best] <= 0.0:
-            return TrackResult(None, TrackEvent.LOST, 0.0, len(outer))
+            if not allow_jump:
+                return TrackResult(None, TrackEvent.LOST, 0.0, len(outer))
+            centre = self.tracked.contour.mean(axis=0)
+            best = int(np.argmin([np.linalg.norm(s.contour.mean(axis=0) - centre) for s in outer]))
         overlapping = inter >= self.min_share * np.minimum(area_prev[:, None], area_cur[None, :])
         overlapping &= inter > 0.0
         if overlapping[t].sum() >= 2:
@@ -150,6 +159,6 @@ class LoopTracker:
         self.tracked, self._previous, self._index = outer[best], [s.contour for s in outer], best
         return TrackResult(outer[best], event, float(iou[best]), len(outer))
 
-    def track(self, mesh: trimesh.Trimesh, sMo: np.ndarray) -> TrackResult:
+    def track(self, mesh: trimesh.Trimesh, sMo: np.ndarray, allow_jump: bool = False) -> TrackResult:
         """`update` with the loops cut in mesh (closed, {o}) by the image plane at sMo (4, 4)."""
-        return self.update(section_loops(mesh, sMo))
+        return self.update(section_loops(mesh, sMo), allow_jump)
