@@ -33,7 +33,7 @@ from usvs.resources import SCENES_DIR
 ROOT = Path(__file__).resolve().parent.parent
 TINY = SCENES_DIR / "tiny" / "ellipsoid_short.yaml"
 FAST = ("--no-record", "--duration", "0.2", "--quiet")
-LONG = ("--duration", "300", "--set", "convergence.tolerance=1e-9", "--quiet")  # runs until stopped
+LONG = ("--duration", "300", "--set", "convergence.frames=100000", "--quiet")  # never converges: runs until stopped
 IS_ROOT = os.geteuid() == 0
 
 
@@ -245,6 +245,10 @@ def test_signal_mid_run_closes_the_recording_and_claims_no_success(tmp_path, sig
     proc = subprocess.Popen([sys.executable, "-m", "usvs.run", str(TINY), "--out", str(out), *LONG], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(out / temp_name("recording.rrd"), proc)
+    if signum == signal.SIGTERM:  # meanwhile, a second run into the same folder is refused and touches nothing
+        second = usvs_run(TINY, "--out", out, *FAST)
+        assert second.returncode == 2 and "another usvs run" in one_line(second)
+        assert (out / temp_name("recording.rrd")).exists() and proc.poll() is None
     time.sleep(1.0)  # let it log some frames
     proc.send_signal(signum)
     stdout, stderr = proc.communicate(timeout=120)
@@ -254,7 +258,9 @@ def test_signal_mid_run_closes_the_recording_and_claims_no_success(tmp_path, sig
     assert stdout.strip().startswith("interrupted:")
     assert not (out / "figure.png").exists()
     reader = rr.chunk.RrdReader(out / "recording.rrd")
-    assert reader.recordings()
+    batches = [chunk.to_record_batch() for chunk in reader.stream() if str(chunk.entity_path) == "/errors/norm"]
+    rows = sum(batch.num_rows for batch in batches if "sim_time" in batch.schema.names)
+    assert rows == summary["frames"] > 0 and summary["sim_time_s"] > 0  # stopped mid-loop, every frame kept
     if shutil.which("rerun"):
         verify = subprocess.run(["rerun", "rrd", "verify", str(out / "recording.rrd")], capture_output=True,
                                 text=True, timeout=120)
@@ -277,8 +283,7 @@ def test_full_disk_ends_the_run_with_exit_1_and_a_clear_line(tmp_path, how):
         else:
             out, kwargs = tmp_path / "out", {"preexec_fn": _file_size_limit(300_000)}
         # Bounded by the subprocess timeout: a run that hangs on the full disk fails here.
-        proc = usvs_run(TINY, "--out", out, "--quiet", "--duration", "60", "--set", "convergence.tolerance=1e-9",
-                        timeout=180, **kwargs)
+        proc = usvs_run(TINY, "--out", out, *LONG, timeout=180, **kwargs)
         assert proc.returncode == 1, proc.stderr
         last = proc.stderr.strip().splitlines()[-1]
         assert last.startswith("usvs.run: cannot write the outputs") and "recording" in last, proc.stderr

@@ -138,9 +138,11 @@ class _SyncedRecorder:
     def __init__(self, recorder) -> None:
         self.recorder = recorder
         self._next_sync = time.perf_counter() + SYNC_INTERVAL_S
+        self.frames, self.sim_time_s = 0, None  # how far the run got (for a run interrupted in the loop)
 
     def log_frame(self, rec, data) -> None:
         self.recorder.log_frame(rec, data)
+        self.frames, self.sim_time_s = self.frames + 1, float(rec.t)
         if time.perf_counter() >= self._next_sync:
             self.recorder.sync()
             self._next_sync = time.perf_counter() + SYNC_INTERVAL_S
@@ -164,27 +166,29 @@ class Session:
         self.folder, self.timings, self.started = folder, timings, started
         self.duration_s = args.duration if args.duration is not None else scene.duration_s
         self.record = scene.record.enabled and not args.no_record
-        self.exp = self.result = self.recorder = None
+        self.exp = self.result = self.recorder = self.guard = None
         self.outputs: list[str] = []
 
     def execute(self) -> int:
         """Run; returns the exit code."""
+        failure = None
         try:
             if not self._build():
                 return EXIT_USAGE
             if self.args.out is None:
                 write_latest(self.folder)
             self._loop()
-            self._figure()
+            failure = getattr(self.result, "exception", None)  # a bug the loop stopped on, the arm held
+            if failure is None:
+                self._figure()
+                payload = self._payload()
+                self._write_summary(payload)
         except Interrupted as stop:
             return self._interrupted(stop)
         except Exception as exc:
-            return self._failed(exc)
-        loop_exception = getattr(self.result, "exception", None)
-        if loop_exception is not None:  # the loop held the arm and stopped on a bug
-            return self._failed(loop_exception)
-        payload = self._payload()
-        self._write_summary(payload)
+            failure = exc
+        if failure is not None:
+            return self._failed(failure)
         self._print(payload, table=not self.args.quiet)
         return EXIT_OK
 
@@ -208,7 +212,7 @@ class Session:
         if self.record:
             self.recorder = _make_recorder(self.exp, self.folder.temp_path(RECORDING), self.overrides,
                                            spawn=self.args.spawn)
-            guard = _SyncedRecorder(self.recorder)
+            guard = self.guard = _SyncedRecorder(self.recorder)
             self.timings.lap("recording")
         progress = not self.args.quiet and sys.stderr.isatty()
         self.result = run_loop(self.exp, duration_s=self.args.duration, recorder=guard, progress=progress)
@@ -251,8 +255,9 @@ class Session:
             out = summary(self.exp, self.result)
             if status is not None:
                 out.update(loop_status=out["status"], loop_message=out["message"], status=status, message=message)
-        else:
-            out = stub_summary(self.scene.name, status, message)
+        else:  # how far the loop got, when the recorder saw it
+            seen = {} if self.guard is None else {"frames": self.guard.frames, "sim_time_s": self.guard.sim_time_s}
+            out = stub_summary(self.scene.name, status, message, **seen)
         out.update(extra)
         out.update(scene_record(self.scene, self.scene_path, self.overrides, self.duration_s))
         out["provenance"] = provenance(self.started)
@@ -263,7 +268,7 @@ class Session:
         payload["outputs"] = [*self.outputs, SUMMARY]
         payload["timings"] = {**dict.fromkeys(STAGES), **self.timings.as_dict()}  # None: a stage not run
         payload["wall_time_s"] = payload["timings"]["total_s"]
-        self.folder.write_json(SUMMARY, payload)
+        self.folder.write_json(SUMMARY, _json_safe(payload))
 
     def _print(self, payload: dict, *, table: bool) -> None:
         if table and self.result is not None:
@@ -310,6 +315,23 @@ class Session:
             self._print(payload, table=False)
         print(line, file=sys.stderr)
         return EXIT_INTERNAL
+
+
+def _json_safe(value):
+    """`value` with every non-finite float as None (JSON has no NaN), numpy values as Python ones."""
+    import numpy as np
+
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def _features(payload: dict, key: str):

@@ -150,6 +150,10 @@ def diff(a: Mapping, b: Mapping, names: tuple[str, str] = ("A", "B")) -> str:
     """What differs between two summaries: scene and overrides, outcome and key figures, versions and commits."""
     rows = [{"field": "", "A": names[0], "B": names[1]}]
     scene = _differences(_scene_part(a), _scene_part(b))
+    if not (a.get("scene_resolved") and b.get("scene_resolved")):  # an older summary: no resolved scene to compare
+        scene = [row for row in scene if not row[0].startswith("scene.")]
+        rows += [{"field": "(scene not recorded)", "A": show(bool(a.get("scene_resolved"))),
+                  "B": show(bool(b.get("scene_resolved")))}]
     rows += [{"field": k, "A": x, "B": y} for k, x, y in scene] or [{"field": "(same scene)", "A": "", "B": ""}]
     figures = {**a, "error_norm_ratio": error_ratio(a)}, {**b, "error_norm_ratio": error_ratio(b)}
     flat_a, flat_b = flatten(figures[0]), flatten(figures[1])
