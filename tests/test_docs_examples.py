@@ -92,3 +92,11 @@ def test_a_latin1_obj_and_an_inconsistently_wound_mesh_load_through_the_scene(tm
         assert len(mesh.faces) == len(made.faces)
         assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
         np.testing.assert_allclose(mesh.volume, made.volume * 1e-9, rtol=1e-6)
+
+
+def test_the_walk_through_quotes_the_example_scene_as_committed():
+    doc = (EXAMPLES.parent / "your_own_scene.md").read_text()
+    intro = "(examples/kidney_phantom.yaml), without its header comment:\n\n```yaml\n"
+    quoted = doc.split(intro, 1)[1].split("```", 1)[0]
+    lines = SCENE.read_text().splitlines()
+    assert quoted.splitlines() == [line for i, line in enumerate(lines) if i == 0 or not line.startswith("#")]

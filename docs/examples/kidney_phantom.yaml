@@ -7,6 +7,7 @@
 # starts 7.6 mm and 11.3° away (docs/examples/probe_pose.py gives both poses). The exact L̂ (the mesh's
 # own normals); the ellipsoid below is the rough approximation the paper's L̂ needs:
 #   python -m usvs.run docs/examples/kidney_phantom.yaml --set servo.interaction=paper --duration 60
+version: 1
 name: kidney_phantom
 description: "User mesh walk-through: kidney-like STL in mm, exact L, geometric sections."
 seed: 0
