@@ -378,10 +378,6 @@ def test_case_count() -> None:
 # Command-line cases: exit 2, one stderr line, no traceback, no summary.
 
 
-#: usvs.run passes --duration to run_loop instead of validating it as the scene's duration_s (run.py is not
-#: this module's): remove the mark once ``overrides["duration_s"] = args.duration`` is in usvs/run.py.
-_DURATION_OVERRIDE = pytest.mark.xfail(strict=True, reason="usvs.run: --duration bypasses the scene's budgets")
-
 CLI_CASES = [
     file_case("cli-fifo", "not a regular file", _fifo),
     file_case("cli-dev-zero", "not a regular file", lambda tmp: Path("/dev/zero")),
@@ -389,13 +385,13 @@ CLI_CASES = [
     text_case("cli-sexagesimal", "servo.gain", raw="servo:\n  gain: 1:30\n"),
     Case("cli-physics-dt-1e-300", lambda tmp: BASE, "rates.physics_dt_s",
          cli_args=("--set", "rates.physics_dt_s=1e-300")),
-    *[pytest.param(Case(f"cli-duration-{text}", lambda tmp: BASE, "duration_s", cli_args=("--duration", text)),
-                   marks=_DURATION_OVERRIDE, id=f"cli-duration-{text}") for text in ("1e9", "1e308")],
+    *[Case(f"cli-duration-{text}", lambda tmp: BASE, "duration_s", cli_args=("--duration", text))
+      for text in ("1e9", "1e308")],
     file_case("cli-arm-truncated", "robot.model", _with_arm(_TRUNCATED_ARM)),
 ]
 
 
-@pytest.mark.parametrize("case", CLI_CASES, ids=[getattr(case, "id", None) for case in CLI_CASES])
+@pytest.mark.parametrize("case", CLI_CASES, ids=[case.id for case in CLI_CASES])
 def test_refused_by_cli(case: Case, tmp_path: Path) -> None:
     """python -m usvs.run: exit 2, one stderr line naming the file and the field, no traceback, no summary."""
     path = case.make(tmp_path)
