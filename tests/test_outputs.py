@@ -260,7 +260,8 @@ def test_signal_mid_run_closes_the_recording_and_claims_no_success(tmp_path, sig
     reader = rr.chunk.RrdReader(out / "recording.rrd")
     batches = [chunk.to_record_batch() for chunk in reader.stream() if str(chunk.entity_path) == "/errors/norm"]
     rows = sum(batch.num_rows for batch in batches if "sim_time" in batch.schema.names)
-    assert rows == summary["frames"] > 0 and summary["sim_time_s"] > 0  # stopped mid-loop, every frame kept
+    # Stopped mid-loop with every frame kept (the signal may land between a frame's logging and its count).
+    assert 0 < summary["frames"] <= rows <= summary["frames"] + 1 and summary["sim_time_s"] > 0
     if shutil.which("rerun"):
         verify = subprocess.run(["rerun", "rrd", "verify", str(out / "recording.rrd")], capture_output=True,
                                 text=True, timeout=120)

@@ -122,10 +122,11 @@ def test_summary_records_what_produced_the_run(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "\r" not in proc.stderr  # no progress bar when stderr is not a terminal
     s = json.loads((out / "summary.json").read_text())
-    assert s["overrides"] == {"servo.gain": 2.5, "seed": 3}
+    assert s["overrides"] == {"servo.gain": 2.5, "seed": 3, "duration_s": 0.4}
     assert s["seed"] == 3 and s["duration_s"] == 0.4 and s["sim_time_s"] <= 0.4 + 1e-9
     resolved = s["scene_resolved"]
-    assert resolved["servo"]["gain"] == 2.5 and resolved["seed"] == 3 and resolved["name"] == "ellipsoid_short"
+    assert resolved["servo"]["gain"] == 2.5 and resolved["seed"] == 3 and resolved["duration_s"] == 0.4
+    assert resolved["name"] == "ellipsoid_short"
     assert resolved["organ"]["semi_axes_m"] == [0.01, 0.025, 0.04]  # the file's own values, resolved
     assert s["scene_file"] == str(TINY.resolve())
     assert s["scene_sha256"] == hashlib.sha256(TINY.read_bytes()).hexdigest()

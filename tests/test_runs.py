@@ -28,7 +28,7 @@ def two_runs(tmp_path_factory) -> tuple[Path, Path, Path]:
         proc = python_m("usvs.run", TINY, "--no-record", "--duration", "0.4", "--quiet", *extra, cwd=cwd)
         assert proc.returncode == 0, proc.stderr
     a, b = sorted(p for p in (cwd / "runs" / "ellipsoid_short").iterdir() if p.is_dir())
-    if load_summary(a)["overrides"]:  # same second: order the folders by what they ran
+    if "servo.gain" in load_summary(a)["overrides"]:  # same second: order the folders by what they ran
         a, b = b, a
     return cwd, a, b
 

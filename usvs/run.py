@@ -164,7 +164,7 @@ class Session:
                  folder: RunFolder, timings: Timings, started: float) -> None:
         self.args, self.scene, self.scene_path, self.overrides = args, scene, scene_path, overrides
         self.folder, self.timings, self.started = folder, timings, started
-        self.duration_s = args.duration if args.duration is not None else scene.duration_s
+        self.duration_s = scene.duration_s
         self.record = scene.record.enabled and not args.no_record
         self.exp = self.result = self.recorder = self.guard = None
         self.outputs: list[str] = []
@@ -215,7 +215,7 @@ class Session:
             guard = self.guard = _SyncedRecorder(self.recorder)
             self.timings.lap("recording")
         progress = not self.args.quiet and sys.stderr.isatty()
-        self.result = run_loop(self.exp, duration_s=self.args.duration, recorder=guard, progress=progress)
+        self.result = run_loop(self.exp, recorder=guard, progress=progress)
         self.timings.lap("loop")
         if self.recorder is not None:
             self._close_recording()
@@ -365,6 +365,8 @@ def run(argv: list[str] | None = None, prog: str = "python -m usvs.run", timings
     overrides = dict(args.overrides)
     if args.seed is not None:
         overrides["seed"] = args.seed
+    if args.duration is not None:  # validated with the scene (its budgets), like any other field
+        overrides["duration_s"] = args.duration
     try:
         scene = load_scene(scene_path, overrides)
     except SceneError as err:
