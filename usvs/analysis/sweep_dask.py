@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 from typing import TYPE_CHECKING
 
@@ -64,9 +65,18 @@ def run_serial(specs: list[TrialSpec], config: SweepConfig, batch: int | None) -
 
 
 def start_client(scheduler: str | None, workers: int) -> tuple[Client, LocalCluster | None]:
-    """(a Dask client, its LocalCluster or None): a new cluster (localhost only, no dashboard) or `scheduler`."""
-    import dask
-    from distributed import Client, LocalCluster
+    """(a Dask client, its LocalCluster or None): a new cluster (localhost only, no dashboard) or `scheduler`.
+
+    Raises:
+        SystemExit(2): Dask is not installed (the `[sweep]` extra), with one line saying how to get it.
+    """
+    try:
+        import dask
+        from distributed import Client, LocalCluster
+    except ImportError:
+        print("usvs sweep: the Dask sweep needs `pip install 'usvs[sweep]'` (or run in-process with --workers 0)",
+              file=sys.stderr)
+        raise SystemExit(2) from None
 
     if scheduler:
         return Client(scheduler), None
