@@ -71,11 +71,13 @@ def minimal_dict() -> dict:
     return yaml.safe_load(MINIMAL)
 
 
-def assert_one_line(message: str, path: Path | str) -> None:
+def assert_one_line(message: str, path: Path | str, text: str = "") -> None:
+    """One line naming the file, without pydantic's or Python's wording (unless the scene text itself
+    holds those words, which the message may quote)."""
     assert message.startswith(f"{path}: "), message
     assert "\n" not in message and "\r" not in message, message
     for noise in ("pydantic", "http", "Input should", "validation error", "Traceback"):
-        assert noise not in message, message
+        assert noise not in message or noise in text, message
 
 
 # ---------------------------------------------------------------------------------------------
@@ -520,7 +522,7 @@ def VALID_VALUE(loc):  # noqa: N802 (reads like a constant lookup)
 def test_arbitrary_text_raises_only_scene_error(text):
     path, result = _load_text(text)
     if isinstance(result, SceneError):
-        assert_one_line(str(result), path)
+        assert_one_line(str(result), path, text)
 
 
 def test_full_valid_dict_is_valid():
@@ -971,3 +973,12 @@ def test_overrides_with_yaml11_values_are_refused_with_their_field(tmp_path):
                                              ("true", True), ("FALSE", False), ("null", None), ("'yes'", "yes")])
 def test_yaml12_scalars_read_as_written(text, value):
     assert parse_yaml_value(text) == value and type(parse_yaml_value(text)) is type(value)
+
+
+def test_singularity_thresholds_must_be_ordered(tmp_path):
+    path = SCENES_DIR / "tiny" / "ellipsoid_short.yaml"
+    scene = load_scene(path, {"robot.singularity.slow_down": 10.0, "robot.singularity.hard_stop": 30.0})
+    assert (scene.robot.singularity.slow_down, scene.robot.singularity.hard_stop) == (10.0, 30.0)
+    with pytest.raises(SceneError) as info:
+        load_scene(path, {"robot.singularity.hard_stop": 15.0})
+    assert info.value.field == "robot.singularity.hard_stop" and "must be > slow_down (20)" in info.value.reason

@@ -23,7 +23,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from usvs.imaging.bmode import BmodeParams, SpeckleField, render_bmode
+from usvs.imaging.bmode import BmodeParams, SpeckleField, render_bmode, speckle_margin_m
 from usvs.imaging.section import Section, leaves_field_of_view, section
 from usvs.imaging.segment import ContourTracker, SegmentationLost
 from usvs.registry import Registry
@@ -164,10 +164,11 @@ class BmodeImaging(Imaging):
     def from_scene(cls, scene: Scene, mesh: trimesh.Trimesh, rng: np.random.Generator,
                    with_normals: bool) -> BmodeImaging:
         """The scene's B-mode parameters; tissue scatterers fixed in {o} over the mesh's bounds with a margin
-        of three elevation widths (+ 2 mm), seeded by the scene's seed."""
+        (`usvs.imaging.bmode.speckle_margin_m`), seeded by the scene's seed, within the speckle budget."""
         params = BmodeParams(**scene.imaging.bmode.model_dump())
-        margin = 3.0 * params.psf_elevation_m + 2e-3
-        field = SpeckleField(scene.seed, mesh.bounds + np.array([[-margin], [margin]]))
+        margin = speckle_margin_m(params.psf_elevation_m)
+        field = SpeckleField(scene.seed, mesh.bounds + np.array([[-margin], [margin]]),
+                             max_elements=scene.limits.speckle_elements)
         return cls(mesh, params, field, scene.imaging.contour_noise_m, rng, with_normals=with_normals)
 
     def reset(self) -> None:

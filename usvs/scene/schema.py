@@ -395,6 +395,22 @@ class Imaging(SceneModel):
     bmode: BMode = Field(BMode(), description="B-mode image parameters (used in bmode mode).")
 
 
+class Singularity(SceneModel):
+    """Slow-down near a singularity of the arm (`usvs.sim.motion_limits.SingularityGuard`, like MoveIt Servo):
+    thresholds on the condition number κ of the probe Jacobian."""
+
+    slow_down: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=1)] = Field(
+        20.0, description="κ above which a twist towards the singularity is slowed down (linearly in κ).")
+    hard_stop: Positive = Field(40.0, description="κ at which a twist towards the singularity is stopped.")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Singularity:
+        if not self.hard_stop > self.slow_down:
+            raise FieldIssue("hard_stop", f"must be > slow_down ({format_number(self.slow_down)}), "
+                             f"got {format_number(self.hard_stop)}")
+        return self
+
+
 class Robot(SceneModel):
     """The arm and its differential IK."""
 
@@ -417,6 +433,9 @@ class Robot(SceneModel):
         description="eMs: attach the probe site at this pose of the flange site (the MJCF must then have no site "
         "named probe_site); null = the MJCF has the probe site.",
     )
+    joint_acceleration_limit_rad_s2: Positive | None = Field(
+        None, description="Bound on the change of the IK's joint speeds; null = joint_velocity_limit_rad_s / 0.25 s.")
+    singularity: Singularity = Field(Singularity(), description="Slow-down and stop near arm singularities.")
 
     _resolve_model = field_validator("model", mode="after")(resolve_path)
 

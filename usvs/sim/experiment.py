@@ -113,6 +113,15 @@ def _imaging(scene: Scene, scene_path: Path, mesh: trimesh.Trimesh, rng: np.rand
         raise SceneError(scene_path, str(err), err.field or f"limits.{err.budget}") from None
 
 
+def _probe_ik(scene: Scene, world: World) -> ProbeIK:
+    """The differential IK with the scene's joint speed and acceleration limits and its probe speed limits
+    (the IK keeps the measured probe twist inside them, `usvs.sim.motion_limits`)."""
+    robot, servo = scene.robot, scene.servo
+    return ProbeIK(world, max_joint_speed=robot.joint_velocity_limit_rad_s, posture_cost=robot.posture_cost,
+                   max_joint_acceleration=robot.joint_acceleration_limit_rad_s2,
+                   max_linear_speed=servo.max_linear_speed_m_s, max_angular_speed=servo.max_angular_speed_rad_s)
+
+
 def _initial_joints(scene: Scene, scene_path: Path, world: World, ik: ProbeIK, wMo: np.ndarray) -> np.ndarray:
     """(6,) joint angles at the start: the IK solution of `initial.pose`, or `initial.joints_rad` checked."""
     if scene.initial.pose is not None:
@@ -167,7 +176,7 @@ def build_experiment(scene: Scene, scene_path: str | Path, *, mesh: trimesh.Trim
     mesh = _organ_mesh(scene, scene_path) if mesh is None else mesh
     wMo = scene.organ.pose_at(0.0)
     world = _world(scene, scene_path, mesh, wMo)
-    ik = ProbeIK(world, max_joint_speed=scene.robot.joint_velocity_limit_rad_s, posture_cost=scene.robot.posture_cost)
+    ik = _probe_ik(scene, world)
     q0 = _initial_joints(scene, scene_path, world, ik, wMo)
     eMs = probe_calibration(world)
     estimator = _pose_estimator(scene, eMs, rng)

@@ -24,6 +24,7 @@ from tqdm import tqdm
 from usvs.sim.driver import ArmDriver
 from usvs.sim.experiment import Experiment
 from usvs.sim.monitor import SafetyMonitor
+from usvs.sim.motion_limits import SingularityGuard
 from usvs.sim.step import STATUSES, ServoStep, Stop, internal_error, relative_interaction_error
 from usvs.sim.trace import FrameRecord
 
@@ -67,7 +68,8 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
     monitor = SafetyMonitor(exp.world, scene.servo.max_linear_speed_m_s, scene.servo.max_angular_speed_rad_s,
                             exp.ik.max_joint_speed)
     step = ServoStep(exp, duration_s, n_frames, score_interaction=recorder is not None)
-    arm = ArmDriver(exp, monitor)
+    guard = SingularityGuard(scene.robot.singularity.slow_down, scene.robot.singularity.hard_stop)
+    arm = ArmDriver(exp, monitor, guard)
     frames: list[FrameRecord] = []
     stop, stop_frame = Stop("timeout", step.timeout.message), n_frames - 1
     exception: Exception | None = None
