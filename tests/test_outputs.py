@@ -292,3 +292,13 @@ def test_full_disk_ends_the_run_with_exit_1_and_a_clear_line(tmp_path, how):
         assert not (out / "recording.rrd").exists() and not (out / temp_name("recording.rrd")).exists()
         if (out / "summary.json").exists():
             assert json.loads((out / "summary.json").read_text())["status"] == "error"
+
+
+def test_a_run_refused_at_build_leaves_no_run_folder_and_no_latest(tmp_path):
+    bad = tmp_path / "miss.yaml"
+    text = TINY.read_text().replace("position_m: [-0.0063, -0.0075, 0.0414]", "position_m: [0.3, 0.3, 0.3]")
+    assert text != TINY.read_text()
+    bad.write_text(text)
+    proc = usvs_run(bad, *FAST, cwd=tmp_path)
+    assert proc.returncode == 2 and "desired.pose" in one_line(proc)
+    assert not (tmp_path / "runs" / "ellipsoid_short").exists()

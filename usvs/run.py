@@ -417,10 +417,12 @@ def _write_figure(exp, result, path: Path, overrides: dict) -> None:
 
 
 def _remove_empty(path: Path) -> None:
-    try:
-        path.rmdir()
-    except OSError:
-        pass
+    """Remove a new run folder that stayed empty (the run never started), and its scene folder if now empty."""
+    for folder in (path, path.parent):
+        try:
+            folder.rmdir()
+        except OSError:
+            return
 
 
 def main() -> None:
