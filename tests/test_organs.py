@@ -229,8 +229,8 @@ def test_make_organ_mesh_dispatches_and_reports_bad_input():
     assert len(make_organ_mesh("ellipsoid", semi_axes=(0.01, 0.02, 0.03), frequency=4).faces) == 320
     assert make_organ_mesh("egg", asymmetry=0.05).is_convex
     assert len(make_organ_mesh("heart").faces) == len(heart_mesh().faces)
-    with pytest.raises(OrganError, match="unknown organ kind 'liver'"):
-        make_organ_mesh("liver")
+    with pytest.raises(OrganError, match="unknown organ kind 'spleen'"):
+        make_organ_mesh("spleen")
     with pytest.raises(OrganError, match="bad parameters"):
         make_organ_mesh("ellipsoid", radius=3)
     with pytest.raises(OrganError, match="semi_axes"):
@@ -245,10 +245,14 @@ def organ_section(**fields) -> Organ:
     return Organ(pose=Pose(position_m=(0.45, 0.0, 0.2)), **fields)
 
 
+BUILTIN_KINDS = ("ellipsoid", "egg", "heart", "kidney", "kidney_tiny", "liver", "liver_tiny", "mesh")
+
+
 def test_builtin_organ_kinds():
-    assert ORGAN_KINDS.builtin_names() == ("ellipsoid", "egg", "heart", "mesh")
+    assert ORGAN_KINDS.builtin_names() == BUILTIN_KINDS
     assert {name: ORGAN_KINDS.get(name).convex for name in ORGAN_KINDS.names()} == {
-        "ellipsoid": True, "egg": True, "heart": False, "mesh": False}  # fmt: skip
+        "ellipsoid": True, "egg": True, "heart": False, "kidney": False, "kidney_tiny": False, "liver": False,
+        "liver_tiny": False, "mesh": False}  # fmt: skip
     assert ORGAN_KINDS.get("ellipsoid").takes == ("semi_axes_m", "resolution_m")
     assert ORGAN_KINDS.get("mesh").requires == ("file",) and ORGAN_KINDS.get("heart").takes == ()
 
@@ -276,9 +280,9 @@ def test_a_registered_organ_kind_is_one_registration():
         ORGAN_KINDS.register("cube", cube)
         assert build_organ_mesh(organ_section(type="cube")).is_convex
         assert half_extents(make_organ_mesh("cube", side=0.04)) == pytest.approx([0.02] * 3)
-        assert ORGAN_KINDS.builtin_names() == ("ellipsoid", "egg", "heart", "mesh")
+        assert ORGAN_KINDS.builtin_names() == BUILTIN_KINDS
     assert "cube" not in ORGAN_KINDS
-    with pytest.raises(OrganError, match="unknown organ kind 'cube'; expected one of ellipsoid, egg, heart, mesh"):
+    with pytest.raises(OrganError, match="unknown organ kind 'cube'; expected one of " + ", ".join(BUILTIN_KINDS)):
         make_organ_mesh("cube")
 
 
@@ -333,3 +337,16 @@ def test_speckle_estimate_is_the_field_size():
     with pytest.raises(BudgetError) as info:
         SpeckleField(0, bounds, max_elements=1000)
     assert info.value.field == "imaging.bmode.psf_elevation_m"
+
+
+@pytest.mark.parametrize("kind", ["kidney", "kidney_tiny", "liver", "liver_tiny"])
+def test_ct_like_organs_are_shipped_kinds(kind):
+    """The CT-like meshes are organ kinds a scene names: closed, in metres, centred near the origin, and their
+    face count is known before building (the face budget)."""
+    organ = organ_section(type=kind)
+    mesh = build_organ_mesh(organ)
+    assert mesh.is_watertight and mesh.volume > 0
+    assert 0.04 < float(np.max(mesh.extents)) < 0.13
+    assert np.all(np.abs(mesh.bounds.mean(axis=0)) < 0.01)
+    assert ORGAN_KINDS.get(kind).faces(organ) == len(mesh.faces)
+    assert not ORGAN_KINDS.get(kind).convex

@@ -264,11 +264,12 @@ BAD_CASES = [
     ("negative-seed", _mutated(_set("seed", -3)), "seed", ">= 0"),
     ("zero-frames", _mutated(_set("convergence.frames", 0)), "convergence.frames", ">= 1"),
     ("tiny-image", _mutated(_set("imaging.bmode.width_px", 4)), "imaging.bmode.width_px", ">= 8"),
-    ("bad-enum", _mutated(_set("organ.type", "cube")), "organ.type", "'ellipsoid', 'egg', 'heart', 'mesh'"),
+    ("bad-enum", _mutated(_set("organ.type", "cube")), "organ.type", "'egg', 'heart', 'kidney', 'kidney_tiny', "
+     "'liver', 'liver_tiny', 'mesh'"),
     ("bad-enum-servo", _mutated(_set("servo.interaction", "magic")), "servo.interaction", "'paper', 'boundary'"),
     ("bad-enum-mode", _mutated(_set("imaging.mode", "xray")), "imaging.mode", "'geometric', 'bmode'"),
     ("bad-enum-type", _mutated(_set("organ.type", 3)), "organ.type", "must be one of 'ellipsoid', 'egg', 'heart', "
-     "'mesh' (got 3)"),
+     "'kidney', 'kidney_tiny', 'liver', 'liver_tiny', 'mesh' (got 3)"),
     ("bad-features", _mutated(_set("servo.features", "sift")), "servo.features", "'paper', 'paper_chi' (got 'sift')"),
     ("bad-law", _mutated(_set("servo.law", "magic")), "servo.law", "'pseudo_inverse' (got 'magic')"),
     ("paper-chi-with-paper-model", _mutated(_set("servo.features", "paper_chi")), "servo.features",
@@ -755,7 +756,9 @@ def test_schema_describes_the_fields():
     assert schema["additionalProperties"] is False
     assert all(d.get("additionalProperties") is False for d in schema["$defs"].values() if d.get("type") == "object")
     organ = schema["$defs"]["Organ"]["properties"]
-    assert organ["type"]["enum"] == ["ellipsoid", "egg", "heart", "mesh"]
+    from usvs.imaging.organs import ORGAN_KINDS
+
+    assert organ["type"]["enum"] == list(ORGAN_KINDS.builtin_names())
 
 
 def test_schema_enums_are_the_registries_builtin_names():
@@ -771,7 +774,7 @@ def test_schema_enums_are_the_registries_builtin_names():
     assert schema["$defs"]["Servo"]["properties"]["interaction"]["enum"] == ["paper", "boundary", "estimated"]
     assert schema["$defs"]["Servo"]["properties"]["law"]["enum"] == ["pseudo_inverse"]
     assert schema["$defs"]["Imaging"]["properties"]["mode"]["enum"] == ["geometric", "bmode"]
-    assert schema["$defs"]["Organ"]["properties"]["type"]["enum"] == ["ellipsoid", "egg", "heart", "mesh"]
+    assert schema["$defs"]["Organ"]["properties"]["type"]["enum"] == list(ORGAN_KINDS.builtin_names())
     assert "plugin" not in json.dumps(schema) and "plugin" not in table
     assert schema == scene_json_schema()
 

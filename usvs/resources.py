@@ -19,6 +19,9 @@ DEFAULT_ARM_PATH = MODELS_DIR / "arm.xml"
 """The UR5e-like arm with its probe (`models/arm.xml`)."""
 HEART_PATH = MODELS_DIR / "heart.ply"
 """The heart-like organ mesh (`models/heart.ply`, made by `models/make_heart.py`)."""
+CT_LIKE_MESHES = {name: MODELS_DIR / f"{name}.ply" for name in ("kidney", "kidney_tiny", "liver", "liver_tiny")}
+"""CT-like organs (label volume → marching cubes, `models/make_kidney.py`, `models/make_liver.py`): a bean-shaped
+kidney with a hilum (~11 × 6 × 6 cm) and a lobed liver-like organ (~10 × 7 × 6 cm), full and tiny (for tests)."""
 DEFAULT_SCENE_PATH = SCENES_DIR / "ellipsoid_exact.yaml"
 """The scene `python -m usvs.run` runs without argument (the paper's simulation A)."""
 

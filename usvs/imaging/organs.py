@@ -37,7 +37,7 @@ from scipy.integrate import quad
 from usvs import limits
 from usvs.errors import RegistryError, UsvsError
 from usvs.registry import Registry
-from usvs.resources import HEART_PATH
+from usvs.resources import CT_LIKE_MESHES, HEART_PATH
 
 if TYPE_CHECKING:
     from usvs.scene import Organ
@@ -366,8 +366,17 @@ ORGAN_KINDS.register("egg", OrganKind(
     build=lambda organ: egg_mesh(**_geodesic_params(organ, EGG_FREQUENCY)), convex=True,
     requires=("semi_axes_m",), accepts=("resolution_m",), make=egg_mesh,
     faces=lambda organ: geodesic_faces(_geodesic_frequency(organ, EGG_FREQUENCY))))
-ORGAN_KINDS.register("heart", OrganKind(build=lambda organ: heart_mesh(), convex=False, make=heart_mesh,
-                                        faces=lambda organ: mesh_file_faces(HEART_PATH)))
+
+
+def shipped_mesh_kind(path: Path) -> OrganKind:
+    """The organ kind of a mesh shipped with the package (metres, {o} at the file's origin; not convex)."""
+    return OrganKind(build=lambda organ: user_mesh(path), convex=False, make=lambda path=path: user_mesh(path),
+                     faces=lambda organ: mesh_file_faces(path))
+
+
+ORGAN_KINDS.register("heart", shipped_mesh_kind(HEART_PATH))
+for _name, _path in CT_LIKE_MESHES.items():
+    ORGAN_KINDS.register(_name, shipped_mesh_kind(_path))
 ORGAN_KINDS.register("mesh", OrganKind(
     build=lambda organ: user_mesh(organ.file, scale=organ.scale, max_faces=None), convex=False,
     requires=("file",), accepts=("scale",), make=user_mesh, faces=lambda organ: mesh_file_faces(organ.file)))

@@ -136,7 +136,9 @@ class Organ(SceneModel):
 
     type: OrganType = Field(
         description="Shape, an organ kind (usvs.imaging.organs.ORGAN_KINDS): ellipsoid (exact quadric, meshed), egg "
-        "(ellipsoid with one end swollen), heart (a generated heart-like mesh), mesh (your own STL/OBJ/PLY file)."
+        "(ellipsoid with one end swollen), heart (a generated heart-like mesh), kidney, liver (CT-like meshes "
+        "with the staircase of a segmentation; kidney_tiny, liver_tiny: coarse versions), mesh (your own "
+        "STL/OBJ/PLY file)."
     )
     semi_axes_m: SizeVec3 | None = Field(
         None,
