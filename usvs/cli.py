@@ -2,7 +2,7 @@
 
     usvs run [SCENE] [--out DIR] [--set FIELD=VALUE ...] ...   # = python -m usvs.run
     usvs check SCENE [SCENE ...]                               # = python -m usvs.scene (validate scene files)
-    usvs sweep [--trials N] ...                                # the Monte-Carlo sweep of benchmarks/sweep.py
+    usvs sweep [--trials N] ...                                # the Monte-Carlo sweep (usvs.analysis.sweep_cli)
     usvs runs [ROOT] | usvs runs diff A B                      # = python -m usvs.runs
 
 Each subcommand takes the options of the command it stands for (``usvs run --help``) and returns its exit code.
@@ -10,10 +10,8 @@ Each subcommand takes the options of the command it stands for (``usvs run --hel
 
 from __future__ import annotations
 
-import runpy
 import sys
 from collections.abc import Callable
-from pathlib import Path
 
 USAGE = __doc__.split("\n\n")[1].rstrip()
 
@@ -37,25 +35,11 @@ def _runs(argv: list[str]) -> int:
     return main(argv, prog="usvs runs")
 
 
-def sweep_script() -> Path | None:
-    """benchmarks/sweep.py of the checkout usvs runs from, or None (an installed package has no benchmarks)."""
-    import usvs
-
-    script = Path(usvs.__file__).resolve().parent.parent / "benchmarks" / "sweep.py"
-    return script if script.is_file() else None
-
-
 def _sweep(argv: list[str]) -> int:
-    try:  # the sweep's command line, once it lives in the package
-        from usvs.analysis.sweep_cli import main  # type: ignore[import-not-found]
-    except ImportError:
-        script = sweep_script()
-        if script is None:
-            print("usvs sweep: the sweep's command line (benchmarks/sweep.py) is only in a source checkout",
-                  file=sys.stderr)
-            return 2
-        main = runpy.run_path(str(script))["main"]
-    program, sys.argv[0] = sys.argv[0], "usvs sweep"  # the script's argparse names itself after argv[0]
+    """The Monte-Carlo sweep (`usvs.analysis.sweep_cli`; Dask with the `[sweep]` extra, or --workers 0)."""
+    from usvs.analysis.sweep_cli import main
+
+    program, sys.argv[0] = sys.argv[0], "usvs sweep"  # the sweep's argparse names itself after argv[0]
     try:
         return int(main(argv) or 0)
     finally:
