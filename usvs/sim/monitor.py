@@ -1,13 +1,14 @@
 """Safety checks run on every physics step: numerical faults, MuJoCo warnings, joint and speed limits.
 
 A servo that drives a probe against a patient must fail safe and say why. `SafetyMonitor.check`
-reads the state after each `mj_step` and raises `UnsafeState` on faults after which the simulation
-cannot be trusted (NaN/inf state, MuJoCo warnings such as a bad QACC, which MuJoCo otherwise answers by
-silently resetting the state), and `ProtectiveStop` (an `UnsafeState`) on the first step where a limit is
-exceeded: a joint outside its range, a joint faster than its speed limit, the probe faster than its linear
-or angular limit (measured: the probe site's velocity in {s}). The message names the limit, the value and
-the time; the loop then holds the arm and the run ends with status ``error``. The counters (the maxima,
-the violations: at most one, the step that stopped the run) go into the summary.
+reads the state after each `mj_step` (the probe's velocity recomputed for that state) and raises
+`UnsafeState` on faults after which the simulation cannot be trusted (NaN/inf state, MuJoCo warnings
+such as a bad QACC, which MuJoCo otherwise answers by silently resetting the state), and
+`ProtectiveStop` (an `UnsafeState`) on the first step where a limit is exceeded: a joint outside its
+range, a joint faster than its speed limit, the probe faster than its linear or angular limit
+(measured: the probe site's velocity in {s}). The message names the limit, the value and the time; the
+loop then holds the arm and the run ends with status ``error``. The counters (the maxima, the
+violations: at most one, the step that stopped the run) go into the summary.
 """
 
 from __future__ import annotations
@@ -113,8 +114,14 @@ class SafetyMonitor:
         for x, limit in zip(speed, self._joint_speed_limit, strict=True):
             if x > limit:
                 self._joint_speed_stop(speed)
-        # Probe velocity in its own frame: (ω, v), local coordinates.
-        mujoco.mj_objectVelocity(self._model, self._data, self._site_type, self._site_id, self._velocity, 1)
+        # Probe velocity in its own frame: (ω, v), local coordinates, of the state after the step: mj_step leaves
+        # the positions and velocities of the bodies at the state before it, so they are recomputed (derived
+        # quantities only: the next mj_step recomputes them anyway, the trajectory is unchanged).
+        model, data = self._model, self._data
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        mujoco.mj_comVel(model, data)
+        mujoco.mj_objectVelocity(model, data, self._site_type, self._site_id, self._velocity, 1)
         wx, wy, wz, vx, vy, vz = self._velocity.tolist()
         angular_sq, linear_sq = wx * wx + wy * wy + wz * wz, vx * vx + vy * vy + vz * vz
         if linear_sq > self._max_linear_sq:
