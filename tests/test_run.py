@@ -196,7 +196,7 @@ sys.exit(run(sys.argv[1:]))
 """
 
 
-@pytest.mark.parametrize("calls, where", [(0, "build"), (8, "loop")])
+@pytest.mark.parametrize("calls, where", [(0, "build"), (1, "frame 0"), (8, "loop")])
 def test_a_bug_exits_1_with_the_traceback_and_an_error_summary(tmp_path, calls, where):
     out = tmp_path / "run"
     proc = subprocess.run([sys.executable, "-c", BUGGY_RUN.format(calls=calls), str(TINY), "--out", str(out),
@@ -209,6 +209,8 @@ def test_a_bug_exits_1_with_the_traceback_and_an_error_summary(tmp_path, calls, 
     assert s["exception"]["type"] == "ZeroDivisionError"
     if where == "build":
         assert s["frames"] == 0 and "build_experiment" in proc.stderr
+    elif where == "frame 0":  # s* took the first call; the first frame's features raise before its record exists
+        assert s["frames"] == 0 and s["status_frame"] == 0 and "at frame 0" in s["loop_message"]
     else:  # raised inside the loop (captured into the result by the loop, or raised through it)
         assert "usvs/sim/step.py" in proc.stderr
     assert proc.stdout.startswith("error:")

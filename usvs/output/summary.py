@@ -47,8 +47,12 @@ def tracking_error(frames: list[FrameRecord]) -> dict:
 
 
 def summary(exp: Experiment, result: RunResult, wall_time_s: float | None = None) -> dict:
-    """summary.json content (module docstring)."""
+    """summary.json content (module docstring); a run that stopped before its first frame record (a fault in
+    frame 0) gets the contract's keys with null figures (`stub_summary`)."""
     frames = result.frames
+    if not frames:
+        return {**stub_summary(exp.scene.name, result.status, result.message, status_frame=result.status_frame),
+                **result.monitor.summary(), **result.extras}
     seen = [f for f in frames if np.all(np.isfinite(f.s))]
     first, last = (seen[0], seen[-1]) if seen else (None, None)
     final = frames[-1]

@@ -74,18 +74,22 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
     stop, stop_frame = Stop("timeout", step.timeout.message), n_frames - 1
     exception: Exception | None = None
     wall_start = time.perf_counter()
-    with tqdm(total=n_frames, disable=not progress, unit="frame", leave=False) as bar:
-        for k in range(n_frames):
-            try:
-                frame_stop = _frame(k, step, arm, frames, recorder)
-            except Exception as exc:  # a bug: stop here, hold the arm, say which frame and what was raised
-                frame_stop, exception = internal_error(k, k * step.image_dt, exc), exc
-            bar.update(1)
-            if k % 10 == 0 and frames:
-                bar.set_postfix(error=f"{frames[-1].error_norm:.3g}")
-            if frame_stop is not None:
-                stop, stop_frame = frame_stop, k
-                break
+    try:
+        with tqdm(total=n_frames, disable=not progress, unit="frame", leave=False) as bar:
+            for k in range(n_frames):
+                try:
+                    frame_stop = _frame(k, step, arm, frames, recorder)
+                except Exception as exc:  # a bug: stop here, hold the arm, say which frame and what was raised
+                    frame_stop, exception = internal_error(k, k * step.image_dt, exc), exc
+                bar.update(1)
+                if k % 10 == 0 and frames:
+                    bar.set_postfix(error=f"{frames[-1].error_norm:.3g}")
+                if frame_stop is not None:
+                    stop, stop_frame = frame_stop, k
+                    break
+    except BaseException:  # an interruption (a signal: KeyboardInterrupt and the CLI's own): hold the arm first
+        arm.hold_still()
+        raise
     try:
         arm.hold_still()
     except Exception as exc:
