@@ -91,9 +91,16 @@ def settling_speed(path: str | Path = TINY, duration_s: float = 0.5) -> dict:
     monitor = SafetyMonitor(exp.world, scene.servo.max_linear_speed_m_s, scene.servo.max_angular_speed_rad_s,
                             exp.ik.max_joint_speed)
     arm = ArmDriver(exp, monitor)
+    stop = None
     for _ in range(round(duration_s * scene.rates.image_hz)):
-        arm.hold(np.zeros(6))
-    return {key: value for key, value in monitor.summary().items() if key in SPEED_KEYS}
+        stop = arm.hold(np.zeros(6))
+        if stop is not None:  # a protective stop while at rest: the row says so
+            break
+    row = {key: value for key, value in monitor.summary().items() if key in SPEED_KEYS}
+    row["status"] = "settled" if stop is None else stop.status
+    if stop is not None:
+        row["message"] = stop.message
+    return row
 
 
 def measure_all(duration_s: float | None = 2.0, scenes: list[str] | None = None) -> dict[str, dict]:

@@ -309,6 +309,8 @@ def run_trial(spec: TrialSpec, config: SweepConfig) -> dict:
             return _finish(record, t0, time.perf_counter(), cpu0)
         t_built = time.perf_counter()
         result = run_loop(exp)
+        if result.exception is not None:  # a bug inside the loop, not a servo failure
+            raise result.exception
         if result.status == "target_lost" and result.status_frame == 0:
             record.update(status="invalid", invalid_reason=f"initial section lost: {result.message}")
             return _finish(record, t0, t_built, cpu0)
