@@ -2,10 +2,12 @@
 
 `ServoStep.run` reads the current MuJoCo state (the true probe and organ poses, to simulate the image),
 and returns the frame's `FrameRecord` and, when the run must stop at this frame, a `Stop`. What reaches
-the servo is only what a real robot knows: the contour from the sensor, the moments and features of that
-contour, the robot's own pose estimate (eq 27: flange kinematics × its calibration belief) and the probe's
-measured motion between images. The true section reaches the servo only through an oracle interaction
-model (``boundary``) and otherwise only the recorded L̂ error.
+the servo: the contour from the sensor, the moments and features of that contour, the robot's own pose
+estimate (eq 27: flange kinematics × its calibration belief) and the probe's motion between images. The
+true section reaches the servo only through an oracle interaction model (``boundary``) and otherwise only
+the recorded L̂ error. Known gaps (the imaging issue): the probe's motion between images is measured on
+the true probe site (so it carries the true calibration, not the robot's belief), and the B-mode sensor
+decides "target lost" from the true section.
 """
 
 from __future__ import annotations
