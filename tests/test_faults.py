@@ -215,3 +215,28 @@ def test_run_stops_on_the_frame_the_error_stayed_below_tolerance_long_enough():
     assert np.all(norms[k - n + 1 : k + 1] < tolerance)  # the streak is complete at k ...
     assert not np.all(norms[k - n : k] < tolerance)  # ... and was not one frame earlier: not one frame late
     assert result.convergence_time_s == pytest.approx(result.frames[k - n + 1].t)
+
+
+def test_a_value_error_bug_in_a_frame_is_a_bug_not_a_named_stop():
+    """A plain ValueError (a programming error such as a shape mismatch) inside the servo step is not taken
+    for a degenerate contour: the run stops as an internal error and keeps the exception (the CLI exits 1);
+    a degenerate contour is a `NumericalFault`, a stop the run names."""
+    from usvs.errors import NumericalFault
+    from usvs.vision.feature_set import FEATURE_SETS, PaperFeatures
+
+    class ShapeBug(PaperFeatures):
+        calls = 0
+
+        def features(self, M):
+            type(self).calls += 1
+            if type(self).calls > 1:  # the first call is the desired image at build time
+                raise ValueError("operands could not be broadcast together")
+            return PaperFeatures.features(M)
+
+    with FEATURE_SETS.scoped():
+        FEATURE_SETS.register("shape_bug", ShapeBug)
+        exp = build_experiment(load_scene(TINY, {"servo.features": "shape_bug"}), TINY)
+        result = run_loop(exp)
+    assert result.status == "error" and isinstance(result.exception, ValueError)
+    assert not isinstance(result.exception, NumericalFault)
+    assert "internal error at frame 0" in result.message and "unusable contour" not in result.message

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from usvs.errors import NumericalFault
 from usvs.sim.experiment import Experiment
 from usvs.sim.monitor import SafetyMonitor, UnsafeState
 from usvs.sim.motion_limits import SingularityGuard
@@ -79,7 +80,7 @@ class ArmDriver:
                 tracker.tick(self.move_organ, self.monitor.check)
         except IKFailure as err:
             return Stop("error", f"IK has no solution at t = {data.time:.3f} s: {err}")
-        except ValueError as err:
+        except NumericalFault as err:
             return Stop("error", f"{err} at t = {data.time:.3f} s")
         except UnsafeState as err:
             return Stop("error", str(err))

@@ -66,7 +66,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from usvs.errors import UsvsError
+from usvs.errors import NumericalFault, UsvsError
 from usvs.geometry import inverse, make_pose, pose_error, twist_exp, twist_log
 from usvs.sim.motion_limits import JointAccelerationLimit, ProbeTwistLimit, twist_rows
 from usvs.sim.world import World, WorldError, joint_positions
@@ -528,7 +528,7 @@ class TwistTracker:
         wMs_target = self._capped(self.wMs_target @ self._displacement)
         q_next = self.ik.step(self.q_target, wMs_target, self.control_dt, self.last_step)
         if not np.all(np.isfinite(q_next)):
-            raise ValueError(f"non-finite joint target {q_next}")
+            raise NumericalFault(f"non-finite joint target {q_next}")
         step = q_next - self.q_target
         qdot = step / self.control_dt if self.velocity_feedforward else None
         self.ctrl = send_joint_targets(self.world, q_next, qdot, last_ctrl=self.ctrl, max_step=self._max_step)

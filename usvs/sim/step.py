@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from usvs.errors import NumericalFault
 from usvs.geometry import inverse
 from usvs.imaging.sensors import Observation, TargetLost
 from usvs.sim.experiment import Experiment
@@ -146,7 +147,7 @@ class ServoStep:
         try:
             M = polygon_moments(obs.contour, fs.moment_order)
             s = fs.features(M)
-        except ValueError as err:  # NaN/inf or degenerate contour: never let it reach the servo
+        except NumericalFault as err:  # NaN/inf or degenerate contour: never let it reach the servo
             raise _StopFrame("error", f"unusable contour at frame {k} (t = {t:.2f} s): {err}") from None
         e = fs.error(s, exp.s_star)
         enorm = fs.error_norm(e)
@@ -182,7 +183,7 @@ class ServoStep:
         self.s_previous, self.L_previous = s, L_hat
         try:
             out = exp.law.twist(L_hat, e, exp.feature_set.scale, drift)
-        except ValueError as err:
+        except (NumericalFault, np.linalg.LinAlgError) as err:
             raise _StopFrame("error", f"servo fault at frame {k}: {err}", partial) from None
         excitation = exp.model.excitation(t)
         if excitation is not None:

@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 
+from usvs.errors import NumericalFault
+
 FEATURE_NAMES = ("xg", "yg", "alpha", "l1", "a")
 FEATURE_UNITS = ("m", "m", "rad", "m", "m^2")
 
@@ -54,7 +56,7 @@ def features(M: np.ndarray) -> np.ndarray:
     Eqs 8, 24, 25 with the two corrections of docs/design.md. α ∈ (−π/2, π/2].
     """
     if not M[0, 0] > 0.0:
-        raise ValueError(f"features need a positive area m00, got {M[0, 0]}")
+        raise NumericalFault(f"features need a positive area m00, got {M[0, 0]}")
     a, xg, yg, mu20, mu02, mu11 = central_moments(M)
     d = mu20 - mu02
     delta = math.hypot(d, 2.0 * mu11)

@@ -14,6 +14,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from usvs.errors import NumericalFault
+
 
 @lru_cache(maxsize=16)
 def gauss_legendre_unit(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -76,10 +78,10 @@ def polygon_moments(contour: np.ndarray, order: int = 4) -> np.ndarray:
         raise ValueError(f"contour must have shape (N, 2), got {P.shape}")
     N = len(P)
     if N < 3:
-        raise ValueError(f"a polygon needs at least 3 vertices, got {N}")
+        raise NumericalFault(f"a polygon needs at least 3 vertices, got {N}")
     # A finite sum proves every coordinate finite (NaN and inf propagate); the full test only when it is not.
     if not math.isfinite(P.sum()) and not np.all(np.isfinite(P)):
-        raise ValueError("contour has NaN or infinite coordinates")
+        raise NumericalFault("contour has NaN or infinite coordinates")
     if order < 0:
         raise ValueError(f"order must be ≥ 0, got {order}")
 
@@ -102,7 +104,7 @@ def polygon_moments(contour: np.ndarray, order: int = 4) -> np.ndarray:
     M = X @ Yw.T
 
     if not abs(M[0, 0]) > 1e-12 * (extent_x * extent_y):
-        raise ValueError("polygon has zero enclosed area")
+        raise NumericalFault("polygon has zero enclosed area")
     positive, negative = _finishing_factors(order)
     M *= positive if M[0, 0] > 0.0 else negative
     return M

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Literal, NamedTuple
 import numpy as np
 from scipy.linalg.lapack import dgesdd as _dgesdd
 
+from usvs.errors import NumericalFault
 from usvs.registry import Registry
 from usvs.vision.features import SCALE
 
@@ -162,9 +163,9 @@ def control_twist(L_hat: np.ndarray, error: np.ndarray, law: ServoLaw, *, drift:
         scale = np.asarray(scale, dtype=float)
         scale_column = scale[:, None]
     if not (_all_finite(L_hat) and _all_finite(error)):
-        raise ValueError("interaction matrix or feature error is not finite")
+        raise NumericalFault("interaction matrix or feature error is not finite")
     if drift is not None and not _all_finite(np.asarray(drift, dtype=float)):
-        raise ValueError("feature drift estimate is not finite")
+        raise NumericalFault("feature drift estimate is not finite")
     scaled_error = error / scale
     if isinstance(law.gain, AdaptiveGain):
         gain = law.gain(math.sqrt(scaled_error @ scaled_error))  # = error_norm(error)
