@@ -14,7 +14,7 @@ from usvs.imaging.bmode import BmodeParams, SpeckleField, probe_to_pixel, render
 from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals, wrap_half_pi
 from usvs.imaging.segment import ContourTracker, SegmentationLost, SegmentParams, extract_contour
 from usvs.vision.features import features
-from usvs.vision.moments import polygon_moments
+from usvs.vision.moments import polygon_moments, signed_area
 
 AXES = np.array([0.0056, 0.008, 0.0165])  # section IV-B's egg phantom, semi-axes in metres
 PARAMS = BmodeParams()  # the paper's 180 × 210 px at 0.2 mm
@@ -149,6 +149,21 @@ def test_tracker_detects_an_area_jump(field):
     shifted = make_pose(None, (0.0, 0.0, 0.6 * AXES[2])) @ sMo
     with pytest.raises(SegmentationLost, match="area"):
         tracker.extract(image_of(shifted, field)[0])
+
+
+def test_tracker_measures_the_area_change_against_the_previous_frame(field):
+    """A section that shrinks by ≤ 13 % a frame (the plane sliding along a3) is followed over six frames
+    although it ends 46 % smaller than the first: the area test compares with the previous frame, not the
+    first (a tracker that kept its first contour would raise at the fifth frame); a 36 % jump still raises."""
+    tracker = ContourTracker(PARAMS)
+    sMo = make_pose(Rotation.from_rotvec([0.0, 0.0, 0.3]).as_matrix(), (0.0, 0.02, 0.0))
+    areas = []
+    for z in (0.0, 0.3, 0.45, 0.55, 0.62, 0.68):
+        contour = tracker.extract(image_of(make_pose(None, (0.0, 0.0, z * AXES[2])) @ sMo, field)[0])
+        areas.append(abs(signed_area(contour)))
+    assert areas[-1] < (1.0 - SegmentParams().max_area_change) * areas[0]
+    with pytest.raises(SegmentationLost, match="area"):
+        tracker.extract(image_of(sMo, field)[0])  # back to z = 0: +86 % from the last frame
 
 
 def test_organ_cut_by_the_image_border(field):
