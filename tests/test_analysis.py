@@ -194,3 +194,25 @@ def test_results_go_under_the_working_directory(tmp_path, monkeypatch):
     assert payload["benchmark"] == "unit" and payload["results"] == {"x": 1}
     assert write_results("unit", {}, tmp_path / "elsewhere").parent == tmp_path / "elsewhere"
     assert results_dir("rel") == tmp_path / "rel"
+
+
+def _without_timings(record: dict) -> dict:
+    return {k: v for k, v in record.items() if not k.startswith(("wall_", "cpu_")) and k != "pid"}
+
+
+def test_same_seed_same_records_whatever_the_number_of_workers():
+    """The sweep's records (every figure but the timings) do not depend on how many worker processes run the
+    trials nor in which order: one process in order, and two processes with the batches reversed."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from usvs.analysis.sweep import run_batch
+
+    config = _config(duration_s=0.4, rates=(25.0, 100.0, 0.005))
+    specs = make_specs(config, ["ellipsoid"], ["boundary", "paper_errors"], 2)
+    serial = [_without_timings(r) for r in run_batch(specs, config)]
+    batches = [[s] for s in reversed(specs)]
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        parallel = [r for batch in pool.map(run_batch, batches, [config] * len(batches)) for r in batch]
+    parallel = [_without_timings(r) for r in reversed(parallel)]
+    assert len(serial) == 4 and all(r["status"] not in ("exception", "invalid") for r in serial), serial
+    assert serial == parallel
