@@ -324,6 +324,8 @@ class OrganKind:
         make: the builder by keyword parameters (`make_organ_mesh`), or None.
         faces: the organ section → the number of faces its mesh will have (or a lower bound), computed
             without building it, for the face budget (`estimated_faces`); None: known only once built.
+        multi_loop: whether image planes often cut it in several loops (lobes, concavities): the geometric
+            sensor then follows one loop by default (scene ``imaging.loops: auto``).
     """
 
     build: Callable[[Organ], trimesh.Trimesh]
@@ -332,6 +334,7 @@ class OrganKind:
     accepts: tuple[str, ...] = ()
     make: Callable[..., trimesh.Trimesh] | None = None
     faces: Callable[[Organ], int] | None = None
+    multi_loop: bool = False
 
     @property
     def takes(self) -> tuple[str, ...]:
@@ -368,15 +371,15 @@ ORGAN_KINDS.register("egg", OrganKind(
     faces=lambda organ: geodesic_faces(_geodesic_frequency(organ, EGG_FREQUENCY))))
 
 
-def shipped_mesh_kind(path: Path) -> OrganKind:
+def shipped_mesh_kind(path: Path, multi_loop: bool = False) -> OrganKind:
     """The organ kind of a mesh shipped with the package (metres, {o} at the file's origin; not convex)."""
     return OrganKind(build=lambda organ: user_mesh(path), convex=False, make=lambda path=path: user_mesh(path),
-                     faces=lambda organ: mesh_file_faces(path))
+                     faces=lambda organ: mesh_file_faces(path), multi_loop=multi_loop)
 
 
 ORGAN_KINDS.register("heart", shipped_mesh_kind(HEART_PATH))
 for _name, _path in CT_LIKE_MESHES.items():
-    ORGAN_KINDS.register(_name, shipped_mesh_kind(_path))
+    ORGAN_KINDS.register(_name, shipped_mesh_kind(_path, multi_loop=True))
 ORGAN_KINDS.register("mesh", OrganKind(
     build=lambda organ: user_mesh(organ.file, scale=organ.scale, max_faces=None), convex=False,
     requires=("file",), accepts=("scale",), make=user_mesh, faces=lambda organ: mesh_file_faces(organ.file)))

@@ -23,9 +23,11 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from usvs.geometry import inverse
 from usvs.imaging.bmode import BmodeParams, SpeckleField, render_bmode, speckle_margin_m
 from usvs.imaging.section import Section, leaves_field_of_view, section
 from usvs.imaging.segment import ContourTracker, SegmentationLost
+from usvs.imaging.tracking import LoopTracker, TrackEvent
 from usvs.registry import Registry
 
 if TYPE_CHECKING:
@@ -46,21 +48,28 @@ class Observation:
         (None for a B-mode contour when the interaction model does not need them).
     image: (H, W) uint8 B-mode image, or None in geometric mode.
     true_section: the exact mesh section (ground truth), for the record.
+    loop_event: how the followed loop of a multi-loop section changed since the last image
+        (`usvs.imaging.tracking.TrackEvent`; NONE without loop tracking).
     """
 
     contour: np.ndarray
     normals: np.ndarray | None
     image: np.ndarray | None
     true_section: Section
+    loop_event: TrackEvent = TrackEvent.NONE
 
 
 def _true_section(mesh: trimesh.Trimesh, sMo: np.ndarray, width_m: float, depth_m: float) -> Section:
     cut = section(mesh, sMo)
     if cut is None:
         raise TargetLost("the image plane misses the organ")
+    _check_field_of_view(cut, width_m, depth_m)
+    return cut
+
+
+def _check_field_of_view(cut: Section, width_m: float, depth_m: float) -> None:
     if leaves_field_of_view(cut, width_m, depth_m):
         raise TargetLost(f"the section leaves the field of view ({width_m * 100:.1f} × {depth_m * 100:.1f} cm)")
-    return cut
 
 
 def nearest_segment_normals(contour: np.ndarray, reference: Section) -> np.ndarray:
@@ -108,29 +117,69 @@ class GeometricImaging(Imaging):
         width_m, depth_m: field of view, x ∈ [−w/2, w/2], y ∈ [0, depth] in {s}.
         contour_noise_m: std of Gaussian noise added to each contour coordinate, metres.
         rng: generator for the noise.
+        target: with loop tracking, the loop to follow (the section's loop at the desired pose): each image
+            then shows the loop of greatest overlap with the last one (`usvs.imaging.tracking.LoopTracker`),
+            not the largest; None: the largest loop.
     """
 
     def __init__(self, mesh: trimesh.Trimesh, width_m: float, depth_m: float, contour_noise_m: float = 0.0,
-                 rng: np.random.Generator | None = None) -> None:
+                 rng: np.random.Generator | None = None, target: Section | None = None) -> None:
         self.mesh = mesh
         self.width_m = width_m
         self.depth_m = depth_m
         self.contour_noise_m = contour_noise_m
         self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.target = target
+        self.reset()
 
     @classmethod
     def from_scene(cls, scene: Scene, mesh: trimesh.Trimesh, rng: np.random.Generator,
                    with_normals: bool) -> GeometricImaging:
-        """The scene's field of view and contour noise (the mesh section always has its normals)."""
-        return cls(mesh, scene.probe.image_width_m, scene.probe.image_depth_m, scene.imaging.contour_noise_m, rng)
+        """The scene's field of view and contour noise (the mesh section always has its normals); loop tracking
+        as `imaging.loops` says (auto: for the organ kinds whose sections have several loops)."""
+        target = None
+        if tracks_loops(scene):
+            try:
+                target = LoopTracker.at_pose(mesh, inverse(scene.desired.pose.matrix())).tracked
+            except ValueError:  # no loop at the desired pose: the desired image says so (`TargetLost`)
+                target = None
+        return cls(mesh, scene.probe.image_width_m, scene.probe.image_depth_m, scene.imaging.contour_noise_m, rng,
+                   target)
+
+    def reset(self) -> None:
+        """Start following the target loop afresh (the next image may be far from it)."""
+        self.tracker = None if self.target is None else LoopTracker(self.target)
+        self._first = True
 
     def observe(self, sMo: np.ndarray) -> Observation:
         """The contour seen at the true organ pose sMo (4, 4); raises `TargetLost`."""
-        cut = _true_section(self.mesh, sMo, self.width_m, self.depth_m)
+        cut, event = self._section(sMo)
         contour = cut.contour
         if self.contour_noise_m > 0.0:
             contour = contour + self.rng.normal(0.0, self.contour_noise_m, contour.shape)
-        return Observation(contour, cut.normals, None, cut)
+        return Observation(contour, cut.normals, None, cut, event)
+
+    def _section(self, sMo: np.ndarray) -> tuple[Section, TrackEvent]:
+        """The largest loop, or the followed one and how it changed (the first image may jump to it)."""
+        if self.tracker is None:
+            return _true_section(self.mesh, sMo, self.width_m, self.depth_m), TrackEvent.NONE
+        result = self.tracker.track(self.mesh, sMo, allow_jump=self._first)
+        if result.section is None:
+            raise TargetLost("the followed loop disappeared" if result.n_loops else "the image plane misses the organ")
+        event = TrackEvent.NONE if self._first else result.event
+        self._first = False
+        _check_field_of_view(result.section, self.width_m, self.depth_m)
+        return result.section, event
+
+
+def tracks_loops(scene: Scene) -> bool:
+    """Whether the scene's sensor follows one loop (``imaging.loops``: tracked; auto: for organ kinds whose
+    sections have several loops, `usvs.imaging.organs.OrganKind.multi_loop`)."""
+    from usvs.imaging.organs import ORGAN_KINDS
+
+    loops = scene.imaging.loops
+    return loops == "tracked" or (loops == "auto" and scene.imaging.mode == "geometric"
+                                  and ORGAN_KINDS.get(scene.organ.type).multi_loop)
 
 
 @IMAGING_MODES.register("bmode")

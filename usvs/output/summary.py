@@ -27,6 +27,15 @@ _TRACKING_MIN_LINEAR = 1e-3  # m/s
 _TRACKING_MIN_ANGULAR = 1e-2  # rad/s
 
 
+def loop_events(frames: list[FrameRecord]) -> dict[str, int]:
+    """How often the followed loop of a multi-loop section split, merged or switched (frames of zero twist)."""
+    counts = {"SPLIT": 0, "MERGE": 0, "SWITCH": 0}
+    for frame in frames:
+        if frame.loop_event is not None:
+            counts[frame.loop_event] += 1
+    return counts
+
+
 def tracking_error(frames: list[FrameRecord]) -> dict:
     """Relative error between the achieved probe twist over each image interval and the twist
     commanded for it, separately for the linear and angular parts: median and 90th percentile over
@@ -86,6 +95,7 @@ def summary(exp: Experiment, result: RunResult, wall_time_s: float | None = None
         "law": exp.scene.servo.law,
         "imaging": exp.scene.imaging.mode,
         "twist_tracking_error": tracking_error(frames),
+        "loop_events": loop_events(frames),
     }
     out.update(result.monitor.summary())
     out.update(result.extras)
@@ -143,7 +153,7 @@ def stub_summary(scene_name: str, status: str, message: str, **fields) -> dict:
 def warnings(payload: dict) -> list[str]:
     """What went wrong or nearly so, worst first: a stop (error, protective or safety stop, target lost,
     interruption), limit violations (every ``*_violations`` counter), a median twist-tracking error above
-    `TRACKING_WARNING`."""
+    `TRACKING_WARNING`, events of the followed loop (split, merge, switch)."""
     out = []
     if payload.get("status") in STOP_STATUSES:
         out.append(str(payload.get("message")))
@@ -154,4 +164,8 @@ def warnings(payload: dict) -> list[str]:
         median = (stats or {}).get("median")
         if median is not None and median > TRACKING_WARNING:
             out.append(f"{part} twist tracking error {median:.0%} (median)")
+    events = {name: n for name, n in (payload.get("loop_events") or {}).items() if n}
+    if events:
+        out.append("followed loop " + ", ".join(f"{name.lower()} ×{n}" for name, n in events.items())
+                   + " (zero twist on those frames)")
     return out

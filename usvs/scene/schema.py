@@ -395,6 +395,18 @@ class Imaging(SceneModel):
     )
     contour_noise_m: NoiseLength = Field(0.0, description="Std of Gaussian noise on each contour point, at most 1 m.")
     bmode: BMode = Field(BMode(), description="B-mode image parameters (used in bmode mode).")
+    loops: Literal["auto", "largest", "tracked"] = Field(
+        "auto", description="When the plane cuts several loops: largest (the loop of largest area), tracked (the "
+        "loop of the desired image, followed by overlap from frame to frame; a split, merge or switch gives a "
+        "zero twist for that frame), auto (tracked for organ kinds whose sections have several loops: kidney, "
+        "liver). Geometric mode only.")
+
+    @model_validator(mode="after")
+    def _tracking_is_geometric(self) -> Imaging:
+        if self.loops == "tracked" and self.mode != "geometric":
+            raise FieldIssue("loops", "tracked needs imaging.mode geometric (a B-mode contour is followed by the "
+                             "segmentation itself)")
+        return self
 
 
 class Singularity(SceneModel):

@@ -19,6 +19,7 @@ import numpy as np
 from usvs.errors import NumericalFault
 from usvs.geometry import inverse
 from usvs.imaging.sensors import Observation, TargetLost
+from usvs.imaging.tracking import TrackEvent
 from usvs.sim.experiment import Experiment
 from usvs.sim.robot import measured_twist
 from usvs.sim.trace import FrameRecord
@@ -28,6 +29,11 @@ from usvs.vision.servo import FeatureDriftEstimator, ServoOutput, saturate
 
 STATUSES = ("converged", "timeout", "target_lost", "error")
 """The run's status (docs/design.md run contract)."""
+
+LOOP_DISCONTINUITIES = (TrackEvent.SPLIT, TrackEvent.MERGE, TrackEvent.SWITCH)
+"""Loop events after which the features do not continue the previous image's (`usvs.imaging.tracking`): that
+frame commands a zero twist, the convergence streak and the feature drift start afresh, and a model that learns
+from successive contours does not learn from that pair; the servo resumes on the followed loop."""
 
 
 class Stop(NamedTuple):
@@ -74,6 +80,10 @@ class ConvergenceTest:
         self.streak = self.streak + 1 if error_norm < self.tolerance else 0
         self.streak_start = (t if self.streak == 1 else self.streak_start) if self.streak else None
         return self.streak >= self.frames
+
+    def reset(self) -> None:
+        """Start the streak afresh (the image no longer continues the previous ones: a loop event)."""
+        self.streak, self.streak_start = 0, None
 
 
 def relative_interaction_error(L_hat: np.ndarray, L: np.ndarray, scale: np.ndarray) -> float:
@@ -127,6 +137,7 @@ class ServoStep:
             index=k, t=t, wMs=wMs, wMo=wMo, q=joint_positions(world), contour=seen, s=out.s, error=out.error,
             error_norm=out.error_norm, twist=out.twist.copy(), measured_twist=v_measured, condition=out.condition,
             image=None if obs is None else obs.image, interaction_error=out.interaction_error,
+            loop_event=None if obs is None or k == 0 or obs.loop_event is TrackEvent.NONE else obs.loop_event.name,
         )
         return record, stop
 
@@ -152,13 +163,20 @@ class ServoStep:
         e = fs.error(s, exp.s_star)
         enorm = fs.error_norm(e)
         partial = _Servoed(s, e, enorm, np.zeros(6), float("nan"), float("nan"))
-        if self.convergence.update(t, enorm):
+        jumped = k > 0 and obs.loop_event in LOOP_DISCONTINUITIES
+        if jumped:
+            self.convergence.reset()
+        elif self.convergence.update(t, enorm):
             tol = self.convergence.tolerance
             raise _StopFrame("converged", f"converged at t = {self.convergence.streak_start:.2f} s "
                                           f"(error norm {enorm:.3g} < {tol:g})", partial)
         if k == self.n_frames - 1:
             raise _StopFrame(*self.timeout, partial)
         sMo_estimate = exp.estimator.sMo(flange_pose(exp.world))
+        if jumped:  # the features jumped with the loop: no twist this frame, nothing learnt from the pair
+            self.s_previous = self.L_previous = None
+            exp.model.interaction(obs, M, sMo_estimate, None, self.image_dt)
+            return partial
         L_current = exp.model.interaction(obs, M, sMo_estimate, v_measured if k > 0 else None, self.image_dt)
         L_hat = exp.law.interaction(L_current, exp.L_star)
         command = self._twist(k, t, L_hat, s, e, v_measured, partial)

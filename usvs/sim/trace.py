@@ -31,6 +31,8 @@ class FrameRecord:
         interaction_error: relative error ‖(L̂ − L)/SCALE‖_F / ‖L/SCALE‖_F of the L̂ used against the
             exact L (boundary form with the true normals), when it was computed (recording on and a
             model other than the exact one); NaN otherwise.
+        loop_event: "SPLIT", "MERGE" or "SWITCH" when the followed loop of a multi-loop section changed since
+            the last image (this frame's twist is then zero, `usvs.sim.step.LOOP_DISCONTINUITIES`); else None.
     """
 
     index: int
@@ -47,3 +49,4 @@ class FrameRecord:
     condition: float
     image: np.ndarray | None = None
     interaction_error: float = float("nan")
+    loop_event: str | None = None
