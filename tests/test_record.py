@@ -56,7 +56,6 @@ from usvs.output.record import (
     fit_distance,
     geom_trimesh,
     make_blueprint,
-    records_interaction_error,
     visual_geoms,
 )
 from usvs.output.report import RunLabel
@@ -530,7 +529,7 @@ TINY = {"paper": ("ellipsoid_short", {}), "boundary": ("ellipsoid_short", {"serv
 
 @pytest.mark.parametrize("case", list(TINY))
 def test_the_interaction_error_panel_is_there_exactly_when_the_run_records_the_error(case, tmp_path):
-    """Real runs of the tiny scenes: the L̂-error series has values iff `records_interaction_error`, and the
+    """Real runs of the tiny scenes: the L̂-error series has values iff `Experiment.scores_interaction`, and the
     blueprint shows its panel iff so (paper and estimated in geometric mode; not the exact model, not B-mode)."""
     from usvs.resources import SCENES_DIR
     from usvs.scene import load_scene
@@ -541,7 +540,7 @@ def test_the_interaction_error_panel_is_there_exactly_when_the_run_records_the_e
     scene_file = SCENES_DIR / "tiny" / f"{name}.yaml"
     scene = load_scene(scene_file, overrides)
     exp = build_experiment(scene, scene_file)
-    scored = records_interaction_error(exp)
+    scored = exp.scores_interaction
     assert scored == (case in ("paper", "estimated"))
     width, depth = scene.field_of_view_m
     path = tmp_path / "run.rrd"

@@ -390,7 +390,7 @@ def run(argv: list[str] | None = None, prog: str = "python -m usvs.run", timings
 
 
 def _make_recorder(exp, path: Path, overrides: dict, *, spawn: bool):
-    from usvs.output.record import Recorder, records_interaction_error
+    from usvs.output.record import Recorder
     from usvs.output.report import RunLabel
 
     scene = exp.scene
@@ -401,7 +401,7 @@ def _make_recorder(exp, path: Path, overrides: dict, *, spawn: bool):
         contour_star=exp.desired.contour, s_star=exp.s_star, feature_set=exp.feature_set, scene_name=scene.name,
         bmode_image_size=(bmode.depth_px, bmode.width_px, bmode.pixel_size_m) if bmode else None,
         wMs_star=exp.wMs_star, wMo=scene.organ.pose_at(0.0), label=RunLabel.of(scene, overrides),
-        interaction_error=records_interaction_error(exp), spawn=spawn,
+        interaction_error=exp.scores_interaction, spawn=spawn,
     )
 
 

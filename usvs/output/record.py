@@ -25,7 +25,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any
 
 import mujoco
 import numpy as np
@@ -399,13 +398,6 @@ def make_blueprint(image_width_m: float, image_depth_m: float, feature_set: Feat
     )
 
 
-def records_interaction_error(exp: Any) -> bool:
-    """Whether a recorded run of `exp` (`usvs.sim.experiment.Experiment`) scores its L̂ against the exact L, as
-    `usvs.sim.step.ServoStep` does: the model reports its error and the sensor gives the true normals (the desired
-    observation has them)."""
-    return bool(exp.model.reports_error and exp.desired.normals is not None)
-
-
 _BATCH_KINDS = {
     "strips3": (rr.LineStrips3D, "strips", (0, 0, 3)),
     "strips2": (rr.LineStrips2D, "strips", (0, 0, 2)),
@@ -536,8 +528,8 @@ class Recorder:
             organ from the desired probe pose; without it, the close-up looks at the desired image plane's centre.
         label: what produced the run (`RunLabel`: L̂ model, feature set, imaging mode, overrides), for the titles
             and the recording's name.
-        interaction_error: the run computes the L̂ error against the exact L (`records_interaction_error`);
-            without it the recording has no such panel.
+        interaction_error: the run computes the L̂ error against the exact L
+            (`usvs.sim.experiment.Experiment.scores_interaction`); without it the recording has no such panel.
     """
 
     def __init__(

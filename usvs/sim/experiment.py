@@ -72,6 +72,12 @@ class Experiment:
         """(4, 4) the desired probe pose in the world, at the organ's initial pose."""
         return self.scene.organ.pose_at(0.0) @ self.oMs_star
 
+    @property
+    def scores_interaction(self) -> bool:
+        """Whether the run can score its L̂ against the exact L (for the record): the model reports its error
+        and the sensor gives the true normals (the desired observation has them)."""
+        return bool(self.model.reports_error and self.desired.normals is not None)
+
     def exact_interaction(self, obs: Observation) -> np.ndarray | None:
         """The exact L (k, 6): the boundary form with the true normals, when the observation has them."""
         if obs.normals is None:

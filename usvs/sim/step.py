@@ -110,7 +110,7 @@ class ServoStep:
         self.image_dt = 1.0 / scene.rates.image_hz
         self.convergence = ConvergenceTest(scene.convergence.tolerance, scene.convergence.frames)
         self.timeout = Stop("timeout", f"not converged within {duration_s:g} s")
-        self.score_interaction = score_interaction and exp.model.reports_error
+        self.score_interaction = score_interaction and exp.scores_interaction
         self.drift_estimator = FeatureDriftEstimator() if scene.servo.motion_compensation else None
         self.wMo_static = scene.organ.pose_at(0.0)
         self.wMs_previous: np.ndarray | None = None
