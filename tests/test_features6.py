@@ -17,14 +17,13 @@ from usvs.imaging.ellipsoid import (
 )
 from usvs.imaging.organs import egg_mesh, half_extents, heart_mesh
 from usvs.imaging.section import section
+from usvs.vision.feature_set import PaperChiFeatures
 from usvs.vision.features import MOMENT_INDICES, SCALE, feature_error, features
 from usvs.vision.features6 import (
     MOMENT6_INDICES,
     SCALE6,
     boundary_interaction6,
     complex_moments,
-    error_norm6,
-    feature6_error,
     feature6_jacobian,
     features6,
 )
@@ -38,6 +37,10 @@ ORDER3 = [(i, k - i) for k in range(4) for i in range(k, -1, -1)]
 @pytest.fixture(scope="module")
 def organs():
     return {"heart": heart_mesh(), "egg": egg_mesh()}
+
+
+SIX = PaperChiFeatures()
+"""The six-feature set: its error wraps α only, its norm uses SCALE6."""
 
 
 def mesh_cuts(mesh, n, seed):
@@ -154,7 +157,7 @@ def test_feature6_jacobian_matches_finite_differences_in_moments(organs):
                 Mp, Mm = M.copy(), M.copy()
                 Mp[i, j] += h
                 Mm[i, j] -= h
-                J_ref[:, k] = feature6_error(features6(Mp), features6(Mm)) / (2 * h)
+                J_ref[:, k] = SIX.error(features6(Mp), features6(Mm)) / (2 * h)
             # compare in dimensionless moments and scaled features
             scale = np.array([a * length ** (i + j) for i, j in MOMENT6_INDICES])
             D, R = (J - J_ref) * scale / SCALE6[:, None], J_ref * scale / SCALE6[:, None]
@@ -224,13 +227,13 @@ def test_chi_is_invariant_to_inplane_motion(organs):
 def test_chi_ignores_the_alpha_branch(organs):
     """α is defined modulo π. A half turn of the section (ωz = π) maps it onto itself rotated: same α modulo
     π, same χ (a feature read in the principal frame with one branch of α would change sign). Across the
-    wrap of α (major axis vertical) χ is continuous and `feature6_error` wraps only α."""
+    wrap of α (major axis vertical) χ is continuous and the six-feature set's error wraps only α."""
     for mesh in organs.values():
         for sMo in mesh_cuts(mesh, 3, 7):
             f = mesh_features6(mesh)
             s = f(sMo)
             s_half = f(twist_exp(np.array([0.0, 0.0, 0.0, 0.0, 0.0, math.pi])) @ sMo)
-            assert feature6_error(s_half, s)[2] == pytest.approx(0.0, abs=1e-9)
+            assert SIX.error(s_half, s)[2] == pytest.approx(0.0, abs=1e-9)
             assert s_half[5] == pytest.approx(s[5], rel=1e-9)
             # turn the probe until the major axis is vertical (sMo ← exp(w)·sMo turns α by +wz), then
             # straddle the wrap
@@ -239,7 +242,7 @@ def test_chi_ignores_the_alpha_branch(organs):
             past, before = f(twist_exp(eps) @ to_wrap), f(twist_exp(-eps) @ to_wrap)
             assert past[2] == pytest.approx(-math.pi / 2 + 1e-4, abs=1e-9)  # α wrapped to −π/2
             assert before[2] == pytest.approx(math.pi / 2 - 1e-4, abs=1e-9)
-            e = feature6_error(past, before)
+            e = SIX.error(past, before)
             assert e[2] == pytest.approx(2e-4, abs=1e-9)
             assert abs(e[5]) < 1e-6 * SCALE6[5]
 
@@ -259,10 +262,10 @@ def test_chi_is_chiral(organs):
 def test_feature6_error_and_norm():
     s = np.array([0.001, 0.02, math.pi / 2 - 0.01, 0.01, 2e-4, 3e-5])
     s_star = np.array([0.0, 0.02, -math.pi / 2 + 0.01, 0.01, 2e-4, 1e-5])
-    e = feature6_error(s, s_star)
+    e = SIX.error(s, s_star)
     np.testing.assert_allclose(e, [0.001, 0.0, -0.02, 0.0, 0.0, 2e-5], atol=1e-15)
     np.testing.assert_allclose(e[:5], feature_error(s[:5], s_star[:5]))
-    assert error_norm6(e) == pytest.approx(np.linalg.norm(e / SCALE6))
+    assert SIX.error_norm(e) == pytest.approx(np.linalg.norm(e / SCALE6))
 
 
 def test_features6_need_order_3():
@@ -296,7 +299,7 @@ def servo(mesh, sMo, s_star, L_star, six):
         sec = section(mesh, sMo)
         assert sec is not None and sec.n_loops == 1, "the section was lost"
         if six:
-            e = feature6_error(features6(polygon_moments(sec.contour, 3)), s_star)
+            e = SIX.error(features6(polygon_moments(sec.contour, 3)), s_star)
             L = boundary_interaction6(sec.contour, sec.normals)
         else:
             e = feature_error(features(polygon_moments(sec.contour, 2)), s_star)

@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from usvs.vision.features import SCALE, central_moments, feature_error, feature_jacobian, features
+from usvs.vision.features import SCALE, central_moments, feature_jacobian, features
 from usvs.vision.interaction import boundary_moment_rows
 from usvs.vision.moments import polygon_moments
 
@@ -93,19 +93,6 @@ def features6(M: np.ndarray) -> np.ndarray:
     c20, c21 = complex_moments(M)
     chi = _chi(float(s[4]), float(s[3]), c20.real, 0.5 * c20.imag, c21.real, c21.imag)[0]
     return np.append(s, chi)
-
-
-def feature6_error(s: np.ndarray, s_star: np.ndarray) -> np.ndarray:
-    """Error s − s* (6,), α wrapped into (−π/2, π/2] (`usvs.vision.features.feature_error`); χ needs no wrapping
-    (it does not depend on the α branch)."""
-    s, s_star = np.asarray(s, dtype=float), np.asarray(s_star, dtype=float)
-    return np.append(feature_error(s[:5], s_star[:5]), s[5] - s_star[5])
-
-
-def error_norm6(error: np.ndarray) -> float:
-    """‖error / SCALE6‖, the dimensionless error norm of the six features."""
-    scaled = np.asarray(error, dtype=float) / SCALE6
-    return math.sqrt(scaled @ scaled)
 
 
 def _central_gradient(p: int, q: int, a: float, xg: float, yg: float, mu2: dict) -> np.ndarray:
