@@ -59,8 +59,6 @@ class ArmDriver:
         self.monitor = monitor
         self.guard = SingularityGuard() if guard is None else guard
         self.ik = exp.ik
-        if exp.ik.twist_limit is None:
-            exp.ik.limit_twist(servo.max_linear_speed_m_s, servo.max_angular_speed_rad_s)
         control_dt = 1.0 / exp.scene.rates.control_hz
         self.ticks_per_image = round(exp.scene.rates.control_hz / exp.scene.rates.image_hz)
         self.tracker = TwistTracker(exp.world, exp.ik, control_dt, q_target=exp.q_initial)
