@@ -47,8 +47,8 @@ class ArmDriver:
     """Turns the servo's twist into arm motion between two images.
 
     Args:
-        exp: the experiment; its world starts at `exp.q_initial`. Its IK gets the scene's probe speed limits
-            (`usvs.sim.robot.ProbeIK.limit_twist`) when it has none.
+        exp: the experiment; its world starts at `exp.q_initial`; its IK holds the scene's probe speed limits
+            (`usvs.sim.experiment.build_experiment`).
         monitor: the safety monitor checked after every physics step.
         guard: the singularity slow-down (default `SingularityGuard()`).
     """
