@@ -151,10 +151,10 @@ def servo_rows(exp: Experiment, x: FrameInputs, repeats: int) -> dict[str, dict]
         "boundary L̂": timed(lambda: fs.boundary_interaction(x.obs.contour, x.obs.normals), 500),
         "control law (eq 28)": timed(lambda: exp.law.twist(x.L_hat, x.e, fs.scale), 1000),
         "pose estimate (FK + eq 27)": timed(lambda: exp.estimator.sMo(flange_pose(world)), 2000),
-        "frame glue (loop.py, per image)": timed(frame_glue, 1000),
+        "frame glue (step.py, per image)": timed(frame_glue, 1000),
         "IK step (ProbeIK.step)": timed(lambda: exp.ik.step(x.q, x.wMs_target, x.control_dt), 1000),
         "twist_exp (held twist)": timed(lambda: twist_exp(x.twist * x.control_dt), 2000),
-        "tick glue (loop.py, per IK tick)": timed(tick_glue, 2000),
+        "tick glue (driver.py, per IK tick)": timed(tick_glue, 2000),
         "physics step (mj_step)": timed(lambda: mujoco.mj_step(world.model, world.data), 2000),
         "safety check (SafetyMonitor.check)": timed(monitor.check, 2000),
     }
