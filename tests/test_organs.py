@@ -212,8 +212,10 @@ def test_user_mesh_refuses_an_open_mesh(tmp_path):
     open_box = trimesh.Trimesh(box.vertices, box.faces[:-1], process=False)
     path = tmp_path / "open_box.stl"
     open_box.export(path)
-    with pytest.raises(OrganError, match=r"open_box\.stl.*not watertight.*open curves"):
+    with pytest.raises(OrganError, match=r"open_box\.stl.*not closed \(3 open and 0 non-manifold edges\).*open "
+                       r"curves; organ.repair: fill closes it") as info:
         user_mesh(path)
+    assert info.value.field == "repair"
 
 
 def test_user_mesh_refuses_a_missing_or_unreadable_file(tmp_path):
@@ -254,7 +256,8 @@ def test_builtin_organ_kinds():
         "ellipsoid": True, "egg": True, "heart": False, "kidney": False, "kidney_tiny": False, "liver": False,
         "liver_tiny": False, "mesh": False}  # fmt: skip
     assert ORGAN_KINDS.get("ellipsoid").takes == ("semi_axes_m", "resolution_m")
-    assert ORGAN_KINDS.get("mesh").requires == ("file",) and ORGAN_KINDS.get("heart").takes == ()
+    assert ORGAN_KINDS.get("mesh").requires == ("file",) and ORGAN_KINDS.get("heart").takes == ("origin", "decimate_to")
+    assert ORGAN_KINDS.get("mesh").accepts == ("scale", "units", "origin", "repair", "repair_pitch_m", "decimate_to")
 
 
 def test_build_organ_mesh_from_the_scene_section(tmp_path):

@@ -32,6 +32,8 @@ MESH_FACES = 2_000_000
 MESH_FILE_BYTES_PER_FACE = 300
 """A mesh file larger than mesh_faces × this is refused before it is parsed (an ASCII STL takes about 250
 bytes a face, a binary STL 50, an OBJ or PLY less)."""
+VOXELS = 64_000_000
+"""Cells of the voxel grid of a mesh repair (``organ.repair: voxel``; 400³, about 0.5 GB while it is built)."""
 IMAGE_PIXELS = 4_000_000
 """Pixels of one B-mode image (the shipped images have 9 000 to 40 000)."""
 SPECKLE_ELEMENTS = 100_000_000
@@ -60,6 +62,7 @@ RECORDED_BYTES_PER_FRAME = 8_000
 #: The budgets a scene's ``limits:`` section may set, by field name.
 DEFAULTS: dict[str, int] = {
     "mesh_faces": MESH_FACES,
+    "voxels": VOXELS,
     "image_pixels": IMAGE_PIXELS,
     "speckle_elements": SPECKLE_ELEMENTS,
     "frames": FRAMES,

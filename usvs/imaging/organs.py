@@ -9,7 +9,8 @@ face normals (positive volume), ready for `usvs.imaging.section`. Frame conventi
   the pointed end towards +z;
 - heart: `models/heart.ply` (made by `models/make_heart.py`), about 3 × 2.5 × 4 cm, long axis z,
   origin at the centre of its bounding box, blunt base towards −z, pointed apex towards +z;
-- user mesh: the frame of the file, scaled to metres (optionally centred on its bounding box).
+- user mesh: the frame of the file, scaled to metres, or its centre of volume or bounding-box centre as the origin
+  (``organ.origin``); open meshes repaired and large ones decimated on request (`usvs.imaging.mesh_repair`).
 
 Curved organs are sampled on a geodesic sphere (an icosahedron, one vertex on each pole, each face
 split into frequency² triangles) mapped onto the surface, then scaled about the origin so that the
@@ -36,6 +37,7 @@ from scipy.integrate import quad
 
 from usvs import limits
 from usvs.errors import RegistryError, UsvsError
+from usvs.imaging.mesh_repair import MeshOptions, MeshRepairError, prepare_mesh
 from usvs.registry import Registry
 from usvs.resources import CT_LIKE_MESHES, HEART_PATH
 
@@ -209,9 +211,49 @@ def heart_mesh(path: str | Path = HEART_PATH) -> trimesh.Trimesh:
     return user_mesh(path, scale=1.0)
 
 
+def read_mesh(path: str | Path, max_faces: int | None = limits.MESH_FACES) -> trimesh.Trimesh:
+    """The triangle mesh of an STL/OBJ/PLY file, in the file's units and frame, as it is (open or closed).
+
+    Args:
+        path: mesh file.
+        max_faces: budget of faces (`usvs.limits.MESH_FACES`), checked before parsing (`mesh_file_faces`) and
+            after; None: no check (the caller checks).
+
+    Raises:
+        OrganError: the file is missing or unreadable, or holds no triangles; the message names the file.
+        BudgetError: more faces than `max_faces` (or a file too large to hold at most that many).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise OrganError(f"{path}: no such mesh file (or not a regular file)", "file")
+    if max_faces is not None:
+        limits.check(mesh_file_faces(path), "mesh_faces", max_faces, what=f"mesh faces in {path.name}",
+                     hint="decimate the mesh file", field="organ.file")
+    try:
+        mesh = trimesh.load(path, force="mesh")
+    except Exception as exc:  # trimesh raises many exception types for bad files
+        raise OrganError(f"{path}: cannot read the mesh ({type(exc).__name__}: {exc})", "file") from exc
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise OrganError(f"{path}: the file holds no triangle mesh", "file")
+    if max_faces is not None:
+        limits.check(len(mesh.faces), "mesh_faces", max_faces, what=f"mesh faces in {path.name}",
+                     hint="decimate the mesh file", field="organ.file")
+    return mesh
+
+
+def prepared_mesh(path: str | Path, options: MeshOptions, max_faces: int | None = limits.MESH_FACES) -> trimesh.Trimesh:
+    """`read_mesh` then `usvs.imaging.mesh_repair.prepare_mesh` (units, repair, decimation, orientation, origin; the
+    `MeshReport` in its metadata); a `MeshRepairError` becomes an `OrganError` naming the same organ field."""
+    mesh = read_mesh(path, max_faces)
+    try:
+        return prepare_mesh(mesh, options, str(path))
+    except MeshRepairError as err:
+        raise OrganError(str(err), err.field) from None
+
+
 def user_mesh(path: str | Path, scale: float = 1.0, center: bool = False,
               max_faces: int | None = limits.MESH_FACES) -> trimesh.Trimesh:
-    """Load a closed STL/OBJ/PLY mesh as an organ in {o}.
+    """Load a closed STL/OBJ/PLY mesh as an organ in {o} (`prepared_mesh` without repair or decimation).
 
     Args:
         path: mesh file; its coordinates define {o}.
@@ -225,41 +267,14 @@ def user_mesh(path: str | Path, scale: float = 1.0, center: bool = False,
         is inverted).
 
     Raises:
-        OrganError: the file is missing or unreadable, holds no triangles, or is not watertight (its
-            plane sections would be open curves); the message names the file.
+        OrganError: the file is missing or unreadable, holds no triangles, or is not closed (its plane
+            sections would be open curves; the message says which ``organ.repair`` would close it).
         BudgetError: more faces than `max_faces` (or a file too large to hold at most that many).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise OrganError(f"{path}: no such mesh file (or not a regular file)", "file")
     if not (np.isfinite(scale) and scale > 0):
         raise OrganError(f"{path}: scale must be a positive number, got {scale!r}", "scale")
-    if max_faces is not None:
-        limits.check(mesh_file_faces(path), "mesh_faces", max_faces, what=f"mesh faces in {path.name}",
-                     hint="decimate the mesh file", field="organ.file")
-    try:
-        mesh = trimesh.load(path, force="mesh")
-    except Exception as exc:  # trimesh raises many exception types for bad files
-        raise OrganError(f"{path}: cannot read the mesh ({type(exc).__name__}: {exc})", "file") from exc
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise OrganError(f"{path}: the file holds no triangle mesh", "file")
-    if max_faces is not None:
-        limits.check(len(mesh.faces), "mesh_faces", max_faces, what=f"mesh faces in {path.name}",
-                     hint="decimate the mesh file", field="organ.file")
-    if not mesh.is_watertight:
-        raise OrganError(
-            f"{path}: the mesh is not watertight (it has open or non-manifold edges), so its plane "
-            "sections would be open curves; close it first", "file"
-        )
-    if not mesh.is_winding_consistent:
-        trimesh.repair.fix_winding(mesh)
-    if mesh.volume < 0:
-        mesh.invert()
-    if scale != 1.0:
-        mesh.apply_scale(float(scale))
-    if center:
-        mesh.apply_translation(-mesh.bounds.mean(axis=0))
-    return mesh
+    options = MeshOptions(metres_per_unit=float(scale), origin="bbox_centre" if center else "file")
+    return prepared_mesh(path, options, max_faces)
 
 
 _PLY_HEADER_BYTES = 1 << 16
@@ -326,6 +341,8 @@ class OrganKind:
             without building it, for the face budget (`estimated_faces`); None: known only once built.
         multi_loop: whether image planes often cut it in several loops (lobes, concavities): the geometric
             sensor then follows one loop by default (scene ``imaging.loops: auto``).
+        source: the organ section → the mesh file a kind made from a file reads; `build_organ_mesh` then loads
+            it with the organ's mesh options and budgets (`prepared_mesh`, `mesh_options`); None: use `build`.
     """
 
     build: Callable[[Organ], trimesh.Trimesh]
@@ -335,6 +352,7 @@ class OrganKind:
     make: Callable[..., trimesh.Trimesh] | None = None
     faces: Callable[[Organ], int] | None = None
     multi_loop: bool = False
+    source: Callable[[Organ], Path] | None = None
 
     @property
     def takes(self) -> tuple[str, ...]:
@@ -371,18 +389,32 @@ ORGAN_KINDS.register("egg", OrganKind(
     faces=lambda organ: geodesic_faces(_geodesic_frequency(organ, EGG_FREQUENCY))))
 
 
+def mesh_options(organ: Organ, max_voxels: int = limits.VOXELS) -> MeshOptions:
+    """The `MeshOptions` of a scene's organ section (units or scale, origin, repair, decimate_to)."""
+    return MeshOptions(metres_per_unit=organ.metres_per_unit, origin=organ.origin, repair=organ.repair,
+                       repair_pitch_m=organ.repair_pitch_m, decimate_to=organ.decimate_to, max_voxels=max_voxels)
+
+
+#: Mesh options a shipped mesh (closed, in metres) takes; a user's mesh takes every one.
+SHIPPED_MESH_OPTIONS = ("origin", "decimate_to")
+USER_MESH_OPTIONS = ("scale", "units", "origin", "repair", "repair_pitch_m", "decimate_to")
+
+
 def shipped_mesh_kind(path: Path, multi_loop: bool = False) -> OrganKind:
-    """The organ kind of a mesh shipped with the package (metres, {o} at the file's origin; not convex)."""
-    return OrganKind(build=lambda organ: user_mesh(path), convex=False, make=lambda path=path: user_mesh(path),
-                     faces=lambda organ: mesh_file_faces(path), multi_loop=multi_loop)
+    """The organ kind of a mesh shipped with the package (metres, {o} at the file's origin unless ``organ.origin``
+    says otherwise; not convex)."""
+    return OrganKind(build=lambda organ: prepared_mesh(path, mesh_options(organ)), convex=False,
+                     accepts=SHIPPED_MESH_OPTIONS, make=lambda path=path: user_mesh(path),
+                     faces=lambda organ: mesh_file_faces(path), multi_loop=multi_loop, source=lambda organ: path)
 
 
 ORGAN_KINDS.register("heart", shipped_mesh_kind(HEART_PATH))
 for _name, _path in CT_LIKE_MESHES.items():
     ORGAN_KINDS.register(_name, shipped_mesh_kind(_path, multi_loop=True))
 ORGAN_KINDS.register("mesh", OrganKind(
-    build=lambda organ: user_mesh(organ.file, scale=organ.scale, max_faces=None), convex=False,
-    requires=("file",), accepts=("scale",), make=user_mesh, faces=lambda organ: mesh_file_faces(organ.file)))
+    build=lambda organ: prepared_mesh(organ.file, mesh_options(organ), max_faces=None), convex=False,
+    requires=("file",), accepts=USER_MESH_OPTIONS, make=user_mesh, faces=lambda organ: mesh_file_faces(organ.file),
+    source=lambda organ: organ.file))
 ORGAN_KINDS.seal_builtins()
 
 
@@ -415,24 +447,32 @@ def _check_size(organ: Organ, mesh: trimesh.Trimesh) -> None:
     """OrganError unless every bounding-box side is within [MIN_SIZE_M, 2·MAX_SIZE_M] (physical sizes)."""
     sides = mesh.bounds[1] - mesh.bounds[0]
     if not (np.all(np.isfinite(sides)) and sides.min() >= limits.MIN_SIZE_M and sides.max() <= 2 * limits.MAX_SIZE_M):
-        field = "scale" if organ.file is not None else "semi_axes_m"
+        field = ("units" if organ.units is not None else "scale") if organ.file is not None else "semi_axes_m"
         raise OrganError(
             f"the organ mesh measures {' x '.join(f'{x:.3g}' for x in sides)} m: every side must be within "
-            f"[{limits.MIN_SIZE_M:g}, {2 * limits.MAX_SIZE_M:g}] m (check the mesh units and organ.scale)", field)
+            f"[{limits.MIN_SIZE_M:g}, {2 * limits.MAX_SIZE_M:g}] m (check the mesh units: organ.units or organ.scale)",
+            field)
 
 
-def build_organ_mesh(organ: Organ, max_faces: int = limits.MESH_FACES) -> trimesh.Trimesh:
+def build_organ_mesh(organ: Organ, max_faces: int = limits.MESH_FACES,
+                     max_voxels: int = limits.VOXELS) -> trimesh.Trimesh:
     """The organ mesh in {o}, metres, of a scene's ``organ`` section (`usvs.scene.Organ`).
 
-    The face count is checked against `max_faces` before building (`check_faces`) and after.
+    The face count is checked against `max_faces` before building (`check_faces`) and after; a mesh file is
+    prepared with the organ's mesh options (`mesh_options`), a voxel repair within `max_voxels` cells. A mesh made
+    from a file carries its `usvs.imaging.mesh_repair.MeshReport` in its metadata.
 
     Raises:
         OrganError: unknown kind, a mesh that cannot be built or loaded, or one whose size is not physical
             (the message says why; `OrganError.field` names the organ field).
-        BudgetError: more faces than `max_faces`.
+        BudgetError: more faces than `max_faces`, or a voxel grid over `max_voxels`.
     """
     check_faces(organ, max_faces)
-    mesh = organ_kind(organ.type).build(organ)
+    kind = organ_kind(organ.type)
+    if kind.source is not None:
+        mesh = prepared_mesh(kind.source(organ), mesh_options(organ, max_voxels), max_faces=None)
+    else:
+        mesh = kind.build(organ)
     limits.check(len(mesh.faces), "mesh_faces", max_faces, what="mesh faces", field=faces_driver(organ))
     _check_size(organ, mesh)
     return mesh

@@ -120,8 +120,23 @@ def pose_from_principal(mesh: trimesh.Trimesh, view: str = "+middle", image_x: s
     in that probe frame, is applied: oMs = oMs₀·Δ (the convention of the sweep's initial offsets).
     """
     centre, axes = principal_frame(mesh)
+    return pose_in_principal_frame(centre, axes, view, image_x, depth_m, offset_m, rotation_deg)
+
+
+def pose_in_principal_frame(centre: np.ndarray, axes: np.ndarray, view: str = "+middle", image_x: str = "+major",
+                            depth_m: float = 0.06, offset_m=(0.0, 0.0, 0.0),
+                            rotation_deg=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """oMs (4, 4) of `pose_from_principal` from the principal frame itself: centre (3,) m and axes (3, 3) (columns
+    major, middle, minor) in {o}, as `principal_frame` returns them.
+
+    Raises:
+        PoseError: an unknown axis name, or `view` and `image_x` along the same axis.
+    """
     v = principal_axis(axes, view)
-    oMs0 = look_at(centre - depth_m * v, v, principal_axis(axes, image_x))
+    x = principal_axis(axes, image_x)
+    if abs(float(v @ x)) > 0.5:
+        raise PoseError(f"image_x {image_x!r} is along the view axis {view!r}: choose another principal axis")
+    oMs0 = look_at(np.asarray(centre, float) - depth_m * v, v, x)
     return oMs0 @ pose_from_rotvec(np.asarray(offset_m, float), np.deg2rad(np.asarray(rotation_deg, float)))
 
 

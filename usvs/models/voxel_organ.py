@@ -107,9 +107,23 @@ def bumps(base: Field, *, seed: int, count: int, box_m, height_m: float, width_m
     return field
 
 
+def solid_labels(inside: np.ndarray) -> np.ndarray:
+    """The largest 6-connected component of a boolean voxel array (nx, ny, nz), its cavities filled (one piece,
+    no voids, as a segmentation).
+
+    Raises:
+        ValueError: when no voxel is inside.
+    """
+    components, count = ndimage.label(inside)
+    if count == 0:
+        raise ValueError("the shape has no voxel inside the sampled box")
+    largest = 1 + int(np.argmax(ndimage.sum_labels(inside, components, index=np.arange(1, count + 1))))
+    return ndimage.binary_fill_holes(components == largest)
+
+
 def label_volume(field: Field, half_size_m, pitch_m) -> LabelVolume:
     """Sample φ < 0 on the voxel centres pitch·(i, j, k) within ±half_size_m (3,) m, padded by two empty
-    voxels; keep the largest 6-connected component and fill its cavities.
+    voxels; keep the largest 6-connected component and fill its cavities (`solid_labels`).
 
     Raises:
         ValueError: when the shape touches the sampled box (it would be cut open) or is empty.
@@ -119,12 +133,7 @@ def label_volume(field: Field, half_size_m, pitch_m) -> LabelVolume:
     axes = [np.arange(-n, n + 1) * p for n, p in zip(n_half, pitch, strict=True)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     values = np.concatenate([field(chunk) for chunk in np.array_split(grid, max(1, len(grid) // _CHUNK))])
-    inside = (values < 0.0).reshape(tuple(len(a) for a in axes))
-    components, count = ndimage.label(inside)
-    if count == 0:
-        raise ValueError("the shape has no voxel inside the sampled box")
-    largest = 1 + int(np.argmax(ndimage.sum_labels(inside, components, index=np.arange(1, count + 1))))
-    labels = ndimage.binary_fill_holes(components == largest)
+    labels = solid_labels((values < 0.0).reshape(tuple(len(a) for a in axes)))
     border = np.ones_like(labels)
     border[2:-2, 2:-2, 2:-2] = False
     if (labels & border).any():

@@ -33,6 +33,7 @@ from usvs.geometry import pose_from_rotvec
 from usvs.imaging.bmode import BmodeParams
 from usvs.resources import DEFAULT_ARM_PATH
 from usvs.scene.errors import FieldIssue, format_number
+from usvs.scene.probe_poses import ProbePose, resolve_principal_poses
 from usvs.scene.values import (
     Count,
     Finite,
@@ -73,6 +74,10 @@ InverseKind = Literal["pinv", "damped"]
 Name = Annotated[str, Field(strict=True, min_length=1)]
 MotionFrequency = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=10.0)]
 MeshScale = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=1e-6, le=1e3)]
+MeshUnits = Literal["m", "cm", "mm"]
+#: Metres per unit of ``organ.units``.
+UNITS_M = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+FaceBudget = Annotated[int, Field(strict=True, ge=4)]
 NoiseLength = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0, le=1.0)]
 NoiseAngle = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0, le=180.0)]
 Rate = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=1e-3, le=1e6)]
@@ -86,6 +91,11 @@ _KIND_FIELDS = {
     "file": ("an STL, OBJ or PLY file", "only for type {takers} (got a file for type {kind!r})"),
     "resolution_m": ("a positive length in m", "must be null for type {kind!r} (its mesh file defines the mesh)"),
     "scale": ("a positive factor", "only for type {takers} (must be 1.0 for type {kind!r})"),
+    "units": ("m, cm or mm", "only for type {takers} (type {kind!r} is in metres)"),
+    "origin": ("file, centroid or bbox_centre", "only for type {takers} (type {kind!r} is centred by construction)"),
+    "repair": ("none, fill or voxel", "only for type {takers} (type {kind!r} is closed by construction)"),
+    "repair_pitch_m": ("a voxel size in m", "only for type {takers} with organ.repair: voxel"),
+    "decimate_to": ("a face budget", "only for type {takers} (type {kind!r} is generated at organ.resolution_m)"),
 }
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
@@ -151,8 +161,27 @@ class Organ(SceneModel):
         "Null for the other types.",
     )
     scale: MeshScale = Field(
-        1.0, description="Factor on the mesh vertices (0.001 for a mesh in mm), 1e-6 to 1000; type mesh only."
+        1.0, description="Factor on the mesh vertices to metres (0.001 for a mesh in mm), 1e-6 to 1000; type mesh "
+        "only. organ.units says the same for m, cm, mm: give one of them (both only if they agree)."
     )
+    units: MeshUnits | None = Field(
+        None, description="Unit of the mesh file's coordinates: m, cm or mm (scale 1, 0.01, 0.001); type mesh only; "
+        "null = organ.scale.")
+    origin: Literal["file", "centroid", "bbox_centre"] = Field(
+        "file", description="Origin of the organ frame {o}: the file's own origin, the mesh's centre of volume "
+        "(centroid) or the centre of its bounding box (bbox_centre); organ.pose then places that point, and probe "
+        "poses are measured from it. Mesh types (mesh, heart, kidney, liver).")
+    repair: Literal["none", "fill", "voxel"] = Field(
+        "none", description="What to do with a mesh that is not closed: none (refuse it, saying which repair would "
+        "work), fill (close holes bounded by simple loops), voxel (voxelise at organ.repair_pitch_m, fill the inside "
+        "and marching-cube it: closes non-manifold and self-overlapping meshes too; the volume grows by about "
+        "area × pitch / 2). Type mesh only.")
+    repair_pitch_m: Size | None = Field(
+        None, description="Voxel size of organ.repair: voxel (required then, refused otherwise); the grid is "
+        "checked against limits.voxels before it is allocated.")
+    decimate_to: FaceBudget | None = Field(
+        None, description="Decimate the mesh to at most this many faces (quadric decimation, after the repair; "
+        "needs the fast-simplification package); null = keep every face. Mesh types.")
     resolution_m: Size | None = Field(
         None,
         description="Target edge length of the generated surface mesh (ellipsoid, egg); null = the mesh "
@@ -177,7 +206,24 @@ class Organ(SceneModel):
                 raise FieldIssue(name, refusal.format(kind=self.type, takers=takers or "none"))
             if name == "file" and given:
                 self._check_file()
+        self._check_mesh_options()
         return self
+
+    def _check_mesh_options(self) -> None:
+        """units and scale agree; repair_pitch_m exactly with repair: voxel."""
+        if self.units is not None and self.scale != 1.0 and not math.isclose(self.scale, UNITS_M[self.units],
+                                                                             rel_tol=1e-9):
+            raise FieldIssue("scale", f"contradicts organ.units {self.units} (scale {UNITS_M[self.units]:g}): give "
+                             f"units or scale, not both (got scale {format_number(self.scale)})")
+        if self.repair == "voxel" and self.repair_pitch_m is None:
+            raise FieldIssue("repair_pitch_m", "required with organ.repair: voxel (a voxel size in m, e.g. 0.001)")
+        if self.repair != "voxel" and self.repair_pitch_m is not None:
+            raise FieldIssue("repair_pitch_m", f"only with organ.repair: voxel (got repair {self.repair!r})")
+
+    @property
+    def metres_per_unit(self) -> float:
+        """Factor from the mesh file's coordinates to metres: organ.units if given, else organ.scale."""
+        return UNITS_M[self.units] if self.units is not None else float(self.scale)
 
     def _check_file(self) -> None:
         if self.file.suffix.lower() not in MESH_SUFFIXES:
@@ -208,7 +254,8 @@ class Probe(SceneModel):
 class Initial(SceneModel):
     """Start of the run: exactly one of a probe pose (solved by IK) or joint angles."""
 
-    pose: Pose | None = Field(None, description="oMs at start: the probe in the organ frame, reached by IK.")
+    pose: ProbePose | None = Field(
+        None, description="oMs at start: the probe in the organ frame, reached by IK (θu, look_at or principal).")
     joints_rad: Joints6 | None = Field(None, description="Or the 6 joint angles of the arm at start.")
 
     @model_validator(mode="after")
@@ -223,7 +270,8 @@ class Initial(SceneModel):
 class Desired(SceneModel):
     """The goal: the probe pose where the desired image s* is "learned" (the paper's teaching step)."""
 
-    pose: Pose = Field(description="oMs where s* is taken: the probe in the organ frame.")
+    pose: ProbePose = Field(
+        description="oMs where s* is taken: the probe in the organ frame (θu, look_at or principal).")
 
 
 class AdaptiveGain(SceneModel):
@@ -493,6 +541,7 @@ class Limits(SceneModel):
     """
 
     mesh_faces: Count = Field(limits.MESH_FACES, description="Faces of the organ mesh, generated or loaded.")
+    voxels: Count = Field(limits.VOXELS, description="Cells of the voxel grid of organ.repair: voxel.")
     image_pixels: Count = Field(limits.IMAGE_PIXELS, description="Pixels of one B-mode image.")
     speckle_elements: Count = Field(limits.SPECKLE_ELEMENTS, description="Scatterers of the B-mode speckle field.")
     frames: Count = Field(limits.FRAMES, description="Image frames of a run (duration × image rate).")
@@ -577,6 +626,7 @@ class Scene(SceneModel):
         from usvs.scene.budgets import check_budgets  # imports the organ kinds
 
         check_budgets(self)
+        resolve_principal_poses(self)
         return self
 
     @property

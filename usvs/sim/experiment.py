@@ -87,7 +87,7 @@ class Experiment:
 
 def _organ_mesh(scene: Scene, scene_path: Path) -> trimesh.Trimesh:
     try:
-        return build_organ_mesh(scene.organ, scene.limits.mesh_faces)
+        return build_organ_mesh(scene.organ, scene.limits.mesh_faces, scene.limits.voxels)
     except BudgetError as err:
         raise SceneError(scene_path, str(err), err.field or "organ") from None
     except OrganError as err:
