@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from usvs.geometry import inverse, pose_error
+from usvs.imaging.mesh_repair import mesh_report
 from usvs.scene import Scene
 from usvs.scene.loader import scene_file
 from usvs.sim.experiment import Experiment
@@ -34,6 +35,16 @@ def loop_events(frames: list[FrameRecord]) -> dict[str, int]:
         if frame.loop_event is not None:
             counts[frame.loop_event] += 1
     return counts
+
+
+def organ_mesh(exp: Experiment) -> dict:
+    """How the organ mesh was loaded (`usvs.imaging.mesh_repair.MeshReport`: faces and volume before and after,
+    the volume change in %, the repair, the face budget, the origin and its shift), or for a generated organ its
+    faces and volume only."""
+    report = mesh_report(exp.mesh)
+    if report is not None:
+        return report.as_dict()
+    return {"faces_final": len(exp.mesh.faces), "volume_final_m3": float(exp.mesh.volume)}
 
 
 def tracking_error(frames: list[FrameRecord]) -> dict:
@@ -96,6 +107,7 @@ def summary(exp: Experiment, result: RunResult, wall_time_s: float | None = None
         "imaging": exp.scene.imaging.mode,
         "twist_tracking_error": tracking_error(frames),
         "loop_events": loop_events(frames),
+        "organ_mesh": organ_mesh(exp),
     }
     out.update(result.monitor.summary())
     out.update(result.extras)
