@@ -13,7 +13,7 @@ import pytest
 import trimesh
 
 import usvs
-from usvs.geometry import pose_from_rotvec
+from usvs.geometry import inverse, pose_error
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "docs" / "examples"
 SCENE = EXAMPLES / "kidney_phantom.yaml"
@@ -41,13 +41,18 @@ def test_committed_mesh_is_what_the_generator_makes():
     a = np.unique(np.round(committed.vertices, 4), axis=0)
     b = np.unique(np.round(made.vertices.astype(np.float32).astype(float), 4), axis=0)
     np.testing.assert_allclose(a, b, atol=2e-4)
-    np.testing.assert_allclose(committed.volume, made.volume, rtol=1e-5)
+    np.testing.assert_allclose(committed.volume, made.volume, rtol=1e-5)  # float32 coordinates 0.8 m out
 
 
 def test_example_scene_builds_with_the_desired_section_in_view(experiment):
     scene = experiment.scene
-    assert (scene.organ.type, scene.organ.scale, scene.servo.interaction) == ("mesh", 0.001, "boundary")
+    organ = scene.organ
+    assert (organ.type, organ.units, organ.origin, scene.servo.interaction) == ("mesh", "mm", "centroid", "boundary")
     np.testing.assert_allclose(experiment.mesh.extents, [0.0297, 0.024, 0.060], atol=2e-4)  # metres
+    # the STL is in scanner coordinates, 0.8 m from its origin; {o} is at the centre of volume
+    made = _module("make_kidney_phantom")
+    assert np.linalg.norm(made.SCANNER_CENTRE_MM) > 700
+    np.testing.assert_allclose(experiment.mesh.center_mass, 0.0, atol=1e-9)
     width_m, depth_m = scene.field_of_view_m
     contour = experiment.desired.contour
     assert np.all(np.abs(contour[:, 0]) < width_m / 2) and np.all((contour[:, 1] > 0) & (contour[:, 1] < depth_m))
@@ -55,20 +60,22 @@ def test_example_scene_builds_with_the_desired_section_in_view(experiment):
     assert np.all(np.isfinite(experiment.s_star))
     # The figures docs/your_own_scene.md quotes for check_section.py.
     lines = _module("check_section").describe(SCENE)
-    assert lines[1] == "desired section: x -15.1 .. 13.4 mm, depth 17.4 .. 64.5 mm; field of view 120 x 120 mm"
+    assert lines[1] == "desired section: x -14.0 .. 13.4 mm, depth 18.3 .. 65.7 mm; field of view 120 x 120 mm"
 
 
-def test_scene_poses_are_the_ones_probe_pose_describes():
-    helper = _module("probe_pose")
-    scene = usvs.load_scene(SCENE)
-    for pose, described in ((scene.desired.pose, helper.DESIRED), (scene.initial.pose, helper.INITIAL)):
-        position, rotation_deg = helper.probe_pose(**described)
-        assert list(pose.position_m) == position and list(pose.rotation_deg) == rotation_deg
-    # The description itself: the face standoff_m from the centre, the plane offset_m from it.
-    position, rotation_deg = helper.probe_pose(**helper.DESIRED)
-    oMs = pose_from_rotvec(position, np.radians(rotation_deg))
-    assert abs(oMs[:3, 2] @ oMs[:3, 3] - helper.DESIRED["offset_m"]) < 2e-4
-    assert abs(-oMs[:3, 1] @ oMs[:3, 3] - helper.DESIRED["standoff_m"]) < 2e-4
+def test_scene_poses_are_what_the_walk_through_says(experiment):
+    """Relative to the principal axes: looking down the long axis (−z of the organ, vertical in the world) with the
+    image x axis towards the hilum (+x), the centre of volume imaged at (−offset_x, depth, −offset_z)."""
+    scene = experiment.scene
+    for pose, depth, offset in ((scene.desired.pose, 0.045, (0.0, 0.0, 0.004)),
+                                (scene.initial.pose, 0.047, (0.005, 0.0, 0.001))):
+        assert (pose.principal.view, pose.principal.image_x, pose.principal.depth_m) == ("+major", "-middle", depth)
+        oMs = pose.matrix()
+        centre_in_s = inverse(oMs)[:3, 3]  # the origin of {o}, the centre of volume, seen from the probe
+        np.testing.assert_allclose(centre_in_s, [-offset[0], depth, -offset[2]], atol=1e-9)
+        assert oMs[2, 1] < -0.75 and oMs[0, 0] > 0.75  # looking down, the image x axis towards the hilum (+x)
+    position, angle = pose_error(scene.initial.pose.matrix(), scene.desired.pose.matrix())
+    assert position == pytest.approx(0.0041, abs=1e-4) and np.degrees(angle) == pytest.approx(11.1, abs=0.1)
 
 
 def _mesh_obj(tmp_path: Path, name: str, mesh: trimesh.Trimesh, header: str) -> Path:
@@ -91,7 +98,7 @@ def test_a_latin1_obj_and_an_inconsistently_wound_mesh_load_through_the_scene(tm
         mesh = usvs.build_experiment(scene, SCENE).mesh
         assert len(mesh.faces) == len(made.faces)
         assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
-        np.testing.assert_allclose(mesh.volume, made.volume * 1e-9, rtol=1e-6)
+        np.testing.assert_allclose(mesh.volume, made.volume * 1e-9, rtol=1e-5)
 
 
 def test_the_walk_through_quotes_the_example_scene_as_committed():

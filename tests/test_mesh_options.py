@@ -209,8 +209,23 @@ def test_decimate_to_reduces_the_faces_and_keeps_the_volume(scanner_mesh):
     assert (report.faces_loaded, report.faces_final, report.decimate_to) == (1280, len(mesh.faces), 400)
     assert abs(report.volume_change_pct) < 3.0
     np.testing.assert_allclose(mesh.center_mass, 0.0, atol=1e-7)  # the origin is taken after the decimation
+    assert report.smoothing_iterations == 0  # a smooth mesh decimates as it is
     shipped = build_organ_mesh(organ(type="kidney_tiny", decimate_to=10**6))  # a budget above the faces: as is
     assert len(shipped.faces) == len(trimesh.load(CT_LIKE_MESHES["kidney_tiny"], force="mesh").faces)
+
+
+def test_a_staircase_segmentation_is_smoothed_lightly_before_it_is_decimated():
+    """Plain quadric decimation pinches the terraces of a voxelised segmentation open; 3 Taubin iterations first
+    keep it closed (the shipped CT-like kidney, 23 508 faces, 1.2 × 1.2 × 2 mm voxels)."""
+    loaded = trimesh.load(CT_LIKE_MESHES["kidney"], force="mesh")
+    plain = loaded.simplify_quadric_decimation(face_count=8000)
+    plain.merge_vertices()
+    assert not is_closed(plain)
+    mesh = build_organ_mesh(organ(type="kidney", decimate_to=8000))
+    assert is_closed(mesh) and len(mesh.faces) <= 8000 and mesh.body_count == 1
+    assert mesh.volume == pytest.approx(loaded.volume, rel=0.005)
+    report = mesh_report(mesh)
+    assert (report.faces_loaded, report.smoothing_iterations, report.origin) == (23508, 3, "file")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -108,8 +108,17 @@ def test_pose_from_principal_images_the_centre_at_the_given_depth():
     np.testing.assert_allclose(oMs[:3, :3], axes[:, [0, 1, 2]], atol=1e-12)  # x major, y middle, z = minor
     flipped = pose_from_principal(liver, view="-minor", image_x="middle", depth_m=0.05)
     np.testing.assert_allclose(flipped[:3, 1], -axes[:, 2], atol=1e-12)
-    moved = pose_from_principal(liver, depth_m=0.05, offset_m=(0.01, 0, 0), rotation_deg=(0, 0, 10))
-    np.testing.assert_allclose(moved, oMs @ pose_from_rotvec((0.01, 0, 0), (0, 0, math.radians(10))), atol=1e-12)
+    # turned about the centre: it stays imaged at (0, depth), whatever the rotation
+    for rotation in ((20, 0, 0), (0, 30, 0), (5, -10, 15)):
+        turned = pose_from_principal(liver, depth_m=0.05, rotation_deg=rotation)
+        np.testing.assert_allclose(to_probe(turned, centre), [0.0, 0.05, 0.0], atol=1e-12)
+        R = Rotation.from_rotvec(rotation, degrees=True).as_matrix()
+        np.testing.assert_allclose(turned[:3, :3], oMs[:3, :3] @ R, atol=1e-12)
+    # then moved in the turned probe frame: the offset is where the centre is no longer
+    moved = pose_from_principal(liver, depth_m=0.05, offset_m=(0.01, 0, 0.003), rotation_deg=(0, 0, 10))
+    np.testing.assert_allclose(to_probe(moved, centre), [-0.01, 0.05, -0.003], atol=1e-12)
+    with pytest.raises(PoseError, match="along the view axis"):
+        pose_from_principal(liver, view="+major", image_x="-major")
 
 
 @pytest.mark.parametrize("name", ["kidney_tiny", "liver_tiny"])

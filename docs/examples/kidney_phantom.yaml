@@ -1,26 +1,30 @@
 # yaml-language-server: $schema=../scene.schema.json
 #
 # Your own mesh, step by step (docs/your_own_scene.md): a kidney-like phantom, 6 cm long, from an STL in
-# millimetres (kidney_phantom.stl, made by make_kidney_phantom.py). Its frame becomes the organ frame {o}:
-# long axis z (vertical in the world), hilum towards +x. The probe looks down into it, the image plane
-# turned 30° about the vertical from the organ's x–z plane and tilted 20°, 4 mm from the centre; it
-# starts 7.6 mm and 11.3° away (docs/examples/probe_pose.py gives both poses). The exact L̂ (the mesh's
-# own normals); the ellipsoid below is the rough approximation the paper's L̂ needs:
+# millimetres and scanner coordinates (kidney_phantom.stl, made by make_kidney_phantom.py). The organ frame {o}
+# is put at its centre of volume (origin: centroid), axes those of the file: long axis z (vertical in the world),
+# hilum towards +x. The probe poses are written relative to the organ's principal axes (major: the long axis,
+# middle: the hilum's x axis, minor: y): the probe looks down the long axis with the image x axis towards the
+# hilum, tilted 20° and turned 30°, the plane 4 mm off the centre; it starts about 8 mm and 11° away. The exact
+# L̂ (the mesh's own normals); the ellipsoid below is the rough approximation the paper's L̂ needs:
 #   python -m usvs.run docs/examples/kidney_phantom.yaml --set servo.interaction=paper --duration 60
 version: 1
 name: kidney_phantom
-description: "User mesh walk-through: kidney-like STL in mm, exact L, geometric sections."
+description: "User mesh walk-through: kidney-like STL in mm and scanner coordinates, exact L, geometric sections."
 seed: 0
 duration_s: 20.0
 organ:
   type: mesh
   file: kidney_phantom.stl       # relative to this file
-  scale: 0.001                   # the STL is in mm
+  units: mm
+  origin: centroid               # {o} at the centre of volume, wherever the scanner put it
   pose: {position_m: [0.45, 0.0, 0.2], rotation_deg: [0.0, 0.0, 0.0]}
 initial:
-  pose: {position_m: [0.0094, -0.0039, 0.0462], rotation_deg: [-74.9, -25.8, 31.9]}
+  pose:
+    principal: {view: +major, image_x: -middle, depth_m: 0.047, rotation_deg: [12.0, 38.0, 0.0], offset_m: [0.005, 0.0, 0.001]}
 desired:
-  pose: {position_m: [0.0058, -0.0101, 0.0437], rotation_deg: [-68.3, -18.3, 26.1]}
+  pose:
+    principal: {view: +major, image_x: -middle, depth_m: 0.045, rotation_deg: [20.0, 30.0, 0.0], offset_m: [0.0, 0.0, 0.004]}
 servo:
   gain: 1.5
   interaction: boundary

@@ -9,7 +9,10 @@ The shape, in its own frame (what a CAD export or a segmentation would give; mm,
 - an ellipsoid of half extents (16, 12, 30) mm along x, y, z: the long axis z, like a kidney 6 cm long;
 - the hilum: a dent up to 6 mm deep on the +x side, centred at z = −3 mm, 9 mm wide (Gaussian in y and z,
   σ = 9 mm along z and 6 mm along y), pushed along −x so the outline becomes a bean;
-- the upper pole (+z) 15 % wider than the lower one, so no plane of mirror symmetry is left but y = 0.
+- the upper pole (+z) 15 % wider than the lower one, so no plane of mirror symmetry is left but y = 0;
+- in scanner coordinates, as a segmentation exported from CT software is: the shape is moved so that the centre
+  of its ellipsoid lies at SCANNER_CENTRE_MM, far from the file's origin (the scene places it by its centre
+  with ``organ.origin: centroid``).
 
 Built from trimesh's icosphere (subdivision 4: 2562 vertices, 5120 faces), so it is watertight and
 consistently wound with outward normals by construction; the dent is a smooth radial map with a depth of
@@ -29,12 +32,14 @@ HILUM_CENTRE_Z_MM = -3.0
 HILUM_SIGMA_Z_MM = 9.0
 HILUM_SIGMA_Y_MM = 6.0
 UPPER_POLE_WIDENING = 0.15
+SCANNER_CENTRE_MM = (-112.4, 63.8, -731.5)
 SUBDIVISIONS = 4
 OUT_PATH = Path(__file__).with_name("kidney_phantom.stl")
 
 
 def kidney_phantom(subdivisions: int = SUBDIVISIONS) -> trimesh.Trimesh:
-    """The kidney-like mesh (mm, its own frame: long axis z, hilum towards +x), watertight, outward normals."""
+    """The kidney-like mesh (mm, scanner coordinates: long axis z, hilum towards +x, the ellipsoid's centre at
+    SCANNER_CENTRE_MM), watertight, outward normals."""
     sphere = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
     v = sphere.vertices * np.array(HALF_EXTENTS_MM)
     z = v[:, 2]
@@ -43,7 +48,7 @@ def kidney_phantom(subdivisions: int = SUBDIVISIONS) -> trimesh.Trimesh:
     dent = HILUM_DEPTH_MM * np.exp(-0.5 * (((z - HILUM_CENTRE_Z_MM) / HILUM_SIGMA_Z_MM) ** 2
                                            + (v[:, 1] / HILUM_SIGMA_Y_MM) ** 2))
     v[:, 0] -= dent * np.clip(v[:, 0] / HALF_EXTENTS_MM[0], 0.0, None)            # only the +x side
-    mesh = trimesh.Trimesh(v, sphere.faces, process=False)
+    mesh = trimesh.Trimesh(v + np.array(SCANNER_CENTRE_MM), sphere.faces, process=False)
     if not (mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0):
         raise RuntimeError("kidney_phantom: the generated mesh is not closed with outward normals")
     return mesh
@@ -55,7 +60,7 @@ def main() -> None:
     mesh.export(OUT_PATH)
     extents = mesh.bounds[1] - mesh.bounds[0]
     print(f"wrote {OUT_PATH.name}: {len(mesh.faces)} faces, extents {np.round(extents, 1).tolist()} mm, "
-          f"volume {mesh.volume / 1000:.1f} cm^3")
+          f"volume {mesh.volume / 1000:.1f} cm^3, centre of volume {np.round(mesh.center_mass, 1).tolist()} mm")
 
 
 if __name__ == "__main__":

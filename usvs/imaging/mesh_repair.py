@@ -10,7 +10,8 @@ the organ mesh in {o} (metres, closed, outward normals), in a fixed order:
    surface at a pitch, fill the inside, keep the largest piece, marching cubes: the route of a segmentation,
    `usvs.models.voxel_organ`; the surface moves outwards by up to a pitch, so the volume grows by about
    area × pitch / 2: the report says by how much);
-3. decimate to a face budget (`decimate`: quadric decimation, trimesh's fast-simplification backend);
+3. decimate to a face budget (`decimate`: quadric decimation, trimesh's fast-simplification backend, after a
+   light Taubin smoothing when the staircase of a voxelised mesh would make it pinch edges);
 4. orient (consistent winding, outward normals);
 5. origin: ``file`` (keep the file's frame), ``centroid`` (the centre of volume) or ``bbox_centre`` (the centre of
    the bounding box) becomes the origin of {o}, so that the organ pose wMo positions that centre.
@@ -38,6 +39,10 @@ _SUGGESTED_VOXELS_ACROSS = 40
 _PAD = 2
 #: Quadric-decimation aggressions tried, most aggressive first (lower ones pinch fewer edges, keep more faces).
 _AGGRESSIONS = (7, 5, 3)
+#: Largest relative volume change a decimation may make.
+_DECIMATION_VOLUME_TOLERANCE = 0.05
+#: Taubin smoothing iterations before decimating a mesh that plain decimation cannot keep closed.
+_SMOOTHING_ITERATIONS = 3
 
 
 class MeshRepairError(UsvsError, ValueError):
@@ -72,7 +77,8 @@ class MeshOptions:
 class MeshReport:
     """What `prepare_mesh` did: faces and volume (m³) as loaded (after scaling) and as built, whether the loaded
     mesh was closed, its open (one face) and non-manifold (three or more faces) edges, the repair used and its
-    pitch (m), the face budget, the origin and the translation applied to the vertices (3,) m."""
+    pitch (m), the face budget and the smoothing iterations the decimation needed (`decimate`), the origin and the
+    translation applied to the vertices (3,) m."""
 
     faces_loaded: int
     faces_final: int
@@ -84,6 +90,7 @@ class MeshReport:
     repair: str
     repair_pitch_m: float | None
     decimate_to: int | None
+    smoothing_iterations: int
     origin: str
     origin_shift_m: tuple[float, float, float]
 
@@ -179,33 +186,9 @@ def voxel_remesh(mesh: trimesh.Trimesh, pitch_m: float, max_voxels: int = limits
                               "repair") from None
 
 
-def _mend(mesh: trimesh.Trimesh, rounds: int = 4) -> trimesh.Trimesh:
-    """Close the few pinches decimation leaves: remove the faces around each vertex of an edge not shared by exactly
-    two faces, fill the holes so made; repeated up to `rounds` times (the mesh is returned as it is then)."""
-    for _ in range(rounds):
-        if is_closed(mesh):
-            break
-        unique, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
-        bad = np.isin(mesh.faces, unique[counts != 2]).any(axis=1)
-        mesh = trimesh.Trimesh(mesh.vertices, mesh.faces[~bad], process=False)
-        mesh.remove_unreferenced_vertices()
-        mesh.merge_vertices()
-        trimesh.repair.fill_holes(mesh)
-        trimesh.repair.fix_winding(mesh)
-    return mesh
-
-
-def decimate(mesh: trimesh.Trimesh, faces: int) -> trimesh.Trimesh:
-    """The mesh decimated to at most `faces` faces (quadric error metric, trimesh's fast-simplification backend),
-    closed; the mesh itself when it has no more faces than that. Each aggression of `_AGGRESSIONS` is tried in turn
-    and the first closed result within the budget kept (`_mend` closes the edges a pass pinches).
-
-    Raises:
-        MeshRepairError: no pass gives a closed mesh (staircase meshes of fine segmentations pinch at some
-            budgets: try another decimate_to, or a coarser voxel repair), or fast-simplification is missing.
-    """
-    if faces >= len(mesh.faces):
-        return mesh
+def _quadric_pass(mesh: trimesh.Trimesh, faces: int) -> trimesh.Trimesh | None:
+    """The first closed result within `faces` faces and `_DECIMATION_VOLUME_TOLERANCE` of the volume among quadric
+    decimations at each aggression of `_AGGRESSIONS` (trimesh's fast-simplification backend), or None."""
     for aggression in _AGGRESSIONS:
         try:
             out = mesh.simplify_quadric_decimation(face_count=faces, aggression=aggression)
@@ -213,12 +196,36 @@ def decimate(mesh: trimesh.Trimesh, faces: int) -> trimesh.Trimesh:
             raise MeshRepairError("organ.decimate_to needs the fast-simplification package (pip install "
                                   "'usvs[anatomy]')", "decimate_to") from None
         out.merge_vertices()
-        out = _mend(out)
-        if is_closed(out) and len(out.faces) <= faces:
+        change = abs(abs(out.volume) / abs(mesh.volume) - 1.0)
+        if is_closed(out) and len(out.faces) <= faces and change <= _DECIMATION_VOLUME_TOLERANCE:
             return out
+    return None
+
+
+def decimate(mesh: trimesh.Trimesh, faces: int) -> tuple[trimesh.Trimesh, int]:
+    """(the mesh decimated to at most `faces` faces, closed; the Taubin smoothing iterations applied first): the
+    mesh itself and 0 when it has no more faces than that.
+
+    Quadric decimation (`_quadric_pass`) pinches edges of staircase meshes (the flat terraces of a voxelised
+    segmentation or of the voxel repair), leaving them open; such a mesh is first smoothed by
+    `_SMOOTHING_ITERATIONS` of Taubin's λ|μ filter (volume-preserving to about 0.2 %; it removes the terraces, a
+    sub-voxel change) and decimated again.
+
+    Raises:
+        MeshRepairError: no pass gives a closed mesh, or fast-simplification is missing.
+    """
+    if faces >= len(mesh.faces):
+        return mesh, 0
+    out = _quadric_pass(mesh, faces)
+    if out is not None:
+        return out, 0
+    smoothed = mesh.copy()
+    trimesh.smoothing.filter_taubin(smoothed, iterations=_SMOOTHING_ITERATIONS)
+    out = _quadric_pass(smoothed, faces)
+    if out is not None:
+        return out, _SMOOTHING_ITERATIONS
     raise MeshRepairError(f"decimating {len(mesh.faces)} faces to organ.decimate_to {faces} does not give a closed "
-                          "mesh (the decimation pinches edges); try another decimate_to, or organ.repair: voxel with a "
-                          "coarser pitch", "decimate_to")
+                          "mesh (the decimation pinches edges); try another decimate_to", "decimate_to")
 
 
 def _repaired(mesh: trimesh.Trimesh, options: MeshOptions, name: str) -> trimesh.Trimesh:
@@ -272,14 +279,16 @@ def prepare_mesh(mesh: trimesh.Trimesh, options: MeshOptions, name: str) -> trim
     open_edges, nonmanifold = edge_defects(mesh)
     closed_loaded = bool(mesh.is_watertight)
     mesh = _oriented(_repaired(mesh, options, name))
+    smoothing = 0
     if options.decimate_to is not None:
-        mesh = _oriented(decimate(mesh, int(options.decimate_to)))
+        mesh, smoothing = decimate(mesh, int(options.decimate_to))
+        mesh = _oriented(mesh)
     shift = -organ_centre(mesh, options.origin)
     if np.any(shift != 0):
         mesh.apply_translation(shift)
     mesh.metadata[REPORT_KEY] = MeshReport(
         faces_loaded, len(mesh.faces), volume_loaded, float(mesh.volume), closed_loaded, open_edges, nonmanifold,
-        options.repair, options.repair_pitch_m if options.repair == "voxel" else None, options.decimate_to,
+        options.repair, options.repair_pitch_m if options.repair == "voxel" else None, options.decimate_to, smoothing,
         options.origin, tuple(float(x) for x in shift))
     return mesh
 

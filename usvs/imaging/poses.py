@@ -8,7 +8,7 @@ in the image, y depth (the viewing direction), image plane z = 0, the probe face
   convention (each of the first two axes points towards the organ's longer tail; the third completes a
   right-handed frame);
 - `pose_from_principal`: a pose relative to that frame ("look along +middle with image x along +major,
-  the centre 6 cm deep, then turn 10° about the image x axis");
+  the centre 6 cm deep, then tilt 10° about the image x axis, about the centre");
 - `suggest_poses`: a desired pose whose section fits the image with a well-conditioned six-feature L̂,
   and an initial pose a given distance and angle away whose section fits too.
 """
@@ -116,8 +116,10 @@ def pose_from_principal(mesh: trimesh.Trimesh, view: str = "+middle", image_x: s
 
     The probe looks along the principal axis `view` with image x along `image_x` (names as in
     `principal_axis`), its face depth_m (m) before the centre, so the centre of volume is imaged at
-    (0, depth_m); then the displacement Δ = pose_from_rotvec(offset_m, rotation_deg in degrees), expressed
-    in that probe frame, is applied: oMs = oMs₀·Δ (the convention of the sweep's initial offsets).
+    (0, depth_m): oMs₀. Then it turns about the centre by the θu rotation rotation_deg (degrees, in the probe
+    frame: [20, 0, 0] tilts the image plane 20° about its x axis, [0, 30, 0] turns it 30° about the view
+    axis), so that the centre stays imaged at (0, depth_m), and moves by offset_m (m) in the turned probe frame
+    (x: lateral, y: depth, z: the plane off the centre): oMs = oMs₀·C·R·C⁻¹·T(offset_m), C = T(0, depth_m, 0).
     """
     centre, axes = principal_frame(mesh)
     return pose_in_principal_frame(centre, axes, view, image_x, depth_m, offset_m, rotation_deg)
@@ -137,7 +139,9 @@ def pose_in_principal_frame(centre: np.ndarray, axes: np.ndarray, view: str = "+
     if abs(float(v @ x)) > 0.5:
         raise PoseError(f"image_x {image_x!r} is along the view axis {view!r}: choose another principal axis")
     oMs0 = look_at(np.asarray(centre, float) - depth_m * v, v, x)
-    return oMs0 @ pose_from_rotvec(np.asarray(offset_m, float), np.deg2rad(np.asarray(rotation_deg, float)))
+    about_centre = make_pose(None, (0.0, depth_m, 0.0))
+    turn = pose_from_rotvec(np.zeros(3), np.deg2rad(np.asarray(rotation_deg, float)))
+    return oMs0 @ about_centre @ turn @ inverse(about_centre) @ make_pose(None, np.asarray(offset_m, float))
 
 
 @dataclass(frozen=True)

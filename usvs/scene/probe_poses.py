@@ -8,7 +8,8 @@ Three forms, exactly one per pose (docs/design.md frames: {s} has x lateral, y t
 - principal: ``{principal: {view, image_x, depth_m, offset_m, rotation_deg}}``, relative to the organ's centre of
   volume and principal axes (`usvs.imaging.poses.principal_frame`: major, middle, minor, largest spread first, each
   of the first two towards the organ's longer tail): look along ``view`` with image x along ``image_x``, the face
-  ``depth_m`` before the centre, then move by (offset_m, rotation_deg) in that probe frame
+  ``depth_m`` before the centre, then turn about the centre by ``rotation_deg`` (θu in the probe frame: the centre
+  stays imaged at (0, depth_m)) and move by ``offset_m`` in the turned probe frame
   (`usvs.imaging.poses.pose_in_principal_frame`). It needs the organ mesh: the scene resolves it when it is
   validated (`resolve_principal_poses`, which builds the mesh once per organ section and file version).
 """
@@ -67,8 +68,13 @@ class PrincipalPose(SceneModel):
     image_x: AxisName = Field("+major", description="Principal axis along the image x axis; not the view's.")
     depth_m: Size = Field(description="Depth of the organ's centre of volume in the image (the face is that far "
                           "before it along the view axis).")
-    offset_m: Position = Field((0.0, 0.0, 0.0), description="Then a translation in that probe frame (x, y, z).")
-    rotation_deg: Rotation = Field((0.0, 0.0, 0.0), description="And a θu rotation in that probe frame, degrees.")
+    rotation_deg: Rotation = Field(
+        (0.0, 0.0, 0.0), description="Then a θu rotation (degrees, in the probe frame) about the organ's centre: "
+        "[20, 0, 0] tilts the image plane about its x axis, [0, 30, 0] turns it about the view axis; the centre "
+        "stays imaged at (0, depth_m).")
+    offset_m: Position = Field(
+        (0.0, 0.0, 0.0), description="Then a translation in the turned probe frame: x lateral, y depth, z the image "
+        "plane off the centre.")
 
     @model_validator(mode="after")
     def _distinct_axes(self) -> PrincipalPose:
