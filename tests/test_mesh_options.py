@@ -262,7 +262,7 @@ DOWN = {"face_position_m": [0, 0, 0], "view_direction": [0, 1, 0], "image_x_dire
 @pytest.mark.parametrize(("desired", "field", "reason"), [
     ({**THETA_U, "look_at": DOWN}, "desired.pose.look_at",
      "give one form of the pose, not both position_m and look_at"),
-    ({"rotation_deg": [0, 0, 0], "principal": {"depth_m": 0.05}}, "desired.pose.rotation_deg",
+    ({"rotation_deg": [0, 10, 0], "principal": {"depth_m": 0.05}}, "desired.pose.rotation_deg",
      "belongs to the θu form (position_m, rotation_deg), not to principal"),
     ({"look_at": DOWN, "principal": {"depth_m": 0.05}}, "desired.pose.principal", "not both look_at and principal"),
     ({"look_at": {"face_position_m": [0, 0, 0], "view_direction": [0, 1, 0], "image_x_direction": [0, 2, 0]}},
@@ -296,6 +296,12 @@ def test_a_principal_pose_is_relative_to_the_organ_centre_and_axes(tmp_path, sca
                                atol=1e-12)
     exp = usvs.build_experiment(scene, mesh_path.with_suffix(".yaml"))
     assert np.all(np.isfinite(exp.s_star))
+    # the resolved scene a summary records (scene_resolved) reads back to the same poses
+    again = scene_with(tmp_path, {}, {}, name="again.yaml")
+    again.write_text(yaml.safe_dump(scene.model_dump(mode="json")))
+    reread = load_scene(again)
+    for pose, same in ((scene.desired.pose, reread.desired.pose), (scene.initial.pose, reread.initial.pose)):
+        np.testing.assert_array_equal(pose.matrix(), same.matrix())
 
 
 # ---------------------------------------------------------------------------------------------

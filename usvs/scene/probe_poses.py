@@ -106,9 +106,8 @@ class ProbePose(SceneModel):
 
     @model_validator(mode="after")
     def _one_form(self) -> ProbePose:
-        given = self.model_fields_set
         forms = [name for name in FORMS if getattr(self, name) is not None]
-        if "rotation_deg" in given and self.position_m is None:
+        if any(self.rotation_deg) and self.position_m is None:  # a zero rotation is every dump's default
             if forms:
                 raise FieldIssue("rotation_deg", f"belongs to the θu form (position_m, rotation_deg), not to "
                                  f"{forms[0]}")
