@@ -318,6 +318,8 @@ def test_suggest_on_a_tiny_ct_like_mesh_gives_poses_whose_scene_builds_and_image
     path.write_text(yaml.safe_dump({**pasted, "servo": {"interaction": "boundary"}, "duration_s": 0.08,
                                     "record": {"enabled": False, "figure": False}}))
     scene = load_scene(path)
+    # the probe above the organ (world-aligned here): the view within 50° of the world's −z
+    assert scene.desired.pose.matrix()[2, 1] <= -math.cos(math.radians(50.0))
     exp = usvs.build_experiment(scene, path)
     result = usvs.run_loop(exp)
     assert np.all(np.isfinite(result.frames[0].s))  # the first frame, at the initial pose, has a section

@@ -153,3 +153,15 @@ def test_suggest_poses_refuses_an_organ_larger_than_the_image():
     big.apply_scale(3.0)
     with pytest.raises(PoseError, match="fits"):
         suggest_poses(big, 0.12, 0.12)
+
+
+def test_suggest_poses_with_a_down_direction_look_within_50_degrees_of_it():
+    mesh, fov = load("kidney_tiny"), (0.12, 0.12)
+    for down in ((0.0, 0.0, -1.0), (0.0, 0.0, 2.0), (1.0, 0.0, 0.0)):
+        unit = np.asarray(down) / np.linalg.norm(down)
+        poses = suggest_poses(mesh, *fov, down=down)
+        assert poses.desired[:3, 1] @ unit >= math.cos(math.radians(50.0))
+        loops = section_loops(mesh, inverse(poses.desired))
+        assert len(loops) == 1 and not leaves_field_of_view(loops[0], *fov)
+    with pytest.raises(PoseError, match="down"):
+        suggest_poses(mesh, *fov, down=(0.0, 0.0, 0.0))

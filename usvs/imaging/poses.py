@@ -189,27 +189,37 @@ def six_feature_condition(sec: Section) -> float:
     return float(np.linalg.cond(L / chi.scale[:, None] * TWIST_UNITS))
 
 
-def _candidate_planes(mesh: trimesh.Trimesh, tilts_deg, shifts: tuple[float, ...]):
+#: With a downward direction given, candidate views at most this far from it (degrees): the probe above the organ.
+MAX_VIEW_FROM_DOWN_DEG = 50.0
+
+
+def _candidate_planes(mesh: trimesh.Trimesh, tilts_deg, shifts: tuple[float, ...], down: np.ndarray | None = None):
     """oMs (4, 4) candidates: each ordered pair of principal axes as (view, image x), turned about the centre of
     volume by each tilt (about the image x then y axis, degrees) and shifted along the plane normal by each
-    fraction of the organ's extent along it."""
+    fraction of the organ's extent along it. With `down` (3,) (the world's downward direction in {o}), both signs
+    of each view axis are tried and only views within `MAX_VIEW_FROM_DOWN_DEG` of down are kept."""
     centre, axes = principal_frame(mesh)
+    signs = (1.0,) if down is None else (1.0, -1.0)
+    min_cos = math.cos(math.radians(MAX_VIEW_FROM_DOWN_DEG))
     for iv in range(3):
-        for ix in (k for k in range(3) if k != iv):
-            base = look_at(centre, axes[:, iv], axes[:, ix])
-            extent = float(np.ptp(np.asarray(mesh.vertices) @ base[:3, 2]))
-            for tx in tilts_deg:
-                for ty in tilts_deg:
-                    for shift in shifts:
-                        turn = pose_from_rotvec((0.0, 0.0, shift * extent), np.deg2rad((tx, 0.0, 0.0)))
-                        yield base @ turn @ pose_from_rotvec((0.0, 0.0, 0.0), np.deg2rad((0.0, ty, 0.0)))
+        for sign in signs:
+            for ix in (k for k in range(3) if k != iv):
+                base = look_at(centre, sign * axes[:, iv], axes[:, ix])
+                extent = float(np.ptp(np.asarray(mesh.vertices) @ base[:3, 2]))
+                for tx in tilts_deg:
+                    for ty in tilts_deg:
+                        for shift in shifts:
+                            turn = pose_from_rotvec((0.0, 0.0, shift * extent), np.deg2rad((tx, 0.0, 0.0)))
+                            oMs = base @ turn @ pose_from_rotvec((0.0, 0.0, 0.0), np.deg2rad((0.0, ty, 0.0)))
+                            if down is None or oMs[:3, 1] @ down >= min_cos:
+                                yield oMs
 
 
-def _best_desired(mesh: trimesh.Trimesh, fov: tuple[float, float],
-                  margin_m: float) -> tuple[np.ndarray, Section, float]:
+def _best_desired(mesh: trimesh.Trimesh, fov: tuple[float, float], margin_m: float,
+                  down: np.ndarray | None = None) -> tuple[np.ndarray, Section, float]:
     """The candidate plane (`_candidate_planes`) of lowest six-feature condition whose centred section fits."""
     best: tuple[np.ndarray, Section, float] | None = None
-    for candidate in _candidate_planes(mesh, (-20.0, 0.0, 20.0), (-0.15, 0.0, 0.15)):
+    for candidate in _candidate_planes(mesh, (-20.0, 0.0, 20.0), (-0.15, 0.0, 0.15), down):
         oMs = _centred(mesh, candidate, fov)
         sec = None if oMs is None else _fitting_section(mesh, oMs, fov, margin_m)
         if sec is None:
@@ -218,8 +228,9 @@ def _best_desired(mesh: trimesh.Trimesh, fov: tuple[float, float],
         if best is None or cond < best[2]:
             best = (oMs, sec, cond)
     if best is None:
-        raise PoseError(f"no section of the mesh (extents {np.round(mesh.extents * 1e3, 1).tolist()} mm) fits "
-                        f"a {fov[0] * 100:.1f} × {fov[1] * 100:.1f} cm image as one loop")
+        looking = "" if down is None else f" looking within {MAX_VIEW_FROM_DOWN_DEG:.0f}° of down"
+        raise PoseError(f"no section of the mesh (extents {np.round(mesh.extents * 1e3, 1).tolist()} mm){looking} "
+                        f"fits a {fov[0] * 100:.1f} × {fov[1] * 100:.1f} cm image as one loop")
     return best
 
 
@@ -229,13 +240,16 @@ def _random_unit(rng: np.random.Generator) -> np.ndarray:
 
 
 def suggest_poses(mesh: trimesh.Trimesh, fov_width_m: float, fov_depth_m: float, offset_m: float = 0.015,
-                  offset_deg: float = 15.0, margin_m: float = 0.005, seed: int = 0, tries: int = 200) -> SuggestedPoses:
+                  offset_deg: float = 15.0, margin_m: float = 0.005, seed: int = 0, tries: int = 200,
+                  down=None) -> SuggestedPoses:
     """A desired pose and an initial pose for servoing on a closed mesh in {o}, metres.
 
     Desired: among the planes spanned by two principal axes (`principal_frame`), tilted by 0, ±20° about
     the organ's centre and shifted by 0, ±15 % of the extent along their normal, each moved in its own
     plane so that its section is centred in the image, the one whose section is a single loop inside the
-    image (shrunk by margin_m on every side) with the lowest `six_feature_condition`. Initial: oMs*·Δ with
+    image (shrunk by margin_m on every side) with the lowest `six_feature_condition`; with `down` (3,), the
+    world's downward direction in {o}, only views within `MAX_VIEW_FROM_DOWN_DEG` of it (the probe above the
+    organ, each axis taken with both signs). Initial: oMs*·Δ with
     Δ a translation of offset_m (m) along a random direction and a rotation of offset_deg (degrees) about a
     random axis, in {s*}; the first of `tries` draws (`numpy.random.default_rng(seed)`) whose section is
     one loop inside the shrunk image. Reachability by an arm is not checked here.
@@ -244,7 +258,8 @@ def suggest_poses(mesh: trimesh.Trimesh, fov_width_m: float, fov_depth_m: float,
         PoseError: no candidate section fits the image, or no draw gives a fitting initial section.
     """
     fov = (float(fov_width_m), float(fov_depth_m))
-    desired, desired_section, cond = _best_desired(mesh, fov, margin_m)
+    down = None if down is None else _unit(down, "down")
+    desired, desired_section, cond = _best_desired(mesh, fov, margin_m, down)
     rng = np.random.default_rng(seed)
     for _ in range(tries):
         delta = pose_from_rotvec(offset_m * _random_unit(rng), math.radians(offset_deg) * _random_unit(rng))

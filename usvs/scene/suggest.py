@@ -3,7 +3,8 @@
 The argument is a mesh file (STL/OBJ/PLY: the organ is then a ``type: mesh`` with ``origin: centroid`` at the
 shipped scenes' place in front of the default arm, its units given by ``--units``) or a scene (its organ, organ
 pose, probe, imaging and arm). `usvs.imaging.poses.suggest_poses` proposes the desired pose (a single-loop
-section inside the image, the best-conditioned six-feature L) and an initial pose `offset_m` / `offset_deg` away
+section inside the image, the best-conditioned six-feature L, the probe above the organ: its view within 50° of
+the world's −z) and an initial pose `offset_m` / `offset_deg` away
 whose section fits too; both are written in the look-at form (0.1 mm, 1e-4), and the scene with them is built as
 a run builds it (`usvs.sim.experiment.build_experiment`: the arm's IK reaches the initial pose, the desired image
 is usable), then the arm's IK reaches the desired pose as well. A draw the arm cannot reach is redrawn (another
@@ -126,10 +127,12 @@ def suggest(argument: str, *, units: str = "m", repair: str = "none", repair_pit
     scene = _validated(data, argument, base_dir)
     mesh = _organ_mesh(scene, argument)
     width_m, depth_m = scene.field_of_view_m
+    down_o = scene.organ.pose_at(0.0)[:3, :3].T @ np.array([0.0, 0.0, -1.0])  # the world's −z (MuJoCo: z up) in {o}
     last: SceneError | None = None
     for seed in range(tries):
         try:
-            poses = suggest_poses(mesh, width_m, depth_m, offset_m=offset_m, offset_deg=offset_deg, seed=seed)
+            poses = suggest_poses(mesh, width_m, depth_m, offset_m=offset_m, offset_deg=offset_deg, seed=seed,
+                                  down=down_o)
         except PoseError as err:
             raise SceneError(argument, str(err), "desired.pose") from None
         desired, initial = look_at_mapping(poses.desired), look_at_mapping(poses.initial)
