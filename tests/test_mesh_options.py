@@ -131,7 +131,7 @@ def test_an_open_mesh_with_one_hole_says_fill_and_fill_closes_it(tmp_path):
     with pytest.raises(OrganError, match=r"one_hole\.ply: the mesh is not closed \(3 open and 0 non-manifold edges\)"
                                          r".*organ.repair: fill closes it") as info:
         build_organ_mesh(organ(type="mesh", file=path, units="mm"))
-    assert info.value.field == "repair"
+    assert info.value.field == "file"
     mesh = build_organ_mesh(organ(type="mesh", file=path, units="mm", repair="fill"))
     assert is_closed(mesh) and len(mesh.faces) == len(closed.faces) and mesh.volume > 0
     np.testing.assert_allclose(mesh.volume, closed.volume * 1e-9, rtol=1e-6)  # the triangle put back (float32 file)

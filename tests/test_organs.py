@@ -215,7 +215,7 @@ def test_user_mesh_refuses_an_open_mesh(tmp_path):
     with pytest.raises(OrganError, match=r"open_box\.stl.*not closed \(3 open and 0 non-manifold edges\).*open "
                        r"curves; organ.repair: fill closes it") as info:
         user_mesh(path)
-    assert info.value.field == "repair"
+    assert info.value.field == "file"
 
 
 def test_user_mesh_refuses_a_missing_or_unreadable_file(tmp_path):

@@ -146,16 +146,16 @@ def suggest_pitch(mesh: trimesh.Trimesh, max_voxels: int = limits.VOXELS) -> flo
 
 
 def open_mesh_error(mesh: trimesh.Trimesh, name: str, max_voxels: int = limits.VOXELS) -> MeshRepairError:
-    """The error for a mesh that is not closed, saying which repair would work: ``fill`` when it closes a copy in
-    memory, else ``voxel`` with a pitch (`suggest_pitch`)."""
+    """The error for a mesh that is not closed (field ``file``, the bad input), saying which repair would work:
+    ``fill`` when it closes a copy in memory, else ``voxel`` with a pitch (`suggest_pitch`)."""
     open_edges, nonmanifold = edge_defects(mesh)
     what = (f"{name}: the mesh is not closed ({open_edges} open and {nonmanifold} non-manifold edges), so its plane "
             "sections would be open curves")
     if fill_repair(mesh) is not None:
-        return MeshRepairError(f"{what}; organ.repair: fill closes it", "repair")
+        return MeshRepairError(f"{what}; organ.repair: fill closes it", "file")
     pitch = suggest_pitch(mesh, max_voxels)
     return MeshRepairError(f"{what}; organ.repair: fill cannot close it, organ.repair: voxel with "
-                           f"organ.repair_pitch_m: {pitch:g} would (or close it in a mesh editor)", "repair")
+                           f"organ.repair_pitch_m: {pitch:g} would (or close it in a mesh editor)", "file")
 
 
 def voxel_remesh(mesh: trimesh.Trimesh, pitch_m: float, max_voxels: int = limits.VOXELS) -> trimesh.Trimesh:

@@ -95,7 +95,7 @@ def _organ_mesh(scene: Scene, shown: str):
     except BudgetError as err:
         raise SceneError(shown, str(err), err.field or "organ") from None
     except OrganError as err:
-        units_or_repair = err.field in ("units", "scale", "repair") and scene.organ.type == "mesh"
+        units_or_repair = scene.organ.type == "mesh" and ("organ.units" in str(err) or "organ.repair" in str(err))
         hint = " (--units, --repair)" if units_or_repair else ""
         raise SceneError(shown, str(err) + hint, f"organ.{err.field or 'file'}") from None
 
