@@ -198,6 +198,11 @@ def test_a_voxel_pitch_that_would_make_a_huge_grid_is_refused_before_allocating(
     with pytest.raises(BudgetError):  # a lowered budget in the call refuses the pitch above
         build_organ_mesh(organ(type="mesh", file=path, units="mm", repair="voxel", repair_pitch_m=0.0005),
                          max_voxels=10_000)
+    # the faces the voxel repair makes (about 20 000 here, from a 2561-face file) are blamed on its pitch
+    with pytest.raises(BudgetError, match="coarser organ.repair_pitch_m or an organ.decimate_to") as info:
+        build_organ_mesh(organ(type="mesh", file=path, units="mm", repair="voxel", repair_pitch_m=0.0005),
+                         max_faces=5000)
+    assert info.value.field == "organ.repair_pitch_m" and info.value.needed > 5000
 
 
 def test_decimate_to_reduces_the_faces_and_keeps_the_volume(scanner_mesh):

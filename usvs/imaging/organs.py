@@ -473,7 +473,10 @@ def build_organ_mesh(organ: Organ, max_faces: int = limits.MESH_FACES,
         mesh = prepared_mesh(kind.source(organ), mesh_options(organ, max_voxels), max_faces=None)
     else:
         mesh = kind.build(organ)
-    limits.check(len(mesh.faces), "mesh_faces", max_faces, what="mesh faces", field=faces_driver(organ))
+    voxel = organ.repair == "voxel"  # the voxel repair's faces follow its pitch
+    limits.check(len(mesh.faces), "mesh_faces", max_faces, what="mesh faces",
+                 hint="use a coarser organ.repair_pitch_m or an organ.decimate_to" if voxel else "",
+                 field="organ.repair_pitch_m" if voxel else faces_driver(organ))
     _check_size(organ, mesh)
     return mesh
 
