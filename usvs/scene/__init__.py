@@ -10,8 +10,10 @@ The package, one concept a module:
 - `usvs.scene.values`: value types (strict numbers, registry names, sections made from a dataclass);
 - `usvs.scene.loader`: reading files (strict YAML, overrides, shipped scenes by name);
 - `usvs.scene.errors`: `SceneError` and the one-line translation of pydantic's errors;
+- `usvs.scene.probe_poses`: the probe poses' three forms (θu, look_at, principal);
 - `usvs.scene.docs`: the JSON schema and the field table of docs/scenes.md;
-- `usvs.scene.cli`: ``python -m usvs.scene [--schema | --write-docs] [SCENE ...]``.
+- `usvs.scene.suggest`: suggested desired and initial probe poses for a mesh or a scene;
+- `usvs.scene.cli`: ``python -m usvs.scene [--schema | --write-docs] [--suggest MESH_OR_SCENE] [SCENE ...]``.
 
 Regenerate the JSON schema and the field table of docs/scenes.md with
 ``python -m usvs.scene --write-docs`` (or print the schema: ``python -m usvs.scene --schema``).

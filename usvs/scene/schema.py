@@ -9,7 +9,9 @@ readability (`rotation_deg`, a θu rotation vector like the paper's ᵇpₒ). `d
 reference.
 
 Frames (docs/design.md): world {w} = robot base {b}, flange {e}, probe {s}, organ {o}. Probe poses
-are oMs (the probe in the organ frame); the organ pose is wMo.
+are oMs (the probe in the organ frame), written in the θu, look-at or principal-axes form
+(`usvs.scene.probe_poses`); the organ pose is wMo. A mesh organ's units, origin, repair and decimation are
+organ fields too (`usvs.imaging.mesh_repair`).
 
 Names of extension points are checked against their registries (`usvs.registry`): ``organ.type``
 (`usvs.imaging.organs.ORGAN_KINDS`), ``servo.features`` (`usvs.vision.feature_set.FEATURE_SETS`),
