@@ -344,3 +344,16 @@ def test_suggest_refuses_bad_input_with_one_line(tmp_path, capsys, scanner_mesh)
     assert scene_main(["--suggest", str(tmp_path / "missing.stl")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "organ.file" in err and "missing.stl" in err
+
+
+def test_suggest_on_a_scene_keeps_its_organ_and_gives_poses_it_builds_with(capsys):
+    assert scene_main(["--suggest", "tiny/ellipsoid_short"]) == 0
+    pasted = yaml.safe_load(capsys.readouterr().out)
+    assert set(pasted) == {"desired", "initial"}  # the scene's own organ, probe and arm
+    overrides = {"desired.pose": pasted["desired"]["pose"], "initial.pose": pasted["initial"]["pose"],
+                 "servo.interaction": "boundary"}
+    scene = load_scene("tiny/ellipsoid_short", overrides)
+    exp = usvs.build_experiment(scene, "tiny/ellipsoid_short")
+    width_m, depth_m = scene.field_of_view_m
+    contour = exp.desired.contour
+    assert np.all(np.abs(contour[:, 0]) < width_m / 2 - 0.004) and np.all(contour[:, 1] > 0.004)
