@@ -7,7 +7,8 @@ Built in (`INTERACTION_MODELS`), for any `usvs.vision.feature_set.FeatureSet`:
 - ``boundary``: the exact boundary form with the true surface normals of the section (an oracle: the exact L);
 - ``estimated``: the boundary form with normals learnt online from the contours and the probe's measured
   motion (`usvs.vision.normal_estimation`): no shape model, no organ pose. While the normals are not learnt
-  it asks for an out-of-plane excitation (`InteractionModel.excitation`), without which nothing is.
+  it asks for an out-of-plane excitation (`InteractionModel.excitation`), without which nothing is; the
+  excitation stops once they are (`EstimatedModel.dithering`), so it leaves no residual feature error.
 
 A new model subclasses `InteractionModel` and registers itself by name; `from_scene` builds it from the
 scene (the default calls the constructor with the feature set alone).
@@ -33,6 +34,12 @@ if TYPE_CHECKING:
 #: Out-of-plane dither of the estimated model while its normals are not learnt, scaled by 1 − confidence.
 DITHER_AMPLITUDE = 2e-3  # m/s
 DITHER_FREQUENCY = 1.0  # Hz
+#: The dither stops when the confidence of every segment of the section reaches LEARNT_CONFIDENCE and starts
+#: again only if it falls below RELEARN_CONFIDENCE (a part of the organ not seen yet). Confidence 0.9 is a
+#: posterior variance of k a tenth of the prior's: the data of every segment weigh at least nine times the prior
+#: (`usvs.vision.normal_estimation.NormalEstimator`, prior_weight); the servo's own motion goes on refining it.
+LEARNT_CONFIDENCE = 0.9
+RELEARN_CONFIDENCE = 0.5
 
 
 class InteractionModel(ABC):
@@ -117,6 +124,10 @@ class ExactModel(InteractionModel):
 class EstimatedModel(InteractionModel):
     """The boundary form with normals learnt online (model-free); `confidence` ∈ [0, 1] says how well.
 
+    `dithering` says whether it asks for the out-of-plane dither: from the start until the confidence (the
+    least over the section's segments) reaches `LEARNT_CONFIDENCE`, and again if it drops below
+    `RELEARN_CONFIDENCE` (hysteresis). A dither that never stops (1 − confidence never reaches 0 exactly)
+    keeps the out-of-plane features oscillating around s* with an amplitude the convergence test sees.
     The true normals reach it only for the recorded comparison with the exact L, never its estimate.
     """
 
@@ -126,6 +137,7 @@ class EstimatedModel(InteractionModel):
         super().__init__(feature_set)
         self.estimator = estimator
         self.confidence = 0.0
+        self.dithering = True
 
     @classmethod
     def from_scene(cls, feature_set: FeatureSet, scene: Scene, mesh: trimesh.Trimesh) -> EstimatedModel:
@@ -143,10 +155,17 @@ class EstimatedModel(InteractionModel):
                     probe_twist: np.ndarray | None = None, dt: float | None = None) -> np.ndarray:
         estimate = self.estimator.observe(obs.contour, probe_twist, dt)
         self.confidence = float(estimate.confidence.min())
+        if self.dithering and self.confidence >= LEARNT_CONFIDENCE:
+            self.dithering = False
+        elif not self.dithering and self.confidence < RELEARN_CONFIDENCE:
+            self.dithering = True
         return self.feature_set.boundary_interaction(obs.contour, estimate.normals)
 
-    def excitation(self, t: float) -> np.ndarray:
-        """Out-of-plane dither scaled by 1 − confidence: without excitation the normals are not learnt."""
+    def excitation(self, t: float) -> np.ndarray | None:
+        """Out-of-plane dither scaled by 1 − confidence while `dithering` (without excitation the normals are
+        not learnt), None once they are."""
+        if not self.dithering:
+            return None
         return (1.0 - self.confidence) * probing_twist(t, DITHER_AMPLITUDE, DITHER_FREQUENCY)
 
 
