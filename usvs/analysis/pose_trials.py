@@ -32,11 +32,12 @@ from usvs.loop import run_loop, summary
 from usvs.resources import SCENES_DIR
 from usvs.scene import SceneError, load_scene
 
-#: Variant name → scene overrides. "six estimated" is the scene as shipped (six features, estimated L̂).
+#: Variant name → scene overrides: six features (paper_chi) or the paper's five, with the estimated L̂ (normals
+#: learnt online) or the exact one (true normals, an oracle), always at the current image.
 DEFAULT_VARIANTS: dict[str, dict] = {
-    "six estimated": {},
-    "six exact": {"servo.interaction": "boundary"},
-    "five estimated": {"servo.features": "paper"},
+    "six estimated": {"servo.features": "paper_chi", "servo.interaction": "estimated", "servo.estimate_at": "current"},
+    "six exact": {"servo.features": "paper_chi", "servo.interaction": "boundary", "servo.estimate_at": "current"},
+    "five estimated": {"servo.features": "paper", "servo.interaction": "estimated", "servo.estimate_at": "current"},
 }
 VIOLATION_KEYS = ("speed_limit_violations", "joint_speed_limit_violations", "joint_limit_violations")
 

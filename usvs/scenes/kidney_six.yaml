@@ -12,7 +12,7 @@ version: 1
 name: kidney_six
 description: "CT-like kidney, six features (chi), estimated L̂ at the current image: reach the desired probe pose."
 seed: 0
-duration_s: 20.0
+duration_s: 30.0
 organ:
   type: kidney
   pose: {position_m: [0.45, 0.0, 0.2], rotation_deg: [0.0, 0.0, 0.0]}

@@ -12,7 +12,7 @@ version: 1
 name: liver_six
 description: "CT-like liver, six features (chi), estimated L̂ at the current image: reach the desired probe pose."
 seed: 0
-duration_s: 20.0
+duration_s: 30.0
 organ:
   type: liver
   pose: {position_m: [0.45, 0.0, 0.2], rotation_deg: [0.0, 0.0, 0.0]}
