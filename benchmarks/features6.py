@@ -23,7 +23,12 @@ the α → α + π ambiguity.
    (1 mm, 1°), image only (the features reached at another pose), stuck, section lost; for the 5-feature
    law, the shipped feature (`usvs.vision.features6`, analytic) and a few candidates.
 
-    python benchmarks/features6.py [--cuts 400] [--targets 12] [--offsets 5] [--seed 0] [--results DIR]
+3. On organs with no mirror plane (`--organs kidney liver`, the CT-like meshes; `usvs.analysis.organ_conditioning`):
+   per candidate, the unit refitted on those organs and the median / p90 / fraction > 1e3 of the row- and
+   column-scaled cond of the 6×6 L on random cuts; the shipped χ with its own unit beside.
+
+    python benchmarks/features6.py [--cuts 400] [--targets 12] [--offsets 5] [--organs kidney liver] [--seed 0]
+                                   [--results DIR]
 
 Writes features6.json in the results folder. About 6 min on one core with the defaults (--targets 0: 15 s).
 """
@@ -46,6 +51,7 @@ from usvs.analysis.conditioning import (
     study,
 )
 from usvs.analysis.egg_surface import EXACT_EGG_POINTS
+from usvs.analysis.organ_conditioning import organ_conditioning
 from usvs.analysis.sixth_feature import ORDER
 from usvs.analysis.timing import add_results_option, write_results
 from usvs.vision.features import SCALE
@@ -86,6 +92,15 @@ def print_chosen(chosen: dict[str, dict[str, float]]) -> None:
               f"> 1e3: {s['near_singular_rows_columns']:.2f}")
 
 
+def print_organs(results: dict, kinds: Sequence[str]) -> None:
+    print("\norgans with no mirror plane: cond(diag(1/scale)·L·diag(1 mm, 1°)) median / p90 / fraction > 1e3,"
+          " unit refitted on these organs")
+    print(f"{'candidate':<20}{'unit':>10}" + "".join(f"{k:>24}" for k in kinds))
+    for name, e in results.items():
+        print(f"{name:<20}{e['unit']:10.2e}" + "".join(
+            f"{e[k]['median']:>10.3g}{e[k]['p90']:>8.3g}{e[k]['near_singular']:>6.2f}" for k in kinds))
+
+
 def settings(args: argparse.Namespace) -> dict:
     return {"cuts": args.cuts, "seed": args.seed, "order": ORDER, "scale5": SCALE.tolist(),
             "near_singular_rows": NEAR_SINGULAR_ROWS, "near_singular_rows_columns": NEAR_SINGULAR_ROWS_COLUMNS,
@@ -100,6 +115,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--cuts", type=int, default=400, help="random cuts per organ (default 400)")
     parser.add_argument("--targets", type=int, default=12, help="servo targets per organ (default 12; 0: skip)")
     parser.add_argument("--offsets", type=int, default=5, help="initial offsets per target (default 5)")
+    parser.add_argument("--organs", nargs="*", default=[], help="organ kinds for part 3 (e.g. kidney liver)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     add_results_option(parser)
     args = parser.parse_args(argv)
@@ -118,9 +134,14 @@ def main(argv: Sequence[str] | None = None) -> None:
         models, scales = basin_models({name: entry["unit"] for name, entry in results.items()})
         basins = {kind: basin(kind, models, scales, args.targets, args.offsets, args.seed + 1) for kind in kinds}
         print_basin(basins)
+    organs = {}
+    if args.organs:
+        organs = organ_conditioning(tuple(args.organs), min(args.cuts, 150), args.seed)
+        print_organs(organs, args.organs)
     elapsed = time.perf_counter() - t0
     payload = {"settings": settings(args), "candidates": results, "five_feature_median_cond": five,
-               "shipped_feature": chosen, "shipped_scale6": SCALE6.tolist(), "basin": basins, "elapsed_s": elapsed}
+               "shipped_feature": chosen, "shipped_scale6": SCALE6.tolist(), "basin": basins,
+               "organs": organs, "elapsed_s": elapsed}
     print("\nwrote", write_results("features6", payload, args.results))
     print(f"elapsed {elapsed:.1f} s")
 

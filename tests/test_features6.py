@@ -347,3 +347,21 @@ def test_six_features_reach_the_probe_pose(organ):
         assert norm5 < 1e-3, (k, norm5)
         if k < 2:  # offsets along the free direction of the five features
             assert dist5 > 1e-3 or angle5 > math.radians(1.0), (k, dist5, angle5)
+
+
+def test_chi_row_on_ct_like_organ_cuts_and_their_conditioning_table():
+    """On cuts of the CT-like kidney (no mirror plane, staircase facets): the analytic χ row equals the central
+    differences of the same quantity among the candidates (Im c'21² = χ), and the conditioning table of
+    `usvs.analysis.organ_conditioning` has every candidate and the shipped χ, finite, best first."""
+    from usvs.analysis.organ_conditioning import SHIPPED_CHI, organ_conditioning, organ_rows
+    from usvs.analysis.sixth_feature import NAMES
+
+    data = organ_rows("kidney_tiny", 6, np.random.default_rng(0))
+    analytic, differences = data["L6"][:, 5], data["rows"][:, NAMES.index("Im c'21^2")]
+    relative = np.linalg.norm(differences - analytic, axis=1) / np.linalg.norm(analytic, axis=1)
+    assert relative.max() < 1e-4
+    np.testing.assert_allclose(data["L6"][:, :5], data["L5"], rtol=1e-9, atol=1e-12 * np.abs(data["L5"]).max())
+    table = organ_conditioning(("kidney_tiny",), n_cuts=6)
+    assert set(table) == {SHIPPED_CHI, *NAMES}
+    medians = [entry["kidney_tiny"]["median"] for entry in table.values()]
+    assert np.all(np.isfinite(medians)) and medians == sorted(medians)
