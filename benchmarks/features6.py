@@ -95,10 +95,10 @@ def print_chosen(chosen: dict[str, dict[str, float]]) -> None:
 def print_organs(results: dict, kinds: Sequence[str]) -> None:
     print("\norgans with no mirror plane: cond(diag(1/scale)·L·diag(1 mm, 1°)) median / p90 / fraction > 1e3,"
           " unit refitted on these organs")
-    print(f"{'candidate':<20}{'unit':>10}" + "".join(f"{k:>24}" for k in kinds))
+    print(f"{'candidate':<20}{'unit':>10}" + "".join(f"{k:>28}" for k in kinds))
     for name, e in results.items():
         print(f"{name:<20}{e['unit']:10.2e}" + "".join(
-            f"{e[k]['median']:>10.3g}{e[k]['p90']:>8.3g}{e[k]['near_singular']:>6.2f}" for k in kinds))
+            f"{e[k]['median']:>10.3g}{e[k]['p90']:>11.3g}{e[k]['near_singular']:>7.2f}" for k in kinds))
 
 
 def settings(args: argparse.Namespace) -> dict:
