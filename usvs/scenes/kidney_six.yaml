@@ -6,7 +6,9 @@
 # is the boundary form with the surface normals learnt online from the contours and the probe's measured
 # motion (interaction estimated, at the current image). The out-of-plane dither that lets the estimator
 # learn stops once the normals are learnt, so it leaves no residual error.
-# Desired pose: `usvs.imaging.poses.suggest_poses` (lowest six-feature condition); initial: 5 mm / 10° away.
+# Desired pose: the image plane of `usvs.imaging.poses.suggest_poses` (lowest six-feature condition), moved in
+# that plane so the section lies near the top of the image, and the organ turned in the world so the probe
+# looks straight down at it; initial: 5 mm / 10° away.
 # Success over random 5 mm / 10° starts: benchmarks/six_features.py.
 version: 1
 name: kidney_six
@@ -15,14 +17,14 @@ seed: 0
 duration_s: 30.0
 organ:
   type: kidney
-  pose: {position_m: [0.45, 0.0, 0.2], rotation_deg: [0.0, 0.0, 0.0]}
+  pose: {position_m: [0.45, 0.0, 0.2], rotation_deg: [-72.37, -45.84, -0.0]}
 probe:
   image_width_m: 0.12
   image_depth_m: 0.12
 initial:
-  pose: {position_m: [-0.0257, -0.01068, 0.05884], rotation_deg: [-63.35, 25.74, -43.72]}
+  pose: {position_m: [0.01359, -0.02837, 0.00419], rotation_deg: [-16.1, 57.95, 31.01]}
 desired:
-  pose: {position_m: [-0.02952, -0.01223, 0.05602], rotation_deg: [-63.55, 30.43, -53.11]}
+  pose: {position_m: [0.00905, -0.03017, 0.00315], rotation_deg: [-22.68, 64.34, 25.94]}
 servo:
   gain: 1.5
   interaction: estimated

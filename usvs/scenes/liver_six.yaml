@@ -6,7 +6,9 @@
 # is the boundary form with the surface normals learnt online from the contours and the probe's measured
 # motion (interaction estimated, at the current image). The out-of-plane dither that lets the estimator
 # learn stops once the normals are learnt, so it leaves no residual error.
-# Desired pose: `usvs.imaging.poses.suggest_poses` (lowest six-feature condition); initial: 5 mm / 10° away.
+# Desired pose: the image plane of `usvs.imaging.poses.suggest_poses` (lowest six-feature condition), moved in
+# that plane so the section lies near the top of the image, and the organ turned in the world so the probe
+# looks straight down at it; initial: 5 mm / 10° away.
 # Success over random 5 mm / 10° starts: benchmarks/six_features.py.
 version: 1
 name: liver_six
@@ -15,14 +17,14 @@ seed: 0
 duration_s: 30.0
 organ:
   type: liver
-  pose: {position_m: [0.45, 0.0, 0.2], rotation_deg: [0.0, 0.0, 0.0]}
+  pose: {position_m: [0.45, 0.0, 0.2], rotation_deg: [-106.09, 17.33, 0.0]}
 probe:
   image_width_m: 0.12
   image_depth_m: 0.12
 initial:
-  pose: {position_m: [-0.00284, -0.05231, -0.01882], rotation_deg: [23.05, -29.82, -9.15]}
+  pose: {position_m: [-7e-05, -0.03537, -0.01341], rotation_deg: [23.05, -29.82, -9.15]}
 desired:
-  pose: {position_m: [-0.00542, -0.05629, -0.02039], rotation_deg: [15.38, -24.3, -12.61]}
+  pose: {position_m: [-0.00265, -0.03935, -0.01498], rotation_deg: [15.38, -24.3, -12.61]}
 servo:
   gain: 1.5
   interaction: estimated

@@ -10,14 +10,14 @@ description: "Test: six features, estimated L̂ at the current image, CT-like ki
 duration_s: 8.0
 organ:
   type: kidney
-  pose: {position_m: [0.45, 0.0, 0.2], rotation_deg: [0.0, 0.0, 0.0]}
+  pose: {position_m: [0.45, 0.0, 0.2], rotation_deg: [-72.37, -45.84, -0.0]}
 probe:
   image_width_m: 0.12
   image_depth_m: 0.12
 initial:
-  pose: {position_m: [-0.0257, -0.01068, 0.05884], rotation_deg: [-63.35, 25.74, -43.72]}
+  pose: {position_m: [0.01359, -0.02837, 0.00419], rotation_deg: [-16.1, 57.95, 31.01]}
 desired:
-  pose: {position_m: [-0.02952, -0.01223, 0.05602], rotation_deg: [-63.55, 30.43, -53.11]}
+  pose: {position_m: [0.00905, -0.03017, 0.00315], rotation_deg: [-22.68, 64.34, 25.94]}
 servo:
   gain: 3.0
   interaction: estimated
