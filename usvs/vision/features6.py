@@ -23,9 +23,10 @@ candidates of order 3 and 4 on the conditioning of the 6×6 L̂ and on the conve
 kinematic servo. On the CT-like kidney and liver (no mirror plane; `benchmarks/features6.py --organs kidney
 liver`), with units refitted there, a few candidates condition the 6×6 L better (median cond with rows and
 columns scaled: Im c'40 87 / 96, Im c'21²/|c21| 107 / 87, χ 152 / 118), yet in the closed loop with the
-estimated L̂ at the current image from the 20 paired 5 mm / 10° starts per organ of `benchmarks/six_features.py`
-χ reaches the pose most often (χ 20 / 19; the others with rows by central differences: Im c'21²/|c21| 20 / 16,
-Im c'40 15 / 11), so χ stays.
+estimated L̂ at the current image from 20 paired 5 mm / 10° starts per organ (`usvs.analysis.pose_trials`, the
+alternatives with rows by central differences, on the same image planes with the probe 2 cm farther) χ reaches the
+pose most often (χ 20 / 19, Im c'21²/|c21| 20 / 16, Im c'40 15 / 11), so χ stays (with the shipped kidney_six and
+liver_six: 20 / 18, `benchmarks/six_features.py`).
 
 Degenerate cases: α undefined (circular section, Δ = 0): the χ row is zero, as the α row of
 `usvs.vision.features.feature_jacobian`. A section symmetric about one of its principal axes has χ = 0 with a
