@@ -24,7 +24,7 @@ kinematic servo. On the CT-like kidney and liver (no mirror plane; `benchmarks/f
 liver`), with units refitted there, a few candidates condition the 6×6 L better (median cond with rows and
 columns scaled: Im c'40 87 / 96, Im c'21²/|c21| 107 / 87, χ 152 / 118), yet in the closed loop with the
 estimated L̂ at the current image from 20 paired 5 mm / 10° starts per organ (`usvs.analysis.pose_trials`, the
-alternatives with rows by central differences, on the same image planes with the probe 2 cm farther) χ reaches the
+alternatives with rows by central differences; the same image planes, the probe placed elsewhere in them) χ reaches the
 pose most often (χ 20 / 19, Im c'21²/|c21| 20 / 16, Im c'40 15 / 11), so χ stays (with the shipped kidney_six and
 liver_six: 20 / 18, `benchmarks/six_features.py`).
 
