@@ -1,5 +1,11 @@
 """Where the closed loop's time goes: the median time of every stage and the loop's real-time factor.
 
+First, ratios to the physics floor, measured in this process (`usvs.analysis.loop_timing.floor_ratios`): a
+bare Python loop of ``mj_step`` on the arm's MJCF (2 ms steps) against the default loop without and with
+recording, egg_bmode and heart_bmode (CPU time per simulated second, best of ``--ratio-repeats``: the
+machine is shared; real-time factors from the median wall time), and the time to the first frame of
+``python -m usvs.run`` in a fresh process.
+
 Stages (median over repeats of the mean of many calls, µs), on the default scene
 `usvs/scenes/ellipsoid_exact.yaml` at its initial joint angles (the section at the desired pose of each
 organ's shipped scene): mesh section per organ, polygon moments, features, the paper and boundary L̂,
@@ -21,7 +27,8 @@ counts the calls; what the timers do not cover is the loop's own overhead.
 OpenCV runs single-threaded (`cv2.setNumThreads(1)`). The machine is shared: compare ratios from one
 run, not absolute times across runs.
 
-    python benchmarks/speed.py [--repeats 5] [--loop-repeats 9] [--duration 10] [--results DIR]
+    python benchmarks/speed.py [--repeats 5] [--loop-repeats 9] [--duration 10] [--bmode-duration 4]
+                               [--ratio-repeats 3] [--results DIR]
 
 Prints the tables and writes speed.json in the results folder (default benchmarks/results here).
 """
@@ -36,7 +43,7 @@ from pathlib import Path
 import cv2
 
 from usvs.analysis.instrument import instrumented_run, where_the_time_goes
-from usvs.analysis.loop_timing import DEFAULT_SCENE, loop_configs, loop_timings
+from usvs.analysis.loop_timing import DEFAULT_SCENE, floor_ratios, loop_configs, loop_timings
 from usvs.analysis.stage_timing import stage_timings
 from usvs.analysis.timing import add_results_option, print_table, write_results
 from usvs.scene import load_scene
@@ -75,6 +82,22 @@ def print_loop(loop: dict, sim: float, scene_name: str, loop_repeats: int) -> No
     print()
 
 
+def print_ratios(ratios: dict) -> None:
+    floor = ratios["physics_floor"]
+    print(f"Ratios to the physics floor (bare mj_step loop of models/arm.xml: {floor['cpu_s_per_sim_s'] * 1e3:.2f} ms "
+          f"CPU, {floor['wall_s_per_sim_s'] * 1e3:.2f} ms wall per simulated s), measured in this process:")
+    print(f"  {'run':<30}{'sim s':>6}{'CPU ms/sim s':>14}{'× floor':>9}{'× real time':>13}{'(CPU)':>8}")
+    for name, r in ratios.items():
+        if "floor_ratio" in r:
+            print(f"  {name:<30}{r['sim_time_s']:>6.2f}{r['cpu_s_per_sim_s'] * 1e3:>14.1f}{r['floor_ratio']:>9.1f}"
+                  f"{r['realtime_factor']:>12.1f}×{r['realtime_factor_cpu']:>7.1f}×")
+    first = ratios["time to first frame"]
+    print(f"  time to first frame (python -m usvs.run --no-record): {first['first_frame_s']:.2f} s (interpreter and "
+          f"CLI imports {first['startup_s']:.2f}, scene {first['scene_s']:.2f}, simulation imports "
+          f"{first['imports_s']:.2f}, build {first['build_s']:.2f})")
+    print()
+
+
 def print_stages(rows: dict[str, dict], facts: dict, scene_name: str) -> None:
     print_table(rows, f"Stage medians, isolated (default scene {scene_name}; B-mode: egg_bmode)")
     print("  contour points: ellipsoid {ellipsoid_contour_points_initial} (initial) / "
@@ -89,6 +112,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="repeats of each stage timing")
     parser.add_argument("--loop-repeats", type=int, default=9, help="repeats of each whole-loop run")
     parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds per loop run")
+    parser.add_argument("--bmode-duration", type=float, default=4.0, help="simulated seconds per B-mode run")
+    parser.add_argument("--ratio-repeats", type=int, default=3, help="repeats of each floor-ratio run (best CPU)")
     add_results_option(parser)
     args = parser.parse_args()
     cv2.setNumThreads(1)
@@ -98,6 +123,8 @@ def main() -> None:
     configs = loop_configs(args.duration)
     with tempfile.TemporaryDirectory(prefix="usvs_speed_") as tmpdir:
         tmp = Path(tmpdir)
+        ratios = floor_ratios(tmp, args.duration, args.bmode_duration, args.ratio_repeats)
+        print_ratios(ratios)
         instrumented = {name: instrumented_run(overrides, record, tmp)
                         for name, (overrides, record) in configs.items()}
         frames = instrumented["250 Hz IK, no recording"][0]
@@ -112,7 +139,7 @@ def main() -> None:
         print()
     elapsed = time.perf_counter() - t_start
     print(f"benchmark wall time {elapsed:.0f} s")
-    results = {"stages": rows, "facts": facts, "loop": loop, "where_the_time_goes": budgets,
+    results = {"floor_ratios": ratios, "stages": rows, "facts": facts, "loop": loop, "where_the_time_goes": budgets,
                "opencv_threads": 1, "duration_s": args.duration, "loop_repeats": args.loop_repeats,
                "benchmark_wall_s": elapsed}
     print("wrote", write_results("speed", results, args.results))

@@ -72,13 +72,16 @@ class MujocoShim:
         return getattr(mujoco, name)
 
 
-#: Module-level names the loop's parts call, by module, timed in the instrumented run: the per-frame step,
-#: the arm driver and the twist tracker (whose ``mujoco`` is replaced by `MujocoShim`).
-PATCHED_NAMES: dict[ModuleType, tuple[str, ...]] = {
+#: Module-level names the loop's parts call, by module (and two methods, by class), timed in the instrumented
+#: run: the per-frame step, the arm driver and its singularity guard, the twist tracker (whose ``mujoco`` is
+#: replaced by `MujocoShim`) and its target cap.
+PATCHED_NAMES: dict[ModuleType | type, tuple[str, ...]] = {
     usvs.sim.step: ("polygon_moments", "probe_pose", "flange_pose", "measured_twist", "joint_positions", "inverse",
                     "FrameRecord"),
     usvs.sim.driver: ("rate_limited",),
+    usvs.sim.driver.ArmDriver: ("singularity_scale",),
     usvs.sim.robot: ("send_joint_targets", "twist_exp"),
+    usvs.sim.robot.TwistTracker: ("_capped",),
 }
 
 
@@ -151,7 +154,7 @@ IN_LOOP = {
     "frame glue (step.py, per image)": ("probe_pose", "inverse", "measured_twist", "feature_error", "error_norm",
                                         "law.interaction", "joint_positions", "FrameRecord"),
     "IK step (ProbeIK.step)": ("ik.step",),
-    "tick glue (driver.py, per IK tick)": ("rate_limited", "send_joint_targets"),
+    "tick glue (driver.py, per IK tick)": ("rate_limited", "send_joint_targets", "singularity_scale", "_capped"),
     "twist_exp (held twist)": ("twist_exp",),
     "physics step (mj_step)": ("mj_step",),
     "safety check (SafetyMonitor.check)": ("safety check",),

@@ -10,15 +10,19 @@ the cost predicted from the isolated stage medians (`usvs.analysis.stage_timing`
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import time
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from usvs.experiment import Experiment, build_experiment
 from usvs.loop import run_loop
 from usvs.output.record import Recorder
-from usvs.resources import SCENES_DIR
+from usvs.resources import DEFAULT_ARM_PATH, SCENES_DIR
 from usvs.scene import load_scene
 
 DEFAULT_SCENE = SCENES_DIR / "ellipsoid_exact.yaml"
@@ -89,4 +93,83 @@ def loop_timings(configs: dict[str, tuple[dict, bool]], repeats: int, tmp: Path)
             "ms_per_sim_second": float(1e3 * np.median(wall) / sim),
             "repeats": repeats,
         }
+    return out
+
+
+def physics_floor(repeats: int = 5, steps: int = 2000) -> dict:
+    """The physics floor: a bare Python loop of ``mj_step`` on the arm's own MJCF (``models/arm.xml``, its 2 ms
+    timestep, nothing else in the model), in wall and CPU seconds per simulated second (best of `repeats`)."""
+    model = mujoco.MjModel.from_xml_path(str(DEFAULT_ARM_PATH))
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, 0)
+    wall, cpu = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(steps):
+            mujoco.mj_step(model, data)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    sim = steps * model.opt.timestep
+    return {"wall_s_per_sim_s": min(wall) / sim, "cpu_s_per_sim_s": min(cpu) / sim, "steps": steps,
+            "timestep_s": model.opt.timestep, "repeats": repeats}
+
+
+def timed_run(path: Path, overrides: dict, tmp: Path | None = None) -> dict:
+    """One `run_loop` of a scene (recording into `tmp` when given): wall and CPU seconds per simulated second."""
+    exp = experiment(path, overrides)
+    rec = recorder(exp, tmp / f"timed_{len(list(tmp.iterdir()))}.rrd") if tmp is not None else None
+    c0 = time.process_time()
+    result = run_loop(exp, recorder=rec)
+    cpu = time.process_time() - c0
+    if rec is not None:
+        rec.close()
+    sim = result.frames[-1].t
+    return {"sim_time_s": sim, "status": result.status, "wall_s_per_sim_s": result.wall_time_s / sim,
+            "cpu_s_per_sim_s": cpu / sim}
+
+
+def best_of(path: Path, overrides: dict, repeats: int, tmp: Path | None = None) -> dict:
+    """`timed_run` repeated: the fastest run by CPU time (the machine is shared), with the median wall time."""
+    runs = [timed_run(path, overrides, tmp) for _ in range(repeats)]
+    best = min(runs, key=lambda r: r["cpu_s_per_sim_s"])
+    return best | {"wall_s_per_sim_s_median": float(np.median([r["wall_s_per_sim_s"] for r in runs])),
+                   "repeats": repeats}
+
+
+def time_to_first_frame(tmp: Path, scene: str = "ellipsoid_exact") -> dict:
+    """Seconds from the start of ``python -m usvs.run SCENE --no-record`` to its first frame (the summary's
+    startup + scene + imports + build stages), and the whole command's wall time, in a fresh process."""
+    out = tmp / f"first_frame_{len(list(tmp.iterdir()))}"
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "usvs.run", scene, "--no-record", "--quiet", "--duration", "0.04",
+                    "--out", str(out)], check=True, capture_output=True)
+    wall = time.perf_counter() - t0
+    timings = json.loads((out / "summary.json").read_text())["timings"]
+    stages = {k: timings.get(k, 0.0) for k in ("startup_s", "scene_s", "imports_s", "build_s")}
+    return {"first_frame_s": sum(stages.values()), **stages, "command_wall_s": wall}
+
+
+#: The runs of the floor-ratio table: name → (scene, overrides, recording on).
+RATIO_RUNS: dict[str, tuple[Path, dict, bool]] = {
+    "default loop, no recording": (DEFAULT_SCENE, {}, False),
+    "default loop, recording": (DEFAULT_SCENE, {}, True),
+    "egg_bmode, no recording": (EGG_SCENE, {}, False),
+    "heart_bmode, no recording": (HEART_SCENE, {}, False),
+}
+
+
+def floor_ratios(tmp: Path, duration: float, bmode_duration: float, repeats: int) -> dict:
+    """Each run of `RATIO_RUNS` (convergence tolerance 1e-9, so none stops early; B-mode runs `bmode_duration`
+    simulated s) as CPU and wall seconds per simulated second, its ratio to the `physics_floor` measured just
+    before it (CPU over CPU), and its real-time factor; plus the `time_to_first_frame`."""
+    out: dict = {"physics_floor": physics_floor()}
+    floor = out["physics_floor"]["cpu_s_per_sim_s"]
+    for name, (path, overrides, record) in RATIO_RUNS.items():
+        sim = duration if path == DEFAULT_SCENE else bmode_duration
+        run = best_of(path, overrides | {"duration_s": sim, "convergence.tolerance": 1e-9}, repeats,
+                      tmp if record else None)
+        out[name] = run | {"floor_ratio": run["cpu_s_per_sim_s"] / floor,
+                           "realtime_factor": 1.0 / run["wall_s_per_sim_s_median"],
+                           "realtime_factor_cpu": 1.0 / run["cpu_s_per_sim_s"]}
+    out["time to first frame"] = time_to_first_frame(tmp)
     return out

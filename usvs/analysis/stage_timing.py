@@ -32,8 +32,9 @@ from usvs.imaging.section import Section, section
 from usvs.imaging.segment import ContourTracker
 from usvs.imaging.sensors import Observation, nearest_segment_normals
 from usvs.scene import load_scene
-from usvs.sim.driver import RAMP_TIME_S, rate_limited
+from usvs.sim.driver import RAMP_TIME_S, ArmDriver, rate_limited
 from usvs.sim.monitor import SafetyMonitor
+from usvs.sim.motion_limits import SingularityGuard
 from usvs.sim.robot import measured_twist, send_joint_targets
 from usvs.sim.trace import FrameRecord
 from usvs.sim.world import flange_pose, joint_positions, probe_pose
@@ -108,13 +109,17 @@ def frame_inputs(exp: Experiment) -> FrameInputs:
 
 
 def glue(exp: Experiment, x: FrameInputs) -> tuple[Callable[[], None], Callable[[], None]]:
-    """(frame glue, tick glue): the loop's own work per image frame (without the organ pose) and the two
-    calls per control tick that the instrumented run times (the rest is "loop overhead" there)."""
+    """(frame glue, tick glue): the loop's own work per image frame (without the organ pose) and per control
+    tick besides the IK, the physics and the safety check: the singularity guard's scale (`ArmDriver`), the
+    target cap (`TwistTracker._capped`), the twist's rate limit and the actuator targets."""
     scene, world = exp.scene, exp.world
     wMs_prev = x.wMs.copy()
     max_dv = scene.servo.max_linear_speed_m_s * x.control_dt / RAMP_TIME_S
     max_dw = scene.servo.max_angular_speed_rad_s * x.control_dt / RAMP_TIME_S
     held = 0.9 * x.twist
+    guard = SingularityGuard(scene.robot.singularity.slow_down, scene.robot.singularity.hard_stop)
+    arm = ArmDriver(exp, SafetyMonitor(world, scene.servo.max_linear_speed_m_s, scene.servo.max_angular_speed_rad_s,
+                                       exp.ik.max_joint_speed), guard)
 
     def frame_glue() -> None:
         wMs_now = probe_pose(world)
@@ -127,6 +132,8 @@ def glue(exp: Experiment, x: FrameInputs) -> tuple[Callable[[], None], Callable[
                     error=err, error_norm=0.0, twist=x.twist.copy(), measured_twist=x.twist, condition=1.0)
 
     def tick_glue() -> None:
+        arm.singularity_scale(x.twist)
+        arm.tracker._capped(x.wMs_target)
         rate_limited(held, x.twist, max_dv, max_dw)
         send_joint_targets(world, x.q, (x.q - x.q) / x.control_dt)
 
@@ -154,7 +161,7 @@ def servo_rows(exp: Experiment, x: FrameInputs, repeats: int) -> dict[str, dict]
         "frame glue (step.py, per image)": timed(frame_glue, 1000),
         "IK step (ProbeIK.step)": timed(lambda: exp.ik.step(x.q, x.wMs_target, x.control_dt), 1000),
         "twist_exp (held twist)": timed(lambda: twist_exp(x.twist * x.control_dt), 2000),
-        "tick glue (driver.py, per IK tick)": timed(tick_glue, 2000),
+        "tick glue (driver.py, per IK tick)": timed(tick_glue, 1000),
         "physics step (mj_step)": timed(lambda: mujoco.mj_step(world.model, world.data), 2000),
         "safety check (SafetyMonitor.check)": timed(monitor.check, 2000),
     }
