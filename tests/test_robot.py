@@ -357,3 +357,42 @@ def test_ik_errors_are_usvs_errors():
 
     for error in (IKError, IKFailure):
         assert issubclass(error, UsvsError) and issubclass(error, RuntimeError)
+
+
+def test_qp_fast_path_is_daqps_solution_or_declines(rng):
+    """The IK's fast path (`_unconstrained_if_feasible`: −H⁻¹c by Cholesky, kept only when every bound and
+    polytope row holds) returns daqp's solution of the same QP; when it declines, daqp's solution has an active
+    constraint. Random QPs with box bounds and the probe-twist polytope rows, active and inactive cases."""
+    import daqp
+
+    from usvs.sim.motion_limits import ProbeTwistLimit, twist_rows
+    from usvs.sim.robot import _unconstrained_if_feasible
+
+    dt, limit = 0.004, ProbeTwistLimit("probe", 0.05, 0.5)
+    taken = {"fast": 0, "box active": 0, "row active": 0}
+    for case in range(300):
+        W = rng.normal(size=(6, 6))
+        H = W.T @ W + 1e-3 * np.eye(6)
+        J = rng.normal(size=(6, 6)) * [0.5, 0.5, 0.5, 1.0, 1.0, 1.0]
+        x_free = rng.normal(0.0, 10.0 ** rng.uniform(-4.5, -2.0), 6)
+        c = -H @ x_free
+        bound = 10.0 ** rng.uniform(-3.5, -2.0)
+        lower, upper = np.full(6, -bound), np.full(6, bound)
+        twist = (J, dt, limit) if case % 4 else None
+        if twist is None:
+            x_ref, _, flag, _ = daqp.solve(H, c, np.zeros((0, 6)), upper, lower)
+            rows_active = False
+        else:
+            A, b = twist_rows(J, dt, limit.max_linear, limit.max_angular)
+            x_ref, _, flag, _ = daqp.solve(H, c, A, np.concatenate([upper, b]), np.concatenate([lower, -b]))
+            rows_active = bool(np.any(np.abs(A @ x_ref) >= b * (1.0 - 1e-7)))
+        assert flag in (1, 2)
+        box_active = bool(np.any(np.abs(x_ref) >= bound * (1.0 - 1e-7)))
+        fast = _unconstrained_if_feasible(H, c, lower, upper, twist)
+        if fast is not None:
+            np.testing.assert_allclose(fast, x_ref, rtol=1e-9, atol=1e-14)
+            taken["fast"] += 1
+        else:
+            assert box_active or rows_active, case
+            taken["box active" if box_active else "row active"] += 1
+    assert min(taken.values()) >= 10, taken

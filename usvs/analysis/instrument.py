@@ -76,8 +76,8 @@ class MujocoShim:
 #: run: the per-frame step, the arm driver and its singularity guard, the twist tracker (whose ``mujoco`` is
 #: replaced by `MujocoShim`) and its target cap.
 PATCHED_NAMES: dict[ModuleType | type, tuple[str, ...]] = {
-    usvs.sim.step: ("polygon_moments", "probe_pose", "flange_pose", "measured_twist", "joint_positions", "inverse",
-                    "FrameRecord"),
+    usvs.sim.step: ("polygon_moments", "probe_pose", "flange_pose", "probe_and_flange_poses", "measured_twist",
+                    "joint_positions", "inverse", "FrameRecord"),
     usvs.sim.driver: ("rate_limited",),
     usvs.sim.driver.ArmDriver: ("singularity_scale",),
     usvs.sim.robot: ("send_joint_targets", "twist_exp"),
@@ -151,7 +151,8 @@ IN_LOOP = {
     "paper L̂ (eqs 7, 20-23)": ("interaction",),
     "control law (eq 28)": ("law.twist",),
     "pose estimate (FK + eq 27)": ("flange_pose", "estimator.sMo"),
-    "frame glue (step.py, per image)": ("probe_pose", "inverse", "measured_twist", "feature_error", "error_norm",
+    "frame glue (step.py, per image)": ("probe_pose", "probe_and_flange_poses", "inverse", "measured_twist",
+                                        "feature_error", "error_norm",
                                         "law.interaction", "joint_positions", "FrameRecord"),
     "IK step (ProbeIK.step)": ("ik.step",),
     "tick glue (driver.py, per IK tick)": ("rate_limited", "send_joint_targets", "singularity_scale", "_capped"),

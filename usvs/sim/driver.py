@@ -16,6 +16,8 @@ actuator targets, and the monitor stops the run (a protective stop) if a measure
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from usvs.errors import NumericalFault
@@ -35,7 +37,8 @@ def rate_limited(current: np.ndarray, target: np.ndarray, max_dv: float, max_dw:
     """Move the twist (6,) from `current` towards `target` by at most max_dv (linear part, m/s) and
     max_dw (angular part, rad/s) in norm."""
     step = target - current
-    dv, dw = np.linalg.norm(step[:3]), np.linalg.norm(step[3:])
+    linear, angular = step[:3], step[3:]
+    dv, dw = math.sqrt(linear @ linear), math.sqrt(angular @ angular)  # = np.linalg.norm, bit for bit
     if dv > max_dv:
         step[:3] *= max_dv / dv
     if dw > max_dw:
@@ -70,12 +73,17 @@ class ArmDriver:
     def hold(self, twist: np.ndarray) -> Stop | None:
         """Run one image period of control ticks towards `twist` (6,); a `Stop` on an IK or physics fault."""
         tracker, data = self.tracker, self.world.data
+        check = self.monitor.check
         try:
             for _ in range(self.ticks_per_image):
-                limited = rate_limited(tracker.twist, twist * self.singularity_scale(twist), self.max_dv, self.max_dw)
-                if not np.array_equal(limited, tracker.twist):
-                    tracker.hold(limited)
-                tracker.tick(self.move_organ, self.monitor.check)
+                scale = self.singularity_scale(twist)
+                target = twist if scale == 1.0 else twist * scale
+                held = tracker.twist.tolist()
+                if target.tolist() != held:  # (equal: the rate limit leaves the held twist as it is)
+                    limited = rate_limited(tracker.twist, target, self.max_dv, self.max_dw)
+                    if limited.tolist() != held:
+                        tracker.hold(limited)
+                tracker.tick(self.move_organ, check)
         except IKFailure as err:
             return Stop("error", f"IK has no solution at t = {data.time:.3f} s: {err}")
         except NumericalFault as err:

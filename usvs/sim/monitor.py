@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from usvs.errors import UsvsError
-from usvs.sim.world import World
+from usvs.sim.world import World, range_view
 
 #: Relative slack on the speed limits before a step counts as a violation (none: the servo saturates its
 #: twist below the limits, `usvs.vision.servo.SPEED_HEADROOM`, and the IK commands the probe and the joints
@@ -78,8 +78,8 @@ class SafetyMonitor:
         self._warnings = self._warning_view.tolist()
         self._qpos, self._qvel, self._ctrl = data.qpos, data.qvel, data.ctrl
         self._q_idx, self._v_idx = w.qpos_adr, w.dof_adr
-        self._q_view = _range_view(data.qpos, w.qpos_adr)  # live views when the addresses are contiguous
-        self._v_view = _range_view(data.qvel, w.dof_adr)
+        self._q_view = range_view(data.qpos, w.qpos_adr)  # live views when the addresses are contiguous
+        self._v_view = range_view(data.qvel, w.dof_adr)
         self._lower = (w.joint_limits[:, 0] - JOINT_LIMIT_SLACK).tolist()
         self._upper = (w.joint_limits[:, 1] + JOINT_LIMIT_SLACK).tolist()
         self._joint_speed_limit = (self.max_joint_speed * (1.0 + SPEED_SLACK)).tolist()
@@ -168,13 +168,3 @@ class SafetyMonitor:
             "joint_speed_limit_violations": self.joint_speed_limit_violations,
         }
 
-
-def _range_view(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
-    """array[index] as a view (it follows later writes) when index is a contiguous increasing range, else None."""
-    index = np.asarray(index)
-    if index.ndim != 1 or len(index) == 0:
-        return None
-    start = int(index[0])
-    if not np.array_equal(index, np.arange(start, start + len(index))):
-        return None
-    return array[start : start + len(index)]

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import mink
 import numpy as np
+from scipy.linalg.lapack import dgesdd
 
 
 def _geodesic_directions() -> np.ndarray:
@@ -93,8 +94,13 @@ class ProbeTwistLimit(mink.Limit):
 
 
 def condition_number(jacobian: np.ndarray) -> float:
-    """κ = σ_max/σ_min of the (6, 6) probe Jacobian (m and rad rows as they are; inf when singular)."""
-    sigma = np.linalg.svd(jacobian, compute_uv=False)
+    """κ = σ_max/σ_min of the (6, 6) probe Jacobian (m and rad rows as they are; inf when singular).
+
+    The singular values by LAPACK's dgesdd directly (what ``np.linalg.svd`` calls, without its wrapping: this
+    runs every control tick); a failed decomposition raises ``np.linalg.LinAlgError`` as numpy's does."""
+    _, sigma, _, info = dgesdd(jacobian, compute_uv=0)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"SVD did not converge (LAPACK dgesdd info {info})")
     return float(sigma[0] / sigma[-1]) if sigma[-1] > 0.0 else float("inf")
 
 

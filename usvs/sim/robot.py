@@ -57,6 +57,7 @@ task's pull, balanced), so a zero twist leaves the arm exactly where it is.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Literal
 
@@ -65,10 +66,18 @@ import mink
 import mujoco
 import numpy as np
 import numpy.typing as npt
+from mink.lie import _lie_ops_c as mink_lie
+from scipy.linalg.lapack import dposv
 
 from usvs.errors import NumericalFault, UsvsError
 from usvs.geometry import inverse, make_pose, pose_error, twist_exp, twist_log
-from usvs.sim.motion_limits import JointAccelerationLimit, ProbeTwistLimit, twist_rows
+from usvs.sim.motion_limits import (
+    BALL_DIRECTIONS,
+    BALL_INSCRIBED_RATIO,
+    JointAccelerationLimit,
+    ProbeTwistLimit,
+    twist_rows,
+)
 from usvs.sim.world import World, WorldError, joint_positions
 
 UR5E_MAX_JOINT_SPEED = np.pi
@@ -175,6 +184,8 @@ class ProbeIK:
         self._diag = np.diag_indices(6)
         self._no_rows = np.zeros((0, 6))
         self._probe_jacobian = np.zeros((6, 6))
+        self._q_key: bytes | None = None  # the q (bytes) the configuration's kinematics are at, by `_update`
+        self._jacobian_at_key: np.ndarray | None = None
 
     def limit_twist(self, max_linear_speed: float | None, max_angular_speed: float | None) -> None:
         """Bound the probe twist step of every `step`: ‖J_v Δq‖ ≤ v·dt and ‖J_ω Δq‖ ≤ ω·dt by inscribed
@@ -187,9 +198,24 @@ class ProbeIK:
         self.twist_limit = limit
 
     # ------------------------------------------------------------------ kinematics
+    def _update(self, q: np.ndarray) -> None:
+        """The configuration's forward kinematics at q (6,) rad float, unless they are there already: the tick
+        asks for the pose, the Jacobian and the IK step at one q (the guard, the target cap, the step)."""
+        key = q.tobytes()
+        if key == self._q_key and self.configuration.data.qpos.tobytes() == key:
+            return
+        self.configuration.update(q)
+        self._q_key, self._jacobian_at_key = key, None
+
+    def _jacobian(self) -> np.ndarray:
+        """(6, 6) mink's body Jacobian of the probe site at the configuration's q (computed once per q)."""
+        if self._jacobian_at_key is None:
+            self._jacobian_at_key = self.configuration.get_frame_jacobian(self.world.probe_site_id, "site")
+        return self._jacobian_at_key
+
     def forward(self, q: np.ndarray) -> np.ndarray:
         """wMs (4, 4): probe pose at joint angles q (6,) rad, by the IK's own forward kinematics."""
-        self.configuration.update(np.asarray(q, dtype=float))
+        self._update(np.asarray(q, dtype=float))
         data = self.configuration.data
         sid = self.world.probe_site_id
         return make_pose(data.site_xmat[sid].reshape(3, 3), data.site_xpos[sid])
@@ -198,8 +224,8 @@ class ProbeIK:
         """(6, 6) body Jacobian of the probe site in {s} (rows v, ω) at q (6,) rad; None: at the q of the
         last `step` or `probe_jacobian` call (a copy)."""
         if q is not None:
-            self.configuration.update(np.asarray(q, dtype=float))
-            self._probe_jacobian = self.configuration.get_frame_jacobian(self.world.probe_site_id, "site")
+            self._update(np.asarray(q, dtype=float))
+            self._probe_jacobian = self._jacobian()
         return self._probe_jacobian.copy()
 
     # ------------------------------------------------------------------ control rate
@@ -224,23 +250,25 @@ class ProbeIK:
         if not dt > 0.0:
             raise ValueError(f"dt must be > 0 s, got {dt}")
         q = np.asarray(q, dtype=float)
-        self.configuration.update(q)
-        self.frame_task.transform_target_to_world = _se3(wMs_target)
+        self._update(q)
+        target = _wxyz_xyz(wMs_target)
+        if self.backend == "mink":
+            self.frame_task.transform_target_to_world = mink.SE3(wxyz_xyz=target)
         self.posture_task.gain = min(1.0, dt / POSTURE_TIME_S)
-        self._probe_jacobian = jacobian = self.configuration.get_frame_jacobian(self.world.probe_site_id, "site")
+        self._probe_jacobian = jacobian = self._jacobian()
         self.acceleration_limit.last_step = None if last_step is None else np.asarray(last_step, dtype=float)
         solve = self._solve_mink if self.backend == "mink" else self._solve_direct
-        delta_q = solve(q, jacobian, dt)
+        delta_q = solve(q, jacobian, dt, target)
         if delta_q is None and last_step is not None:
             self.acceleration_limit.last_step = None
-            delta_q = solve(q, jacobian, dt)
+            delta_q = solve(q, jacobian, dt, target)
         if delta_q is None:
             raise IKFailure(_failure_message(q, wMs_target, dt, "daqp found no solution"))
         return q + delta_q
 
-    def _solve_mink(self, q: np.ndarray, jacobian: np.ndarray, dt: float) -> np.ndarray | None:
+    def _solve_mink(self, q: np.ndarray, jacobian: np.ndarray, dt: float, target: np.ndarray) -> np.ndarray | None:
         """Δq (6,) by ``mink.solve_ik`` with every limit (the acceleration limit while active); None: infeasible."""
-        del q, jacobian  # in the configuration already
+        del q, jacobian, target  # in the configuration and the frame task already
         try:
             velocity = mink.solve_ik(self.configuration, [self.frame_task, self.posture_task], dt, solver="daqp",
                                      limits=[*self.limits, self.acceleration_limit])
@@ -248,30 +276,36 @@ class ProbeIK:
             return None
         return velocity * dt
 
-    def _solve_direct(self, q: np.ndarray, jacobian: np.ndarray, dt: float) -> np.ndarray | None:
-        """Δq (6,) by the same QP handed straight to daqp (`_solve_box_qp`); None: infeasible."""
+    def _solve_direct(self, q: np.ndarray, jacobian: np.ndarray, dt: float, target: np.ndarray) -> np.ndarray | None:
+        """Δq (6,) by the same QP handed straight to daqp (`_solve_box_qp`); None: infeasible. target: (7,) the
+        frame task's target pose, mink's wxyz_xyz."""
         limit = self.twist_limit
-        rows = None if limit is None else twist_rows(jacobian, dt, limit.max_linear, limit.max_angular)
-        return self._solve_box_qp(q, self.frame_task, True, self._v_max * dt, rows, self.acceleration_limit.bounds(dt))
+        residual = _frame_residual(self.frame_task, self.configuration, self.world.probe_site_id, jacobian, target)
+        return self._solve_box_qp(q, residual, True, self._v_max * dt, None if limit is None else (jacobian, dt, limit),
+                                  self.acceleration_limit.bounds(dt))
 
     def _solve_box_qp(
-        self, q: np.ndarray, frame_task: mink.FrameTask, posture: bool, step_bound: np.ndarray,
-        rows: tuple[np.ndarray, np.ndarray] | None = None,
+        self, q: np.ndarray, residual: tuple[np.ndarray, np.ndarray, float], posture: bool, step_bound: np.ndarray,
+        twist: tuple[np.ndarray, float, ProbeTwistLimit] | None = None,
         step_box: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray | None:
-        """mink's IK QP with box limits (and general rows −b ≤ A·Δq ≤ b), solved by daqp; None when infeasible.
+        """mink's IK QP with box limits (and the probe twist rows), solved by daqp; None when infeasible.
 
         The terms ``mink.solve_ik`` stacks, written out for hinge joints:
         H = W_fᵀW_f + diag(c_p²) + (μ_f + μ_p + 10⁻¹²) I and c = −W_fᵀẽ_f + c_p²·g_p·(q − q_home),
-        with (W_f, ẽ_f, μ_f) the frame task's own weighted residual (``compute_qp_residual``,
+        with residual = (W_f, ẽ_f, μ_f) the frame task's own weighted residual (``compute_qp_residual``,
         mink's error and Jacobian), c_p, g_p the posture task's cost and gain (its Jacobian is
         the identity, its error q − q_home); bounds
         max(−step_bound, g·(q_min − q)) ≤ Δq ≤ min(step_bound, g·(q_max − q)) are mink's
-        ConfigurationLimit and VelocityLimit rows (step_bound = v_max·dt); rows = (A, b): the probe
-        twist polytopes (`usvs.sim.motion_limits.twist_rows`, mink's ``ProbeTwistLimit``); step_box =
+        ConfigurationLimit and VelocityLimit rows (step_bound = v_max·dt); twist = (J, dt, limit): the probe
+        twist polytopes −b ≤ A·Δq ≤ b (`usvs.sim.motion_limits.twist_rows`, mink's ``ProbeTwistLimit``); step_box =
         (lower, upper): more bounds on Δq (``JointAccelerationLimit.bounds``).
+
+        Fast path of the differential step (posture on), the same QP: H is positive definite, so when the
+        unconstrained minimiser −H⁻¹c (Cholesky) satisfies every bound and row it is the QP's solution; daqp is
+        called only when one would be violated (the two agree to ~1e-11 rad).
         """
-        weighted_jacobian, weighted_error, mu = frame_task.compute_qp_residual(self.configuration)
+        weighted_jacobian, weighted_error, mu = residual
         H = weighted_jacobian.T @ weighted_jacobian
         c = weighted_error @ weighted_jacobian
         c *= -1.0
@@ -296,10 +330,13 @@ class ProbeIK:
             lower, upper = np.maximum(lower, step_box[0]), np.minimum(upper, step_box[1])
             if np.any(lower > upper):
                 return None
-        if rows is None:
+        x = _unconstrained_if_feasible(H, c, lower, upper, twist) if posture else None
+        if x is not None:  # (the static IK keeps daqp alone: its start pose is the run's first frame, bit for bit)
+            return x
+        if twist is None:
             x, _, exitflag, _ = daqp.solve(H, c, self._no_rows, upper, lower)
         else:
-            A, b = rows
+            A, b = twist_rows(twist[0], twist[1], twist[2].max_linear, twist[2].max_angular)
             x, _, exitflag, _ = daqp.solve(H, c, A, np.concatenate([upper, b]), np.concatenate([lower, -b]))
         if exitflag not in _DAQP_OPTIMAL:
             return None
@@ -366,7 +403,7 @@ class ProbeIK:
             err_m, err_rad = pose_error(self.forward(q), wMs_target)
             if err_m <= tol_m and err_rad <= tol_rad:
                 return self._polish(q, wMs_target, bound, err_m, err_rad)
-            delta_q = self._solve_box_qp(q, self._pose_task, False, bound)
+            delta_q = self._solve_box_qp(q, self._pose_task.compute_qp_residual(self.configuration), False, bound)
             if delta_q is None:
                 break
             q = q + delta_q
@@ -381,7 +418,7 @@ class ProbeIK:
         self, q: np.ndarray, wMs_target: np.ndarray, bound: np.ndarray, err_m: float, err_rad: float
     ) -> np.ndarray:
         """One more Gauss-Newton step once within tolerance (quadratic convergence: far below it)."""
-        delta_q = self._solve_box_qp(q, self._pose_task, False, bound)
+        delta_q = self._solve_box_qp(q, self._pose_task.compute_qp_residual(self.configuration), False, bound)
         if delta_q is None:
             return q
         q_next = q + delta_q
@@ -407,10 +444,44 @@ def _checked_arguments(world: World, backend: str, max_joint_speed: float | npt.
 
 def _se3(T: np.ndarray) -> mink.SE3:
     """mink SE3 from a 4x4 pose (MuJoCo's fast matrix → wxyz quaternion)."""
+    return mink.SE3(wxyz_xyz=_wxyz_xyz(T))
+
+
+def _wxyz_xyz(T: np.ndarray) -> np.ndarray:
+    """(7,) mink's pose vector (wxyz quaternion, position) of a 4x4 pose, by MuJoCo's matrix → quaternion."""
     wxyz_xyz = np.empty(7)
     mujoco.mju_mat2Quat(wxyz_xyz[:4], np.ascontiguousarray(T[:3, :3]).ravel())
     wxyz_xyz[4:] = T[:3, 3]
-    return mink.SE3(wxyz_xyz=wxyz_xyz)
+    return wxyz_xyz
+
+
+def _frame_residual(task: mink.FrameTask, configuration: mink.Configuration, site_id: int, jacobian: np.ndarray,
+                    target: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """mink's ``FrameTask.compute_qp_residual`` (its error, Jacobian and weights, by mink's own Lie operations) for
+    the probe site at the configuration, given its body Jacobian (6, 6) there and the target (7,) wxyz_xyz:
+    the same numbers without computing the Jacobian a second time."""
+    data = configuration.data
+    frame = mink_lie.xmat_xpos_to_wxyz_xyz(data.site_xmat[site_id], data.site_xpos[site_id])
+    error = mink_lie.se3_rminus(target, frame)
+    task_jacobian = -mink_lie.se3_jlog(mink_lie.se3_inverse_multiply(target, frame)) @ jacobian
+    return task._weighted_residual(error, task_jacobian)
+
+
+def _unconstrained_if_feasible(H: np.ndarray, c: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                               twist: tuple[np.ndarray, float, ProbeTwistLimit] | None) -> np.ndarray | None:
+    """x = −H⁻¹c (6,) by Cholesky (LAPACK dposv) when it lies within lower ≤ x ≤ upper and, with twist = (J, dt,
+    limit), its probe twist step J·x within the speed polytopes (`twist_rows`): then it solves the QP
+    min ½xᵀHx + cᵀx under those limits. None when a limit would be violated (or H is not positive definite)."""
+    _, x, info = dposv(H, -c)
+    if info != 0 or not (np.all(x >= lower) and np.all(x <= upper)):
+        return None
+    if twist is not None:
+        jacobian, dt, limit = twist
+        step = jacobian @ x
+        if (np.max(np.abs(BALL_DIRECTIONS @ step[:3])) > BALL_INSCRIBED_RATIO * limit.max_linear * dt
+                or np.max(np.abs(BALL_DIRECTIONS @ step[3:])) > BALL_INSCRIBED_RATIO * limit.max_angular * dt):
+            return None
+    return x
 
 
 def _failure_message(q: np.ndarray, wMs_target: np.ndarray, dt: float, why: str) -> str:
@@ -443,7 +514,7 @@ def send_joint_targets(
     """
     ctrl = q_target if qdot_target is None else q_target + world.servo_lag * qdot_target
     if last_ctrl is not None and max_step is not None:
-        ctrl = np.clip(ctrl, last_ctrl - max_step, last_ctrl + max_step)
+        ctrl = np.minimum(np.maximum(ctrl, last_ctrl - max_step), last_ctrl + max_step)  # np.clip, bit for bit
     world.data.ctrl[world.actuator_ids] = ctrl
     return ctrl
 
@@ -527,7 +598,7 @@ class TwistTracker:
         """
         wMs_target = self._capped(self.wMs_target @ self._displacement)
         q_next = self.ik.step(self.q_target, wMs_target, self.control_dt, self.last_step)
-        if not np.all(np.isfinite(q_next)):
+        if not math.isfinite(sum(q_next.tolist())):  # NaN and inf propagate into the sum
             raise NumericalFault(f"non-finite joint target {q_next}")
         step = q_next - self.q_target
         qdot = step / self.control_dt if self.velocity_feedforward else None
@@ -553,7 +624,8 @@ class TwistTracker:
             return wMs_target
         wMs = self.ik.forward(self.q_target)
         lead = twist_log(inverse(wMs) @ wMs_target)
-        v, w = np.linalg.norm(lead[:3]), np.linalg.norm(lead[3:])
+        linear, angular = lead[:3], lead[3:]
+        v, w = math.sqrt(linear @ linear), math.sqrt(angular @ angular)  # = np.linalg.norm, bit for bit
         v_cap, w_cap = limit.max_linear * LEAD_TIME_S, limit.max_angular * LEAD_TIME_S
         if v <= v_cap and w <= w_cap:
             return wMs_target

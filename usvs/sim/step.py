@@ -23,7 +23,7 @@ from usvs.imaging.tracking import TrackEvent
 from usvs.sim.experiment import Experiment
 from usvs.sim.robot import measured_twist
 from usvs.sim.trace import FrameRecord
-from usvs.sim.world import flange_pose, joint_positions, probe_pose
+from usvs.sim.world import joint_positions, probe_and_flange_poses
 from usvs.vision.moments import polygon_moments
 from usvs.vision.servo import FeatureDriftEstimator, ServoOutput, saturate
 
@@ -114,13 +114,14 @@ class ServoStep:
         self.drift_estimator = FeatureDriftEstimator() if scene.servo.motion_compensation else None
         self.wMo_static = scene.organ.pose_at(0.0)
         self.wMs_previous: np.ndarray | None = None
+        self.wMe = np.eye(4)  # the flange pose (4, 4) of the current frame, from `run`
         self.s_previous = self.L_previous = None
 
     def run(self, k: int) -> tuple[FrameRecord, Stop | None]:
         """Frame k: the record (twist zero when it stops) and the stop, if the run ends here."""
         exp, world = self.exp, self.exp.world
         t = k * self.image_dt
-        wMs = probe_pose(world)
+        wMs, self.wMe = probe_and_flange_poses(world)  # one mj_kinematics for both
         organ = exp.scene.organ
         wMo = organ.pose_at(world.data.time) if organ.motion is not None else self.wMo_static
         v_measured = measured_twist(self.wMs_previous, wMs, self.image_dt) if k > 0 else np.zeros(6)
@@ -172,7 +173,7 @@ class ServoStep:
                                           f"(error norm {enorm:.3g} < {tol:g})", partial)
         if k == self.n_frames - 1:
             raise _StopFrame(*self.timeout, partial)
-        sMo_estimate = exp.estimator.sMo(flange_pose(exp.world))
+        sMo_estimate = exp.estimator.sMo(self.wMe)  # the flange pose of this frame's state
         if jumped:  # the features jumped with the loop: no twist this frame, nothing learnt from the pair
             self.s_previous = self.L_previous = None
             exp.model.interaction(obs, M, sMo_estimate, None, self.image_dt)

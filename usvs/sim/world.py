@@ -193,6 +193,7 @@ def build_world(
     if arm.probe_offset is not None:
         _attach_probe(spec, arm)
     model = _compile(spec, path)
+    _skip_collisions_if_none(model)
     data = mujoco.MjData(model)
     world = _make_world(model, data, arm)
     if arm.home_keyframe is None:
@@ -203,6 +204,16 @@ def build_world(
     data.ctrl[world.actuator_ids] = world.home_q
     mujoco.mj_forward(model, data)
     return world
+
+
+def _skip_collisions_if_none(model: mujoco.MjModel) -> None:
+    """Disable MuJoCo's contact stage when no two geoms can collide (the default arm and the organ: contype and
+    conaffinity 0 everywhere; no explicit pairs, no flexes): its broad phase then finds nothing anyway, so the
+    trajectory is the same, bit for bit, and each step is cheaper. A model whose geoms may touch keeps it."""
+    contype = np.bitwise_or.reduce(model.geom_contype) if model.ngeom else 0
+    conaffinity = np.bitwise_or.reduce(model.geom_conaffinity) if model.ngeom else 0
+    if model.npair == 0 and model.nflex == 0 and not int(contype) & int(conaffinity):
+        model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
 
 
 def _one_line(exc: Exception) -> str:
@@ -380,6 +391,13 @@ def flange_pose(world: World) -> np.ndarray:
     return _site_pose(world.data, world.flange_site_id)
 
 
+def probe_and_flange_poses(world: World) -> tuple[np.ndarray, np.ndarray]:
+    """(wMs, wMe), both (4, 4), at the current ``data.qpos``: `probe_pose` and `flange_pose` from one
+    ``mj_kinematics``."""
+    mujoco.mj_kinematics(world.model, world.data)
+    return _site_pose(world.data, world.probe_site_id), _site_pose(world.data, world.flange_site_id)
+
+
 def probe_calibration(world: World | mujoco.MjModel, arm: ArmConfig | None = None) -> np.ndarray:
     """eMs (4, 4): the constant flange → probe transform of the model (the probe calibration).
 
@@ -420,6 +438,18 @@ def organ_pose(world: World) -> np.ndarray:
         matrix_from_quat_wxyz(world.data.mocap_quat[world.organ_mocap_id]),
         world.data.mocap_pos[world.organ_mocap_id],
     )
+
+
+def range_view(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
+    """array[index] as a view (it follows later writes, and writes through) when index is a contiguous increasing
+    range, else None: fancy indexing copies, and costs more than the 6-vector arithmetic of a control tick."""
+    index = np.asarray(index)
+    if index.ndim != 1 or len(index) == 0:
+        return None
+    start = int(index[0])
+    if not np.array_equal(index, np.arange(start, start + len(index))):
+        return None
+    return array[start : start + len(index)]
 
 
 def joint_positions(world: World) -> np.ndarray:
