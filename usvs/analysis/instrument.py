@@ -63,10 +63,11 @@ def wrapper_overhead_us(repeats: int) -> float:
 
 
 class MujocoShim:
-    """Stands in for the `mujoco` module inside usvs.sim.robot: mj_step timed, everything else forwarded."""
+    """Stands in for the `mujoco` module inside usvs.sim.robot: mj_step (and its halves) timed, everything
+    else forwarded."""
 
-    def __init__(self, mj_step: Callable) -> None:
-        self.mj_step = mj_step
+    def __init__(self, mj_step: Callable, mj_step1: Callable, mj_step2: Callable) -> None:
+        self.mj_step, self.mj_step1, self.mj_step2 = mj_step, mj_step1, mj_step2
 
     def __getattr__(self, name: str) -> object:
         return getattr(mujoco, name)
@@ -112,10 +113,12 @@ def _patched(timers: Timers) -> Iterator[None]:
         def __post_init__(self) -> None:
             super().__post_init__()
             self.check = timers.wrap("safety check", super().check)
+            self.check_computed = timers.wrap("safety check (computed)", super().check_computed)
 
     for (module, name), value in timed.items():
         setattr(module, name, timers.wrap(name, value))
-    usvs.sim.robot.mujoco = MujocoShim(timers.wrap("mj_step", mujoco.mj_step))
+    usvs.sim.robot.mujoco = MujocoShim(timers.wrap("mj_step", mujoco.mj_step), timers.wrap("mj_step1", mujoco.mj_step1),
+                                       timers.wrap("mj_step2", mujoco.mj_step2))
     usvs.sim.loop.SafetyMonitor = TimedMonitor
     try:
         yield
@@ -157,9 +160,17 @@ IN_LOOP = {
     "IK step (ProbeIK.step)": ("ik.step",),
     "tick glue (driver.py, per IK tick)": ("rate_limited", "send_joint_targets", "singularity_scale", "_capped"),
     "twist_exp (held twist)": ("twist_exp",),
-    "physics step (mj_step)": ("mj_step",),
-    "safety check (SafetyMonitor.check)": ("safety check",),
+    "physics step (mj_step)": ("mj_step", "mj_step1", "mj_step2"),
+    "safety check (SafetyMonitor.check)": ("safety check", "safety check (computed)"),
     "record one frame (geometric)": ("record frame",),
+}
+
+
+#: Budget items whose calls are the sum of several names' (a physics step is one mj_step or one mj_step2; a safety
+#: check one check or one check_computed); the others count the most frequent of their names.
+COUNTED_BY = {
+    "physics step (mj_step)": ("mj_step", "mj_step2"),
+    "safety check (SafetyMonitor.check)": ("safety check", "safety check (computed)"),
 }
 
 
@@ -171,7 +182,9 @@ def where_the_time_goes(rows: dict[str, dict], timers: Timers, sim_s: float, ins
     for name, parts in IN_LOOP.items():
         if name == "record one frame (geometric)" and not record:
             continue
-        calls = timers.calls.get(parts[0], 0) / sim_s
+        counted = COUNTED_BY.get(name)
+        calls = (sum(timers.calls.get(p, 0) for p in counted) if counted
+                 else max(timers.calls.get(p, 0) for p in parts)) / sim_s
         items[name] = {
             "calls_per_sim_s": calls,
             "isolated_us_per_sim_s": calls * rows[name]["median_us"],

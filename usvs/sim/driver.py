@@ -73,7 +73,7 @@ class ArmDriver:
     def hold(self, twist: np.ndarray) -> Stop | None:
         """Run one image period of control ticks towards `twist` (6,); a `Stop` on an IK or physics fault."""
         tracker, data = self.tracker, self.world.data
-        check = self.monitor.check
+        check, check_computed = self.monitor.check, self.monitor.check_computed
         try:
             for _ in range(self.ticks_per_image):
                 scale = self.singularity_scale(twist)
@@ -83,7 +83,7 @@ class ArmDriver:
                     limited = rate_limited(tracker.twist, target, self.max_dv, self.max_dw)
                     if limited.tolist() != held:
                         tracker.hold(limited)
-                tracker.tick(self.move_organ, check)
+                tracker.tick(self.move_organ, check, check_computed)
         except IKFailure as err:
             return Stop("error", f"IK has no solution at t = {data.time:.3f} s: {err}")
         except NumericalFault as err:

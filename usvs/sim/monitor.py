@@ -94,7 +94,23 @@ class SafetyMonitor:
         In order: MuJoCo warnings, non-finite joint state or actuator command, joint range (each lower and
         upper limit), joint speed (record the maximum), probe linear and angular speed in {s} (record the
         maxima). A limit exceeded is counted, then raised.
+
+        The probe's velocity is that of the state after the step: mj_step leaves the positions and velocities
+        of the bodies at the state before it, so they are recomputed first (derived quantities only: the next
+        mj_step recomputes them anyway, the trajectory is unchanged).
         """
+        model, data = self._model, self._data
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        mujoco.mj_comVel(model, data)
+        self._check_state()
+
+    def check_computed(self) -> None:
+        """`check` for a state whose positions and velocities MuJoCo has computed already (``mj_step1`` of the
+        next step: `usvs.sim.robot.TwistTracker.tick`), without computing them again."""
+        self._check_state()
+
+    def _check_state(self) -> None:
         self.steps += 1
         if self._warning_view.tolist() != self._warnings:
             changed = np.flatnonzero(self._warning_view != np.array(self._warnings))
@@ -114,14 +130,8 @@ class SafetyMonitor:
         for x, limit in zip(speed, self._joint_speed_limit, strict=True):
             if x > limit:
                 self._joint_speed_stop(speed)
-        # Probe velocity in its own frame: (ω, v), local coordinates, of the state after the step: mj_step leaves
-        # the positions and velocities of the bodies at the state before it, so they are recomputed (derived
-        # quantities only: the next mj_step recomputes them anyway, the trajectory is unchanged).
-        model, data = self._model, self._data
-        mujoco.mj_kinematics(model, data)
-        mujoco.mj_comPos(model, data)
-        mujoco.mj_comVel(model, data)
-        mujoco.mj_objectVelocity(model, data, self._site_type, self._site_id, self._velocity, 1)
+        # Probe velocity in its own frame: (ω, v), local coordinates.
+        mujoco.mj_objectVelocity(self._model, self._data, self._site_type, self._site_id, self._velocity, 1)
         wx, wy, wz, vx, vy, vz = self._velocity.tolist()
         angular_sq, linear_sq = wx * wx + wy * wy + wz * wz, vx * vx + vy * vy + vz * vz
         if linear_sq > self._max_linear_sq:

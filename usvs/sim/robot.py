@@ -92,6 +92,10 @@ JOINT_RAMP_TIME_S = 0.25
 """s: the IK's joint acceleration limit takes a joint from rest to its speed limit in no less than this."""
 LEAD_TIME_S = 0.04
 """s: the tracker's target pose leads the IK's pose by at most this much motion at the probe speed limits."""
+LEAD_CHECK_MARGIN = 1e-6
+"""The target cap's quick look (mink's log, `ProbeIK.lead_norms`) passes a target as it is only this far (relative)
+inside the cap; nearer, the cap's own log (`usvs.geometry.twist_log`) decides, so the two logs' rounding never
+changes a decision."""
 POSTURE_TIME_S = 2.0
 """s: time constant of the posture task (its gain is dt / POSTURE_TIME_S per step). The arm has no redundancy
 for the probe task, so the posture only pulls where the frame task is blind: in the null directions of a
@@ -186,6 +190,8 @@ class ProbeIK:
         self._probe_jacobian = np.zeros((6, 6))
         self._q_key: bytes | None = None  # the q (bytes) the configuration's kinematics are at, by `_update`
         self._jacobian_at_key: np.ndarray | None = None
+        self._target_key: bytes | None = None  # the last target pose (bytes) and its mink vector (`_target_vector`)
+        self._target = np.zeros(7)
 
     def limit_twist(self, max_linear_speed: float | None, max_angular_speed: float | None) -> None:
         """Bound the probe twist step of every `step`: ‖J_v Δq‖ ≤ v·dt and ‖J_ω Δq‖ ≤ ω·dt by inscribed
@@ -220,6 +226,24 @@ class ProbeIK:
         sid = self.world.probe_site_id
         return make_pose(data.site_xmat[sid].reshape(3, 3), data.site_xpos[sid])
 
+    def lead_norms(self, q: np.ndarray, wMs_target: np.ndarray) -> tuple[float, float]:
+        """(m, rad): the norms of the linear and angular parts of log(wMs(q)⁻¹ · wMs_target), the twist (6,) from
+        the probe pose at q (6,) rad to the target (4, 4), by mink's Lie operations (its frame task's error)."""
+        self._update(np.asarray(q, dtype=float))
+        data, sid = self.configuration.data, self.world.probe_site_id
+        frame = mink_lie.xmat_xpos_to_wxyz_xyz(data.site_xmat[sid], data.site_xpos[sid])
+        lead = mink_lie.se3_rminus(self._target_vector(wMs_target), frame)
+        linear, angular = lead[:3], lead[3:]
+        return math.sqrt(linear @ linear), math.sqrt(angular @ angular)
+
+    def _target_vector(self, wMs_target: np.ndarray) -> np.ndarray:
+        """(7,) mink's wxyz_xyz of the target pose (4, 4), converted once per target (the cap looks, the step
+        solves)."""
+        key = wMs_target.tobytes()
+        if key != self._target_key:
+            self._target_key, self._target = key, _wxyz_xyz(wMs_target)
+        return self._target
+
     def probe_jacobian(self, q: np.ndarray | None = None) -> np.ndarray:
         """(6, 6) body Jacobian of the probe site in {s} (rows v, ω) at q (6,) rad; None: at the q of the
         last `step` or `probe_jacobian` call (a copy)."""
@@ -251,7 +275,7 @@ class ProbeIK:
             raise ValueError(f"dt must be > 0 s, got {dt}")
         q = np.asarray(q, dtype=float)
         self._update(q)
-        target = _wxyz_xyz(wMs_target)
+        target = self._target_vector(np.asarray(wMs_target, dtype=float)).copy()
         if self.backend == "mink":
             self.frame_task.transform_target_to_world = mink.SE3(wxyz_xyz=target)
         self.posture_task.gain = min(1.0, dt / POSTURE_TIME_S)
@@ -328,7 +352,7 @@ class ProbeIK:
         lower = np.maximum(-step_bound, self._gain_q_lower - gq)
         if step_box is not None:
             lower, upper = np.maximum(lower, step_box[0]), np.minimum(upper, step_box[1])
-            if np.any(lower > upper):
+            if (lower > upper).any():
                 return None
         x = _unconstrained_if_feasible(H, c, lower, upper, twist) if posture else None
         if x is not None:  # (the static IK keeps daqp alone: its start pose is the run's first frame, bit for bit)
@@ -473,13 +497,13 @@ def _unconstrained_if_feasible(H: np.ndarray, c: np.ndarray, lower: np.ndarray, 
     limit), its probe twist step J·x within the speed polytopes (`twist_rows`): then it solves the QP
     min ½xᵀHx + cᵀx under those limits. None when a limit would be violated (or H is not positive definite)."""
     _, x, info = dposv(H, -c)
-    if info != 0 or not (np.all(x >= lower) and np.all(x <= upper)):
+    if info != 0 or not ((x >= lower).all() and (x <= upper).all()):
         return None
     if twist is not None:
         jacobian, dt, limit = twist
         step = jacobian @ x
-        if (np.max(np.abs(BALL_DIRECTIONS @ step[:3])) > BALL_INSCRIBED_RATIO * limit.max_linear * dt
-                or np.max(np.abs(BALL_DIRECTIONS @ step[3:])) > BALL_INSCRIBED_RATIO * limit.max_angular * dt):
+        if (abs(BALL_DIRECTIONS @ step[:3]).max() > BALL_INSCRIBED_RATIO * limit.max_linear * dt
+                or abs(BALL_DIRECTIONS @ step[3:]).max() > BALL_INSCRIBED_RATIO * limit.max_angular * dt):
             return None
     return x
 
@@ -585,12 +609,18 @@ class TwistTracker:
         self._displacement = twist_exp(self.twist * self.control_dt)
 
     def tick(self, before_step: Callable[[], None] | None = None,
-             after_step: Callable[[], None] | None = None) -> None:
+             after_step: Callable[[], None] | None = None,
+             after_step_computed: Callable[[], None] | None = None) -> None:
         """One control period: advance the target pose, IK step, actuate, step the physics.
 
         Args:
             before_step, after_step: optional calls around every physics step (e.g. moving the organ,
                 a safety check); without them the physics is stepped in one ``mj_step`` call.
+            after_step_computed: the same check as after_step for a state whose positions and velocities
+                MuJoCo has just computed (`usvs.sim.monitor.SafetyMonitor.check_computed`): then every physics
+                step but the first runs as ``mj_step1`` (the last step's result computed), that check,
+                before_step, ``mj_step2`` — the same trajectory, bit for bit, without computing the kinematics
+                twice — and after_step checks the last step's result.
 
         Raises:
             IKFailure: from ``ik.step``; ValueError: a non-finite joint target (never sent to the
@@ -608,12 +638,21 @@ class TwistTracker:
         if before_step is None and after_step is None:
             mujoco.mj_step(model, data, nstep=self.n_physics)
             return
-        for _ in range(self.n_physics):
+        for k in range(self.n_physics):
+            if k > 0 and after_step_computed is not None:
+                mujoco.mj_step1(model, data)
+                after_step_computed()
+                if before_step is not None:
+                    before_step()
+                mujoco.mj_step2(model, data)
+                continue
+            if k > 0 and after_step is not None:
+                after_step()
             if before_step is not None:
                 before_step()
             mujoco.mj_step(model, data)
-            if after_step is not None:
-                after_step()
+        if after_step is not None:
+            after_step()
 
     def _capped(self, wMs_target: np.ndarray) -> np.ndarray:
         """The target pose, pulled back to at most LEAD_TIME_S of motion at the probe speed limits ahead of the
@@ -622,11 +661,14 @@ class TwistTracker:
         limit = self.ik.twist_limit
         if limit is None:
             return wMs_target
+        v_cap, w_cap = limit.max_linear * LEAD_TIME_S, limit.max_angular * LEAD_TIME_S
+        v, w = self.ik.lead_norms(self.q_target, wMs_target)  # quick look, by mink's Lie operations
+        if v <= (1.0 - LEAD_CHECK_MARGIN) * v_cap and w <= (1.0 - LEAD_CHECK_MARGIN) * w_cap:
+            return wMs_target
         wMs = self.ik.forward(self.q_target)
         lead = twist_log(inverse(wMs) @ wMs_target)
         linear, angular = lead[:3], lead[3:]
         v, w = math.sqrt(linear @ linear), math.sqrt(angular @ angular)  # = np.linalg.norm, bit for bit
-        v_cap, w_cap = limit.max_linear * LEAD_TIME_S, limit.max_angular * LEAD_TIME_S
         if v <= v_cap and w <= w_cap:
             return wMs_target
         lead[:3] *= min(1.0, v_cap / v) if v > 0.0 else 1.0

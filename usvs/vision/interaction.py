@@ -85,7 +85,8 @@ def _paper_coefficients(sMo: np.ndarray, axes) -> tuple[list[float], list[float]
 
 
 def paper_f(M: np.ndarray, A: np.ndarray, B: np.ndarray, i, j):
-    """f_mij of eq 23 (needs moments up to order i + j + 1); i, j may be integer arrays."""
+    """f_mij of eq 23 (needs moments up to order i + j + 1); i, j may be integer arrays, and each of the six
+    A_k, B_k an array that broadcasts against them (`_paper_operator` evaluates 12 coefficient sets at once)."""
     i, j = np.asarray(i), np.asarray(j)
     order = M.shape[0] - 1
     if np.any(i + j + 1 > order):
@@ -128,9 +129,13 @@ def _paper_operator() -> np.ndarray:
 
     The rows of eqs 7, 22, 23 are linear in the moments for the in-plane columns and bilinear in the moments
     and the coefficients of eq 21 for the out-of-plane ones (they use moments up to order 4 only), so W is
-    read off `_paper_moment_rows` at unit moments and unit coefficients.
+    read off `_paper_moment_rows` at unit moments (the in-plane part, coefficients zero) and off `paper_f` at
+    unit moments and the 12 unit coefficients at once (the f terms, zero at zero coefficients). Every entry is
+    a small integer, computed exactly.
     """
     zero = np.zeros(6)
+    units = np.eye(12)[:, :, None]  # unit coefficient r along axis 1: A_k = units[k], B_k = units[6 + k]
+    A, B = units[:6, :, :], units[6:, :, :]  # (6, 12, 1): each A_k, B_k a (12, 1) column over r
     W = np.zeros((36, 25, 13))
     for p in range(25):
         if sum(divmod(p, 5)) > 4:
@@ -139,10 +144,11 @@ def _paper_operator() -> np.ndarray:
         E.flat[p] = 1.0
         base = _paper_moment_rows(E, zero, zero)  # in-plane columns (eq 7); the f terms vanish
         W[:, p, 0] = base.ravel()
-        for r in range(12):
-            coeff = np.zeros(12)
-            coeff[r] = 1.0
-            W[:, p, 1 + r] = (_paper_moment_rows(E, coeff[:6], coeff[6:]) - base).ravel()
+        f_terms = np.zeros((12, 6, 6))  # per unit coefficient r: the rows minus the base (as they would be)
+        f_terms[:, :, 2] = paper_f(E, A, B, _I, _J) - base[:, 2]
+        f_terms[:, :, 3] = paper_f(E, A, B, _I, _J + 1) - base[:, 3]
+        f_terms[:, :, 4] = -paper_f(E, A, B, _I + 1, _J) - base[:, 4]
+        W[:, p, 1:] = f_terms.reshape(12, 36).T
     return W.reshape(36, 25 * 13)
 
 
