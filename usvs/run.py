@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import sys
 import time
@@ -28,11 +29,15 @@ import traceback
 from contextlib import contextmanager
 from pathlib import Path
 
-import yaml
+# The command line never renders with MuJoCo (Rerun draws the recording): unless the user chose an OpenGL
+# backend, MuJoCo skips loading one (GLFW) at import, a tenth of a second or more before the first frame.
+os.environ.setdefault("MUJOCO_GL", "disable")
 
-from usvs.output.files import OutputError, RunFolder, new_run_folder, write_latest
-from usvs.output.provenance import Timings, provenance
-from usvs.scene import Scene, SceneError, default_scene_path, load_scene, parse_yaml_value
+import yaml  # noqa: E402  (after the environment MuJoCo reads at import)
+
+from usvs.output.files import OutputError, RunFolder, new_run_folder, write_latest  # noqa: E402
+from usvs.output.provenance import Timings, provenance  # noqa: E402
+from usvs.scene import Scene, SceneError, default_scene_path, load_scene, parse_yaml_value  # noqa: E402
 
 EXIT_OK, EXIT_INTERNAL, EXIT_USAGE = 0, 1, 2
 RUNS_ROOT = Path("runs")
