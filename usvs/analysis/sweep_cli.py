@@ -28,10 +28,14 @@ second. ``--rates IMAGE_HZ,CONTROL_HZ,PHYSICS_DT_S`` sets any other consistent c
 
 Dask (an optional extra): a `distributed.LocalCluster` of ``--workers`` processes (default: the usable
 cores), one thread each, BLAS/OpenMP limited to one thread before the workers import numpy, scheduler and
-workers on 127.0.0.1 and no dashboard; or an existing scheduler with ``--scheduler ADDRESS`` (its workers
-need ``usvs`` installed). ``--workers 0`` runs the trials in this process without Dask. Trials are
-submitted in batches of one organ (``--batch`` trials per task); each worker process keeps the organ
-meshes it has built (and so their section precomputation) for later tasks.
+workers on 127.0.0.1 and no dashboard (``--dashboard PORT``: on 127.0.0.1 too); or an existing scheduler with
+``--scheduler ADDRESS`` (its workers need ``usvs`` installed). ``--workers 0`` runs the trials in this process
+without Dask. Trials are submitted in batches of one organ (``--batch`` trials per task); each worker process
+keeps the organ meshes it has built (and so their section precomputation) for later tasks.
+
+Every trial's record is appended to ``NAME.jsonl`` in the results folder as its batch finishes (``--stream``
+another file; `usvs.analysis.sweep_dask.ResultStream`): a crash or an interruption (Ctrl-C) loses none of the
+trials done, and ``--resume`` (same options) runs only the trials the file does not have yet.
 
     usvs sweep --trials 10                                  # (or python benchmarks/sweep.py) 10 trials per cell
     python benchmarks/sweep.py --total 1000 --fast          # ≥ 1000 runs in all: 112 per cell, 1008
@@ -74,7 +78,7 @@ from usvs.analysis.sweep import (
     check_scenes,
     make_specs,
 )
-from usvs.analysis.sweep_dask import cores, run_all
+from usvs.analysis.sweep_dask import ResultStream, StreamMismatch, cores, run_all, trial_key
 from usvs.analysis.sweep_stats import aggregate, timing_summary
 from usvs.analysis.timing import add_results_option, results_dir
 from usvs.scene import SceneError
@@ -183,7 +187,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                    help="LocalCluster worker processes (default: usable cores); 0 = no Dask, run here")
     p.add_argument("--batch", type=int, default=None, help="runs per Dask task (default: about 4 tasks per worker"
                                                              ", at most 8)")
-    p.add_argument("--out", default="sweep", help="name of the outputs NAME.{json,png} in the results folder")
+    p.add_argument("--dashboard", type=int, default=None, metavar="PORT",
+                   help="serve the Dask dashboard on 127.0.0.1:PORT (0: any free port); default none")
+    p.add_argument("--out", default="sweep", help="name of the outputs NAME.{json,png,jsonl} in the results folder")
+    p.add_argument("--stream", type=Path, default=None,
+                   help="JSON-lines file the trial records are appended to as they finish (default: NAME.jsonl "
+                        "in the results folder)")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the trials already in the stream file (same configuration) and run the others")
     add_results_option(p)
     p.add_argument("--bins", type=int, default=5, help="offset bins in the aggregates and the figure")
     args = p.parse_args(argv)
@@ -193,6 +204,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         p.error("--duration must be > 0, offsets >= 0, --bins >= 1")
     if args.workers is not None and args.workers < 0 or args.batch is not None and args.batch < 1:
         p.error("--workers must be >= 0 and --batch >= 1")
+    if args.dashboard is not None and not 0 <= args.dashboard <= 65535:
+        p.error("--dashboard must be a port number (0 for any free one)")
     return args
 
 
@@ -214,8 +227,10 @@ def print_summary(agg: dict, timing: dict, info: dict, duration: float) -> None:
     print(f"\nall: {a['trials']} runs, {a['invalid']} invalid, {a['exceptions']} exceptions, success "
           f"{_fmt(a['success_rate'], '.1%')} of valid; median convergence "
           f"{_fmt(a['convergence_time_median_s'], '.2f')} s")
+    overhead = info.get("backend_overhead_per_trial_s")
     print(f"wall {timing['wall_total_s']:.1f} s ({info['backend']}, {info['workers']} workers, start-up "
-          f"{info['startup_s']:.1f} s, trials {info['run_s']:.1f} s = {timing['runs_per_s']:.2f} runs/s); per run "
+          f"{info['startup_s']:.1f} s, trials {info['run_s']:.1f} s = {timing['runs_per_s']:.2f} runs/s, backend "
+          f"overhead {_fmt(None if overhead is None else overhead * 1e3, '.1f')} ms per trial); per run "
           f"median {_fmt(timing['trial_wall_median_s'], '.3f')} s (build {_fmt(timing['trial_build_median_s'], '.3f')}"
           f" s), full {duration:g} s loop {_fmt(timing['full_duration_loop_median_s'], '.3f')} s; "
           f"{_fmt(timing['real_time_factor_per_worker'], '.1f')}× real time per worker "
@@ -264,21 +279,43 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{args.duration:g} s, rates {rates[0]:g} Hz / {rates[1]:g} Hz / {rates[2] * 1e3:g} ms, "
           f"gain {config.gain or 'scene'}, tolerance {config.tolerance or 'scene'}")
     load_before = os.getloadavg()
+    stream_path = args.stream or results_dir(args.results) / f"{args.out}.jsonl"
+    try:
+        stream = ResultStream(stream_path, config, resume=args.resume)
+    except StreamMismatch as err:
+        print(f"sweep: {err}", file=sys.stderr)
+        return 2
+    wanted = {trial_key(s) for s in specs}
+    kept = [r for r in stream.done if trial_key(r) in wanted]
+    todo = [s for s in specs if trial_key(s) not in {trial_key(r) for r in kept}]
+    if args.resume:
+        print(f"sweep: {len(kept)} trials already in {stream_path}, {len(todo)} to run")
     t0 = time.perf_counter()
-    records, info = run_all(specs, config, args.workers, args.batch, args.scheduler)
+    try:
+        with stream:
+            new, info = run_all(todo, config, args.workers, args.batch, args.scheduler, stream, args.dashboard)
+    except KeyboardInterrupt:
+        print(f"\nsweep interrupted: the finished trials are in {stream_path}; --resume runs the rest",
+              file=sys.stderr)
+        return 130
     wall = time.perf_counter() - t0
+    if info.get("dashboard"):
+        print(f"dashboard was at {info['dashboard']}")
+    records = kept + new
     order = {(s.organ, s.model, s.index): k for k, s in enumerate(specs)}
     records.sort(key=lambda r: order[(r["organ"], r["model"], r["trial"])])
 
     edges = (np.linspace(0.0, args.max_position_mm, args.bins + 1), np.linspace(0.0, args.max_angle_deg, args.bins + 1))
     agg = aggregate(records, organs, models, *edges)
-    timing = {**timing_summary(records, info, wall), "load_average_before": list(load_before),
+    timing = {**(timing_summary(new, info, wall) if new else {"wall_total_s": wall, "runs": 0}),
+              "resumed_runs": len(kept), "stream": str(stream_path), "load_average_before": list(load_before),
               "load_average_after": list(os.getloadavg())}
     json_path, png_path = write_outputs(args, config, trials, organs, models, edges, agg, timing, info, records)
 
     print()
     print_table(agg)
-    print_summary(agg, timing, info, args.duration)
+    if new:
+        print_summary(agg, timing, info, args.duration)
     print(f"wrote {json_path} and {png_path}")
     errors = [r for r in records if r["status"] == "exception"]
     if errors:
