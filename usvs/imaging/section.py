@@ -54,10 +54,10 @@ class Section:
     n_loops: int
 
 
-# Face side code: bit k set when vertex k of the face is above the plane (d > 0). For a cut face the
+# Face side code: bit k set when vertex k of the face is above the plane (d > 0); codes 1..6 are cut. For a cut face the
 # segment starts on slot START[code] and ends on slot END[code] of the face's edges, slot k being the
 # directed edge (v_k → v_{k+1}): the start edge goes from above to below in the face winding.
-_CUT = np.array([False, True, True, True, True, True, True, False])
+_ONE = np.uint8(1)
 _START = np.array([0, 0, 1, 1, 2, 0, 2, 0], dtype=np.intp)
 _END = np.array([0, 2, 0, 2, 1, 1, 0, 0], dtype=np.intp)
 
@@ -102,7 +102,7 @@ class MeshSlicer:
         d = self.vertices @ sMo[2, :3] + sMo[2, 3]
         above = (d > 0.0).view(np.uint8)
         code = above[self._f0] | (above[self._f1] << 1) | (above[self._f2] << 2)
-        cut = np.flatnonzero(_CUT[code])
+        cut = np.flatnonzero(code - _ONE < 6)  # codes 1..6 (uint8: 0 wraps to 255): not all on one side
         if cut.size == 0:
             return []
         cc = code[cut]
@@ -120,23 +120,8 @@ class MeshSlicer:
         t = (da / (da - db))[:, None]
         va = self.vertices[a]
         points = (va + t * (self.vertices[b] - va)) @ sMo[:2, :3].T + sMo[:2, 3]
-        loops = []
-        n_loops = 0
-        succ_list = succ.tolist()
-        visited = bytearray(n)
-        for first in range(n):
-            if visited[first]:
-                continue
-            order = []
-            k = first
-            while not visited[k]:
-                visited[k] = 1
-                order.append(k)
-                k = succ_list[k]
-            if k != first:
-                raise SectionError("non-manifold cut: a loop does not close")
-            n_loops += 1
-            loops.append(np.array(order, dtype=np.intp))
+        loops = _walk(succ.tolist())
+        n_loops = len(loops)
         sections = [self._make_section(points, cut, order, sMo, n_loops) for order in loops]
         sections.sort(key=lambda s: s.area, reverse=True)
         return sections
@@ -157,6 +142,37 @@ class MeshSlicer:
             contour, faces = contour[keep], faces[keep]
         normals = self.face_normals[faces] @ sMo[:3, :3].T
         return Section(contour, normals, faces, signed_area(contour), n_loops)
+
+
+def _walk(successor: list[int]) -> list[np.ndarray]:
+    """The cycles of the successor map of the cut segments (segment k is followed by successor[k]), each as the
+    (n,) segment indices in walking order, from the lowest unvisited segment.
+
+    Raises:
+        SectionError: a walk that does not come back to its first segment (a non-manifold cut).
+    """
+    n = len(successor)
+    order, k = [0], successor[0]
+    while k != 0 and len(order) < n:  # one loop through every segment: the common case, no bookkeeping
+        order.append(k)
+        k = successor[k]
+    if k == 0 and len(order) == n:
+        return [np.array(order, dtype=np.intp)]
+    loops = []
+    visited = bytearray(n)
+    for first in range(n):
+        if visited[first]:
+            continue
+        order = []
+        k = first
+        while not visited[k]:
+            visited[k] = 1
+            order.append(k)
+            k = successor[k]
+        if k != first:
+            raise SectionError("non-manifold cut: a loop does not close")
+        loops.append(np.array(order, dtype=np.intp))
+    return loops
 
 
 _SLICERS: dict[int, tuple[weakref.ref, int, MeshSlicer]] = {}
