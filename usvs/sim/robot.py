@@ -39,7 +39,11 @@ s.t. joint position limits (mink ``ConfigurationLimit``) and joint speed limits 
 regulariser: the arm has no redundancy for a 6-D probe task). All limits are boxes on Δq, so the
 default ``backend="direct"`` hands the same H, c and bounds straight to daqp as simple bounds,
 skipping qpsolvers' generic problem assembly; ``backend="mink"`` calls ``mink.solve_ik``.
-Both solve the same QP with the same solver (the tests check they agree).
+Both solve the same QP with the same solver (the tests check they agree). The direct backend first tries
+the QP's unconstrained minimiser (a 6 × 6 Cholesky solve): when it satisfies every bound and polytope row
+it is the QP's solution, and daqp runs only when a limit is active. The frame task's error and Jacobian
+are mink's own (its Lie operations), computed from the one probe Jacobian per q that the tick's singularity
+guard, target cap and IK step share.
 
 With probe speed limits (``max_linear_speed``, ``max_angular_speed`` or `ProbeIK.limit_twist`) the QP also
 bounds the probe's twist step J·Δq by polytopes inscribed in the speed balls
