@@ -194,6 +194,9 @@ class ProbeIK:
         self._probe_jacobian = np.zeros((6, 6))
         self._q_key: bytes | None = None  # the q (bytes) the configuration's kinematics are at, by `_update`
         self._jacobian_at_key: np.ndarray | None = None
+        data = self.configuration.data  # live views of what the tick reads (MjData builds a new view per access)
+        self._qpos = data.qpos
+        self._probe_xmat, self._probe_xpos = data.site_xmat[world.probe_site_id], data.site_xpos[world.probe_site_id]
         self._target_key: bytes | None = None  # the last target pose (bytes) and its mink vector (`_target_vector`)
         self._target = np.zeros(7)
 
@@ -212,7 +215,7 @@ class ProbeIK:
         """The configuration's forward kinematics at q (6,) rad float, unless they are there already: the tick
         asks for the pose, the Jacobian and the IK step at one q (the guard, the target cap, the step)."""
         key = q.tobytes()
-        if key == self._q_key and self.configuration.data.qpos.tobytes() == key:
+        if key == self._q_key and self._qpos.tobytes() == key:
             return
         self.configuration.update(q)
         self._q_key, self._jacobian_at_key = key, None
@@ -234,8 +237,7 @@ class ProbeIK:
         """(m, rad): the norms of the linear and angular parts of log(wMs(q)⁻¹ · wMs_target), the twist (6,) from
         the probe pose at q (6,) rad to the target (4, 4), by mink's Lie operations (its frame task's error)."""
         self._update(np.asarray(q, dtype=float))
-        data, sid = self.configuration.data, self.world.probe_site_id
-        frame = mink_lie.xmat_xpos_to_wxyz_xyz(data.site_xmat[sid], data.site_xpos[sid])
+        frame = mink_lie.xmat_xpos_to_wxyz_xyz(self._probe_xmat, self._probe_xpos)
         lead = mink_lie.se3_rminus(self._target_vector(wMs_target), frame)
         linear, angular = lead[:3], lead[3:]
         return math.sqrt(linear @ linear), math.sqrt(angular @ angular)
@@ -308,7 +310,8 @@ class ProbeIK:
         """Δq (6,) by the same QP handed straight to daqp (`_solve_box_qp`); None: infeasible. target: (7,) the
         frame task's target pose, mink's wxyz_xyz."""
         limit = self.twist_limit
-        residual = _frame_residual(self.frame_task, self.configuration, self.world.probe_site_id, jacobian, target)
+        frame = mink_lie.xmat_xpos_to_wxyz_xyz(self._probe_xmat, self._probe_xpos)
+        residual = _frame_residual(self.frame_task, frame, jacobian, target)
         return self._solve_box_qp(q, residual, True, self._v_max * dt, None if limit is None else (jacobian, dt, limit),
                                   self.acceleration_limit.bounds(dt))
 
@@ -483,13 +486,11 @@ def _wxyz_xyz(T: np.ndarray) -> np.ndarray:
     return wxyz_xyz
 
 
-def _frame_residual(task: mink.FrameTask, configuration: mink.Configuration, site_id: int, jacobian: np.ndarray,
+def _frame_residual(task: mink.FrameTask, frame: np.ndarray, jacobian: np.ndarray,
                     target: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """mink's ``FrameTask.compute_qp_residual`` (its error, Jacobian and weights, by mink's own Lie operations) for
-    the probe site at the configuration, given its body Jacobian (6, 6) there and the target (7,) wxyz_xyz:
-    the same numbers without computing the Jacobian a second time."""
-    data = configuration.data
-    frame = mink_lie.xmat_xpos_to_wxyz_xyz(data.site_xmat[site_id], data.site_xpos[site_id])
+    the probe site at pose `frame` (7,) wxyz_xyz (as mink reads it from the configuration), given its body
+    Jacobian (6, 6) there and the target (7,): the same numbers without computing the Jacobian a second time."""
     error = mink_lie.se3_rminus(target, frame)
     task_jacobian = -mink_lie.se3_jlog(mink_lie.se3_inverse_multiply(target, frame)) @ jacobian
     return task._weighted_residual(error, task_jacobian)
