@@ -28,7 +28,7 @@ OpenCV runs single-threaded (`cv2.setNumThreads(1)`). The machine is shared: com
 run, not absolute times across runs.
 
     python benchmarks/speed.py [--repeats 5] [--loop-repeats 9] [--duration 10] [--bmode-duration 4]
-                               [--ratio-repeats 3] [--results DIR]
+                               [--ratio-repeats 3] [--ratios-only] [--results DIR]
 
 Prints the tables and writes speed.json in the results folder (default benchmarks/results here).
 """
@@ -114,6 +114,7 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds per loop run")
     parser.add_argument("--bmode-duration", type=float, default=4.0, help="simulated seconds per B-mode run")
     parser.add_argument("--ratio-repeats", type=int, default=3, help="repeats of each floor-ratio run (best CPU)")
+    parser.add_argument("--ratios-only", action="store_true", help="only the ratios to the physics floor")
     add_results_option(parser)
     args = parser.parse_args()
     cv2.setNumThreads(1)
@@ -125,6 +126,9 @@ def main() -> None:
         tmp = Path(tmpdir)
         ratios = floor_ratios(tmp, args.duration, args.bmode_duration, args.ratio_repeats)
         print_ratios(ratios)
+        if args.ratios_only:
+            print("wrote", write_results("speed", {"floor_ratios": ratios, "duration_s": args.duration}, args.results))
+            return
         instrumented = {name: instrumented_run(overrides, record, tmp)
                         for name, (overrides, record) in configs.items()}
         frames = instrumented["250 Hz IK, no recording"][0]
