@@ -63,22 +63,26 @@ def wrapper_overhead_us(repeats: int) -> float:
 
 
 class MujocoShim:
-    """Stands in for the `mujoco` module inside usvs.sim.robot: mj_step timed, everything else forwarded."""
+    """Stands in for the `mujoco` module inside usvs.sim.robot: mj_step (and its halves) timed, everything
+    else forwarded."""
 
-    def __init__(self, mj_step: Callable) -> None:
-        self.mj_step = mj_step
+    def __init__(self, mj_step: Callable, mj_step1: Callable, mj_step2: Callable) -> None:
+        self.mj_step, self.mj_step1, self.mj_step2 = mj_step, mj_step1, mj_step2
 
     def __getattr__(self, name: str) -> object:
         return getattr(mujoco, name)
 
 
-#: Module-level names the loop's parts call, by module, timed in the instrumented run: the per-frame step,
-#: the arm driver and the twist tracker (whose ``mujoco`` is replaced by `MujocoShim`).
-PATCHED_NAMES: dict[ModuleType, tuple[str, ...]] = {
-    usvs.sim.step: ("polygon_moments", "probe_pose", "flange_pose", "measured_twist", "joint_positions", "inverse",
-                    "FrameRecord"),
+#: Module-level names the loop's parts call, by module (and two methods, by class), timed in the instrumented
+#: run: the per-frame step, the arm driver and its singularity guard, the twist tracker (whose ``mujoco`` is
+#: replaced by `MujocoShim`) and its target cap.
+PATCHED_NAMES: dict[ModuleType | type, tuple[str, ...]] = {
+    usvs.sim.step: ("polygon_moments", "probe_pose", "flange_pose", "probe_and_flange_poses", "measured_twist",
+                    "joint_positions", "inverse", "FrameRecord"),
     usvs.sim.driver: ("rate_limited",),
+    usvs.sim.driver.ArmDriver: ("singularity_scale",),
     usvs.sim.robot: ("send_joint_targets", "twist_exp"),
+    usvs.sim.robot.TwistTracker: ("_capped",),
 }
 
 
@@ -109,10 +113,12 @@ def _patched(timers: Timers) -> Iterator[None]:
         def __post_init__(self) -> None:
             super().__post_init__()
             self.check = timers.wrap("safety check", super().check)
+            self.check_computed = timers.wrap("safety check (computed)", super().check_computed)
 
     for (module, name), value in timed.items():
         setattr(module, name, timers.wrap(name, value))
-    usvs.sim.robot.mujoco = MujocoShim(timers.wrap("mj_step", mujoco.mj_step))
+    usvs.sim.robot.mujoco = MujocoShim(timers.wrap("mj_step", mujoco.mj_step), timers.wrap("mj_step1", mujoco.mj_step1),
+                                       timers.wrap("mj_step2", mujoco.mj_step2))
     usvs.sim.loop.SafetyMonitor = TimedMonitor
     try:
         yield
@@ -148,14 +154,23 @@ IN_LOOP = {
     "paper L̂ (eqs 7, 20-23)": ("interaction",),
     "control law (eq 28)": ("law.twist",),
     "pose estimate (FK + eq 27)": ("flange_pose", "estimator.sMo"),
-    "frame glue (step.py, per image)": ("probe_pose", "inverse", "measured_twist", "feature_error", "error_norm",
+    "frame glue (step.py, per image)": ("probe_pose", "probe_and_flange_poses", "inverse", "measured_twist",
+                                        "feature_error", "error_norm",
                                         "law.interaction", "joint_positions", "FrameRecord"),
     "IK step (ProbeIK.step)": ("ik.step",),
-    "tick glue (driver.py, per IK tick)": ("rate_limited", "send_joint_targets"),
+    "tick glue (driver.py, per IK tick)": ("rate_limited", "send_joint_targets", "singularity_scale", "_capped"),
     "twist_exp (held twist)": ("twist_exp",),
-    "physics step (mj_step)": ("mj_step",),
-    "safety check (SafetyMonitor.check)": ("safety check",),
+    "physics step (mj_step)": ("mj_step", "mj_step1", "mj_step2"),
+    "safety check (SafetyMonitor.check)": ("safety check", "safety check (computed)"),
     "record one frame (geometric)": ("record frame",),
+}
+
+
+#: Budget items whose calls are the sum of several names' (a physics step is one mj_step or one mj_step2; a safety
+#: check one check or one check_computed); the others count the most frequent of their names.
+COUNTED_BY = {
+    "physics step (mj_step)": ("mj_step", "mj_step2"),
+    "safety check (SafetyMonitor.check)": ("safety check", "safety check (computed)"),
 }
 
 
@@ -167,7 +182,9 @@ def where_the_time_goes(rows: dict[str, dict], timers: Timers, sim_s: float, ins
     for name, parts in IN_LOOP.items():
         if name == "record one frame (geometric)" and not record:
             continue
-        calls = timers.calls.get(parts[0], 0) / sim_s
+        counted = COUNTED_BY.get(name)
+        calls = (sum(timers.calls.get(p, 0) for p in counted) if counted
+                 else max(timers.calls.get(p, 0) for p in parts)) / sim_s
         items[name] = {
             "calls_per_sim_s": calls,
             "isolated_us_per_sim_s": calls * rows[name]["median_us"],

@@ -39,7 +39,11 @@ s.t. joint position limits (mink ``ConfigurationLimit``) and joint speed limits 
 regulariser: the arm has no redundancy for a 6-D probe task). All limits are boxes on Δq, so the
 default ``backend="direct"`` hands the same H, c and bounds straight to daqp as simple bounds,
 skipping qpsolvers' generic problem assembly; ``backend="mink"`` calls ``mink.solve_ik``.
-Both solve the same QP with the same solver (the tests check they agree).
+Both solve the same QP with the same solver (the tests check they agree). The direct backend first tries
+the QP's unconstrained minimiser (a 6 × 6 Cholesky solve): when it satisfies every bound and polytope row
+it is the QP's solution, and daqp runs only when a limit is active. The frame task's error and Jacobian
+are mink's own (its Lie operations), computed from the one probe Jacobian per q that the tick's singularity
+guard, target cap and IK step share.
 
 With probe speed limits (``max_linear_speed``, ``max_angular_speed`` or `ProbeIK.limit_twist`) the QP also
 bounds the probe's twist step J·Δq by polytopes inscribed in the speed balls
@@ -57,6 +61,7 @@ task's pull, balanced), so a zero twist leaves the arm exactly where it is.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Literal
 
@@ -65,10 +70,18 @@ import mink
 import mujoco
 import numpy as np
 import numpy.typing as npt
+from mink.lie import _lie_ops_c as mink_lie
+from scipy.linalg.lapack import dposv
 
 from usvs.errors import NumericalFault, UsvsError
 from usvs.geometry import inverse, make_pose, pose_error, twist_exp, twist_log
-from usvs.sim.motion_limits import JointAccelerationLimit, ProbeTwistLimit, twist_rows
+from usvs.sim.motion_limits import (
+    BALL_DIRECTIONS,
+    BALL_INSCRIBED_RATIO,
+    JointAccelerationLimit,
+    ProbeTwistLimit,
+    twist_rows,
+)
 from usvs.sim.world import World, WorldError, joint_positions
 
 UR5E_MAX_JOINT_SPEED = np.pi
@@ -83,6 +96,10 @@ JOINT_RAMP_TIME_S = 0.25
 """s: the IK's joint acceleration limit takes a joint from rest to its speed limit in no less than this."""
 LEAD_TIME_S = 0.04
 """s: the tracker's target pose leads the IK's pose by at most this much motion at the probe speed limits."""
+LEAD_CHECK_MARGIN = 1e-6
+"""The target cap's quick look (mink's log, `ProbeIK.lead_norms`) passes a target as it is only this far (relative)
+inside the cap; nearer, the cap's own log (`usvs.geometry.twist_log`) decides, so the two logs' rounding never
+changes a decision."""
 POSTURE_TIME_S = 2.0
 """s: time constant of the posture task (its gain is dt / POSTURE_TIME_S per step). The arm has no redundancy
 for the probe task, so the posture only pulls where the frame task is blind: in the null directions of a
@@ -175,6 +192,13 @@ class ProbeIK:
         self._diag = np.diag_indices(6)
         self._no_rows = np.zeros((0, 6))
         self._probe_jacobian = np.zeros((6, 6))
+        self._q_key: bytes | None = None  # the q (bytes) the configuration's kinematics are at, by `_update`
+        self._jacobian_at_key: np.ndarray | None = None
+        data = self.configuration.data  # live views of what the tick reads (MjData builds a new view per access)
+        self._qpos = data.qpos
+        self._probe_xmat, self._probe_xpos = data.site_xmat[world.probe_site_id], data.site_xpos[world.probe_site_id]
+        self._target_key: bytes | None = None  # the last target pose (bytes) and its mink vector (`_target_vector`)
+        self._target = np.zeros(7)
 
     def limit_twist(self, max_linear_speed: float | None, max_angular_speed: float | None) -> None:
         """Bound the probe twist step of every `step`: ‖J_v Δq‖ ≤ v·dt and ‖J_ω Δq‖ ≤ ω·dt by inscribed
@@ -187,19 +211,51 @@ class ProbeIK:
         self.twist_limit = limit
 
     # ------------------------------------------------------------------ kinematics
+    def _update(self, q: np.ndarray) -> None:
+        """The configuration's forward kinematics at q (6,) rad float, unless they are there already: the tick
+        asks for the pose, the Jacobian and the IK step at one q (the guard, the target cap, the step)."""
+        key = q.tobytes()
+        if key == self._q_key and self._qpos.tobytes() == key:
+            return
+        self.configuration.update(q)
+        self._q_key, self._jacobian_at_key = key, None
+
+    def _jacobian(self) -> np.ndarray:
+        """(6, 6) mink's body Jacobian of the probe site at the configuration's q (computed once per q)."""
+        if self._jacobian_at_key is None:
+            self._jacobian_at_key = self.configuration.get_frame_jacobian(self.world.probe_site_id, "site")
+        return self._jacobian_at_key
+
     def forward(self, q: np.ndarray) -> np.ndarray:
         """wMs (4, 4): probe pose at joint angles q (6,) rad, by the IK's own forward kinematics."""
-        self.configuration.update(np.asarray(q, dtype=float))
+        self._update(np.asarray(q, dtype=float))
         data = self.configuration.data
         sid = self.world.probe_site_id
         return make_pose(data.site_xmat[sid].reshape(3, 3), data.site_xpos[sid])
+
+    def lead_norms(self, q: np.ndarray, wMs_target: np.ndarray) -> tuple[float, float]:
+        """(m, rad): the norms of the linear and angular parts of log(wMs(q)⁻¹ · wMs_target), the twist (6,) from
+        the probe pose at q (6,) rad to the target (4, 4), by mink's Lie operations (its frame task's error)."""
+        self._update(np.asarray(q, dtype=float))
+        frame = mink_lie.xmat_xpos_to_wxyz_xyz(self._probe_xmat, self._probe_xpos)
+        lead = mink_lie.se3_rminus(self._target_vector(wMs_target), frame)
+        linear, angular = lead[:3], lead[3:]
+        return math.sqrt(linear @ linear), math.sqrt(angular @ angular)
+
+    def _target_vector(self, wMs_target: np.ndarray) -> np.ndarray:
+        """(7,) mink's wxyz_xyz of the target pose (4, 4), converted once per target (the cap looks, the step
+        solves)."""
+        key = wMs_target.tobytes()
+        if key != self._target_key:
+            self._target_key, self._target = key, _wxyz_xyz(wMs_target)
+        return self._target
 
     def probe_jacobian(self, q: np.ndarray | None = None) -> np.ndarray:
         """(6, 6) body Jacobian of the probe site in {s} (rows v, ω) at q (6,) rad; None: at the q of the
         last `step` or `probe_jacobian` call (a copy)."""
         if q is not None:
-            self.configuration.update(np.asarray(q, dtype=float))
-            self._probe_jacobian = self.configuration.get_frame_jacobian(self.world.probe_site_id, "site")
+            self._update(np.asarray(q, dtype=float))
+            self._probe_jacobian = self._jacobian()
         return self._probe_jacobian.copy()
 
     # ------------------------------------------------------------------ control rate
@@ -224,23 +280,25 @@ class ProbeIK:
         if not dt > 0.0:
             raise ValueError(f"dt must be > 0 s, got {dt}")
         q = np.asarray(q, dtype=float)
-        self.configuration.update(q)
-        self.frame_task.transform_target_to_world = _se3(wMs_target)
+        self._update(q)
+        target = self._target_vector(np.asarray(wMs_target, dtype=float)).copy()
+        if self.backend == "mink":
+            self.frame_task.transform_target_to_world = mink.SE3(wxyz_xyz=target)
         self.posture_task.gain = min(1.0, dt / POSTURE_TIME_S)
-        self._probe_jacobian = jacobian = self.configuration.get_frame_jacobian(self.world.probe_site_id, "site")
+        self._probe_jacobian = jacobian = self._jacobian()
         self.acceleration_limit.last_step = None if last_step is None else np.asarray(last_step, dtype=float)
         solve = self._solve_mink if self.backend == "mink" else self._solve_direct
-        delta_q = solve(q, jacobian, dt)
+        delta_q = solve(q, jacobian, dt, target)
         if delta_q is None and last_step is not None:
             self.acceleration_limit.last_step = None
-            delta_q = solve(q, jacobian, dt)
+            delta_q = solve(q, jacobian, dt, target)
         if delta_q is None:
             raise IKFailure(_failure_message(q, wMs_target, dt, "daqp found no solution"))
         return q + delta_q
 
-    def _solve_mink(self, q: np.ndarray, jacobian: np.ndarray, dt: float) -> np.ndarray | None:
+    def _solve_mink(self, q: np.ndarray, jacobian: np.ndarray, dt: float, target: np.ndarray) -> np.ndarray | None:
         """Δq (6,) by ``mink.solve_ik`` with every limit (the acceleration limit while active); None: infeasible."""
-        del q, jacobian  # in the configuration already
+        del q, jacobian, target  # in the configuration and the frame task already
         try:
             velocity = mink.solve_ik(self.configuration, [self.frame_task, self.posture_task], dt, solver="daqp",
                                      limits=[*self.limits, self.acceleration_limit])
@@ -248,30 +306,37 @@ class ProbeIK:
             return None
         return velocity * dt
 
-    def _solve_direct(self, q: np.ndarray, jacobian: np.ndarray, dt: float) -> np.ndarray | None:
-        """Δq (6,) by the same QP handed straight to daqp (`_solve_box_qp`); None: infeasible."""
+    def _solve_direct(self, q: np.ndarray, jacobian: np.ndarray, dt: float, target: np.ndarray) -> np.ndarray | None:
+        """Δq (6,) by the same QP handed straight to daqp (`_solve_box_qp`); None: infeasible. target: (7,) the
+        frame task's target pose, mink's wxyz_xyz."""
         limit = self.twist_limit
-        rows = None if limit is None else twist_rows(jacobian, dt, limit.max_linear, limit.max_angular)
-        return self._solve_box_qp(q, self.frame_task, True, self._v_max * dt, rows, self.acceleration_limit.bounds(dt))
+        frame = mink_lie.xmat_xpos_to_wxyz_xyz(self._probe_xmat, self._probe_xpos)
+        residual = _frame_residual(self.frame_task, frame, jacobian, target)
+        return self._solve_box_qp(q, residual, True, self._v_max * dt, None if limit is None else (jacobian, dt, limit),
+                                  self.acceleration_limit.bounds(dt))
 
     def _solve_box_qp(
-        self, q: np.ndarray, frame_task: mink.FrameTask, posture: bool, step_bound: np.ndarray,
-        rows: tuple[np.ndarray, np.ndarray] | None = None,
+        self, q: np.ndarray, residual: tuple[np.ndarray, np.ndarray, float], posture: bool, step_bound: np.ndarray,
+        twist: tuple[np.ndarray, float, ProbeTwistLimit] | None = None,
         step_box: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray | None:
-        """mink's IK QP with box limits (and general rows −b ≤ A·Δq ≤ b), solved by daqp; None when infeasible.
+        """mink's IK QP with box limits (and the probe twist rows), solved by daqp; None when infeasible.
 
         The terms ``mink.solve_ik`` stacks, written out for hinge joints:
         H = W_fᵀW_f + diag(c_p²) + (μ_f + μ_p + 10⁻¹²) I and c = −W_fᵀẽ_f + c_p²·g_p·(q − q_home),
-        with (W_f, ẽ_f, μ_f) the frame task's own weighted residual (``compute_qp_residual``,
+        with residual = (W_f, ẽ_f, μ_f) the frame task's own weighted residual (``compute_qp_residual``,
         mink's error and Jacobian), c_p, g_p the posture task's cost and gain (its Jacobian is
         the identity, its error q − q_home); bounds
         max(−step_bound, g·(q_min − q)) ≤ Δq ≤ min(step_bound, g·(q_max − q)) are mink's
-        ConfigurationLimit and VelocityLimit rows (step_bound = v_max·dt); rows = (A, b): the probe
-        twist polytopes (`usvs.sim.motion_limits.twist_rows`, mink's ``ProbeTwistLimit``); step_box =
+        ConfigurationLimit and VelocityLimit rows (step_bound = v_max·dt); twist = (J, dt, limit): the probe
+        twist polytopes −b ≤ A·Δq ≤ b (`usvs.sim.motion_limits.twist_rows`, mink's ``ProbeTwistLimit``); step_box =
         (lower, upper): more bounds on Δq (``JointAccelerationLimit.bounds``).
+
+        Fast path of the differential step (posture on), the same QP: H is positive definite, so when the
+        unconstrained minimiser −H⁻¹c (Cholesky) satisfies every bound and row it is the QP's solution; daqp is
+        called only when one would be violated (the two agree to ~1e-11 rad).
         """
-        weighted_jacobian, weighted_error, mu = frame_task.compute_qp_residual(self.configuration)
+        weighted_jacobian, weighted_error, mu = residual
         H = weighted_jacobian.T @ weighted_jacobian
         c = weighted_error @ weighted_jacobian
         c *= -1.0
@@ -294,12 +359,15 @@ class ProbeIK:
         lower = np.maximum(-step_bound, self._gain_q_lower - gq)
         if step_box is not None:
             lower, upper = np.maximum(lower, step_box[0]), np.minimum(upper, step_box[1])
-            if np.any(lower > upper):
+            if (lower > upper).any():
                 return None
-        if rows is None:
+        x = _unconstrained_if_feasible(H, c, lower, upper, twist) if posture else None
+        if x is not None:  # (the static IK keeps daqp alone: its start pose is the run's first frame, bit for bit)
+            return x
+        if twist is None:
             x, _, exitflag, _ = daqp.solve(H, c, self._no_rows, upper, lower)
         else:
-            A, b = rows
+            A, b = twist_rows(twist[0], twist[1], twist[2].max_linear, twist[2].max_angular)
             x, _, exitflag, _ = daqp.solve(H, c, A, np.concatenate([upper, b]), np.concatenate([lower, -b]))
         if exitflag not in _DAQP_OPTIMAL:
             return None
@@ -366,7 +434,7 @@ class ProbeIK:
             err_m, err_rad = pose_error(self.forward(q), wMs_target)
             if err_m <= tol_m and err_rad <= tol_rad:
                 return self._polish(q, wMs_target, bound, err_m, err_rad)
-            delta_q = self._solve_box_qp(q, self._pose_task, False, bound)
+            delta_q = self._solve_box_qp(q, self._pose_task.compute_qp_residual(self.configuration), False, bound)
             if delta_q is None:
                 break
             q = q + delta_q
@@ -381,7 +449,7 @@ class ProbeIK:
         self, q: np.ndarray, wMs_target: np.ndarray, bound: np.ndarray, err_m: float, err_rad: float
     ) -> np.ndarray:
         """One more Gauss-Newton step once within tolerance (quadratic convergence: far below it)."""
-        delta_q = self._solve_box_qp(q, self._pose_task, False, bound)
+        delta_q = self._solve_box_qp(q, self._pose_task.compute_qp_residual(self.configuration), False, bound)
         if delta_q is None:
             return q
         q_next = q + delta_q
@@ -407,10 +475,42 @@ def _checked_arguments(world: World, backend: str, max_joint_speed: float | npt.
 
 def _se3(T: np.ndarray) -> mink.SE3:
     """mink SE3 from a 4x4 pose (MuJoCo's fast matrix → wxyz quaternion)."""
+    return mink.SE3(wxyz_xyz=_wxyz_xyz(T))
+
+
+def _wxyz_xyz(T: np.ndarray) -> np.ndarray:
+    """(7,) mink's pose vector (wxyz quaternion, position) of a 4x4 pose, by MuJoCo's matrix → quaternion."""
     wxyz_xyz = np.empty(7)
     mujoco.mju_mat2Quat(wxyz_xyz[:4], np.ascontiguousarray(T[:3, :3]).ravel())
     wxyz_xyz[4:] = T[:3, 3]
-    return mink.SE3(wxyz_xyz=wxyz_xyz)
+    return wxyz_xyz
+
+
+def _frame_residual(task: mink.FrameTask, frame: np.ndarray, jacobian: np.ndarray,
+                    target: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """mink's ``FrameTask.compute_qp_residual`` (its error, Jacobian and weights, by mink's own Lie operations) for
+    the probe site at pose `frame` (7,) wxyz_xyz (as mink reads it from the configuration), given its body
+    Jacobian (6, 6) there and the target (7,): the same numbers without computing the Jacobian a second time."""
+    error = mink_lie.se3_rminus(target, frame)
+    task_jacobian = -mink_lie.se3_jlog(mink_lie.se3_inverse_multiply(target, frame)) @ jacobian
+    return task._weighted_residual(error, task_jacobian)
+
+
+def _unconstrained_if_feasible(H: np.ndarray, c: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                               twist: tuple[np.ndarray, float, ProbeTwistLimit] | None) -> np.ndarray | None:
+    """x = −H⁻¹c (6,) by Cholesky (LAPACK dposv) when it lies within lower ≤ x ≤ upper and, with twist = (J, dt,
+    limit), its probe twist step J·x within the speed polytopes (`twist_rows`): then it solves the QP
+    min ½xᵀHx + cᵀx under those limits. None when a limit would be violated (or H is not positive definite)."""
+    _, x, info = dposv(H, -c)
+    if info != 0 or not ((x >= lower).all() and (x <= upper).all()):
+        return None
+    if twist is not None:
+        jacobian, dt, limit = twist
+        step = jacobian @ x
+        if (abs(BALL_DIRECTIONS @ step[:3]).max() > BALL_INSCRIBED_RATIO * limit.max_linear * dt
+                or abs(BALL_DIRECTIONS @ step[3:]).max() > BALL_INSCRIBED_RATIO * limit.max_angular * dt):
+            return None
+    return x
 
 
 def _failure_message(q: np.ndarray, wMs_target: np.ndarray, dt: float, why: str) -> str:
@@ -443,7 +543,7 @@ def send_joint_targets(
     """
     ctrl = q_target if qdot_target is None else q_target + world.servo_lag * qdot_target
     if last_ctrl is not None and max_step is not None:
-        ctrl = np.clip(ctrl, last_ctrl - max_step, last_ctrl + max_step)
+        ctrl = np.minimum(np.maximum(ctrl, last_ctrl - max_step), last_ctrl + max_step)  # np.clip, bit for bit
     world.data.ctrl[world.actuator_ids] = ctrl
     return ctrl
 
@@ -514,12 +614,18 @@ class TwistTracker:
         self._displacement = twist_exp(self.twist * self.control_dt)
 
     def tick(self, before_step: Callable[[], None] | None = None,
-             after_step: Callable[[], None] | None = None) -> None:
+             after_step: Callable[[], None] | None = None,
+             after_step_computed: Callable[[], None] | None = None) -> None:
         """One control period: advance the target pose, IK step, actuate, step the physics.
 
         Args:
             before_step, after_step: optional calls around every physics step (e.g. moving the organ,
                 a safety check); without them the physics is stepped in one ``mj_step`` call.
+            after_step_computed: the same check as after_step for a state whose positions and velocities
+                MuJoCo has just computed (`usvs.sim.monitor.SafetyMonitor.check_computed`): then every physics
+                step but the first runs as ``mj_step1`` (the last step's result computed), that check,
+                before_step, ``mj_step2`` — the same trajectory, bit for bit, without computing the kinematics
+                twice — and after_step checks the last step's result.
 
         Raises:
             IKFailure: from ``ik.step``; ValueError: a non-finite joint target (never sent to the
@@ -527,7 +633,7 @@ class TwistTracker:
         """
         wMs_target = self._capped(self.wMs_target @ self._displacement)
         q_next = self.ik.step(self.q_target, wMs_target, self.control_dt, self.last_step)
-        if not np.all(np.isfinite(q_next)):
+        if not math.isfinite(sum(q_next.tolist())):  # NaN and inf propagate into the sum
             raise NumericalFault(f"non-finite joint target {q_next}")
         step = q_next - self.q_target
         qdot = step / self.control_dt if self.velocity_feedforward else None
@@ -537,12 +643,21 @@ class TwistTracker:
         if before_step is None and after_step is None:
             mujoco.mj_step(model, data, nstep=self.n_physics)
             return
-        for _ in range(self.n_physics):
+        for k in range(self.n_physics):
+            if k > 0 and after_step_computed is not None:
+                mujoco.mj_step1(model, data)
+                after_step_computed()
+                if before_step is not None:
+                    before_step()
+                mujoco.mj_step2(model, data)
+                continue
+            if k > 0 and after_step is not None:
+                after_step()
             if before_step is not None:
                 before_step()
             mujoco.mj_step(model, data)
-            if after_step is not None:
-                after_step()
+        if after_step is not None:
+            after_step()
 
     def _capped(self, wMs_target: np.ndarray) -> np.ndarray:
         """The target pose, pulled back to at most LEAD_TIME_S of motion at the probe speed limits ahead of the
@@ -551,10 +666,14 @@ class TwistTracker:
         limit = self.ik.twist_limit
         if limit is None:
             return wMs_target
+        v_cap, w_cap = limit.max_linear * LEAD_TIME_S, limit.max_angular * LEAD_TIME_S
+        v, w = self.ik.lead_norms(self.q_target, wMs_target)  # quick look, by mink's Lie operations
+        if v <= (1.0 - LEAD_CHECK_MARGIN) * v_cap and w <= (1.0 - LEAD_CHECK_MARGIN) * w_cap:
+            return wMs_target
         wMs = self.ik.forward(self.q_target)
         lead = twist_log(inverse(wMs) @ wMs_target)
-        v, w = np.linalg.norm(lead[:3]), np.linalg.norm(lead[3:])
-        v_cap, w_cap = limit.max_linear * LEAD_TIME_S, limit.max_angular * LEAD_TIME_S
+        linear, angular = lead[:3], lead[3:]
+        v, w = math.sqrt(linear @ linear), math.sqrt(angular @ angular)  # = np.linalg.norm, bit for bit
         if v <= v_cap and w <= w_cap:
             return wMs_target
         lead[:3] *= min(1.0, v_cap / v) if v > 0.0 else 1.0
