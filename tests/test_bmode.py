@@ -1,9 +1,11 @@
 """B-mode simulation: pixel convention, exact rasterisation, speckle physics (determinism, Rayleigh
-statistics, coherent motion with the tissue, out-of-plane decorrelation), specular echo,
-attenuation, shadowing, water."""
+statistics, coherent motion with the tissue, out-of-plane decorrelation), tissue-fixed speckle generated on
+demand, the PSF against its beam model, specular echo, attenuation along the beam, shadowing, water, a
+scanner-like TGC computed from the image only, presets and budgets."""
 
 from __future__ import annotations
 
+import inspect
 from typing import NamedTuple
 
 import numpy as np
@@ -11,25 +13,38 @@ import pytest
 from matplotlib.path import Path
 from scipy.spatial.transform import Rotation
 
+from usvs import limits
 from usvs.geometry import make_pose
+from usvs.imaging import beam
 from usvs.imaging.bmode import (
     ELEVATION_CUTOFF,
     BmodeParams,
     SpeckleField,
+    depth_gain_db,
     envelope,
     inside_mask,
+    log_compress,
     pixel_to_plane,
     pixel_to_probe,
     plane_to_pixel,
     probe_to_pixel,
+    raw_envelope,
     render_bmode,
+    tissue_speckle,
 )
 from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals
+from usvs.imaging.medium import preset_frequency_mhz, scanner_defaults
+from usvs.imaging.speckle import TissueSpeckle
+from usvs.scene.schema import BMode
 
 AXES = np.array([0.0056, 0.008, 0.0165])  # the paper's egg-shaped phantom, estimated (section IV-B)
 SMALL = BmodeParams(width_px=120, depth_px=140)  # 24 × 28 mm: fast tests
-CLEAN = BmodeParams(width_px=120, depth_px=140, noise_std=0.0, boundary_echo=0.0,
-                    attenuation_db_cm_mhz=0.0)
+CLEAN = BmodeParams(width_px=120, depth_px=140, noise_std=0.0, specular_scale=0.0, attenuation_db_cm_mhz=0.0,
+                    tgc=False)
+#: Soft tissue everywhere (no organ wall, no losses, no noise, no TGC), 24 × 28 mm.
+TISSUE = BmodeParams(**{**scanner_defaults("soft_tissue", 0.024, 0.028), "noise_std": 0.0, "tgc": False,
+                        "specular_scale": 0.0, "attenuation_db_cm_mhz": 0.0, "medium_attenuation_db_cm_mhz": 0.0,
+                        "medium_echo_db": 0.0, "pixel_size_m": 0.0002, "width_px": 120, "depth_px": 140})
 
 
 class Cut(NamedTuple):
@@ -111,7 +126,7 @@ def test_image_shape_and_water_only_image():
     image = render_bmode(None, OBLIQUE, SMALL, SpeckleField.for_ellipsoid(AXES, seed=1))
     assert image.shape == (SMALL.depth_px, SMALL.width_px) and image.dtype == np.uint8
     assert image.mean() < 20  # anechoic water: only electronic noise, near black
-    env = envelope(None, OBLIQUE, SMALL, SpeckleField.for_ellipsoid(AXES, seed=1))
+    env = raw_envelope(None, OBLIQUE, SMALL, SpeckleField.for_ellipsoid(AXES, seed=1))
     # Electronic noise rms (tissue-rms units) as specified, away from the zero-padded borders.
     assert np.sqrt(np.mean(env[10:-10, 10:-10] ** 2)) == pytest.approx(SMALL.noise_std, rel=0.15)
     silent = BmodeParams(width_px=120, depth_px=140, noise_std=0.0)
@@ -131,13 +146,15 @@ def test_speckle_is_deterministic_per_seed(field):
 
 def test_fully_developed_speckle_is_rayleigh():
     """Envelope statistics inside tissue: Rayleigh (SNR mean/std = 1.913, log-compressed spread
-    5.57 dB), unit mean power. 40 scatterers/mm³ is about 12 per −6 dB resolution cell, the usual
-    criterion for fully developed speckle; the finite density lowers the SNR by a few hundredths."""
+    5.57 dB), unit mean power (the rms is normalised row by row for the local PSF). Ten scatterers per
+    −6 dB resolution cell, the usual criterion for fully developed speckle; the finite density lowers the
+    SNR by a few hundredths."""
     section = cut(AXES, OBLIQUE)
     tissue = interior(inside_mask(section.contour, CLEAN), 4)
+    dense = BmodeParams(**{**CLEAN.__dict__, "scatterers_per_cell": 10.0})
     snr, power, spread = [], [], []
     for seed in range(4):
-        e = envelope(section, OBLIQUE, CLEAN, SpeckleField.for_ellipsoid(AXES, seed=seed))[tissue]
+        e = envelope(section, OBLIQUE, dense, tissue_speckle(dense, seed))[tissue]
         snr.append(e.mean() / e.std())
         power.append(np.mean(e**2))
         spread.append(np.std(20 * np.log10(e)))
@@ -162,6 +179,53 @@ def test_speckle_moves_with_the_tissue(field):
     assert fixed < 0.3
 
 
+def test_tissue_speckle_is_fixed_to_the_tissue_after_a_probe_translation():
+    """Tissue everywhere (the on-demand field): the same tissue point shows the same speckle after an
+    in-plane probe translation, over the whole image (organ-free medium), and only there. Laterally the
+    speckle is identical; in depth the PSF and the scatterer thinning (`TissueSpeckle.slab`) change with
+    depth, so it stays correlated but not identical (≈ 0.95 at 0.2 mm, ≈ 0.8 at 1 mm)."""
+    p = TISSUE.pixel_size_m
+    s0 = pose((0.2, -0.3, 0.4), (0.0, 0.014, 0.0))
+    a = render_bmode(None, s0, TISSUE, tissue_speckle(TISSUE, 3))
+    v, u = np.mgrid[10:TISSUE.depth_px - 15, 15:TISSUE.width_px - 10]
+    for (du, dv), least in (((-6, 0), 0.999), ((0, 1), 0.9), ((-6, 5), 0.7)):
+        b = render_bmode(None, translated(s0, (du * p, dv * p, 0.0)), TISSUE, tissue_speckle(TISSUE, 3))  # fresh
+        assert correlation(a[v, u], b[v + dv, u + du]) > least, (du, dv)
+        assert abs(correlation(a[v, u], b[v, u])) < 0.2
+    assert 60 < a.mean() < 200  # tissue, not water
+
+
+def test_on_demand_blocks_do_not_depend_on_the_cache_or_the_request_order():
+    """A block's scatterers are a function of (seed, block index): a small pool that evicts, other
+    requests first, or generating afresh gives the same scatterers; another seed gives others."""
+    big = TissueSpeckle(5, 4e9)
+    small = TissueSpeckle(5, 4e9, pool_elements=big.per_block * 40)
+    affine = np.hstack([Rotation.from_rotvec((0.4, 0.1, -0.7)).as_matrix(), [[0.001], [0.002], [-0.0005]]])
+    box = (-0.006, 0.006, 0.0, 0.01)
+    for shift in (0.02, -0.03, 0.05):  # fill and churn the small pool elsewhere first
+        small.slab(affine + np.array([[0, 0, 0, shift]] * 3), 0.001, box)
+    P1, A1 = big.slab(affine, 0.001, box)
+    P2, A2 = small.slab(affine, 0.001, box)
+    o1, o2 = np.lexsort(P1), np.lexsort(P2)
+    assert len(A1) > 500
+    np.testing.assert_array_equal(P1[:, o1], P2[:, o2])
+    np.testing.assert_array_equal(A1[o1], A2[o2])
+    assert np.mean(np.abs(A1) ** 2) == pytest.approx(1.0, rel=0.1)
+    density = len(A1) / (0.012 * 0.01 * 0.002)
+    assert density == pytest.approx(big.density_per_m3, rel=0.1)
+    P3, _ = TissueSpeckle(6, 4e9).slab(affine, 0.001, box)
+    assert not np.array_equal(np.sort(P3[0]), np.sort(P1[0]))
+
+
+def test_speckle_budget_refuses_before_allocating():
+    """A request over the budget raises BudgetError (naming the field) before any block is generated."""
+    field = TissueSpeckle(0, 4e10, max_elements=10_000_000)
+    huge = (-1.0, 1.0, 0.0, 2.0)  # a 2 m × 2 m image
+    with pytest.raises(limits.BudgetError) as info:
+        field.slab(np.hstack([np.eye(3), np.zeros((3, 1))]), 0.001, huge)
+    assert info.value.field == "imaging.bmode.frequency_mhz" and field.n_cached == 0
+
+
 def _elevation_correlation(delta: float, sigma: float) -> float:
     """Intensity correlation |ρ|² of two planes delta apart for the truncated Gaussian elevation
     profile h(z) = exp(−z²/2σ²), |z| < ELEVATION_CUTOFF·σ."""
@@ -176,13 +240,16 @@ def test_speckle_decorrelates_out_of_plane(widths):
     """Moving the plane along its normal by Δz changes the slab of scatterers: the speckle intensity
     correlation follows the elevation beam profile, ≈ exp(−Δz²/2σ_e²)."""
     axes = np.array([0.009, 0.009, 0.009])
-    sphere = SpeckleField.for_ellipsoid(axes, seed=3)
-    sigma = CLEAN.psf_elevation_m
+    # A weak lens focused at the sphere's centre: σ_e nearly constant over the rows compared (±3 mm).
+    params = BmodeParams(**{**CLEAN.__dict__, "elevation_aperture_m": 0.002, "elevation_focus_m": 0.014})
+    sphere = tissue_speckle(params, 3)
+    sigma = float(beam.elevation_sigma_m(params, 0.014))
     s0 = pose((0.3, 0.2, 0.1), (0.0, 0.014, 0.0))
     s1 = translated(s0, (0.0, 0.0, widths * sigma))
-    e0 = envelope(cut(axes, s0), s0, CLEAN, sphere) ** 2
-    e1 = envelope(cut(axes, s1), s1, CLEAN, sphere) ** 2
-    common = interior(inside_mask(cut(axes, s0).contour, CLEAN) & inside_mask(cut(axes, s1).contour, CLEAN), 3)
+    e0 = envelope(cut(axes, s0), s0, params, sphere) ** 2
+    e1 = envelope(cut(axes, s1), s1, params, sphere) ** 2
+    common = interior(inside_mask(cut(axes, s0).contour, params) & inside_mask(cut(axes, s1).contour, params), 3)
+    common[:55] = common[85:] = False  # depths 11–17 mm
     rho = correlation(e0[common], e1[common])
     assert rho == pytest.approx(_elevation_correlation(widths * sigma, sigma), abs=0.1)
     if widths >= 3.0:
@@ -208,50 +275,140 @@ def test_boundary_echo_is_specular(field):
         I = (envelope(section, sMo, params, sphere) ** 2).ravel()
         return float(I[top_bottom].mean() / I[sides].mean())
 
-    echo = BmodeParams(width_px=120, depth_px=140, noise_std=0.0, attenuation_db_cm_mhz=0.0)
+    echo = BmodeParams(width_px=120, depth_px=140, noise_std=0.0, attenuation_db_cm_mhz=0.0, tgc=False)
     assert ratio(echo) > 5.0
     assert 0.6 < ratio(CLEAN) < 1.6
 
 
-def test_attenuation_and_tgc():
-    """Without TGC the tissue darkens with depth at 2·α·f dB per cm of tissue path; TGC restores
-    the mean brightness with depth."""
+def test_attenuation_slope_with_depth_before_tgc():
+    """Tissue everywhere with α dB/cm/MHz: before TGC the mean intensity falls by 2·α·f dB per cm of
+    depth (round trip), the PSF normalisation keeping it flat without attenuation."""
+    params = BmodeParams(**{**TISSUE.__dict__, "frequency_mhz": 5.0, "medium_attenuation_db_cm_mhz": 0.7})
+    field = tissue_speckle(params, 2)
+    rows = slice(10, params.depth_px - 10)
+    depth_cm = (np.arange(params.depth_px)[rows] + 0.5) * params.pixel_size_m * 100.0
+
+    def slope(p: BmodeParams) -> float:
+        I = np.mean(raw_envelope(None, pose(), p, field)[rows, 10:-10] ** 2, axis=1)
+        return float(np.polyfit(depth_cm, 10.0 * np.log10(I), 1)[0])
+
+    assert slope(params) == pytest.approx(-2.0 * 0.7 * 5.0, abs=0.8)  # −7 dB/cm
+    assert abs(slope(BmodeParams(**{**params.__dict__, "medium_attenuation_db_cm_mhz": 0.0}))) < 0.8
+
+
+def test_attenuation_inside_the_organ_follows_its_tissue_path():
+    """Water around the organ: the loss is 2·α·f dB per cm of organ tissue above each pixel."""
     axes = np.array([0.005, 0.009, 0.005])  # tall section: 18 mm of tissue along the beam
     sMo = pose(centre=(0.0, 0.013, 0.0))
     section = cut(axes, sMo)
-    sphere = SpeckleField.for_ellipsoid(axes, seed=9)
-    raw = BmodeParams(width_px=120, depth_px=140, noise_std=0.0, boundary_echo=0.0, tgc=False,
+    raw = BmodeParams(width_px=120, depth_px=140, noise_std=0.0, specular_scale=0.0, tgc=False,
                       attenuation_db_cm_mhz=1.0)
     tissue = interior(inside_mask(section.contour, raw), 3)
     y = pixel_to_probe(np.stack(np.nonzero(tissue)[::-1], axis=1).astype(float), raw)
-    u = np.nonzero(tissue)[1]
     central = np.abs(y[:, 0]) < 0.0015
     upper = central & (y[:, 1] < 0.008)
     lower = central & (y[:, 1] > 0.018)
-    I = envelope(section, sMo, raw, sphere)[tissue] ** 2
+    I = raw_envelope(section, sMo, raw, tissue_speckle(raw, 9))[tissue] ** 2
     path_cm = (y[:, 1] - (0.013 - 0.009)) * 100.0  # tissue path in the central columns
     expected_db = -2.0 * raw.attenuation_db_cm_mhz * raw.frequency_mhz * (path_cm[lower].mean() - path_cm[upper].mean())
     measured_db = 10 * np.log10(I[lower].mean() / I[upper].mean())
     assert measured_db == pytest.approx(expected_db, abs=1.5)  # ≈ −15 dB
-    with_tgc = envelope(section, sMo, BmodeParams(**{**raw.__dict__, "tgc": True}), sphere)[tissue] ** 2
-    assert abs(10 * np.log10(with_tgc[lower].mean() / with_tgc[upper].mean())) < 0.3 * abs(expected_db)
-    assert u.size == I.size
+
+
+def test_tgc_is_computed_from_the_image_only():
+    """The displayed image is the log compression of the raw envelope with `depth_gain_db` of that envelope,
+    a function of the envelope and the settings only (no section reaches it), invariant to any reshuffle of
+    the columns; in attenuating tissue it flattens the mean level over depth."""
+    assert list(inspect.signature(depth_gain_db).parameters) == ["env", "params"]
+    params = BmodeParams(**{**TISSUE.__dict__, "frequency_mhz": 5.0, "medium_attenuation_db_cm_mhz": 0.7,
+                            "tgc": True, "noise_std": 0.001})
+    field = tissue_speckle(params, 4)
+    section = cut(AXES, OBLIQUE)
+    raw = raw_envelope(section, OBLIQUE, params, field, np.random.default_rng(1))
+    gain = depth_gain_db(raw, params)
+    image = render_bmode(section, OBLIQUE, params, field, np.random.default_rng(1))
+    np.testing.assert_array_equal(image, log_compress(raw * (10.0 ** (gain / 20.0))[:, None], params))
+    shuffled = raw[:, np.random.default_rng(2).permutation(raw.shape[1])]
+    np.testing.assert_allclose(depth_gain_db(shuffled, params), gain, atol=1e-3)
+    assert np.all(np.diff(gain) >= 0) and gain[-1] - gain[0] > 10.0
+    level = np.mean(20.0 * np.log10(envelope(None, OBLIQUE, params, field)[10:-10, 10:-10]), axis=1)
+    assert np.ptp(np.convolve(level, np.ones(10) / 10, mode="valid")) < 2.0
+    manual = BmodeParams(**{**params.__dict__, "tgc_auto": False, "tgc_db_cm": 7.0})
+    np.testing.assert_allclose(depth_gain_db(raw, manual), 7.0 * (np.arange(params.depth_px) + 0.5) * 0.02, atol=1e-4)
+
+
+class _OnePoint:
+    """A field of one unit scatterer at (x, y, 0) in {o} (duck-typed `slab`): the image is the PSF."""
+
+    def __init__(self, x: float, y: float) -> None:
+        self.seed, self.density_per_m3, self.cell_m, self.point = 0, 1e9, 1e-3, np.array([x, y, 0.0, 1.0])
+
+    def slab(self, affine, half_thickness, box, region=None):
+        return (np.asarray(affine, float) @ self.point)[:, None].astype(np.float32), np.ones(1, np.complex64)
+
+
+def _fwhm(profile: np.ndarray, pixel_m: float) -> float:
+    """−6 dB full width (metres) of an amplitude profile, interpolated."""
+    above = np.flatnonzero(profile >= 0.5 * profile.max())
+    i0, i1 = above[0], above[-1]
+    left = i0 - (profile[i0] - 0.5 * profile.max()) / (profile[i0] - profile[i0 - 1])
+    right = i1 + (profile[i1] - 0.5 * profile.max()) / (profile[i1] - profile[i1 + 1])
+    return float((right - left) * pixel_m)
+
+
+@pytest.mark.parametrize("frequency", [4.0, 8.0])
+def test_point_spread_function_follows_the_beam_model(frequency):
+    """A point scatterer's envelope: axial FWHM 2.355·σ_a = 0.441·λ/B, lateral 2.355·σ_l(y) (transmit
+    focus × dynamic receive), on 20 µm pixels; both halve when the frequency doubles."""
+    params = BmodeParams(width_px=200, depth_px=1100, pixel_size_m=2e-5, frequency_mhz=frequency, noise_std=0.0,
+                         specular_scale=0.0, tgc=False, attenuation_db_cm_mhz=0.0, focus_m=0.02)
+    depth = 0.02
+    square = np.array([[-0.001, depth - 0.001], [0.001, depth - 0.001], [0.001, depth + 0.001],
+                       [-0.001, depth + 0.001]])
+    section = Cut(square, np.tile([0.0, 1.0, 0.0], (4, 1)))
+    env = raw_envelope(section, np.eye(4), params, _OnePoint(0.0, depth))
+    v, u = np.unravel_index(np.argmax(env), env.shape)
+    p = params.pixel_size_m
+    axial, lateral = _fwhm(env[:, u], p), _fwhm(env[v, :], p)
+    expected_axial = 2.355 * float(beam.display_sigma(beam.axial_sigma_m(params), p))
+    expected_lateral = 2.355 * float(beam.display_sigma(beam.lateral_sigma_m(params, depth), p))
+    assert axial == pytest.approx(expected_axial, rel=0.05)
+    assert lateral == pytest.approx(expected_lateral, rel=0.05)
+    lam = params.sound_speed_m_s / (frequency * 1e6)
+    assert beam.axial_sigma_m(params) * 2.355 == pytest.approx(0.441 * lam / params.bandwidth, rel=1e-3)
+    double = BmodeParams(**{**params.__dict__, "frequency_mhz": 2 * frequency})
+    assert beam.axial_sigma_m(double) == pytest.approx(beam.axial_sigma_m(params) / 2)
+    assert beam.lateral_sigma_m(double, depth) == pytest.approx(beam.lateral_sigma_m(params, depth) / 2)
+    assert beam.elevation_sigma_m(double, 0.018) == pytest.approx(beam.elevation_sigma_m(params, 0.018) / 2, rel=0.05)
 
 
 def test_shadowing_darkens_what_lies_behind_a_normal_incidence_echo():
     axes = np.array([0.007, 0.007, 0.007])
     sMo = pose()
     section = cut(axes, sMo)
-    sphere = SpeckleField.for_ellipsoid(axes, seed=4)
-    base = dict(width_px=120, depth_px=140, noise_std=0.0, attenuation_db_cm_mhz=0.0)
-    plain = envelope(section, sMo, BmodeParams(**base), sphere) ** 2
+    sphere = tissue_speckle(CLEAN, 4)
+    base = dict(width_px=120, depth_px=140, noise_std=0.0, attenuation_db_cm_mhz=0.0, tgc=False)
+    plain = envelope(section, sMo, BmodeParams(**base, shadowing=False), sphere) ** 2
     shadowed = envelope(section, sMo, BmodeParams(**base, shadowing=True, shadow_strength=0.5), sphere) ** 2
     tissue = interior(inside_mask(section.contour, CLEAN), 4)
     H, W = CLEAN.shape
     centre_cols = np.zeros_like(tissue)
     centre_cols[:, W // 2 - 5:W // 2 + 5] = True
-    # Below the top of the sphere: one crossing at normal incidence, half the intensity.
+    # Below the top of the sphere: one crossing at normal incidence, half the intensity (+ R² ≈ 0.2 %).
     assert shadowed[tissue & centre_cols].mean() / plain[tissue & centre_cols].mean() == pytest.approx(0.5, abs=0.1)
+
+
+def test_scanner_presets_follow_the_depth():
+    """Like a scanner's exam preset: ≈ 3.5 MHz at 15 cm, 7.5 MHz at 5 cm; the scene section without fields
+    images the probe's field of view (12 × 12 cm: 400 × 400 pixels of 0.3 mm at 4 MHz); set fields win."""
+    assert [preset_frequency_mhz(d) for d in (0.15, 0.12, 0.05, 0.042)] == [3.5, 4.0, 7.5, 8.5]
+    default = BMode().resolved(0.12, 0.12)
+    assert (default.width_px, default.depth_px, default.pixel_size_m, default.frequency_mhz) == (400, 400, 3e-4, 4.0)
+    assert default.medium_speckle and default.focus_m == pytest.approx(0.06)
+    egg = BMode(preset="water_phantom", pixel_size_m=0.0002, frequency_mhz=7.5).resolved(0.036, 0.042)
+    assert (egg.width_px, egg.depth_px, egg.frequency_mhz, egg.medium_speckle) == (180, 210, 7.5, False)
+    fixed = BMode(width_px=100, depth_px=50).resolved(0.12, 0.12)
+    assert fixed.shape == (50, 100)
 
 
 def test_params_are_validated():
@@ -261,3 +418,7 @@ def test_params_are_validated():
         BmodeParams(shadow_strength=1.0)
     with pytest.raises(ValueError, match="bounds_m"):
         SpeckleField(0, [[0, 0, 0], [0, 1, 1]])
+    with pytest.raises(ValueError, match="frequency_mhz"):
+        BmodeParams(frequency_mhz=0.1)
+    with pytest.raises(ValueError, match="density_per_m3"):
+        TissueSpeckle(0, 0.0)

@@ -293,10 +293,10 @@ CASES = [
               {"servo.model.pose_noise": {"position_m": _BIG}}),
     text_case("range-pixel-size-1e-300", "imaging.bmode.pixel_size_m", {"imaging.bmode.pixel_size_m": 1e-300},
               base=BMODE_BASE),
-    text_case("range-psf-lateral-1e3", "imaging.bmode.psf_lateral_m", {"imaging.bmode.psf_lateral_m": 1e3},
+    text_case("range-aperture-1e3", "imaging.bmode.aperture_m", {"imaging.bmode.aperture_m": 1e3},
               base=BMODE_BASE),
-    text_case("range-psf-elevation-5e-324", "imaging.bmode.psf_elevation_m",
-              {"imaging.bmode.psf_elevation_m": _TINY}, base=BMODE_BASE),
+    text_case("range-elevation-aperture-5e-324", "imaging.bmode.elevation_aperture_m",
+              {"imaging.bmode.elevation_aperture_m": _TINY}, base=BMODE_BASE),
     # --- budget: sizes that drive memory or time, checked before anything is allocated
     text_case("budget-resolution-1e-5", "organ.resolution_m", {"organ.resolution_m": 1e-5}),
     text_case("budget-semi-axes-10m", "limits.mesh_faces",
@@ -308,8 +308,9 @@ CASES = [
     text_case("budget-image-hz-1e308", "rates", {"rates.image_hz": _BIG, "rates.control_hz": _BIG}),
     text_case("budget-image-pixels", "limits.image_pixels",
               {"imaging.bmode.width_px": 100000, "imaging.bmode.depth_px": 100000}, base=BMODE_BASE),
-    text_case("budget-speckle-psf-elevation", "limits.speckle_elements",
-              {"imaging.bmode.psf_elevation_m": 0.05}, base=BMODE_BASE),
+    text_case("budget-speckle-frequency", "limits.speckle_elements",
+              {"imaging.bmode.frequency_mhz": 50.0, "imaging.bmode.scatterers_per_cell": 100.0,
+               "imaging.bmode.pixel_size_m": 2e-5, "imaging.bmode.medium_speckle": True}, base=BMODE_BASE),
     text_case("budget-memory", "limits.memory_bytes",
               {"duration_s": 3000.0, "imaging.bmode.width_px": 1500, "imaging.bmode.depth_px": 1500},
               base=BMODE_BASE),
@@ -340,7 +341,8 @@ CASES = [
     file_case("build-mesh-not-a-mesh", "organ.file", _with_mesh("organ.stl", writer=_write_text("solid x\n")),
               build=True),
     file_case("build-mesh-speckle", "limits.speckle_elements",
-              _with_mesh("organ.stl", {"imaging.bmode.psf_elevation_m": 0.05}, base=BMODE_BASE), build=True),
+              _with_mesh("organ.stl", {"imaging.bmode.frequency_mhz": 50.0, "imaging.bmode.scatterers_per_cell": 100.0,
+                                       "imaging.bmode.pixel_size_m": 2e-5}, base=BMODE_BASE), build=True),
 ]
 
 

@@ -174,7 +174,7 @@ def test_ellipsoid_errors_scene_has_the_papers_errors():
 
 def test_egg_bmode_section_fits_the_papers_image():
     scene = load_scene(SCENES_DIR / "egg_bmode.yaml")
-    bmode = scene.imaging.bmode
+    bmode = scene.bmode_params()
     assert (bmode.width_px, bmode.depth_px, bmode.pixel_size_m) == (180, 210, 0.0002)
     assert scene.field_of_view_m == pytest.approx((0.036, 0.042))
     assert scene.servo.gain == 0.3
@@ -701,15 +701,14 @@ def test_bmode_section_is_generated_from_bmode_params():
     from usvs.imaging.bmode import BmodeParams
 
     fields = dataclasses.fields(BmodeParams)
-    assert list(scene_module.BMode.model_fields) == [f.name for f in fields]
+    assert [name for name in scene_module.BMode.model_fields if name != "preset"] == [f.name for f in fields]
     for f in fields:
         info = scene_module.BMode.model_fields[f.name]
         assert info.default == f.default and info.description == f.metadata["description"], f.name
     assert scene_module.BMode().params() == BmodeParams()
-    assert BmodeParams(**scene_module.BMode().model_dump()) == BmodeParams()
+    assert BmodeParams(**scene_module.BMode().model_dump(exclude={"preset"})) == BmodeParams()
     bmode = scene_module.BMode(width_px=100, pixel_size_m=0.0003)
     assert bmode.params() == BmodeParams(width_px=100, pixel_size_m=0.0003)
-    assert (bmode.width_m, bmode.depth_m) == (bmode.params().width_m, bmode.params().depth_m)
     # every bound of the dataclass is a bound of the scene field, with the scene's one-line message
     for f in fields:
         for key, delta in (("gt", 0.0), ("ge", -1.0), ("lt", 0.0), ("le", 1.0)):

@@ -394,7 +394,7 @@ def _make_recorder(exp, path: Path, overrides: dict, *, spawn: bool):
     from usvs.output.report import RunLabel
 
     scene = exp.scene
-    bmode = scene.imaging.bmode if scene.imaging.mode == "bmode" else None
+    bmode = scene.bmode_params() if scene.imaging.mode == "bmode" else None
     width, depth = scene.field_of_view_m
     return Recorder(
         path, model=exp.world.model, organ_mesh=exp.mesh, image_width_m=width, image_depth_m=depth,

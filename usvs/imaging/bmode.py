@@ -49,8 +49,12 @@ from typing import NamedTuple
 
 import cv2
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 
 from usvs import limits
+from usvs.imaging.beam import axial_sigma_m, display_sigma, elevation_sigma_m, lateral_sigma_m
+from usvs.imaging.medium import reflection_coefficient
+from usvs.imaging.speckle import TissueSpeckle
 
 #: White level of the log compression, in dB above the tissue speckle rms at gain_db = 0.
 WHITE_DB = 20.0
@@ -82,24 +86,46 @@ class BmodeParams:
     width_px: int = _param(180, "Image width W (lateral, x) in pixels, ≥ 8.", ge=8)
     depth_px: int = _param(210, "Image depth H (axial, y) in pixels, ≥ 8.", ge=8)
     pixel_size_m: float = _param(0.0002, "Square pixel side (0.2 mm in the paper), 1 µm to 1 cm.", ge=1e-6, le=0.01)
-    frequency_mhz: float = _param(7.5, "Centre frequency (carrier phase and attenuation).", gt=0)
+    frequency_mhz: float = _param(7.5, "Centre frequency (wavelength of the PSF, attenuation), 0.5 to 50 MHz.",
+                                  ge=0.5, le=50.0)
     sound_speed_m_s: float = _param(1540.0, "Speed of sound.", gt=0)
-    psf_lateral_m: float = _param(0.0003, "σ of the Gaussian pulse–echo PSF, lateral (x), 1 µm to 10 cm.",
-                                  ge=1e-6, le=0.1)
-    psf_axial_m: float = _param(0.00015, "σ of the PSF, axial (y), 1 µm to 10 cm.", ge=1e-6, le=0.1)
-    psf_elevation_m: float = _param(0.0005, "σ of the PSF, elevation (z): the slice thickness, 1 µm to 10 cm.",
-                                    ge=1e-6, le=0.1)
-    attenuation_db_cm_mhz: float = _param(0.5, "Tissue attenuation, one way.", ge=0)
-    tgc: bool = _param(True, "Time-gain compensation of the mean tissue loss.")
-    gain_db: float = _param(0.0, "Overall receive gain.")
-    dynamic_range_db: float = _param(50.0, "Displayed dynamic range of the log compression.", gt=0)
-    boundary_echo: float = _param(
-        3.0, "Specular echo amplitude of the organ wall at normal incidence, relative to the speckle rms.", ge=0)
-    specular_exponent: float = _param(2.0, "The wall echo goes as |n_y|^specular_exponent.", ge=0)
-    noise_std: float = _param(0.02, "Electronic noise rms relative to the speckle rms (before TGC).", ge=0)
-    shadowing: bool = _param(False, "Attenuate everything behind the wall echoes.")
+    bandwidth: float = _param(0.6, "−6 dB fractional bandwidth of the pulse–echo spectrum (axial PSF).",
+                              ge=0.05, le=2.0)
+    aperture_m: float = _param(0.038, "Active aperture of the linear array (lateral PSF), 1 mm to 20 cm.",
+                               ge=0.001, le=0.2)
+    focus_m: float = _param(0.02, "Transmit focus depth, 1 mm to 1 m.", ge=0.001, le=1.0)
+    transmit_f_number: float = _param(2.0, "Transmit F-number (the transmit aperture is ≤ focus / F).", ge=0.5)
+    receive_f_number: float = _param(1.5, "Receive F-number of the dynamic receive focusing.", ge=0.5)
+    elevation_aperture_m: float = _param(0.005, "Height of the elevation lens (slice thickness), 0.5 mm to 5 cm.",
+                                         ge=0.0005, le=0.05)
+    elevation_focus_m: float = _param(0.018, "Focal depth of the elevation lens, 1 mm to 1 m.", ge=0.001, le=1.0)
+    scatterers_per_cell: float = _param(
+        5.0, "Tissue scatterers per resolution cell (2.355³ σ_l σ_a σ_e at the row); ≥ 5 gives developed speckle.",
+        ge=0.5, le=100.0)
+    organ_echo_db: float = _param(0.0, "Backscatter of the organ's tissue (dB re the unit speckle).", ge=-60, le=40)
+    attenuation_db_cm_mhz: float = _param(0.5, "Organ attenuation, one way, dB/cm/MHz.", ge=0, le=20)
+    organ_impedance_mrayl: float = _param(1.62, "Acoustic impedance of the organ (wall echo), MRayl.", gt=0)
+    medium_speckle: bool = _param(False, "The surrounding medium scatters (tissue); false: anechoic (water).")
+    medium_echo_db: float = _param(-5.0, "Backscatter of the surrounding tissue (dB re the unit speckle).",
+                                   ge=-60, le=40)
+    medium_attenuation_db_cm_mhz: float = _param(0.0, "Attenuation of the surrounding medium, one way, dB/cm/MHz.",
+                                                 ge=0, le=20)
+    medium_impedance_mrayl: float = _param(1.48, "Acoustic impedance of the surrounding medium, MRayl.", gt=0)
+    specular_scale: float = _param(
+        60.0, "A wall of reflection coefficient R echoes R·specular_scale times the unit speckle rms (normal "
+        "incidence).", ge=0)
+    specular_exponent: float = _param(2.0, "The wall echo goes as |n_y|^specular_exponent (incidence).", ge=0)
+    shadowing: bool = _param(True, "Walls remove the reflected share of the intensity (R²) from what lies behind.")
     shadow_strength: float = _param(
-        0.5, "Fraction of the intensity lost at one normal-incidence wall crossing, in [0, 1).", ge=0, lt=1)
+        0.0, "Extra fraction of the intensity lost at a normal-incidence wall crossing (refraction, roughness), "
+        "in [0, 1).", ge=0, lt=1)
+    noise_std: float = _param(0.003, "Electronic noise rms relative to the unit speckle rms (before TGC).", ge=0)
+    tgc: bool = _param(True, "Time-gain compensation (a depth-only gain; never from the organ's true section).")
+    tgc_auto: bool = _param(True, "Automatic TGC from the image itself (lateral mean per depth band); false: the "
+                            "fixed slope tgc_db_cm.")
+    tgc_db_cm: float = _param(0.0, "Manual TGC slope (with tgc_auto false), dB per cm of depth.", ge=-100, le=100)
+    gain_db: float = _param(0.0, "Overall receive gain.", ge=-100, le=100)
+    dynamic_range_db: float = _param(50.0, "Displayed dynamic range of the log compression.", gt=0, le=200)
 
     def __post_init__(self) -> None:
         tests = {"gt": (">", lambda x, b: x > b), "ge": ("≥", lambda x, b: x >= b), "lt": ("<", lambda x, b: x < b),
@@ -372,33 +398,101 @@ class SpeckleField:
 # Image formation
 
 
-@lru_cache(maxsize=8)
-def _kernels(params: BmodeParams) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """Lateral and axial PSF envelope kernels (peak 1, float32), the in-plane integral ∬g² (m²) of
-    the effective kernel of a scatterer (PSF ⊗ splat) and Σg² (pixels) of the sampled 2D kernel."""
+def scatterer_density(params: BmodeParams) -> float:
+    """Tissue scatterer density (per m³) for `params.scatterers_per_cell` in the smallest resolution cell
+    2.355³·σ_l·σ_a·σ_e of the image (display σ: the pixels bound the cell from below); rows with larger cells
+    use a fixed subset of them (`TissueSpeckle.slab` thinning)."""
+    y = (np.arange(params.depth_px) + 0.5) * params.pixel_size_m
+    return params.scatterers_per_cell / float(np.min(_cell_volume(params, y)))
+
+
+def _cell_volume(params: BmodeParams, y) -> np.ndarray:
+    """Resolution cell 2.355³·σ_l·σ_a·σ_e (m³) at depths y (display σ in the image plane)."""
     p = params.pixel_size_m
-
-    def gauss(sigma: float) -> np.ndarray:
-        r = max(1, int(np.ceil(3.0 * sigma / p)))
-        k = np.arange(-r, r + 1) * p
-        return np.exp(-0.5 * (k / sigma) ** 2).astype(np.float32)
-
-    kx, ky = gauss(params.psf_lateral_m), gauss(params.psf_axial_m)
-    sum_g2 = float((kx.astype(float) ** 2).sum() * (ky.astype(float) ** 2).sum())
-    # E|IQ|² = ρ ∫h_z² dz · p² E[Σ_pixels k²], k the kernel of one scatterer: the PSF samples, or
-    # with probability ½ per axis (position rounded to a half pixel) the mean of two neighbours.
-    def mean_square(g: np.ndarray) -> float:
-        g = g.astype(float)
-        return 0.5 * float((g**2).sum() + ((0.5 * (g[1:] + g[:-1])) ** 2).sum() + 0.5 * g[0] ** 2)
-
-    in_plane = p**2 * mean_square(kx) * mean_square(ky)
-    return kx, ky, in_plane, sum_g2
+    sl = display_sigma(lateral_sigma_m(params, y), p)
+    return 2.355**3 * sl * float(display_sigma(axial_sigma_m(params), p)) * elevation_sigma_m(params, y)
 
 
-def tissue_rms(params: BmodeParams, field: SpeckleField) -> float:
-    """Expected rms amplitude of the tissue IQ signal (no attenuation), the unit of `boundary_echo`."""
-    _, _, in_plane, _ = _kernels(params)
-    return float(np.sqrt(field.density_per_m3 * np.sqrt(np.pi) * params.psf_elevation_m * in_plane))
+def _thinning(params: BmodeParams, field: TissueSpeckle) -> np.ndarray:
+    """(H,) fraction of the tissue scatterers each row needs for `scatterers_per_cell` in its cell (≤ 1)."""
+    y = (np.arange(params.depth_px) + 0.5) * params.pixel_size_m
+    need = params.scatterers_per_cell / _cell_volume(params, y)
+    return np.minimum(need / field.density_per_m3, 1.0)
+
+
+def tissue_speckle(params: BmodeParams, seed: int, max_elements: int = limits.SPECKLE_ELEMENTS) -> TissueSpeckle:
+    """The tissue of a scene: scatterers fixed in {o} at `scatterer_density`, generated per block on demand;
+    the pool keeps about four images' worth of blocks (a probe moving between frames regenerates little)."""
+    density = scatterer_density(params)
+    block = TissueSpeckle(seed, density).block_m
+    slab = 2.0 * ELEVATION_CUTOFF * float(np.max(_elevation_rows(params))) + 2.0 * block
+    pool = 4.0 * density * (params.width_m + 2.0 * block) * (params.depth_m + 2.0 * block) * slab
+    return TissueSpeckle(seed, density, max_elements=max_elements, pool_elements=int(min(pool, max_elements)))
+
+
+def frame_scatterers(params: BmodeParams) -> float:
+    """Scatterers one image of tissue takes (density × field of view × slab), computed without allocating."""
+    y = (np.arange(params.depth_px) + 0.5) * params.pixel_size_m
+    need = params.scatterers_per_cell / _cell_volume(params, y)  # per row, after thinning
+    slab = 2.0 * ELEVATION_CUTOFF * _elevation_rows(params)
+    return float(np.sum(need * slab) * params.pixel_size_m * params.width_m)
+
+
+def _elevation_rows(params: BmodeParams) -> np.ndarray:
+    """σ_e (H,) at the pixel rows' depths, metres."""
+    return elevation_sigma_m(params, (np.arange(params.depth_px) + 0.5) * params.pixel_size_m)
+
+
+class _Psf(NamedTuple):
+    """The sampled PSF of an image: axial kernel, lateral kernels per band of rows, per-row tables."""
+
+    axial: np.ndarray  # (ka,) float32, peak 1
+    bands: tuple[tuple[slice, np.ndarray], ...]  # (rows, lateral kernel (kl,) float32)
+    lateral_px: np.ndarray  # (H,) float32 display σ_l in pixels
+    elevation_m: np.ndarray  # (H,) float32 σ_e
+    energy: np.ndarray  # (H,) p²·E[Σ k²] of one scatterer's kernel (m²), splat included
+    noise_energy: np.ndarray  # (H,) Σ k² of the sampled kernel (pixels)
+
+
+def _gauss(sigma_px: float) -> np.ndarray:
+    r = max(1, int(np.ceil(3.0 * sigma_px)))
+    return np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_px) ** 2).astype(np.float32)
+
+
+def _mean_square(g: np.ndarray) -> float:
+    """E[Σ k²] of a kernel applied to a point rounded to half a pixel (with probability ½ per axis the mean of
+    two neighbouring samples, `_splat`)."""
+    g = g.astype(float)
+    return 0.5 * float((g**2).sum() + ((0.5 * (g[1:] + g[:-1])) ** 2).sum() + 0.5 * g[0] ** 2)
+
+
+#: Most bands of rows with their own lateral kernel (the lateral PSF varies with depth).
+_LATERAL_BANDS = 24
+
+
+@lru_cache(maxsize=8)
+def _psf(params: BmodeParams) -> _Psf:
+    H, p = params.depth_px, params.pixel_size_m
+    y = (np.arange(H) + 0.5) * p
+    axial = _gauss(float(display_sigma(axial_sigma_m(params), p)) / p)
+    lateral = display_sigma(lateral_sigma_m(params, y), p) / p
+    edges = np.linspace(0, H, min(H, _LATERAL_BANDS) + 1).round().astype(int)
+    bands, energy, noise = [], np.empty(H), np.empty(H)
+    for r0, r1 in zip(edges[:-1], edges[1:], strict=True):
+        kx = _gauss(float(np.mean(lateral[r0:r1])))
+        bands.append((slice(r0, r1), kx))
+        energy[r0:r1] = p**2 * _mean_square(kx) * _mean_square(axial)
+        noise[r0:r1] = float((kx.astype(float) ** 2).sum() * (axial.astype(float) ** 2).sum())
+    return _Psf(axial, tuple(bands), lateral.astype(np.float32), _elevation_rows(params).astype(np.float32),
+                energy.astype(np.float32), noise.astype(np.float32))
+
+
+def tissue_rms(params: BmodeParams, field, depth_m: float | None = None) -> float:
+    """Expected rms of the IQ signal of unit-backscatter tissue (no attenuation) at `depth_m` (default: the
+    transmit focus) before normalisation: √(ρ·√π σ_e·p² E[Σk²]); the images are in units of it."""
+    row = int(np.clip((params.focus_m if depth_m is None else depth_m) / params.pixel_size_m, 0, params.depth_px - 1))
+    psf = _psf(params)
+    return float(np.sqrt(field.density_per_m3 * np.sqrt(np.pi) * psf.elevation_m[row] * psf.energy[row]))
 
 
 @lru_cache(maxsize=4)
@@ -446,118 +540,225 @@ def _boundary_samples(contour_uv: np.ndarray, normals: np.ndarray, q: float
     return pts[:, 0], pts[:, 1], weight
 
 
-class _Tissue(NamedTuple):
-    """The organ's contribution in a region of interest: reflectivity (tissue scatterers and surface
-    echo, attenuated) and the per-row TGC gain over the whole image."""
+class _Region(NamedTuple):
+    """The part of the image that holds echoes: rows × cols, the section in its pixel coordinates."""
 
     rows: slice
     cols: slice
-    reflectivity: np.ndarray  # (h, w) complex64, tissue-rms units, before the PSF
-    tgc: np.ndarray  # (H,) float32 amplitude gain
+    contour_uv: np.ndarray | None  # (N, 2) in region pixels, or None (no section)
+    mask: np.ndarray | None  # (h, w) uint8 inside the section
 
 
-def _tissue(section, sMo: np.ndarray, params: BmodeParams, field: SpeckleField) -> _Tissue | None:
-    """Scatterers, surface echo, attenuation and shadowing inside the section's bounding box."""
+def _region(section, params: BmodeParams) -> _Region | None:
+    """The whole image for a scattering medium, else the section's bounding box (None: nothing to image)."""
     H, W = params.shape
-    p = params.pixel_size_m
+    if section is None or len(section.contour) < 3:
+        return _Region(slice(0, H), slice(0, W), None, None) if params.medium_speckle else None
     uv = probe_to_pixel(section.contour, params)
     lo = np.maximum(np.floor(uv.min(axis=0)).astype(int) - 1, 0)
     hi = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 1, [W - 1, H - 1])
-    if np.any(hi - lo < 2):
+    if params.medium_speckle:
+        lo, hi = np.array([0, 0]), np.array([W - 1, H - 1])
+    elif np.any(hi - lo < 2):
         return None  # the section is outside the image
-    (u_lo, v_lo), (u_hi, v_hi) = lo, hi
-    h, w = v_hi - v_lo + 1, u_hi - u_lo + 1
-    local = uv - lo  # pixel coordinates in the region of interest
-    mask = _fill(local, (h, w))
+    local = uv - lo
+    return _Region(slice(lo[1], hi[1] + 1), slice(lo[0], hi[0] + 1), local,
+                   _fill(local, (hi[1] - lo[1] + 1, hi[0] - lo[0] + 1)))
 
-    # Tissue: the field's scatterers in the slab whose in-plane position is inside the section,
-    # mapped straight to ROI pixel coordinates (u, v) and elevation z (metres).
-    se = params.psf_elevation_m
+
+def _slab(region: _Region, sMo: np.ndarray, params: BmodeParams, field) -> tuple[np.ndarray, np.ndarray]:
+    """The tissue scatterers near the image plane in the region: (3, n) float32 (u, v) region pixels and z
+    metres, and their amplitudes (n,) complex64; within ±ELEVATION_CUTOFF·σ_e(v) of the plane."""
+    p, psf = params.pixel_size_m, _psf(params)
+    v_lo, u_lo = region.rows.start, region.cols.start
+    h, w = region.rows.stop - v_lo, region.cols.stop - u_lo
     to_roi = np.diag([1.0 / p, 1.0 / p, 1.0]) @ np.asarray(sMo, float)[:3]
-    to_roi[:2, 3] += [0.5 * (W - 1) - u_lo, -0.5 - v_lo]
-    reach = int(np.ceil(0.5 * field.cell_m * np.abs(to_roi[:2, :3]).sum(axis=1).max())) + 1
-    near = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1, 2 * reach + 1)))
-    P, A = field.slab(to_roi, ELEVATION_CUTOFF * se, (-0.5, w - 0.5, -0.5, h - 0.5), near.view(bool))
-    inside = _inside_points(local, P[0], P[1])
-    if lo[0] == 0 or lo[1] == 0 or hi[0] == W - 1 or hi[1] == H - 1:  # section cut by the image border
-        inside &= (P[0] > -0.25) & (P[0] < w - 0.75) & (P[1] > -0.25) & (P[1] < h - 0.75)
-    u, v, z = P[0, inside], P[1, inside], P[2, inside]
-    phase = (v + np.float32(0.5 + v_lo)) * np.float32(2.0 * params.wavenumber * p)  # 2·k0·y
-    amp = np.exp(z * z * np.float32(-0.5 / se**2)) * np.float32(1.0 / tissue_rms(params, field))
-    weights = np.empty(len(u), np.complex64)
+    to_roi[:2, 3] += [0.5 * (params.width_px - 1) - u_lo, -0.5 - v_lo]
+    half_rows = ELEVATION_CUTOFF * psf.elevation_m[v_lo:v_lo + h]
+    box = (-0.25, w - 0.75, -0.25, h - 0.75)
+    if isinstance(field, TissueSpeckle):  # thinned where the resolution cell is larger than at the focus
+        return field.slab(to_roi, float(half_rows.max()), box, fraction_rows=_thinning(params, field)[v_lo:v_lo + h],
+                          half_rows=half_rows)
+    near = None
+    if region.mask is not None and not params.medium_speckle:
+        reach = int(np.ceil(0.5 * field.cell_m * np.abs(to_roi[:2, :3]).sum(axis=1).max())) + 1
+        near = cv2.dilate(region.mask, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1,) * 2)).view(bool)
+    P, A = field.slab(to_roi, float(half_rows.max()), box, near)
+    keep = (P[0] > -0.25) & (P[0] < w - 0.75) & (P[1] > -0.25) & (P[1] < h - 0.75)
+    keep &= np.abs(P[2]) < half_rows[np.clip(P[1].astype(np.intp), 0, h - 1)]
+    return P[:, keep], A[keep]
+
+
+def _echo(region: _Region, P: np.ndarray, params: BmodeParams) -> np.ndarray:
+    """(n,) float32 backscatter amplitude of the scatterers at P (region pixels): the organ's inside the
+    section, the medium's outside (0 for water)."""
+    echo = np.full(P.shape[1], 10.0 ** (params.medium_echo_db / 20.0) if params.medium_speckle else 0.0, np.float32)
+    if region.contour_uv is not None:
+        lo, hi = region.contour_uv.min(axis=0), region.contour_uv.max(axis=0)
+        box = np.flatnonzero((P[0] >= lo[0]) & (P[0] <= hi[0]) & (P[1] >= lo[1]) & (P[1] <= hi[1]))
+        inside = box[_inside_points(region.contour_uv, P[0, box], P[1, box])]
+        echo[inside] = 10.0 ** (params.organ_echo_db / 20.0)
+    return echo
+
+
+def _scatterers(region: _Region, sMo: np.ndarray, params: BmodeParams, field) -> np.ndarray:
+    """The tissue scatterers of the region, weighted and splatted: (h, w) complex64 reflectivity in units of
+    the unit-backscatter speckle rms, before attenuation and PSF. Weight of a scatterer at depth y, distance z
+    from the plane: echo·exp(−z²/2σ_e(y)²)·e^{2i k0 y} / rms(y)."""
+    p, psf = params.pixel_size_m, _psf(params)
+    v_lo = region.rows.start
+    h, w = region.rows.stop - v_lo, region.cols.stop - region.cols.start
+    P, A = _slab(region, sMo, params, field)
+    echo = _echo(region, P, params)
+    if not params.medium_speckle:
+        keep = echo > 0
+        P, A, echo = P[:, keep], A[keep], echo[keep]
+    row = np.clip(P[1].astype(np.intp), 0, h - 1)
+    se = psf.elevation_m[v_lo:v_lo + h]
+    norm = (1.0 / np.sqrt(field.density_per_m3 * np.sqrt(np.pi) * se * psf.energy[v_lo:v_lo + h])).astype(np.float32)
+    amp = echo * norm[row] * np.exp(P[2] * P[2] * (np.float32(-0.5) / (se * se))[row])
+    phase = (P[1] + np.float32(0.5 + v_lo)) * np.float32(2.0 * params.wavenumber * p)  # 2·k0·y
+    weights = np.empty(len(amp), np.complex64)
     weights.real = amp * np.cos(phase)
     weights.imag = amp * np.sin(phase)
-    weights *= A[inside]
-    R = _splat(h, w, u, v, weights)
-
-    # Specular surface echo: coherent line reflectors along the contour.
-    E = None
-    if params.boundary_echo > 0.0 or params.shadowing:
-        bu, bv, bw = _boundary_samples(local, np.asarray(section.normals, float), params.specular_exponent)
-        ok = (bu > -0.25) & (bu < w - 0.75) & (bv > -0.25) & (bv < h - 0.75)
-        E = _splat(h, w, bu[ok].astype(np.float32), bv[ok].astype(np.float32), bw[ok])
-        # Line density giving a peak of boundary_echo (rms units) for a horizontal surface.
-        R += E * np.float32(params.boundary_echo / (np.sqrt(2.0 * np.pi) * params.psf_lateral_m / p))
-
-    # Two-way attenuation along the tissue path above each pixel centre (no tissue above the box).
-    path_cm = (np.cumsum(mask, axis=0, dtype=np.float32) - np.float32(0.5) * mask) * np.float32(p * 100.0)
-    loss = np.float32(-2.0 * params.attenuation_db_cm_mhz * params.frequency_mhz / 20.0 * np.log(10.0))
-    geometric = np.exp(path_cm * loss)
-    if params.shadowing:
-        crossings = np.cumsum(E, axis=0) - E  # normal-incidence-equivalent crossings above each pixel
-        R *= geometric * np.power(np.float32(1.0 - params.shadow_strength), np.float32(0.5) * crossings)
-    else:
-        R *= geometric
-
-    # TGC: depth-only gain compensating the mean attenuation of the columns crossing the organ.
-    tgc = np.ones(H, np.float32)
-    cols = mask.any(axis=0)
-    if params.tgc and cols.any():
-        tgc[v_lo:v_hi + 1] = 1.0 / geometric[:, cols].mean(axis=1)
-        tgc[v_hi + 1:] = tgc[v_hi]
-    return _Tissue(slice(v_lo, v_hi + 1), slice(u_lo, u_hi + 1), R, tgc)
+    weights *= A
+    return _splat(h, w, P[0], P[1], weights)
 
 
-def _iq(section, sMo: np.ndarray, params: BmodeParams, field: SpeckleField,
-        rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
-    """The IQ image (H, W, 2) float32 (real, imaginary) before TGC and the TGC gain (H,)."""
+def _walls(region: _Region, section, params: BmodeParams) -> np.ndarray | None:
+    """(h, w) float32 normal-incidence-equivalent wall crossings splatted on the region (None: no section)."""
+    if region.contour_uv is None:
+        return None
+    h, w = region.mask.shape
+    bu, bv, bw = _boundary_samples(region.contour_uv, np.asarray(section.normals, float), params.specular_exponent)
+    ok = (bu > -0.25) & (bu < w - 0.75) & (bv > -0.25) & (bv < h - 0.75)
+    return _splat(h, w, bu[ok].astype(np.float32), bv[ok].astype(np.float32), bw[ok])
+
+
+def _losses(region: _Region, walls: np.ndarray | None, params: BmodeParams) -> np.ndarray:
+    """(h, w) float32 two-way amplitude factor along each beam line (image column) down to each pixel:
+    attenuation 2·α·f·path (the medium's, and the organ's inside the section) and the intensity each wall
+    crossing reflects or scatters away (R² + shadow_strength, shadowing)."""
+    p = params.pixel_size_m
+    h, w = region.rows.stop - region.rows.start, region.cols.stop - region.cols.start
+    neper = np.float32(-2.0 * params.frequency_mhz / 20.0 * np.log(10.0) * p * 100.0)  # per pixel and dB/cm/MHz
+    depth_px = np.arange(region.rows.start, region.rows.stop, dtype=np.float32) + np.float32(0.5)
+    exponent = np.broadcast_to((depth_px * np.float32(params.medium_attenuation_db_cm_mhz))[:, None], (h, w))
+    if region.mask is not None:
+        path = np.cumsum(region.mask, axis=0, dtype=np.float32) - np.float32(0.5) * region.mask
+        exponent = exponent + path * np.float32(params.attenuation_db_cm_mhz - params.medium_attenuation_db_cm_mhz)
+    factor = np.exp(exponent * neper)
+    if params.shadowing and walls is not None:
+        r = reflection_coefficient(params.medium_impedance_mrayl, params.organ_impedance_mrayl)
+        transmitted = max(1.0 - r * r - params.shadow_strength, 1e-6)
+        factor *= np.power(np.float32(transmitted), np.float32(0.5) * (np.cumsum(walls, axis=0) - walls))
+    return factor
+
+
+def _reflectivity(section, sMo: np.ndarray, params: BmodeParams, field) -> tuple[_Region, np.ndarray] | None:
+    """The echoes before the PSF: tissue, walls, attenuation and shadowing, on the region of the image."""
+    region = _region(section, params)
+    if region is None:
+        return None
+    R = _scatterers(region, sMo, params, field)
+    walls = _walls(region, section, params)
+    r = abs(reflection_coefficient(params.medium_impedance_mrayl, params.organ_impedance_mrayl))
+    if walls is not None and r * params.specular_scale > 0.0:
+        # Line density giving a peak of R·specular_scale (unit speckle rms) for a wall facing the beam.
+        line = np.sqrt(2.0 * np.pi) * _psf(params).lateral_px[region.rows]
+        R += walls * (np.float32(r * params.specular_scale) / line)[:, None]
+    R *= _losses(region, walls, params)
+    return region, R
+
+
+def _iq(section, sMo: np.ndarray, params: BmodeParams, field, rng: np.random.Generator | None) -> np.ndarray:
+    """The IQ image (H, W, 2) float32 (real, imaginary) before TGC: echoes and electronic noise through the PSF."""
     H, W = params.shape
-    kx, ky, _, sum_g2 = _kernels(params)
+    psf = _psf(params)
     if rng is None:
         rng = np.random.default_rng([field.seed, 1])
     if params.noise_std > 0.0:
         oy, ox = rng.integers(0, H), rng.integers(0, W)
-        scale = params.noise_std / np.sqrt(sum_g2) * np.exp(1j * rng.uniform(0.0, 2.0 * np.pi))
-        S = _noise_bank(H, W)[oy:oy + H, ox:ox + W] * np.complex64(scale)
+        scale = (params.noise_std / np.sqrt(psf.noise_energy)).astype(np.complex64)[:, None]
+        S = _noise_bank(H, W)[oy:oy + H, ox:ox + W] * (scale * np.complex64(np.exp(1j * rng.uniform(0, 2 * np.pi))))
     else:
         S = np.zeros((H, W), np.complex64)
-    tgc = np.ones(H, np.float32)
-    if section is not None and len(section.contour) >= 3:
-        tissue = _tissue(section, sMo, params, field)
-        if tissue is not None:
-            S[tissue.rows, tissue.cols] += tissue.reflectivity
-            tgc = tissue.tgc
-    iq = cv2.sepFilter2D(S.view(np.float32).reshape(H, W, 2), -1, kx, ky, borderType=cv2.BORDER_CONSTANT)
-    return iq, tgc
+    echoes = _reflectivity(section, sMo, params, field)
+    if echoes is not None:
+        S[echoes[0].rows, echoes[0].cols] += echoes[1]
+    iq = cv2.sepFilter2D(S.view(np.float32).reshape(H, W, 2), -1, _ONE, psf.axial, borderType=cv2.BORDER_CONSTANT)
+    for rows, kx in psf.bands:
+        iq[rows] = cv2.sepFilter2D(iq[rows], -1, kx, _ONE, borderType=cv2.BORDER_CONSTANT)
+    return iq
 
 
-def envelope(section, sMo: np.ndarray, params: BmodeParams, field: SpeckleField,
-             rng: np.random.Generator | None = None) -> np.ndarray:
-    """Envelope |IQ| (H, W) float32 after TGC and gain, in units of the tissue speckle rms.
+_ONE = np.ones(1, np.float32)
+
+
+def raw_envelope(section, sMo: np.ndarray, params: BmodeParams, field,
+                 rng: np.random.Generator | None = None) -> np.ndarray:
+    """Envelope |IQ| (H, W) float32 before TGC and gain, in units of the unit-backscatter speckle rms.
 
     Args:
         section: the organ section by the image plane, an object with ``contour`` (N, 2) metres in
             {s} and ``normals`` (N, 3) unit outward surface normals in {s} (`usvs.imaging.section.Section`),
-            or None when the plane misses the organ (water only).
+            or None when the plane misses the organ (the medium only). The section simulates the world (which
+            tissue is organ); the gain never sees it (`depth_gain_db`).
         sMo: (4, 4) pose of the organ frame {o} in the probe frame {s} (places the scatterers).
         params: imaging parameters.
-        field: the organ's scatterers.
+        field: the tissue's scatterers fixed in {o} (`TissueSpeckle`, or an organ-only `SpeckleField`).
         rng: source of the electronic noise; None draws it from a generator seeded by
             ``field.seed`` (deterministic images; pass a running generator for frame-to-frame noise).
     """
-    iq, tgc = _iq(section, sMo, params, field, rng)
-    env = cv2.magnitude(iq[..., 0], iq[..., 1])
-    env *= (tgc * np.float32(10.0 ** (params.gain_db / 20.0)))[:, None]
+    iq = _iq(section, sMo, params, field, rng)
+    return cv2.magnitude(iq[..., 0], iq[..., 1])
+
+
+#: Automatic TGC: target mean amplitude of the tissue (dB re the unit speckle rms: E|A| = √(π/4)·rms).
+TGC_TARGET_DB = float(20.0 * np.log10(np.sqrt(np.pi / 4.0)))
+#: A pixel is signal when its envelope exceeds the noise rms by this factor (12 dB); a row is signal when
+#: at least _SIGNAL_ROW_FRACTION of its pixels are.
+_SIGNAL_OVER_NOISE = 4.0
+_SIGNAL_ROW_FRACTION = 0.05
+
+
+def depth_gain_db(env: np.ndarray, params: BmodeParams) -> np.ndarray:
+    """The TGC (H,) float32 in dB, a function of the raw envelope `env` (H, W) only (like a scanner's):
+
+    - tgc_auto: per depth row, the mean envelope of the pixels above the receiver's noise (12 dB over its
+      rms, known to the scanner), smoothed over depth (σ = max(2 mm, 4 % of the depth)); the gain brings it
+      to `TGC_TARGET_DB`; rows without signal keep the gain of the signal rows nearest above (or below); the
+      curve never decreases with depth (TGC compensates losses that only grow).
+    - else: the fixed slope tgc_db_cm × depth; tgc false: zero.
+    """
+    H, p = env.shape[0], params.pixel_size_m
+    if not params.tgc:
+        return np.zeros(H, np.float32)
+    if not params.tgc_auto:
+        return ((np.arange(H) + 0.5) * (p * 100.0 * params.tgc_db_cm)).astype(np.float32)
+    signal = env > np.float32(_SIGNAL_OVER_NOISE * max(params.noise_std, 1e-6))
+    count = signal.sum(axis=1)
+    total = np.where(signal, env, np.float32(0)).sum(axis=1, dtype=np.float64)
+    sigma = max(0.002, 0.04 * H * p) / p
+    smooth = gaussian_filter1d(np.stack([total, count.astype(float)], axis=1), sigma, axis=0, mode="nearest")
+    good = smooth[:, 1] >= _SIGNAL_ROW_FRACTION * env.shape[1]
+    if not good.any():
+        return np.zeros(H, np.float32)
+    level = 20.0 * np.log10(np.maximum(smooth[:, 0], 1e-30) / np.maximum(smooth[:, 1], 1e-30))
+    gain = TGC_TARGET_DB - level
+    index = np.where(good, np.arange(H), -1)
+    index = np.maximum.accumulate(index)
+    index[index < 0] = np.flatnonzero(good)[0]
+    gain = np.maximum.accumulate(gain[index])
+    return np.clip(gain, -60.0, 100.0).astype(np.float32)
+
+
+def envelope(section, sMo: np.ndarray, params: BmodeParams, field,
+             rng: np.random.Generator | None = None) -> np.ndarray:
+    """Envelope (H, W) float32 after TGC (`depth_gain_db`) and gain, in units of the unit speckle rms (see
+    `raw_envelope` for the arguments)."""
+    env = raw_envelope(section, sMo, params, field, rng)
+    env *= (10.0 ** ((depth_gain_db(env, params) + np.float32(params.gain_db)) / 20.0)).astype(np.float32)[:, None]
     return env
 
 
@@ -577,14 +778,13 @@ def _compress(env: np.ndarray, row_db: np.ndarray, params: BmodeParams) -> np.nd
     return np.clip(out, 0.0, 255.0, out=out).astype(np.uint8)
 
 
-def render_bmode(section, sMo: np.ndarray, params: BmodeParams, field: SpeckleField,
+def render_bmode(section, sMo: np.ndarray, params: BmodeParams, field,
                  rng: np.random.Generator | None = None) -> np.ndarray:
-    """The B-mode image (H, W) = (depth_px, width_px) uint8 of the organ section (see `envelope`):
-    log compression of the envelope with TGC and gain, 255 at +WHITE_DB dB re the tissue rms."""
-    iq, tgc = _iq(section, sMo, params, field, rng)
-    env = cv2.magnitude(iq[..., 0], iq[..., 1])
-    row_db = np.float32(20.0) * np.log10(tgc) + np.float32(params.gain_db)
-    return _compress(env, row_db, params)
+    """The B-mode image (H, W) = (depth_px, width_px) uint8 of the organ in its medium (see `raw_envelope`):
+    log compression of the envelope with the image's own TGC (`depth_gain_db`) and the gain, 255 at
+    +WHITE_DB dB re the unit speckle rms."""
+    env = raw_envelope(section, sMo, params, field, rng)
+    return _compress(env, depth_gain_db(env, params) + np.float32(params.gain_db), params)
 
 
 def gray_to_db(gray: np.ndarray, params: BmodeParams) -> np.ndarray:

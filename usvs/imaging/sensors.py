@@ -24,9 +24,10 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from usvs.geometry import inverse
-from usvs.imaging.bmode import BmodeParams, SpeckleField, render_bmode, speckle_margin_m
+from usvs.imaging.bmode import BmodeParams, SpeckleField, render_bmode, tissue_speckle
 from usvs.imaging.section import Section, leaves_field_of_view, section
 from usvs.imaging.segment import ContourTracker, SegmentationLost
+from usvs.imaging.speckle import TissueSpeckle
 from usvs.imaging.tracking import LoopTracker, TrackEvent
 from usvs.registry import Registry
 
@@ -189,14 +190,15 @@ class BmodeImaging(Imaging):
     Args:
         mesh: organ mesh in {o}.
         params: image parameters; the image spans width_px·pixel × depth_px·pixel.
-        field: the tissue's scatterers, fixed in {o}.
+        field: the tissue's scatterers, fixed in {o} (`usvs.imaging.speckle.TissueSpeckle`, or an organ-only
+            `usvs.imaging.bmode.SpeckleField`).
         contour_noise_m: extra Gaussian noise on the extracted contour points (a shaky snake), metres.
         rng: generator for the electronic noise of the image and the contour noise.
         with_normals: attach surface normals to the extracted contour (only the boundary L̂ needs them);
             without, `Observation.normals` is None.
     """
 
-    def __init__(self, mesh: trimesh.Trimesh, params: BmodeParams, field: SpeckleField,
+    def __init__(self, mesh: trimesh.Trimesh, params: BmodeParams, field: SpeckleField | TissueSpeckle,
                  contour_noise_m: float = 0.0, rng: np.random.Generator | None = None,
                  with_normals: bool = True) -> None:
         self.mesh = mesh
@@ -212,12 +214,11 @@ class BmodeImaging(Imaging):
     @classmethod
     def from_scene(cls, scene: Scene, mesh: trimesh.Trimesh, rng: np.random.Generator,
                    with_normals: bool) -> BmodeImaging:
-        """The scene's B-mode parameters; tissue scatterers fixed in {o} over the mesh's bounds with a margin
-        (`usvs.imaging.bmode.speckle_margin_m`), seeded by the scene's seed, within the speckle budget."""
-        params = BmodeParams(**scene.imaging.bmode.model_dump())
-        margin = speckle_margin_m(params.psf_elevation_m)
-        field = SpeckleField(scene.seed, mesh.bounds + np.array([[-margin], [margin]]),
-                             max_elements=scene.limits.speckle_elements)
+        """The scene's B-mode parameters (`usvs.scene.Scene.bmode_params`); the tissue's scatterers fixed in {o},
+        generated on demand (`usvs.imaging.bmode.tissue_speckle`), seeded by the scene's seed, within the
+        speckle budget."""
+        params = scene.bmode_params()
+        field = tissue_speckle(params, scene.seed, max_elements=scene.limits.speckle_elements)
         return cls(mesh, params, field, scene.imaging.contour_noise_m, rng, with_normals=with_normals)
 
     def reset(self) -> None:

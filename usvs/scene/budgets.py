@@ -14,10 +14,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from usvs import limits
-from usvs.imaging.bmode import speckle_elements, speckle_margin_m
+from usvs.imaging.bmode import frame_scatterers
 from usvs.imaging.organs import ORGAN_KINDS, OrganError, check_faces, faces_driver
 from usvs.limits import BudgetError
 from usvs.scene.errors import FieldIssue
@@ -26,7 +24,6 @@ if TYPE_CHECKING:
     from usvs.scene.schema import Scene
 
 #: Organ kinds whose bounding box in {o} is ±semi_axes_m (their speckle field is known before building).
-_BOXED_KINDS = ("ellipsoid", "egg")
 
 
 def _time_budgets(scene: Scene) -> float:
@@ -45,13 +42,11 @@ def _time_budgets(scene: Scene) -> float:
 
 
 def _speckle(scene: Scene) -> float:
-    """Scatterers of the B-mode speckle field when the organ's bounds are known now (else 0)."""
-    if scene.organ.type not in _BOXED_KINDS or scene.organ.semi_axes_m is None:
-        return 0.0
-    half = np.asarray(scene.organ.semi_axes_m, float) + speckle_margin_m(scene.imaging.bmode.psf_elevation_m)
-    elements = speckle_elements(np.array([-half, half]))
-    limits.check(elements, "speckle_elements", scene.limits.speckle_elements, what="speckle scatterers",
-                 hint="use a smaller imaging.bmode.psf_elevation_m or organ", field="imaging.bmode.psf_elevation_m")
+    """Scatterers one B-mode image of the scene takes (`usvs.imaging.bmode.frame_scatterers`), checked."""
+    elements = frame_scatterers(scene.bmode_params())
+    limits.check(elements, "speckle_elements", scene.limits.speckle_elements, what="speckle scatterers per image",
+                 hint="use a smaller field of view, a lower imaging.bmode.frequency_mhz or fewer scatterers_per_cell",
+                 field="imaging.bmode.frequency_mhz")
     return elements
 
 
@@ -67,14 +62,15 @@ def _check(scene: Scene) -> None:
     faces = _faces(scene)
     pixels, speckle = 0.0, 0.0
     if scene.imaging.mode == "bmode":
-        bmode = scene.imaging.bmode
+        bmode = scene.bmode_params()
         pixels = float(bmode.width_px) * float(bmode.depth_px)
         limits.check(pixels, "image_pixels", scene.limits.image_pixels, what="pixels per image",
-                     hint="use a smaller imaging.bmode.width_px × depth_px", field="imaging.bmode.width_px")
+                     hint="use a smaller probe field of view or imaging.bmode.width_px × depth_px",
+                     field="imaging.bmode.width_px")
         speckle = _speckle(scene)
     parts = {
         "organ mesh": (faces * limits.BYTES_PER_FACE, faces_driver(scene.organ)),
-        "speckle field": (speckle * limits.BYTES_PER_SCATTERER, "imaging.bmode.psf_elevation_m"),
+        "speckle field": (speckle * limits.BYTES_PER_SCATTERER, "imaging.bmode.frequency_mhz"),
         "frames": (frames * (limits.BYTES_PER_FRAME + pixels), "duration_s"),
     }
     what, (_, field) = max(parts.items(), key=lambda item: item[1][0])

@@ -31,6 +31,7 @@ from pydantic import Field, ValidationInfo, field_validator, model_validator
 from usvs import limits
 from usvs.geometry import pose_from_rotvec
 from usvs.imaging.bmode import BmodeParams
+from usvs.imaging.medium import scanner_defaults
 from usvs.resources import DEFAULT_ARM_PATH
 from usvs.scene.errors import FieldIssue, format_number
 from usvs.scene.values import (
@@ -196,8 +197,10 @@ class Organ(SceneModel):
 class Probe(SceneModel):
     """The 2D probe: geometric field of view and the calibration error of eMs."""
 
-    image_width_m: Size = Field(0.12, description="Field of view width: x ∈ [−w/2, w/2] in {s} (geometric mode).")
-    image_depth_m: Size = Field(0.12, description="Field of view depth: y ∈ [0, depth] in {s} (geometric mode).")
+    image_width_m: Size = Field(0.12, description="Field of view width: x ∈ [−w/2, w/2] in {s} (the B-mode "
+                                "image's too, unless imaging.bmode.width_px is set).")
+    image_depth_m: Size = Field(0.12, description="Field of view depth: y ∈ [0, depth] in {s} (the B-mode "
+                                "image's too, unless imaging.bmode.depth_px is set; its preset follows it).")
     calibration_error: Pose = Field(
         ZERO_POSE,
         description="Error on the probe calibration eMs used by the pose estimator (eq 27): "
@@ -358,21 +361,28 @@ class Convergence(SceneModel):
 
 
 class _BModeMethods(SceneModel):
-    """Methods of the ``imaging.bmode`` section, whose fields are generated from `BmodeParams`."""
+    """The preset and the methods of the ``imaging.bmode`` section, whose other fields are generated from
+    `BmodeParams`."""
+
+    preset: Literal["soft_tissue", "water_phantom"] = Field(
+        "soft_tissue", description="The scanner preset the fields not set here take (usvs.imaging.medium): "
+        "soft_tissue (the organ in speckled tissue) or water_phantom (the paper's phantom and heart in water); "
+        "frequency, focus, lens and pixels follow probe.image_depth_m, the image spans the probe's field of view.")
 
     def params(self) -> BmodeParams:
-        """The `usvs.imaging.bmode.BmodeParams` of this section."""
-        return BmodeParams(**self.model_dump())
+        """The `usvs.imaging.bmode.BmodeParams` of this section's fields as written (no preset; see
+        `Scene.bmode_params` for the image a scene makes)."""
+        return BmodeParams(**self.model_dump(exclude={"preset"}))
 
-    @property
-    def width_m(self) -> float:
-        """Image width in metres."""
-        return self.params().width_m
-
-    @property
-    def depth_m(self) -> float:
-        """Image depth in metres."""
-        return self.params().depth_m
+    def resolved(self, width_m: float, depth_m: float) -> BmodeParams:
+        """The parameters of the image for a probe field of view width_m × depth_m (metres): the preset's
+        scanner defaults (`usvs.imaging.medium.scanner_defaults`) overridden by the fields this section sets;
+        the image spans the field of view at the pixel size unless width_px / depth_px are set."""
+        given = {name: getattr(self, name) for name in self.model_fields_set if name != "preset"}
+        values = {**self.model_dump(exclude={"preset"}), **scanner_defaults(self.preset, width_m, depth_m)}
+        pixel = given.get("pixel_size_m", values["pixel_size_m"])
+        values.update(width_px=max(8, int(round(width_m / pixel))), depth_px=max(8, int(round(depth_m / pixel))))
+        return BmodeParams(**{**values, **given})
 
 
 BMode = model_from_dataclass(
@@ -381,8 +391,9 @@ BMode = model_from_dataclass(
     _BModeMethods,
     """The simulated B-mode image: the fields of `usvs.imaging.bmode.BmodeParams` (names, defaults, bounds).
 
-    The image defines its own field of view, width_px·pixel_size_m by depth_px·pixel_size_m, which
-    replaces probe.image_width_m/image_depth_m in bmode mode (`Scene.field_of_view_m`).
+    Fields not set take the values of the preset for the probe's field of view (`Scene.bmode_params`): the
+    image spans probe.image_width_m × image_depth_m at the preset's pixel size (width_px / depth_px, when set,
+    fix the image size instead), like a scanner's exam preset for that depth.
     """,
 )
 
@@ -583,8 +594,14 @@ class Scene(SceneModel):
     def field_of_view_m(self) -> tuple[float, float]:
         """(width, depth) of the image in metres: the probe's in geometric mode, the B-mode image's in bmode."""
         if self.imaging.mode == "bmode":
-            return (self.imaging.bmode.width_m, self.imaging.bmode.depth_m)
+            params = self.bmode_params()
+            return (params.width_m, params.depth_m)
         return (self.probe.image_width_m, self.probe.image_depth_m)
+
+    def bmode_params(self) -> BmodeParams:
+        """The B-mode image parameters: ``imaging.bmode`` resolved for the probe's field of view (its preset's
+        depth-dependent scanner defaults, overridden by the fields the scene sets)."""
+        return self.imaging.bmode.resolved(self.probe.image_width_m, self.probe.image_depth_m)
 
     @property
     def estimated_semi_axes_m(self) -> tuple[float, float, float] | None:

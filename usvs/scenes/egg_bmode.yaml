@@ -37,9 +37,12 @@ rates:
 convergence:
   tolerance: 0.5
   frames: 10
+probe:
+  image_width_m: 0.036
+  image_depth_m: 0.042
 imaging:
   mode: bmode
   bmode:
-    width_px: 180
-    depth_px: 210
+    preset: water_phantom
     pixel_size_m: 0.0002
+    frequency_mhz: 7.5

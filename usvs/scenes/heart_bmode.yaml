@@ -36,10 +36,12 @@ rates:
 convergence:
   tolerance: 1.0
   frames: 10
+probe:
+  image_width_m: 0.048
+  image_depth_m: 0.056
 imaging:
   mode: bmode
   contour_noise_m: 0.0003
   bmode:
-    width_px: 240
-    depth_px: 280
+    preset: soft_tissue
     pixel_size_m: 0.0002

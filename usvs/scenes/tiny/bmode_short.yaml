@@ -28,9 +28,12 @@ rates:
 convergence:
   tolerance: 1.0
   frames: 3
+probe:
+  image_width_m: 0.0384
+  image_depth_m: 0.0384
 imaging:
   mode: bmode
   bmode:
-    width_px: 96
-    depth_px: 96
+    preset: water_phantom
     pixel_size_m: 0.0004
+    frequency_mhz: 7.5
