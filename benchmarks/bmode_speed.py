@@ -1,7 +1,10 @@
 """B-mode image synthesis and contour extraction at 180 × 210 px (the paper's section IV-B images):
-speed on one core, and contour accuracy against the exact ellipse section of an ellipsoid.
+speed on one core, and contour accuracy against the exact ellipse section of an ellipsoid; then the image
+chain at each shipped B-mode scene's own size and preset (egg_bmode: water phantom; heart_bmode: heart in
+tissue; the default 12 × 12 cm probe in tissue) and the egg_bmode loop as a ratio to the physics floor
+(`usvs.analysis.bmode_scenes`; the performance issue's budget is 28×).
 
-    python benchmarks/bmode_speed.py [--poses 12] [--sections 200] [--results DIR]
+    python benchmarks/bmode_speed.py [--poses 12] [--sections 200] [--loop-s 4] [--results DIR]
 
 One core: OpenCV runs with cv2.setNumThreads(1) and BLAS/OpenMP with one thread. Goal: synthesis
 plus extraction under 5 ms median per frame. Accuracy goals (random poses whose section fits in the
@@ -22,9 +25,23 @@ import argparse  # noqa: E402
 
 import cv2  # noqa: E402
 
+from usvs.analysis.bmode_scenes import image_chain, loop_ratio  # noqa: E402
 from usvs.analysis.bmode_study import AXES, NAMES, PARAMS, accuracy, example_images, frame_to_frame, timing  # noqa: E402
 from usvs.analysis.timing import add_results_option, print_table, results_dir, write_results  # noqa: E402
 from usvs.imaging.bmode import SpeckleField  # noqa: E402
+from usvs.resources import SCENES_DIR  # noqa: E402
+
+#: The image chain timed at these scenes' sizes (the last one: the default probe with an organ in tissue).
+SCENES = {"egg_bmode": SCENES_DIR / "egg_bmode.yaml", "heart_bmode": SCENES_DIR / "heart_bmode.yaml"}
+
+
+def print_scenes(rows: dict) -> None:
+    print("\nImage chain at the shipped scenes' sizes (median process CPU µs per frame, small random probe motions):")
+    print(f"  {'scene':<14}{'image px':>10}{'pixel mm':>9}{'MHz':>6}{'tissue':>7}{'render':>9}{'extract':>9}  lost")
+    for name, r in rows.items():
+        size = f"{r['image_px'][0]}×{r['image_px'][1]}"
+        print(f"  {name:<14}{size:>10}{r['pixel_mm']:>9.2f}{r['frequency_mhz']:>6.1f}{str(r['medium_speckle']):>7}"
+              f"{r['render_us']:>9.0f}{r['extract_us']:>9.0f}  {r['lost']}/{r['frames']}")
 
 
 def print_accuracy(acc: dict, f2f: dict, sections: int) -> None:
@@ -41,6 +58,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--poses", type=int, default=12, help="random poses timed (default 12)")
     parser.add_argument("--sections", type=int, default=200, help="random sections of the accuracy (default 200)")
+    parser.add_argument("--loop-s", type=float, default=4.0, help="simulated seconds of the egg_bmode loop (4)")
     add_results_option(parser)
     args = parser.parse_args()
     cv2.setNumThreads(1)
@@ -55,13 +73,20 @@ def main() -> None:
     f2f = frame_to_frame(field, 5, 40, seed=3)
     print_accuracy(acc, f2f, args.sections)
 
+    scenes = {name: image_chain(path) for name, path in SCENES.items()}
+    print_scenes(scenes)
+    loop = loop_ratio(SCENES["egg_bmode"], args.loop_s)
+    print(f"\negg_bmode loop: {loop['loop_ms_per_sim_s']:.0f} ms per simulated s, physics floor "
+          f"{loop['floor_ms_per_sim_s']:.1f} ms: {loop['ratio_to_floor']:.1f}× the floor (budget 28×), "
+          f"{loop['real_time_factor']:.1f}× real time ({loop['status']})")
+
     out = results_dir(args.results)
     for name, image in zip(("bmode_example.png", "bmode_example_contour.png"), example_images(field), strict=True):
         cv2.imwrite(str(out / name), image)
     results = {"one_core": "cv2.setNumThreads(1); OPENBLAS/OMP/MKL_NUM_THREADS=1",
                "image_px": [PARAMS.width_px, PARAMS.depth_px], "scatterers": field.n_scatterers,
                "timing_wall": rows, "timing_cpu": cpu_rows, "load_average": os.getloadavg()[0],
-               "accuracy": acc, "tracking": f2f,
+               "accuracy": acc, "tracking": f2f, "scenes": scenes, "egg_bmode_loop": loop,
                "example_images": ["bmode_example.png", "bmode_example_contour.png"]}
     print("wrote", write_results("bmode_speed", results, args.results))
 

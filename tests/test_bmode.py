@@ -44,7 +44,8 @@ CLEAN = BmodeParams(width_px=120, depth_px=140, noise_std=0.0, specular_scale=0.
 #: Soft tissue everywhere (no organ wall, no losses, no noise, no TGC), 24 × 28 mm.
 TISSUE = BmodeParams(**{**scanner_defaults("soft_tissue", 0.024, 0.028), "noise_std": 0.0, "tgc": False,
                         "specular_scale": 0.0, "attenuation_db_cm_mhz": 0.0, "medium_attenuation_db_cm_mhz": 0.0,
-                        "medium_echo_db": 0.0, "pixel_size_m": 0.0002, "width_px": 120, "depth_px": 140})
+                        "medium_echo_db": 0.0, "medium_texture_db": 0.0, "organ_texture_db": 0.0,
+                        "pixel_size_m": 0.0002, "width_px": 120, "depth_px": 140})
 
 
 class Cut(NamedTuple):

@@ -89,9 +89,9 @@ class BmodeParams:
     frequency_mhz: float = _param(7.5, "Centre frequency (wavelength of the PSF, attenuation), 0.5 to 50 MHz.",
                                   ge=0.5, le=50.0)
     sound_speed_m_s: float = _param(1540.0, "Speed of sound.", gt=0)
-    bandwidth: float = _param(0.6, "−6 dB fractional bandwidth of the pulse–echo spectrum (axial PSF).",
+    bandwidth: float = _param(0.5, "−6 dB fractional bandwidth of the pulse–echo spectrum (axial PSF).",
                               ge=0.05, le=2.0)
-    aperture_m: float = _param(0.038, "Active aperture of the linear array (lateral PSF), 1 mm to 20 cm.",
+    aperture_m: float = _param(0.0192, "Active aperture of the linear array (lateral PSF), 1 mm to 20 cm.",
                                ge=0.001, le=0.2)
     focus_m: float = _param(0.02, "Transmit focus depth, 1 mm to 1 m.", ge=0.001, le=1.0)
     transmit_f_number: float = _param(2.0, "Transmit F-number (the transmit aperture is ≤ focus / F).", ge=0.5)
@@ -108,6 +108,10 @@ class BmodeParams:
     medium_speckle: bool = _param(False, "The surrounding medium scatters (tissue); false: anechoic (water).")
     medium_echo_db: float = _param(-5.0, "Backscatter of the surrounding tissue (dB re the unit speckle).",
                                    ge=-60, le=40)
+    medium_texture_db: float = _param(
+        0.0, "Rms (dB) of a slowly varying echogenicity texture of the medium, fixed in the tissue.", ge=0, le=20)
+    organ_texture_db: float = _param(0.0, "The same texture inside the organ, rms dB.", ge=0, le=20)
+    texture_scale_m: float = _param(0.004, "Correlation length of the texture, 0.1 mm to 10 cm.", ge=1e-4, le=0.1)
     medium_attenuation_db_cm_mhz: float = _param(0.0, "Attenuation of the surrounding medium, one way, dB/cm/MHz.",
                                                  ge=0, le=20)
     medium_impedance_mrayl: float = _param(1.48, "Acoustic impedance of the surrounding medium, MRayl.", gt=0)
@@ -413,11 +417,12 @@ def _cell_volume(params: BmodeParams, y) -> np.ndarray:
     return 2.355**3 * sl * float(display_sigma(axial_sigma_m(params), p)) * elevation_sigma_m(params, y)
 
 
-def _thinning(params: BmodeParams, field: TissueSpeckle) -> np.ndarray:
+@lru_cache(maxsize=16)
+def _thinning(params: BmodeParams, density_per_m3: float) -> np.ndarray:
     """(H,) fraction of the tissue scatterers each row needs for `scatterers_per_cell` in its cell (≤ 1)."""
     y = (np.arange(params.depth_px) + 0.5) * params.pixel_size_m
     need = params.scatterers_per_cell / _cell_volume(params, y)
-    return np.minimum(need / field.density_per_m3, 1.0)
+    return np.minimum(need / density_per_m3, 1.0).astype(np.float32)
 
 
 def tissue_speckle(params: BmodeParams, seed: int, max_elements: int = limits.SPECKLE_ELEMENTS) -> TissueSpeckle:
@@ -577,7 +582,7 @@ def _slab(region: _Region, sMo: np.ndarray, params: BmodeParams, field) -> tuple
     half_rows = ELEVATION_CUTOFF * psf.elevation_m[v_lo:v_lo + h]
     box = (-0.25, w - 0.75, -0.25, h - 0.75)
     if isinstance(field, TissueSpeckle):  # thinned where the resolution cell is larger than at the focus
-        return field.slab(to_roi, float(half_rows.max()), box, fraction_rows=_thinning(params, field)[v_lo:v_lo + h],
+        return field.slab(to_roi, float(half_rows.max()), box, fraction_rows=_thinning(params, field.density_per_m3)[v_lo:v_lo + h],
                           half_rows=half_rows)
     near = None
     if region.mask is not None and not params.medium_speckle:
@@ -612,11 +617,12 @@ def _scatterers(region: _Region, sMo: np.ndarray, params: BmodeParams, field) ->
     echo = _echo(region, P, params)
     if not params.medium_speckle:
         keep = echo > 0
-        P, A, echo = P[:, keep], A[keep], echo[keep]
-    row = np.clip(P[1].astype(np.intp), 0, h - 1)
+        P, A, echo = np.compress(keep, P, axis=1), np.compress(keep, A), np.compress(keep, echo)
+    row = P[1].astype(np.intp)  # P[1] > −¼: row of the pixel centre below (clipped)
     se = psf.elevation_m[v_lo:v_lo + h]
     norm = (1.0 / np.sqrt(field.density_per_m3 * np.sqrt(np.pi) * se * psf.energy[v_lo:v_lo + h])).astype(np.float32)
-    amp = echo * norm[row] * np.exp(P[2] * P[2] * (np.float32(-0.5) / (se * se))[row])
+    amp = echo * np.take(norm, row, mode="clip")
+    amp *= np.exp(P[2] * P[2] * np.take(np.float32(-0.5) / (se * se), row, mode="clip"))
     phase = (P[1] + np.float32(0.5 + v_lo)) * np.float32(2.0 * params.wavenumber * p)  # 2·k0·y
     weights = np.empty(len(amp), np.complex64)
     weights.real = amp * np.cos(phase)
@@ -655,12 +661,52 @@ def _losses(region: _Region, walls: np.ndarray | None, params: BmodeParams) -> n
     return factor
 
 
+#: Plane waves summed by the echogenicity texture.
+_TEXTURE_WAVES = 16
+
+
+@lru_cache(maxsize=16)
+def _texture_waves(seed: int, scale_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Wave vectors (n, 3) rad/m in {o} (random directions, wavelengths 1–6 × scale) and phases (n,)."""
+    rng = np.random.default_rng([seed, 0x7E47])
+    direction = rng.standard_normal((_TEXTURE_WAVES, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    wavelength = scale_m * rng.uniform(1.0, 6.0, _TEXTURE_WAVES)
+    return direction * (2.0 * np.pi / wavelength)[:, None], rng.uniform(0.0, 2.0 * np.pi, _TEXTURE_WAVES)
+
+
+def _texture(region: _Region, sMo: np.ndarray, params: BmodeParams, seed: int) -> np.ndarray | None:
+    """(h, w) float32 amplitude factor of the tissue texture at the region's pixel centres: 10^(T/20),
+    T = rms·√(2/n)·Σ cos(k·q + φ) dB at the tissue point q (in {o}) under each pixel, rms the medium's or
+    the organ's; None when both are 0. T is smooth (wavelengths ≥ texture_scale_m): it is evaluated on a
+    grid of about a fifth of the scale and interpolated bilinearly."""
+    if params.medium_texture_db == 0.0 and params.organ_texture_db == 0.0:
+        return None
+    k, phase = _texture_waves(int(seed), float(params.texture_scale_m))
+    h, w = region.rows.stop - region.rows.start, region.cols.stop - region.cols.start
+    step = max(1, int(0.2 * params.texture_scale_m / params.pixel_size_m))
+    v, u = np.mgrid[region.rows.start:region.rows.stop + step:step, region.cols.start:region.cols.stop + step:step]
+    x, y = pixel_to_plane(u, v, params.width_px, params.pixel_size_m)
+    oMs = np.linalg.inv(np.asarray(sMo, float))
+    q = x[..., None] * oMs[:3, 0] + y[..., None] * oMs[:3, 1] + oMs[:3, 3]  # (coarse, 3) in {o}
+    coarse = (np.cos(q @ k.T + phase).sum(axis=-1) * np.sqrt(2.0 / _TEXTURE_WAVES)).astype(np.float32)
+    t = cv2.resize(coarse, (coarse.shape[1] * step, coarse.shape[0] * step), interpolation=cv2.INTER_LINEAR)
+    t = t[(step - 1) // 2:, (step - 1) // 2:][:h, :w]  # coarse node j sits at fine pixel j·step
+    rms = np.full((h, w), np.float32(params.medium_texture_db))
+    if region.mask is not None:
+        rms[region.mask.view(bool)] = params.organ_texture_db
+    return np.exp(rms * t * np.float32(np.log(10.0) / 20.0))
+
+
 def _reflectivity(section, sMo: np.ndarray, params: BmodeParams, field) -> tuple[_Region, np.ndarray] | None:
     """The echoes before the PSF: tissue, walls, attenuation and shadowing, on the region of the image."""
     region = _region(section, params)
     if region is None:
         return None
     R = _scatterers(region, sMo, params, field)
+    texture = _texture(region, sMo, params, field.seed)
+    if texture is not None:
+        R *= texture
     walls = _walls(region, section, params)
     r = abs(reflection_coefficient(params.medium_impedance_mrayl, params.organ_impedance_mrayl))
     if walls is not None and r * params.specular_scale > 0.0:

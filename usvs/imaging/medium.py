@@ -4,14 +4,16 @@ Two presets (scene ``imaging.bmode.preset``):
 
 - ``soft_tissue``: the organ inside a speckled medium (fat and muscle like: 5 dB darker than the organ's
   parenchyma, 0.6 dB/cm/MHz, impedance 1.45 MRayl against the organ's 1.65: a capsule echo of
-  R ≈ 0.065), electronic noise 60 dB below the tissue at the skin, 60 dB displayed.
+  R ≈ 0.065), a tissue-fixed echogenicity texture of 3 dB rms (1 dB in the organ), electronic noise 60 dB
+  below the tissue at the skin, 60 dB displayed.
 - ``water_phantom``: the paper's set-ups (an egg-shaped phantom, a rabbit heart, in water): an anechoic
   lossless medium of 1.48 MRayl around an organ of 1.62 MRayl (R ≈ 0.045), 50 dB displayed.
 
 Both follow the probe's depth D like a scanner's exam preset: centre frequency
 f = 7.5 MHz·(D / 5 cm)^−0.69 (3.5 MHz at 15 cm, 7.5 MHz at 5 cm) rounded to 0.5 MHz within 2–12 MHz,
-transmit focus at D/2, an elevation lens focused at 0.4·D (1.5–8 cm) of height focus/4 (4–14 mm), pixels
-of D/400 rounded to 0.05 mm (0.1–0.4 mm), the image width the probe's. Any field the scene sets wins.
+transmit focus at D/2, an active aperture of D/3 (19.2–40 mm), an elevation lens focused at 0.4·D
+(1.5–8 cm) of height focus/4 (4–14 mm), pixels of D/400 rounded to 0.05 mm (0.1–0.4 mm), the image width
+the probe's. Any field the scene sets wins.
 """
 
 from __future__ import annotations
@@ -21,10 +23,12 @@ import numpy as np
 PRESETS: dict[str, dict[str, float | bool]] = {
     "soft_tissue": {"medium_speckle": True, "medium_echo_db": -5.0, "medium_attenuation_db_cm_mhz": 0.6,
                     "medium_impedance_mrayl": 1.45, "organ_echo_db": 0.0, "attenuation_db_cm_mhz": 0.5,
-                    "organ_impedance_mrayl": 1.65, "noise_std": 0.001, "dynamic_range_db": 60.0},
+                    "organ_impedance_mrayl": 1.65, "noise_std": 0.001, "dynamic_range_db": 60.0,
+                    "medium_texture_db": 3.0, "organ_texture_db": 1.0},
     "water_phantom": {"medium_speckle": False, "medium_echo_db": 0.0, "medium_attenuation_db_cm_mhz": 0.0,
                       "medium_impedance_mrayl": 1.48, "organ_echo_db": 0.0, "attenuation_db_cm_mhz": 0.5,
-                      "organ_impedance_mrayl": 1.62, "noise_std": 0.003, "dynamic_range_db": 50.0},
+                      "organ_impedance_mrayl": 1.62, "noise_std": 0.003, "dynamic_range_db": 50.0,
+                      "medium_texture_db": 0.0, "organ_texture_db": 0.0},
 }
 """Values of `usvs.imaging.bmode.BmodeParams` fields per preset (the depth-dependent ones: `scanner_defaults`)."""
 
@@ -51,7 +55,8 @@ def scanner_defaults(preset: str, width_m: float, depth_m: float) -> dict[str, f
     focus_e = float(np.clip(0.4 * depth_m, 0.015, 0.08))
     return {**PRESETS[preset], "frequency_mhz": preset_frequency_mhz(depth_m), "pixel_size_m": pixel,
             "width_px": max(8, int(round(width_m / pixel))), "depth_px": max(8, int(round(depth_m / pixel))),
-            "focus_m": 0.5 * depth_m, "elevation_focus_m": focus_e,
+            "focus_m": 0.5 * depth_m, "aperture_m": float(np.clip(depth_m / 3.0, 0.0192, 0.04)),
+            "elevation_focus_m": focus_e,
             "elevation_aperture_m": float(np.clip(focus_e / 4.0, 0.004, 0.014))}
 
 

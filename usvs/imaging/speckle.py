@@ -211,22 +211,23 @@ class TissueSpeckle:
             kept = np.clip(np.ceil(_window_max(fraction_rows, reach)[row] * M).astype(np.intp), 1, M)
         member = np.arange(int(kept.sum())) - np.repeat(np.cumsum(kept) - kept, kept)
         flat = np.repeat(slots * M, kept) + member
-        A = self._amplitudes[flat]
-        P = np.asarray(affine[:, :3], np.float32) @ self._positions[:, flat] + np.asarray(affine[:, 3:], np.float32)
+        A = np.take(self._amplitudes, flat)  # np.take / np.compress: several times faster than fancy indexing
+        P = np.asarray(affine[:, :3], np.float32) @ np.take(self._positions, flat, axis=1)
+        P += np.asarray(affine[:, 3:], np.float32)
         a0, a1, b0, b1 = box
         keep = (P[0] > a0) & (P[0] < a1) & (P[1] > b0) & (P[1] < b1)
         if half_rows is None:
             keep &= np.abs(P[2]) < half_thickness
         else:
-            keep &= np.abs(P[2]) < half_rows[np.clip(P[1].astype(np.intp), 0, len(half_rows) - 1)]
+            keep &= np.abs(P[2]) < np.take(half_rows, P[1].astype(np.intp), mode="clip")
         if fraction_rows is None:
-            return P[:, keep], A[keep]
+            return np.compress(keep, P, axis=1), np.compress(keep, A)
         # Thinning by each scatterer's own row: member m of M is kept where m < ⌈f·M⌉, its amplitude
         # × √(M / ⌈f·M⌉): a tissue point keeps its scatterers as long as f at its depth allows them.
         count = np.maximum(np.ceil(fraction_rows * M), 1.0).astype(np.float32)
-        own = count[np.clip(np.round(P[1]).astype(np.intp), 0, len(fraction_rows) - 1)]
+        own = np.take(count, (P[1] + np.float32(0.5)).astype(np.intp), mode="clip")  # P[1] > −½: rounds
         keep &= member < own
-        return P[:, keep], A[keep] * np.sqrt(np.float32(M) / own[keep])
+        return np.compress(keep, P, axis=1), np.compress(keep, A) * np.sqrt(np.float32(M) / np.compress(keep, own))
 
     def _blocks(self, affine: np.ndarray, half_thickness: float, box) -> np.ndarray:
         """(n, 3) indices of the blocks whose cube may meet the slab and box, budget-checked, and their centres
