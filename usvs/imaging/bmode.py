@@ -582,8 +582,8 @@ def _slab(region: _Region, sMo: np.ndarray, params: BmodeParams, field) -> tuple
     half_rows = ELEVATION_CUTOFF * psf.elevation_m[v_lo:v_lo + h]
     box = (-0.25, w - 0.75, -0.25, h - 0.75)
     if isinstance(field, TissueSpeckle):  # thinned where the resolution cell is larger than at the focus
-        return field.slab(to_roi, float(half_rows.max()), box, fraction_rows=_thinning(params, field.density_per_m3)[v_lo:v_lo + h],
-                          half_rows=half_rows)
+        fraction = _thinning(params, field.density_per_m3)[v_lo:v_lo + h]
+        return field.slab(to_roi, float(half_rows.max()), box, fraction_rows=fraction, half_rows=half_rows)
     near = None
     if region.mask is not None and not params.medium_speckle:
         reach = int(np.ceil(0.5 * field.cell_m * np.abs(to_roi[:2, :3]).sum(axis=1).max())) + 1
