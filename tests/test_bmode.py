@@ -412,6 +412,23 @@ def test_scanner_presets_follow_the_depth():
     assert fixed.shape == (50, 100)
 
 
+def test_every_loop_of_a_section_is_imaged_holes_included():
+    """A section of several loops (a sequence of sections): each loop is organ, a hole inside a loop (a
+    clockwise loop) is medium again: the even–odd rule over all loops, as `inside_mask` of each."""
+    sMo = pose()
+    outer, hole = cut(np.array([0.007, 0.007, 0.007]), sMo), cut(np.array([0.003, 0.003, 0.003]), sMo)
+    other = cut(np.array([0.002, 0.002, 0.002]), translated(sMo, (0.0085, 0.009, 0.0)))
+    hole = Cut(hole.contour[::-1], -hole.normals[::-1])
+    params = BmodeParams(**{**CLEAN.__dict__, "shadowing": False})
+    env = envelope([outer, hole, other], sMo, params, tissue_speckle(params, 1))
+    ring = interior(inside_mask(outer.contour, params) & ~inside_mask(hole.contour, params), 2)
+    inner = interior(inside_mask(hole.contour, params), 2)
+    island = interior(inside_mask(other.contour, params), 2)
+    assert np.mean(env[ring] ** 2) == pytest.approx(1.0, rel=0.2)
+    assert np.mean(env[island] ** 2) == pytest.approx(1.0, rel=0.3)
+    assert np.mean(env[inner] ** 2) < 1e-3  # water inside the hole
+
+
 def test_params_are_validated():
     with pytest.raises(ValueError, match="pixel_size_m"):
         BmodeParams(pixel_size_m=0.0)

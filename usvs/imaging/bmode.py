@@ -1,39 +1,41 @@
-"""Simulated B-mode images of a linear ultrasound probe (the paper's section IV-B images).
+"""Simulated B-mode images of a linear ultrasound probe: an organ in its medium (the paper's section IV-B
+images, and organs inside tissue).
 
 The image is the envelope of a complex baseband (IQ) echo signal, log-compressed to 8 bits. The
 physics is the linear convolution model of pulse–echo imaging:
 
-    IQ(x, y) = Σ_j a_j · h_z(z_j) · e^{2i k0 y_j} · g(x − x_j, y − y_j)  +  surface echo  +  noise
+    IQ(x, y) = Σ_j a_j·e_j·L(x_j, y_j)·h_z(z_j; y_j)·e^{2i k0 y_j}·g(x − x_j, y − y_j; y)  +  walls  +  noise
 
-- Tissue: point scatterers fixed in the organ frame {o} (`SpeckleField`, 40 per mm³ by default:
-  about 12 per −6 dB resolution cell, the usual criterion for fully developed speckle), circular
-  complex Gaussian amplitudes a_j, all drawn from one seed. Each frame takes those within
-  ±ELEVATION_CUTOFF·σ_e of the image plane whose in-plane position (x_j, y_j) in {s} lies inside the
-  section (exact even–odd test); h_z(z) = exp(−z²/2σ_e²) is the elevation beam profile and
-  e^{2i k0 y_j} (k0 = 2π f/c) the carrier's two-way phase at the scatterer's true depth. The
-  envelope is Rayleigh (fully developed speckle). Because the scatterers belong to the tissue, the
-  speckle moves with the organ in the image, and it decorrelates out of plane as the slab of
-  scatterers changes: the intensity correlation of planes Δz apart is ≈ exp(−Δz²/2σ_e²).
-- PSF: g(x, y) = exp(−x²/2σ_l² − y²/2σ_a²), the envelope of the in-plane pulse–echo PSF, applied
-  by one separable convolution of the scatterer image. The RF carrier (a cosine-modulated Gaussian
-  along y) is carried by the scatterer phase instead of the kernel: at 7.5 MHz its axial period is
-  0.1 mm, below the Nyquist limit of 0.2 mm pixels, so only its baseband equivalent can be sampled
-  on the image grid without aliasing; |IQ| is the envelope of the RF signal. Scatterers are placed
-  on the pixel grid bilinearly at positions rounded to half a pixel (`_splat`).
-- Surface echo: the organ surface is a specular reflector, a line of coherent (constant phase)
-  reflectors along the section contour with amplitude `boundary_echo`·|n_y|^`specular_exponent`
-  times the tissue speckle rms, n the unit outward surface normal in {s}: strongest where the
-  surface faces the beam (n along the beam axis y), vanishing at grazing incidence.
-- Water (outside the section): no scatterers, only electronic noise: complex white Gaussian noise
-  filtered by the PSF, rms `noise_std` times the tissue speckle rms, added before TGC (so TGC
-  amplifies it at depth). Noise frames are crops of a fixed noise bank at random offsets.
-- Attenuation: `attenuation_db_cm_mhz`·f dB per cm, two-way, along the tissue path above each pixel
-  (water is taken as lossless). TGC (`tgc=True`) is a depth-only gain, as on a scanner: at each
-  depth it compensates the mean two-way loss of the image columns that cross the organ.
-- Shadowing (`shadowing=True`): each crossing of the surface removes a fraction `shadow_strength`
-  of the intensity (times the incidence weight) from everything deeper in that column.
-- Log compression: 255 (white) is the tissue speckle rms + WHITE_DB dB (at gain_db = 0), 0 is
-  `dynamic_range_db` below; tissue sits near gray 140, the echo near 200, water near 0.
+- Tissue: point scatterers fixed in the organ frame {o}, circular complex Gaussian amplitudes a_j, either
+  organ-only (`SpeckleField`, a pre-drawn box) or everywhere (`usvs.imaging.speckle.TissueSpeckle`, generated
+  per block on demand, `tissue_speckle`): `scatterers_per_cell` in the resolution cell, thinned by a fixed
+  subset where the cell is larger. Each frame takes those within ±ELEVATION_CUTOFF·σ_e(y) of the plane;
+  e_j is the backscatter amplitude of the tissue the scatterer lies in: the organ's (`organ_echo_db`)
+  inside the section (exact even–odd test over all its loops), the medium's (`medium_echo_db`) outside, or
+  none (water, ``medium_speckle`` false), times a slowly varying tissue-fixed texture (`medium_texture_db`,
+  `organ_texture_db`). h_z(z; y) = exp(−z²/2σ_e(y)²) is the elevation profile of the lens; e^{2i k0 y_j}
+  (k0 = 2π f/c) the carrier's two-way phase. The speckle is Rayleigh, moves with the tissue and
+  decorrelates out of plane as the slab of scatterers changes (≈ exp(−Δz²/2σ_e²) in intensity). Amplitudes
+  are normalised row by row so that unit-backscatter tissue has unit rms at every depth before losses.
+- PSF: g = exp(−x²/2σ_l(y)² − y²/2σ_a²), σ from the pulse (bandwidth), the aperture and transmit focus
+  (lateral, depth-dependent) and the lens (elevation) as `usvs.imaging.beam` models them (fitted to PyMUST),
+  with the display's pixel added in quadrature: one axial pass, then lateral passes per band of rows. The
+  RF carrier is carried by the scatterer phase: only its baseband equivalent can be sampled on the pixels.
+  Scatterers are splatted bilinearly at positions rounded to half a pixel (`_splat`).
+- Walls: the organ surface is a specular reflector of pressure reflection coefficient
+  R = (Z_organ − Z_medium)/(Z_organ + Z_medium): coherent line reflectors along every loop of the section
+  with amplitude |R|·`specular_scale`·|n_y|^`specular_exponent` (unit speckle rms), n the outward normal in
+  {s}: strongest where the surface faces the beam, vanishing at grazing incidence.
+- Losses along each beam line (image column): two-way attenuation 2·α·f·path, α the medium's above and
+  around the organ and the organ's along the path inside it (dB/cm/MHz); with `shadowing` each wall crossing
+  removes R² + `shadow_strength` of the intensity from everything deeper (shadows behind strong reflectors,
+  enhancement behind a less attenuating organ follow).
+- Electronic noise: complex white Gaussian noise filtered by the PSF, rms `noise_std` (unit speckle rms),
+  added before the TGC, so it rises at depth like a scanner's. Noise frames are crops of a fixed noise bank.
+- TGC (`depth_gain_db`): a depth-only gain computed from the image itself, like a scanner's automatic
+  gain (the lateral mean of the above-noise pixels per depth, smoothed, monotone), or a fixed slope; it never
+  sees the section. Then `gain_db`.
+- Log compression: 255 (white) is the unit speckle rms + WHITE_DB dB, 0 is `dynamic_range_db` below.
 
 Pixels exist only here (and in `usvs.imaging.segment`). Image column u (0 … W−1) and row v (0 … H−1) are
 pixel centres at x = (u − (W − 1)/2)·p, y = (v + 1/2)·p in {s} (`pixel_to_plane`, `plane_to_pixel`;
@@ -54,7 +56,7 @@ from scipy.ndimage import gaussian_filter1d
 from usvs import limits
 from usvs.imaging.beam import axial_sigma_m, display_sigma, elevation_sigma_m, lateral_sigma_m
 from usvs.imaging.medium import reflection_coefficient
-from usvs.imaging.speckle import TissueSpeckle
+from usvs.imaging.speckle import TissueSpeckle, value_noise
 
 #: White level of the log compression, in dB above the tissue speckle rms at gain_db = 0.
 WHITE_DB = 20.0
@@ -111,7 +113,8 @@ class BmodeParams:
     medium_texture_db: float = _param(
         0.0, "Rms (dB) of a slowly varying echogenicity texture of the medium, fixed in the tissue.", ge=0, le=20)
     organ_texture_db: float = _param(0.0, "The same texture inside the organ, rms dB.", ge=0, le=20)
-    texture_scale_m: float = _param(0.004, "Correlation length of the texture, 0.1 mm to 10 cm.", ge=1e-4, le=0.1)
+    texture_scale_m: float = _param(0.006, "Lattice of the texture (its correlation length), 0.1 mm to 10 cm.",
+                                    ge=1e-4, le=0.1)
     medium_attenuation_db_cm_mhz: float = _param(0.0, "Attenuation of the surrounding medium, one way, dB/cm/MHz.",
                                                  ge=0, le=20)
     medium_impedance_mrayl: float = _param(1.48, "Acoustic impedance of the surrounding medium, MRayl.", gt=0)
@@ -200,14 +203,34 @@ def pixel_to_probe(uv: np.ndarray, params: BmodeParams) -> np.ndarray:
     return np.stack(pixel_to_plane(uv[..., 0], uv[..., 1], params.width_px, params.pixel_size_m), axis=-1)
 
 
-def _row_crossings(contour_uv: np.ndarray, rows: int, scale: float = 1.0,
+class _Loops(NamedTuple):
+    """Closed polygons (the loops of a section, holes included) as one vertex array: vertex k's edge goes to
+    vertex nxt[k] of the same loop."""
+
+    uv: np.ndarray  # (N, 2) float, pixel coordinates
+    nxt: np.ndarray  # (N,) intp
+
+    @classmethod
+    def of(cls, contours) -> _Loops:
+        """The loops of a list of (n_i, 2) contours."""
+        sizes = [len(c) for c in contours]
+        start = np.repeat(np.cumsum([0, *sizes[:-1]]), sizes)
+        k = np.arange(sum(sizes))
+        last = np.repeat(np.cumsum(sizes) - 1, sizes)
+        return cls(np.concatenate([np.asarray(c, float) for c in contours]), np.where(k == last, start, k + 1))
+
+    def shifted(self, offset) -> _Loops:
+        return _Loops(self.uv - offset, self.nxt)
+
+
+def _row_crossings(loops: _Loops, rows: int, scale: float = 1.0,
                    origin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Where the closed polygon (pixel coordinates) crosses the horizontal lines v = origin + r/scale,
+    """Where the closed polygons (pixel coordinates) cross the horizontal lines v = origin + r/scale,
     r = 0 … rows−1: row indices r and crossing abscissae u (half-open rule: an edge from v_a to v_b
     crosses the lines with min ≤ v < max, so every vertex is counted once)."""
-    q = np.asarray(contour_uv, float)
+    q = loops.uv
     x0, y0 = q[:, 0], (q[:, 1] - origin) * scale
-    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    x1, y1 = x0[loops.nxt], y0[loops.nxt]
     r0 = np.clip(np.ceil(np.minimum(y0, y1)), 0, rows).astype(np.intp)
     r1 = np.clip(np.ceil(np.maximum(y0, y1)), 0, rows).astype(np.intp)
     count = r1 - r0
@@ -216,23 +239,23 @@ def _row_crossings(contour_uv: np.ndarray, rows: int, scale: float = 1.0,
     return r, x0[e] + (r - y0[e]) * (x1[e] - x0[e]) / (y1[e] - y0[e])
 
 
-def _fill(contour_uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """uint8 raster (1 inside) of a closed polygon in pixel coordinates: pixel centre (u, v) = (j, i)
+def _fill(loops: _Loops, shape: tuple[int, int]) -> np.ndarray:
+    """uint8 raster (1 inside) of closed polygons in pixel coordinates: pixel centre (u, v) = (j, i)
     is inside by the even–odd rule (exact, unlike `cv2.fillPoly`, which also takes the pixels the
     edges touch). Each crossing of a pixel row toggles the pixels to its right."""
     h, w = shape
-    r, xc = _row_crossings(contour_uv, h)
+    r, xc = _row_crossings(loops, h)
     col = np.clip(np.ceil(xc), 0, w).astype(np.intp)
     toggles = np.bincount(r * (w + 1) + col, minlength=h * (w + 1)).reshape(h, w + 1)[:, :w]
     return (np.cumsum(toggles, axis=1, dtype=np.int16) & 1).astype(np.uint8)
 
 
-def _inside_points(contour_uv: np.ndarray, u: np.ndarray, v: np.ndarray, bands: int = 16) -> np.ndarray:
-    """Boolean (n,): points (u, v) (pixel coordinates) inside the closed polygon, even–odd rule,
+def _inside_points(loops: _Loops, u: np.ndarray, v: np.ndarray, bands: int = 16) -> np.ndarray:
+    """Boolean (n,): points (u, v) (pixel coordinates) inside the closed polygons, even–odd rule,
     exact in u and to 1/`bands` pixel in v (each point is tested on its band's centre line)."""
-    v_min = float(np.min(contour_uv[:, 1]))
-    rows = int(np.ceil((float(np.max(contour_uv[:, 1])) - v_min) * bands)) + 1
-    r, xc = _row_crossings(contour_uv, rows, bands, v_min + 0.5 / bands)  # band b: v = v_min + (b + ½)/bands
+    v_min = float(np.min(loops.uv[:, 1]))
+    rows = int(np.ceil((float(np.max(loops.uv[:, 1])) - v_min) * bands)) + 1
+    r, xc = _row_crossings(loops, rows, bands, v_min + 0.5 / bands)  # band b: v = v_min + (b + ½)/bands
     order = np.lexsort((xc, r))
     r, xc = r[order], xc[order]
     per_row = np.bincount(r, minlength=rows)
@@ -259,7 +282,7 @@ def inside_mask(contour: np.ndarray | None, params: BmodeParams) -> np.ndarray:
     """
     if contour is None or len(contour) < 3:
         return np.zeros(params.shape, bool)
-    return _fill(probe_to_pixel(contour, params), params.shape).astype(bool)
+    return _fill(_Loops.of([probe_to_pixel(contour, params)]), params.shape).astype(bool)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -531,16 +554,16 @@ def _splat(h: int, w: int, u: np.ndarray, v: np.ndarray, weights: np.ndarray) ->
 _TENT = np.array([0.5, 1.0, 0.5], np.float32)
 
 
-def _boundary_samples(contour_uv: np.ndarray, normals: np.ndarray, q: float
+def _boundary_samples(loops: _Loops, normals: np.ndarray, q: float
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points (u, v) every ≤ _BOUNDARY_STEP_PX along the contour (pixel coordinates) and their
-    reflector weights length·|n_y|^q (length in pixels)."""
-    d = np.roll(contour_uv, -1, axis=0) - contour_uv
+    """Points (u, v) every ≤ _BOUNDARY_STEP_PX along the loops (pixel coordinates) and their
+    reflector weights length·|n_y|^q (length in pixels); normals (N, 3), one per edge."""
+    d = loops.uv[loops.nxt] - loops.uv
     length = np.hypot(d[:, 0], d[:, 1])
     n = np.maximum(1, np.ceil(length / _BOUNDARY_STEP_PX).astype(np.intp))
-    seg = np.repeat(np.arange(len(contour_uv)), n)
+    seg = np.repeat(np.arange(len(loops.uv)), n)
     frac = (np.arange(len(seg)) - np.repeat(np.cumsum(n) - n, n) + 0.5) / n[seg]
-    pts = contour_uv[seg] + d[seg] * frac[:, None]
+    pts = loops.uv[seg] + d[seg] * frac[:, None]
     weight = (length / n * np.abs(normals[:, 1]) ** q)[seg]
     return pts[:, 0], pts[:, 1], weight
 
@@ -550,25 +573,37 @@ class _Region(NamedTuple):
 
     rows: slice
     cols: slice
-    contour_uv: np.ndarray | None  # (N, 2) in region pixels, or None (no section)
+    contour_uv: _Loops | None  # the section's loops in region pixels, or None (no section)
     mask: np.ndarray | None  # (h, w) uint8 inside the section
+    normals: np.ndarray | None  # (N, 3) unit outward normals of the loops' edges in {s}
+
+
+def _loops(section) -> list:
+    """The loops of `section`: None, one section (``contour`` (N, 2) m, ``normals`` (N, 3)) or a sequence of
+    them (every loop of the plane's cut, `usvs.imaging.section.section_loops`); loops of < 3 points dropped."""
+    if section is None:
+        return []
+    loops = [section] if hasattr(section, "contour") else list(section)
+    return [loop for loop in loops if loop is not None and len(loop.contour) >= 3]
 
 
 def _region(section, params: BmodeParams) -> _Region | None:
     """The whole image for a scattering medium, else the section's bounding box (None: nothing to image)."""
     H, W = params.shape
-    if section is None or len(section.contour) < 3:
-        return _Region(slice(0, H), slice(0, W), None, None) if params.medium_speckle else None
-    uv = probe_to_pixel(section.contour, params)
+    loops = _loops(section)
+    if not loops:
+        return _Region(slice(0, H), slice(0, W), None, None, None) if params.medium_speckle else None
+    uv = probe_to_pixel(np.concatenate([loop.contour for loop in loops]), params)
+    normals = np.concatenate([np.asarray(loop.normals, float) for loop in loops])
     lo = np.maximum(np.floor(uv.min(axis=0)).astype(int) - 1, 0)
     hi = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 1, [W - 1, H - 1])
     if params.medium_speckle:
         lo, hi = np.array([0, 0]), np.array([W - 1, H - 1])
     elif np.any(hi - lo < 2):
         return None  # the section is outside the image
-    local = uv - lo
+    local = _Loops.of([probe_to_pixel(loop.contour, params) for loop in loops]).shifted(lo)
     return _Region(slice(lo[1], hi[1] + 1), slice(lo[0], hi[0] + 1), local,
-                   _fill(local, (hi[1] - lo[1] + 1, hi[0] - lo[0] + 1)))
+                   _fill(local, (hi[1] - lo[1] + 1, hi[0] - lo[0] + 1)), normals)
 
 
 def _slab(region: _Region, sMo: np.ndarray, params: BmodeParams, field) -> tuple[np.ndarray, np.ndarray]:
@@ -599,7 +634,7 @@ def _echo(region: _Region, P: np.ndarray, params: BmodeParams) -> np.ndarray:
     section, the medium's outside (0 for water)."""
     echo = np.full(P.shape[1], 10.0 ** (params.medium_echo_db / 20.0) if params.medium_speckle else 0.0, np.float32)
     if region.contour_uv is not None:
-        lo, hi = region.contour_uv.min(axis=0), region.contour_uv.max(axis=0)
+        lo, hi = region.contour_uv.uv.min(axis=0), region.contour_uv.uv.max(axis=0)
         box = np.flatnonzero((P[0] >= lo[0]) & (P[0] <= hi[0]) & (P[1] >= lo[1]) & (P[1] <= hi[1]))
         inside = box[_inside_points(region.contour_uv, P[0, box], P[1, box])]
         echo[inside] = 10.0 ** (params.organ_echo_db / 20.0)
@@ -631,12 +666,12 @@ def _scatterers(region: _Region, sMo: np.ndarray, params: BmodeParams, field) ->
     return _splat(h, w, P[0], P[1], weights)
 
 
-def _walls(region: _Region, section, params: BmodeParams) -> np.ndarray | None:
+def _walls(region: _Region, params: BmodeParams) -> np.ndarray | None:
     """(h, w) float32 normal-incidence-equivalent wall crossings splatted on the region (None: no section)."""
     if region.contour_uv is None:
         return None
     h, w = region.mask.shape
-    bu, bv, bw = _boundary_samples(region.contour_uv, np.asarray(section.normals, float), params.specular_exponent)
+    bu, bv, bw = _boundary_samples(region.contour_uv, region.normals, params.specular_exponent)
     ok = (bu > -0.25) & (bu < w - 0.75) & (bv > -0.25) & (bv < h - 0.75)
     return _splat(h, w, bu[ok].astype(np.float32), bv[ok].astype(np.float32), bw[ok])
 
@@ -661,35 +696,22 @@ def _losses(region: _Region, walls: np.ndarray | None, params: BmodeParams) -> n
     return factor
 
 
-#: Plane waves summed by the echogenicity texture.
-_TEXTURE_WAVES = 16
-
-
-@lru_cache(maxsize=16)
-def _texture_waves(seed: int, scale_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Wave vectors (n, 3) rad/m in {o} (random directions, wavelengths 1–6 × scale) and phases (n,)."""
-    rng = np.random.default_rng([seed, 0x7E47])
-    direction = rng.standard_normal((_TEXTURE_WAVES, 3))
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    wavelength = scale_m * rng.uniform(1.0, 6.0, _TEXTURE_WAVES)
-    return direction * (2.0 * np.pi / wavelength)[:, None], rng.uniform(0.0, 2.0 * np.pi, _TEXTURE_WAVES)
-
-
 def _texture(region: _Region, sMo: np.ndarray, params: BmodeParams, seed: int) -> np.ndarray | None:
     """(h, w) float32 amplitude factor of the tissue texture at the region's pixel centres: 10^(T/20),
-    T = rms·√(2/n)·Σ cos(k·q + φ) dB at the tissue point q (in {o}) under each pixel, rms the medium's or
-    the organ's; None when both are 0. T is smooth (wavelengths ≥ texture_scale_m): it is evaluated on a
-    grid of about a fifth of the scale and interpolated bilinearly."""
+    T = rms·(N(q) + N(2q)/2)/√1.25 dB, N the unit `usvs.imaging.speckle.value_noise` of lattice
+    texture_scale_m at the tissue point q (in {o}) under each pixel, rms the medium's or the organ's; None
+    when both are 0. T is smooth: it is evaluated every ~fifth of the scale and interpolated bilinearly."""
     if params.medium_texture_db == 0.0 and params.organ_texture_db == 0.0:
         return None
-    k, phase = _texture_waves(int(seed), float(params.texture_scale_m))
     h, w = region.rows.stop - region.rows.start, region.cols.stop - region.cols.start
-    step = max(1, int(0.2 * params.texture_scale_m / params.pixel_size_m))
+    step = max(1, int(0.1 * params.texture_scale_m / params.pixel_size_m))
     v, u = np.mgrid[region.rows.start:region.rows.stop + step:step, region.cols.start:region.cols.stop + step:step]
     x, y = pixel_to_plane(u, v, params.width_px, params.pixel_size_m)
     oMs = np.linalg.inv(np.asarray(sMo, float))
-    q = x[..., None] * oMs[:3, 0] + y[..., None] * oMs[:3, 1] + oMs[:3, 3]  # (coarse, 3) in {o}
-    coarse = (np.cos(q @ k.T + phase).sum(axis=-1) * np.sqrt(2.0 / _TEXTURE_WAVES)).astype(np.float32)
+    q = (x[..., None] * oMs[:3, 0] + y[..., None] * oMs[:3, 1] + oMs[:3, 3]).reshape(-1, 3)  # in {o}
+    s = params.texture_scale_m
+    noise = (value_noise(seed ^ 0x7E47, q, s) + 0.5 * value_noise(seed ^ 0x7E48, q, 0.5 * s)) / np.sqrt(1.25)
+    coarse = noise.reshape(v.shape)
     t = cv2.resize(coarse, (coarse.shape[1] * step, coarse.shape[0] * step), interpolation=cv2.INTER_LINEAR)
     t = t[(step - 1) // 2:, (step - 1) // 2:][:h, :w]  # coarse node j sits at fine pixel j·step
     rms = np.full((h, w), np.float32(params.medium_texture_db))
@@ -707,7 +729,7 @@ def _reflectivity(section, sMo: np.ndarray, params: BmodeParams, field) -> tuple
     texture = _texture(region, sMo, params, field.seed)
     if texture is not None:
         R *= texture
-    walls = _walls(region, section, params)
+    walls = _walls(region, params)
     r = abs(reflection_coefficient(params.medium_impedance_mrayl, params.organ_impedance_mrayl))
     if walls is not None and r * params.specular_scale > 0.0:
         # Line density giving a peak of R·specular_scale (unit speckle rms) for a wall facing the beam.

@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 
 from usvs.geometry import inverse
 from usvs.imaging.bmode import BmodeParams, SpeckleField, render_bmode, tissue_speckle
-from usvs.imaging.section import Section, leaves_field_of_view, section
+from usvs.imaging.section import Section, leaves_field_of_view, section, section_loops
 from usvs.imaging.segment import ContourTracker, SegmentationLost
 from usvs.imaging.speckle import TissueSpeckle
 from usvs.imaging.tracking import LoopTracker, TrackEvent
@@ -228,7 +228,7 @@ class BmodeImaging(Imaging):
     def observe(self, sMo: np.ndarray) -> Observation:
         """Render the image at the true pose sMo, extract the contour; raises `TargetLost`."""
         cut = _true_section(self.mesh, sMo, self.params.width_m, self.params.depth_m)
-        image = render_bmode(cut, sMo, self.params, self.field, self.rng)
+        image = render_bmode(section_loops(self.mesh, sMo), sMo, self.params, self.field, self.rng)  # every loop
         try:
             contour = self.tracker.extract(image)
         except SegmentationLost as err:

@@ -54,6 +54,33 @@ def block_keys(seed: int, ijk: np.ndarray) -> np.ndarray:
     return _splitmix64(packed ^ _splitmix64(np.full(len(ijk), seed, np.uint64)))
 
 
+def value_noise(seed: int, q: np.ndarray, spacing_m: float) -> np.ndarray:
+    """A smooth random field fixed in space: trilinear interpolation of unit normals hashed from the nodes
+    of a lattice of `spacing_m` (seed, node index), at points q (n, 3) metres; returns (n,) float32 of
+    unit variance on average (trilinear mixing divides the variance by ≈ (3/2)³, undone here). The nodes of
+    the points' bounding box are hashed once (at most `limits.SPECKLE_ELEMENTS` of them)."""
+    x = np.asarray(q, float) / spacing_m
+    base = np.floor(x).astype(np.int64)
+    t = x - base
+    lo = base.min(axis=0)
+    shape = base.max(axis=0) - lo + 2
+    limits.check(float(np.prod(shape.astype(float))), "speckle_elements", what="texture lattice nodes",
+                 hint="use a larger imaging.bmode.texture_scale_m", field="imaging.bmode.texture_scale_m")
+    nodes = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), axis=-1).reshape(-1, 3) + lo
+    u = _uniform(block_keys(seed, nodes), 2)
+    values = np.sqrt(-2.0 * np.log(u[:, 0])) * np.cos(2.0 * np.pi * u[:, 1])
+    strides = (int(shape[1] * shape[2]), int(shape[2]), 1)
+    index = (base - lo) @ np.array(strides)
+    weights = (1.0 - t, t)  # per axis, for the corner offsets 0 and 1
+    out = np.zeros(len(x))
+    for i in (0, 1):
+        for j in (0, 1):
+            wij = weights[i][:, 0] * weights[j][:, 1]
+            for k in (0, 1):
+                out += np.take(values, index + (i * strides[0] + j * strides[1] + k)) * (wij * weights[k][:, 2])
+    return (out * (1.5**1.5)).astype(np.float32)
+
+
 def _window_max(table: np.ndarray, reach: int) -> np.ndarray:
     """Running maximum of a 1D table over ±reach entries (edges repeated)."""
     padded = np.pad(np.asarray(table), reach, mode="edge")

@@ -1,0 +1,107 @@
+"""The B-mode gallery: for each shipped organ, its geometric section, its B-mode image in its preset and the
+contour the segmentation (`usvs.imaging.segment.extract_contour`) extracts from that image.
+
+Each entry is a probe pose sMo (4, 4) (the organ in the probe frame {s}), a probe field of view and an
+``imaging.bmode`` section (`usvs.scene.schema.BMode`: the preset and the fields a scene would set); the image
+parameters are resolved like a scene's (`BMode.resolved`), the tissue is `usvs.imaging.bmode.tissue_speckle`.
+Panels (uint8 BGR, the image's pixel grid): the true section (every loop) filled white on black, the B-mode
+image, the B-mode image with the true loops (red) and the extracted contour (green, or the reason it was lost).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from usvs.geometry import inverse, make_pose
+from usvs.imaging.bmode import BmodeParams, inside_mask, probe_to_pixel, render_bmode, tissue_speckle
+from usvs.imaging.organs import build_organ_mesh
+from usvs.imaging.section import section_loops
+from usvs.imaging.segment import SegmentationLost, extract_contour
+from usvs.resources import SCENES_DIR
+from usvs.scene import load_scene
+from usvs.scene.schema import BMode, Organ, Pose
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One organ of the gallery: what it shows and how it is imaged."""
+
+    name: str
+    caption: str
+    organ: Organ
+    sMo: np.ndarray  # (4, 4) the organ in {s}
+    width_m: float  # probe field of view
+    depth_m: float
+    bmode: BMode
+
+
+def _scene_entry(name: str, caption: str, scene_file: str) -> Entry:
+    """The desired pose, organ, probe and imaging section of a shipped scene."""
+    scene = load_scene(SCENES_DIR / scene_file)
+    bmode = scene.imaging.bmode if scene.imaging.mode == "bmode" else BMode()
+    return Entry(name, caption, scene.organ, inverse(scene.desired.pose.matrix()), scene.probe.image_width_m,
+                 scene.probe.image_depth_m, bmode)
+
+
+def _looking_down(rotation_deg, depth_m: float) -> np.ndarray:
+    """sMo with the organ centre `depth_m` below the probe on its axis, organ turned by xyz Euler angles."""
+    return make_pose(Rotation.from_euler("xyz", rotation_deg, degrees=True).as_matrix(), (0.0, depth_m, 0.0))
+
+
+def entries() -> list[Entry]:
+    """The shipped organs: the paper's scenes at their desired poses, kidney and liver with default settings."""
+    origin = Pose(position_m=(0.45, 0.0, 0.2))
+    return [
+        _scene_entry("ellipsoid", "Ellipsoid (ellipsoid_exact.yaml's desired cut) in soft tissue, the default "
+                     "12 × 12 cm probe and preset.", "ellipsoid_exact.yaml"),
+        _scene_entry("egg", "Egg-shaped phantom in water (egg_bmode.yaml, preset water_phantom, 7.5 MHz), the "
+                     "paper's section IV-B image.", "egg_bmode.yaml"),
+        _scene_entry("heart", "Heart in soft tissue (heart_bmode.yaml, preset soft_tissue).", "heart_bmode.yaml"),
+        Entry("kidney", "Kidney (11 cm, shipped kind) in soft tissue, oblique long-axis cut, default probe "
+              "(12 × 12 cm) and preset.", Organ(type="kidney", pose=origin),
+              _looking_down((90.0, 0.0, 70.0), 0.065), 0.12, 0.12, BMode()),
+        Entry("liver", "Liver (10 cm, shipped kind) in soft tissue, transverse cut, default probe and preset.",
+              Organ(type="liver", pose=origin), _looking_down((10.0, 0.0, 0.0), 0.06), 0.12, 0.12, BMode()),
+    ]
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+
+
+def _polyline(canvas: np.ndarray, contour_m: np.ndarray, params: BmodeParams, colour) -> None:
+    uv = probe_to_pixel(contour_m, params)
+    cv2.polylines(canvas, [np.round(uv * 4).astype(np.int32)], True, colour, 1, cv2.LINE_AA, shift=2)
+
+
+def panels(entry: Entry, seed: int = 0) -> tuple[list[np.ndarray], str, BmodeParams]:
+    """(section, B-mode, contours) panels (H, W, 3) uint8, the segmentation's outcome, the image parameters."""
+    params = entry.bmode.resolved(entry.width_m, entry.depth_m)
+    mesh = build_organ_mesh(entry.organ)
+    loops = section_loops(mesh, entry.sMo)
+    image = render_bmode(loops, entry.sMo, params, tissue_speckle(params, seed))
+    inside = np.zeros(params.shape, bool)
+    for loop in loops:  # even–odd: holes are loops too
+        inside ^= inside_mask(loop.contour, params)
+    geometric = _gray((inside * 255).astype(np.uint8))
+    overlay = _gray(image)
+    for loop in loops:
+        _polyline(overlay, loop.contour, params, (0, 0, 255))
+    try:
+        contour = extract_contour(image, params)
+        _polyline(overlay, contour, params, (0, 255, 0))
+        outcome = f"extracted ({len(contour)} points)"
+    except SegmentationLost as err:
+        outcome = f"lost: {err}"
+    return [geometric, _gray(image), overlay], outcome, params
+
+
+def sheet(images: list[np.ndarray], gap: int = 4) -> np.ndarray:
+    """The panels side by side with a gray gap."""
+    h = max(i.shape[0] for i in images)
+    padded = [np.pad(i, ((0, h - i.shape[0]), (0, gap), (0, 0)), constant_values=96) for i in images]
+    return np.hstack(padded)[:, :-gap]
