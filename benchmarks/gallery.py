@@ -37,7 +37,7 @@ def main() -> None:
         t0 = time.perf_counter()
         images, outcome, params = panels(entry)
         seconds = time.perf_counter() - t0
-        cv2.imwrite(str(args.out / "gallery" / f"{entry.name}.png"), sheet(images))
+        cv2.imwrite(str(args.out / "gallery" / f"{entry.name}.png"), sheet(images), [cv2.IMWRITE_PNG_COMPRESSION, 9])
         size = f"{params.width_px}×{params.depth_px}"
         print(f"{entry.name:<10}{size:>12}{params.pixel_size_m * 1e3:>10.2f}{params.frequency_mhz:>6.1f}"
               f"{seconds:>10.2f}  {outcome}")

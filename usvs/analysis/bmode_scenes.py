@@ -56,9 +56,9 @@ def image_chain(scene_file: Path, frames: int = 20, seed: int = 0) -> dict:
         try:
             extract_contour(image, params)
         except SegmentationLost:
-            lost += 1
+            lost += k > 0
         t2 = time.process_time()
-        if k:  # the first frame generates the tissue blocks
+        if k:  # the first frame generates the tissue blocks: not counted
             render_us.append(1e6 * (t1 - t0))
             extract_us.append(1e6 * (t2 - t1))
     return {"image_px": [params.width_px, params.depth_px], "pixel_mm": params.pixel_size_m * 1e3,

@@ -10,6 +10,7 @@ image, the B-mode image with the true loops (red) and the extracted contour (gre
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import cv2
@@ -47,6 +48,12 @@ def _scene_entry(name: str, caption: str, scene_file: str) -> Entry:
                  scene.probe.image_depth_m, bmode)
 
 
+def _with_preset(entry: Entry, preset: str) -> Entry:
+    """The entry imaged with another preset (the scene's other set fields kept)."""
+    given = {name: getattr(entry.bmode, name) for name in entry.bmode.model_fields_set if name != "preset"}
+    return dataclasses.replace(entry, bmode=BMode(preset=preset, **given))
+
+
 def _looking_down(rotation_deg, depth_m: float) -> np.ndarray:
     """sMo with the organ centre `depth_m` below the probe on its axis, organ turned by xyz Euler angles."""
     return make_pose(Rotation.from_euler("xyz", rotation_deg, degrees=True).as_matrix(), (0.0, depth_m, 0.0))
@@ -60,7 +67,10 @@ def entries() -> list[Entry]:
                      "12 × 12 cm probe and preset.", "ellipsoid_exact.yaml"),
         _scene_entry("egg", "Egg-shaped phantom in water (egg_bmode.yaml, preset water_phantom, 7.5 MHz), the "
                      "paper's section IV-B image.", "egg_bmode.yaml"),
-        _scene_entry("heart", "Heart in soft tissue (heart_bmode.yaml, preset soft_tissue).", "heart_bmode.yaml"),
+        _scene_entry("heart", "Heart in water like the paper's rabbit heart (heart_bmode.yaml, preset "
+                     "water_phantom).", "heart_bmode.yaml"),
+        _with_preset(_scene_entry("heart_tissue", "The same heart and cut in soft tissue (heart_bmode.yaml with "
+                                  "imaging.bmode.preset: soft_tissue).", "heart_bmode.yaml"), "soft_tissue"),
         Entry("kidney", "Kidney (11 cm, shipped kind) in soft tissue, oblique long-axis cut, default probe "
               "(12 × 12 cm) and preset.", Organ(type="kidney", pose=origin),
               _looking_down((90.0, 0.0, 70.0), 0.065), 0.12, 0.12, BMode()),

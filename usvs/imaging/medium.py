@@ -7,7 +7,7 @@ Two presets (scene ``imaging.bmode.preset``):
   R ≈ 0.065), a tissue-fixed echogenicity texture of 3 dB rms (1 dB in the organ), electronic noise 60 dB
   below the tissue at the skin, 60 dB displayed.
 - ``water_phantom``: the paper's set-ups (an egg-shaped phantom, a rabbit heart, in water): an anechoic
-  lossless medium of 1.48 MRayl around an organ of 1.62 MRayl (R ≈ 0.045), 50 dB displayed.
+  lossless medium of 1.48 MRayl around an organ of 1.62 MRayl (R ≈ 0.045), noise 60 dB down, 50 dB displayed.
 
 Both follow the probe's depth D like a scanner's exam preset: centre frequency
 f = 7.5 MHz·(D / 5 cm)^−0.69 (3.5 MHz at 15 cm, 7.5 MHz at 5 cm) rounded to 0.5 MHz within 2–12 MHz,
@@ -27,7 +27,7 @@ PRESETS: dict[str, dict[str, float | bool]] = {
                     "medium_texture_db": 3.0, "organ_texture_db": 1.0},
     "water_phantom": {"medium_speckle": False, "medium_echo_db": 0.0, "medium_attenuation_db_cm_mhz": 0.0,
                       "medium_impedance_mrayl": 1.48, "organ_echo_db": 0.0, "attenuation_db_cm_mhz": 0.5,
-                      "organ_impedance_mrayl": 1.62, "noise_std": 0.003, "dynamic_range_db": 50.0,
+                      "organ_impedance_mrayl": 1.62, "noise_std": 0.001, "dynamic_range_db": 50.0,
                       "medium_texture_db": 0.0, "organ_texture_db": 0.0},
 }
 """Values of `usvs.imaging.bmode.BmodeParams` fields per preset (the depth-dependent ones: `scanner_defaults`)."""

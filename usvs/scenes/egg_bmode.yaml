@@ -1,7 +1,10 @@
 # yaml-language-server: $schema=../../docs/scene.schema.json
 #
 # Paper simulation B (section IV-B, Fig. 6): an egg-shaped object seen in simulated B-mode images of
-# 180 × 210 pixels of 0.2 mm (3.6 × 4.2 cm), the contour extracted from the image, gain λ = 0.3. The
+# 180 × 210 pixels of 0.2 mm (the probe's 3.6 × 4.2 cm field of view), the contour extracted from the image,
+# gain λ = 0.3. Like the paper's phantom, the egg sits in water (imaging.bmode.preset: water_phantom: an
+# anechoic medium, a wall echo from the impedance step, attenuation inside the egg, the image's own TGC),
+# imaged at 7.5 MHz. The
 # paper's L̂ uses its rough estimates: semi-axes (0.56, 0.8, 1.65) cm and an organ position off by
 # (2, −2, 3) mm (the paper gives its estimate as ᵇpₒ = (1.72, 2.69, 2.4, 0, 0, 0) (cm, deg) in its own
 # frames; here it is an offset on the true pose).

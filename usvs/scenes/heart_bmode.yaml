@@ -7,8 +7,13 @@
 # and about 7° off the true one).
 #
 # The heart mesh (models/heart.ply) is 3 × 2.5 × 4 cm, centred on {o}, long axis along the organ z axis
-# (vertical, apex up). The image is 240 × 280 pixels of 0.2 mm (4.8 × 5.6 cm) so the section fits with
-# margin; the probe face is ≈ 2.6 cm above the centre and the desired cut is oblique, 4 mm from it.
+# (vertical, apex up). The image is 240 × 280 pixels of 0.2 mm (the probe's 4.8 × 5.6 cm) so the section
+# fits with margin; the probe face is ≈ 2.6 cm above the centre and the desired cut is oblique, 4 mm from it.
+# Like the paper's rabbit heart, it sits in water (imaging.bmode.preset: water_phantom; 7 MHz from the
+# preset for 5.6 cm). The heart in soft tissue (speckle on both sides of the wall, the organ 5 dB brighter
+# than the tissue around it, a capsule echo R ≈ 0.065, attenuation along every beam line) is
+# `imaging.bmode.preset: soft_tissue` (docs/gallery.md); the segmentation of usvs.imaging.segment does not
+# extract it yet.
 # λ = 0.07 is slow (time constant ≈ 14 s), hence the long duration: the closed loop converges to the
 # tolerance in ≈ 47 s (46.9 s: python -m usvs.run at commit 53ca3c0).
 version: 1
@@ -43,5 +48,5 @@ imaging:
   mode: bmode
   contour_noise_m: 0.0003
   bmode:
-    preset: soft_tissue
+    preset: water_phantom
     pixel_size_m: 0.0002
