@@ -412,6 +412,20 @@ def test_scanner_presets_follow_the_depth():
     assert fixed.shape == (50, 100)
 
 
+def test_a_scene_image_follows_its_probe():
+    """A B-mode scene without image fields images the probe's field of view with the preset for its depth:
+    a 15 cm deep probe gets 3.5 MHz and 0.4 mm pixels; the field of view is the probe's."""
+    from usvs.resources import SCENES_DIR
+    from usvs.scene import load_scene
+
+    scene = load_scene(SCENES_DIR / "tiny" / "ellipsoid_short.yaml",
+                       {"imaging.mode": "bmode", "probe.image_width_m": 0.06, "probe.image_depth_m": 0.15})
+    params = scene.bmode_params()
+    assert (params.frequency_mhz, params.pixel_size_m, params.shape) == (3.5, 4e-4, (375, 150))
+    assert scene.field_of_view_m == pytest.approx((0.06, 0.15))
+    assert params.medium_speckle and params.focus_m == pytest.approx(0.075)
+
+
 def test_every_loop_of_a_section_is_imaged_holes_included():
     """A section of several loops (a sequence of sections): each loop is organ, a hole inside a loop (a
     clockwise loop) is medium again: the even–odd rule over all loops, as `inside_mask` of each."""

@@ -7,20 +7,21 @@ a linear array with a fixed transmit focus, dynamic receive focusing and an elev
 - Axial (y), from the pulse: a Gaussian pulse–echo spectrum of −6 dB fractional bandwidth B has
   σ_f = B·f/2.355, hence an envelope of σ_t = 1/(2π σ_f) in time and σ_a = c·σ_t/2 = 0.1874·λ/B in depth.
 - Lateral (x), from the aperture and focus: each one-way beam is the sum in quadrature of its diffraction
-  width at the focus, σ = 0.6·λ·F at F-number F, and its geometric width D·|1 − y/y_f|/√12
+  width at the focus, σ = 0.56·λ·F at F-number F, and its geometric width D·|1 − y/y_f|/√12
   away from the focus (a uniform aperture D converging to y_f). Transmit: focus `focus_m`, aperture
   D_tx = min(aperture, focus / transmit_f_number). Receive is focused at every depth with the aperture
   min(aperture, y / receive_f_number) (diffraction term only). The pulse–echo envelope is the product of
-  the two beams: 1/σ_l² = 1/σ_tx² + 1/σ_rx², so FWHM = 2.355·0.6/√2·λF ≈ 1.0·λ·F at the focus.
+  the two beams: 1/σ_l² = 1/σ_tx² + 1/σ_rx², so FWHM = 2.355·0.56/√2·λF ≈ 0.93·λ·F at the focus.
 - Elevation (z), from the lens: a fixed focus `elevation_focus_m` with aperture (height)
   `elevation_aperture_m`, the same one-way model, used on transmit and receive: σ_e = σ_lens/√2.
 
-Checked against PyMUST's 2-D SIMUS (helper pymust, /work/notes/pymust_findings.md: L11-5v at 7.6 MHz, a
+Checked against PyMUST's 2-D SIMUS (helper pymust, docs/validation.md on h/pymust: L11-5v at 7.6 MHz, a
 64-element aperture of 19.2 mm, transmit focus 3 cm, receive F 1.5, no apodisation): the two-way lateral
-FWHM there is 1.0·λ·F at the focus (CW sinc² theory: 0.89·λF; the broadband pulse widens it), which sets
-DIFFRACTION_SIGMA = 0.6 (the model gives 0.43, 0.32, 0.67 mm at 1.5, 3, 4.5 cm against PyMUST's 0.41, 0.31,
-0.63 mm); its axial FWHM, 0.18 mm at every depth, is 0.441·λ/B with B = 0.5 (the 77 % probe bandwidth
-narrowed by the one-cycle excitation), the default bandwidth.
+FWHM there is 1.0·λ·F at the focus (CW sinc² theory: 0.89·λF; the broadband pulse widens it); its axial
+FWHM, 0.18 mm at every depth, is 0.441·λ/B with B = 0.5 (the 77 % probe bandwidth narrowed by the
+one-cycle excitation), the default bandwidth. DIFFRACTION_SIGMA = 0.56 centres the lateral errors of that
+setup and of a hold-out one nobody fitted (48 elements, focus 2 cm, receive F 2) within −2 … +4 %; the
+axial widths are within 7 %. A Gaussian has no side lobes (PyMUST's are at about −18 dB out of focus).
 
 `display_sigma` adds the display sampling (scan conversion to pixels of side p, σ_p = p/2 in quadrature),
 so a PSF finer than the pixels is not aliased.
@@ -30,8 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
-#: One-way diffraction σ at the focus, in units of λ·F (fitted to PyMUST's two-way FWHM ≈ 1.0·λF).
-DIFFRACTION_SIGMA = 0.6
+#: One-way diffraction σ at the focus, in units of λ·F (fitted to PyMUST's lateral −6 dB widths).
+DIFFRACTION_SIGMA = 0.56
 #: σ of a uniform aperture of width D, in units of D (1/√12).
 APERTURE_SIGMA = 1.0 / np.sqrt(12.0)
 #: Axial σ in units of λ / B (Gaussian pulse–echo spectrum of −6 dB fractional bandwidth B).

@@ -102,7 +102,8 @@ class BmodeParams:
                                          ge=0.0005, le=0.05)
     elevation_focus_m: float = _param(0.018, "Focal depth of the elevation lens, 1 mm to 1 m.", ge=0.001, le=1.0)
     scatterers_per_cell: float = _param(
-        5.0, "Tissue scatterers per resolution cell (2.355³ σ_l σ_a σ_e at the row); ≥ 5 gives developed speckle.",
+        5.0, "Tissue scatterers per resolution cell (2.355³ σ_l σ_a σ_e at the row): 5 gives a speckle SNR of ≈ 1.77 "
+        "(7 % below Rayleigh's 1.91), 15 gives ≥ 1.85 at 3× the cost.",
         ge=0.5, le=100.0)
     organ_echo_db: float = _param(0.0, "Backscatter of the organ's tissue (dB re the unit speckle).", ge=-60, le=40)
     attenuation_db_cm_mhz: float = _param(0.5, "Organ attenuation, one way, dB/cm/MHz.", ge=0, le=20)
