@@ -32,14 +32,14 @@ def main() -> None:
     args = parser.parse_args()
     (args.out / "gallery").mkdir(parents=True, exist_ok=True)
     lines = [HEADER]
-    print(f"{'organ':<14}{'image px':>12}{'pixel mm':>10}{'MHz':>6}{'render s':>10}  segmentation")
+    print(f"{'organ':<18}{'image px':>12}{'pixel mm':>10}{'MHz':>6}{'render s':>10}  segmentation")
     for entry in entries():
         t0 = time.perf_counter()
         images, outcome, params = panels(entry)
         seconds = time.perf_counter() - t0
         cv2.imwrite(str(args.out / "gallery" / f"{entry.name}.png"), sheet(images), [cv2.IMWRITE_PNG_COMPRESSION, 9])
         size = f"{params.width_px}×{params.depth_px}"
-        print(f"{entry.name:<14}{size:>12}{params.pixel_size_m * 1e3:>10.2f}{params.frequency_mhz:>6.1f}"
+        print(f"{entry.name:<18}{size:>12}{params.pixel_size_m * 1e3:>10.2f}{params.frequency_mhz:>6.1f}"
               f"{seconds:>10.2f}  {outcome}")
         lines += [f"## {entry.name}", "", entry.caption, "",
                   f"{params.width_m * 100:.1f} × {params.depth_m * 100:.1f} cm, {size} px of "

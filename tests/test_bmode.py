@@ -33,7 +33,7 @@ from usvs.imaging.bmode import (
     tissue_speckle,
 )
 from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals
-from usvs.imaging.medium import preset_frequency_mhz, scanner_defaults
+from usvs.imaging.medium import CALCIFICATION, Inclusion, preset_frequency_mhz, scanner_defaults
 from usvs.imaging.speckle import TissueSpeckle
 from usvs.scene.schema import BMode
 
@@ -441,6 +441,32 @@ def test_every_loop_of_a_section_is_imaged_holes_included():
     assert np.mean(env[ring] ** 2) == pytest.approx(1.0, rel=0.2)
     assert np.mean(env[island] ** 2) == pytest.approx(1.0, rel=0.3)
     assert np.mean(env[inner] ** 2) < 1e-3  # water inside the hole
+
+
+def test_inclusions_echo_attenuate_and_shadow_like_their_materials():
+    """Other structures in tissue (before TGC): a vessel is anechoic and, attenuating less than the tissue,
+    brightens what lies below it (enhancement); a calcification shadows what lies below it."""
+    params = BmodeParams(**{**TISSUE.__dict__, "frequency_mhz": 5.0, "medium_attenuation_db_cm_mhz": 0.7,
+                            "shadowing": True})
+    field = tissue_speckle(params, 8)
+    sMo = pose()
+    vessel = cut(np.array([0.002, 0.002, 0.002]), translated(sMo, (-0.006, -0.008, 0.0)))  # 6 mm deep
+    stone = cut(np.array([0.002, 0.002, 0.002]), translated(sMo, (0.006, -0.008, 0.0)))
+    tall = Inclusion(echo_db=None, attenuation_db_cm_mhz=0.0, impedance_mrayl=1.45)  # no wall: the medium's Z
+    env = raw_envelope(None, sMo, params, field, inclusions=[(vessel, tall), (stone, CALCIFICATION)])
+    I = env**2
+    u = lambda x: int(round(x / params.pixel_size_m + (params.width_px - 1) / 2))  # noqa: E731
+    below = slice(60, 130)  # 12–26 mm deep
+    lumen = interior(inside_mask(vessel.contour, params), 2)
+    tissue_db = 10 * np.log10(I[below, u(-0.001):u(0.001)].mean())
+    beside_db = 10 * np.log10(I[20:40, u(-0.001):u(0.001)].mean())  # the tissue at the lumen's depths
+    assert 10 * np.log10(I[lumen].mean()) < beside_db - 20  # anechoic lumen (the PSF tails of the tissue)
+    enhanced = 10 * np.log10(I[below, u(-0.007):u(-0.005)].mean())
+    shadowed = 10 * np.log10(I[below, u(0.005):u(0.007)].mean())
+    # 4 mm of lumen at 0 instead of 0.7 dB/cm/MHz at 5 MHz: +2.8 dB below it; the stone: −(R² and 5 dB/cm/MHz)
+    chord_cm = (np.sqrt(3.0) + 2.0 * np.pi / 3.0) / 10.0  # mean chord of the 2 mm circle over the ±1 mm columns
+    assert enhanced - tissue_db == pytest.approx(2.0 * 0.7 * 5.0 * chord_cm, abs=1.5)
+    assert shadowed < tissue_db - 10
 
 
 def test_params_are_validated():

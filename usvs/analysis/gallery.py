@@ -4,7 +4,8 @@ contour the segmentation (`usvs.imaging.segment.extract_contour`) extracts from 
 Each entry is a probe pose sMo (4, 4) (the organ in the probe frame {s}), a probe field of view and an
 ``imaging.bmode`` section (`usvs.scene.schema.BMode`: the preset and the fields a scene would set); the image
 parameters are resolved like a scene's (`BMode.resolved`), the tissue is `usvs.imaging.bmode.tissue_speckle`.
-Panels (uint8 BGR, the image's pixel grid): the true section (every loop) filled white on black, the B-mode
+Panels (uint8 BGR, the image's pixel grid): the true section (every loop) filled white on black (other
+structures gray), the B-mode
 image, the B-mode image with the true loops (red) and the extracted contour (green, or the reason it was lost).
 """
 
@@ -15,10 +16,12 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import trimesh
 from scipy.spatial.transform import Rotation
 
 from usvs.geometry import inverse, make_pose
 from usvs.imaging.bmode import BmodeParams, inside_mask, probe_to_pixel, render_bmode, tissue_speckle
+from usvs.imaging.medium import CALCIFICATION, VESSEL
 from usvs.imaging.organs import build_organ_mesh
 from usvs.imaging.section import section_loops
 from usvs.imaging.segment import SegmentationLost, extract_contour
@@ -38,6 +41,7 @@ class Entry:
     width_m: float  # probe field of view
     depth_m: float
     bmode: BMode
+    inclusions: tuple = ()  # (mesh in {o}, usvs.imaging.medium.Inclusion) pairs
 
 
 def _scene_entry(name: str, caption: str, scene_file: str) -> Entry:
@@ -52,6 +56,17 @@ def _with_preset(entry: Entry, preset: str) -> Entry:
     """The entry imaged with another preset (the scene's other set fields kept)."""
     given = {name: getattr(entry.bmode, name) for name in entry.bmode.model_fields_set if name != "preset"}
     return dataclasses.replace(entry, bmode=BMode(preset=preset, **given))
+
+
+def _with_structures(entry: Entry) -> Entry:
+    """The entry with a vessel (radius 4 mm) crossing the image plane at (−2.5, 3) cm in {s} and a calcification
+    (radius 3 mm) in the plane at (1.5, 6.5) cm, both fixed in {o}."""
+    oMs = inverse(entry.sMo)
+    vessel = trimesh.creation.cylinder(radius=0.004, height=0.1, sections=48)
+    vessel.apply_transform(oMs @ make_pose(Rotation.from_euler("x", 20.0, degrees=True).as_matrix(), (-0.025, 0.03, 0)))
+    stone = trimesh.creation.icosphere(subdivisions=3, radius=0.003)
+    stone.apply_transform(oMs @ make_pose(None, (0.015, 0.065, 0.0)))
+    return dataclasses.replace(entry, inclusions=((vessel, VESSEL), (stone, CALCIFICATION)))
 
 
 def _looking_down(rotation_deg, depth_m: float) -> np.ndarray:
@@ -74,6 +89,11 @@ def entries() -> list[Entry]:
         Entry("kidney", "Kidney (11 cm, shipped kind) in soft tissue, oblique long-axis cut, default probe "
               "(12 × 12 cm) and preset.", Organ(type="kidney", pose=origin),
               _looking_down((90.0, 0.0, 70.0), 0.065), 0.12, 0.12, BMode()),
+        _with_structures(Entry(
+            "kidney_structures", "The same kidney with other structures (`render_bmode`'s inclusions): a vessel "
+            "crossing the plane above it (anechoic, enhancement below) and a calcification inside it (bright wall, "
+            "acoustic shadow).", Organ(type="kidney", pose=origin), _looking_down((90.0, 0.0, 70.0), 0.065),
+            0.12, 0.12, BMode())),
         Entry("liver", "Liver (10 cm, shipped kind) in soft tissue, transverse cut, default probe and preset.",
               Organ(type="liver", pose=origin), _looking_down((10.0, 0.0, 0.0), 0.06), 0.12, 0.12, BMode()),
     ]
@@ -93,11 +113,15 @@ def panels(entry: Entry, seed: int = 0) -> tuple[list[np.ndarray], str, BmodePar
     params = entry.bmode.resolved(entry.width_m, entry.depth_m)
     mesh = build_organ_mesh(entry.organ)
     loops = section_loops(mesh, entry.sMo)
-    image = render_bmode(loops, entry.sMo, params, tissue_speckle(params, seed))
-    inside = np.zeros(params.shape, bool)
-    for loop in loops:  # even–odd: holes are loops too
-        inside ^= inside_mask(loop.contour, params)
-    geometric = _gray((inside * 255).astype(np.uint8))
+    cuts = [(section_loops(m, entry.sMo), inclusion) for m, inclusion in entry.inclusions]
+    image = render_bmode(loops, entry.sMo, params, tissue_speckle(params, seed), inclusions=cuts)
+    geometric = np.zeros(params.shape, np.uint8)
+    for shade, parts in ((255, loops), *((128, cut) for cut, _ in cuts)):
+        inside = np.zeros(params.shape, bool)
+        for loop in parts:  # even–odd: holes are loops too
+            inside ^= inside_mask(loop.contour, params)
+        geometric[inside] = shade
+    geometric = _gray(geometric)
     overlay = _gray(image)
     for loop in loops:
         _polyline(overlay, loop.contour, params, (0, 0, 255))

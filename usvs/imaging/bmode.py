@@ -22,6 +22,9 @@ physics is the linear convolution model of pulse–echo imaging:
   with the display's pixel added in quadrature: one axial pass, then lateral passes per band of rows. The
   RF carrier is carried by the scatterer phase: only its baseband equivalent can be sampled on the pixels.
   Scatterers are splatted bilinearly at positions rounded to half a pixel (`_splat`).
+- Inclusions (`render_bmode`'s ``inclusions``, `usvs.imaging.medium.Inclusion`): other structures cut by the
+  plane (a vessel, a cyst, a calcification), each with its own backscatter (or none), attenuation and
+  impedance; inside them their material replaces the organ's or the medium's.
 - Walls: the organ surface is a specular reflector of pressure reflection coefficient
   R = (Z_organ − Z_medium)/(Z_organ + Z_medium): coherent line reflectors along every loop of the section
   with amplitude |R|·`specular_scale`·|n_y|^`specular_exponent` (unit speckle rms), n the outward normal in
@@ -569,14 +572,25 @@ def _boundary_samples(loops: _Loops, normals: np.ndarray, q: float
     return pts[:, 0], pts[:, 1], weight
 
 
+class _Layer(NamedTuple):
+    """One material cut by the image plane, in region pixels: the organ, or an inclusion inside the world."""
+
+    loops: _Loops  # its loops (holes included)
+    mask: np.ndarray  # (h, w) uint8 inside
+    normals: np.ndarray  # (N, 3) unit outward normals of the loops' edges in {s}
+    echo: float  # backscatter amplitude (0: anechoic)
+    texture_db: float  # rms of the tissue texture inside
+    alpha: float  # attenuation, dB/cm/MHz
+    reflection: float  # pressure reflection coefficient of its wall against what surrounds it
+
+
 class _Region(NamedTuple):
-    """The part of the image that holds echoes: rows × cols, the section in its pixel coordinates."""
+    """The part of the image that holds echoes: rows × cols, and the materials cut in it (organ first)."""
 
     rows: slice
     cols: slice
-    contour_uv: _Loops | None  # the section's loops in region pixels, or None (no section)
-    mask: np.ndarray | None  # (h, w) uint8 inside the section
-    normals: np.ndarray | None  # (N, 3) unit outward normals of the loops' edges in {s}
+    layers: tuple[_Layer, ...]
+    organ: _Layer | None  # layers[0] when the plane cuts the organ
 
 
 def _loops(section) -> list:
@@ -588,23 +602,45 @@ def _loops(section) -> list:
     return [loop for loop in loops if loop is not None and len(loop.contour) >= 3]
 
 
-def _region(section, params: BmodeParams) -> _Region | None:
-    """The whole image for a scattering medium, else the section's bounding box (None: nothing to image)."""
+def _materials(section, params: BmodeParams, inclusions) -> list[tuple[list, float, float, float, float]]:
+    """(loops, echo amplitude, texture rms dB, α, impedance) of the organ and of each inclusion cut."""
+    out = []
+    if _loops(section):
+        out.append((_loops(section), 10.0 ** (params.organ_echo_db / 20.0), params.organ_texture_db,
+                    params.attenuation_db_cm_mhz, params.organ_impedance_mrayl))
+    for cut, inclusion in inclusions:
+        if _loops(cut):
+            echo = 0.0 if inclusion.echo_db is None else 10.0 ** (inclusion.echo_db / 20.0)
+            out.append((_loops(cut), echo, 0.0, inclusion.attenuation_db_cm_mhz, inclusion.impedance_mrayl))
+    return out
+
+
+def _region(section, params: BmodeParams, inclusions=()) -> _Region | None:
+    """The whole image for a scattering medium, else the bounding box of what is cut (None: nothing to image).
+    An inclusion's wall reflects against the organ when its first loop starts inside the organ, else the medium."""
     H, W = params.shape
-    loops = _loops(section)
-    if not loops:
-        return _Region(slice(0, H), slice(0, W), None, None, None) if params.medium_speckle else None
-    uv = probe_to_pixel(np.concatenate([loop.contour for loop in loops]), params)
-    normals = np.concatenate([np.asarray(loop.normals, float) for loop in loops])
+    materials = _materials(section, params, inclusions)
+    if not materials:
+        return _Region(slice(0, H), slice(0, W), (), None) if params.medium_speckle else None
+    uv = probe_to_pixel(np.concatenate([loop.contour for m in materials for loop in m[0]]), params)
     lo = np.maximum(np.floor(uv.min(axis=0)).astype(int) - 1, 0)
     hi = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 1, [W - 1, H - 1])
     if params.medium_speckle:
         lo, hi = np.array([0, 0]), np.array([W - 1, H - 1])
     elif np.any(hi - lo < 2):
         return None  # the section is outside the image
-    local = _Loops.of([probe_to_pixel(loop.contour, params) for loop in loops]).shifted(lo)
-    return _Region(slice(lo[1], hi[1] + 1), slice(lo[0], hi[0] + 1), local,
-                   _fill(local, (hi[1] - lo[1] + 1, hi[0] - lo[0] + 1)), normals)
+    shape = (hi[1] - lo[1] + 1, hi[0] - lo[0] + 1)
+    has_organ = bool(_loops(section))
+    layers: list[_Layer] = []
+    for k, (loops, echo, texture, alpha, impedance) in enumerate(materials):
+        local = _Loops.of([probe_to_pixel(loop.contour, params) for loop in loops]).shifted(lo)
+        around = params.medium_impedance_mrayl
+        if k and has_organ and _inside_points(layers[0].loops, local.uv[:1, 0], local.uv[:1, 1])[0]:
+            around = params.organ_impedance_mrayl
+        normals = np.concatenate([np.asarray(loop.normals, float) for loop in loops])
+        layers.append(_Layer(local, _fill(local, shape), normals, echo, texture, alpha,
+                             reflection_coefficient(around, impedance)))
+    return _Region(slice(lo[1], hi[1] + 1), slice(lo[0], hi[0] + 1), tuple(layers), layers[0] if has_organ else None)
 
 
 def _slab(region: _Region, sMo: np.ndarray, params: BmodeParams, field) -> tuple[np.ndarray, np.ndarray]:
@@ -621,9 +657,9 @@ def _slab(region: _Region, sMo: np.ndarray, params: BmodeParams, field) -> tuple
         fraction = _thinning(params, field.density_per_m3)[v_lo:v_lo + h]
         return field.slab(to_roi, float(half_rows.max()), box, fraction_rows=fraction, half_rows=half_rows)
     near = None
-    if region.mask is not None and not params.medium_speckle:
+    if region.organ is not None and not params.medium_speckle:
         reach = int(np.ceil(0.5 * field.cell_m * np.abs(to_roi[:2, :3]).sum(axis=1).max())) + 1
-        near = cv2.dilate(region.mask, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1,) * 2)).view(bool)
+        near = cv2.dilate(region.organ.mask, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1,) * 2)).view(bool)
     P, A = field.slab(to_roi, float(half_rows.max()), box, near)
     keep = (P[0] > -0.25) & (P[0] < w - 0.75) & (P[1] > -0.25) & (P[1] < h - 0.75)
     keep &= np.abs(P[2]) < half_rows[np.clip(P[1].astype(np.intp), 0, h - 1)]
@@ -631,14 +667,13 @@ def _slab(region: _Region, sMo: np.ndarray, params: BmodeParams, field) -> tuple
 
 
 def _echo(region: _Region, P: np.ndarray, params: BmodeParams) -> np.ndarray:
-    """(n,) float32 backscatter amplitude of the scatterers at P (region pixels): the organ's inside the
-    section, the medium's outside (0 for water)."""
+    """(n,) float32 backscatter amplitude of the scatterers at P (region pixels): the medium's (0 for water),
+    the organ's inside the section, an inclusion's inside it (later layers win)."""
     echo = np.full(P.shape[1], 10.0 ** (params.medium_echo_db / 20.0) if params.medium_speckle else 0.0, np.float32)
-    if region.contour_uv is not None:
-        lo, hi = region.contour_uv.uv.min(axis=0), region.contour_uv.uv.max(axis=0)
+    for layer in region.layers:
+        lo, hi = layer.loops.uv.min(axis=0), layer.loops.uv.max(axis=0)
         box = np.flatnonzero((P[0] >= lo[0]) & (P[0] <= hi[0]) & (P[1] >= lo[1]) & (P[1] <= hi[1]))
-        inside = box[_inside_points(region.contour_uv, P[0, box], P[1, box])]
-        echo[inside] = 10.0 ** (params.organ_echo_db / 20.0)
+        echo[box[_inside_points(layer.loops, P[0, box], P[1, box])]] = layer.echo
     return echo
 
 
@@ -667,34 +702,34 @@ def _scatterers(region: _Region, sMo: np.ndarray, params: BmodeParams, field) ->
     return _splat(h, w, P[0], P[1], weights)
 
 
-def _walls(region: _Region, params: BmodeParams) -> np.ndarray | None:
-    """(h, w) float32 normal-incidence-equivalent wall crossings splatted on the region (None: no section)."""
-    if region.contour_uv is None:
-        return None
-    h, w = region.mask.shape
-    bu, bv, bw = _boundary_samples(region.contour_uv, region.normals, params.specular_exponent)
-    ok = (bu > -0.25) & (bu < w - 0.75) & (bv > -0.25) & (bv < h - 0.75)
-    return _splat(h, w, bu[ok].astype(np.float32), bv[ok].astype(np.float32), bw[ok])
+def _walls(region: _Region, params: BmodeParams) -> list[np.ndarray]:
+    """Per layer, (h, w) float32 normal-incidence-equivalent wall crossings splatted on the region."""
+    h, w = region.rows.stop - region.rows.start, region.cols.stop - region.cols.start
+    out = []
+    for layer in region.layers:
+        bu, bv, bw = _boundary_samples(layer.loops, layer.normals, params.specular_exponent)
+        ok = (bu > -0.25) & (bu < w - 0.75) & (bv > -0.25) & (bv < h - 0.75)
+        out.append(_splat(h, w, bu[ok].astype(np.float32), bv[ok].astype(np.float32), bw[ok]))
+    return out
 
 
-def _losses(region: _Region, walls: np.ndarray | None, params: BmodeParams) -> np.ndarray:
+def _losses(region: _Region, walls: list[np.ndarray], params: BmodeParams) -> np.ndarray:
     """(h, w) float32 two-way amplitude factor along each beam line (image column) down to each pixel:
-    attenuation 2·α·f·path (the medium's, and the organ's inside the section) and the intensity each wall
-    crossing reflects or scatters away (R² + shadow_strength, shadowing)."""
+    attenuation 2·f·∫α dy over the materials above (the medium's, the organ's, an inclusion's) and the
+    intensity each wall crossing reflects or scatters away (R² + shadow_strength, shadowing)."""
     p = params.pixel_size_m
     h, w = region.rows.stop - region.rows.start, region.cols.stop - region.cols.start
     neper = np.float32(-2.0 * params.frequency_mhz / 20.0 * np.log(10.0) * p * 100.0)  # per pixel and dB/cm/MHz
-    depth_px = np.arange(region.rows.start, region.rows.stop, dtype=np.float32) + np.float32(0.5)
-    exponent = np.broadcast_to((depth_px * np.float32(params.medium_attenuation_db_cm_mhz))[:, None], (h, w))
-    if region.mask is not None:
-        path = np.cumsum(region.mask, axis=0, dtype=np.float32) - np.float32(0.5) * region.mask
-        exponent = exponent + path * np.float32(params.attenuation_db_cm_mhz - params.medium_attenuation_db_cm_mhz)
-    factor = np.exp(exponent * neper)
-    if params.shadowing and walls is not None:
-        r = reflection_coefficient(params.medium_impedance_mrayl, params.organ_impedance_mrayl)
-        transmitted = max(1.0 - r * r - params.shadow_strength, 1e-6)
-        factor *= np.power(np.float32(transmitted), np.float32(0.5) * (np.cumsum(walls, axis=0) - walls))
-    return factor
+    alpha = np.full((h, w), np.float32(params.medium_attenuation_db_cm_mhz))
+    for layer in region.layers:
+        alpha[layer.mask.view(bool)] = layer.alpha
+    above = region.rows.start * np.float32(params.medium_attenuation_db_cm_mhz)  # rows above the region
+    exponent = np.cumsum(alpha, axis=0) - np.float32(0.5) * alpha + above
+    if params.shadowing:
+        for layer, crossings in zip(region.layers, walls, strict=True):
+            transmitted = max(1.0 - layer.reflection**2 - params.shadow_strength, 1e-6)
+            exponent += (np.cumsum(crossings, axis=0) - crossings) * np.float32(0.5 * np.log(transmitted) / neper)
+    return np.exp(exponent * neper)
 
 
 def _texture(region: _Region, sMo: np.ndarray, params: BmodeParams, seed: int) -> np.ndarray | None:
@@ -716,14 +751,15 @@ def _texture(region: _Region, sMo: np.ndarray, params: BmodeParams, seed: int) -
     t = cv2.resize(coarse, (coarse.shape[1] * step, coarse.shape[0] * step), interpolation=cv2.INTER_LINEAR)
     t = t[(step - 1) // 2:, (step - 1) // 2:][:h, :w]  # coarse node j sits at fine pixel j·step
     rms = np.full((h, w), np.float32(params.medium_texture_db))
-    if region.mask is not None:
-        rms[region.mask.view(bool)] = params.organ_texture_db
+    for layer in region.layers:
+        rms[layer.mask.view(bool)] = layer.texture_db
     return np.exp(rms * t * np.float32(np.log(10.0) / 20.0))
 
 
-def _reflectivity(section, sMo: np.ndarray, params: BmodeParams, field) -> tuple[_Region, np.ndarray] | None:
+def _reflectivity(section, sMo: np.ndarray, params: BmodeParams, field,
+                  inclusions=()) -> tuple[_Region, np.ndarray] | None:
     """The echoes before the PSF: tissue, walls, attenuation and shadowing, on the region of the image."""
-    region = _region(section, params)
+    region = _region(section, params, inclusions)
     if region is None:
         return None
     R = _scatterers(region, sMo, params, field)
@@ -731,16 +767,17 @@ def _reflectivity(section, sMo: np.ndarray, params: BmodeParams, field) -> tuple
     if texture is not None:
         R *= texture
     walls = _walls(region, params)
-    r = abs(reflection_coefficient(params.medium_impedance_mrayl, params.organ_impedance_mrayl))
-    if walls is not None and r * params.specular_scale > 0.0:
-        # Line density giving a peak of R·specular_scale (unit speckle rms) for a wall facing the beam.
-        line = np.sqrt(2.0 * np.pi) * _psf(params).lateral_px[region.rows]
-        R += walls * (np.float32(r * params.specular_scale) / line)[:, None]
+    line = np.sqrt(2.0 * np.pi) * _psf(params).lateral_px[region.rows]
+    for layer, crossings in zip(region.layers, walls, strict=True):
+        if abs(layer.reflection) * params.specular_scale > 0.0:
+            # Line density giving a peak of |R|·specular_scale (unit speckle rms) for a wall facing the beam.
+            R += crossings * (np.float32(abs(layer.reflection) * params.specular_scale) / line)[:, None]
     R *= _losses(region, walls, params)
     return region, R
 
 
-def _iq(section, sMo: np.ndarray, params: BmodeParams, field, rng: np.random.Generator | None) -> np.ndarray:
+def _iq(section, sMo: np.ndarray, params: BmodeParams, field, rng: np.random.Generator | None,
+        inclusions=()) -> np.ndarray:
     """The IQ image (H, W, 2) float32 (real, imaginary) before TGC: echoes and electronic noise through the PSF."""
     H, W = params.shape
     psf = _psf(params)
@@ -752,7 +789,7 @@ def _iq(section, sMo: np.ndarray, params: BmodeParams, field, rng: np.random.Gen
         S = _noise_bank(H, W)[oy:oy + H, ox:ox + W] * (scale * np.complex64(np.exp(1j * rng.uniform(0, 2 * np.pi))))
     else:
         S = np.zeros((H, W), np.complex64)
-    echoes = _reflectivity(section, sMo, params, field)
+    echoes = _reflectivity(section, sMo, params, field, inclusions)
     if echoes is not None:
         S[echoes[0].rows, echoes[0].cols] += echoes[1]
     iq = cv2.sepFilter2D(S.view(np.float32).reshape(H, W, 2), -1, _ONE, psf.axial, borderType=cv2.BORDER_CONSTANT)
@@ -765,7 +802,7 @@ _ONE = np.ones(1, np.float32)
 
 
 def raw_envelope(section, sMo: np.ndarray, params: BmodeParams, field,
-                 rng: np.random.Generator | None = None) -> np.ndarray:
+                 rng: np.random.Generator | None = None, inclusions=()) -> np.ndarray:
     """Envelope |IQ| (H, W) float32 before TGC and gain, in units of the unit-backscatter speckle rms.
 
     Args:
@@ -778,8 +815,10 @@ def raw_envelope(section, sMo: np.ndarray, params: BmodeParams, field,
         field: the tissue's scatterers fixed in {o} (`TissueSpeckle`, or an organ-only `SpeckleField`).
         rng: source of the electronic noise; None draws it from a generator seeded by
             ``field.seed`` (deterministic images; pass a running generator for frame-to-frame noise).
+        inclusions: other structures, a sequence of (their section loops by the image plane as for
+            `section`, `usvs.imaging.medium.Inclusion`): a vessel, a cyst (anechoic), a calcification.
     """
-    iq = _iq(section, sMo, params, field, rng)
+    iq = _iq(section, sMo, params, field, rng, inclusions)
     return cv2.magnitude(iq[..., 0], iq[..., 1])
 
 
@@ -823,10 +862,10 @@ def depth_gain_db(env: np.ndarray, params: BmodeParams) -> np.ndarray:
 
 
 def envelope(section, sMo: np.ndarray, params: BmodeParams, field,
-             rng: np.random.Generator | None = None) -> np.ndarray:
+             rng: np.random.Generator | None = None, inclusions=()) -> np.ndarray:
     """Envelope (H, W) float32 after TGC (`depth_gain_db`) and gain, in units of the unit speckle rms (see
     `raw_envelope` for the arguments)."""
-    env = raw_envelope(section, sMo, params, field, rng)
+    env = raw_envelope(section, sMo, params, field, rng, inclusions)
     env *= (10.0 ** ((depth_gain_db(env, params) + np.float32(params.gain_db)) / 20.0)).astype(np.float32)[:, None]
     return env
 
@@ -848,11 +887,11 @@ def _compress(env: np.ndarray, row_db: np.ndarray, params: BmodeParams) -> np.nd
 
 
 def render_bmode(section, sMo: np.ndarray, params: BmodeParams, field,
-                 rng: np.random.Generator | None = None) -> np.ndarray:
+                 rng: np.random.Generator | None = None, inclusions=()) -> np.ndarray:
     """The B-mode image (H, W) = (depth_px, width_px) uint8 of the organ in its medium (see `raw_envelope`):
     log compression of the envelope with the image's own TGC (`depth_gain_db`) and the gain, 255 at
     +WHITE_DB dB re the unit speckle rms."""
-    env = raw_envelope(section, sMo, params, field, rng)
+    env = raw_envelope(section, sMo, params, field, rng, inclusions)
     return _compress(env, depth_gain_db(env, params) + np.float32(params.gain_db), params)
 
 

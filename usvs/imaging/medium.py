@@ -18,6 +18,8 @@ the probe's. Any field the scene sets wins.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 PRESETS: dict[str, dict[str, float | bool]] = {
@@ -63,3 +65,20 @@ def scanner_defaults(preset: str, width_m: float, depth_m: float) -> dict[str, f
 def reflection_coefficient(z1_mrayl: float, z2_mrayl: float) -> float:
     """Pressure reflection coefficient R = (Z2 − Z1) / (Z2 + Z1) of a wall between impedances Z1 and Z2."""
     return (z2_mrayl - z1_mrayl) / (z2_mrayl + z1_mrayl)
+
+
+@dataclass(frozen=True)
+class Inclusion:
+    """A structure other than the organ that the image plane may cut (`usvs.imaging.bmode.render_bmode`'s
+    ``inclusions``): its backscatter (None: anechoic, no scatterers), attenuation and impedance. Its wall echoes
+    and shadows like the organ's, against the organ when it starts inside it, else against the medium."""
+
+    echo_db: float | None
+    attenuation_db_cm_mhz: float
+    impedance_mrayl: float
+
+
+VESSEL = Inclusion(echo_db=None, attenuation_db_cm_mhz=0.15, impedance_mrayl=1.61)
+"""Blood in a vessel (or a cyst): anechoic and little attenuating (enhancement behind it)."""
+CALCIFICATION = Inclusion(echo_db=10.0, attenuation_db_cm_mhz=5.0, impedance_mrayl=6.0)
+"""A calcified nodule (or a stone): bright, a strong wall echo (R ≈ 0.57) and an acoustic shadow."""
