@@ -469,6 +469,35 @@ def test_inclusions_echo_attenuate_and_shadow_like_their_materials():
     assert shadowed < tissue_db - 10
 
 
+def test_scene_structures_are_imaged_and_only_in_bmode(tmp_path):
+    """``imaging.structures``: a calcification beside the egg of bmode_short shows in the sensor's image (its
+    bright wall), the contour is still the egg's; a geometric scene refuses structures (one line, the field)."""
+    from usvs.geometry import inverse as inv
+    from usvs.imaging.organs import build_organ_mesh
+    from usvs.imaging.sensors import BmodeImaging
+    from usvs.resources import SCENES_DIR
+    from usvs.scene import SceneError, load_scene
+
+    path = SCENES_DIR / "tiny" / "bmode_short.yaml"
+    plain = load_scene(path)
+    oMs = plain.desired.pose.matrix()
+    centre = (oMs @ [0.012, 0.008, 0.0, 1.0])[:3]  # in the desired image, beside the egg
+    stone = {"shape": "sphere", "radius_m": 0.002, "material": "calcification",
+             "pose": {"position_m": [float(c) for c in centre]}}
+    scene = load_scene(path, {"imaging.structures": [stone]})
+    mesh = build_organ_mesh(scene.organ)
+    images = [BmodeImaging.from_scene(sc, mesh, np.random.default_rng(0), False).observe(inv(oMs))
+              for sc in (plain, scene)]
+    params = scene.bmode_params()
+    u, v = probe_to_pixel(np.array([0.012, 0.008]), params).round().astype(int)
+    patch = (slice(v - 8, v + 8), slice(u - 8, u + 8))
+    assert images[1].image[patch].max() > 200 and images[0].image[patch].max() < 100
+    np.testing.assert_allclose(images[1].contour.mean(axis=0), images[0].contour.mean(axis=0), atol=2e-4)
+    with pytest.raises(SceneError) as info:
+        load_scene(SCENES_DIR / "tiny" / "ellipsoid_short.yaml", {"imaging.structures": [stone]})
+    assert info.value.field == "imaging.structures"
+
+
 def test_params_are_validated():
     with pytest.raises(ValueError, match="pixel_size_m"):
         BmodeParams(pixel_size_m=0.0)

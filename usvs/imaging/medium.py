@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import trimesh
 
 PRESETS: dict[str, dict[str, float | bool]] = {
     "soft_tissue": {"medium_speckle": True, "medium_echo_db": -5.0, "medium_attenuation_db_cm_mhz": 0.6,
@@ -82,3 +83,22 @@ VESSEL = Inclusion(echo_db=None, attenuation_db_cm_mhz=0.15, impedance_mrayl=1.6
 """Blood in a vessel (or a cyst): anechoic and little attenuating (enhancement behind it)."""
 CALCIFICATION = Inclusion(echo_db=10.0, attenuation_db_cm_mhz=5.0, impedance_mrayl=6.0)
 """A calcified nodule (or a stone): bright, a strong wall echo (R ≈ 0.57) and an acoustic shadow."""
+
+MATERIALS: dict[str, Inclusion] = {"vessel": VESSEL, "calcification": CALCIFICATION}
+"""The scene's ``imaging.structures[].material`` names."""
+
+
+def structure_mesh(shape: str, radius_m: float, length_m: float, pose: np.ndarray) -> trimesh.Trimesh:
+    """A closed mesh in {o}: a sphere, or a tube (cylinder along its z axis, ends closed), moved by pose (4, 4).
+
+    Raises:
+        ValueError: an unknown shape.
+    """
+    if shape == "sphere":
+        mesh = trimesh.creation.icosphere(subdivisions=3, radius=radius_m)
+    elif shape == "tube":
+        mesh = trimesh.creation.cylinder(radius=radius_m, height=length_m, sections=48)
+    else:
+        raise ValueError(f"unknown structure shape {shape!r}")
+    mesh.apply_transform(np.asarray(pose, float))
+    return mesh

@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 
 from usvs.geometry import inverse
 from usvs.imaging.bmode import BmodeParams, SpeckleField, render_bmode, tissue_speckle
+from usvs.imaging.medium import MATERIALS, structure_mesh
 from usvs.imaging.section import Section, leaves_field_of_view, section, section_loops
 from usvs.imaging.segment import ContourTracker, SegmentationLost
 from usvs.imaging.speckle import TissueSpeckle
@@ -196,11 +197,13 @@ class BmodeImaging(Imaging):
         rng: generator for the electronic noise of the image and the contour noise.
         with_normals: attach surface normals to the extracted contour (only the boundary L̂ needs them);
             without, `Observation.normals` is None.
+        inclusions: other structures, (mesh in {o}, `usvs.imaging.medium.Inclusion`) pairs (scene
+            ``imaging.structures``): imaged, never segmented.
     """
 
     def __init__(self, mesh: trimesh.Trimesh, params: BmodeParams, field: SpeckleField | TissueSpeckle,
                  contour_noise_m: float = 0.0, rng: np.random.Generator | None = None,
-                 with_normals: bool = True) -> None:
+                 with_normals: bool = True, inclusions: tuple = ()) -> None:
         self.mesh = mesh
         self.params = params
         self.field = field
@@ -208,6 +211,7 @@ class BmodeImaging(Imaging):
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.tracker = ContourTracker(params)
         self.with_normals = with_normals
+        self.inclusions = tuple(inclusions)
 
     noisy_contours = True
 
@@ -219,7 +223,10 @@ class BmodeImaging(Imaging):
         speckle budget."""
         params = scene.bmode_params()
         field = tissue_speckle(params, scene.seed, max_elements=scene.limits.speckle_elements)
-        return cls(mesh, params, field, scene.imaging.contour_noise_m, rng, with_normals=with_normals)
+        inclusions = tuple((structure_mesh(s.shape, s.radius_m, s.length_m, s.pose.matrix()), MATERIALS[s.material])
+                           for s in scene.imaging.structures)
+        return cls(mesh, params, field, scene.imaging.contour_noise_m, rng, with_normals=with_normals,
+                   inclusions=inclusions)
 
     def reset(self) -> None:
         """Forget the previous contour (the next image is a first frame)."""
@@ -228,7 +235,9 @@ class BmodeImaging(Imaging):
     def observe(self, sMo: np.ndarray) -> Observation:
         """Render the image at the true pose sMo, extract the contour; raises `TargetLost`."""
         cut = _true_section(self.mesh, sMo, self.params.width_m, self.params.depth_m)
-        image = render_bmode(section_loops(self.mesh, sMo), sMo, self.params, self.field, self.rng)  # every loop
+        cuts = [(section_loops(m, sMo), inclusion) for m, inclusion in self.inclusions]
+        image = render_bmode(section_loops(self.mesh, sMo), sMo, self.params, self.field, self.rng,  # every loop
+                             inclusions=cuts)
         try:
             contour = self.tracker.extract(image)
         except SegmentationLost as err:

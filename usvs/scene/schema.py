@@ -57,6 +57,7 @@ if TYPE_CHECKING:
 DEFAULT_ROBOT_MODEL = DEFAULT_ARM_PATH
 MESH_SUFFIXES = (".stl", ".obj", ".ply")
 MAX_PHYSICS_DT_S = 0.005
+MAX_STRUCTURES = 32  # imaging.structures: each is a mesh cut every frame
 MIN_PHYSICS_DT_S = 1e-6
 SCENE_VERSION = 1
 """The scene format version this code reads and writes (`usvs.scene.versions` migrates older ones)."""
@@ -398,6 +399,18 @@ BMode = model_from_dataclass(
 )
 
 
+class Structure(SceneModel):
+    """Another structure of the B-mode world, fixed in the organ frame {o} (`usvs.imaging.medium.Inclusion`)."""
+
+    shape: Literal["sphere", "tube"] = Field(description="sphere, or tube (a cylinder along its z axis).")
+    radius_m: Size = Field(description="Radius.")
+    length_m: Size = Field(0.1, description="Length of a tube (ends closed).")
+    pose: Pose = Field(ZERO_POSE, description="Pose of its centre in {o} (a tube along its z axis).")
+    material: Literal["vessel", "calcification"] = Field(
+        "vessel", description="vessel (blood: anechoic, 0.15 dB/cm/MHz, 1.61 MRayl) or calcification (bright, "
+        "5 dB/cm/MHz, 6 MRayl: a strong wall echo and a shadow).")
+
+
 class Imaging(SceneModel):
     """How the section contour is obtained."""
 
@@ -411,12 +424,17 @@ class Imaging(SceneModel):
         "loop of the desired image, followed by overlap from frame to frame; a split, merge or switch gives a "
         "zero twist for that frame), auto (tracked for organ kinds whose sections have several loops: kidney, "
         "liver). Geometric mode only.")
+    structures: list[Structure] = Field(
+        [], max_length=MAX_STRUCTURES, description="Other structures in the B-mode image (vessels, "
+        "calcifications), fixed in {o}: seen, never segmented (at most 32). B-mode mode only.")
 
     @model_validator(mode="after")
     def _tracking_is_geometric(self) -> Imaging:
         if self.loops == "tracked" and self.mode != "geometric":
             raise FieldIssue("loops", "tracked needs imaging.mode geometric (a B-mode contour is followed by the "
                              "segmentation itself)")
+        if self.structures and self.mode != "bmode":
+            raise FieldIssue("structures", "needs imaging.mode bmode (a geometric section has no other structures)")
         return self
 
 
