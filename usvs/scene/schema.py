@@ -424,8 +424,8 @@ class Imaging(SceneModel):
         "loop of the desired image, followed by overlap from frame to frame; a split, merge or switch gives a "
         "zero twist for that frame), auto (tracked for organ kinds whose sections have several loops: kidney, "
         "liver). Geometric mode only.")
-    structures: list[Structure] = Field(
-        [], max_length=MAX_STRUCTURES, description="Other structures in the B-mode image (vessels, "
+    structures: tuple[Structure, ...] = Field(
+        (), max_length=MAX_STRUCTURES, description="Other structures in the B-mode image (vessels, "
         "calcifications), fixed in {o}: seen, never segmented (at most 32). B-mode mode only.")
 
     @model_validator(mode="after")
