@@ -31,8 +31,16 @@ from usvs.analysis.timing import add_results_option, print_table, results_dir, w
 from usvs.imaging.bmode import SpeckleField  # noqa: E402
 from usvs.resources import SCENES_DIR  # noqa: E402
 
-#: The image chain timed at these scenes' sizes (the last one: the default probe with an organ in tissue).
-SCENES = {"egg_bmode": SCENES_DIR / "egg_bmode.yaml", "heart_bmode": SCENES_DIR / "heart_bmode.yaml"}
+#: The image chain timed at these scenes' sizes: (scene file, overrides). heart_tissue: the heart in soft
+#: tissue; kidney_12cm: the kidney in tissue with the default 12 × 12 cm probe (0.3 mm pixels, 4 MHz).
+SCENES = {
+    "egg_bmode": (SCENES_DIR / "egg_bmode.yaml", {}),
+    "heart_bmode": (SCENES_DIR / "heart_bmode.yaml", {}),
+    "heart_tissue": (SCENES_DIR / "heart_bmode.yaml", {"imaging.bmode.preset": "soft_tissue"}),
+    "kidney_12cm": (SCENES_DIR / "heart_bmode.yaml", {
+        "organ.type": "kidney", "imaging.bmode.preset": "soft_tissue", "imaging.bmode.pixel_size_m": 0.0003,
+        "probe.image_width_m": 0.12, "probe.image_depth_m": 0.12}),
+}
 
 
 def print_scenes(rows: dict) -> None:
@@ -73,9 +81,9 @@ def main() -> None:
     f2f = frame_to_frame(field, 5, 40, seed=3)
     print_accuracy(acc, f2f, args.sections)
 
-    scenes = {name: image_chain(path) for name, path in SCENES.items()}
+    scenes = {name: image_chain(path, overrides=overrides) for name, (path, overrides) in SCENES.items()}
     print_scenes(scenes)
-    loop = loop_ratio(SCENES["egg_bmode"], args.loop_s)
+    loop = loop_ratio(SCENES["egg_bmode"][0], args.loop_s)
     print(f"\negg_bmode loop: {loop['loop_ms_per_sim_s']:.0f} ms per simulated s, physics floor "
           f"{loop['floor_ms_per_sim_s']:.1f} ms: {loop['ratio_to_floor']:.1f}× the floor (budget 28×), "
           f"{loop['real_time_factor']:.1f}× real time ({loop['status']})")

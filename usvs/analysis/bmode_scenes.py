@@ -39,9 +39,10 @@ def _frames(sMo_star: np.ndarray, n: int, seed: int) -> list[np.ndarray]:
     return poses
 
 
-def image_chain(scene_file: Path, frames: int = 20, seed: int = 0) -> dict:
-    """Median CPU µs per frame of the render and the extraction, image size, scatterers, lost count."""
-    scene = load_scene(scene_file)
+def image_chain(scene_file: Path, frames: int = 20, seed: int = 0, overrides: dict | None = None) -> dict:
+    """Median CPU µs per frame of the render and the extraction, image size, scatterers, lost count, for the
+    scene file with dotted-key overrides."""
+    scene = load_scene(scene_file, overrides)
     params = scene.bmode_params()
     mesh = build_organ_mesh(scene.organ)
     field = tissue_speckle(params, scene.seed)
