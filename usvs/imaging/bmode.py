@@ -645,7 +645,8 @@ def _region(section, params: BmodeParams, inclusions=()) -> _Region | None:
 
 def _slab(region: _Region, sMo: np.ndarray, params: BmodeParams, field) -> tuple[np.ndarray, np.ndarray]:
     """The tissue scatterers near the image plane in the region: (3, n) float32 (u, v) region pixels and z
-    metres, and their amplitudes (n,) complex64; within ±ELEVATION_CUTOFF·σ_e(v) of the plane."""
+    metres, and their amplitudes (n,) complex64; within ±ELEVATION_CUTOFF·σ_e(v) of the plane. In water only
+    the cells or blocks near what is cut are visited."""
     p, psf = params.pixel_size_m, _psf(params)
     v_lo, u_lo = region.rows.start, region.cols.start
     h, w = region.rows.stop - v_lo, region.cols.stop - u_lo
@@ -653,13 +654,14 @@ def _slab(region: _Region, sMo: np.ndarray, params: BmodeParams, field) -> tuple
     to_roi[:2, 3] += [0.5 * (params.width_px - 1) - u_lo, -0.5 - v_lo]
     half_rows = ELEVATION_CUTOFF * psf.elevation_m[v_lo:v_lo + h]
     box = (-0.25, w - 0.75, -0.25, h - 0.75)
+    near = None
+    if region.layers and not params.medium_speckle:
+        reach = int(np.ceil(0.5 * field.cell_m * np.abs(to_roi[:2, :3]).sum(axis=1).max())) + 1
+        cut = np.bitwise_or.reduce([layer.mask for layer in region.layers if layer.echo > 0] or [region.layers[0].mask])
+        near = cv2.dilate(cut, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1,) * 2)).view(bool)
     if isinstance(field, TissueSpeckle):  # thinned where the resolution cell is larger than at the focus
         fraction = _thinning(params, field.density_per_m3)[v_lo:v_lo + h]
-        return field.slab(to_roi, float(half_rows.max()), box, fraction_rows=fraction, half_rows=half_rows)
-    near = None
-    if region.organ is not None and not params.medium_speckle:
-        reach = int(np.ceil(0.5 * field.cell_m * np.abs(to_roi[:2, :3]).sum(axis=1).max())) + 1
-        near = cv2.dilate(region.organ.mask, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1,) * 2)).view(bool)
+        return field.slab(to_roi, float(half_rows.max()), box, near, fraction_rows=fraction, half_rows=half_rows)
     P, A = field.slab(to_roi, float(half_rows.max()), box, near)
     keep = (P[0] > -0.25) & (P[0] < w - 0.75) & (P[1] > -0.25) & (P[1] < h - 0.75)
     keep &= np.abs(P[2]) < half_rows[np.clip(P[1].astype(np.intp), 0, h - 1)]

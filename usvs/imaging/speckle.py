@@ -200,7 +200,7 @@ class TissueSpeckle:
              half_rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Scatterers q with |c(q)| < half_thickness, c = affine(q)[2], inside the box, mapped by `affine`.
 
-        The interface of `usvs.imaging.bmode.SpeckleField.slab` (region is not used: the tissue is everywhere).
+        The interface of `usvs.imaging.bmode.SpeckleField.slab`.
 
         Args:
             affine: (3, 4) map from {o} (metres) to output coordinates (a, b, c); the rows may be scaled
@@ -208,6 +208,8 @@ class TissueSpeckle:
             half_thickness: slab half-thickness in the units of c.
             box: (a0, a1, b0, b1): only blocks that may hold points of this box are visited; the points
                 returned may lie slightly outside it.
+            region: optional (rows, cols) boolean grid over the box, node (i, j) at (a, b) = (j, i): blocks
+                whose centre falls on a False node are skipped (pass a mask dilated by a block's reach).
             fraction_rows: optional (n,) thinning table over b (row r covers r − ½ ≤ b < r + ½): a scatterer
                 at b, member m of its block's M, is kept when m < ⌈f·M⌉ (a fixed random subset: the draws
                 are independent), its amplitude × √(M/⌈f·M⌉), so the mean intensity is unchanged where a
@@ -232,6 +234,12 @@ class TissueSpeckle:
         if half_rows is not None:  # blocks beyond the local slab
             near = np.abs(centres[:, 2]) < _window_max(half_rows, reach)[row] + r[2]
             ijk, centres, row = ijk[near], centres[near], row[near]
+        if region is not None:  # blocks away from where points are wanted
+            i = np.clip(np.round(centres[:, 1]).astype(np.intp), 0, region.shape[0] - 1)
+            j = np.clip(np.round(centres[:, 0]).astype(np.intp), 0, region.shape[1] - 1)
+            wanted = region[i, j]
+            ijk, centres = ijk[wanted], centres[wanted]
+            row = None if row is None else row[wanted]
         slots = self._fetch(ijk)
         kept = np.full(len(slots), M, np.intp)
         if fraction_rows is not None:  # the members any row of the block may keep

@@ -12,8 +12,8 @@
 # The egg's half extents are (0.6, 0.8, 1.6) cm, long axis along the organ z axis, vertical in the world.
 # The probe face is ≈ 2 cm above the centre so that the section (≤ 3.2 cm long) fits in the image; the
 # desired cut is oblique, 3 mm from the centre. Convergence tolerance is looser than in geometric mode:
-# the extracted contour is noisy. The closed loop converges in ≈ 12 s (12.4 s: python -m usvs.run at
-# commit 53ca3c0).
+# the extracted contour is noisy. The closed loop converges in ≈ 13 s (12.8 s: benchmarks/paper_runs.py on
+# h/imgworld, the water-phantom world).
 version: 1
 name: egg_bmode
 description: "Paper simulation B (Fig. 6): egg in B-mode images, rough estimates, lambda = 0.3."

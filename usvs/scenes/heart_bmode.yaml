@@ -15,7 +15,7 @@
 # `imaging.bmode.preset: soft_tissue` (docs/gallery.md); the segmentation of usvs.imaging.segment does not
 # extract it yet.
 # λ = 0.07 is slow (time constant ≈ 14 s), hence the long duration: the closed loop converges to the
-# tolerance in ≈ 47 s (46.9 s: python -m usvs.run at commit 53ca3c0).
+# tolerance in ≈ 52 s (51.7 s: benchmarks/paper_runs.py on h/imgworld, the water-phantom world).
 version: 1
 name: heart_bmode
 description: "Paper in-vitro experiment (Fig. 8) in simulation: heart mesh, B-mode, noisy contour, lambda = 0.07."
