@@ -310,7 +310,9 @@ CASES = [
               {"imaging.bmode.width_px": 100000, "imaging.bmode.depth_px": 100000}, base=BMODE_BASE),
     text_case("budget-speckle-frequency", "limits.speckle_elements",
               {"imaging.bmode.frequency_mhz": 50.0, "imaging.bmode.scatterers_per_cell": 100.0,
-               "imaging.bmode.pixel_size_m": 2e-5, "imaging.bmode.medium_speckle": True}, base=BMODE_BASE),
+               "imaging.bmode.bandwidth": 2.0, "imaging.bmode.receive_f_number": 0.5,
+               "imaging.bmode.transmit_f_number": 0.5, "imaging.bmode.pixel_size_m": 2e-5,
+               "imaging.bmode.medium_speckle": True}, base=BMODE_BASE),
     text_case("budget-memory", "limits.memory_bytes",
               {"duration_s": 3000.0, "imaging.bmode.width_px": 1500, "imaging.bmode.depth_px": 1500},
               base=BMODE_BASE),
@@ -342,7 +344,9 @@ CASES = [
               build=True),
     file_case("build-mesh-speckle", "limits.speckle_elements",
               _with_mesh("organ.stl", {"imaging.bmode.frequency_mhz": 50.0, "imaging.bmode.scatterers_per_cell": 100.0,
-                                       "imaging.bmode.pixel_size_m": 2e-5}, base=BMODE_BASE), build=True),
+                                       "imaging.bmode.bandwidth": 2.0, "imaging.bmode.receive_f_number": 0.5,
+                                       "imaging.bmode.transmit_f_number": 0.5, "imaging.bmode.pixel_size_m": 2e-5},
+                         base=BMODE_BASE), build=True),
 ]
 
 
