@@ -6,7 +6,10 @@ tissue; the default 12 × 12 cm probe in tissue) and the egg_bmode loop as a rat
 
     python benchmarks/bmode_speed.py [--poses 12] [--sections 200] [--loop-s 4] [--results DIR]
 
-One core: OpenCV runs with cv2.setNumThreads(1) and BLAS/OpenMP with one thread. Goal: synthesis
+The 180 × 210 rows image an ellipsoid in water with the organ-only `SpeckleField` (40 per mm³, as before the
+tissue world: about 3 scatterers per resolution cell of the PyMUST-fitted PSF); the scene rows use each
+scene's own on-demand tissue (`tissue_speckle`). One core: OpenCV runs with cv2.setNumThreads(1) and
+BLAS/OpenMP with one thread. Goal: synthesis
 plus extraction under 5 ms median per frame. Accuracy goals (random poses whose section fits in the
 image, semi-axes (0.56, 0.8, 1.65) cm): centroid within 0.5 px, α within 1.5°, area within 5%.
 Writes bmode_speed.json in the results folder and an example image (bmode_example.png) with the
