@@ -1,7 +1,10 @@
 # yaml-language-server: $schema=../../docs/scene.schema.json
 #
 # Paper simulation B (section IV-B, Fig. 6): an egg-shaped object seen in simulated B-mode images of
-# 180 × 210 pixels of 0.2 mm (3.6 × 4.2 cm), the contour extracted from the image, gain λ = 0.3. The
+# 180 × 210 pixels of 0.2 mm (the probe's 3.6 × 4.2 cm field of view), the contour extracted from the image,
+# gain λ = 0.3. Like the paper's phantom, the egg sits in water (imaging.bmode.preset: water_phantom: an
+# anechoic medium, a wall echo from the impedance step, attenuation inside the egg, the image's own TGC),
+# imaged at 7.5 MHz. The
 # paper's L̂ uses its rough estimates: semi-axes (0.56, 0.8, 1.65) cm and an organ position off by
 # (2, −2, 3) mm (the paper gives its estimate as ᵇpₒ = (1.72, 2.69, 2.4, 0, 0, 0) (cm, deg) in its own
 # frames; here it is an offset on the true pose).
@@ -9,8 +12,8 @@
 # The egg's half extents are (0.6, 0.8, 1.6) cm, long axis along the organ z axis, vertical in the world.
 # The probe face is ≈ 2 cm above the centre so that the section (≤ 3.2 cm long) fits in the image; the
 # desired cut is oblique, 3 mm from the centre. Convergence tolerance is looser than in geometric mode:
-# the extracted contour is noisy. The closed loop converges in ≈ 12 s (12.4 s: python -m usvs.run at
-# commit 53ca3c0).
+# the extracted contour is noisy. The closed loop converges in ≈ 13 s (12.8 s: benchmarks/paper_runs.py on
+# h/imgworld, the water-phantom world).
 version: 1
 name: egg_bmode
 description: "Paper simulation B (Fig. 6): egg in B-mode images, rough estimates, lambda = 0.3."
@@ -37,9 +40,12 @@ rates:
 convergence:
   tolerance: 0.5
   frames: 10
+probe:
+  image_width_m: 0.036
+  image_depth_m: 0.042
 imaging:
   mode: bmode
   bmode:
-    width_px: 180
-    depth_px: 210
+    preset: water_phantom
     pixel_size_m: 0.0002
+    frequency_mhz: 7.5
