@@ -271,7 +271,7 @@ BAD_CASES = [
     ("bad-enum-type", _mutated(_set("organ.type", 3)), "organ.type", "must be one of 'ellipsoid', 'egg', 'heart', "
      "'kidney', 'kidney_tiny', 'liver', 'liver_tiny', 'mesh' (got 3)"),
     ("bad-features", _mutated(_set("servo.features", "sift")), "servo.features", "'paper', 'paper_chi' (got 'sift')"),
-    ("bad-law", _mutated(_set("servo.law", "magic")), "servo.law", "'pseudo_inverse' (got 'magic')"),
+    ("bad-law", _mutated(_set("servo.law", "magic")), "servo.law", "'smooth_saturation' (got 'magic')"),
     ("paper-chi-with-paper-model", _mutated(_set("servo.features", "paper_chi")), "servo.features",
      "'paper_chi' has no paper model: needs servo.interaction 'boundary' or 'estimated'"),
     ("old-sixth-feature", _mutated(_set("servo.sixth_feature", True)), "servo.sixth_feature", "unknown key"),
@@ -772,7 +772,7 @@ def test_schema_enums_are_the_registries_builtin_names():
         table = scene_reference_table()
     assert schema["$defs"]["Servo"]["properties"]["features"]["enum"] == ["paper", "paper_chi"]
     assert schema["$defs"]["Servo"]["properties"]["interaction"]["enum"] == ["paper", "boundary", "estimated"]
-    assert schema["$defs"]["Servo"]["properties"]["law"]["enum"] == ["pseudo_inverse"]
+    assert schema["$defs"]["Servo"]["properties"]["law"]["enum"] == ["pseudo_inverse", "smooth_saturation"]
     assert schema["$defs"]["Imaging"]["properties"]["mode"]["enum"] == ["geometric", "bmode"]
     assert schema["$defs"]["Organ"]["properties"]["type"]["enum"] == list(ORGAN_KINDS.builtin_names())
     assert "plugin" not in json.dumps(schema) and "plugin" not in table

@@ -36,6 +36,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from usvs.analysis.chattering import run_chattering
 from usvs.experiment import Experiment, build_experiment
 from usvs.geometry import inverse, pose_error, pose_from_rotvec
 from usvs.imaging.organs import build_organ_mesh, half_extents
@@ -48,8 +49,18 @@ ORGANS: dict[str, str] = {
     "ellipsoid": "ellipsoid_exact.yaml",
     "egg": "egg_bmode.yaml",
     "heart": "heart_bmode.yaml",
+    "kidney": "kidney.yaml",
+    "liver": "liver.yaml",
 }
 MODELS: tuple[str, ...] = ("paper_exact", "paper_errors", "boundary", "estimated")
+#: Organ name → its shipped six-feature scene, used for the trials of feature set ``paper_chi`` when the file
+#: exists (else the organ's scene of `ORGANS` with ``servo.features: paper_chi``).
+SIX_FEATURE_SCENES: dict[str, str] = {"egg": "egg_six.yaml", "heart": "heart_six.yaml",
+                                      "kidney": "kidney_six.yaml", "liver": "liver_six.yaml"}
+#: Feature sets of the sweep (``servo.features``): the paper's five and the six with χ.
+FEATURE_SETS: tuple[str, ...] = ("paper", "paper_chi")
+#: The paper's feature set, the default of a trial.
+FIVE_FEATURES = "paper"
 
 #: Rates (image_hz, control_hz, physics_dt_s).
 DEFAULT_RATES = (25.0, 250.0, 0.002)
@@ -68,7 +79,8 @@ class SweepConfig:
     duration_s: simulated duration of a run (s); gain: servo λ (1/s) or None for the scene's;
     tolerance: convergence tolerance on the scaled error norm, or None for the scene's;
     convergence_frames: consecutive frames below it, or None for the scene's;
-    rates: (image_hz, control_hz, physics_dt_s); max_position_m, max_angle_rad: initial offset ranges;
+    rates: (image_hz, control_hz, physics_dt_s); [min_position_m, max_position_m], [min_angle_rad,
+    max_angle_rad]: initial offset ranges;
     axes_error: relative half-range of the semi-axes error; orientation_error_rad: largest organ
     orientation error; position_error_m: half-range of the organ position error per axis; seed;
     scenes_dir: the folder of the scene files on the workers (the shipped scenes by default).
@@ -86,6 +98,8 @@ class SweepConfig:
     position_error_m: float
     seed: int
     scenes_dir: str = str(SCENES_DIR)
+    min_position_m: float = 0.0
+    min_angle_rad: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -106,12 +120,13 @@ class TrialDraw:
 
 @dataclass(frozen=True)
 class TrialSpec:
-    """One run: organ, model, trial index and its draws."""
+    """One run: organ, model, trial index, its draws and its feature set (`FEATURE_SETS`)."""
 
     organ: str
     model: str
     index: int
     draw: TrialDraw
+    features: str = FIVE_FEATURES
 
 
 # ---------------------------------------------------------------------------------------------
@@ -132,8 +147,8 @@ def draw_trial(config: SweepConfig, organ: str, index: int) -> TrialDraw:
     every model and for any subset of organs, models or trial counts."""
     organ_key = list(ORGANS).index(organ)
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, organ_key, index]))
-    position = _unit_vector(rng) * rng.uniform(0.0, config.max_position_m)
-    rotation = _unit_vector(rng) * rng.uniform(0.0, config.max_angle_rad)
+    position = _unit_vector(rng) * rng.uniform(config.min_position_m, config.max_position_m)
+    rotation = _unit_vector(rng) * rng.uniform(config.min_angle_rad, config.max_angle_rad)
     factors = 1.0 + rng.uniform(-config.axes_error, config.axes_error, size=3)
     organ_rotation = _unit_vector(rng) * rng.uniform(0.0, config.orientation_error_rad)
     organ_position = rng.uniform(-config.position_error_m, config.position_error_m, size=3)
@@ -145,13 +160,16 @@ def draw_trial(config: SweepConfig, organ: str, index: int) -> TrialDraw:
                      triple(organ_rotation))
 
 
-def make_specs(config: SweepConfig, organs: Sequence[str], models: Sequence[str], trials: int) -> list[TrialSpec]:
-    """All runs of the sweep, organ-major (so that a batch holds one organ)."""
+def make_specs(config: SweepConfig, organs: Sequence[str], models: Sequence[str], trials: int,
+               feature_sets: Sequence[str] = (FIVE_FEATURES,)) -> list[TrialSpec]:
+    """All runs of the sweep, organ-major (so that a batch holds one organ); each draw is shared by every
+    model and feature set of its organ and index (paired trials)."""
     specs = []
     for organ in organs:
         for index in range(trials):
             draw = draw_trial(config, organ, index)
-            specs.extend(TrialSpec(organ, model, index, draw) for model in models)
+            specs.extend(TrialSpec(organ, model, index, draw, features)
+                         for features in feature_sets for model in models)
     return specs
 
 
@@ -192,6 +210,8 @@ def scene_overrides(spec: TrialSpec, config: SweepConfig, oMs_star: np.ndarray, 
         "servo.model.organ_pose": None,
         "servo.model.organ_pose_error": None,
     }
+    if spec.features != FIVE_FEATURES:
+        overrides["servo.features"] = spec.features
     if config.gain is not None:
         overrides["servo.gain"] = float(config.gain)
         overrides["servo.adaptive_gain"] = None
@@ -206,15 +226,9 @@ def scene_overrides(spec: TrialSpec, config: SweepConfig, oMs_star: np.ndarray, 
     return overrides
 
 
-#: Per-process caches: organ meshes by organ section (JSON), base scenes by organ name.
-
-
-# ---------------------------------------------------------------------------------------------
-# One trial (runs in the workers).
-
-#: Per-process caches: organ meshes by organ section (JSON), base scenes by (organ, scenes folder).
+#: Per-process caches: organ meshes by organ section (JSON), base scenes by (organ, scenes folder, feature set).
 _MESHES: dict[str, trimesh.Trimesh] = {}
-_BASE: dict[tuple[str, str], tuple[Path, np.ndarray, np.ndarray]] = {}
+_BASE: dict[tuple[str, str, str], tuple[Path, np.ndarray, np.ndarray]] = {}
 _CACHE_STATS = {"mesh_hits": 0, "mesh_builds": 0}
 
 
@@ -232,27 +246,32 @@ def cached_mesh(organ: Organ) -> trimesh.Trimesh:
     return mesh
 
 
-def scene_path(organ: str, scenes_dir: str | Path = SCENES_DIR) -> Path:
-    """The scene file of an organ of `ORGANS`."""
+def scene_path(organ: str, scenes_dir: str | Path = SCENES_DIR, features: str = FIVE_FEATURES) -> Path:
+    """The scene file of an organ of `ORGANS` for a feature set: its `SIX_FEATURE_SCENES` file for six
+    features when that exists, else its `ORGANS` file."""
+    six = SIX_FEATURE_SCENES.get(organ)
+    if features != FIVE_FEATURES and six is not None and (Path(scenes_dir) / six).is_file():
+        return Path(scenes_dir) / six
     return Path(scenes_dir) / ORGANS[organ]
 
 
-def _base(organ: str, scenes_dir: str) -> tuple[Path, np.ndarray, np.ndarray]:
-    """(scene path, oMs* (4, 4), base semi-axes (3,) of the paper's model) of an organ, cached."""
-    if (organ, scenes_dir) not in _BASE:
-        path = scene_path(organ, scenes_dir)
+def _base(organ: str, scenes_dir: str, features: str = FIVE_FEATURES) -> tuple[Path, np.ndarray, np.ndarray]:
+    """(scene path, oMs* (4, 4), base semi-axes (3,) of the paper's model) of an organ and feature set, cached."""
+    key = (organ, scenes_dir, features)
+    if key not in _BASE:
+        path = scene_path(organ, scenes_dir, features)
         scene = load_scene(path, {"imaging.mode": "geometric"})
         axes = scene.estimated_semi_axes_m
         base_axes = np.asarray(axes if axes is not None else half_extents(build_organ_mesh(scene.organ)), float)
-        _BASE[organ, scenes_dir] = (path, scene.desired.pose.matrix(), base_axes)
-    return _BASE[organ, scenes_dir]
+        _BASE[key] = (path, scene.desired.pose.matrix(), base_axes)
+    return _BASE[key]
 
 
 def _new_record(spec: TrialSpec, base_axes: np.ndarray) -> dict:
     """The trial's record before the run: its identity, initial offset and (paper_errors) model error."""
     draw = spec.draw
     record: dict = {
-        "organ": spec.organ, "model": spec.model, "trial": spec.index,
+        "organ": spec.organ, "model": spec.model, "features": spec.features, "trial": spec.index,
         "offset_position_mm": float(np.linalg.norm(draw.offset_position_m) * 1e3),
         "offset_angle_deg": float(np.degrees(np.linalg.norm(draw.offset_rotvec_rad))),
         "offset_position_m": list(draw.offset_position_m),
@@ -291,6 +310,7 @@ def _outcome(exp: Experiment, result: RunResult) -> dict:
         twist_tracking_linear_median=s["twist_tracking_error"]["linear"]["median"],
         twist_tracking_angular_median=s["twist_tracking_error"]["angular"]["median"],
         gain=exp.scene.servo.gain, tolerance=exp.scene.convergence.tolerance,
+        **run_chattering(result.frames, exp.law.max_linear_speed, exp.law.max_angular_speed),
     )
 
 
@@ -298,7 +318,7 @@ def run_trial(spec: TrialSpec, config: SweepConfig) -> dict:
     """Run one trial; returns its record (plain JSON-able values). Never raises: a failure of the
     harness itself is recorded with status ``exception`` and its traceback."""
     t0, cpu0 = time.perf_counter(), time.process_time()
-    path, oMs_star, base_axes = _base(spec.organ, config.scenes_dir)
+    path, oMs_star, base_axes = _base(spec.organ, config.scenes_dir, spec.features)
     record = _new_record(spec, base_axes)
     try:
         scene = load_scene(path, scene_overrides(spec, config, oMs_star, base_axes))

@@ -275,7 +275,9 @@ class Servo(SceneModel):
         "estimated).",
     )
     law: ControlLawName = Field(
-        "pseudo_inverse", description="Control law (usvs.vision.servo): pseudo_inverse, v = −λ·L̂⁺·(s − s*) (eq 28)."
+        "pseudo_inverse", description="Control law (usvs.vision.servo): pseudo_inverse, v = −λ·L̂⁺·(s − s*) (eq 28); "
+        "smooth_saturation, the same with the saturated twist changing by at most 2.5 speed limits per second (no "
+        "chattering far from the goal)."
     )
     interaction: InteractionModelName = Field(
         "paper",

@@ -3,7 +3,8 @@
 - L̂ at the current features, the desired ones, or their mean (`combine_interaction`).
 - Plain pseudo-inverse (eq 29) or damped least squares when L̂ is ill-conditioned.
 - A constant gain or an adaptive gain λ(x) of the scaled error norm x = ‖(s − s*)/SCALE‖.
-- A saturation that scales the whole twist, so its direction is kept, to the linear and angular limits.
+- A saturation that scales the whole twist, so its direction is kept, to the linear and angular limits; law
+  ``smooth_saturation`` also bounds how fast the saturated twist changes, so its direction cannot chatter.
 
 The law is an extension point (`CONTROL_LAWS`, scene ``servo.law``): a `ControlLaw` turns L̂ at the current
 image (and at the desired one, where the law evaluates it there) and the feature error into a twist. The
@@ -286,6 +287,66 @@ class PseudoInverseLaw(ControlLaw):
     def twist(self, L_hat: np.ndarray, error: np.ndarray, scale: np.ndarray,
               drift: np.ndarray | None = None) -> ServoOutput:
         return control_twist(L_hat, error, self.law, drift=drift, scale=scale)
+
+
+def speed_ratio(twist: np.ndarray, max_linear: float, max_angular: float) -> float:
+    """max(‖v‖ / max_linear, ‖ω‖ / max_angular) of a twist (6,) in m/s and rad/s: ≤ 1 within both limits."""
+    vx, vy, vz, wx, wy, wz = twist.tolist()
+    linear, angular = math.sqrt(vx * vx + vy * vy + vz * vz), math.sqrt(wx * wx + wy * wy + wz * wz)
+    return max(linear / max_linear, angular / max_angular)
+
+
+def rate_limited(previous: np.ndarray, twist: np.ndarray, max_change: float, max_linear: float,
+                 max_angular: float) -> np.ndarray:
+    """The twist (6,) moved from `previous` (6,) towards `twist` by at most `max_change` in units of the limits:
+    ‖((v − v_prev)/max_linear, (ω − ω_prev)/max_angular)‖ ≤ max_change. Both within the limits → the result
+    too (it lies on the segment between them). m/s and rad/s."""
+    units = np.array([max_linear] * 3 + [max_angular] * 3)
+    step = (twist - previous) / units
+    size = float(np.linalg.norm(step))
+    if size <= max_change:
+        return twist
+    return previous + step * (max_change / size) * units
+
+
+#: `SmoothSaturationLaw`: the fastest change of the commanded twist while saturated, in units of the speed limits
+#: per second (at 25 Hz, 0.1 of the limits per image: a twist at the limit turns by ≤ 5.7° per image).
+SATURATED_TWIST_RATE = 2.5
+
+
+@CONTROL_LAWS.register("smooth_saturation")
+class SmoothSaturationLaw(PseudoInverseLaw):
+    """Eq 28 as `PseudoInverseLaw`, but while the twist is saturated (this image's or the previous one's) it
+    changes by at most `max_change` of the limits per image (`rate_limited`), so it turns smoothly instead of
+    chattering where an ill-conditioned L̂ far from the goal swings the direction of L̂⁺·e from image to image.
+    Within the limits on two successive images it is eq 28 exactly. Holds the previous twist: one law per run.
+
+    max_change: the largest change per image, in units of the limits (`SATURATED_TWIST_RATE` / image rate).
+    """
+
+    def __init__(self, law: ServoLaw, estimate_at: EstimateAt = "current", max_change: float = 0.2) -> None:
+        super().__init__(law, estimate_at)
+        if not max_change > 0:
+            raise ValueError(f"max_change must be > 0, got {max_change}")
+        self.max_change = max_change
+        self.previous: np.ndarray | None = None
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> SmoothSaturationLaw:
+        """`PseudoInverseLaw.from_scene`'s law, changing by at most `SATURATED_TWIST_RATE` per second at the
+        scene's image rate."""
+        base = PseudoInverseLaw.from_scene(scene)
+        return cls(base.law, base.estimate_at, SATURATED_TWIST_RATE / scene.rates.image_hz)
+
+    def twist(self, L_hat: np.ndarray, error: np.ndarray, scale: np.ndarray,
+              drift: np.ndarray | None = None) -> ServoOutput:
+        out = control_twist(L_hat, error, self.law, drift=drift, scale=scale)
+        limits = (self.law.max_linear_speed, self.law.max_angular_speed)
+        previous = self.previous
+        if previous is not None and (out.saturation < 1.0 or speed_ratio(previous, *limits) >= 1.0 - 1e-9):
+            out = out._replace(twist=rate_limited(previous, out.twist, self.max_change, *limits))
+        self.previous = out.twist
+        return out
 
 
 CONTROL_LAWS.seal_builtins()
