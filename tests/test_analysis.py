@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 import math
 import time
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -216,3 +218,60 @@ def test_same_seed_same_records_whatever_the_number_of_workers():
     parallel = [_without_timings(r) for r in reversed(parallel)]
     assert len(serial) == 4 and all(r["status"] not in ("exception", "invalid") for r in serial), serial
     assert serial == parallel
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The sweep's CT-like organs and feature-set dimension (usvs.analysis.sweep, usvs.analysis.domain)
+
+
+def test_offset_ranges_with_a_minimum_and_the_old_draws_unchanged():
+    """min = max gives offsets of exactly that size in random directions; min = 0 the draws of before (the same
+    generator calls: uniform(0, max) is what the draw made before the minimum existed)."""
+    fixed = _config(min_position_m=0.005, max_position_m=0.005, min_angle_rad=math.radians(10.0),
+                    max_angle_rad=math.radians(10.0))
+    draws = [draw_trial(fixed, "kidney", j) for j in range(5)]
+    assert all(np.linalg.norm(d.offset_position_m) == pytest.approx(0.005) for d in draws)
+    assert all(np.linalg.norm(d.offset_rotvec_rad) == pytest.approx(math.radians(10.0)) for d in draws)
+    assert len({d.offset_position_m for d in draws}) == 5
+    rng = np.random.default_rng(np.random.SeedSequence([0, 1, 3]))  # seed 0, organ "egg" (key 1), trial 3
+    v = rng.normal(size=3)
+    while np.linalg.norm(v) <= 1e-12:
+        v = rng.normal(size=3)
+    expected = v / np.linalg.norm(v) * rng.uniform(0.0, 0.015)
+    assert np.allclose(draw_trial(_config(), "egg", 3).offset_position_m, expected)
+
+
+def _tiny_ct_scenes(tmp_path: Path) -> Path:
+    """A scenes folder holding kidney.yaml and liver.yaml on the tiny CT-like organs (the sweep reads it)."""
+    from usvs.resources import SCENES_DIR
+
+    for organ in ("kidney", "liver"):
+        text = (SCENES_DIR / f"{organ}.yaml").read_text()
+        assert f"  type: {organ}\n" in text
+        (tmp_path / f"{organ}.yaml").write_text(text.replace(f"  type: {organ}\n", f"  type: {organ}_tiny\n"))
+    return tmp_path
+
+
+def test_sweep_feature_sets_and_models_give_paired_records_on_the_tiny_ct_organs(tmp_path):
+    from usvs.analysis.domain import CELLS, Level, cell_rate, domain_table, level_config
+    from usvs.analysis.sweep import FEATURE_SETS, run_batch
+
+    config = replace(level_config(Level(3.0, 4.0), duration_s=0.3), rates=(25.0, 100.0, 0.005),
+                     scenes_dir=str(_tiny_ct_scenes(tmp_path)))
+    specs = make_specs(config, ["kidney", "liver"], ["boundary", "estimated"], 1, FEATURE_SETS)
+    assert len(specs) == 2 * 2 * 2 and {(s.features, s.model) for s in specs} == set(CELLS)
+    records = run_batch(specs, config)
+    for r in records:
+        r.update(level_position_mm=3.0, level_angle_deg=4.0)
+    assert all(r["status"] not in ("exception", "invalid") for r in records), records
+    for organ in ("kidney", "liver"):
+        mine = [r for r in records if r["organ"] == organ]
+        assert {(r["features"], r["model"]) for r in mine} == set(CELLS)
+        assert len({tuple(r["offset_position_m"]) for r in mine}) == 1  # one start for every cell: paired
+        assert all(r["offset_position_mm"] == pytest.approx(3.0) for r in mine)
+        assert all({"chattering_deg", "flips", "saturated_fraction"} <= set(r) for r in mine)
+    six = [r for r in records if r["features"] == "paper_chi"]
+    assert all(r["frames"] > 0 for r in six)
+    row = cell_rate(records, "kidney", ("paper", "boundary"), Level(3.0, 4.0))
+    assert row["trials"] == 1 and row["valid"] == 1
+    assert len(domain_table(records, levels=[Level(3.0, 4.0)])) == 2 * len(CELLS)
