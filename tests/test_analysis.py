@@ -74,6 +74,17 @@ def test_aggregate_on_hand_made_trials():
     assert agg["all"]["trials"] == 4 and agg["per_model"]["boundary"]["converged"] == 2
 
 
+def test_aggregate_splits_cells_by_feature_set_when_the_records_hold_several():
+    five = _record("kidney", "estimated", "converged", offset_mm=5.0, t_conv=2.0)
+    six = {**_record("kidney", "estimated", "timeout", offset_mm=5.0), "features": "paper_chi"}
+    edges = np.array([0.0, 10.0])
+    assert set(aggregate([five], ["kidney"], ["estimated"], edges, edges)["cells"]) == {"kidney/estimated"}
+    cells = aggregate([five, six], ["kidney"], ["estimated"], edges, edges)["cells"]
+    assert set(cells) == {"kidney/estimated/paper", "kidney/estimated/paper_chi"}
+    assert cells["kidney/estimated/paper"]["converged"] == 1 and cells["kidney/estimated/paper_chi"]["trials"] == 1
+    assert cells["kidney/estimated/paper_chi"]["converged"] == 0
+
+
 def test_binned_stats_of_nothing():
     out = binned_stats([], "offset_angle_deg", np.array([0.0, 1.0]))
     assert out[0]["trials"] == 0 and out[0]["success_rate"] is None

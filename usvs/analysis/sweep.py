@@ -1,14 +1,16 @@
 """The Monte-Carlo sweep of the closed loop: random trials, one closed-loop run each.
 
 A trial is one closed-loop run (`usvs.loop.run_loop`, geometric imaging) of one organ with one interaction
-model from a random initial probe pose. For each organ and trial index j the random draws are made once
-(seeded by ``(seed, organ, j)``) and shared by every model, so the models are compared on the same starts
-(paired trials):
+model and one feature set (`FEATURE_SETS`: the paper's five, or six with χ, from the organ's six-feature
+scene `SIX_FEATURE_SCENES` when shipped) from a random initial probe pose. For each organ and trial index j
+the random draws are made once (seeded by ``(seed, organ, j)``) and shared by every model and feature set,
+so they are compared on the same starts (paired trials). The organs: the paper's ellipsoid and egg, the
+heart-like mesh and the CT-like kidney and liver (`ORGANS`).
 
 - initial pose: oMs_0 = oMs* · Δ, with oMs* the scene's desired pose and Δ a random offset expressed in
   the desired probe frame {s*}: a translation of uniformly random direction and length uniform in
-  [0, max_position], and a rotation about the probe origin (the centre of the transducer face) of
-  uniformly random axis and angle uniform in [0, max_angle];
+  [min_position, max_position] (min 0 by default), and a rotation about the probe origin (the centre of the
+  transducer face) of uniformly random axis and angle uniform in [min_angle, max_angle];
 - modelling errors of the paper's L̂ (used by the model ``paper_errors`` only, drawn for all): each
   estimated semi-axis times (1 + u), u uniform in [−50 %, 50 %], about the base estimate (the true axes of
   the ellipsoid; the scene's ellipsoid approximation ``servo.model.semi_axes_m`` of the egg and the
@@ -37,6 +39,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from usvs.analysis.chattering import run_chattering
+from usvs.analysis.sweep_stats import FIVE_FEATURES
 from usvs.experiment import Experiment, build_experiment
 from usvs.geometry import inverse, pose_error, pose_from_rotvec
 from usvs.imaging.organs import build_organ_mesh, half_extents
@@ -59,8 +62,6 @@ SIX_FEATURE_SCENES: dict[str, str] = {"egg": "egg_six.yaml", "heart": "heart_six
                                       "kidney": "kidney_six.yaml", "liver": "liver_six.yaml"}
 #: Feature sets of the sweep (``servo.features``): the paper's five and the six with χ.
 FEATURE_SETS: tuple[str, ...] = ("paper", "paper_chi")
-#: The paper's feature set, the default of a trial.
-FIVE_FEATURES = "paper"
 
 #: Rates (image_hz, control_hz, physics_dt_s).
 DEFAULT_RATES = (25.0, 250.0, 0.002)

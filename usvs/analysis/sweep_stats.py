@@ -12,6 +12,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+#: The paper's feature set (``servo.features``), the default of a sweep trial: a record without "features" has it.
+FIVE_FEATURES = "paper"
+
 LOOP_STATUSES = ("converged", "timeout", "target_lost", "error")
 
 #: A looser threshold on the final scaled error norm, reported beside the success rate (≈ 1 mm, 1°).
@@ -80,17 +83,21 @@ def binned_stats(records: list[dict], key: str, edges: np.ndarray) -> list[dict]
 
 def aggregate(records: list[dict], organs: Sequence[str], models: Sequence[str], position_edges: np.ndarray,
               angle_edges: np.ndarray) -> dict:
-    """Per organ × model: `cell_stats`, and the same per initial position and angle offset bin; per model
-    over all organs."""
+    """Per organ × model (× feature set, keyed ``organ/model/features``, when the records hold several):
+    `cell_stats`, and the same per initial position and angle offset bin; per model over all organs."""
     cells: dict = {}
+    feature_sets = list(dict.fromkeys(r.get("features", FIVE_FEATURES) for r in records)) or [FIVE_FEATURES]
     for organ in organs:
         for model in models:
-            sel = [r for r in records if r["organ"] == organ and r["model"] == model]
-            cells[f"{organ}/{model}"] = {
-                "organ": organ, "model": model, **cell_stats(sel),
-                "by_position_offset_mm": binned_stats(sel, "offset_position_mm", position_edges),
-                "by_angle_offset_deg": binned_stats(sel, "offset_angle_deg", angle_edges),
-            }
+            for features in feature_sets:
+                sel = [r for r in records if r["organ"] == organ and r["model"] == model
+                       and r.get("features", FIVE_FEATURES) == features]
+                key = f"{organ}/{model}" if feature_sets == [FIVE_FEATURES] else f"{organ}/{model}/{features}"
+                cells[key] = {
+                    "organ": organ, "model": model, "features": features, **cell_stats(sel),
+                    "by_position_offset_mm": binned_stats(sel, "offset_position_mm", position_edges),
+                    "by_angle_offset_deg": binned_stats(sel, "offset_angle_deg", angle_edges),
+                }
     per_model = {model: cell_stats([r for r in records if r["model"] == model]) for model in models}
     return {"cells": cells, "per_model": per_model, "all": cell_stats(records)}
 
