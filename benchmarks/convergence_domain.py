@@ -1,7 +1,8 @@
 """Convergence domain on the CT-like organs: five vs six features, exact vs estimated L̂, paired trials.
 
-    nice python benchmarks/convergence_domain.py --trials 20 --figure-trials 10    (tens of minutes)
+    nice python benchmarks/convergence_domain.py --trials 20 --figure-trials 5     (about 15 minutes)
     python benchmarks/convergence_domain.py --trials 2 --figure-trials 0           (a quick look)
+    python benchmarks/convergence_domain.py --replot benchmarks/results/convergence_domain.json   (figure only)
 
 Prints the must-show table (per CT-like organ at 5 mm / 10° starts: five features converged with zero
 violations, six features within 1 mm / 1° of the desired pose, successes/valid trials) and the rates at
@@ -12,6 +13,8 @@ docs/convergence_domain.png). The study is `usvs.analysis.domain`.
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
 
 from usvs.analysis.domain import (
     CELL_LABELS,
@@ -32,8 +35,17 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--figure", default="docs/convergence_domain.png")
+    parser.add_argument("--replot", metavar="JSON", help="redraw the figure and tables from a results file, no runs")
     add_results_option(parser)
     args = parser.parse_args()
+    if args.replot:
+        results = json.loads(Path(args.replot).read_text())["results"]
+        records = results["trials"]
+        levels = [lv for lv in LEVELS if lv.label in results["config"]["levels"]]
+        print(must_show_table(records))
+        plot_domain(records, args.figure, levels=levels)
+        print("wrote", args.figure)
+        return
     levels = [lv for lv in LEVELS if lv == MUST_SHOW or args.figure_trials > 0]
     counts = [args.trials if lv == MUST_SHOW else args.figure_trials for lv in levels]
 

@@ -160,6 +160,7 @@ def plot_domain(records: list[dict], path: str, organs: Sequence[str] = DOMAIN_O
     fig, axes = plt.subplots(1, len(organs), figsize=(5.2 * len(organs), 4.0), sharey=True, squeeze=False)
     x = list(range(len(present)))
     for ax, organ in zip(axes[0], organs, strict=True):
+        counts: list[int] = []
         for i, cell in enumerate(cells):
             rows = [cell_rate(records, organ, cell, lv) for lv in present]
             keep = [(xi + 0.06 * (i - 1.5), r) for xi, r in zip(x, rows, strict=True) if r["rate"] is not None]
@@ -168,15 +169,17 @@ def plot_domain(records: list[dict], path: str, organs: Sequence[str] = DOMAIN_O
             xs, ys = [k[0] for k in keep], [100 * k[1]["rate"] for k in keep]
             err = [[100 * (k[1]["rate"] - k[1]["ci95"][0]) for k in keep],
                    [100 * (k[1]["ci95"][1] - k[1]["rate"]) for k in keep]]
-            n = min(k[1]["valid"] for k in keep)
+            counts.extend(k[1]["valid"] for k in keep)
             ax.errorbar(xs, ys, yerr=err, marker="os^v"[i], capsize=3, linestyle="-" if cell[0] == "paper" else "--",
-                        label=f"{CELL_LABELS[cell]} (n ≥ {n})")
+                        label=CELL_LABELS[cell])
         ax.set_xticks(x, [lv.label for lv in present])
-        ax.set_title(f"{organ} (CT-like)")
+        counts = counts or [0]
+        span = f"{min(counts)}–{max(counts)}" if min(counts) != max(counts) else f"{counts[0]}"
+        ax.set_title(f"{organ} (CT-like): {span} valid paired trials per point")
         ax.set_xlabel("initial offset (random directions)")
         ax.set_ylim(-3, 103)
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("success (%)\n5 f.: converged, 0 violations · 6 f.: pose ≤ 1 mm / 1°")
+    axes[0][0].set_ylabel("success (%), Wilson 95 % bars\n5 f.: converged, 0 violations · 6 f.: pose ≤ 1 mm / 1°")
     axes[0][-1].legend(fontsize=8, loc="lower left")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
