@@ -252,6 +252,17 @@ def test_offset_ranges_with_a_minimum_and_the_old_draws_unchanged():
     assert np.allclose(draw_trial(_config(), "egg", 3).offset_position_m, expected)
 
 
+
+def test_config_overrides_reach_every_trial_scene_last():
+    from usvs.analysis.sweep import scene_overrides
+
+    config = _config(gain=2.0, overrides=(("servo.law", "smooth_saturation"), ("servo.gain", 3.0)))
+    spec = make_specs(config, ["kidney"], ["estimated"], 1, ("paper", "paper_chi"))[1]
+    overrides = scene_overrides(spec, config, np.eye(4), np.ones(3))
+    assert overrides["servo.law"] == "smooth_saturation" and overrides["servo.gain"] == 3.0
+    assert overrides["servo.features"] == "paper_chi" and overrides["servo.interaction"] == "estimated"
+
+
 def _tiny_ct_scenes(tmp_path: Path) -> Path:
     """A scenes folder holding kidney.yaml and liver.yaml on the tiny CT-like organs (the sweep reads it)."""
     from usvs.resources import SCENES_DIR

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -34,18 +35,8 @@ def large_start_config(duration_s: float = 30.0, seed: int = 0) -> SweepConfig:
 
 
 def run_with_law(specs: Sequence[sweep.TrialSpec], config: SweepConfig, law: str) -> list[dict]:
-    """The trials with ``servo.law`` overridden (the sweep's `scene_overrides` plus the law), each record
-    tagged with its ``law``."""
-    original = sweep.scene_overrides
-
-    def with_law(*args, **kwargs) -> dict:
-        return {**original(*args, **kwargs), "servo.law": law}
-
-    sweep.scene_overrides = with_law
-    try:
-        records = run_batch(specs, config)
-    finally:
-        sweep.scene_overrides = original
+    """The trials with ``servo.law`` set to `law` (`SweepConfig.overrides`), each record tagged with its ``law``."""
+    records = run_batch(specs, replace(config, overrides=(*config.overrides, ("servo.law", law))))
     for r in records:
         r["law"] = law
     return records

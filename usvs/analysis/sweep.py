@@ -81,7 +81,8 @@ class SweepConfig:
     tolerance: convergence tolerance on the scaled error norm, or None for the scene's;
     convergence_frames: consecutive frames below it, or None for the scene's;
     rates: (image_hz, control_hz, physics_dt_s); [min_position_m, max_position_m], [min_angle_rad,
-    max_angle_rad]: initial offset ranges;
+    max_angle_rad]: initial offset ranges; overrides: (dotted key, value) pairs applied to every trial's scene
+    last (e.g. ``(("servo.law", "smooth_saturation"),)``);
     axes_error: relative half-range of the semi-axes error; orientation_error_rad: largest organ
     orientation error; position_error_m: half-range of the organ position error per axis; seed;
     scenes_dir: the folder of the scene files on the workers (the shipped scenes by default).
@@ -101,6 +102,7 @@ class SweepConfig:
     scenes_dir: str = str(SCENES_DIR)
     min_position_m: float = 0.0
     min_angle_rad: float = 0.0
+    overrides: tuple[tuple[str, object], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -224,6 +226,7 @@ def scene_overrides(spec: TrialSpec, config: SweepConfig, oMs_star: np.ndarray, 
         overrides["servo.model.semi_axes_m"] = [float(a) for a in base_axes * np.asarray(spec.draw.axes_factor)]
         overrides["servo.model.organ_pose_error"] = _pose_dict(
             np.asarray(spec.draw.organ_position_error_m), np.asarray(spec.draw.organ_rotvec_error_rad))
+    overrides.update(config.overrides)
     return overrides
 
 
