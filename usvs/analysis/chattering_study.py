@@ -2,8 +2,8 @@
 
 Paired sweep trials (`usvs.analysis.sweep`, geometric imaging) from starts 1–2 cm and 15–20° away (uniform
 length and angle in those ranges, random directions, in the desired probe frame), on the large organs (the
-CT-like kidney and liver, the heart), for each control law (`LAWS`) and interaction model. Per cell: runs
-converged with no limit violation, runs with a violation, timeouts, and the chattering figures of
+CT-like kidney and liver, the heart with `ORGAN_OVERRIDES`), for each control law (`LAWS`) and interaction
+model. Per cell: runs converged with no limit violation, runs with a violation, timeouts, and the chattering figures of
 `usvs.analysis.chattering` (mean and largest turn between consecutive saturated twists, flips).
 """
 
@@ -22,6 +22,11 @@ from usvs.analysis.sweep import DEFAULT_RATES, SweepConfig, make_specs, run_batc
 LAWS: tuple[str, ...] = ("pseudo_inverse", "smooth_saturation")
 ORGANS: tuple[str, ...] = ("kidney", "liver", "heart")
 MODELS: tuple[str, ...] = ("boundary", "estimated")
+#: Per-organ scene overrides: the sweep's heart scene is heart_bmode (λ = 0.07 for the B-mode in-vitro run, which
+#: needs ~47 s); here the heart runs with heart_estimated's geometric-mode gain and tolerance.
+ORGAN_OVERRIDES: dict[str, tuple[tuple[str, object], ...]] = {
+    "heart": (("servo.gain", 1.5), ("convergence.tolerance", 0.05)),
+}
 #: Initial offsets: [1, 2] cm and [15, 20]°.
 POSITION_RANGE_M, ANGLE_RANGE_DEG = (0.01, 0.02), (15.0, 20.0)
 
@@ -49,8 +54,9 @@ def compare_laws(organs: Sequence[str] = ORGANS, models: Sequence[str] = MODELS,
     config = large_start_config(duration_s, seed)
     records = []
     for spec in make_specs(config, organs, models, trials):
+        organ_config = replace(config, overrides=ORGAN_OVERRIDES.get(spec.organ, ()))
         for law in laws:
-            record = run_with_law([spec], config, law)[0]
+            record = run_with_law([spec], organ_config, law)[0]
             records.append(record)
             if progress is not None:
                 progress(record)
