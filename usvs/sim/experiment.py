@@ -78,6 +78,13 @@ class Experiment:
         and the sensor gives the true normals (the desired observation has them)."""
         return bool(self.model.reports_error and self.desired.normals is not None)
 
+    def estimated_probe_pose(self) -> np.ndarray:
+        """(4, 4) the probe pose the robot believes in, in the world: bMe·eMs_est (eq 27's first factor), the
+        flange's forward kinematics from the joint encoders × the *estimated* calibration (scene
+        ``probe.calibration_error``), never the true probe site. The probe motion the servo measures between
+        images (for a model that learns L̂ and for the drift term) is the motion of this pose."""
+        return self.estimator.probe_pose(flange_pose(self.world))
+
     def exact_interaction(self, obs: Observation) -> np.ndarray | None:
         """The exact L (k, 6): the boundary form with the true normals, when the observation has them."""
         if obs.normals is None:

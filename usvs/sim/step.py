@@ -3,11 +3,11 @@
 `ServoStep.run` reads the current MuJoCo state (the true probe and organ poses, to simulate the image),
 and returns the frame's `FrameRecord` and, when the run must stop at this frame, a `Stop`. What reaches
 the servo: the contour from the sensor, the moments and features of that contour, the robot's own pose
-estimate (eq 27: flange kinematics × its calibration belief) and the probe's motion between images. The
-true section reaches the servo only through an oracle interaction model (``boundary``) and otherwise only
-the recorded L̂ error. Known gaps (the imaging issue): the probe's motion between images is measured on
-the true probe site (so it carries the true calibration, not the robot's belief), and the B-mode sensor
-decides "target lost" from the true section.
+estimate (eq 27: flange kinematics × its calibration belief) and the probe's motion between images, measured
+on that same estimate (`Experiment.estimated_probe_pose`: a calibration error shows in it). The true probe
+motion is only recorded (the achieved twist, `FrameRecord.measured_twist`). The true section reaches the
+servo only through an oracle interaction model (``boundary``) or the geometric sensor, and otherwise only
+the recorded L̂ error.
 """
 
 from __future__ import annotations
@@ -114,6 +114,7 @@ class ServoStep:
         self.drift_estimator = FeatureDriftEstimator() if scene.servo.motion_compensation else None
         self.wMo_static = scene.organ.pose_at(0.0)
         self.wMs_previous: np.ndarray | None = None
+        self.wMs_estimate_previous: np.ndarray | None = None
         self.s_previous = self.L_previous = None
 
     def run(self, k: int) -> tuple[FrameRecord, Stop | None]:
@@ -123,13 +124,15 @@ class ServoStep:
         wMs = probe_pose(world)
         organ = exp.scene.organ
         wMo = organ.pose_at(world.data.time) if organ.motion is not None else self.wMo_static
+        wMs_estimate = exp.estimated_probe_pose()
         v_measured = measured_twist(self.wMs_previous, wMs, self.image_dt) if k > 0 else np.zeros(6)
-        self.wMs_previous = wMs
+        v_robot = measured_twist(self.wMs_estimate_previous, wMs_estimate, self.image_dt) if k > 0 else np.zeros(6)
+        self.wMs_previous, self.wMs_estimate_previous = wMs, wMs_estimate
         nan = np.full(len(exp.s_star), np.nan)
         out, obs, stop = _Servoed(nan, nan, float("nan"), np.zeros(6), float("nan"), float("nan")), None, None
         try:
             obs = self._observe(k, t, inverse(wMs) @ wMo)
-            out = self._servo(k, t, obs, v_measured)
+            out = self._servo(k, t, obs, v_robot)
         except _StopFrame as frame_stop:
             stop, out = frame_stop.stop, (frame_stop.servoed or out)._replace(twist=np.zeros(6))
         seen = obs.contour if obs is not None and np.isfinite(obs.contour).all() else None
