@@ -2,15 +2,25 @@
 
 - The probe motion the estimated L̂ and the drift term use is the robot's own estimate (flange kinematics ×
   the estimated calibration): a calibration error changes an estimated-mode run, none leaves it as it was.
+- B-mode: the twists do not change when the true section (contour and normals) and the true calibration are
+  falsified once the image is rendered; the same falsification changes a geometric run (an oracle sensor).
+- B-mode: whether the target is in view is decided from the image, not from the true section.
 """
 
-import numpy as np
+import dataclasses
 
+import numpy as np
+import pytest
+
+import usvs.imaging.sensors as sensors
+from usvs.geometry import inverse
 from usvs.resources import SCENES_DIR
 from usvs.scene import load_scene
 from usvs.sim.experiment import build_experiment
 from usvs.sim.loop import run_loop
 from usvs.sim.world import probe_pose
+
+_true_section = sensors.section
 
 TINY = SCENES_DIR / "tiny"
 CALIBRATION_ERROR = {"position_m": [0.005, 0.0, 0.0], "rotation_deg": [10.0, 0.0, 0.0]}
@@ -36,3 +46,67 @@ def test_estimated_interaction_measures_the_probe_motion_with_the_estimated_cali
     true_site = _twists("ellipsoid_short.yaml", wrong, true_probe_motion=True)
     np.testing.assert_allclose(true_site, exact_calibration, atol=1e-9)  # the true site ignores the belief
     assert np.abs(believed - true_site).max() > 1e-4  # the robot's belief reaches L̂
+
+
+def _poisoned(cut):
+    """A falsified true section: moved 10 cm (out of any image), normals reversed (None stays None)."""
+    if cut is None:
+        return None
+    return dataclasses.replace(cut, contour=cut.contour + [0.1, 0.002], normals=-cut.normals)
+
+
+def _run_poisoned(name: str, overrides: dict, monkeypatch, poison: bool) -> np.ndarray:
+    """The commanded twists (frames, 6); poison: the sensor's true section is falsified after the image is
+    rendered (B-mode) or as it is cut (geometric: the section is the image), and the true calibration too."""
+    path = TINY / name
+    exp = build_experiment(load_scene(path, overrides), path)
+    if poison:
+        exp.eMs = np.full((4, 4), np.nan)
+        if isinstance(exp.imaging, sensors.BmodeImaging):
+            render = exp.imaging.render
+            exp.imaging.render = lambda sMo: (lambda image, cut: (image, _poisoned(cut)))(*render(sMo))
+        else:
+            monkeypatch.setattr(sensors, "section", lambda mesh, sMo: _poisoned(_true_section(mesh, sMo)))
+    twists = np.array([f.twist for f in run_loop(exp).frames])
+    monkeypatch.undo()
+    return twists
+
+
+@pytest.mark.parametrize("interaction", ["paper", "estimated"])
+def test_bmode_servo_reads_no_ground_truth(interaction, monkeypatch):
+    short = {"servo.interaction": interaction, "duration_s": 0.4, "convergence.tolerance": 1e-9}
+    clean = _run_poisoned("bmode_short.yaml", short, monkeypatch, poison=False)
+    poisoned = _run_poisoned("bmode_short.yaml", short, monkeypatch, poison=True)
+    assert len(clean) >= 10 and np.abs(clean).max() > 1e-4
+    np.testing.assert_array_equal(poisoned, clean)
+
+
+def test_the_same_poisoning_changes_a_geometric_run(monkeypatch):
+    short = {"duration_s": 0.4, "convergence.tolerance": 1e-9}
+    clean = _run_poisoned("ellipsoid_boundary.yaml", short, monkeypatch, poison=False)
+    poisoned = _run_poisoned("ellipsoid_boundary.yaml", short, monkeypatch, poison=True)
+    assert np.abs(poisoned - clean).max() > 1e-4
+
+
+def _observe_shifted(imaging, oMs: np.ndarray, dx_m: float):
+    """The observation with the probe moved dx_m along its x axis from oMs (a fresh first frame)."""
+    shift = np.eye(4)
+    shift[0, 3] = dx_m
+    imaging.reset()
+    return imaging.observe(inverse(oMs @ shift))
+
+
+def test_bmode_target_lost_is_decided_from_the_image(monkeypatch):
+    """The section's own field-of-view test always answering "out of view" stops a geometric sensor, not a
+    B-mode one; a B-mode organ moved across the image border is lost, for a reason read in the image."""
+    path = TINY / "bmode_short.yaml"
+    exp = build_experiment(load_scene(path), path)
+    geometric_path = TINY / "ellipsoid_short.yaml"
+    geometric = build_experiment(load_scene(geometric_path), geometric_path)
+    monkeypatch.setattr(sensors, "leaves_field_of_view", lambda *args: True)
+    assert len(_observe_shifted(exp.imaging, exp.oMs_star, 0.0).contour) > 20
+    with pytest.raises(sensors.TargetLost, match="field of view"):
+        _observe_shifted(geometric.imaging, geometric.oMs_star, 0.0)
+    monkeypatch.undo()
+    with pytest.raises(sensors.TargetLost, match="contour extraction failed"):
+        _observe_shifted(exp.imaging, exp.oMs_star, 0.02)  # half the 3.84 cm image: the organ is cut by its side

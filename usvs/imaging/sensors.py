@@ -5,7 +5,9 @@ Two modes (scene `imaging.mode`):
 - geometric: the mesh section (`usvs.imaging.section`), optionally with Gaussian noise on the contour points;
   the field of view is the scene's image width × depth.
 - bmode: a simulated B-mode image of the section (`usvs.imaging.bmode`) and the contour extracted from it
-  (`usvs.imaging.segment`), the paper's realistic-image case; the field of view is the image itself.
+  (`usvs.imaging.segment`), the paper's realistic-image case; the field of view is the image itself, and
+  whether the target is in view is decided from the image alone (the segmentation and its confidence), never
+  from the true section, which only simulates the image.
 
 Both return an `Observation` or raise `TargetLost`. The surface normals attached to the contour
 are the true ones of the mesh faces the plane cuts ("oracle" normals): with them the boundary form
@@ -47,7 +49,8 @@ class Observation:
     normals: (N, 3) unit outward surface normals in {s}, one per segment contour[k] → contour[k+1]
         (None for a B-mode contour when the interaction model does not need them).
     image: (H, W) uint8 B-mode image, or None in geometric mode.
-    true_section: the exact mesh section (ground truth), for the record.
+    true_section: the exact mesh section (ground truth), for the record (None when a B-mode image shows a
+        contour where the plane misses the organ).
     loop_event: how the followed loop of a multi-loop section changed since the last image
         (`usvs.imaging.tracking.TrackEvent`; NONE without loop tracking).
     """
@@ -55,7 +58,7 @@ class Observation:
     contour: np.ndarray
     normals: np.ndarray | None
     image: np.ndarray | None
-    true_section: Section
+    true_section: Section | None
     loop_event: TrackEvent = TrackEvent.NONE
 
 
@@ -225,17 +228,30 @@ class BmodeImaging(Imaging):
         self.tracker.reset()
 
     def observe(self, sMo: np.ndarray) -> Observation:
-        """Render the image at the true pose sMo, extract the contour; raises `TargetLost`."""
-        cut = _true_section(self.mesh, sMo, self.params.width_m, self.params.depth_m)
-        image = render_bmode(cut, sMo, self.params, self.field, self.rng)
+        """Render the image at the true pose sMo (`render`), extract the contour from it (`measure`); raises
+        `TargetLost`. The true section only simulates the image and, with_normals, lends its normals."""
+        image, cut = self.render(sMo)
+        contour = self.measure(image)
+        normals = nearest_segment_normals(contour, cut) if self.with_normals and cut is not None else None
+        return Observation(contour, normals, image, cut)
+
+    def render(self, sMo: np.ndarray) -> tuple[np.ndarray, Section | None]:
+        """The B-mode image (H, W) uint8 at the true organ pose sMo (4, 4), and the true section it shows (None
+        when the plane misses the organ: the image then shows no organ). Ground truth, for the image only."""
+        cut = section(self.mesh, sMo)
+        return render_bmode(cut, sMo, self.params, self.field, self.rng), cut
+
+    def measure(self, image: np.ndarray) -> np.ndarray:
+        """The contour (N, 2) m in {s} from the image alone; raises `TargetLost` when the segmentation says
+        so: no organ region, a region on the image border (the section leaves the field of view), a contour it
+        does not trust (`usvs.imaging.contour_quality`) or one that jumped since the last image."""
         try:
             contour = self.tracker.extract(image)
         except SegmentationLost as err:
             raise TargetLost(f"contour extraction failed: {err}") from err
         if self.contour_noise_m > 0.0:
             contour = contour + self.rng.normal(0.0, self.contour_noise_m, contour.shape)
-        normals = nearest_segment_normals(contour, cut) if self.with_normals else None
-        return Observation(contour, normals, image, cut)
+        return contour
 
 
 IMAGING_MODES.seal_builtins()
