@@ -44,8 +44,10 @@ from typing import NamedTuple
 
 import cv2
 import numpy as np
+from scipy.special import ndtr
 
 from usvs.imaging.bmode import BmodeParams, pixel_to_probe, probe_to_pixel
+from usvs.imaging.contour_quality import ContourQuality, assess
 from usvs.vision.moments import centroid, signed_area
 
 
@@ -86,7 +88,7 @@ class SegmentParams:
     region_drop_db: float = 6.0
     reject_border: bool = True
     min_area_px: int = 80
-    min_contrast_db: float = 10.0
+    min_contrast_db: float = 1.5
     max_low_contrast: float = 0.2
     spacing_px: float = 1.5
     profile_px: float = 6.0
@@ -95,6 +97,7 @@ class SegmentParams:
     edge_drop_db: float = 3.01
     echo_db: float = 3.0
     iterations: int = 3
+    stiffness: float = 1.0
     max_centroid_jump_px: float = 20.0
     max_area_change: float = 0.3
 
@@ -105,10 +108,32 @@ _CORE_REACH = 3
 _BORDER_TOUCH = 4
 _DISK3 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
 _CORE_DISK = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * _CORE_REACH + 1,) * 2)
+#: The organ's surroundings: a ring this wide (half-resolution pixels) around Otsu's region.
+_RING_DISK = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * 8 + 1,) * 2)
+#: Rounds of the midpoint level (Ridler–Calvard) after Otsu's, which a small organ pulls towards the background.
+_MIDPOINT_ROUNDS = 3
+#: Opening that cuts bumps of blurred background (leaks) off the region, half-resolution pixels.
+_LEAK_DISK = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * 3 + 1,) * 2)
 #: σ (arc length, pixels) of the smoothing of the coarse, half-resolution contour.
 _COARSE_SMOOTHING_PX = 3.0
-#: Tissue plateau window, pixels inside the edge.
-_PLATEAU_PX = (2.5, 6.0)
+#: The region statistics of a profile are read from `_BAND_GAP_PX` to `_BAND_GAP_PX + _BAND_WIDTH_PX` on each
+#: side of the edge, pixels (clear of the PSF's blur of the boundary).
+_BAND_GAP_PX = 2.5
+_BAND_WIDTH_PX = 4.0
+#: The region statistics are smoothed along the contour over this many times the tangential σ.
+_REGION_SMOOTHING = 8.0
+#: The active contour has converged once 90 % of its offsets are under this, pixels.
+_CONVERGED_PX = 0.25
+#: Contrast (dB) from which the contour's smoothing widths are the parameters' (more below: `_smoothing_scale`).
+_SHARP_DB = 12.0
+#: Contour points this close to the image border (pixels) follow the border, not the organ's boundary.
+_BORDER_PX = 0.5
+#: Largest step (grid steps of _FIT_STEP_PX) of the edge offset between neighbouring contour points.
+_PATH_STEP = 2
+#: Samples of a profile (0.5 px apart) per independent speckle sample, for the fit's noise level.
+_CORRELATED_SAMPLES = 4.0
+#: Grid step of the edge fit along the normals, pixels.
+_FIT_STEP_PX = 0.25
 
 
 def _resample_closed(P: np.ndarray, spacing: float) -> np.ndarray:
@@ -154,11 +179,17 @@ def _region(image: np.ndarray, params: SegmentParams, seed_uv: np.ndarray | None
     Otsu's region what lies farther than _CORE_REACH from it, so that noise amplified by TGC next to
     the organ does not join the region while the boundary stays Otsu's."""
     small = cv2.pyrDown(image)
-    r = max(1, int(round(params.smoothing_px)))
-    blur = cv2.blur(cv2.blur(small, (2 * r - 1, 2 * r - 1)), (2 * r - 1, 2 * r - 1))
+    blur = cv2.GaussianBlur(small, (0, 0), params.smoothing_px)
     otsu, _ = cv2.threshold(blur, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     seed = None if seed_uv is None else 0.5 * (np.asarray(seed_uv) - 0.5)
     mask, centroid = _component(blur, otsu, params, seed)
+    for _ in range(_MIDPOINT_ROUNDS):  # the level halfway between the organ's and its surroundings' medians
+        ring = cv2.dilate(mask, _RING_DISK) & (1 - mask)
+        if not ring.any():
+            break
+        level = 0.5 * (float(np.median(blur[mask > 0])) + float(np.median(blur[ring > 0])))
+        mask, centroid = _component(blur, level, params, centroid)
+    mask, centroid = _component(cv2.morphologyEx(mask, cv2.MORPH_OPEN, _LEAK_DISK), 0.5, params, centroid)
     tissue = float(np.median(blur[mask > 0]))
     level = tissue - params.region_drop_db / db_per_gray
     if level > otsu:  # keep Otsu's boundary, but only near the core above the raised level
@@ -200,45 +231,117 @@ def _circular_smooth(a: np.ndarray, sigma: float) -> np.ndarray:
 
 class _Edges(NamedTuple):
     offset: np.ndarray  # (n,) edge position along each normal, pixels
-    contrast_db: np.ndarray  # (n,) tissue plateau − level outside the edge, dB
+    contrast_db: np.ndarray  # (n,) organ − background level across the edge (local region statistics), dB
 
 
-def _edges(image_f: np.ndarray, P: np.ndarray, normals: np.ndarray, params: SegmentParams,
-           db_per_gray: float) -> _Edges:
-    """Edge offsets along the normals of the ccw contour P (n, 2), pixel coordinates.
+def _band_means(prof: np.ndarray, d: np.ndarray, edge: np.ndarray, gap: float, width: float,
+                sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Local region statistics: the mean profile level (n,) `gap` … `gap + width` inside and outside `edge`
+    (n,) (offsets d (m,) along the normals), smoothed along the contour (σ in points)."""
+    rel = d[None, :] - edge[:, None]
+    inner = (rel >= -gap - width) & (rel <= -gap)
+    outer = (rel >= gap) & (rel <= gap + width)
+    c_in = (prof * inner).sum(axis=1) / np.maximum(inner.sum(axis=1), 1)
+    c_out = (prof * outer).sum(axis=1) / np.maximum(outer.sum(axis=1), 1)
+    return _circular_smooth(c_in, sigma), _circular_smooth(c_out, sigma)
 
-    The tissue plateau is read 2.5 … 6 px inside a first edge estimate, so that the result does not
-    depend on where the initial contour lies within the profile."""
-    n = len(P)
+
+def _smooth_path(cost: np.ndarray, stiffness: float) -> np.ndarray:
+    """The grid index (n,) per contour point minimising Σ cost[i, k_i] + stiffness·Σ (k_i − k_{i−1})² over
+    the closed contour, |k_i − k_{i−1}| ≤ _PATH_STEP (dynamic programming: the optimal smooth boundary through
+    the fit's cost (n, K), so that noise cannot hold the contour at a local minimum). Closed by running the
+    recursion over three turns and keeping the middle one."""
+    n, K = cost.shape
+    steps = np.arange(-_PATH_STEP, _PATH_STEP + 1)
+    cols = np.clip(np.arange(K)[:, None] + steps[None, :], 0, K - 1)  # (K, S) predecessors of each index
+    penalty = stiffness * steps.astype(np.float32) ** 2
+    tiled = np.concatenate([cost, cost, cost])
+    back = np.empty((3 * n, K), np.intp)
+    total = tiled[0].copy()
+    for i in range(1, 3 * n):
+        options = total[cols] + penalty[None, :]
+        best = np.argmin(options, axis=1)
+        back[i] = cols[np.arange(K), best]
+        total = tiled[i] + options[np.arange(K), best]
+    k = np.empty(3 * n, np.intp)
+    k[-1] = int(np.argmin(total))
+    for i in range(3 * n - 1, 0, -1):
+        k[i - 1] = back[i, k[i]]
+    return k[n:2 * n]
+
+
+def _fit_edges(prof: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, sigma: np.ndarray,
+               reach: float, stiffness: float) -> np.ndarray:
+    """The boundary offset t (n,) pixels along each profile: least squares of the profile prof (n, m) dB at
+    offsets d (m,) against the expected log level of two speckle regions of mean levels c_in, c_out (n,) dB
+    blurred by the PSF, c_out + 10·log10(1 + (10^((c_in − c_out)/10) − 1)·Φ((t − d)/σ)), σ (n,) the PSF's
+    intensity σ along each normal, pixels. With fully developed speckle the mean log level is 10·log10 of the
+    mean intensity plus a constant, so the fit is unbiased for any contrast, and the two regions weigh alike
+    (a level-crossing or change-point rule is pulled towards the region of smaller contrast to the level).
+    Residuals are clipped to ±(|c_in − c_out| + 2 dB) (other structures in the profile). Grid of _FIT_STEP_PX
+    within ±reach, then a parabola through the best three."""
+    t = np.arange(-reach, reach + 0.5 * _FIT_STEP_PX, _FIT_STEP_PX, dtype=np.float32)
+    gain = (np.float32(10.0) ** ((c_in - c_out) / np.float32(10.0)) - np.float32(1.0))[:, None, None]
+    z = (t[None, :, None] - d[None, None, :]) / sigma[:, None, None]
+    model = c_out[:, None, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * ndtr(z), 1e-6))
+    bound = (np.abs(c_in - c_out) + np.float32(2.0))[:, None, None]
+    sse = (np.clip(prof[:, None, :] - model, -bound, bound) ** 2).sum(axis=2)
+    noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (prof.shape[1] / _CORRELATED_SAMPLES)
+    k = np.clip(_smooth_path(sse / noise, stiffness), 1, len(t) - 2)
+    rows = np.arange(len(prof))
+    y0, y1, y2 = sse[rows, k - 1], sse[rows, k], sse[rows, k + 1]
+    den = y0 - 2.0 * y1 + y2
+    dk = np.clip(0.5 * (y0 - y2) / np.where(den > 1e-6, den, 1e-6), -0.5, 0.5)
+    return t[k] + dk * _FIT_STEP_PX
+
+
+def _echo_peaks(prof: np.ndarray, d: np.ndarray, offset: np.ndarray, plateau: np.ndarray,
+                echo_db: float) -> np.ndarray:
+    """Where a specular echo rises more than echo_db above the organ plateau within 3 px of the offset, its
+    peak (parabolic, sub-sample) is the edge (the echo is centred on the surface); elsewhere the offset."""
+    m = len(d)
+    rows = np.arange(len(prof))
+    win = np.abs(d[None, :] - offset[:, None]) <= 3.0
+    k = np.clip(np.argmax(np.where(win, prof, -np.inf), axis=1), 1, m - 2)
+    y0, y1, y2 = prof[rows, k - 1], prof[rows, k], prof[rows, k + 1]
+    den = y0 - 2.0 * y1 + y2
+    dk = np.clip(0.5 * (y0 - y2) / np.where(den < -1e-6, den, -1e-6), -0.5, 0.5)
+    return np.where(y1 - plateau > echo_db, d[k] + dk * float(d[1] - d[0]), offset)
+
+
+def _psf_sigma_px(normals: np.ndarray, psf_px: tuple[float, float]) -> np.ndarray:
+    """σ (n,) pixels of the intensity PSF (the amplitude PSF's σ/√2) along each unit normal (n, 2), from the
+    amplitude PSF's σ (lateral, axial) in pixels; at least 0.3 px (the interpolation of the profiles)."""
+    lateral, axial = psf_px
+    s2 = 0.5 * ((normals[:, 0] * lateral) ** 2 + (normals[:, 1] * axial) ** 2)
+    return np.sqrt(np.maximum(s2, 0.09)).astype(np.float32)
+
+
+def _edges(image_db: np.ndarray, P: np.ndarray, normals: np.ndarray, params: SegmentParams,
+           psf_px: tuple[float, float], scale: float = 1.0) -> _Edges:
+    """Edge offsets along the normals of the ccw contour P (n, 2), pixel coordinates, in a dB image.
+
+    Region statistics, then the boundary between them: the mean levels inside and outside (`_band_means`)
+    give the level of half the summed intensities, 10·log10((10^(c_in/10) + 10^(c_out/10))/2) (where a
+    symmetric PSF puts the boundary of two speckle regions, whatever their contrast), and the edge is the
+    change point of the profile about that level (`_change_points`); a strong echo overrides it
+    (`_echo_peaks`). Two passes: the statistics are read again about the first pass's edges."""
     step = 0.5
-    d = np.arange(-params.profile_px - _PLATEAU_PX[1], params.profile_px + 0.5 * step, step, dtype=np.float32)
+    reach, gap, width = params.profile_px, _BAND_GAP_PX, _BAND_WIDTH_PX
+    d = np.arange(-reach - gap - width, reach + gap + width + 0.5 * step, step, dtype=np.float32)
     maps = P[:, None, :].astype(np.float32) + d[None, :, None] * normals[:, None, :].astype(np.float32)
-    prof = cv2.remap(image_f, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    sigma_pts = params.tangential_px / params.spacing_px
-    prof = _circular_smooth(prof * np.float32(db_per_gray), sigma_pts)
-    rows = np.arange(n)
-    edge = np.zeros(n, np.float32)  # first estimate: the initial contour
+    prof = cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    sigma_pts = scale * params.tangential_px / params.spacing_px
+    prof = _circular_smooth(prof, sigma_pts)
+    sigma = _psf_sigma_px(normals, psf_px)
+    edge = np.zeros(len(P), np.float32)
     for _ in range(2):
-        near = (d[None, :] >= edge[:, None] - _PLATEAU_PX[1]) & (d[None, :] <= edge[:, None] - _PLATEAU_PX[0])
-        plateau = _circular_smooth((prof * near).sum(axis=1) / np.maximum(near.sum(axis=1), 1), 3.0 * sigma_pts)
-        level = plateau - np.float32(params.edge_drop_db)
-        # The outermost sample above the level, then the linear crossing just outside it.
-        m = len(d)
-        j = np.minimum(m - 1 - np.argmax((prof >= level[:, None])[:, ::-1], axis=1), m - 2)
-        a, b = prof[rows, j], prof[rows, j + 1]
-        offset = d[j] + np.clip((a - level) / np.maximum(a - b, 1e-6), 0.0, 1.0) * step
-        # A strong echo is centred on the surface: there its peak (parabolic fit) is the edge.
-        win = np.abs(d[None, :] - offset[:, None]) <= 3.0
-        k = np.clip(np.argmax(np.where(win, prof, -np.inf), axis=1), 1, m - 2)
-        y0, y1, y2 = prof[rows, k - 1], prof[rows, k], prof[rows, k + 1]
-        den = y0 - 2.0 * y1 + y2
-        dk = np.clip(0.5 * (y0 - y2) / np.where(den < -1e-6, den, -1e-6), -0.5, 0.5)
-        offset = np.where(y1 - plateau > params.echo_db, d[k] + dk * step, offset)
+        c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
+        offset = _fit_edges(prof, d, c_in, c_out, sigma, reach, params.stiffness)
+        offset = _echo_peaks(prof, d, offset, c_in, params.echo_db)
         edge = _circular_smooth(_median5(offset), sigma_pts)
-    outside = d[None, :] >= edge[:, None] + 3.0
-    background = _circular_smooth((prof * outside).sum(axis=1) / np.maximum(outside.sum(axis=1), 1),
-                                  3.0 * sigma_pts)
-    return _Edges(offset, plateau - background)
+    c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
+    return _Edges(offset, c_in - c_out)
 
 
 def _normals(P: np.ndarray) -> np.ndarray:
@@ -256,48 +359,100 @@ def _median5(a: np.ndarray) -> np.ndarray:
     return np.sort(np.stack([p[0:n], p[1:n + 1], p[2:n + 2], p[3:n + 3], p[4:n + 4]], axis=1), axis=1)[:, 2]
 
 
-def extract_contour(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
-                    seed_xy: np.ndarray | None = None) -> np.ndarray:
-    """The organ contour (N, 2) in metres in {s}, counter-clockwise, from a B-mode image.
+class Segmentation(NamedTuple):
+    """One extracted contour: contour (N, 2) m in {s}, counter-clockwise; quality: the segmentation's own
+    confidence in it (`usvs.imaging.contour_quality.ContourQuality`)."""
+
+    contour: np.ndarray
+    quality: ContourQuality
+
+
+def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams,
+            psf_px: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """The active contour: P (n, 2) pixels moved along its normals to the edges (`_edges`), offsets filtered
+    along the contour (running median of 5, Gaussian: the internal energy), until 90 % of the offsets are under
+    _CONVERGED_PX or after `iterations` rounds. The smoothing widths grow as the contrast falls
+    (`_smoothing_scale`): a boundary of a few dB needs more averaging along it. Points are kept inside the
+    image (an organ cut by its border: the visible part). Returns (P, the last round's contrast (dB) at the
+    points off the image border, whose boundary is the organ's)."""
+    scale = 1.0
+    far = np.array(image_db.shape[::-1], float) - 0.5  # an organ cut by the image border: its visible part
+    for it in range(params.iterations):
+        nrm = _normals(P)
+        edges = _edges(image_db, P, nrm, params, psf_px, scale)
+        inside = np.all((P > -0.5 + _BORDER_PX) & (P < far - _BORDER_PX), axis=1)
+        if it == 0:
+            scale = _smoothing_scale(float(np.median(edges.contrast_db)))
+        offset = _circular_smooth(_median5(edges.offset), scale * params.regularization_px / params.spacing_px)
+        P = _resample_closed(np.clip(P + offset[:, None] * nrm, -0.5, far), params.spacing_px)
+        if np.sort(np.abs(offset))[int(0.9 * (len(offset) - 1))] < _CONVERGED_PX:
+            break
+    return P, edges.contrast_db[inside]
+
+
+def _smoothing_scale(contrast_db: float) -> float:
+    """Factor (1 … 3) on the tangential and regularisation widths: 1 from _SHARP_DB of contrast, growing as
+    _SHARP_DB / contrast below (the speckle's 5.6 dB of log-intensity spread must be averaged along the edge)."""
+    return float(np.clip(_SHARP_DB / max(abs(contrast_db), 1e-3), 1.0, 3.0))
+
+
+def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
+            seed_xy: np.ndarray | None = None, initial_xy: np.ndarray | None = None) -> Segmentation:
+    """The organ contour and the segmentation's confidence in it, from a B-mode image (module docstring).
 
     Args:
         image: (H, W) uint8 B-mode image with the pixel convention of `usvs.imaging.bmode`.
-        bmode: the imaging parameters (pixel size, dynamic range).
+        bmode: the imaging parameters (pixel size, dynamic range, PSF widths).
         params: extraction parameters.
         seed_xy: (2,) a point in {s} (metres) inside the organ, e.g. the previous centroid; None
             picks the largest region nearest the image centre.
+        initial_xy: (M, 2) a contour in {s} (metres) to start the active contour from (the previous image's:
+            the snake follows the organ); None starts from the coarse region.
 
     Raises:
-        SegmentationLost: no organ region, or one too small or without contrast.
+        SegmentationLost: no organ region, or one too small.
     """
     image = np.asarray(image)
     if image.shape != bmode.shape or image.dtype != np.uint8:
         raise ValueError(f"image must be uint8 of shape {bmode.shape}, got {image.dtype} {image.shape}")
-    seed_uv = None if seed_xy is None else probe_to_pixel(np.asarray(seed_xy, float), bmode)
     db_per_gray = bmode.dynamic_range_db / 255.0
-    P = _resample_closed(_region(image, params, seed_uv, db_per_gray), params.spacing_px)
-    P = _circular_smooth(P, _COARSE_SMOOTHING_PX / params.spacing_px).astype(float)  # pixel staircase
-    image_f = image.astype(np.float32)
-    for it in range(params.iterations):
-        nrm = _normals(P)
-        edges = _edges(image_f, P, nrm, params, db_per_gray)
-        if it == 0:
-            low = float(np.mean(edges.contrast_db < params.min_contrast_db))
-            if low > params.max_low_contrast:
-                raise SegmentationLost(
-                    f"the organ boundary is not visible over {100 * low:.0f}% of the contour (contrast "
-                    f"below min_contrast_db={params.min_contrast_db}; max_low_contrast={params.max_low_contrast})")
-        offset = _circular_smooth(_median5(edges.offset), params.regularization_px / params.spacing_px)
-        P = _resample_closed(P + offset[:, None] * nrm, params.spacing_px)
-        if np.sort(np.abs(offset))[int(0.9 * (len(offset) - 1))] < 0.5 * params.profile_px:
-            break  # the edge was well inside the profiles: another round would only add noise
+    if initial_xy is None:
+        seed_uv = None if seed_xy is None else probe_to_pixel(np.asarray(seed_xy, float), bmode)
+        P = _resample_closed(_region(image, params, seed_uv, db_per_gray), params.spacing_px)
+        P = _circular_smooth(P, _COARSE_SMOOTHING_PX / params.spacing_px).astype(float)  # pixel staircase
+    else:
+        P = _resample_closed(probe_to_pixel(np.asarray(initial_xy, float), bmode), params.spacing_px)
+    image_db = image.astype(np.float32) * np.float32(db_per_gray)
+    psf_px = (bmode.psf_lateral_m / bmode.pixel_size_m, bmode.psf_axial_m / bmode.pixel_size_m)
+    P, contrast_db = _refine(image_db, P, params, psf_px)
     area = signed_area(P)
     if area < params.min_area_px:
         raise SegmentationLost(f"the organ contour encloses {max(area, 0.0):.0f} px, fewer than "
                                f"min_area_px={params.min_area_px}")
-    H, W = bmode.shape  # an organ cut by the image border: keep the visible part
-    P = np.clip(P, -0.5, [W - 0.5, H - 0.5])
-    return pixel_to_probe(P, bmode)
+    quality = assess(P, contrast_db, params.min_contrast_db)
+    return Segmentation(pixel_to_probe(P, bmode), quality)
+
+
+def check_quality(quality: ContourQuality, params: SegmentParams) -> None:
+    """Raise `SegmentationLost` for a contour the segmentation does not trust: self-intersecting, or with its
+    boundary not visible (contrast under min_contrast_db) along more than max_low_contrast of it (a boundary
+    lost in noise or shadow, or a region that leaked into the background)."""
+    if quality.self_intersecting:
+        raise SegmentationLost("the extracted contour intersects itself")
+    low = 1.0 - quality.visible_fraction
+    if low > params.max_low_contrast:
+        raise SegmentationLost(
+            f"the organ boundary is not visible over {100 * low:.0f}% of the contour (contrast below "
+            f"min_contrast_db={params.min_contrast_db}; max_low_contrast={params.max_low_contrast})")
+
+
+def extract_contour(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
+                    seed_xy: np.ndarray | None = None) -> np.ndarray:
+    """The organ contour (N, 2) in metres in {s}, counter-clockwise, from a B-mode image (`segment`), or
+    `SegmentationLost` when there is none or the segmentation does not trust it (`check_quality`)."""
+    result = segment(image, bmode, params, seed_xy)
+    check_quality(result.quality, params)
+    return result.contour
 
 
 class ContourTracker:

@@ -1,0 +1,68 @@
+"""How far an extracted contour can be trusted: the segmentation's own confidence, read from the image.
+
+`assess` judges one contour from what the segmentation measured along it (no ground truth): for each contour
+point the organ/background contrast across the boundary (dB, from the region statistics of the profiles across
+it) and whether the contour crosses itself. A point is *visible* where the contrast reaches `min_contrast_db`;
+the confidence is the visible fraction of the contour, 0 for a self-intersecting one. A contour that leaked
+into the background (or locked onto speckle) shows as a stretch without contrast, so it lowers the confidence
+as a boundary lost in noise or in a shadow does. Frame-to-frame jumps are `usvs.imaging.segment.ContourTracker`'s.
+
+Contours are (n, 2) closed polylines in any length unit (the segmentation's pixels), implicitly closed.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class ContourQuality(NamedTuple):
+    """The segmentation's confidence in one contour.
+
+    confidence: visible fraction of the contour in [0, 1] (0 when self-intersecting).
+    visible_fraction: fraction of contour points whose contrast reaches the threshold.
+    contrast_db: median organ − background contrast along the contour, dB.
+    self_intersecting: two non-adjacent segments of the contour cross.
+    """
+
+    confidence: float
+    visible_fraction: float
+    contrast_db: float
+    self_intersecting: bool
+
+
+def self_intersects(P: np.ndarray) -> bool:
+    """Whether two non-adjacent segments P[i] → P[i+1] of the closed polyline P (n, 2) properly cross.
+
+    All pairs at once (n ≤ a few thousand points): the segments' bounding boxes, then the signs of the four
+    orientation determinants; touching end points of neighbouring segments do not count."""
+    P = np.asarray(P, float)
+    n = len(P)
+    if n < 4:
+        return False
+    A, B = P, np.roll(P, -1, axis=0)
+    lo, hi = np.minimum(A, B), np.maximum(A, B)
+    i, j = np.triu_indices(n, k=2)
+    keep = (j - i) != n - 1  # the first and last segments share P[0]
+    i, j = i[keep], j[keep]
+    boxes = np.all((lo[i] <= hi[j]) & (lo[j] <= hi[i]), axis=1)
+    i, j = i[boxes], j[boxes]
+    if len(i) == 0:
+        return False
+
+    def orient(p, q, r):
+        return (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
+
+    d1, d2 = orient(A[i], B[i], A[j]), orient(A[i], B[i], B[j])
+    d3, d4 = orient(A[j], B[j], A[i]), orient(A[j], B[j], B[i])
+    return bool(np.any((d1 * d2 < 0) & (d3 * d4 < 0)))
+
+
+def assess(P: np.ndarray, contrast_db: np.ndarray, min_contrast_db: float) -> ContourQuality:
+    """The `ContourQuality` of contour P (n, 2) with per-point contrast (n,) dB (organ minus background)."""
+    contrast_db = np.asarray(contrast_db, float)
+    visible = float(np.mean(contrast_db >= min_contrast_db)) if len(contrast_db) else 0.0
+    crossed = self_intersects(P)
+    median = float(np.median(contrast_db)) if len(contrast_db) else 0.0
+    return ContourQuality(0.0 if crossed else visible, visible, median, crossed)
