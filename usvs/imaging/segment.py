@@ -46,6 +46,7 @@ import cv2
 import numpy as np
 from scipy.special import ndtr
 
+from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
 from usvs.imaging.bmode import BmodeParams, pixel_to_probe, probe_to_pixel
 from usvs.imaging.contour_quality import ContourQuality, assess
 from usvs.vision.moments import centroid, signed_area
@@ -309,16 +310,19 @@ def _echo_peaks(prof: np.ndarray, d: np.ndarray, offset: np.ndarray, plateau: np
     return np.where(y1 - plateau > echo_db, d[k] + dk * float(d[1] - d[0]), offset)
 
 
-def _psf_sigma_px(normals: np.ndarray, psf_px: tuple[float, float]) -> np.ndarray:
-    """σ (n,) pixels of the intensity PSF (the amplitude PSF's σ/√2) along each unit normal (n, 2), from the
-    amplitude PSF's σ (lateral, axial) in pixels; at least 0.3 px (the interpolation of the profiles)."""
-    lateral, axial = psf_px
+def _psf_sigma_px(P: np.ndarray, normals: np.ndarray, bmode: BmodeParams) -> np.ndarray:
+    """σ (n,) pixels of the intensity PSF (the amplitude PSF's σ/√2) along each unit normal (n, 2) at the
+    contour points P (n, 2) (pixels), from the scanner's PSF at their depth as displayed (`usvs.imaging.beam`:
+    the scanner's own settings, not the scene); at least 0.3 px (the interpolation of the profiles)."""
+    p = bmode.pixel_size_m
+    lateral = display_sigma(lateral_sigma_m(bmode, (P[:, 1] + 0.5) * p), p) / p
+    axial = display_sigma(axial_sigma_m(bmode), p) / p
     s2 = 0.5 * ((normals[:, 0] * lateral) ** 2 + (normals[:, 1] * axial) ** 2)
     return np.sqrt(np.maximum(s2, 0.09)).astype(np.float32)
 
 
 def _edges(image_db: np.ndarray, P: np.ndarray, normals: np.ndarray, params: SegmentParams,
-           psf_px: tuple[float, float], scale: float = 1.0) -> _Edges:
+           bmode: BmodeParams, scale: float = 1.0) -> _Edges:
     """Edge offsets along the normals of the ccw contour P (n, 2), pixel coordinates, in a dB image.
 
     Region statistics, then the boundary between them: the mean levels inside and outside (`_band_means`)
@@ -333,7 +337,7 @@ def _edges(image_db: np.ndarray, P: np.ndarray, normals: np.ndarray, params: Seg
     prof = cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     sigma_pts = scale * params.tangential_px / params.spacing_px
     prof = _circular_smooth(prof, sigma_pts)
-    sigma = _psf_sigma_px(normals, psf_px)
+    sigma = _psf_sigma_px(P, normals, bmode)
     edge = np.zeros(len(P), np.float32)
     for _ in range(2):
         c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
@@ -368,7 +372,7 @@ class Segmentation(NamedTuple):
 
 
 def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams,
-            psf_px: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+            bmode: BmodeParams) -> tuple[np.ndarray, np.ndarray]:
     """The active contour: P (n, 2) pixels moved along its normals to the edges (`_edges`), offsets filtered
     along the contour (running median of 5, Gaussian: the internal energy), until 90 % of the offsets are under
     _CONVERGED_PX or after `iterations` rounds. The smoothing widths grow as the contrast falls
@@ -379,7 +383,7 @@ def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams,
     far = np.array(image_db.shape[::-1], float) - 0.5  # an organ cut by the image border: its visible part
     for it in range(params.iterations):
         nrm = _normals(P)
-        edges = _edges(image_db, P, nrm, params, psf_px, scale)
+        edges = _edges(image_db, P, nrm, params, bmode, scale)
         inside = np.all((P > -0.5 + _BORDER_PX) & (P < far - _BORDER_PX), axis=1)
         if it == 0:
             scale = _smoothing_scale(float(np.median(edges.contrast_db)))
@@ -423,8 +427,7 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
     else:
         P = _resample_closed(probe_to_pixel(np.asarray(initial_xy, float), bmode), params.spacing_px)
     image_db = image.astype(np.float32) * np.float32(db_per_gray)
-    psf_px = (bmode.psf_lateral_m / bmode.pixel_size_m, bmode.psf_axial_m / bmode.pixel_size_m)
-    P, contrast_db = _refine(image_db, P, params, psf_px)
+    P, contrast_db = _refine(image_db, P, params, bmode)
     area = signed_area(P)
     if area < params.min_area_px:
         raise SegmentationLost(f"the organ contour encloses {max(area, 0.0):.0f} px, fewer than "
