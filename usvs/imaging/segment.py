@@ -111,10 +111,15 @@ _DISK3 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
 _CORE_DISK = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * _CORE_REACH + 1,) * 2)
 #: The organ's surroundings: a ring this wide (half-resolution pixels) around Otsu's region.
 _RING_DISK = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * 8 + 1,) * 2)
-#: Rounds of the midpoint level (Ridler–Calvard) after Otsu's, which a small organ pulls towards the background.
+#: Rounds of the region level after Otsu's (which a small organ pulls towards the background): the organ's median
+#: less _LEVEL_SHARE of its contrast to its surroundings (under ½: bright texture of the medium stays out; the
+#: active contour then moves the boundary out to the edge).
 _MIDPOINT_ROUNDS = 3
-#: Opening that cuts bumps of blurred background (leaks) off the region, half-resolution pixels.
-_LEAK_DISK = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * 3 + 1,) * 2)
+_LEVEL_SHARE = 0.5
+#: Opening that cuts leaks into bright background (texture, neighbours) off the region through their necks: a disk
+#: of this share of the region's equivalent radius, at least _LEAK_MIN_PX half-resolution pixels.
+_LEAK_SHARE = 0.15
+_LEAK_MIN_PX = 3
 #: σ (arc length, pixels) of the smoothing of the coarse, half-resolution contour.
 _COARSE_SMOOTHING_PX = 3.0
 #: The region statistics of a profile are read from `_BAND_GAP_PX` to `_BAND_GAP_PX + _BAND_WIDTH_PX` on each
@@ -123,7 +128,7 @@ _BAND_GAP_PX = 2.5
 _BAND_WIDTH_PX = 4.0
 #: The region statistics are smoothed along the contour over this many times the tangential σ.
 _REGION_SMOOTHING = 8.0
-#: The active contour has converged once 90 % of its offsets are under this, pixels.
+#: The active contour has converged once its median offset is under this, pixels.
 _CONVERGED_PX = 0.25
 #: Contrast (dB) from which the contour's smoothing widths are the parameters' (more below: `_smoothing_scale`).
 _SHARP_DB = 12.0
@@ -133,8 +138,8 @@ _BORDER_PX = 0.5
 _PATH_STEP = 2
 #: Samples of a profile (0.5 px apart) per independent speckle sample, for the fit's noise level.
 _CORRELATED_SAMPLES = 4.0
-#: Grid step of the edge fit along the normals, pixels.
-_FIT_STEP_PX = 0.25
+#: The edge fit models the blurred step within this many PSF σ of the candidate edge (flat beyond).
+_FIT_HALF_WIDTH = 3.0
 
 
 def _resample_closed(P: np.ndarray, spacing: float) -> np.ndarray:
@@ -188,9 +193,12 @@ def _region(image: np.ndarray, params: SegmentParams, seed_uv: np.ndarray | None
         ring = cv2.dilate(mask, _RING_DISK) & (1 - mask)
         if not ring.any():
             break
-        level = 0.5 * (float(np.median(blur[mask > 0])) + float(np.median(blur[ring > 0])))
+        organ, around = float(np.median(blur[mask > 0])), float(np.median(blur[ring > 0]))
+        level = organ - _LEVEL_SHARE * (organ - around)
         mask, centroid = _component(blur, level, params, centroid)
-    mask, centroid = _component(cv2.morphologyEx(mask, cv2.MORPH_OPEN, _LEAK_DISK), 0.5, params, centroid)
+    radius = max(_LEAK_MIN_PX, int(round(_LEAK_SHARE * np.sqrt(mask.sum() / np.pi))))
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2)
+    mask, centroid = _component(cv2.morphologyEx(mask, cv2.MORPH_OPEN, disk), 0.5, params, centroid)
     tissue = float(np.median(blur[mask > 0]))
     level = tissue - params.region_drop_db / db_per_gray
     if level > otsu:  # keep Otsu's boundary, but only near the core above the raised level
@@ -251,49 +259,63 @@ def _smooth_path(cost: np.ndarray, stiffness: float) -> np.ndarray:
     """The grid index (n,) per contour point minimising Σ cost[i, k_i] + stiffness·Σ (k_i − k_{i−1})² over
     the closed contour, |k_i − k_{i−1}| ≤ _PATH_STEP (dynamic programming: the optimal smooth boundary through
     the fit's cost (n, K), so that noise cannot hold the contour at a local minimum). Closed by running the
-    recursion over three turns and keeping the middle one."""
+    recursion from half a turn before the first point to half a turn after the last and keeping the middle."""
     n, K = cost.shape
-    steps = np.arange(-_PATH_STEP, _PATH_STEP + 1)
-    cols = np.clip(np.arange(K)[:, None] + steps[None, :], 0, K - 1)  # (K, S) predecessors of each index
-    penalty = stiffness * steps.astype(np.float32) ** 2
-    tiled = np.concatenate([cost, cost, cost])
-    back = np.empty((3 * n, K), np.intp)
-    total = tiled[0].copy()
-    for i in range(1, 3 * n):
-        options = total[cols] + penalty[None, :]
-        best = np.argmin(options, axis=1)
-        back[i] = cols[np.arange(K), best]
-        total = tiled[i] + options[np.arange(K), best]
-    k = np.empty(3 * n, np.intp)
+    h = n // 2
+    tiled = np.concatenate([cost[n - h:], cost, cost[:h]]).astype(np.float32)
+    S = _PATH_STEP
+    penalty = (np.float32(stiffness) * np.arange(-S, S + 1, dtype=np.float32) ** 2)[None, :]
+    padded = np.full(K + 2 * S, np.inf, np.float32)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * S + 1)  # (K, 2S+1): total[k − S … k + S]
+    back = np.empty((len(tiled), K), np.intp)
+    rows = np.arange(K)
+    total = tiled[0]
+    for i in range(1, len(tiled)):
+        padded[S:S + K] = total
+        options = windows + penalty
+        arg = options.argmin(axis=1)
+        back[i] = arg - S  # predecessor k + back
+        total = tiled[i] + options[rows, arg]
+    k = np.empty(len(tiled), np.intp)
     k[-1] = int(np.argmin(total))
-    for i in range(3 * n - 1, 0, -1):
-        k[i - 1] = back[i, k[i]]
-    return k[n:2 * n]
+    for i in range(len(tiled) - 1, 0, -1):
+        k[i - 1] = k[i] + back[i, k[i]]
+    return k[h:h + n]
 
 
 def _fit_edges(prof: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, sigma: np.ndarray,
                reach: float, stiffness: float) -> np.ndarray:
     """The boundary offset t (n,) pixels along each profile: least squares of the profile prof (n, m) dB at
-    offsets d (m,) against the expected log level of two speckle regions of mean levels c_in, c_out (n,) dB
-    blurred by the PSF, c_out + 10·log10(1 + (10^((c_in − c_out)/10) − 1)·Φ((t − d)/σ)), σ (n,) the PSF's
-    intensity σ along each normal, pixels. With fully developed speckle the mean log level is 10·log10 of the
-    mean intensity plus a constant, so the fit is unbiased for any contrast, and the two regions weigh alike
-    (a level-crossing or change-point rule is pulled towards the region of smaller contrast to the level).
-    Residuals are clipped to ±(|c_in − c_out| + 2 dB) (other structures in the profile). Grid of _FIT_STEP_PX
-    within ±reach, then a parabola through the best three."""
-    t = np.arange(-reach, reach + 0.5 * _FIT_STEP_PX, _FIT_STEP_PX, dtype=np.float32)
-    gain = (np.float32(10.0) ** ((c_in - c_out) / np.float32(10.0)) - np.float32(1.0))[:, None, None]
-    z = (t[None, :, None] - d[None, None, :]) / sigma[:, None, None]
-    model = c_out[:, None, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * ndtr(z), 1e-6))
-    bound = (np.abs(c_in - c_out) + np.float32(2.0))[:, None, None]
-    sse = (np.clip(prof[:, None, :] - model, -bound, bound) ** 2).sum(axis=2)
-    noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (prof.shape[1] / _CORRELATED_SAMPLES)
-    k = np.clip(_smooth_path(sse / noise, stiffness), 1, len(t) - 2)
-    rows = np.arange(len(prof))
+    offsets d (m,) (a regular grid) against the expected log level of two speckle regions of mean levels
+    c_in, c_out (n,) dB blurred by the PSF, c_out + 10·log10(1 + (10^((c_in − c_out)/10) − 1)·Φ((t − d)/σ)),
+    σ (n,) the PSF's intensity σ along each normal, pixels. With fully developed speckle the mean log level is
+    10·log10 of the mean intensity plus a constant, so the fit is unbiased for any contrast, and the two regions
+    weigh alike (a level-crossing or change-point rule is pulled towards the region of smaller contrast to the
+    level). Residuals are clipped to ±(|c_in − c_out| + 2 dB) (other structures in the profile). Candidates t
+    on the profile grid within ±reach; the costs (far from t the model is flat: cumulative sums; near it, the
+    blurred step) go through `_smooth_path`, then a parabola through the chosen candidate and its neighbours."""
+    n, m = prof.shape
+    step = float(d[1] - d[0])
+    bound = (np.abs(c_in - c_out) + np.float32(2.0))[:, None]
+    inside = np.cumsum(np.clip(prof - c_in[:, None], -bound, bound) ** 2, axis=1)
+    outside = np.cumsum((np.clip(prof - c_out[:, None], -bound, bound) ** 2)[:, ::-1], axis=1)[:, ::-1]
+    half = int(np.ceil(_FIT_HALF_WIDTH * float(sigma.max()) / step))
+    js = np.flatnonzero(np.abs(d) <= reach + 1e-6)  # candidate t = d[j]
+    js = js[(js - half >= 1) & (js + half <= m - 2)]
+    gain = (np.float32(10.0) ** ((c_in - c_out) / np.float32(10.0)) - np.float32(1.0))[:, None]
+    sse = inside[:, js - half - 1] + outside[:, js + half + 1]
+    for o in range(-half, half + 1):  # the samples near t: the PSF-blurred step
+        model = c_out[:, None] + np.float32(10.0) * np.log10(
+            np.maximum(1.0 + gain * ndtr(-o * step / sigma[:, None]), 1e-6))
+        sse += np.clip(prof[:, js + o] - model, -bound, bound) ** 2
+    noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / _CORRELATED_SAMPLES)
+    path = _smooth_path(sse / noise, stiffness) if stiffness > 0 else np.argmin(sse, axis=1)
+    k = np.clip(path, 1, len(js) - 2)
+    rows = np.arange(n)
     y0, y1, y2 = sse[rows, k - 1], sse[rows, k], sse[rows, k + 1]
     den = y0 - 2.0 * y1 + y2
     dk = np.clip(0.5 * (y0 - y2) / np.where(den > 1e-6, den, 1e-6), -0.5, 0.5)
-    return t[k] + dk * _FIT_STEP_PX
+    return d[js[k]] + dk * step
 
 
 def _echo_peaks(prof: np.ndarray, d: np.ndarray, offset: np.ndarray, plateau: np.ndarray,
@@ -339,9 +361,9 @@ def _edges(image_db: np.ndarray, P: np.ndarray, normals: np.ndarray, params: Seg
     prof = _circular_smooth(prof, sigma_pts)
     sigma = _psf_sigma_px(P, normals, bmode)
     edge = np.zeros(len(P), np.float32)
-    for _ in range(2):
+    for smooth in (False, True):  # a first estimate for the statistics, then the optimal smooth boundary
         c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
-        offset = _fit_edges(prof, d, c_in, c_out, sigma, reach, params.stiffness)
+        offset = _fit_edges(prof, d, c_in, c_out, sigma, reach, params.stiffness if smooth else 0.0)
         offset = _echo_peaks(prof, d, offset, c_in, params.echo_db)
         edge = _circular_smooth(_median5(offset), sigma_pts)
     c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
@@ -374,7 +396,7 @@ class Segmentation(NamedTuple):
 def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams,
             bmode: BmodeParams) -> tuple[np.ndarray, np.ndarray]:
     """The active contour: P (n, 2) pixels moved along its normals to the edges (`_edges`), offsets filtered
-    along the contour (running median of 5, Gaussian: the internal energy), until 90 % of the offsets are under
+    along the contour (running median of 5, Gaussian: the internal energy), until the median offset is under
     _CONVERGED_PX or after `iterations` rounds. The smoothing widths grow as the contrast falls
     (`_smoothing_scale`): a boundary of a few dB needs more averaging along it. Points are kept inside the
     image (an organ cut by its border: the visible part). Returns (P, the last round's contrast (dB) at the
@@ -389,7 +411,7 @@ def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams,
             scale = _smoothing_scale(float(np.median(edges.contrast_db)))
         offset = _circular_smooth(_median5(edges.offset), scale * params.regularization_px / params.spacing_px)
         P = _resample_closed(np.clip(P + offset[:, None] * nrm, -0.5, far), params.spacing_px)
-        if np.sort(np.abs(offset))[int(0.9 * (len(offset) - 1))] < _CONVERGED_PX:
+        if np.median(np.abs(offset)) < _CONVERGED_PX:
             break
     return P, edges.contrast_db[inside]
 
@@ -459,36 +481,54 @@ def extract_contour(image: np.ndarray, bmode: BmodeParams, params: SegmentParams
 
 
 class ContourTracker:
-    """Contour extraction over an image sequence, with frame-to-frame failure detection.
+    """Contour extraction over an image sequence (the paper's snake following the organ), with frame-to-frame
+    failure detection.
 
-    Keeps the previous contour: its centroid seeds the region choice, and a centroid jump larger
-    than `max_centroid_jump_px` or a relative area change larger than `max_area_change` raises
-    `SegmentationLost` (the previous contour is then kept; call `reset` to start afresh).
+    Each image starts the active contour from the previous contour (`segment` with ``initial_xy``); when the
+    segmentation does not trust that result (`check_quality`), it starts afresh from the coarse region seeded
+    by the previous centroid. A centroid jump larger than `max_centroid_jump_px` or a relative area change
+    larger than `max_area_change` from the previous contour raises `SegmentationLost` (the previous contour is
+    then kept; call `reset` to start afresh). `quality` is the last accepted contour's `ContourQuality`.
     """
 
     def __init__(self, bmode: BmodeParams, params: SegmentParams = SegmentParams()) -> None:
         self.bmode = bmode
         self.params = params
         self.previous: np.ndarray | None = None
+        self.quality: ContourQuality | None = None
 
     def reset(self) -> None:
         """Forget the previous contour (the next image is treated as a first frame)."""
         self.previous = None
+        self.quality = None
 
     def extract(self, image: np.ndarray) -> np.ndarray:
         """The contour (N, 2) in metres in {s}, counter-clockwise, of the organ in `image`."""
-        seed = None if self.previous is None else centroid(self.previous)
-        contour = extract_contour(image, self.bmode, self.params, seed)
+        result = self._segment(image)
         if self.previous is not None:
             p = self.bmode.pixel_size_m
-            jump = float(np.hypot(*(centroid(contour) - seed))) / p
+            jump = float(np.hypot(*(centroid(result.contour) - centroid(self.previous)))) / p
             if jump > self.params.max_centroid_jump_px:
                 raise SegmentationLost(f"contour centroid jumped {jump:.1f} px between frames "
                                        f"(max_centroid_jump_px={self.params.max_centroid_jump_px})")
-            a0, a1 = signed_area(self.previous), signed_area(contour)
+            a0, a1 = signed_area(self.previous), signed_area(result.contour)
             change = abs(a1 - a0) / a0
             if change > self.params.max_area_change:
                 raise SegmentationLost(f"contour area changed by {100 * change:.0f}% between frames "
                                        f"(max_area_change={self.params.max_area_change})")
-        self.previous = contour
-        return contour
+        self.previous, self.quality = result.contour, result.quality
+        return result.contour
+
+    def _segment(self, image: np.ndarray) -> Segmentation:
+        """From the previous contour if it leads to a trusted one, else from the seeded coarse region."""
+        if self.previous is not None:
+            try:
+                result = segment(image, self.bmode, self.params, initial_xy=self.previous)
+                check_quality(result.quality, self.params)
+                return result
+            except SegmentationLost:
+                pass
+        seed = None if self.previous is None else centroid(self.previous)
+        result = segment(image, self.bmode, self.params, seed)
+        check_quality(result.quality, self.params)
+        return result

@@ -54,6 +54,8 @@ class Observation:
         contour where the plane misses the organ).
     loop_event: how the followed loop of a multi-loop section changed since the last image
         (`usvs.imaging.tracking.TrackEvent`; NONE without loop tracking).
+    confidence: the segmentation's own confidence in the contour, in [0, 1], read from the image
+        (`usvs.imaging.contour_quality`); 1 for the geometric sensor.
     """
 
     contour: np.ndarray
@@ -61,6 +63,7 @@ class Observation:
     image: np.ndarray | None
     true_section: Section | None
     loop_event: TrackEvent = TrackEvent.NONE
+    confidence: float = 1.0
 
 
 def _true_section(mesh: trimesh.Trimesh, sMo: np.ndarray, width_m: float, depth_m: float) -> Section:
@@ -234,7 +237,7 @@ class BmodeImaging(Imaging):
         image, cut = self.render(sMo)
         contour = self.measure(image)
         normals = nearest_segment_normals(contour, cut) if self.with_normals and cut is not None else None
-        return Observation(contour, normals, image, cut)
+        return Observation(contour, normals, image, cut, confidence=self.tracker.quality.confidence)
 
     def render(self, sMo: np.ndarray) -> tuple[np.ndarray, Section | None]:
         """The B-mode image (H, W) uint8 at the true organ pose sMo (4, 4), and the true section it shows (None

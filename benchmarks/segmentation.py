@@ -1,0 +1,35 @@
+"""Segmentation accuracy on the realistic B-mode images (`usvs.analysis.segmentation_accuracy`): random cuts near
+the desired pose of the egg (water phantom), the heart and the kidney (soft tissue), one image each.
+
+    python benchmarks/segmentation.py [--cuts N] [--seed S] [--results DIR]
+
+Prints one row per organ (cuts, lost, centroid rms px, area rms / mean / worst %, lowest confidence) and writes
+segmentation.json. Goals (the imaging issue): centroid rms ≤ 0.5 px, area rms ≤ 3 %, worst area error ≤ 10 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from usvs.analysis.segmentation_accuracy import study
+from usvs.analysis.timing import add_results_option, write_results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--cuts", type=int, default=20, help="random cuts per organ (default 20)")
+    parser.add_argument("--seed", type=int, default=0)
+    add_results_option(parser)
+    args = parser.parse_args()
+    rows = study(args.cuts, args.seed)
+    print(f"{'organ':<8}{'image px':>11}{'pixel mm':>9}{'cuts':>6}{'lost':>6}{'centroid px':>12}{'area rms %':>11}"
+          f"{'mean %':>8}{'worst %':>8}{'conf min':>9}")
+    for r in rows:
+        print(f"{r['organ']:<8}{'x'.join(map(str, r['image_px'])):>11}{r['pixel_mm']:>9.2f}{r['cuts']:>6}{r['lost']:>6}"
+              f"{r['centroid_rms_px']:>12.2f}{r['area_rms_pct']:>11.2f}{r['area_mean_pct']:>8.2f}"
+              f"{r['area_worst_pct']:>8.2f}{r['confidence_min']:>9.2f}")
+    print("wrote", write_results("segmentation", {"rows": rows, "cuts": args.cuts, "seed": args.seed}, args.results))
+
+
+if __name__ == "__main__":
+    main()

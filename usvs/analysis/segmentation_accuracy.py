@@ -1,0 +1,98 @@
+"""Segmentation accuracy on the realistic B-mode images: random cuts near the desired pose, one image each.
+
+For an organ of the gallery (`usvs.analysis.gallery.entries`: its desired pose, probe field of view and
+``imaging.bmode`` section, resolved like a scene's), each cut moves the probe from the desired pose by a random
+motion (uniform within ±`shift_m` along each axis and ±`tilt_deg` about each axis, in {s}), renders the image
+of every loop of the section (`usvs.imaging.bmode.render_bmode`, tissue `tissue_speckle`) and extracts the
+contour from that image alone, as a first frame (`usvs.imaging.segment.segment`, then its own quality check).
+Scored against the true section's largest outer loop (ground truth, for the score only): centroid error in
+pixels, relative area error in per cent; a cut whose section leaves the image with a margin, or is cut in several
+outer loops, is redrawn. A lost image (the segmentation refuses it) counts as lost, not in the errors.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from usvs.analysis.gallery import Entry, entries
+from usvs.geometry import twist_exp
+from usvs.imaging.bmode import BmodeParams, probe_to_pixel, render_bmode, tissue_speckle
+from usvs.imaging.organs import build_organ_mesh
+from usvs.imaging.section import Section, section_loops
+from usvs.imaging.segment import SegmentationLost, SegmentParams, check_quality, segment
+from usvs.vision.moments import centroid, signed_area
+
+ORGANS = ("egg", "heart", "kidney")
+"""The organs of the study: the paper's phantom in water, the heart in soft tissue, a large CT-like organ."""
+
+
+class Cut(NamedTuple):
+    """One scored image: centroid error (px), area error (fraction), the segmentation's confidence; lost: refused."""
+
+    centroid_px: float
+    area_error: float
+    confidence: float
+    lost: bool
+
+
+def _fits(loop: Section, params: BmodeParams, margin_px: float = 4.0) -> bool:
+    uv = probe_to_pixel(loop.contour, params)
+    H, W = params.shape
+    return bool(uv.min() > margin_px and uv[:, 0].max() < W - 1 - margin_px and uv[:, 1].max() < H - 1 - margin_px)
+
+
+def random_cuts(entry: Entry, mesh, params: BmodeParams, n: int, rng: np.random.Generator, shift_m: float,
+                tilt_deg: float) -> list[tuple[np.ndarray, list[Section]]]:
+    """n (sMo (4, 4), loops) near the entry's pose whose one outer loop lies in the image with a margin."""
+    cuts: list[tuple[np.ndarray, list[Section]]] = []
+    for _ in range(50 * n):
+        if len(cuts) == n:
+            break
+        motion = np.concatenate([rng.uniform(-shift_m, shift_m, 3), np.radians(rng.uniform(-tilt_deg, tilt_deg, 3))])
+        sMo = np.linalg.inv(twist_exp(motion)) @ entry.sMo
+        loops = section_loops(mesh, sMo)
+        outer = [loop for loop in loops if loop.area > 0]
+        if len(outer) == 1 and _fits(outer[0], params):
+            cuts.append((sMo, loops))
+    return cuts
+
+
+def score(image: np.ndarray, truth: Section, params: BmodeParams) -> Cut:
+    """The segmentation of one image against the true loop."""
+    try:
+        result = segment(image, params)
+        check_quality(result.quality, SegmentParams())
+    except SegmentationLost:
+        return Cut(float("nan"), float("nan"), 0.0, True)
+    c = float(np.hypot(*(centroid(result.contour) - centroid(truth.contour)))) / params.pixel_size_m
+    return Cut(c, signed_area(result.contour) / signed_area(truth.contour) - 1.0, result.quality.confidence, False)
+
+
+def organ_accuracy(entry: Entry, n: int, seed: int, shift_m: float = 0.003, tilt_deg: float = 5.0) -> dict:
+    """The study's row for one organ: cuts, lost, centroid rms (px), area rms / mean / worst (%)."""
+    params = entry.bmode.resolved(entry.width_m, entry.depth_m)
+    mesh = build_organ_mesh(entry.organ)
+    field = tissue_speckle(params, seed)
+    rng = np.random.default_rng(seed)
+    cuts = [score(render_bmode(loops, sMo, params, field, rng), loops[0], params)
+            for sMo, loops in random_cuts(entry, mesh, params, n, rng, shift_m, tilt_deg)]
+    kept = [c for c in cuts if not c.lost]
+    cen = np.array([c.centroid_px for c in kept])
+    area = np.array([c.area_error for c in kept]) * 100.0
+    nan = float("nan")
+    return {
+        "organ": entry.name, "image_px": list(params.shape), "pixel_mm": params.pixel_size_m * 1e3,
+        "cuts": len(cuts), "lost": len(cuts) - len(kept),
+        "centroid_rms_px": float(np.sqrt(np.mean(cen**2))) if len(kept) else nan,
+        "area_rms_pct": float(np.sqrt(np.mean(area**2))) if len(kept) else nan,
+        "area_mean_pct": float(np.mean(area)) if len(kept) else nan,
+        "area_worst_pct": float(np.max(np.abs(area))) if len(kept) else nan,
+        "confidence_min": float(min(c.confidence for c in kept)) if kept else nan,
+    }
+
+
+def study(n: int = 20, seed: int = 0, organs: tuple[str, ...] = ORGANS) -> list[dict]:
+    """One row (`organ_accuracy`) per organ of `organs`."""
+    return [organ_accuracy(entry, n, seed) for entry in entries() if entry.name in organs]
