@@ -116,9 +116,9 @@ _RING_DISK = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * 8 + 1,) * 2)
 #: active contour then moves the boundary out to the edge).
 _MIDPOINT_ROUNDS = 3
 _LEVEL_SHARE = 0.5
-#: Opening that cuts leaks into bright background (texture, neighbours) off the region through their necks: a disk
-#: of this share of the region's equivalent radius, at least _LEAK_MIN_PX half-resolution pixels.
-_LEAK_SHARE = 0.15
+#: Openings that cut leaks into bright background (texture, neighbours) off the region through their necks: disks
+#: of these shares of the region's equivalent radius, at least _LEAK_MIN_PX half-resolution pixels (`_cut_leaks`).
+_LEAK_SHARES = (0.15, 0.3, 0.45)
 _LEAK_MIN_PX = 3
 #: σ (arc length, pixels) of the smoothing of the coarse, half-resolution contour.
 _COARSE_SMOOTHING_PX = 3.0
@@ -128,6 +128,11 @@ _BAND_GAP_PX = 2.5
 _BAND_WIDTH_PX = 4.0
 #: The region statistics are smoothed along the contour over this many times the tangential σ.
 _REGION_SMOOTHING = 8.0
+#: From a coarse region the first _COARSE_ROUNDS rounds look for the edge _COARSE_REACH × profile_px away.
+_COARSE_ROUNDS = 0
+_COARSE_REACH = 3.0
+#: Largest factor on the smoothing widths (`_smoothing_scale`).
+_MAX_SCALE = 3.0
 #: The active contour has converged once its median offset is under this, pixels.
 _CONVERGED_PX = 0.25
 #: Contrast (dB) from which the contour's smoothing widths are the parameters' (more below: `_smoothing_scale`).
@@ -176,37 +181,59 @@ def _component(blur: np.ndarray, level: float, params: SegmentParams,
     return (labels == label).astype(np.uint8), centroids[label]
 
 
-def _region(image: np.ndarray, params: SegmentParams, seed_uv: np.ndarray | None,
-            db_per_gray: float) -> np.ndarray:
-    """Coarse contour (n, 2) in pixel coordinates (u, v) of the organ region, counter-clockwise.
+def _touching(mask: np.ndarray) -> int:
+    """Pixels of the mask (uint8) on the image border."""
+    return int(mask[0].sum() + mask[-1].sum() + mask[1:-1, 0].sum() + mask[1:-1, -1].sum())
 
-    Works at half resolution (`cv2.pyrDown`, itself a Gaussian low-pass), box-blurred twice. Otsu's
-    level finds the organ; a core above `region_drop_db` below the organ's median then trims from
-    Otsu's region what lies farther than _CORE_REACH from it, so that noise amplified by TGC next to
-    the organ does not join the region while the boundary stays Otsu's."""
-    small = cv2.pyrDown(image)
-    blur = cv2.GaussianBlur(small, (0, 0), params.smoothing_px)
+
+def _level_region(blur: np.ndarray, params: SegmentParams, seed: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Mask and centroid of the organ in the blurred half-resolution image: Otsu's level, then rounds of the
+    organ's median less _LEVEL_SHARE of its contrast to a ring around it (a small organ pulls Otsu's level
+    towards the background; a speckled medium's ring gives the medium's level)."""
     otsu, _ = cv2.threshold(blur, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    seed = None if seed_uv is None else 0.5 * (np.asarray(seed_uv) - 0.5)
     mask, centroid = _component(blur, otsu, params, seed)
-    for _ in range(_MIDPOINT_ROUNDS):  # the level halfway between the organ's and its surroundings' medians
+    for _ in range(_MIDPOINT_ROUNDS):
         ring = cv2.dilate(mask, _RING_DISK) & (1 - mask)
         if not ring.any():
             break
         organ, around = float(np.median(blur[mask > 0])), float(np.median(blur[ring > 0]))
-        level = organ - _LEVEL_SHARE * (organ - around)
-        mask, centroid = _component(blur, level, params, centroid)
-    radius = max(_LEAK_MIN_PX, int(round(_LEAK_SHARE * np.sqrt(mask.sum() / np.pi))))
-    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2)
-    mask, centroid = _component(cv2.morphologyEx(mask, cv2.MORPH_OPEN, disk), 0.5, params, centroid)
-    tissue = float(np.median(blur[mask > 0]))
-    level = tissue - params.region_drop_db / db_per_gray
-    if level > otsu:  # keep Otsu's boundary, but only near the core above the raised level
-        core, _ = _component(blur, level, params, centroid)
-        near = cv2.dilate(core, _CORE_DISK)
-        mask, _ = _component(mask & near, 0.5, params, centroid)
-    touching = int(mask[0].sum() + mask[-1].sum() + mask[1:-1, 0].sum() + mask[1:-1, -1].sum())
-    if params.reject_border and touching > _BORDER_TOUCH:
+        mask, centroid = _component(blur, organ - _LEVEL_SHARE * (organ - around), params, centroid)
+    return mask, centroid
+
+
+def _cut_leaks(mask: np.ndarray, centroid: np.ndarray, params: SegmentParams) -> tuple[np.ndarray, np.ndarray]:
+    """The region without its leaks into bright background (texture, neighbours): opened by a disk of
+    _LEAK_SHARES of its equivalent radius (at least _LEAK_MIN_PX), larger in turn while the opened region
+    still runs along the image border (a leak reaching it; an organ cut by the border stays on it)."""
+    r_eq = np.sqrt(mask.sum() / np.pi)
+    for share in _LEAK_SHARES:
+        radius = max(_LEAK_MIN_PX, int(round(share * r_eq)))
+        disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2)
+        opened, middle = _component(cv2.morphologyEx(mask, cv2.MORPH_OPEN, disk), 0.5, params, centroid)
+        if _touching(opened) <= _BORDER_TOUCH:
+            break
+    return opened, middle
+
+
+def _region(image: np.ndarray, params: SegmentParams, seed_uv: np.ndarray | None,
+            db_per_gray: float) -> np.ndarray:
+    """Coarse contour (n, 2) in pixel coordinates (u, v) of the organ region, counter-clockwise.
+
+    Works at half resolution (`cv2.pyrDown`, itself a Gaussian low-pass), Gaussian-blurred (σ = smoothing_px):
+    the region at a level between the organ and its surroundings (`_level_region`), leaks cut off
+    (`_cut_leaks`); in water, a core above `region_drop_db` below the organ's median then trims from the region
+    what lies farther than _CORE_REACH from it, so that noise amplified by TGC next to the organ does not join
+    the region."""
+    small = cv2.pyrDown(image)
+    blur = cv2.GaussianBlur(small, (0, 0), params.smoothing_px)
+    seed = None if seed_uv is None else 0.5 * (np.asarray(seed_uv) - 0.5)
+    mask, centroid = _cut_leaks(*_level_region(blur, params, seed), params)
+    level = float(np.median(blur[mask > 0])) - params.region_drop_db / db_per_gray
+    otsu, _ = cv2.threshold(blur, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    if level > otsu:
+        core, _ = _component(blur, level, params, centroid)  # keep the boundary near the raised-level core
+        mask, _ = _component(mask & cv2.dilate(core, _CORE_DISK), 0.5, params, centroid)
+    if params.reject_border and _touching(mask) > _BORDER_TOUCH:
         raise SegmentationLost("the organ region reaches the image border: the organ is not wholly in "
                                "view, or its region leaked into noise (reject_border=True)")
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
@@ -344,16 +371,18 @@ def _psf_sigma_px(P: np.ndarray, normals: np.ndarray, bmode: BmodeParams) -> np.
 
 
 def _edges(image_db: np.ndarray, P: np.ndarray, normals: np.ndarray, params: SegmentParams,
-           bmode: BmodeParams, scale: float = 1.0) -> _Edges:
+           bmode: BmodeParams, scale: float = 1.0, reach: float | None = None) -> _Edges:
     """Edge offsets along the normals of the ccw contour P (n, 2), pixel coordinates, in a dB image.
 
     Region statistics, then the boundary between them: the mean levels inside and outside (`_band_means`)
     give the level of half the summed intensities, 10·log10((10^(c_in/10) + 10^(c_out/10))/2) (where a
     symmetric PSF puts the boundary of two speckle regions, whatever their contrast), and the edge is the
     change point of the profile about that level (`_change_points`); a strong echo overrides it
-    (`_echo_peaks`). Two passes: the statistics are read again about the first pass's edges."""
+    (`_echo_peaks`). Two passes: the statistics are read again about the first pass's edges. reach: how far the
+    edge is looked for on each side, pixels (default profile_px)."""
     step = 0.5
-    reach, gap, width = params.profile_px, _BAND_GAP_PX, _BAND_WIDTH_PX
+    reach = params.profile_px if reach is None else reach
+    gap, width = _BAND_GAP_PX, _BAND_WIDTH_PX
     d = np.arange(-reach - gap - width, reach + gap + width + 0.5 * step, step, dtype=np.float32)
     maps = P[:, None, :].astype(np.float32) + d[None, :, None] * normals[:, None, :].astype(np.float32)
     prof = cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -393,25 +422,30 @@ class Segmentation(NamedTuple):
     quality: ContourQuality
 
 
-def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams,
-            bmode: BmodeParams) -> tuple[np.ndarray, np.ndarray]:
+def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, bmode: BmodeParams,
+            coarse: bool) -> tuple[np.ndarray, np.ndarray]:
     """The active contour: P (n, 2) pixels moved along its normals to the edges (`_edges`), offsets filtered
     along the contour (running median of 5, Gaussian: the internal energy), until the median offset is under
     _CONVERGED_PX or after `iterations` rounds. The smoothing widths grow as the contrast falls
-    (`_smoothing_scale`): a boundary of a few dB needs more averaging along it. Points are kept inside the
-    image (an organ cut by its border: the visible part). Returns (P, the last round's contrast (dB) at the
-    points off the image border, whose boundary is the organ's)."""
+    (`_smoothing_scale`): a boundary of a few dB needs more averaging along it. From a coarse region (coarse),
+    the first _COARSE_ROUNDS rounds look _COARSE_REACH times farther, with the widest smoothing. Points are kept
+    inside the image (an organ cut by its border: the visible part). Returns (P, the last round's contrast (dB)
+    at the points off the image border, whose boundary is the organ's)."""
     scale = 1.0
-    far = np.array(image_db.shape[::-1], float) - 0.5  # an organ cut by the image border: its visible part
-    for it in range(params.iterations):
+    far = np.array(image_db.shape[::-1], float) - 0.5
+    rounds = params.iterations + (_COARSE_ROUNDS if coarse else 0)
+    for it in range(rounds):
+        wide = coarse and it < _COARSE_ROUNDS
         nrm = _normals(P)
-        edges = _edges(image_db, P, nrm, params, bmode, scale)
+        edges = _edges(image_db, P, nrm, params, bmode, _MAX_SCALE if wide else scale,
+                       _COARSE_REACH * params.profile_px if wide else None)
         inside = np.all((P > -0.5 + _BORDER_PX) & (P < far - _BORDER_PX), axis=1)
         if it == 0:
             scale = _smoothing_scale(float(np.median(edges.contrast_db)))
-        offset = _circular_smooth(_median5(edges.offset), scale * params.regularization_px / params.spacing_px)
+        width = (_MAX_SCALE if wide else scale) * params.regularization_px / params.spacing_px
+        offset = _circular_smooth(_median5(edges.offset), width)
         P = _resample_closed(np.clip(P + offset[:, None] * nrm, -0.5, far), params.spacing_px)
-        if np.median(np.abs(offset)) < _CONVERGED_PX:
+        if not wide and np.median(np.abs(offset)) < _CONVERGED_PX:
             break
     return P, edges.contrast_db[inside]
 
@@ -419,7 +453,7 @@ def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams,
 def _smoothing_scale(contrast_db: float) -> float:
     """Factor (1 … 3) on the tangential and regularisation widths: 1 from _SHARP_DB of contrast, growing as
     _SHARP_DB / contrast below (the speckle's 5.6 dB of log-intensity spread must be averaged along the edge)."""
-    return float(np.clip(_SHARP_DB / max(abs(contrast_db), 1e-3), 1.0, 3.0))
+    return float(np.clip(_SHARP_DB / max(abs(contrast_db), 1e-3), 1.0, _MAX_SCALE))
 
 
 def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
@@ -449,7 +483,7 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
     else:
         P = _resample_closed(probe_to_pixel(np.asarray(initial_xy, float), bmode), params.spacing_px)
     image_db = image.astype(np.float32) * np.float32(db_per_gray)
-    P, contrast_db = _refine(image_db, P, params, bmode)
+    P, contrast_db = _refine(image_db, P, params, bmode, coarse=initial_xy is None)
     area = signed_area(P)
     if area < params.min_area_px:
         raise SegmentationLost(f"the organ contour encloses {max(area, 0.0):.0f} px, fewer than "
