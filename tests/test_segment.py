@@ -5,16 +5,27 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import cv2
 import numpy as np
 import pytest
+from scipy.ndimage import gaussian_filter
 from scipy.spatial.transform import Rotation
 
 from usvs.geometry import make_pose
-from usvs.imaging.bmode import BmodeParams, SpeckleField, probe_to_pixel, render_bmode
+from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
+from usvs.imaging.bmode import WHITE_DB, BmodeParams, SpeckleField, pixel_to_probe, probe_to_pixel, render_bmode
+from usvs.imaging.contour_quality import assess, self_intersects
 from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals, wrap_half_pi
-from usvs.imaging.segment import ContourTracker, SegmentationLost, SegmentParams, extract_contour
+from usvs.imaging.segment import (
+    ContourTracker,
+    SegmentationLost,
+    SegmentParams,
+    check_quality,
+    extract_contour,
+    segment,
+)
 from usvs.vision.features import features
-from usvs.vision.moments import polygon_moments, signed_area
+from usvs.vision.moments import centroid, polygon_moments, signed_area
 
 AXES = np.array([0.0056, 0.008, 0.0165])  # section IV-B's egg phantom, semi-axes in metres
 PARAMS = BmodeParams()  # the paper's 180 × 210 px at 0.2 mm
@@ -175,3 +186,79 @@ def test_organ_cut_by_the_image_border(field):
     contour = extract_contour(image, PARAMS, SegmentParams(reject_border=False))
     assert contour[:, 0].min() >= -PARAMS.width_m / 2 - 1e-12
     assert np.isclose(contour[:, 0].min(), -PARAMS.width_m / 2)  # runs along the left border
+
+
+def _tissue_image(contour_uv: np.ndarray, contrast_db: float, params: BmodeParams,
+                  rng: np.random.Generator) -> np.ndarray:
+    """Fully developed speckle on both sides of a boundary: circular Gaussian scatterers on the pixel grid,
+    the organ's intensity `contrast_db` above the surroundings (exact area fractions of each pixel from a
+    4× supersampled fill), the PSF of `params` at the image centre's depth, log-compressed like a scanner."""
+    H, W = params.shape
+    sub = 4
+    fine = np.zeros((H * sub, W * sub), np.uint8)
+    cv2.fillPoly(fine, [np.round((contour_uv * sub + (sub - 1) / 2) * 256).astype(np.int32)], 1, shift=8)
+    inside = cv2.resize(fine.astype(np.float32), (W, H), interpolation=cv2.INTER_AREA)
+    amplitude = np.sqrt(1.0 + inside * (10.0 ** (contrast_db / 10.0) - 1.0))
+    field = (rng.normal(size=(H, W)) + 1j * rng.normal(size=(H, W))) * amplitude / np.sqrt(2.0)
+    p = params.pixel_size_m
+    sigma = (display_sigma(lateral_sigma_m(params, 0.5 * params.depth_m), p) / p,
+             display_sigma(axial_sigma_m(params), p) / p)
+    iq = [gaussian_filter(part, sigma[::-1]) for part in (field.real, field.imag)]
+    db = 20.0 * np.log10(np.maximum(np.hypot(*iq), 1e-9) / np.sqrt(np.mean(np.hypot(*iq) ** 2)))
+    return np.clip((db - 5.0 - (WHITE_DB - params.dynamic_range_db)) * 255.0 / params.dynamic_range_db,
+                   0, 255).astype(np.uint8)
+
+
+def _ellipse_uv(centre, axes, angle, n=400) -> np.ndarray:
+    t = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    c, s = np.cos(angle), np.sin(angle)
+    x, y = axes[0] * np.cos(t), axes[1] * np.sin(t)
+    return np.stack([centre[0] + c * x - s * y, centre[1] + s * x + c * y], axis=1)
+
+
+def test_contour_in_tissue_of_a_few_db():
+    """Organ 6 dB above a speckled background (speckle both sides): centroid rms under 1 px, area rms under
+    4 %, every area within 10 % (a level-crossing rule is pulled towards the side of smaller contrast to the
+    level, −7 % here; a region threshold leaks into the background speckle)."""
+    rng = np.random.default_rng(1)
+    results = []
+    for _ in range(6):
+        P = _ellipse_uv(rng.uniform([70, 80], [110, 130]), rng.uniform([25, 20], [45, 35]), rng.uniform(0, np.pi))
+        image = _tissue_image(P, 6.0, PARAMS, rng)
+        truth = pixel_to_probe(P, PARAMS)
+        result = segment(image, PARAMS)
+        assert result.quality.confidence > 0.8 and not result.quality.self_intersecting
+        assert 4.5 < result.quality.contrast_db < 8.0  # the contrast it measured
+        c = float(np.hypot(*(centroid(result.contour) - centroid(truth)))) / PARAMS.pixel_size_m
+        results.append((c, signed_area(result.contour) / signed_area(truth) - 1.0))
+    c, e = np.array(results).T
+    assert np.sqrt(np.mean(c**2)) < 1.0 and np.sqrt(np.mean(e**2)) < 0.04 and np.abs(e).max() < 0.10, results
+
+
+def test_tracker_follows_from_the_previous_contour_and_reports_its_confidence():
+    """In tissue, the snake starts from the last contour; the tracker keeps the segmentation's confidence."""
+    rng = np.random.default_rng(2)
+    tracker = ContourTracker(PARAMS)
+    for k in range(3):
+        P = _ellipse_uv((90 + 0.5 * k, 105), (38, 30), 0.3)
+        contour = tracker.extract(_tissue_image(P, 6.0, PARAMS, rng))
+        assert abs(signed_area(contour) / signed_area(pixel_to_probe(P, PARAMS)) - 1.0) < 0.08
+        assert 0.8 < tracker.quality.confidence <= 1.0
+    tracker.reset()
+    assert tracker.quality is None and tracker.previous is None
+
+
+def test_self_intersection_is_flagged_and_zeroes_the_confidence():
+    t = np.linspace(0.0, 2.0 * np.pi, 200, endpoint=False) + np.pi / 200  # no vertex at the crossing
+    eight = np.stack([np.sin(t), np.sin(t) * np.cos(t)], axis=1)  # a figure eight: crosses itself at 0
+    ellipse = np.stack([2.0 * np.cos(t), np.sin(t)], axis=1)
+    assert self_intersects(eight) and not self_intersects(ellipse)
+    assert not self_intersects(ellipse[:3])
+    visible = np.full(200, 5.0)
+    assert assess(eight, visible, 1.5).confidence == 0.0
+    quality = assess(ellipse, np.where(np.arange(200) < 50, 0.5, 5.0), 1.5)  # a quarter without contrast
+    assert quality.confidence == pytest.approx(0.75) and not quality.self_intersecting
+    with pytest.raises(SegmentationLost, match="not visible over 25%"):
+        check_quality(quality, SegmentParams())
+    with pytest.raises(SegmentationLost, match="intersects itself"):
+        check_quality(assess(eight, visible, 1.5), SegmentParams())
