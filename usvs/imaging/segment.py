@@ -74,7 +74,8 @@ class SegmentParams:
         max_low_contrast: largest accepted fraction of the contour with contrast below
             min_contrast_db (a boundary lost in noise, or a region that leaked into it).
         spacing_px: contour point spacing.
-        profile_px: half-length of the normal profiles.
+        profile_px: how far the edge is looked for on each side of the coarse region's contour.
+        track_px: the same from the previous image's contour (`ContourTracker`).
         tangential_px: σ (arc length) of the tangential averaging of profiles.
         regularization_px: σ (arc length) of the Gaussian smoothing of the normal offsets.
         edge_drop_db: level below the tissue plateau that marks the edge (3.01 dB: half intensity).
@@ -93,6 +94,7 @@ class SegmentParams:
     max_low_contrast: float = 0.2
     spacing_px: float = 1.5
     profile_px: float = 6.0
+    track_px: float = 3.0
     tangential_px: float = 4.0
     regularization_px: float = 2.0
     edge_drop_db: float = 3.01
@@ -427,8 +429,10 @@ def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, bmode: B
     """The active contour: P (n, 2) pixels moved along its normals to the edges (`_edges`), offsets filtered
     along the contour (running median of 5, Gaussian: the internal energy), until the median offset is under
     _CONVERGED_PX or after `iterations` rounds. The smoothing widths grow as the contrast falls
-    (`_smoothing_scale`): a boundary of a few dB needs more averaging along it. From a coarse region (coarse),
-    the first _COARSE_ROUNDS rounds look _COARSE_REACH times farther, with the widest smoothing. Points are kept
+    (`_smoothing_scale`): a boundary of a few dB needs more averaging along it. The edge is looked for within
+    profile_px of a coarse region (coarse; the first _COARSE_ROUNDS rounds _COARSE_REACH times farther, with the
+    widest smoothing), within track_px of the previous image's contour (the organ moves little between images;
+    a wider search finds the texture of the surroundings). Points are kept
     inside the image (an organ cut by its border: the visible part). Returns (P, the last round's contrast (dB)
     at the points off the image border, whose boundary is the organ's)."""
     scale = 1.0
@@ -437,8 +441,8 @@ def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, bmode: B
     for it in range(rounds):
         wide = coarse and it < _COARSE_ROUNDS
         nrm = _normals(P)
-        edges = _edges(image_db, P, nrm, params, bmode, _MAX_SCALE if wide else scale,
-                       _COARSE_REACH * params.profile_px if wide else None)
+        reach = _COARSE_REACH * params.profile_px if wide else (params.profile_px if coarse else params.track_px)
+        edges = _edges(image_db, P, nrm, params, bmode, _MAX_SCALE if wide else scale, reach)
         inside = np.all((P > -0.5 + _BORDER_PX) & (P < far - _BORDER_PX), axis=1)
         if it == 0:
             scale = _smoothing_scale(float(np.median(edges.contrast_db)))
