@@ -1,38 +1,40 @@
-"""Organ contour extraction from B-mode images (the paper's "robust active snake", section IV).
+"""Organ contour extraction from B-mode images (the paper's "robust active snake", section IV), for an organ in
+water or inside tissue of a few dB less echo (speckle on both sides).
 
-Pipeline per image (`extract_contour`; `ContourTracker` for a sequence):
+Pipeline per image (`segment`; `extract_contour` adds the quality check; `ContourTracker` for a sequence):
 
-1. Region (speckle-robust, coarse): at half resolution (`cv2.pyrDown`), two box blurs, Otsu
-   threshold, morphological opening and closing, then the connected component containing the seed
-   point (the previous centroid) or else the largest one, penalised by its distance to the image
-   centre; its outer boundary (holes ignored) is resampled every `spacing_px` and smoothed.
-2. Refinement, an edge-based active contour: every contour point moves along its normal to the
-   edge found on the intensity profile across the boundary, read bilinearly from the unblurred
-   image. Profiles are averaged tangentially over neighbouring points (the snake's smoothing acts
-   along the contour, so the edge is not widened across it). On a profile the edge is where the
-   mean log level falls `edge_drop_db` = 3.01 dB below the tissue plateau, read 2.5–6 px inside
-   the edge: with fully developed speckle the expected log intensity is 10·log10 of the expected
-   intensity minus a constant, and at a boundary blurred by any symmetric PSF the expected
-   intensity is half the tissue's, so that level marks the boundary without knowing the PSF.
-   Where a specular echo rises more than `echo_db` above the plateau, its peak (sub-sample,
-   parabolic) is the edge instead: the echo is centred on the surface. The offsets are filtered
-   along the contour (running median of 5, Gaussian `regularization_px`: the internal energy) and
-   applied. One round suffices from the coarse contour; more rounds run (up to `iterations`) only
-   while offsets reach half the profile length. Sub-pixel contour, every `spacing_px`.
-3. Failure detection (`SegmentationLost`, with the reason): no bright region, a region or contour
-   of fewer than `min_area_px`, organ/background contrast under `min_contrast_db` along more than
-   `max_low_contrast` of the contour, a region touching the image border (`reject_border`), and in
-   `ContourTracker` a centroid jump over `max_centroid_jump_px` or a relative area change over
-   `max_area_change` between frames.
+1. Region (coarse, first images only): at half resolution (`cv2.pyrDown`), a Gaussian blur, Otsu's level,
+   then rounds of a level between the organ's median and that of a ring around it (`_level_region`), the
+   connected component containing the seed point (the previous centroid) or else the largest one, penalised by
+   its distance to the image centre; leaks into bright background cut off through their necks by openings
+   that grow while the region still runs along the image border (`_cut_leaks`); its outer boundary (holes
+   ignored) resampled every `spacing_px` and smoothed. In a sequence the snake starts from the previous
+   contour instead.
+2. Refinement, a region-based active contour (`_refine`, `_edges`): intensity profiles across the boundary
+   along each point's normal, read bilinearly from the unblurred log image and averaged tangentially over
+   neighbouring points; region statistics (mean log levels) inside and outside; on each profile the edge is
+   the least-squares fit of the expected log level of two speckle regions blurred by the scanner's PSF at that
+   depth (`usvs.imaging.beam`) — with fully developed speckle the mean log intensity is 10·log10 of the mean
+   intensity minus a constant, so the fit is unbiased whatever the contrast, unlike a level crossing
+   (`_fit_edges`). The fit's costs of every candidate offset of every point go through a dynamic programme
+   that picks the optimal smooth closed boundary (`_smooth_path`: noise cannot hold a point at a local
+   minimum). A specular echo that rises `echo_db` above the organ's level marks the surface instead. Offsets
+   are filtered along the contour (running median of 5, Gaussian `regularization_px`: the internal energy),
+   with widths that grow as the contrast falls (`_smoothing_scale`), and applied; rounds until the median
+   offset is under 0.25 px. Sub-pixel contour, every `spacing_px`.
+3. Failure detection (`SegmentationLost`, with the reason) and confidence (`usvs.imaging.contour_quality`): no
+   bright region, a region or contour of fewer than `min_area_px`, a region touching the image border
+   (`reject_border`), a self-intersecting contour, a boundary not visible (local contrast under
+   `min_contrast_db`) along more than `max_low_contrast` of the contour (lost in noise or shadow, or a region
+   that leaked), and in `ContourTracker` a centroid jump over `max_centroid_jump_px` or a relative area
+   change over `max_area_change` between frames.
 
-Measured against exact ellipse sections (benchmarks/bmode_speed.py, default parameters): centroid
-≈ 0.25 px rms, α ≈ 0.7° rms (A/B ≥ 1.3), area bias ≈ −0.2 % with ≈ 0.9 % spread. The edge rule is
-slightly inward-biased where there is no echo (≈ 0.5 px: dark speckle next to the boundary pulls the
-level crossing inwards; area −3.5 % with boundary_echo = 0); desired features computed from the
-desired image through the same pipeline cancel such bias.
+Accuracy: `usvs.analysis.segmentation_accuracy` (benchmarks/segmentation.py) on the realistic images;
+tests/test_segment.py against exact ellipse sections in water and in 6 dB tissue. Desired features computed
+from the desired image through the same pipeline cancel a constant bias.
 
 The contour is returned in metres in the probe frame {s}, counter-clockwise (positive shoelace area
-in (x, y)), through `usvs.imaging.bmode.pixel_to_probe`; with reject_border=False, points are clipped to the
+in (x, y)), through `usvs.imaging.bmode.pixel_to_probe`; with reject_border=False, points are kept in the
 image rectangle when the organ is cut by the image border.
 """
 
@@ -61,16 +63,16 @@ class SegmentParams:
     """Contour-extraction parameters (pixels unless the name says otherwise).
 
     Attributes:
-        smoothing_px: speckle-reducing blur of the region step: two box filters of 2r − 1 half-resolution
-            pixels, r = round(smoothing_px) (with pyrDown, σ ≈ 2.5 px at the default 2).
-        region_drop_db: the region is the blurred image above the larger of Otsu's level and this
-            many dB below the organ's median level.
+        smoothing_px: speckle-reducing blur of the region step: a Gaussian of σ = smoothing_px half-resolution
+            pixels (after pyrDown).
+        region_drop_db: in water, the region is trimmed to within a few pixels of the blurred image above this
+            many dB below the organ's median level (when that is above Otsu's level).
         reject_border: a region running along the image border (more than a few pixels) raises
             `SegmentationLost` (the section is not wholly in view, or the region leaked into noise);
             False keeps the visible part.
         min_area_px: smallest accepted region and contour area, in pixels.
-        min_contrast_db: smallest accepted difference between the tissue plateau and the background
-            level just outside the edge, along each profile, in dB.
+        min_contrast_db: smallest organ − background contrast (local region statistics across the edge, dB)
+            at which a contour point counts as visible (`usvs.imaging.contour_quality`).
         max_low_contrast: largest accepted fraction of the contour with contrast below
             min_contrast_db (a boundary lost in noise, or a region that leaked into it).
         spacing_px: contour point spacing.
@@ -78,10 +80,10 @@ class SegmentParams:
         track_px: the same from the previous image's contour (`ContourTracker`).
         tangential_px: σ (arc length) of the tangential averaging of profiles.
         regularization_px: σ (arc length) of the Gaussian smoothing of the normal offsets.
-        edge_drop_db: level below the tissue plateau that marks the edge (3.01 dB: half intensity).
-        echo_db: an echo peak that rises this much above the plateau is taken as the edge.
-        iterations: most refinement rounds; refinement stops once 90% of the offsets are under
-            half the profile length (one round from the usual coarse contour).
+        echo_db: an echo peak that rises this much above the organ's level is taken as the edge.
+        stiffness: cost of a step of the edge offset between neighbouring contour points (the optimal smooth
+            boundary, `_smooth_path`), in units of the fit's noise-normalised squared residual per grid step².
+        iterations: most refinement rounds; refinement stops once the median offset is under 0.25 px.
         max_centroid_jump_px: largest accepted centroid motion between frames (tracking).
         max_area_change: largest accepted relative area change between frames (tracking).
     """
@@ -97,7 +99,6 @@ class SegmentParams:
     track_px: float = 3.0
     tangential_px: float = 4.0
     regularization_px: float = 2.0
-    edge_drop_db: float = 3.01
     echo_db: float = 3.0
     iterations: int = 3
     stiffness: float = 1.0
@@ -130,9 +131,6 @@ _BAND_GAP_PX = 2.5
 _BAND_WIDTH_PX = 4.0
 #: The region statistics are smoothed along the contour over this many times the tangential σ.
 _REGION_SMOOTHING = 8.0
-#: From a coarse region the first _COARSE_ROUNDS rounds look for the edge _COARSE_REACH × profile_px away.
-_COARSE_ROUNDS = 0
-_COARSE_REACH = 3.0
 #: Largest factor on the smoothing widths (`_smoothing_scale`).
 _MAX_SCALE = 3.0
 #: The active contour has converged once its median offset is under this, pixels.
@@ -430,26 +428,22 @@ def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, bmode: B
     along the contour (running median of 5, Gaussian: the internal energy), until the median offset is under
     _CONVERGED_PX or after `iterations` rounds. The smoothing widths grow as the contrast falls
     (`_smoothing_scale`): a boundary of a few dB needs more averaging along it. The edge is looked for within
-    profile_px of a coarse region (coarse; the first _COARSE_ROUNDS rounds _COARSE_REACH times farther, with the
-    widest smoothing), within track_px of the previous image's contour (the organ moves little between images;
-    a wider search finds the texture of the surroundings). Points are kept
-    inside the image (an organ cut by its border: the visible part). Returns (P, the last round's contrast (dB)
-    at the points off the image border, whose boundary is the organ's)."""
+    profile_px of a coarse region (coarse), within track_px of the previous image's contour (the organ moves
+    little between images; a wider search drifts into the texture of the surroundings). Points are kept inside
+    the image (an organ cut by its border: the visible part). Returns (P, the last round's contrast (dB) at the
+    points off the image border, whose boundary is the organ's)."""
     scale = 1.0
     far = np.array(image_db.shape[::-1], float) - 0.5
-    rounds = params.iterations + (_COARSE_ROUNDS if coarse else 0)
-    for it in range(rounds):
-        wide = coarse and it < _COARSE_ROUNDS
+    reach = params.profile_px if coarse else params.track_px
+    for it in range(params.iterations):
         nrm = _normals(P)
-        reach = _COARSE_REACH * params.profile_px if wide else (params.profile_px if coarse else params.track_px)
-        edges = _edges(image_db, P, nrm, params, bmode, _MAX_SCALE if wide else scale, reach)
+        edges = _edges(image_db, P, nrm, params, bmode, scale, reach)
         inside = np.all((P > -0.5 + _BORDER_PX) & (P < far - _BORDER_PX), axis=1)
         if it == 0:
             scale = _smoothing_scale(float(np.median(edges.contrast_db)))
-        width = (_MAX_SCALE if wide else scale) * params.regularization_px / params.spacing_px
-        offset = _circular_smooth(_median5(edges.offset), width)
+        offset = _circular_smooth(_median5(edges.offset), scale * params.regularization_px / params.spacing_px)
         P = _resample_closed(np.clip(P + offset[:, None] * nrm, -0.5, far), params.spacing_px)
-        if not wide and np.median(np.abs(offset)) < _CONVERGED_PX:
+        if np.median(np.abs(offset)) < _CONVERGED_PX:
             break
     return P, edges.contrast_db[inside]
 
