@@ -1,5 +1,5 @@
 """Segmentation accuracy on the realistic B-mode images (`usvs.analysis.segmentation_accuracy`): random cuts near
-the desired pose of the egg (water phantom), the heart and the kidney (soft tissue), one image each.
+the desired pose of the egg and the heart in water, the heart and the kidney in soft tissue, one image each.
 
     python benchmarks/segmentation.py [--cuts N] [--seed S] [--results DIR]
 

@@ -24,8 +24,8 @@ from usvs.imaging.section import Section, section_loops
 from usvs.imaging.segment import SegmentationLost, SegmentParams, check_quality, segment
 from usvs.vision.moments import centroid, signed_area
 
-ORGANS = ("egg", "heart", "kidney")
-"""The organs of the study: the paper's phantom in water, the heart in soft tissue, a large CT-like organ."""
+ORGANS = ("egg", "heart", "heart_tissue", "kidney")
+"""The organs of the study: the paper's phantom and heart in water, the heart in soft tissue, a large CT-like organ."""
 
 
 class Cut(NamedTuple):

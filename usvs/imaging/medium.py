@@ -7,7 +7,7 @@ Two presets (scene ``imaging.bmode.preset``):
   R ≈ 0.065), a tissue-fixed echogenicity texture of 3 dB rms (1 dB in the organ), electronic noise 60 dB
   below the tissue at the skin, 60 dB displayed.
 - ``water_phantom``: the paper's set-ups (an egg-shaped phantom, a rabbit heart, in water): an anechoic
-  lossless medium of 1.48 MRayl around an organ of 1.62 MRayl (R ≈ 0.045), 50 dB displayed.
+  lossless medium of 1.48 MRayl around an organ of 1.62 MRayl (R ≈ 0.045), noise 60 dB down, 50 dB displayed.
 
 Both follow the probe's depth D like a scanner's exam preset: centre frequency
 f = 7.5 MHz·(D / 5 cm)^−0.69 (3.5 MHz at 15 cm, 7.5 MHz at 5 cm) rounded to 0.5 MHz within 2–12 MHz,
@@ -18,7 +18,10 @@ the probe's. Any field the scene sets wins.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+import trimesh
 
 PRESETS: dict[str, dict[str, float | bool]] = {
     "soft_tissue": {"medium_speckle": True, "medium_echo_db": -5.0, "medium_attenuation_db_cm_mhz": 0.6,
@@ -27,7 +30,7 @@ PRESETS: dict[str, dict[str, float | bool]] = {
                     "medium_texture_db": 3.0, "organ_texture_db": 1.0},
     "water_phantom": {"medium_speckle": False, "medium_echo_db": 0.0, "medium_attenuation_db_cm_mhz": 0.0,
                       "medium_impedance_mrayl": 1.48, "organ_echo_db": 0.0, "attenuation_db_cm_mhz": 0.5,
-                      "organ_impedance_mrayl": 1.62, "noise_std": 0.003, "dynamic_range_db": 50.0,
+                      "organ_impedance_mrayl": 1.62, "noise_std": 0.001, "dynamic_range_db": 50.0,
                       "medium_texture_db": 0.0, "organ_texture_db": 0.0},
 }
 """Values of `usvs.imaging.bmode.BmodeParams` fields per preset (the depth-dependent ones: `scanner_defaults`)."""
@@ -63,3 +66,39 @@ def scanner_defaults(preset: str, width_m: float, depth_m: float) -> dict[str, f
 def reflection_coefficient(z1_mrayl: float, z2_mrayl: float) -> float:
     """Pressure reflection coefficient R = (Z2 − Z1) / (Z2 + Z1) of a wall between impedances Z1 and Z2."""
     return (z2_mrayl - z1_mrayl) / (z2_mrayl + z1_mrayl)
+
+
+@dataclass(frozen=True)
+class Inclusion:
+    """A structure other than the organ that the image plane may cut (`usvs.imaging.bmode.render_bmode`'s
+    ``inclusions``): its backscatter (None: anechoic, no scatterers), attenuation and impedance. Its wall echoes
+    and shadows like the organ's, against the organ when it starts inside it, else against the medium."""
+
+    echo_db: float | None
+    attenuation_db_cm_mhz: float
+    impedance_mrayl: float
+
+
+VESSEL = Inclusion(echo_db=None, attenuation_db_cm_mhz=0.15, impedance_mrayl=1.61)
+"""Blood in a vessel (or a cyst): anechoic and little attenuating (enhancement behind it)."""
+CALCIFICATION = Inclusion(echo_db=10.0, attenuation_db_cm_mhz=5.0, impedance_mrayl=6.0)
+"""A calcified nodule (or a stone): bright, a strong wall echo (R ≈ 0.57) and an acoustic shadow."""
+
+MATERIALS: dict[str, Inclusion] = {"vessel": VESSEL, "calcification": CALCIFICATION}
+"""The scene's ``imaging.structures[].material`` names."""
+
+
+def structure_mesh(shape: str, radius_m: float, length_m: float, pose: np.ndarray) -> trimesh.Trimesh:
+    """A closed mesh in {o}: a sphere, or a tube (cylinder along its z axis, ends closed), moved by pose (4, 4).
+
+    Raises:
+        ValueError: an unknown shape.
+    """
+    if shape == "sphere":
+        mesh = trimesh.creation.icosphere(subdivisions=3, radius=radius_m)
+    elif shape == "tube":
+        mesh = trimesh.creation.cylinder(radius=radius_m, height=length_m, sections=48)
+    else:
+        raise ValueError(f"unknown structure shape {shape!r}")
+    mesh.apply_transform(np.asarray(pose, float))
+    return mesh
