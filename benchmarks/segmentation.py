@@ -22,10 +22,11 @@ def main() -> None:
     add_results_option(parser)
     args = parser.parse_args()
     rows = study(args.cuts, args.seed)
-    print(f"{'organ':<8}{'image px':>11}{'pixel mm':>9}{'cuts':>6}{'lost':>6}{'centroid px':>12}{'area rms %':>11}"
+    print(f"{'organ':<13}{'image px':>11}{'pixel mm':>9}{'cuts':>6}{'lost':>6}{'centroid px':>12}{'area rms %':>11}"
           f"{'mean %':>8}{'worst %':>8}{'conf min':>9}")
     for r in rows:
-        print(f"{r['organ']:<8}{'x'.join(map(str, r['image_px'])):>11}{r['pixel_mm']:>9.2f}{r['cuts']:>6}{r['lost']:>6}"
+        size = "x".join(map(str, r["image_px"]))
+        print(f"{r['organ']:<13}{size:>11}{r['pixel_mm']:>9.2f}{r['cuts']:>6}{r['lost']:>6}"
               f"{r['centroid_rms_px']:>12.2f}{r['area_rms_pct']:>11.2f}{r['area_mean_pct']:>8.2f}"
               f"{r['area_worst_pct']:>8.2f}{r['confidence_min']:>9.2f}")
     print("wrote", write_results("segmentation", {"rows": rows, "cuts": args.cuts, "seed": args.seed}, args.results))
