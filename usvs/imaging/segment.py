@@ -1,38 +1,40 @@
-"""Organ contour extraction from B-mode images (the paper's "robust active snake", section IV).
+"""Organ contour extraction from B-mode images (the paper's "robust active snake", section IV), for an organ in
+water or inside tissue of a few dB less echo (speckle on both sides).
 
-Pipeline per image (`extract_contour`; `ContourTracker` for a sequence):
+Pipeline per image (`segment`; `extract_contour` adds the quality check; `ContourTracker` for a sequence):
 
-1. Region (speckle-robust, coarse): at half resolution (`cv2.pyrDown`), two box blurs, Otsu
-   threshold, morphological opening and closing, then the connected component containing the seed
-   point (the previous centroid) or else the largest one, penalised by its distance to the image
-   centre; its outer boundary (holes ignored) is resampled every `spacing_px` and smoothed.
-2. Refinement, an edge-based active contour: every contour point moves along its normal to the
-   edge found on the intensity profile across the boundary, read bilinearly from the unblurred
-   image. Profiles are averaged tangentially over neighbouring points (the snake's smoothing acts
-   along the contour, so the edge is not widened across it). On a profile the edge is where the
-   mean log level falls `edge_drop_db` = 3.01 dB below the tissue plateau, read 2.5–6 px inside
-   the edge: with fully developed speckle the expected log intensity is 10·log10 of the expected
-   intensity minus a constant, and at a boundary blurred by any symmetric PSF the expected
-   intensity is half the tissue's, so that level marks the boundary without knowing the PSF.
-   Where a specular echo rises more than `echo_db` above the plateau, its peak (sub-sample,
-   parabolic) is the edge instead: the echo is centred on the surface. The offsets are filtered
-   along the contour (running median of 5, Gaussian `regularization_px`: the internal energy) and
-   applied. One round suffices from the coarse contour; more rounds run (up to `iterations`) only
-   while offsets reach half the profile length. Sub-pixel contour, every `spacing_px`.
-3. Failure detection (`SegmentationLost`, with the reason): no bright region, a region or contour
-   of fewer than `min_area_px`, organ/background contrast under `min_contrast_db` along more than
-   `max_low_contrast` of the contour, a region touching the image border (`reject_border`), and in
-   `ContourTracker` a centroid jump over `max_centroid_jump_px` or a relative area change over
-   `max_area_change` between frames.
+1. Region (coarse, first images only): at half resolution (`cv2.pyrDown`), a Gaussian blur, Otsu's level,
+   then rounds of a level between the organ's median and that of a ring around it (`_level_region`), the
+   connected component containing the seed point (the previous centroid) or else the largest one, penalised by
+   its distance to the image centre; leaks into bright background cut off through their necks by openings
+   that grow while the region still runs along the image border (`_cut_leaks`); its outer boundary (holes
+   ignored) resampled every `spacing_px` and smoothed. In a sequence the snake starts from the previous
+   contour instead.
+2. Refinement, a region-based active contour (`_refine`, `_edges`): intensity profiles across the boundary
+   along each point's normal, read bilinearly from the unblurred log image and averaged tangentially over
+   neighbouring points; region statistics (mean log levels) inside and outside; on each profile the edge is
+   the least-squares fit of the expected log level of two speckle regions blurred by the scanner's PSF at that
+   depth (`usvs.imaging.beam`) — with fully developed speckle the mean log intensity is 10·log10 of the mean
+   intensity minus a constant, so the fit is unbiased whatever the contrast, unlike a level crossing
+   (`_fit_edges`). The fit's costs of every candidate offset of every point go through a dynamic programme
+   that picks the optimal smooth closed boundary (`_smooth_path`: noise cannot hold a point at a local
+   minimum). A specular echo that rises `echo_db` above the organ's level marks the surface instead. Offsets
+   are filtered along the contour (running median of 5, Gaussian `regularization_px`: the internal energy),
+   with widths that grow as the contrast falls (`_smoothing_scale`), and applied; rounds until the median
+   offset is under 0.25 px. Sub-pixel contour, every `spacing_px`.
+3. Failure detection (`SegmentationLost`, with the reason) and confidence (`usvs.imaging.contour_quality`): no
+   bright region, a region or contour of fewer than `min_area_px`, a region touching the image border
+   (`reject_border`), a self-intersecting contour, a boundary not visible (local contrast under
+   `min_contrast_db`) along more than `max_low_contrast` of the contour (lost in noise or shadow, or a region
+   that leaked), and in `ContourTracker` a centroid jump over `max_centroid_jump_px` or a relative area
+   change over `max_area_change` between frames.
 
-Measured against exact ellipse sections (benchmarks/bmode_speed.py, default parameters): centroid
-≈ 0.25 px rms, α ≈ 0.7° rms (A/B ≥ 1.3), area bias ≈ −0.2 % with ≈ 0.9 % spread. The edge rule is
-slightly inward-biased where there is no echo (≈ 0.5 px: dark speckle next to the boundary pulls the
-level crossing inwards; area −3.5 % with boundary_echo = 0); desired features computed from the
-desired image through the same pipeline cancel such bias.
+Accuracy: `usvs.analysis.segmentation_accuracy` (benchmarks/segmentation.py) on the realistic images;
+tests/test_segment.py against exact ellipse sections in water and in 6 dB tissue. Desired features computed
+from the desired image through the same pipeline cancel a constant bias.
 
 The contour is returned in metres in the probe frame {s}, counter-clockwise (positive shoelace area
-in (x, y)), through `usvs.imaging.bmode.pixel_to_probe`; with reject_border=False, points are clipped to the
+in (x, y)), through `usvs.imaging.bmode.pixel_to_probe`; with reject_border=False, points are kept in the
 image rectangle when the organ is cut by the image border.
 """
 
@@ -44,8 +46,11 @@ from typing import NamedTuple
 
 import cv2
 import numpy as np
+from scipy.special import ndtr
 
+from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
 from usvs.imaging.bmode import BmodeParams, pixel_to_probe, probe_to_pixel
+from usvs.imaging.contour_quality import ContourQuality, assess
 from usvs.vision.moments import centroid, signed_area
 
 
@@ -58,26 +63,27 @@ class SegmentParams:
     """Contour-extraction parameters (pixels unless the name says otherwise).
 
     Attributes:
-        smoothing_px: speckle-reducing blur of the region step: two box filters of 2r − 1 half-resolution
-            pixels, r = round(smoothing_px) (with pyrDown, σ ≈ 2.5 px at the default 2).
-        region_drop_db: the region is the blurred image above the larger of Otsu's level and this
-            many dB below the organ's median level.
+        smoothing_px: speckle-reducing blur of the region step: a Gaussian of σ = smoothing_px half-resolution
+            pixels (after pyrDown).
+        region_drop_db: in water, the region is trimmed to within a few pixels of the blurred image above this
+            many dB below the organ's median level (when that is above Otsu's level).
         reject_border: a region running along the image border (more than a few pixels) raises
             `SegmentationLost` (the section is not wholly in view, or the region leaked into noise);
             False keeps the visible part.
         min_area_px: smallest accepted region and contour area, in pixels.
-        min_contrast_db: smallest accepted difference between the tissue plateau and the background
-            level just outside the edge, along each profile, in dB.
+        min_contrast_db: smallest organ − background contrast (local region statistics across the edge, dB)
+            at which a contour point counts as visible (`usvs.imaging.contour_quality`).
         max_low_contrast: largest accepted fraction of the contour with contrast below
             min_contrast_db (a boundary lost in noise, or a region that leaked into it).
         spacing_px: contour point spacing.
-        profile_px: half-length of the normal profiles.
+        profile_px: how far the edge is looked for on each side of the coarse region's contour.
+        track_px: the same from the previous image's contour (`ContourTracker`).
         tangential_px: σ (arc length) of the tangential averaging of profiles.
         regularization_px: σ (arc length) of the Gaussian smoothing of the normal offsets.
-        edge_drop_db: level below the tissue plateau that marks the edge (3.01 dB: half intensity).
-        echo_db: an echo peak that rises this much above the plateau is taken as the edge.
-        iterations: most refinement rounds; refinement stops once 90% of the offsets are under
-            half the profile length (one round from the usual coarse contour).
+        echo_db: an echo peak that rises this much above the organ's level is taken as the edge.
+        stiffness: cost of a step of the edge offset between neighbouring contour points (the optimal smooth
+            boundary, `_smooth_path`), in units of the fit's noise-normalised squared residual per grid step².
+        iterations: most refinement rounds; refinement stops once the median offset is under 0.25 px.
         max_centroid_jump_px: largest accepted centroid motion between frames (tracking).
         max_area_change: largest accepted relative area change between frames (tracking).
     """
@@ -86,15 +92,16 @@ class SegmentParams:
     region_drop_db: float = 6.0
     reject_border: bool = True
     min_area_px: int = 80
-    min_contrast_db: float = 10.0
+    min_contrast_db: float = 1.5
     max_low_contrast: float = 0.2
     spacing_px: float = 1.5
     profile_px: float = 6.0
+    track_px: float = 3.0
     tangential_px: float = 4.0
     regularization_px: float = 2.0
-    edge_drop_db: float = 3.01
     echo_db: float = 3.0
     iterations: int = 3
+    stiffness: float = 1.0
     max_centroid_jump_px: float = 20.0
     max_area_change: float = 0.3
 
@@ -105,10 +112,39 @@ _CORE_REACH = 3
 _BORDER_TOUCH = 4
 _DISK3 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
 _CORE_DISK = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * _CORE_REACH + 1,) * 2)
+#: The organ's surroundings: a ring this wide (half-resolution pixels) around Otsu's region.
+_RING_DISK = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * 8 + 1,) * 2)
+#: Rounds of the region level after Otsu's (which a small organ pulls towards the background): the organ's median
+#: less _LEVEL_SHARE of its contrast to its surroundings (under ½: bright texture of the medium stays out; the
+#: active contour then moves the boundary out to the edge).
+_MIDPOINT_ROUNDS = 3
+_LEVEL_SHARE = 0.5
+#: Openings that cut leaks into bright background (texture, neighbours) off the region through their necks: disks
+#: of these shares of the region's equivalent radius, at least _LEAK_MIN_PX half-resolution pixels (`_cut_leaks`).
+_LEAK_SHARES = (0.15, 0.3, 0.45)
+_LEAK_MIN_PX = 3
 #: σ (arc length, pixels) of the smoothing of the coarse, half-resolution contour.
 _COARSE_SMOOTHING_PX = 3.0
-#: Tissue plateau window, pixels inside the edge.
-_PLATEAU_PX = (2.5, 6.0)
+#: The region statistics of a profile are read from `_BAND_GAP_PX` to `_BAND_GAP_PX + _BAND_WIDTH_PX` on each
+#: side of the edge, pixels (clear of the PSF's blur of the boundary).
+_BAND_GAP_PX = 2.5
+_BAND_WIDTH_PX = 4.0
+#: The region statistics are smoothed along the contour over this many times the tangential σ.
+_REGION_SMOOTHING = 8.0
+#: Largest factor on the smoothing widths (`_smoothing_scale`).
+_MAX_SCALE = 3.0
+#: The active contour has converged once its median offset is under this, pixels.
+_CONVERGED_PX = 0.25
+#: Contrast (dB) from which the contour's smoothing widths are the parameters' (more below: `_smoothing_scale`).
+_SHARP_DB = 12.0
+#: Contour points this close to the image border (pixels) follow the border, not the organ's boundary.
+_BORDER_PX = 0.5
+#: Largest step (grid steps of _FIT_STEP_PX) of the edge offset between neighbouring contour points.
+_PATH_STEP = 2
+#: Samples of a profile (0.5 px apart) per independent speckle sample, for the fit's noise level.
+_CORRELATED_SAMPLES = 4.0
+#: The edge fit models the blurred step within this many PSF σ of the candidate edge (flat beyond).
+_FIT_HALF_WIDTH = 3.0
 
 
 def _resample_closed(P: np.ndarray, spacing: float) -> np.ndarray:
@@ -145,28 +181,59 @@ def _component(blur: np.ndarray, level: float, params: SegmentParams,
     return (labels == label).astype(np.uint8), centroids[label]
 
 
+def _touching(mask: np.ndarray) -> int:
+    """Pixels of the mask (uint8) on the image border."""
+    return int(mask[0].sum() + mask[-1].sum() + mask[1:-1, 0].sum() + mask[1:-1, -1].sum())
+
+
+def _level_region(blur: np.ndarray, params: SegmentParams, seed: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Mask and centroid of the organ in the blurred half-resolution image: Otsu's level, then rounds of the
+    organ's median less _LEVEL_SHARE of its contrast to a ring around it (a small organ pulls Otsu's level
+    towards the background; a speckled medium's ring gives the medium's level)."""
+    otsu, _ = cv2.threshold(blur, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    mask, centroid = _component(blur, otsu, params, seed)
+    for _ in range(_MIDPOINT_ROUNDS):
+        ring = cv2.dilate(mask, _RING_DISK) & (1 - mask)
+        if not ring.any():
+            break
+        organ, around = float(np.median(blur[mask > 0])), float(np.median(blur[ring > 0]))
+        mask, centroid = _component(blur, organ - _LEVEL_SHARE * (organ - around), params, centroid)
+    return mask, centroid
+
+
+def _cut_leaks(mask: np.ndarray, centroid: np.ndarray, params: SegmentParams) -> tuple[np.ndarray, np.ndarray]:
+    """The region without its leaks into bright background (texture, neighbours): opened by a disk of
+    _LEAK_SHARES of its equivalent radius (at least _LEAK_MIN_PX), larger in turn while the opened region
+    still runs along the image border (a leak reaching it; an organ cut by the border stays on it)."""
+    r_eq = np.sqrt(mask.sum() / np.pi)
+    for share in _LEAK_SHARES:
+        radius = max(_LEAK_MIN_PX, int(round(share * r_eq)))
+        disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2)
+        opened, middle = _component(cv2.morphologyEx(mask, cv2.MORPH_OPEN, disk), 0.5, params, centroid)
+        if _touching(opened) <= _BORDER_TOUCH:
+            break
+    return opened, middle
+
+
 def _region(image: np.ndarray, params: SegmentParams, seed_uv: np.ndarray | None,
             db_per_gray: float) -> np.ndarray:
     """Coarse contour (n, 2) in pixel coordinates (u, v) of the organ region, counter-clockwise.
 
-    Works at half resolution (`cv2.pyrDown`, itself a Gaussian low-pass), box-blurred twice. Otsu's
-    level finds the organ; a core above `region_drop_db` below the organ's median then trims from
-    Otsu's region what lies farther than _CORE_REACH from it, so that noise amplified by TGC next to
-    the organ does not join the region while the boundary stays Otsu's."""
+    Works at half resolution (`cv2.pyrDown`, itself a Gaussian low-pass), Gaussian-blurred (σ = smoothing_px):
+    the region at a level between the organ and its surroundings (`_level_region`), leaks cut off
+    (`_cut_leaks`); in water, a core above `region_drop_db` below the organ's median then trims from the region
+    what lies farther than _CORE_REACH from it, so that noise amplified by TGC next to the organ does not join
+    the region."""
     small = cv2.pyrDown(image)
-    r = max(1, int(round(params.smoothing_px)))
-    blur = cv2.blur(cv2.blur(small, (2 * r - 1, 2 * r - 1)), (2 * r - 1, 2 * r - 1))
-    otsu, _ = cv2.threshold(blur, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    blur = cv2.GaussianBlur(small, (0, 0), params.smoothing_px)
     seed = None if seed_uv is None else 0.5 * (np.asarray(seed_uv) - 0.5)
-    mask, centroid = _component(blur, otsu, params, seed)
-    tissue = float(np.median(blur[mask > 0]))
-    level = tissue - params.region_drop_db / db_per_gray
-    if level > otsu:  # keep Otsu's boundary, but only near the core above the raised level
-        core, _ = _component(blur, level, params, centroid)
-        near = cv2.dilate(core, _CORE_DISK)
-        mask, _ = _component(mask & near, 0.5, params, centroid)
-    touching = int(mask[0].sum() + mask[-1].sum() + mask[1:-1, 0].sum() + mask[1:-1, -1].sum())
-    if params.reject_border and touching > _BORDER_TOUCH:
+    mask, centroid = _cut_leaks(*_level_region(blur, params, seed), params)
+    level = float(np.median(blur[mask > 0])) - params.region_drop_db / db_per_gray
+    otsu, _ = cv2.threshold(blur, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    if level > otsu:
+        core, _ = _component(blur, level, params, centroid)  # keep the boundary near the raised-level core
+        mask, _ = _component(mask & cv2.dilate(core, _CORE_DISK), 0.5, params, centroid)
+    if params.reject_border and _touching(mask) > _BORDER_TOUCH:
         raise SegmentationLost("the organ region reaches the image border: the organ is not wholly in "
                                "view, or its region leaked into noise (reject_border=True)")
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
@@ -200,45 +267,136 @@ def _circular_smooth(a: np.ndarray, sigma: float) -> np.ndarray:
 
 class _Edges(NamedTuple):
     offset: np.ndarray  # (n,) edge position along each normal, pixels
-    contrast_db: np.ndarray  # (n,) tissue plateau − level outside the edge, dB
+    contrast_db: np.ndarray  # (n,) organ − background level across the edge (local region statistics), dB
 
 
-def _edges(image_f: np.ndarray, P: np.ndarray, normals: np.ndarray, params: SegmentParams,
-           db_per_gray: float) -> _Edges:
-    """Edge offsets along the normals of the ccw contour P (n, 2), pixel coordinates.
+def _band_means(prof: np.ndarray, d: np.ndarray, edge: np.ndarray, gap: float, width: float,
+                sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Local region statistics: the mean profile level (n,) `gap` … `gap + width` inside and outside `edge`
+    (n,) (offsets d (m,) along the normals), smoothed along the contour (σ in points)."""
+    rel = d[None, :] - edge[:, None]
+    inner = (rel >= -gap - width) & (rel <= -gap)
+    outer = (rel >= gap) & (rel <= gap + width)
+    c_in = (prof * inner).sum(axis=1) / np.maximum(inner.sum(axis=1), 1)
+    c_out = (prof * outer).sum(axis=1) / np.maximum(outer.sum(axis=1), 1)
+    return _circular_smooth(c_in, sigma), _circular_smooth(c_out, sigma)
 
-    The tissue plateau is read 2.5 … 6 px inside a first edge estimate, so that the result does not
-    depend on where the initial contour lies within the profile."""
-    n = len(P)
-    step = 0.5
-    d = np.arange(-params.profile_px - _PLATEAU_PX[1], params.profile_px + 0.5 * step, step, dtype=np.float32)
-    maps = P[:, None, :].astype(np.float32) + d[None, :, None] * normals[:, None, :].astype(np.float32)
-    prof = cv2.remap(image_f, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    sigma_pts = params.tangential_px / params.spacing_px
-    prof = _circular_smooth(prof * np.float32(db_per_gray), sigma_pts)
+
+def _smooth_path(cost: np.ndarray, stiffness: float) -> np.ndarray:
+    """The grid index (n,) per contour point minimising Σ cost[i, k_i] + stiffness·Σ (k_i − k_{i−1})² over
+    the closed contour, |k_i − k_{i−1}| ≤ _PATH_STEP (dynamic programming: the optimal smooth boundary through
+    the fit's cost (n, K), so that noise cannot hold the contour at a local minimum). Closed by running the
+    recursion from half a turn before the first point to half a turn after the last and keeping the middle."""
+    n, K = cost.shape
+    h = n // 2
+    tiled = np.concatenate([cost[n - h:], cost, cost[:h]]).astype(np.float32)
+    S = _PATH_STEP
+    penalty = (np.float32(stiffness) * np.arange(-S, S + 1, dtype=np.float32) ** 2)[None, :]
+    padded = np.full(K + 2 * S, np.inf, np.float32)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * S + 1)  # (K, 2S+1): total[k − S … k + S]
+    back = np.empty((len(tiled), K), np.intp)
+    rows = np.arange(K)
+    total = tiled[0]
+    for i in range(1, len(tiled)):
+        padded[S:S + K] = total
+        options = windows + penalty
+        arg = options.argmin(axis=1)
+        back[i] = arg - S  # predecessor k + back
+        total = tiled[i] + options[rows, arg]
+    k = np.empty(len(tiled), np.intp)
+    k[-1] = int(np.argmin(total))
+    for i in range(len(tiled) - 1, 0, -1):
+        k[i - 1] = k[i] + back[i, k[i]]
+    return k[h:h + n]
+
+
+def _fit_edges(prof: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, sigma: np.ndarray,
+               reach: float, stiffness: float) -> np.ndarray:
+    """The boundary offset t (n,) pixels along each profile: least squares of the profile prof (n, m) dB at
+    offsets d (m,) (a regular grid) against the expected log level of two speckle regions of mean levels
+    c_in, c_out (n,) dB blurred by the PSF, c_out + 10·log10(1 + (10^((c_in − c_out)/10) − 1)·Φ((t − d)/σ)),
+    σ (n,) the PSF's intensity σ along each normal, pixels. With fully developed speckle the mean log level is
+    10·log10 of the mean intensity plus a constant, so the fit is unbiased for any contrast, and the two regions
+    weigh alike (a level-crossing or change-point rule is pulled towards the region of smaller contrast to the
+    level). Residuals are clipped to ±(|c_in − c_out| + 2 dB) (other structures in the profile). Candidates t
+    on the profile grid within ±reach; the costs (far from t the model is flat: cumulative sums; near it, the
+    blurred step) go through `_smooth_path`, then a parabola through the chosen candidate and its neighbours."""
+    n, m = prof.shape
+    step = float(d[1] - d[0])
+    bound = (np.abs(c_in - c_out) + np.float32(2.0))[:, None]
+    inside = np.cumsum(np.clip(prof - c_in[:, None], -bound, bound) ** 2, axis=1)
+    outside = np.cumsum((np.clip(prof - c_out[:, None], -bound, bound) ** 2)[:, ::-1], axis=1)[:, ::-1]
+    half = int(np.ceil(_FIT_HALF_WIDTH * float(sigma.max()) / step))
+    js = np.flatnonzero(np.abs(d) <= reach + 1e-6)  # candidate t = d[j]
+    js = js[(js - half >= 1) & (js + half <= m - 2)]
+    gain = (np.float32(10.0) ** ((c_in - c_out) / np.float32(10.0)) - np.float32(1.0))[:, None]
+    sse = inside[:, js - half - 1] + outside[:, js + half + 1]
+    for o in range(-half, half + 1):  # the samples near t: the PSF-blurred step
+        model = c_out[:, None] + np.float32(10.0) * np.log10(
+            np.maximum(1.0 + gain * ndtr(-o * step / sigma[:, None]), 1e-6))
+        sse += np.clip(prof[:, js + o] - model, -bound, bound) ** 2
+    noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / _CORRELATED_SAMPLES)
+    path = _smooth_path(sse / noise, stiffness) if stiffness > 0 else np.argmin(sse, axis=1)
+    k = np.clip(path, 1, len(js) - 2)
     rows = np.arange(n)
-    edge = np.zeros(n, np.float32)  # first estimate: the initial contour
-    for _ in range(2):
-        near = (d[None, :] >= edge[:, None] - _PLATEAU_PX[1]) & (d[None, :] <= edge[:, None] - _PLATEAU_PX[0])
-        plateau = _circular_smooth((prof * near).sum(axis=1) / np.maximum(near.sum(axis=1), 1), 3.0 * sigma_pts)
-        level = plateau - np.float32(params.edge_drop_db)
-        # The outermost sample above the level, then the linear crossing just outside it.
-        m = len(d)
-        j = np.minimum(m - 1 - np.argmax((prof >= level[:, None])[:, ::-1], axis=1), m - 2)
-        a, b = prof[rows, j], prof[rows, j + 1]
-        offset = d[j] + np.clip((a - level) / np.maximum(a - b, 1e-6), 0.0, 1.0) * step
-        # A strong echo is centred on the surface: there its peak (parabolic fit) is the edge.
-        win = np.abs(d[None, :] - offset[:, None]) <= 3.0
-        k = np.clip(np.argmax(np.where(win, prof, -np.inf), axis=1), 1, m - 2)
-        y0, y1, y2 = prof[rows, k - 1], prof[rows, k], prof[rows, k + 1]
-        den = y0 - 2.0 * y1 + y2
-        dk = np.clip(0.5 * (y0 - y2) / np.where(den < -1e-6, den, -1e-6), -0.5, 0.5)
-        offset = np.where(y1 - plateau > params.echo_db, d[k] + dk * step, offset)
+    y0, y1, y2 = sse[rows, k - 1], sse[rows, k], sse[rows, k + 1]
+    den = y0 - 2.0 * y1 + y2
+    dk = np.clip(0.5 * (y0 - y2) / np.where(den > 1e-6, den, 1e-6), -0.5, 0.5)
+    return d[js[k]] + dk * step
+
+
+def _echo_peaks(prof: np.ndarray, d: np.ndarray, offset: np.ndarray, plateau: np.ndarray,
+                echo_db: float) -> np.ndarray:
+    """Where a specular echo rises more than echo_db above the organ plateau within 3 px of the offset, its
+    peak (parabolic, sub-sample) is the edge (the echo is centred on the surface); elsewhere the offset."""
+    m = len(d)
+    rows = np.arange(len(prof))
+    win = np.abs(d[None, :] - offset[:, None]) <= 3.0
+    k = np.clip(np.argmax(np.where(win, prof, -np.inf), axis=1), 1, m - 2)
+    y0, y1, y2 = prof[rows, k - 1], prof[rows, k], prof[rows, k + 1]
+    den = y0 - 2.0 * y1 + y2
+    dk = np.clip(0.5 * (y0 - y2) / np.where(den < -1e-6, den, -1e-6), -0.5, 0.5)
+    return np.where(y1 - plateau > echo_db, d[k] + dk * float(d[1] - d[0]), offset)
+
+
+def _psf_sigma_px(P: np.ndarray, normals: np.ndarray, bmode: BmodeParams) -> np.ndarray:
+    """σ (n,) pixels of the intensity PSF (the amplitude PSF's σ/√2) along each unit normal (n, 2) at the
+    contour points P (n, 2) (pixels), from the scanner's PSF at their depth as displayed (`usvs.imaging.beam`:
+    the scanner's own settings, not the scene); at least 0.3 px (the interpolation of the profiles)."""
+    p = bmode.pixel_size_m
+    lateral = display_sigma(lateral_sigma_m(bmode, (P[:, 1] + 0.5) * p), p) / p
+    axial = display_sigma(axial_sigma_m(bmode), p) / p
+    s2 = 0.5 * ((normals[:, 0] * lateral) ** 2 + (normals[:, 1] * axial) ** 2)
+    return np.sqrt(np.maximum(s2, 0.09)).astype(np.float32)
+
+
+def _edges(image_db: np.ndarray, P: np.ndarray, normals: np.ndarray, params: SegmentParams,
+           bmode: BmodeParams, scale: float = 1.0, reach: float | None = None) -> _Edges:
+    """Edge offsets along the normals of the ccw contour P (n, 2), pixel coordinates, in a dB image.
+
+    Region statistics, then the boundary between them: the mean levels inside and outside (`_band_means`)
+    give the level of half the summed intensities, 10·log10((10^(c_in/10) + 10^(c_out/10))/2) (where a
+    symmetric PSF puts the boundary of two speckle regions, whatever their contrast), and the edge is the
+    change point of the profile about that level (`_change_points`); a strong echo overrides it
+    (`_echo_peaks`). Two passes: the statistics are read again about the first pass's edges. reach: how far the
+    edge is looked for on each side, pixels (default profile_px)."""
+    step = 0.5
+    reach = params.profile_px if reach is None else reach
+    gap, width = _BAND_GAP_PX, _BAND_WIDTH_PX
+    d = np.arange(-reach - gap - width, reach + gap + width + 0.5 * step, step, dtype=np.float32)
+    maps = P[:, None, :].astype(np.float32) + d[None, :, None] * normals[:, None, :].astype(np.float32)
+    prof = cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    sigma_pts = scale * params.tangential_px / params.spacing_px
+    prof = _circular_smooth(prof, sigma_pts)
+    sigma = _psf_sigma_px(P, normals, bmode)
+    edge = np.zeros(len(P), np.float32)
+    for smooth in (False, True):  # a first estimate for the statistics, then the optimal smooth boundary
+        c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
+        offset = _fit_edges(prof, d, c_in, c_out, sigma, reach, params.stiffness if smooth else 0.0)
+        offset = _echo_peaks(prof, d, offset, c_in, params.echo_db)
         edge = _circular_smooth(_median5(offset), sigma_pts)
-    outside = d[None, :] >= edge[:, None] + 3.0
-    background = _circular_smooth((prof * outside).sum(axis=1) / np.maximum(outside.sum(axis=1), 1),
-                                  3.0 * sigma_pts)
-    return _Edges(offset, plateau - background)
+    c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
+    return _Edges(offset, c_in - c_out)
 
 
 def _normals(P: np.ndarray) -> np.ndarray:
@@ -256,81 +414,153 @@ def _median5(a: np.ndarray) -> np.ndarray:
     return np.sort(np.stack([p[0:n], p[1:n + 1], p[2:n + 2], p[3:n + 3], p[4:n + 4]], axis=1), axis=1)[:, 2]
 
 
-def extract_contour(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
-                    seed_xy: np.ndarray | None = None) -> np.ndarray:
-    """The organ contour (N, 2) in metres in {s}, counter-clockwise, from a B-mode image.
+class Segmentation(NamedTuple):
+    """One extracted contour: contour (N, 2) m in {s}, counter-clockwise; quality: the segmentation's own
+    confidence in it (`usvs.imaging.contour_quality.ContourQuality`)."""
+
+    contour: np.ndarray
+    quality: ContourQuality
+
+
+def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, bmode: BmodeParams,
+            coarse: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The active contour: P (n, 2) pixels moved along its normals to the edges (`_edges`), offsets filtered
+    along the contour (running median of 5, Gaussian: the internal energy), until the median offset is under
+    _CONVERGED_PX or after `iterations` rounds. The smoothing widths grow as the contrast falls
+    (`_smoothing_scale`): a boundary of a few dB needs more averaging along it. The edge is looked for within
+    profile_px of a coarse region (coarse), within track_px of the previous image's contour (the organ moves
+    little between images; a wider search drifts into the texture of the surroundings). Points are kept inside
+    the image (an organ cut by its border: the visible part). Returns (P, the last round's contrast (dB) at the
+    points off the image border, whose boundary is the organ's)."""
+    scale = 1.0
+    far = np.array(image_db.shape[::-1], float) - 0.5
+    reach = params.profile_px if coarse else params.track_px
+    for it in range(params.iterations):
+        nrm = _normals(P)
+        edges = _edges(image_db, P, nrm, params, bmode, scale, reach)
+        inside = np.all((P > -0.5 + _BORDER_PX) & (P < far - _BORDER_PX), axis=1)
+        if it == 0:
+            scale = _smoothing_scale(float(np.median(edges.contrast_db)))
+        offset = _circular_smooth(_median5(edges.offset), scale * params.regularization_px / params.spacing_px)
+        P = _resample_closed(np.clip(P + offset[:, None] * nrm, -0.5, far), params.spacing_px)
+        if np.median(np.abs(offset)) < _CONVERGED_PX:
+            break
+    return P, edges.contrast_db[inside]
+
+
+def _smoothing_scale(contrast_db: float) -> float:
+    """Factor (1 … 3) on the tangential and regularisation widths: 1 from _SHARP_DB of contrast, growing as
+    _SHARP_DB / contrast below (the speckle's 5.6 dB of log-intensity spread must be averaged along the edge)."""
+    return float(np.clip(_SHARP_DB / max(abs(contrast_db), 1e-3), 1.0, _MAX_SCALE))
+
+
+def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
+            seed_xy: np.ndarray | None = None, initial_xy: np.ndarray | None = None) -> Segmentation:
+    """The organ contour and the segmentation's confidence in it, from a B-mode image (module docstring).
 
     Args:
         image: (H, W) uint8 B-mode image with the pixel convention of `usvs.imaging.bmode`.
-        bmode: the imaging parameters (pixel size, dynamic range).
+        bmode: the imaging parameters (pixel size, dynamic range, PSF widths).
         params: extraction parameters.
         seed_xy: (2,) a point in {s} (metres) inside the organ, e.g. the previous centroid; None
             picks the largest region nearest the image centre.
+        initial_xy: (M, 2) a contour in {s} (metres) to start the active contour from (the previous image's:
+            the snake follows the organ); None starts from the coarse region.
 
     Raises:
-        SegmentationLost: no organ region, or one too small or without contrast.
+        SegmentationLost: no organ region, or one too small.
     """
     image = np.asarray(image)
     if image.shape != bmode.shape or image.dtype != np.uint8:
         raise ValueError(f"image must be uint8 of shape {bmode.shape}, got {image.dtype} {image.shape}")
-    seed_uv = None if seed_xy is None else probe_to_pixel(np.asarray(seed_xy, float), bmode)
     db_per_gray = bmode.dynamic_range_db / 255.0
-    P = _resample_closed(_region(image, params, seed_uv, db_per_gray), params.spacing_px)
-    P = _circular_smooth(P, _COARSE_SMOOTHING_PX / params.spacing_px).astype(float)  # pixel staircase
-    image_f = image.astype(np.float32)
-    for it in range(params.iterations):
-        nrm = _normals(P)
-        edges = _edges(image_f, P, nrm, params, db_per_gray)
-        if it == 0:
-            low = float(np.mean(edges.contrast_db < params.min_contrast_db))
-            if low > params.max_low_contrast:
-                raise SegmentationLost(
-                    f"the organ boundary is not visible over {100 * low:.0f}% of the contour (contrast "
-                    f"below min_contrast_db={params.min_contrast_db}; max_low_contrast={params.max_low_contrast})")
-        offset = _circular_smooth(_median5(edges.offset), params.regularization_px / params.spacing_px)
-        P = _resample_closed(P + offset[:, None] * nrm, params.spacing_px)
-        if np.sort(np.abs(offset))[int(0.9 * (len(offset) - 1))] < 0.5 * params.profile_px:
-            break  # the edge was well inside the profiles: another round would only add noise
+    if initial_xy is None:
+        seed_uv = None if seed_xy is None else probe_to_pixel(np.asarray(seed_xy, float), bmode)
+        P = _resample_closed(_region(image, params, seed_uv, db_per_gray), params.spacing_px)
+        P = _circular_smooth(P, _COARSE_SMOOTHING_PX / params.spacing_px).astype(float)  # pixel staircase
+    else:
+        P = _resample_closed(probe_to_pixel(np.asarray(initial_xy, float), bmode), params.spacing_px)
+    image_db = image.astype(np.float32) * np.float32(db_per_gray)
+    P, contrast_db = _refine(image_db, P, params, bmode, coarse=initial_xy is None)
     area = signed_area(P)
     if area < params.min_area_px:
         raise SegmentationLost(f"the organ contour encloses {max(area, 0.0):.0f} px, fewer than "
                                f"min_area_px={params.min_area_px}")
-    H, W = bmode.shape  # an organ cut by the image border: keep the visible part
-    P = np.clip(P, -0.5, [W - 0.5, H - 0.5])
-    return pixel_to_probe(P, bmode)
+    quality = assess(P, contrast_db, params.min_contrast_db)
+    return Segmentation(pixel_to_probe(P, bmode), quality)
+
+
+def check_quality(quality: ContourQuality, params: SegmentParams) -> None:
+    """Raise `SegmentationLost` for a contour the segmentation does not trust: self-intersecting, or with its
+    boundary not visible (contrast under min_contrast_db) along more than max_low_contrast of it (a boundary
+    lost in noise or shadow, or a region that leaked into the background)."""
+    if quality.self_intersecting:
+        raise SegmentationLost("the extracted contour intersects itself")
+    low = 1.0 - quality.visible_fraction
+    if low > params.max_low_contrast:
+        raise SegmentationLost(
+            f"the organ boundary is not visible over {100 * low:.0f}% of the contour (contrast below "
+            f"min_contrast_db={params.min_contrast_db}; max_low_contrast={params.max_low_contrast})")
+
+
+def extract_contour(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
+                    seed_xy: np.ndarray | None = None) -> np.ndarray:
+    """The organ contour (N, 2) in metres in {s}, counter-clockwise, from a B-mode image (`segment`), or
+    `SegmentationLost` when there is none or the segmentation does not trust it (`check_quality`)."""
+    result = segment(image, bmode, params, seed_xy)
+    check_quality(result.quality, params)
+    return result.contour
 
 
 class ContourTracker:
-    """Contour extraction over an image sequence, with frame-to-frame failure detection.
+    """Contour extraction over an image sequence (the paper's snake following the organ), with frame-to-frame
+    failure detection.
 
-    Keeps the previous contour: its centroid seeds the region choice, and a centroid jump larger
-    than `max_centroid_jump_px` or a relative area change larger than `max_area_change` raises
-    `SegmentationLost` (the previous contour is then kept; call `reset` to start afresh).
+    Each image starts the active contour from the previous contour (`segment` with ``initial_xy``); when the
+    segmentation does not trust that result (`check_quality`), it starts afresh from the coarse region seeded
+    by the previous centroid. A centroid jump larger than `max_centroid_jump_px` or a relative area change
+    larger than `max_area_change` from the previous contour raises `SegmentationLost` (the previous contour is
+    then kept; call `reset` to start afresh). `quality` is the last accepted contour's `ContourQuality`.
     """
 
     def __init__(self, bmode: BmodeParams, params: SegmentParams = SegmentParams()) -> None:
         self.bmode = bmode
         self.params = params
         self.previous: np.ndarray | None = None
+        self.quality: ContourQuality | None = None
 
     def reset(self) -> None:
         """Forget the previous contour (the next image is treated as a first frame)."""
         self.previous = None
+        self.quality = None
 
     def extract(self, image: np.ndarray) -> np.ndarray:
         """The contour (N, 2) in metres in {s}, counter-clockwise, of the organ in `image`."""
-        seed = None if self.previous is None else centroid(self.previous)
-        contour = extract_contour(image, self.bmode, self.params, seed)
+        result = self._segment(image)
         if self.previous is not None:
             p = self.bmode.pixel_size_m
-            jump = float(np.hypot(*(centroid(contour) - seed))) / p
+            jump = float(np.hypot(*(centroid(result.contour) - centroid(self.previous)))) / p
             if jump > self.params.max_centroid_jump_px:
                 raise SegmentationLost(f"contour centroid jumped {jump:.1f} px between frames "
                                        f"(max_centroid_jump_px={self.params.max_centroid_jump_px})")
-            a0, a1 = signed_area(self.previous), signed_area(contour)
+            a0, a1 = signed_area(self.previous), signed_area(result.contour)
             change = abs(a1 - a0) / a0
             if change > self.params.max_area_change:
                 raise SegmentationLost(f"contour area changed by {100 * change:.0f}% between frames "
                                        f"(max_area_change={self.params.max_area_change})")
-        self.previous = contour
-        return contour
+        self.previous, self.quality = result.contour, result.quality
+        return result.contour
+
+    def _segment(self, image: np.ndarray) -> Segmentation:
+        """From the previous contour if it leads to a trusted one, else from the seeded coarse region."""
+        if self.previous is not None:
+            try:
+                result = segment(image, self.bmode, self.params, initial_xy=self.previous)
+                check_quality(result.quality, self.params)
+                return result
+            except SegmentationLost:
+                pass
+        seed = None if self.previous is None else centroid(self.previous)
+        result = segment(image, self.bmode, self.params, seed)
+        check_quality(result.quality, self.params)
+        return result
