@@ -32,13 +32,14 @@ from __future__ import annotations
 import json
 import logging
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
 from usvs.analysis.bmode_study import Cut
+from usvs.imaging import bmode
 from usvs.imaging.bmode import BmodeParams, SpeckleField, envelope
 
 #: Envelope SNR (mean/std) of fully developed speckle: √(π/(4 − π)).
@@ -221,17 +222,35 @@ def _grid(half: float, step: float) -> np.ndarray:
 # usvs side
 
 
+#: usvs fields the check turns off (where the model has them): wall echo, noise, losses, gain, texture.
+_QUIET_USVS = {"attenuation_db_cm_mhz": 0.0, "medium_attenuation_db_cm_mhz": 0.0, "tgc": False, "noise_std": 0.0,
+               "shadowing": False, "boundary_echo": 0.0, "specular_scale": 0.0, "medium_speckle": False,
+               "organ_texture_db": 0.0, "medium_texture_db": 0.0, "organ_echo_db": 0.0}
+#: usvs fields reported with the results (where the model has them).
+_REPORTED_USVS = ("frequency_mhz", "psf_lateral_m", "psf_axial_m", "psf_elevation_m", "bandwidth", "aperture_m",
+                  "focus_m", "transmit_f_number", "receive_f_number", "scatterers_per_cell", "pixel_size_m")
+#: usvs fields set from the `ScanSetup` (where the model has them): the same transmit as PyMUST's.
+_TRANSMIT_USVS = ("frequency_mhz", "aperture_m", "focus_m", "transmit_f_number", "receive_f_number")
+
+
+def usvs_transmit(setup: ScanSetup) -> dict:
+    """The `ScanSetup`'s probe and transmit as usvs B-mode fields: centre frequency, active aperture D =
+    elements × pitch, transmit focus, transmit F-number focus/D (the whole aperture transmits), receive F."""
+    param = _pymust().getparam(setup.probe)
+    aperture = setup.elements * param.pitch
+    values = (param.fc / 1e6, aperture, setup.focus_m, setup.focus_m / aperture, setup.rx_fnumber)
+    return dict(zip(_TRANSMIT_USVS, values, strict=True))
+
+
 def usvs_params(setup: ScanSetup, depth_m: float, half_width_m: float, **overrides) -> BmodeParams:
-    """usvs's B-mode parameters for the check: the probe's centre frequency, a fine square pixel, no
-    wall echo, noise, attenuation or TGC; `overrides` are BmodeParams fields (e.g. psf_lateral_m)."""
+    """usvs's B-mode parameters for the check: the setup's transmit (`usvs_transmit`, for the fields the
+    model has), a fine square pixel, no wall echo, noise, attenuation, texture or TGC; `overrides` are
+    BmodeParams fields (e.g. bandwidth)."""
     p = setup.pixel_size_m
-    fc_mhz = _pymust().getparam(setup.probe).fc / 1e6 if "frequency_mhz" not in overrides else None
+    known = {f.name for f in fields(BmodeParams)}
     base = {"width_px": 2 * int(round(half_width_m / p)) + 1, "depth_px": int(np.ceil(depth_m / p)) + 1,
-            "pixel_size_m": p, "attenuation_db_cm_mhz": 0.0, "tgc": False, "boundary_echo": 0.0,
-            "noise_std": 0.0, "shadowing": False}
-    if fc_mhz is not None:
-        base["frequency_mhz"] = fc_mhz
-    return BmodeParams(**{**base, **overrides})
+            "pixel_size_m": p, **_QUIET_USVS, **usvs_transmit(setup)}
+    return BmodeParams(**{**{k: v for k, v in base.items() if k in known}, **overrides})
 
 
 def _rectangle(x0: float, x1: float, z0: float, z1: float) -> Cut:
@@ -260,18 +279,32 @@ def usvs_point(setup: ScanSetup, depth_m: float, seed: int = 0, **overrides) -> 
     return _crop(env, params, depth_m - setup.half_depth_m, depth_m + setup.half_depth_m)
 
 
-def usvs_speckle(setup: ScanSetup, seed: int = 0, **overrides) -> Image:
-    """usvs envelope of its tissue speckle (`SpeckleField`, default density) in a rectangle around the
-    speckle region, 2 mm larger on each side than the region returned."""
+def usvs_speckle(setup: ScanSetup, seed: int = 0, **overrides) -> tuple[Image, BmodeParams, object]:
+    """usvs envelope of its tissue speckle in a rectangle 2 mm larger on each side than the region
+    returned; the scene's own tissue (`tissue_speckle`) where the model has it, else a `SpeckleField` of
+    default density. Returns (image, params, field)."""
     c, hw, hd = setup.speckle_centre_m, setup.speckle_half_width_m, setup.speckle_half_depth_m
     params = usvs_params(setup, c + hd + 3e-3, hw + 2e-3, **overrides)
-    margin = 3.0 * params.psf_elevation_m
-    bounds = np.array([[-hw - 2.5e-3, c - hd - 2.5e-3, -margin], [hw + 2.5e-3, c + hd + 2.5e-3, margin]])
-    field = SpeckleField(seed, bounds)
+    if hasattr(bmode, "tissue_speckle"):
+        field = bmode.tissue_speckle(params, seed)
+    else:
+        margin = 5e-3  # elevation reach of the slab
+        field = SpeckleField(seed, np.array([[-hw - 2.5e-3, c - hd - 2.5e-3, -margin],
+                                             [hw + 2.5e-3, c + hd + 2.5e-3, margin]]))
     env = envelope(_rectangle(-hw - 2e-3, hw + 2e-3, c - hd - 2e-3, c + hd + 2e-3), np.eye(4), params, field)
     image = _crop(env, params, c - hd, c + hd)
     cols = np.abs(image.x) <= hw + 1e-9
-    return Image(image.env[:, cols], image.x[cols], image.z)
+    return Image(image.env[:, cols], image.x[cols], image.z), params, field
+
+
+def usvs_cell_scatterers(params: BmodeParams, field, point: Image) -> float:
+    """usvs's effective scatterers per resolution cell N (`scatterers_per_cell`) in its speckle: the model's
+    own `scatterers_per_cell` n (per 2.355³ σ_l σ_a σ_e, kept at every depth by thinning) is N = (2π)^{3/2}
+    n / 2.355³ for its Gaussian PSF; a model without it: ρ √(2π) σ_e (Gaussian elevation profile) as the
+    in-plane density of the point image `point`."""
+    if hasattr(params, "scatterers_per_cell"):
+        return float((2.0 * np.pi) ** 1.5 / (2.0 * np.sqrt(2.0 * np.log(2.0))) ** 3 * params.scatterers_per_cell)
+    return scatterers_per_cell(point, field.density_per_m3 * np.sqrt(2.0 * np.pi) * params.psf_elevation_m)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -415,16 +448,13 @@ def run_check(setup: ScanSetup, overrides: dict | None = None, seed: int = 0,
     overrides = dict(overrides or {})
     references = pymust_images(setup, seed, cache)
     rows, ours = compare_points(setup, references.points, overrides)
-    speckle_ours = usvs_speckle(setup, seed, **overrides)
-    params = usvs_params(setup, 0.05, 1e-3, **overrides)
-    usvs_used = {k: getattr(params, k) for k in ("frequency_mhz", "psf_lateral_m", "psf_axial_m", "psf_elevation_m")}
+    speckle_ours, speckle_params, field = usvs_speckle(setup, seed, **overrides)
     speckle = compare_speckle(references.speckle, speckle_ours)
     focus = int(np.argmin(np.abs(np.asarray(setup.depths_m) - setup.speckle_centre_m)))
-    usvs_density = SpeckleField.for_ellipsoid(np.full(3, 1e-3), 0).density_per_m3 * np.sqrt(2 * np.pi) \
-        * params.psf_elevation_m  # per m² in plane: ρ ∫h_z² dz)² / ∫h_z⁴ dz, h_z Gaussian
     speckle["pymust"]["scatterers_per_cell"] = scatterers_per_cell(references.points[focus],
                                                                    setup.speckle_density_per_mm2 * 1e6)
-    speckle["usvs"]["scatterers_per_cell"] = scatterers_per_cell(ours[focus], usvs_density)
+    speckle["usvs"]["scatterers_per_cell"] = usvs_cell_scatterers(speckle_params, field, ours[focus])
+    usvs_used = {k: getattr(speckle_params, k) for k in _REPORTED_USVS if hasattr(speckle_params, k)}
     results = {"setup": setup_dict(setup), "pymust_param": _param_dict(pymust_probe(setup)), "usvs_params": usvs_used,
                "usvs_overrides": overrides, "goal_rel": GOAL, "points": rows, "speckle": speckle,
                "matching_usvs_sigmas": matching_sigmas(rows),
