@@ -18,13 +18,20 @@ def test_fwhm_of_a_sampled_gaussian_is_2_355_sigma():
 
 
 def test_usvs_point_width_is_its_gaussian_psf():
-    """The usvs side of the check recovers the PSF σ of BmodeParams (FWHM = 2.355 σ) through `envelope`."""
+    """The usvs side of the check recovers the model's own PSF σ (FWHM = 2.355 σ) through `envelope`."""
+    from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
+
     setup = pc.ScanSetup()
-    image = pc.usvs_point(setup, 0.03, frequency_mhz=7.6, psf_lateral_m=2e-4, psf_axial_m=1e-4)
-    widths = pc.psf_widths(image)
-    assert widths["lateral_m"] == pytest.approx(FWHM_PER_SIGMA * 2e-4, rel=0.03)
-    assert widths["axial_m"] == pytest.approx(FWHM_PER_SIGMA * 1e-4, rel=0.05)
-    assert abs(widths["peak_z_m"] - 0.03) < 2 * setup.pixel_size_m
+    transmit = {"frequency_mhz": 7.6, "aperture_m": 0.0192, "focus_m": 0.03, "transmit_f_number": 1.5625}
+    for depth in (0.015, 0.045):
+        image = pc.usvs_point(setup, depth, **transmit)
+        params = pc.usvs_params(setup, depth + 5e-3, setup.half_width_m, **transmit)
+        widths = pc.psf_widths(image)
+        lateral = display_sigma(lateral_sigma_m(params, depth), params.pixel_size_m)
+        axial = display_sigma(axial_sigma_m(params), params.pixel_size_m)
+        assert widths["lateral_m"] == pytest.approx(FWHM_PER_SIGMA * float(lateral), rel=0.03)
+        assert widths["axial_m"] == pytest.approx(FWHM_PER_SIGMA * float(axial), rel=0.05)
+        assert abs(widths["peak_z_m"] - depth) < 2 * setup.pixel_size_m
 
 
 def test_fast_rf_window_is_simus_rf():

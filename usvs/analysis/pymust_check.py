@@ -29,6 +29,7 @@ Distances in metres in the image plane: x lateral (PyMUST x, usvs {s} x), z dept
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 from contextlib import contextmanager
@@ -387,10 +388,19 @@ class PymustImages(NamedTuple):
     speckle: Image
 
 
+def _cache_key(setup: ScanSetup, seed: int) -> str:
+    return json.dumps({"setup": setup_dict(setup), "seed": seed}, sort_keys=True)
+
+
+def cache_name(setup: ScanSetup, seed: int = 0) -> str:
+    """File name of the PyMUST images of this setup and seed: pymust_check_cache_<digest>.npz."""
+    return f"pymust_check_cache_{hashlib.sha1(_cache_key(setup, seed).encode()).hexdigest()[:12]}.npz"
+
+
 def pymust_images(setup: ScanSetup, seed: int = 0, cache: Path | None = None) -> PymustImages:
     """PyMUST's images (minutes of SIMUS), loaded from the .npz `cache` when it holds the same setup
     and seed, else computed (and written to `cache` if given)."""
-    key = json.dumps({"setup": setup_dict(setup), "seed": seed}, sort_keys=True)
+    key = _cache_key(setup, seed)
     if cache is not None and Path(cache).exists():
         data = np.load(cache)
         if str(data["key"]) == key:
