@@ -19,9 +19,10 @@ is periodic in time with period 1/df; the step keeps that period ≥ 1.25 × the
 then synthesised from the spectra, `_rf_window`), and each speckle line only simulates the scatterers
 within `speckle_beam_m` of it.
 
-usvs side (`usvs.imaging.bmode`, public API only): `envelope` of a section (a rectangle, no wall echo,
-no noise, no attenuation, no TGC) over a `SpeckleField`; a point scatterer is a field of one cell of
-side 2 µm holding one scatterer.
+usvs side (`usvs.imaging.bmode`, public API only): `envelope` of a section (a rectangle; no wall echo,
+noise, attenuation, texture or TGC) with the same transmit set through the model's fields (`usvs_transmit`:
+frequency, aperture, focus, transmit and receive F-numbers); a point scatterer is a `SpeckleField` of one
+cell of side 2 µm holding one scatterer, the speckle the scene's own tissue (`tissue_speckle`).
 
 Distances in metres in the image plane: x lateral (PyMUST x, usvs {s} x), z depth (PyMUST z, usvs
 {s} y). Envelopes are in arbitrary units (each image is normalised to its own peak or mean).
@@ -464,6 +465,7 @@ def run_check(setup: ScanSetup, overrides: dict | None = None, seed: int = 0,
     speckle["pymust"]["scatterers_per_cell"] = scatterers_per_cell(references.points[focus],
                                                                    setup.speckle_density_per_mm2 * 1e6)
     speckle["usvs"]["scatterers_per_cell"] = usvs_cell_scatterers(speckle_params, field, ours[focus])
+    speckle["scatterers_per_cell_psf_depth_m"] = setup.depths_m[focus]  # the point whose PSF gives N
     usvs_used = {k: getattr(speckle_params, k) for k in _REPORTED_USVS if hasattr(speckle_params, k)}
     results = {"setup": setup_dict(setup), "pymust_param": _param_dict(pymust_probe(setup)), "usvs_params": usvs_used,
                "usvs_overrides": overrides, "goal_rel": GOAL, "points": rows, "speckle": speckle,
@@ -491,7 +493,8 @@ def print_report(results: dict) -> None:
     p, u = s["pymust"], s["usvs"]
     print(f"  speckle at {results['setup']['speckle_centre_m'] * 100:.1f} cm (PyMUST / usvs): "
           f"SNR {p['snr']:.2f} / {u['snr']:.2f} (Rayleigh {RAYLEIGH_SNR:.2f}; scatterers per cell "
-          f"{p['scatterers_per_cell']:.1f} / {u['scatterers_per_cell']:.1f}); cell lateral "
+          f"{p['scatterers_per_cell']:.1f} / {u['scatterers_per_cell']:.1f}, PSF of the "
+          f"{s['scatterers_per_cell_psf_depth_m'] * 100:.1f} cm point); cell lateral "
           f"{p['cell_lateral_m'] * 1e3:.3f} / {u['cell_lateral_m'] * 1e3:.3f} mm ({s['cell_lateral_rel']:+.0%}), "
           f"axial {p['cell_axial_m'] * 1e3:.3f} / {u['cell_axial_m'] * 1e3:.3f} mm ({s['cell_axial_rel']:+.0%})")
     m = results["matching_usvs_sigmas"]
