@@ -19,6 +19,7 @@ def test_fwhm_of_a_sampled_gaussian_is_2_355_sigma():
 
 def test_usvs_point_width_is_its_gaussian_psf():
     """The usvs side of the check recovers the model's own PSF σ (FWHM = 2.355 σ) through `envelope`."""
+    pytest.importorskip("pymust")  # the probe's pitch and frequency come from pymust.getparam
     from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
 
     setup = pc.ScanSetup()

@@ -152,7 +152,7 @@ def _rf_window(probe: Probe, xs: np.ndarray, zs: np.ndarray, rc: np.ndarray) -> 
     pm, param = _pymust(), probe.param
     t_lo, t_hi, pulse = _echo_window(probe, xs, zs)
     edge = 0.5 * (param.Nelements - 1) * param.pitch  # outermost element centre
-    far = np.sqrt(np.max((np.abs(xs) + edge) ** 2 + zs**2))  # as SIMUS sets its frequency step
+    far = np.sqrt(np.max((np.abs(xs) + edge) ** 2 + zs**2))  # SIMUS's own maxD, which sets its default step
     default_period = 2.0 * (2.0 * (far + pulse * param.c) / param.c + float(np.nanmax(probe.delays)))
     options = pm.utils.Options()
     options.ElementSplitting = 1
