@@ -33,7 +33,7 @@ from usvs.imaging.bmode import (
     tissue_speckle,
 )
 from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals
-from usvs.imaging.medium import preset_frequency_mhz, scanner_defaults
+from usvs.imaging.medium import CALCIFICATION, Inclusion, preset_frequency_mhz, scanner_defaults
 from usvs.imaging.speckle import TissueSpeckle
 from usvs.scene.schema import BMode
 
@@ -412,6 +412,20 @@ def test_scanner_presets_follow_the_depth():
     assert fixed.shape == (50, 100)
 
 
+def test_a_scene_image_follows_its_probe():
+    """A B-mode scene without image fields images the probe's field of view with the preset for its depth:
+    a 15 cm deep probe gets 3.5 MHz and 0.4 mm pixels; the field of view is the probe's."""
+    from usvs.resources import SCENES_DIR
+    from usvs.scene import load_scene
+
+    scene = load_scene(SCENES_DIR / "tiny" / "ellipsoid_short.yaml",
+                       {"imaging.mode": "bmode", "probe.image_width_m": 0.06, "probe.image_depth_m": 0.15})
+    params = scene.bmode_params()
+    assert (params.frequency_mhz, params.pixel_size_m, params.shape) == (3.5, 4e-4, (375, 150))
+    assert scene.field_of_view_m == pytest.approx((0.06, 0.15))
+    assert params.medium_speckle and params.focus_m == pytest.approx(0.075)
+
+
 def test_every_loop_of_a_section_is_imaged_holes_included():
     """A section of several loops (a sequence of sections): each loop is organ, a hole inside a loop (a
     clockwise loop) is medium again: the even–odd rule over all loops, as `inside_mask` of each."""
@@ -427,6 +441,61 @@ def test_every_loop_of_a_section_is_imaged_holes_included():
     assert np.mean(env[ring] ** 2) == pytest.approx(1.0, rel=0.2)
     assert np.mean(env[island] ** 2) == pytest.approx(1.0, rel=0.3)
     assert np.mean(env[inner] ** 2) < 1e-3  # water inside the hole
+
+
+def test_inclusions_echo_attenuate_and_shadow_like_their_materials():
+    """Other structures in tissue (before TGC): a vessel is anechoic and, attenuating less than the tissue,
+    brightens what lies below it (enhancement); a calcification shadows what lies below it."""
+    params = BmodeParams(**{**TISSUE.__dict__, "frequency_mhz": 5.0, "medium_attenuation_db_cm_mhz": 0.7,
+                            "shadowing": True})
+    field = tissue_speckle(params, 8)
+    sMo = pose()
+    vessel = cut(np.array([0.002, 0.002, 0.002]), translated(sMo, (-0.006, -0.008, 0.0)))  # 6 mm deep
+    stone = cut(np.array([0.002, 0.002, 0.002]), translated(sMo, (0.006, -0.008, 0.0)))
+    tall = Inclusion(echo_db=None, attenuation_db_cm_mhz=0.0, impedance_mrayl=1.45)  # no wall: the medium's Z
+    env = raw_envelope(None, sMo, params, field, inclusions=[(vessel, tall), (stone, CALCIFICATION)])
+    I = env**2
+    u = lambda x: int(round(x / params.pixel_size_m + (params.width_px - 1) / 2))  # noqa: E731
+    below = slice(60, 130)  # 12–26 mm deep
+    lumen = interior(inside_mask(vessel.contour, params), 2)
+    tissue_db = 10 * np.log10(I[below, u(-0.001):u(0.001)].mean())
+    beside_db = 10 * np.log10(I[20:40, u(-0.001):u(0.001)].mean())  # the tissue at the lumen's depths
+    assert 10 * np.log10(I[lumen].mean()) < beside_db - 20  # anechoic lumen (the PSF tails of the tissue)
+    enhanced = 10 * np.log10(I[below, u(-0.007):u(-0.005)].mean())
+    shadowed = 10 * np.log10(I[below, u(0.005):u(0.007)].mean())
+    # 4 mm of lumen at 0 instead of 0.7 dB/cm/MHz at 5 MHz: +2.8 dB below it; the stone: −(R² and 5 dB/cm/MHz)
+    chord_cm = (np.sqrt(3.0) + 2.0 * np.pi / 3.0) / 10.0  # mean chord of the 2 mm circle over the ±1 mm columns
+    assert enhanced - tissue_db == pytest.approx(2.0 * 0.7 * 5.0 * chord_cm, abs=1.5)
+    assert shadowed < tissue_db - 10
+
+
+def test_scene_structures_are_imaged_and_only_in_bmode(tmp_path):
+    """``imaging.structures``: a calcification beside the egg of bmode_short shows in the sensor's image (its
+    bright wall), the contour is still the egg's; a geometric scene refuses structures (one line, the field)."""
+    from usvs.geometry import inverse as inv
+    from usvs.imaging.organs import build_organ_mesh
+    from usvs.imaging.sensors import BmodeImaging
+    from usvs.resources import SCENES_DIR
+    from usvs.scene import SceneError, load_scene
+
+    path = SCENES_DIR / "tiny" / "bmode_short.yaml"
+    plain = load_scene(path)
+    oMs = plain.desired.pose.matrix()
+    centre = (oMs @ [0.012, 0.008, 0.0, 1.0])[:3]  # in the desired image, beside the egg
+    stone = {"shape": "sphere", "radius_m": 0.002, "material": "calcification",
+             "pose": {"position_m": [float(c) for c in centre]}}
+    scene = load_scene(path, {"imaging.structures": [stone]})
+    mesh = build_organ_mesh(scene.organ)
+    images = [BmodeImaging.from_scene(sc, mesh, np.random.default_rng(0), False).observe(inv(oMs))
+              for sc in (plain, scene)]
+    params = scene.bmode_params()
+    u, v = probe_to_pixel(np.array([0.012, 0.008]), params).round().astype(int)
+    patch = (slice(v - 8, v + 8), slice(u - 8, u + 8))
+    assert images[1].image[patch].max() > 200 and images[0].image[patch].max() < 100
+    np.testing.assert_allclose(images[1].contour.mean(axis=0), images[0].contour.mean(axis=0), atol=2e-4)
+    with pytest.raises(SceneError) as info:
+        load_scene(SCENES_DIR / "tiny" / "ellipsoid_short.yaml", {"imaging.structures": [stone]})
+    assert info.value.field == "imaging.structures"
 
 
 def test_params_are_validated():
