@@ -14,10 +14,10 @@ delay-and-sum receive (`pymust.dasmtx`, dynamic focusing at f-number `rx_fnumber
 sub-aperture) of the SIMUS RF, I/Q-demodulated by `pymust.rf2iq`. The array is uniform, so the line at
 lateral position x is the centred line of the medium shifted by −x: every line uses the same delays and
 the same DAS matrix. SIMUS runs in 2-D (no elevation: the 3-D SIMUS is not ported), without attenuation.
-Two speed-ups, both exact up to rounding: SIMUS's spectra are taken at a coarser frequency step (the RF
+Two speed-ups: SIMUS's spectra are taken at a coarser frequency step (the RF
 is periodic in time with period 1/df; the step keeps that period ≥ 1.25 × the echo window, which is
-then synthesised from the spectra, `_rf_window`), and each speckle line only simulates the scatterers
-within `speckle_beam_m` of it.
+then synthesised from the spectra, `_rf_window`: exact), and each speckle line only simulates the
+scatterers within `speckle_beam_m` of it (0.6 % rms change of the envelope at 1.2 mm, docs/validation.md).
 
 usvs side (`usvs.imaging.bmode`, public API only): `envelope` of a section (a rectangle; no wall echo,
 noise, attenuation, texture or TGC) with the same transmit set through the model's fields (`usvs_transmit`:
