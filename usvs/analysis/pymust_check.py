@@ -12,8 +12,8 @@ PyMUST side (physics): a line-by-line scan, as on a scanner. Each image line is 
 the active sub-aperture (`ScanSetup.elements` elements, focus at `focus_m` on the line) and a
 delay-and-sum receive (`pymust.dasmtx`, dynamic focusing at f-number `rx_fnumber`, within the same
 sub-aperture) of the SIMUS RF, I/Q-demodulated by `pymust.rf2iq`. The array is uniform, so the line at
-lateral position x is the centred line of the medium shifted by −x: every line uses the same delays and
-the same DAS matrix. SIMUS runs in 2-D (no elevation: the 3-D SIMUS is not ported), without attenuation.
+lateral position x is the centred line of the medium shifted by −x: every line uses the same transmit delays and
+the same receive beamforming. SIMUS runs in 2-D (no elevation: the 3-D SIMUS is not ported), without attenuation.
 Two speed-ups: SIMUS's spectra are taken at a coarser frequency step (the RF
 is periodic in time with period 1/df; the step keeps that period ≥ 1.25 × the echo window, which is
 then synthesised from the spectra, `_rf_window`: exact), and each speckle line only simulates the
