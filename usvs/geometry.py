@@ -18,7 +18,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 #: Largest |(R·Rᵀ − I)_ij| for which a matrix is taken as a rotation as is (scipy's own test is as
 #: strict off the diagonal and looser on it); beyond it the conversions defer to scipy.
@@ -113,7 +112,7 @@ def twist_log(T: np.ndarray) -> np.ndarray:
     if _is_rotation(rows):
         wx, wy, wz = _rotvec_from_quat(*_quat_xyzw_from_rows(rows))
     else:
-        wx, wy, wz = Rotation.from_matrix(T[:3, :3]).as_rotvec().tolist()
+        wx, wy, wz = _scipy_rotation().from_matrix(T[:3, :3]).as_rotvec().tolist()
     theta2 = wx * wx + wy * wy + wz * wz
     if theta2 < _SMALL_ANGLE * _SMALL_ANGLE:
         D = 1.0 / 12.0 + theta2 / 720.0
@@ -147,7 +146,7 @@ def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
         x, y, z, w = _quat_xyzw_from_rows(rows)
         angle = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(w))
     else:
-        angle = float(np.linalg.norm(Rotation.from_matrix(dR).as_rotvec()))
+        angle = float(np.linalg.norm(_scipy_rotation().from_matrix(dR).as_rotvec()))
     return math.dist(T_a[:3, 3].tolist(), T_b[:3, 3].tolist()), angle
 
 
@@ -161,17 +160,26 @@ def matrix_from_quat_wxyz(q) -> np.ndarray:
     """(3, 3) rotation matrix from a wxyz quaternion (MuJoCo, mink); q need not be normalised."""
     q = np.asarray(q, dtype=float)
     if q.shape != (4,):
-        return Rotation.from_quat(q, scalar_first=True).as_matrix()
+        return _scipy_rotation().from_quat(q, scalar_first=True).as_matrix()
     w, x, y, z = q.tolist()
     norm = math.sqrt(w * w + x * x + y * y + z * z)
     if not norm > 0.0:  # also NaN: let scipy raise its error
-        return Rotation.from_quat(q, scalar_first=True).as_matrix()
+        return _scipy_rotation().from_quat(q, scalar_first=True).as_matrix()
     return np.array(_matrix_rows_from_quat(x / norm, y / norm, z / norm, w / norm))
 
 
 def quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (4,) in xyzw order (Rerun) from a (3, 3) rotation matrix."""
     return np.array(_unit_quat_xyzw(R))
+
+
+def _scipy_rotation():
+    """scipy's ``Rotation`` class, imported on first use: the general fallback of the kernels below (a
+    non-rotation matrix, a batch, a zero quaternion), so that ``import usvs.geometry`` (and the scene
+    schema that uses it) does not pay scipy.spatial's import, a large share of the time to the first frame."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
 
 
 # ---------------------------------------------------------------------- scalar kernels (plain floats)
@@ -216,7 +224,7 @@ def _unit_quat_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
     R = np.asarray(R, dtype=float)
     rows = tuple(R.ravel().tolist()) if R.shape == (3, 3) else ()
     if len(rows) != 9 or not _is_rotation(rows):
-        return tuple(Rotation.from_matrix(R).as_quat().tolist())
+        return tuple(_scipy_rotation().from_matrix(R).as_quat().tolist())
     x, y, z, w = _quat_xyzw_from_rows(rows)
     norm = math.sqrt(x * x + y * y + z * z + w * w)
     return x / norm, y / norm, z / norm, w / norm

@@ -21,16 +21,8 @@ Regenerate the JSON schema and the field table of docs/scenes.md with
 
 from __future__ import annotations
 
-from usvs.scene.cli import main
-from usvs.scene.docs import (
-    DOCS_PATH,
-    REPO_ROOT,
-    SCHEMA_PATH,
-    docs_with_table,
-    scene_json_schema,
-    scene_reference_table,
-    schema_text,
-)
+import importlib
+
 from usvs.scene.errors import SceneError
 from usvs.scene.loader import default_scene_path, load_scene, parse_yaml_value
 from usvs.scene.schema import (
@@ -84,3 +76,24 @@ __all__ = [
     "scene_reference_table",
     "schema_text",
 ]
+
+#: Names imported on first use: the JSON schema, the docs table and the command line (pydantic's schema
+#: generation and argparse) are not needed to load and run a scene.
+_LAZY = {
+    "main": "usvs.scene.cli",
+    **{name: "usvs.scene.docs" for name in ("DOCS_PATH", "REPO_ROOT", "SCHEMA_PATH", "docs_with_table",
+                                           "scene_json_schema", "scene_reference_table", "schema_text")},
+}
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'usvs.scene' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
