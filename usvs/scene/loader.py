@@ -225,10 +225,29 @@ def _read_text(file: Path, shown: str) -> str:
     return text
 
 
+#: Parsed documents by their text (most recent last), at most `_PARSED_CACHE_SIZE`: a sweep loads the same
+#: scene file for each of its trials with other overrides, and PyYAML's pure-Python parser is most of the time
+#: `load_scene` takes. Keyed by the whole text (read each time, a few kB), so an edited file is parsed again.
+_PARSED: dict[str, Any] = {}
+_PARSED_CACHE_SIZE = 16
+
+
+def _parse_yaml_cached(text: str) -> Any:
+    """``yaml.load(text)`` with the scene loader, through `_PARSED`; a fresh deep copy each call (callers change
+    the document). Errors are not cached: a bad file is parsed, and refused, each time."""
+    data = _PARSED.pop(text, None)
+    if data is None:
+        data = yaml.load(text, Loader=_SceneLoader)  # noqa: S506 (a SafeLoader subclass)
+        while len(_PARSED) >= _PARSED_CACHE_SIZE:
+            del _PARSED[next(iter(_PARSED))]
+    _PARSED[text] = data
+    return copy.deepcopy(data)
+
+
 def _read_yaml(file: Path, shown: str) -> dict:
     text = _read_text(file, shown)
     try:
-        data = yaml.load(text, Loader=_SceneLoader)  # noqa: S506 (a SafeLoader subclass)
+        data = _parse_yaml_cached(text)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
