@@ -5,6 +5,7 @@ synthetic frames that were logged."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from collections import defaultdict
 from pathlib import Path
 
@@ -553,3 +554,22 @@ def test_the_interaction_error_panel_is_there_exactly_when_the_run_records_the_e
     titles = [c["ViewBlueprint:display_name"][0] for c in stored_blueprint(path).values()
               if "ViewBlueprint:display_name" in c]
     assert any("error vs exact L" in t for t in titles) == scored
+
+
+def test_the_recording_is_the_same_whenever_the_buffer_is_sent(model, recording, tmp_path):
+    """Sending the buffered columns after every frame, or only on close, writes the same rows (entities,
+    components, times, values) as the module fixture's send every 7 frames; each path row is the path so far."""
+    _, frames, states, got = recording
+    every = dict(flush_every=1, flush_interval_s=0.0)
+    for name, kwargs in {"every frame": every, "on close": dict(flush_every=10**6, flush_interval_s=1e9)}.items():
+        path = tmp_path / f"{name.replace(' ', '_')}.rrd"
+        write_recording(model, path, frames, states, **kwargs)
+        other = read_back(path)
+        assert other.keys() == got.keys(), name
+        for entity, comps in got.items():
+            if entity != "__properties":
+                assert dict(other[entity]) == dict(comps), (name, entity)
+    paths = [np.asarray(strips[0]) for _, strips in got[PROBE_PATH]["LineStrips3D:strips"]]
+    assert len(paths) >= 2 and [len(p) for p in paths] == list(range(2, len(paths) + 2))
+    for shorter, longer in itertools.pairwise(paths):
+        np.testing.assert_array_equal(longer[:-1], shorter)

@@ -21,6 +21,7 @@ Its titles name the run's L̂ model, feature set and imaging mode (`usvs.output.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -419,23 +420,33 @@ class _ColumnBuffer:
     in one call per entity.
 
     Logging a row through `rr.log` costs 40–180 µs (most of it argument conversion); appending
-    here costs ~1–2 µs and a column send of n rows costs about one `rr.log`. Non-finite scalar
-    rows are dropped (a gap in the plot); a None batch row is an empty row (nothing drawn).
+    here costs ~1 µs (values are kept as given and converted once per send) and a column send of n
+    rows costs about one `rr.log`. Non-finite scalar rows are dropped at the send (a gap in the plot);
+    a None batch row is an empty row (nothing drawn).
     """
 
     def __init__(self) -> None:
-        self._scalars: dict[str, tuple[list[int], list[np.ndarray]]] = {}
+        self._scalars: dict[str, tuple[list[int], list]] = {}
+        self._bodies: tuple[list[str], list[int], list[np.ndarray], list[np.ndarray]] | None = None
         self._poses: dict[str, tuple[list[int], list[np.ndarray], list[np.ndarray], bool]] = {}
         self._batches: dict[str, tuple[str, list[int], list[np.ndarray | None]]] = {}
 
     def scalar(self, entity: str, t: int, value) -> None:
-        """One row of scalars (a float or a (k,) array: k series on the entity)."""
-        value = np.atleast_1d(np.asarray(value, float))
-        if not np.all(np.isfinite(value)):
-            return
+        """One row of scalars (a float, None for no value, or a (k,) array: k series on the entity; the
+        same k on every row of an entity). The value is not copied: pass a fresh one."""
         times, rows = self._scalars.setdefault(entity, ([], []))
         times.append(t)
         rows.append(value)
+
+    def bodies(self, entities: list[str], t: int, translations: np.ndarray, quats_xyzw: np.ndarray) -> None:
+        """One pose row for each of several entities (the same list on every call): translations (b, 3) and
+        quaternions (b, 4) xyzw, row k for entities[k]; the arrays are kept, not copied: pass fresh ones."""
+        if self._bodies is None:
+            self._bodies = (entities, [], [], [])
+        _, times, trans, quats = self._bodies
+        times.append(t)
+        trans.append(translations)
+        quats.append(quats_xyzw)
 
     def pose(self, entity: str, t: int, translation, quat_xyzw=None, rotation=None) -> None:
         """One pose row: translation (3,) with either a quaternion (4,) xyzw or a (3, 3) matrix."""
@@ -454,9 +465,13 @@ class _ColumnBuffer:
     def send(self, rec: rr.RecordingStream) -> None:
         """Send every buffered row and empty the buffer."""
         for entity, (times, rows) in self._scalars.items():
-            if times:
+            values = np.asarray(rows, float).reshape(len(rows), -1)
+            finite = np.isfinite(values).all(axis=1)
+            if finite.any():
+                times = [t for t, keep in zip(times, finite.tolist(), strict=True) if keep]
                 rec.send_columns(entity, indexes=[_time_column(times)],
-                                 columns=rr.Scalars.columns(scalars=np.asarray(rows)))
+                                 columns=rr.Scalars.columns(scalars=values[finite]))
+        self._send_bodies(rec)
         for entity, (times, trans, rots, use_quat) in self._poses.items():
             if times:
                 rotation = {"quaternion": np.asarray(rots)} if use_quat else {"mat3x3": np.asarray(rots)}
@@ -475,6 +490,42 @@ class _ColumnBuffer:
         self._scalars.clear()
         self._poses.clear()
         self._batches.clear()
+
+    def _send_bodies(self, rec: rr.RecordingStream) -> None:
+        """The rows of `bodies`, one column send per entity (as `pose` rows would be)."""
+        if self._bodies is None or not self._bodies[1]:
+            return
+        entities, times, trans, quats = self._bodies
+        trans_all, quats_all = np.asarray(trans, float), np.asarray(quats, float)  # (n, b, 3), (n, b, 4)
+        index = [_time_column(times)]
+        for k, entity in enumerate(entities):
+            rec.send_columns(entity, indexes=index, columns=rr.Transform3D.columns(
+                translation=np.ascontiguousarray(trans_all[:, k]), quaternion=np.ascontiguousarray(quats_all[:, k])))
+        times.clear()
+        trans.clear()
+        quats.clear()
+
+
+class _GrowingPoints:
+    """A growing list of 3D points stored as float32 (a line strip as Rerun stores it): appending is O(1)
+    amortised and `points` is a view of the points so far, which later appends never change."""
+
+    def __init__(self) -> None:
+        self._points = np.empty((64, 3), np.float32)
+        self._n = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def append(self, point: np.ndarray) -> None:
+        if self._n == len(self._points):  # a new, larger array: views of the old one stay valid
+            self._points = np.concatenate([self._points, np.empty_like(self._points)])
+        self._points[self._n] = point
+        self._n += 1
+
+    def points(self) -> np.ndarray:
+        """(n, 3) float32 view of the points so far."""
+        return self._points[: self._n]
 
 
 def _checked_arguments(image_width_m: float, image_depth_m: float, contour_star: np.ndarray) -> np.ndarray:
@@ -518,8 +569,10 @@ class Recorder:
             this much since the last one (keeps the per-frame path log short).
         image_jpeg_quality: JPEG-compress B-mode images at this quality (1–100); None logs raw
             pixels.
-        flush_every: send the buffered poses and time series every this many frames (a live
-            viewer lags by as much); everything is sent on `close`.
+        flush_every, flush_interval_s: send the buffered poses, contours, probe path and time series when this many
+            frames are buffered or this many wall seconds passed since the last send, whichever comes first (a live
+            viewer lags by as much); everything is sent on `close`. A send costs ~0.2–0.4 ms per entity (two dozen
+            entities) whatever its number of rows, so sending rarely is what makes recording cheap.
         spawn: also stream to a Rerun viewer spawned for the purpose (needs the ``rerun``
             executable and a display). Off by default: the recorder is headless.
         application_id: Rerun application id.
@@ -548,7 +601,8 @@ class Recorder:
         joint_names: Sequence[str] | None = None,
         path_resolution_m: float = 5e-4,
         image_jpeg_quality: int | None = None,
-        flush_every: int = 50,
+        flush_every: int = 500,
+        flush_interval_s: float = 0.5,
         spawn: bool = False,
         application_id: str = "usvs",
         feature_set: FeatureSet | None = None,
@@ -566,11 +620,14 @@ class Recorder:
         self._jpeg_quality = image_jpeg_quality
         self._closed = False
         self._flush_every = max(1, int(flush_every))
+        self._flush_interval_s = float(flush_interval_s)
+        self._next_send = time.perf_counter() + self._flush_interval_s
         self._frames_buffered = 0
         self._buffer = _ColumnBuffer()
         self._image_placed = False
         self._last_wMo: np.ndarray | None = None
-        self._path_points: list[np.ndarray] = []
+        self._path = _GrowingPoints()
+        self._path_last: np.ndarray | None = None
         feature_set = feature_set or PaperFeatures()
         self._error_series = error_series(feature_set)
         self._centroid_index = _centroid_index(feature_set.names)
@@ -643,6 +700,9 @@ class Recorder:
                 log(entity, rr.Transform3D(translation=data0.xpos[b], mat3x3=data0.xmat[b].reshape(3, 3)),
                     static=True)
         self._moving_ids = np.array([b for b, _ in self._moving_bodies], int)
+        self._moving_entities = [entity for _, entity in self._moving_bodies]
+        # (b, 4) index of MuJoCo's xquat rows in Rerun's xyzw order (wxyz → xyzw)
+        self._moving_quat_index = (self._moving_ids[:, None], np.array([1, 2, 3, 0]))
 
     def _log_static_scene(self, organ_mesh: trimesh.Trimesh, contour_star: np.ndarray,
                           s_star: np.ndarray, wMs_star: np.ndarray | None) -> None:
@@ -730,8 +790,8 @@ class Recorder:
         """Log one image frame at ``sim_time = rec.t``: body poses from `data` (xpos, xquat),
         probe and organ poses, contours, image, probe path and the time series.
 
-        Poses, contours and scalars are buffered and sent as columns every `flush_every` frames
-        and on `close`; images and the probe path are logged at once.
+        Poses, contours, the probe path and scalars are buffered and sent as columns (every `flush_every`
+        frames or `flush_interval_s` wall seconds, and on `close`); images are logged at once.
         """
         if self._closed:
             raise RecordError(f"recorder for {self.path} is closed")
@@ -741,27 +801,28 @@ class Recorder:
         self._log_section(rec, t)
         self._log_series(rec, t)
         self._frames_buffered += 1
-        if self._frames_buffered >= self._flush_every:
+        now = time.perf_counter()
+        if self._frames_buffered >= self._flush_every or now >= self._next_send:
             self._buffer.send(self._rec)
             self._frames_buffered = 0
+            self._next_send = now + self._flush_interval_s
 
     def _log_poses(self, rec: FrameRecord, data: mujoco.MjData, t: int) -> None:
         """Robot bodies (MuJoCo wxyz → Rerun xyzw), probe, organ (when it moved) and the probe path."""
         buf = self._buffer
-        if len(self._moving_ids):
-            pos = data.xpos[self._moving_ids]
-            quat = data.xquat[self._moving_ids][:, [1, 2, 3, 0]]
-            for k, (_, entity) in enumerate(self._moving_bodies):
-                buf.pose(entity, t, pos[k], quat[k])
+        if len(self._moving_ids):  # fancy indexing copies: the buffer may keep these arrays
+            buf.bodies(self._moving_entities, t, data.xpos[self._moving_ids], data.xquat[self._moving_quat_index])
         buf.pose(PROBE, t, rec.wMs[:3, 3], None, rec.wMs[:3, :3])
         if self._last_wMo is None or not np.array_equal(rec.wMo, self._last_wMo):
             buf.pose(ORGAN, t, rec.wMo[:3, 3], None, rec.wMo[:3, :3])
             self._last_wMo = np.array(rec.wMo, float)
-        origin = np.asarray(rec.wMs[:3, 3], float)
-        if not self._path_points or np.linalg.norm(origin - self._path_points[-1]) >= self._path_resolution:
-            self._path_points.append(origin.copy())
-            if len(self._path_points) >= 2:
-                self._rec.log(PROBE_PATH, rr.LineStrips3D([np.asarray(self._path_points, np.float32)]))
+        origin = np.array(rec.wMs[:3, 3], float)
+        last = self._path_last
+        if last is None or np.linalg.norm(origin - last) >= self._path_resolution:
+            self._path_last = origin
+            self._path.append(origin)
+            if len(self._path) >= 2:  # the whole path so far, each time it grows
+                buf.batch(PROBE_PATH, t, "strips3", self._path.points())
 
     def _log_section(self, rec: FrameRecord, t: int) -> None:
         """The contour (3D and image plane), its centroid and the B-mode image, when the frame has them."""
