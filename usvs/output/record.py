@@ -29,6 +29,7 @@ from types import TracebackType
 
 import mujoco
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 import trimesh
@@ -406,6 +407,24 @@ _BATCH_KINDS = {
 }
 
 
+#: Rerun's Arrow types of a batch of 3D and 2D line strips (list of fixed-size lists of float32).
+_STRIP_ARROW_TYPES = {
+    "strips3": rr.components.LineStrip3DBatch([np.zeros((2, 3), np.float32)]).as_arrow_array().type,
+    "strips2": rr.components.LineStrip2DBatch([np.zeros((2, 2), np.float32)]).as_arrow_array().type,
+}
+
+
+def _strips_arrow(strips: list[np.ndarray], kind: str) -> pa.ListArray:
+    """Line strips (each (n_i, d), d = 3 for ``strips3`` or 2 for ``strips2``) as one Arrow array of Rerun's line
+    strip type, in float32: the array Rerun itself builds, strip by strip in Python (~50 µs a strip), at once."""
+    arrow_type = _STRIP_ARROW_TYPES[kind]
+    points = np.concatenate([np.asarray(s, np.float32) for s in strips]).reshape(-1)
+    offsets = np.zeros(len(strips) + 1, np.int32)
+    np.cumsum([len(s) for s in strips], out=offsets[1:])
+    inner = pa.FixedSizeListArray.from_arrays(pa.array(points, pa.float32()), type=arrow_type.value_type)
+    return pa.ListArray.from_arrays(pa.array(offsets), inner, type=arrow_type)
+
+
 def _nanos(t: float) -> int:
     """Seconds → integer nanoseconds, rounded as `rr.set_time` rounds."""
     return round(1e9 * float(t))
@@ -485,6 +504,8 @@ class _ColumnBuffer:
             values = items if items else np.zeros(empty_shape, np.float32)
             if kind == "points2" and items:
                 values = np.asarray(items, np.float32)
+            elif kind in _STRIP_ARROW_TYPES and items:
+                values = _strips_arrow(items, kind)
             columns = archetype.columns(**{field: values}).partition([0 if r is None else 1 for r in rows])
             rec.send_columns(entity, indexes=[_time_column(times)], columns=columns)
         self._scalars.clear()
