@@ -4,7 +4,7 @@ First, ratios to the physics floor, measured in this process (`usvs.analysis.loo
 bare Python loop of ``mj_step`` on the arm's MJCF (2 ms steps) against the default loop without and with
 recording, egg_bmode and heart_bmode (CPU time per simulated second, best of ``--ratio-repeats``: the
 machine is shared; real-time factors from the median wall time), and the time to the first frame of
-``python -m usvs.run`` in a fresh process.
+``python -m usvs.run`` in a fresh process (median of ``--first-frame-runs``).
 
 Stages (median over repeats of the mean of many calls, µs), on the default scene
 `usvs/scenes/ellipsoid_exact.yaml` at its initial joint angles (the section at the desired pose of each
@@ -28,7 +28,7 @@ OpenCV runs single-threaded (`cv2.setNumThreads(1)`). The machine is shared: com
 run, not absolute times across runs.
 
     python benchmarks/speed.py [--repeats 5] [--loop-repeats 9] [--duration 10] [--bmode-duration 4]
-                               [--ratio-repeats 3] [--ratios-only] [--results DIR]
+                               [--ratio-repeats 3] [--ratios-only] [--first-frame-runs 5] [--results DIR]
 
 Prints the tables and writes speed.json in the results folder (default benchmarks/results here).
 """
@@ -36,6 +36,7 @@ Prints the tables and writes speed.json in the results folder (default benchmark
 from __future__ import annotations
 
 import argparse
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -43,7 +44,7 @@ from pathlib import Path
 import cv2
 
 from usvs.analysis.instrument import instrumented_run, where_the_time_goes
-from usvs.analysis.loop_timing import DEFAULT_SCENE, floor_ratios, loop_configs, loop_timings
+from usvs.analysis.loop_timing import DEFAULT_SCENE, floor_ratios, loop_configs, loop_timings, time_to_first_frame
 from usvs.analysis.stage_timing import stage_timings
 from usvs.analysis.timing import add_results_option, print_table, write_results
 from usvs.scene import load_scene
@@ -92,10 +93,19 @@ def print_ratios(ratios: dict) -> None:
             print(f"  {name:<30}{r['sim_time_s']:>6.2f}{r['cpu_s_per_sim_s'] * 1e3:>14.1f}{r['floor_ratio']:>9.1f}"
                   f"{r['realtime_factor']:>12.1f}×{r['realtime_factor_cpu']:>7.1f}×")
     first = ratios["time to first frame"]
-    print(f"  time to first frame (python -m usvs.run --no-record): {first['first_frame_s']:.2f} s (interpreter and "
-          f"CLI imports {first['startup_s']:.2f}, scene {first['scene_s']:.2f}, simulation imports "
-          f"{first['imports_s']:.2f}, build {first['build_s']:.2f})")
+    print(f"  time to first frame (python -m usvs.run --no-record, median of {first['runs']}; min "
+          f"{first['first_frame_s_min']:.2f} s): {first['first_frame_s']:.2f} s (interpreter and CLI imports "
+          f"{first['startup_s']:.2f}, scene {first['scene_s']:.2f}, simulation imports {first['imports_s']:.2f}, "
+          f"build {first['build_s']:.2f})")
     print()
+
+
+def first_frame_median(tmp: Path, first: dict, runs: int) -> dict:
+    """The time to the first frame as the median (each stage and the sum) of `first` (a `time_to_first_frame`)
+    and runs − 1 more fresh processes, with the fastest run's sum (one process is at the mercy of the load)."""
+    samples = [first] + [time_to_first_frame(tmp) for _ in range(runs - 1)]
+    median = {key: statistics.median(s[key] for s in samples) for key in first}
+    return median | {"runs": len(samples), "first_frame_s_min": min(s["first_frame_s"] for s in samples)}
 
 
 def print_stages(rows: dict[str, dict], facts: dict, scene_name: str) -> None:
@@ -115,6 +125,8 @@ def main() -> None:
     parser.add_argument("--bmode-duration", type=float, default=4.0, help="simulated seconds per B-mode run")
     parser.add_argument("--ratio-repeats", type=int, default=3, help="repeats of each floor-ratio run (best CPU)")
     parser.add_argument("--ratios-only", action="store_true", help="only the ratios to the physics floor")
+    parser.add_argument("--first-frame-runs", type=int, default=5,
+                        help="fresh processes timed to their first frame (median)")
     add_results_option(parser)
     args = parser.parse_args()
     cv2.setNumThreads(1)
@@ -125,6 +137,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="usvs_speed_") as tmpdir:
         tmp = Path(tmpdir)
         ratios = floor_ratios(tmp, args.duration, args.bmode_duration, args.ratio_repeats)
+        ratios["time to first frame"] = first_frame_median(tmp, ratios["time to first frame"],
+                                                           max(1, args.first_frame_runs))
         print_ratios(ratios)
         if args.ratios_only:
             print("wrote", write_results("speed", {"floor_ratios": ratios, "duration_s": args.duration}, args.results))
