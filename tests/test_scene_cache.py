@@ -31,7 +31,7 @@ def test_a_sweeps_records_are_those_of_parsing_each_trials_scene_afresh():
         loader._PARSED.clear()  # every trial parses its file, as before the cache
         cold.append(_without_timings(run_trial(spec, config)))
     warm = [_without_timings(run_trial(spec, config)) for spec in specs]
-    assert all(r["status"] not in ("exception", None) for r in cold)
+    assert all(r["valid"] and r["frames"] > 1 for r in cold)  # real runs, not refusals
     assert warm == cold
 
 
