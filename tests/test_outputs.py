@@ -239,6 +239,17 @@ def _wait_for(path: Path, proc: subprocess.Popen, bound_s: float = 120) -> None:
         time.sleep(0.1)
 
 
+def _wait_for_growth(path: Path, proc: subprocess.Popen, bound_s: float = 120) -> None:
+    """Until the recording at `path` has grown twice past its first size (the run sends frames), or the process
+    ends (a failure)."""
+    deadline, sizes = time.monotonic() + bound_s, {path.stat().st_size}
+    while len(sizes) < 3:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the run never logged frames"
+        time.sleep(0.1)
+        sizes.add(path.stat().st_size)
+
+
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
 def test_signal_mid_run_closes_the_recording_and_claims_no_success(tmp_path, signum):
     out = tmp_path / "out"
@@ -249,7 +260,7 @@ def test_signal_mid_run_closes_the_recording_and_claims_no_success(tmp_path, sig
         second = usvs_run(TINY, "--out", out, *FAST)
         assert second.returncode == 2 and "another usvs run" in one_line(second)
         assert (out / temp_name("recording.rrd")).exists() and proc.poll() is None
-    time.sleep(1.0)  # let it log some frames
+    _wait_for_growth(out / temp_name("recording.rrd"), proc)  # frames logged and sent
     proc.send_signal(signum)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signum, stderr

@@ -19,6 +19,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from usvs.geometry import make_pose
+from usvs.output.interrupts import interrupt
 from usvs.output.record import (
     CLOSE_UP_MARGIN,
     CONDITION,
@@ -47,6 +48,7 @@ from usvs.output.record import (
     TWIST_MEAS_LINEAR,
     Recorder,
     RecordError,
+    _ColumnBuffer,
     bmode_image_transform,
     bmode_pixel_to_plane,
     close_up,
@@ -573,3 +575,36 @@ def test_the_recording_is_the_same_whenever_the_buffer_is_sent(model, recording,
     assert len(paths) >= 2 and [len(p) for p in paths] == list(range(2, len(paths) + 2))
     for shorter, longer in itertools.pairwise(paths):
         np.testing.assert_array_equal(longer[:-1], shorter)
+
+
+class _Interrupted(KeyboardInterrupt):
+    pass
+
+
+class _CountingStream:
+    """Stands in for the Rerun stream at `send_columns` only: counts rows per entity; on its first call it
+    delivers an interruption as the CLI's signal handler does (`usvs.output.interrupts.interrupt`)."""
+
+    def __init__(self) -> None:
+        self.rows: dict[str, int] = {}
+
+    def send_columns(self, entity, indexes, columns) -> None:
+        if not self.rows:
+            interrupt(_Interrupted())
+        self.rows[entity] = self.rows.get(entity, 0) + len(indexes[0].as_arrow_array())
+
+
+def test_a_signal_during_the_column_send_is_raised_after_it_and_no_row_is_sent_twice():
+    """A signal landing inside `send` used to leave the buffer half sent and not emptied: closing the recording
+    sent those rows again (a recording with more error-norm rows than frames)."""
+    buffer, stream = _ColumnBuffer(), _CountingStream()
+    for k in range(5):
+        buffer.scalar("errors/norm", k, float(k))
+        buffer.scalar("errors/xg", k, float(k))
+    with pytest.raises(_Interrupted):
+        buffer.send(stream)
+    assert stream.rows == {"errors/norm": 5, "errors/xg": 5}  # the send went on to its end
+    buffer.send(stream)  # what close() does next: nothing left to send
+    assert stream.rows == {"errors/norm": 5, "errors/xg": 5}
+    with pytest.raises(_Interrupted):  # outside a send, an interruption is raised at once
+        interrupt(_Interrupted())

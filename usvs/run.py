@@ -36,6 +36,7 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 import yaml  # noqa: E402  (after the environment MuJoCo reads at import)
 
 from usvs.output.files import OutputError, RunFolder, new_run_folder, write_latest  # noqa: E402
+from usvs.output.interrupts import interrupt  # noqa: E402
 from usvs.output.provenance import Timings, provenance  # noqa: E402
 from usvs.scene import Scene, SceneError, default_scene_path, load_scene, parse_yaml_value  # noqa: E402
 
@@ -64,7 +65,7 @@ class Interrupted(KeyboardInterrupt):
 def _interrupt(signum: int, _frame) -> None:
     for sig in HANDLED_SIGNALS:  # a second signal ends the process at once
         signal.signal(sig, signal.SIG_DFL)
-    raise Interrupted(signum)
+    interrupt(Interrupted(signum))  # at once, or after the recorder's send in progress (usvs.output.interrupts)
 
 
 @contextmanager

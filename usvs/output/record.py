@@ -36,6 +36,7 @@ import trimesh
 
 from usvs.geometry import matrix_from_quat_wxyz
 from usvs.imaging.bmode import pixel_to_plane
+from usvs.output.interrupts import uninterrupted
 from usvs.output.report import RunLabel
 from usvs.sim.trace import FrameRecord
 from usvs.sim.world import ORGAN_BODY
@@ -482,7 +483,12 @@ class _ColumnBuffer:
         rows.append(item)
 
     def send(self, rec: rr.RecordingStream) -> None:
-        """Send every buffered row and empty the buffer."""
+        """Send every buffered row and empty the buffer, whole: a signal arriving meanwhile is raised after it
+        (sent half and kept, the rows would be sent again on close)."""
+        with uninterrupted():
+            self._send(rec)
+
+    def _send(self, rec: rr.RecordingStream) -> None:
         for entity, (times, rows) in self._scalars.items():
             values = np.asarray(rows, float).reshape(len(rows), -1)
             finite = np.isfinite(values).all(axis=1)
