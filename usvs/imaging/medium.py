@@ -19,9 +19,12 @@ the probe's. Any field the scene sets wins.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
+
+if TYPE_CHECKING:  # trimesh (with scipy.spatial) is imported where a structure is meshed, not with the scene
+    import trimesh
 
 PRESETS: dict[str, dict[str, float | bool]] = {
     "soft_tissue": {"medium_speckle": True, "medium_echo_db": -5.0, "medium_attenuation_db_cm_mhz": 0.6,
@@ -94,6 +97,8 @@ def structure_mesh(shape: str, radius_m: float, length_m: float, pose: np.ndarra
     Raises:
         ValueError: an unknown shape.
     """
+    import trimesh.creation
+
     if shape == "sphere":
         mesh = trimesh.creation.icosphere(subdivisions=3, radius=radius_m)
     elif shape == "tube":
