@@ -19,7 +19,7 @@ stays fast.
 
 from __future__ import annotations
 
-import importlib
+from usvs.lazy import lazy_attributes
 
 __version__ = "0.1.0"
 
@@ -51,14 +51,4 @@ _EXPORTS = {
 __all__ = ["__version__", *_EXPORTS]
 
 
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'usvs' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(__all__)
+__getattr__, __dir__ = lazy_attributes(__name__, _EXPORTS, __all__)

@@ -21,8 +21,7 @@ Regenerate the JSON schema and the field table of docs/scenes.md with
 
 from __future__ import annotations
 
-import importlib
-
+from usvs.lazy import lazy_attributes
 from usvs.scene.errors import SceneError
 from usvs.scene.loader import default_scene_path, load_scene, parse_yaml_value
 from usvs.scene.schema import (
@@ -86,14 +85,4 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'usvs.scene' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY, __all__)
