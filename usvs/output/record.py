@@ -659,23 +659,28 @@ class Recorder:
         self._error_series = error_series(feature_set)
         self._centroid_index = _centroid_index(feature_set.names)
 
-        self._rec = rr.RecordingStream(application_id, send_properties=True)
-        self._rec.set_log_time_enabled(False)
-        self._rec.set_log_tick_enabled(False)
         eye = self._close_up(organ_mesh, wMo, wMs_star)
         blueprint = make_blueprint(self._width, self._depth, feature_set, label=label,
                                    interaction_error=interaction_error, bmode=self._bmode is not None, eye=eye)
-        if spawn:
-            self._rec.spawn(connect=False)
-            self._rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(self.path)))
-        else:
-            self._rec.save(self.path)
-        self._rec.send_blueprint(blueprint)
-        self._rec.send_recording_name(_recording_name(scene_name, label))
-
+        self._rec = self._open_stream(application_id, spawn, blueprint, _recording_name(scene_name, label))
         self._log_robot_static()
         self._log_static_scene(organ_mesh, contour_star, np.asarray(s_star, float), wMs_star)
         self._log_series_styles(joint_names)
+
+    def _open_stream(self, application_id: str, spawn: bool, blueprint, name: str) -> rr.RecordingStream:
+        """The Rerun stream on sim_time only, saving to `self.path` (and to a spawned viewer with `spawn`), with
+        the blueprint and the recording's name sent."""
+        rec = rr.RecordingStream(application_id, send_properties=True)
+        rec.set_log_time_enabled(False)
+        rec.set_log_tick_enabled(False)
+        if spawn:
+            rec.spawn(connect=False)
+            rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(self.path)))
+        else:
+            rec.save(self.path)
+        rec.send_blueprint(blueprint)
+        rec.send_recording_name(name)
+        return rec
 
     # ----------------------------------------------------------------------------- static
 
