@@ -62,22 +62,24 @@ def value_noise(seed: int, q: np.ndarray, spacing_m: float) -> np.ndarray:
     x = np.asarray(q, float) / spacing_m
     base = np.floor(x).astype(np.int64)
     t = x - base
-    lo = base.min(axis=0)
-    shape = base.max(axis=0) - lo + 2
+    columns = np.ascontiguousarray(base.T)  # a reduction over axis 0 of (n, 3) is ~30x slower than per column
+    lo = np.array([c.min() for c in columns])
+    shape = np.array([c.max() for c in columns]) - lo + 2
     limits.check(float(np.prod(shape.astype(float))), "speckle_elements", what="texture lattice nodes",
                  hint="use a larger imaging.bmode.texture_scale_m", field="imaging.bmode.texture_scale_m")
     nodes = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), axis=-1).reshape(-1, 3) + lo
     u = _uniform(block_keys(seed, nodes), 2)
     values = np.sqrt(-2.0 * np.log(u[:, 0])) * np.cos(2.0 * np.pi * u[:, 1])
     strides = (int(shape[1] * shape[2]), int(shape[2]), 1)
-    index = (base - lo) @ np.array(strides)
-    weights = (1.0 - t, t)  # per axis, for the corner offsets 0 and 1
+    index = (columns[0] - lo[0]) * strides[0] + (columns[1] - lo[1]) * strides[1] + (columns[2] - lo[2])
+    t = np.ascontiguousarray(t.T)
+    weights = (1.0 - t, t)  # per axis (rows), for the corner offsets 0 and 1
     out = np.zeros(len(x))
     for i in (0, 1):
         for j in (0, 1):
-            wij = weights[i][:, 0] * weights[j][:, 1]
+            wij = weights[i][0] * weights[j][1]
             for k in (0, 1):
-                out += np.take(values, index + (i * strides[0] + j * strides[1] + k)) * (wij * weights[k][:, 2])
+                out += np.take(values, index + (i * strides[0] + j * strides[1] + k)) * (wij * weights[k][2])
     return (out * (1.5**1.5)).astype(np.float32)
 
 
