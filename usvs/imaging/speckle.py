@@ -233,22 +233,21 @@ class TissueSpeckle:
         if half_rows is not None or fraction_rows is not None:
             n_rows = len(half_rows if half_rows is not None else fraction_rows)
             row = np.clip(np.round(centres[:, 1]).astype(np.intp), 0, n_rows - 1)
-        local = np.full(len(ijk), half_thickness)  # the slab half-thickness any row of a block may use
         if half_rows is not None:  # blocks beyond the local slab
-            local = _window_max(half_rows, reach)[row]
-            near = np.abs(centres[:, 2]) < local + r[2]
-            ijk, centres, row, local = ijk[near], centres[near], row[near], local[near]
+            near = np.abs(centres[:, 2]) < _window_max(half_rows, reach)[row] + r[2]
+            ijk, centres, row = ijk[near], centres[near], row[near]
         if region is not None:  # blocks away from where points are wanted
             i = np.clip(np.round(centres[:, 1]).astype(np.intp), 0, region.shape[0] - 1)
             j = np.clip(np.round(centres[:, 0]).astype(np.intp), 0, region.shape[1] - 1)
             wanted = region[i, j]
-            ijk, centres, local = ijk[wanted], centres[wanted], local[wanted]
+            ijk, centres = ijk[wanted], centres[wanted]
             row = None if row is None else row[wanted]
         slots = self._fetch(ijk)
         kept = np.full(len(slots), M, np.intp)
         if fraction_rows is not None:  # the members any row of the block may keep
             kept = np.clip(np.ceil(_window_max(fraction_rows, reach)[row] * M).astype(np.intp), 1, M)
-        flat, member = self._near_members(slots, kept, affine, local)
+        member = np.arange(int(kept.sum())) - np.repeat(np.cumsum(kept) - kept, kept)
+        flat = np.repeat(slots * M, kept) + member
         A = np.take(self._amplitudes, flat)  # np.take / np.compress: several times faster than fancy indexing
         P = np.asarray(affine[:, :3], np.float32) @ np.take(self._positions, flat, axis=1)
         P += np.asarray(affine[:, 3:], np.float32)
@@ -266,28 +265,6 @@ class TissueSpeckle:
         own = np.take(count, (P[1] + np.float32(0.5)).astype(np.intp), mode="clip")  # P[1] > −½: rounds
         keep &= member < own
         return np.compress(keep, P, axis=1), np.compress(keep, A) * np.sqrt(np.float32(M) / np.compress(keep, own))
-
-    def _near_members(self, slots: np.ndarray, kept: np.ndarray, affine: np.ndarray,
-                      half_thickness: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pool indices (n,) of the first kept[b] members of the blocks b in `slots` that may lie in the slab
-        |c| < half_thickness[b], in block then member order, and their member numbers (n,).
-
-        A superset test: c from one row of the affine in float32 (rounded differently from the matrix product
-        `slab` applies next) against the half-thickness widened by 0.1 % and 1 µm, so the exact tests that
-        follow see every scatterer they would keep (the same points, bit for bit); whole blocks are read
-        (contiguous in the pool) and only the few near the plane go through the full map."""
-        M = self.per_block
-        pool = self._positions.reshape(3, -1, M)
-        r, t = np.asarray(affine[2, :3], np.float32), np.float32(affine[2, 3])
-        c = np.full(len(slots) * M, t, np.float32)
-        for axis in range(3):  # whole blocks, row by row: contiguous copies
-            c += pool[axis].take(slots, axis=0).reshape(-1) * r[axis]
-        wanted = np.abs(c.reshape(-1, M)) < (1.001 * half_thickness + 1e-6).astype(np.float32)[:, None]
-        if np.any(kept < M):
-            wanted &= np.arange(M) < kept[:, None]
-        index = np.flatnonzero(wanted)
-        member = index % M
-        return np.take(slots, index // M) * M + member, member
 
     def _blocks(self, affine: np.ndarray, half_thickness: float, box) -> np.ndarray:
         """(n, 3) indices of the blocks whose cube may meet the slab and box, budget-checked, and their centres
