@@ -59,7 +59,7 @@ from scipy.ndimage import gaussian_filter1d
 from usvs import limits
 from usvs.imaging.beam import axial_sigma_m, display_sigma, elevation_sigma_m, lateral_sigma_m
 from usvs.imaging.medium import reflection_coefficient
-from usvs.imaging.speckle import TissueSpeckle, value_noise
+from usvs.imaging.speckle import TissueSpeckle, affine_map, value_noise
 
 #: White level of the log compression, in dB above the tissue speckle rms at gain_db = 0.
 WHITE_DB = 20.0
@@ -409,18 +409,17 @@ class SpeckleField:
             coordinates (3, n) float32 (a, b, c) and amplitudes (n,) complex64.
         """
         M = np.asarray(affine, np.float32)
-        R, t = M[:, :3], M[:, 3:]
         a0, a1, b0, b1 = box
-        r = 0.5 * self.cell_m * np.abs(R).sum(axis=1)  # half extent of a cell along each output axis
-        near = np.flatnonzero(np.abs(R[2] @ self._centres + t[2]) < half_thickness + r[2])
-        c = R[:2] @ self._centres[:, near] + t[:2]
+        r = 0.5 * self.cell_m * np.abs(M[:, :3]).sum(axis=1)  # half extent of a cell along each output axis
+        near = np.flatnonzero(np.abs(affine_map(M[2:], self._centres)[0]) < half_thickness + r[2])
+        c = affine_map(M[:2], self._centres[:, near])
         ok = (c[0] > a0 - r[0]) & (c[0] < a1 + r[0]) & (c[1] > b0 - r[1]) & (c[1] < b1 + r[1])
         cells, c = near[ok], c[:, ok]
         if region is not None:
             i = np.clip((c[1] + np.float32(0.5)).astype(np.intp), 0, region.shape[0] - 1)
             j = np.clip((c[0] + np.float32(0.5)).astype(np.intp), 0, region.shape[1] - 1)
             cells = cells[region[i, j]]
-        P = R @ self._positions[:, cells].reshape(3, -1) + t
+        P = affine_map(M, self._positions[:, cells].reshape(3, -1))
         m = np.abs(P[2]) < half_thickness
         return P[:, m], self._amplitudes[cells].reshape(-1)[m]
 

@@ -83,6 +83,26 @@ def value_noise(seed: int, q: np.ndarray, spacing_m: float) -> np.ndarray:
     return (out * (1.5**1.5)).astype(np.float32)
 
 
+#: Columns per matrix product of `affine_map`: 3·3·n below OpenBLAS's threading threshold (3·3·n < 2^18).
+_MAP_COLUMNS = 16384
+
+
+def affine_map(affine: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(k, n) float32 affine(points) = affine[:, :3] @ points + affine[:, 3:], the map (k, 4) applied to points
+    (3, n) float32 in float32, in blocks of `_MAP_COLUMNS` columns.
+
+    The blocks keep each product single-threaded: a 3 × 3 × n product threaded by OpenBLAS costs several
+    times the CPU of one thread (the threads wait for each other on a shared machine). Every column is the
+    same dot product whatever the blocking or the threads, so the result is the one of a single product."""
+    R, t = np.asarray(affine[:, :3], np.float32), np.asarray(affine[:, 3:], np.float32)
+    out = np.empty((R.shape[0], points.shape[1]), np.float32)
+    for start in range(0, points.shape[1], _MAP_COLUMNS):
+        block = slice(start, start + _MAP_COLUMNS)
+        np.matmul(R, points[:, block], out=out[:, block])
+    out += t
+    return out
+
+
 def _window_max(table: np.ndarray, reach: int) -> np.ndarray:
     """Running maximum of a 1D table over ±reach entries (edges repeated)."""
     padded = np.pad(np.asarray(table), reach, mode="edge")
@@ -249,8 +269,7 @@ class TissueSpeckle:
         member = np.arange(int(kept.sum())) - np.repeat(np.cumsum(kept) - kept, kept)
         flat = np.repeat(slots * M, kept) + member
         A = np.take(self._amplitudes, flat)  # np.take / np.compress: several times faster than fancy indexing
-        P = np.asarray(affine[:, :3], np.float32) @ np.take(self._positions, flat, axis=1)
-        P += np.asarray(affine[:, 3:], np.float32)
+        P = affine_map(affine, np.take(self._positions, flat, axis=1))
         a0, a1, b0, b1 = box
         keep = (P[0] > a0) & (P[0] < a1) & (P[1] > b0) & (P[1] < b1)
         if half_rows is None:
