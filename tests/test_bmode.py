@@ -34,7 +34,7 @@ from usvs.imaging.bmode import (
 )
 from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals
 from usvs.imaging.medium import CALCIFICATION, Inclusion, preset_frequency_mhz, scanner_defaults
-from usvs.imaging.speckle import TissueSpeckle
+from usvs.imaging.speckle import TissueSpeckle, affine_map, value_noise
 from usvs.scene.schema import BMode
 
 AXES = np.array([0.0056, 0.008, 0.0165])  # the paper's egg-shaped phantom, estimated (section IV-B)
@@ -216,6 +216,34 @@ def test_on_demand_blocks_do_not_depend_on_the_cache_or_the_request_order():
     assert density == pytest.approx(big.density_per_m3, rel=0.1)
     P3, _ = TissueSpeckle(6, 4e9).slab(affine, 0.001, box)
     assert not np.array_equal(np.sort(P3[0]), np.sort(P1[0]))
+
+
+def test_affine_map_in_blocks_equals_one_product():
+    """The blocked map (single-threaded products) gives bit for bit the single product R·X + t."""
+    rng = np.random.default_rng(4)
+    points = rng.uniform(-0.05, 0.05, (3, 3 * 16384 + 17)).astype(np.float32)
+    affine = np.hstack([Rotation.from_rotvec((0.3, -0.8, 0.2)).as_matrix() * 5000.0, [[40.0], [-3.0], [0.01]]])
+    R, t = affine[:, :3].astype(np.float32), affine[:, 3:].astype(np.float32)
+    np.testing.assert_array_equal(affine_map(affine, points), R @ points + t)
+
+
+def test_value_noise_interpolates_the_hashed_lattice():
+    """value_noise is the trilinear interpolation of the unit normals hashed from each node's own index: a
+    reference that hashes the 8 corners of every point directly (no shared lattice) agrees."""
+    from usvs.imaging.speckle import _uniform, block_keys
+
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-0.03, 0.04, (500, 3))
+    spacing = 0.006
+    x = q / spacing
+    base = np.floor(x).astype(np.int64)
+    t = x - base
+    expected = np.zeros(len(q))
+    for corner in np.ndindex(2, 2, 2):
+        u = _uniform(block_keys(9, base + np.array(corner)), 2)
+        value = np.sqrt(-2.0 * np.log(u[:, 0])) * np.cos(2.0 * np.pi * u[:, 1])
+        expected += value * np.prod(np.where(np.array(corner) == 1, t, 1.0 - t), axis=1)
+    np.testing.assert_allclose(value_noise(9, q, spacing), expected * 1.5**1.5, rtol=1e-6, atol=1e-6)
 
 
 def test_speckle_budget_refuses_before_allocating():

@@ -409,10 +409,11 @@ class SpeckleField:
             coordinates (3, n) float32 (a, b, c) and amplitudes (n,) complex64.
         """
         M = np.asarray(affine, np.float32)
+        R, t = M[:, :3], M[:, 3:]
         a0, a1, b0, b1 = box
-        r = 0.5 * self.cell_m * np.abs(M[:, :3]).sum(axis=1)  # half extent of a cell along each output axis
-        near = np.flatnonzero(np.abs(affine_map(M[2:], self._centres)[0]) < half_thickness + r[2])
-        c = affine_map(M[:2], self._centres[:, near])
+        r = 0.5 * self.cell_m * np.abs(R).sum(axis=1)  # half extent of a cell along each output axis
+        near = np.flatnonzero(np.abs(R[2] @ self._centres + t[2]) < half_thickness + r[2])
+        c = R[:2] @ self._centres[:, near] + t[:2]
         ok = (c[0] > a0 - r[0]) & (c[0] < a1 + r[0]) & (c[1] > b0 - r[1]) & (c[1] < b1 + r[1])
         cells, c = near[ok], c[:, ok]
         if region is not None:

@@ -16,6 +16,7 @@ Each request is checked against the budget (`usvs.limits.SPECKLE_ELEMENTS`) befo
 from __future__ import annotations
 
 import numpy as np
+from scipy.ndimage import maximum_filter1d
 
 from usvs import limits
 
@@ -88,12 +89,14 @@ _MAP_COLUMNS = 16384
 
 
 def affine_map(affine: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(k, n) float32 affine(points) = affine[:, :3] @ points + affine[:, 3:], the map (k, 4) applied to points
+    """(3, n) float32 affine(points) = affine[:, :3] @ points + affine[:, 3:], the map (3, 4) applied to points
     (3, n) float32 in float32, in blocks of `_MAP_COLUMNS` columns.
 
     The blocks keep each product single-threaded: a 3 × 3 × n product threaded by OpenBLAS costs several
-    times the CPU of one thread (the threads wait for each other on a shared machine). Every column is the
-    same dot product whatever the blocking or the threads, so the result is the one of a single product."""
+    times the CPU of one thread (the threads wait for each other on a shared machine). Each column of a
+    3 × 3 matrix product (gemm) is the same dot product whatever the blocking or the threads, so the result
+    is bit for bit the single product's (tests/test_bmode.py); not so for a single row (gemv's rounding
+    depends on n), hence (3, 4) maps only."""
     R, t = np.asarray(affine[:, :3], np.float32), np.asarray(affine[:, 3:], np.float32)
     out = np.empty((R.shape[0], points.shape[1]), np.float32)
     for start in range(0, points.shape[1], _MAP_COLUMNS):
@@ -105,8 +108,7 @@ def affine_map(affine: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 def _window_max(table: np.ndarray, reach: int) -> np.ndarray:
     """Running maximum of a 1D table over ±reach entries (edges repeated)."""
-    padded = np.pad(np.asarray(table), reach, mode="edge")
-    return np.lib.stride_tricks.sliding_window_view(padded, 2 * reach + 1).max(axis=1)
+    return maximum_filter1d(np.asarray(table), 2 * reach + 1, mode="nearest")
 
 
 class TissueSpeckle:
