@@ -59,7 +59,7 @@ from scipy.ndimage import gaussian_filter1d
 from usvs import limits
 from usvs.imaging.beam import axial_sigma_m, display_sigma, elevation_sigma_m, lateral_sigma_m
 from usvs.imaging.medium import reflection_coefficient
-from usvs.imaging.speckle import TissueSpeckle, value_noise
+from usvs.imaging.speckle import TissueSpeckle, affine_map, value_noise
 
 #: White level of the log compression, in dB above the tissue speckle rms at gain_db = 0.
 WHITE_DB = 20.0
@@ -420,7 +420,7 @@ class SpeckleField:
             i = np.clip((c[1] + np.float32(0.5)).astype(np.intp), 0, region.shape[0] - 1)
             j = np.clip((c[0] + np.float32(0.5)).astype(np.intp), 0, region.shape[1] - 1)
             cells = cells[region[i, j]]
-        P = R @ self._positions[:, cells].reshape(3, -1) + t
+        P = affine_map(M, self._positions[:, cells].reshape(3, -1))
         m = np.abs(P[2]) < half_thickness
         return P[:, m], self._amplitudes[cells].reshape(-1)[m]
 

@@ -16,6 +16,7 @@ Each request is checked against the budget (`usvs.limits.SPECKLE_ELEMENTS`) befo
 from __future__ import annotations
 
 import numpy as np
+from scipy.ndimage import maximum_filter1d
 
 from usvs import limits
 
@@ -62,29 +63,52 @@ def value_noise(seed: int, q: np.ndarray, spacing_m: float) -> np.ndarray:
     x = np.asarray(q, float) / spacing_m
     base = np.floor(x).astype(np.int64)
     t = x - base
-    lo = base.min(axis=0)
-    shape = base.max(axis=0) - lo + 2
+    columns = np.ascontiguousarray(base.T)  # a reduction over axis 0 of (n, 3) is ~30x slower than per column
+    lo = np.array([c.min() for c in columns])
+    shape = np.array([c.max() for c in columns]) - lo + 2
     limits.check(float(np.prod(shape.astype(float))), "speckle_elements", what="texture lattice nodes",
                  hint="use a larger imaging.bmode.texture_scale_m", field="imaging.bmode.texture_scale_m")
     nodes = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), axis=-1).reshape(-1, 3) + lo
     u = _uniform(block_keys(seed, nodes), 2)
     values = np.sqrt(-2.0 * np.log(u[:, 0])) * np.cos(2.0 * np.pi * u[:, 1])
     strides = (int(shape[1] * shape[2]), int(shape[2]), 1)
-    index = (base - lo) @ np.array(strides)
-    weights = (1.0 - t, t)  # per axis, for the corner offsets 0 and 1
+    index = (columns[0] - lo[0]) * strides[0] + (columns[1] - lo[1]) * strides[1] + (columns[2] - lo[2])
+    t = np.ascontiguousarray(t.T)
+    weights = (1.0 - t, t)  # per axis (rows), for the corner offsets 0 and 1
     out = np.zeros(len(x))
     for i in (0, 1):
         for j in (0, 1):
-            wij = weights[i][:, 0] * weights[j][:, 1]
+            wij = weights[i][0] * weights[j][1]
             for k in (0, 1):
-                out += np.take(values, index + (i * strides[0] + j * strides[1] + k)) * (wij * weights[k][:, 2])
+                out += np.take(values, index + (i * strides[0] + j * strides[1] + k)) * (wij * weights[k][2])
     return (out * (1.5**1.5)).astype(np.float32)
+
+
+#: Columns per matrix product of `affine_map`: 3·3·n below OpenBLAS's threading threshold (3·3·n < 2^18).
+_MAP_COLUMNS = 16384
+
+
+def affine_map(affine: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(3, n) float32 affine(points) = affine[:, :3] @ points + affine[:, 3:], the map (3, 4) applied to points
+    (3, n) float32 in float32, in blocks of `_MAP_COLUMNS` columns.
+
+    The blocks keep each product single-threaded: a 3 × 3 × n product threaded by OpenBLAS costs several
+    times the CPU of one thread (the threads wait for each other on a shared machine). Each column of a
+    3 × 3 matrix product (gemm) is the same dot product whatever the blocking or the threads, so the result
+    is bit for bit the single product's (tests/test_bmode.py); not so for a single row (gemv's rounding
+    depends on n), hence (3, 4) maps only."""
+    R, t = np.asarray(affine[:, :3], np.float32), np.asarray(affine[:, 3:], np.float32)
+    out = np.empty((R.shape[0], points.shape[1]), np.float32)
+    for start in range(0, points.shape[1], _MAP_COLUMNS):
+        block = slice(start, start + _MAP_COLUMNS)
+        np.matmul(R, points[:, block], out=out[:, block])
+    out += t
+    return out
 
 
 def _window_max(table: np.ndarray, reach: int) -> np.ndarray:
     """Running maximum of a 1D table over ±reach entries (edges repeated)."""
-    padded = np.pad(np.asarray(table), reach, mode="edge")
-    return np.lib.stride_tricks.sliding_window_view(padded, 2 * reach + 1).max(axis=1)
+    return maximum_filter1d(np.asarray(table), 2 * reach + 1, mode="nearest")
 
 
 class TissueSpeckle:
@@ -247,8 +271,7 @@ class TissueSpeckle:
         member = np.arange(int(kept.sum())) - np.repeat(np.cumsum(kept) - kept, kept)
         flat = np.repeat(slots * M, kept) + member
         A = np.take(self._amplitudes, flat)  # np.take / np.compress: several times faster than fancy indexing
-        P = np.asarray(affine[:, :3], np.float32) @ np.take(self._positions, flat, axis=1)
-        P += np.asarray(affine[:, 3:], np.float32)
+        P = affine_map(affine, np.take(self._positions, flat, axis=1))
         a0, a1, b0, b1 = box
         keep = (P[0] > a0) & (P[0] < a1) & (P[1] > b0) & (P[1] < b1)
         if half_rows is None:
