@@ -247,23 +247,8 @@ class TissueSpeckle:
             usvs.limits.BudgetError: the blocks to visit hold more than `max_elements` scatterers.
         """
         affine = np.asarray(affine, float)
-        ijk, centres = self._blocks(affine, half_thickness, box)
+        ijk, row, reach = self._visited_blocks(affine, half_thickness, box, region, fraction_rows, half_rows)
         M = self.per_block
-        r = 0.5 * self.block_m * np.abs(affine[:, :3]).sum(axis=1)  # reach of a block along a, b, c
-        reach = int(np.ceil(r[1])) + 1
-        row = None
-        if half_rows is not None or fraction_rows is not None:
-            n_rows = len(half_rows if half_rows is not None else fraction_rows)
-            row = np.clip(np.round(centres[:, 1]).astype(np.intp), 0, n_rows - 1)
-        if half_rows is not None:  # blocks beyond the local slab
-            near = np.abs(centres[:, 2]) < _window_max(half_rows, reach)[row] + r[2]
-            ijk, centres, row = ijk[near], centres[near], row[near]
-        if region is not None:  # blocks away from where points are wanted
-            i = np.clip(np.round(centres[:, 1]).astype(np.intp), 0, region.shape[0] - 1)
-            j = np.clip(np.round(centres[:, 0]).astype(np.intp), 0, region.shape[1] - 1)
-            wanted = region[i, j]
-            ijk, centres = ijk[wanted], centres[wanted]
-            row = None if row is None else row[wanted]
         slots = self._fetch(ijk)
         kept = np.full(len(slots), M, np.intp)
         if fraction_rows is not None:  # the members any row of the block may keep
@@ -286,6 +271,29 @@ class TissueSpeckle:
         own = np.take(count, (P[1] + np.float32(0.5)).astype(np.intp), mode="clip")  # P[1] > −½: rounds
         keep &= member < own
         return np.compress(keep, P, axis=1), np.compress(keep, A) * np.sqrt(np.float32(M) / np.compress(keep, own))
+
+    def _visited_blocks(self, affine: np.ndarray, half_thickness: float, box, region, fraction_rows,
+                        half_rows) -> tuple[np.ndarray, np.ndarray | None, int]:
+        """The blocks `slab` visits (arguments as there): block indices ijk (n, 3), each block's row over b
+        (n,) (None without row tables) and a block's reach along b in rows; blocks beyond the local slab
+        (`half_rows`) and away from `region` are dropped."""
+        ijk, centres = self._blocks(affine, half_thickness, box)
+        r = 0.5 * self.block_m * np.abs(affine[:, :3]).sum(axis=1)  # reach of a block along a, b, c
+        reach = int(np.ceil(r[1])) + 1
+        row = None
+        if half_rows is not None or fraction_rows is not None:
+            n_rows = len(half_rows if half_rows is not None else fraction_rows)
+            row = np.clip(np.round(centres[:, 1]).astype(np.intp), 0, n_rows - 1)
+        if half_rows is not None:  # blocks beyond the local slab
+            near = np.abs(centres[:, 2]) < _window_max(half_rows, reach)[row] + r[2]
+            ijk, centres, row = ijk[near], centres[near], row[near]
+        if region is not None:  # blocks away from where points are wanted
+            i = np.clip(np.round(centres[:, 1]).astype(np.intp), 0, region.shape[0] - 1)
+            j = np.clip(np.round(centres[:, 0]).astype(np.intp), 0, region.shape[1] - 1)
+            wanted = region[i, j]
+            ijk = ijk[wanted]
+            row = None if row is None else row[wanted]
+        return ijk, row, reach
 
     def _blocks(self, affine: np.ndarray, half_thickness: float, box) -> np.ndarray:
         """(n, 3) indices of the blocks whose cube may meet the slab and box, budget-checked, and their centres
