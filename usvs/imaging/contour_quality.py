@@ -32,19 +32,33 @@ class ContourQuality(NamedTuple):
     self_intersecting: bool
 
 
+def _overlapping_x(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j) of the boxes [lo, hi] (n, 2) whose x intervals overlap, each unordered pair once
+    (a sweep: boxes sorted by lo_x; box a meets the later boxes whose lo_x is at most its hi_x)."""
+    order = np.argsort(lo[:, 0], kind="stable")
+    x0 = lo[order, 0]
+    end = np.searchsorted(x0, hi[order, 0], side="right")
+    count = np.maximum(end - np.arange(1, len(x0) + 1), 0)
+    a = np.repeat(np.arange(len(x0)), count)
+    b = a + 1 + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    return order[a], order[b]
+
+
 def self_intersects(P: np.ndarray) -> bool:
     """Whether two non-adjacent segments P[i] → P[i+1] of the closed polyline P (n, 2) properly cross.
 
-    All pairs at once (n ≤ a few thousand points): the segments' bounding boxes, then the signs of the four
-    orientation determinants; touching end points of neighbouring segments do not count."""
+    The pairs whose bounding boxes overlap (a sweep along x, `_overlapping_x`: short segments meet few others),
+    then the signs of the four orientation determinants; touching end points of neighbouring segments do not
+    count."""
     P = np.asarray(P, float)
     n = len(P)
     if n < 4:
         return False
     A, B = P, np.roll(P, -1, axis=0)
     lo, hi = np.minimum(A, B), np.maximum(A, B)
-    i, j = np.triu_indices(n, k=2)
-    keep = (j - i) != n - 1  # the first and last segments share P[0]
+    i, j = _overlapping_x(lo, hi)
+    gap = np.abs(i - j)
+    keep = (gap > 1) & (gap != n - 1)  # neighbours share an end point (the first and last segments P[0])
     i, j = i[keep], j[keep]
     boxes = np.all((lo[i] <= hi[j]) & (lo[j] <= hi[i]), axis=1)
     i, j = i[boxes], j[boxes]

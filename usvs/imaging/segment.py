@@ -291,23 +291,24 @@ def _smooth_path(cost: np.ndarray, stiffness: float) -> np.ndarray:
     h = n // 2
     tiled = np.concatenate([cost[n - h:], cost, cost[:h]]).astype(np.float32)
     S = _PATH_STEP
-    penalty = (np.float32(stiffness) * np.arange(-S, S + 1, dtype=np.float32) ** 2)[None, :]
+    penalty = (np.float32(stiffness) * np.arange(-S, S + 1, dtype=np.float32) ** 2)[:, None]
     padded = np.full(K + 2 * S, np.inf, np.float32)
-    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * S + 1)  # (K, 2S+1): total[k − S … k + S]
-    back = np.empty((len(tiled), K), np.intp)
-    rows = np.arange(K)
-    total = tiled[0]
-    for i in range(1, len(tiled)):
-        padded[S:S + K] = total
-        options = windows + penalty
-        arg = options.argmin(axis=1)
-        back[i] = arg - S  # predecessor k + back
-        total = tiled[i] + options[rows, arg]
-    k = np.empty(len(tiled), np.intp)
-    k[-1] = int(np.argmin(total))
-    for i in range(len(tiled) - 1, 0, -1):
-        k[i - 1] = k[i] + back[i, k[i]]
-    return k[h:h + n]
+    shifted = np.lib.stride_tricks.sliding_window_view(padded, K)  # (2S+1, K): row s is total[k − S + s]
+    options = np.empty((len(tiled), 2 * S + 1, K), np.float32)
+    best = np.empty(K, np.float32)
+    total = padded[S:S + K]  # the running optimum, written in place into the padded row
+    total[:] = tiled[0]
+    for row, cost_row in zip(options[1:], tiled[1:], strict=True):
+        np.add(shifted, penalty, out=row)
+        np.minimum.reduce(row, axis=0, out=best)
+        np.add(cost_row, best, out=total)
+    back = (options[h + 1:].argmin(axis=1) - S).tolist()  # predecessor k + back, from point h on
+    k = int(np.argmin(total))
+    path = [k]
+    for step in reversed(back):
+        k += step[k]
+        path.append(k)
+    return np.array(path[::-1][:n], np.intp)
 
 
 def _fit_edges(prof: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, sigma: np.ndarray,
