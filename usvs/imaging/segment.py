@@ -332,10 +332,13 @@ def _fit_edges(prof: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndar
     js = js[(js - half >= 1) & (js + half <= m - 2)]
     gain = (np.float32(10.0) ** ((c_in - c_out) / np.float32(10.0)) - np.float32(1.0))[:, None]
     sse = inside[:, js - half - 1] + outside[:, js + half + 1]
-    for o in range(-half, half + 1):  # the samples near t: the PSF-blurred step
-        model = c_out[:, None] + np.float32(10.0) * np.log10(
-            np.maximum(1.0 + gain * ndtr(-o * step / sigma[:, None]), 1e-6))
-        sse += np.clip(prof[:, js + o] - model, -bound, bound) ** 2
+    o = np.arange(-half, half + 1)
+    model = c_out[:, None] + np.float32(10.0) * np.log10(  # (n, 2·half + 1): the PSF-blurred step near t
+        np.maximum(1.0 + gain * ndtr((-o * step).astype(np.float32)[None, :] / sigma[:, None]), 1e-6))
+    near = np.lib.stride_tricks.sliding_window_view(prof, 2 * half + 1, axis=1)[:, js - half]  # (n, J, 2·half+1)
+    squares = np.clip(near - model[:, None, :], -bound[:, :, None], bound[:, :, None]) ** 2
+    for k in range(2 * half + 1):  # summed in the order of the offsets
+        sse += squares[:, :, k]
     noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / _CORRELATED_SAMPLES)
     path = _smooth_path(sse / noise, stiffness) if stiffness > 0 else np.argmin(sse, axis=1)
     k = np.clip(path, 1, len(js) - 2)
