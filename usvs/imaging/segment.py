@@ -279,7 +279,8 @@ def _band_means(prof: np.ndarray, d: np.ndarray, edge: np.ndarray, gap: float, w
     outer = (rel >= gap) & (rel <= gap + width)
     c_in = (prof * inner).sum(axis=1) / np.maximum(inner.sum(axis=1), 1)
     c_out = (prof * outer).sum(axis=1) / np.maximum(outer.sum(axis=1), 1)
-    return _circular_smooth(c_in, sigma), _circular_smooth(c_out, sigma)
+    both = _circular_smooth(np.stack([c_in, c_out], axis=1), sigma)  # one filter call, the same per column
+    return both[:, 0], both[:, 1]
 
 
 def _smooth_path(cost: np.ndarray, stiffness: float) -> np.ndarray:
