@@ -292,17 +292,19 @@ def _smooth_path(cost: np.ndarray, stiffness: float) -> np.ndarray:
     h = n // 2
     tiled = np.concatenate([cost[n - h:], cost, cost[:h]]).astype(np.float32)
     S = _PATH_STEP
-    penalty = (np.float32(stiffness) * np.arange(-S, S + 1, dtype=np.float32) ** 2)[:, None]
+    steps = np.arange(-S, S + 1, dtype=np.float32)
+    penalty = np.repeat((np.float32(stiffness) * steps**2)[:, None], K, axis=1)  # (2S+1, K), not broadcast: faster
     padded = np.full(K + 2 * S, np.inf, np.float32)
     shifted = np.lib.stride_tricks.sliding_window_view(padded, K)  # (2S+1, K): row s is total[k − S + s]
     options = np.empty((len(tiled), 2 * S + 1, K), np.float32)
     best = np.empty(K, np.float32)
     total = padded[S:S + K]  # the running optimum, written in place into the padded row
     total[:] = tiled[0]
+    add, least = np.add, np.minimum.reduce  # positional out: the loop is per-call overhead
     for row, cost_row in zip(options[1:], tiled[1:], strict=True):
-        np.add(shifted, penalty, out=row)
-        np.minimum.reduce(row, axis=0, out=best)
-        np.add(cost_row, best, out=total)
+        add(shifted, penalty, row)
+        least(row, 0, None, best)
+        add(cost_row, best, total)
     back = (options[h + 1:].argmin(axis=1) - S).tolist()  # predecessor k + back, from point h on
     k = int(np.argmin(total))
     path = [k]
@@ -337,9 +339,12 @@ def _fit_edges(prof: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndar
     model = c_out[:, None] + np.float32(10.0) * np.log10(  # (n, 2·half + 1): the PSF-blurred step near t
         np.maximum(1.0 + gain * ndtr((-o * step).astype(np.float32)[None, :] / sigma[:, None]), 1e-6))
     near = np.lib.stride_tricks.sliding_window_view(prof, 2 * half + 1, axis=1)[:, js - half]  # (n, J, 2·half+1)
-    squares = np.clip(near - model[:, None, :], -bound[:, :, None], bound[:, :, None]) ** 2
-    for k in range(2 * half + 1):  # summed in the order of the offsets
-        sse += squares[:, :, k]
+    squares = np.empty((2 * half + 1, n, len(js)), np.float32)  # offset-major: contiguous per offset
+    np.subtract(near.transpose(2, 0, 1), model.T[:, :, None], out=squares)
+    np.clip(squares, -bound[None], bound[None], out=squares)
+    np.square(squares, out=squares)
+    for square in squares:  # summed in the order of the offsets
+        sse += square
     noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / _CORRELATED_SAMPLES)
     path = _smooth_path(sse / noise, stiffness) if stiffness > 0 else np.argmin(sse, axis=1)
     k = np.clip(path, 1, len(js) - 2)
