@@ -314,6 +314,27 @@ def _smooth_path(cost: np.ndarray, stiffness: float) -> np.ndarray:
     return np.array(path[::-1][:n], np.intp)
 
 
+def _near_edge_sse(base: np.ndarray, prof: np.ndarray, model: np.ndarray, bound2: np.ndarray,
+                   first: int) -> np.ndarray:
+    """base (n, J) plus, for each candidate edge j at profile sample first + half + j, the clipped squared
+    residuals min((prof − model)², bound2) of the 2·half + 1 samples about it (model (n, 2·half + 1), bound2
+    (n, 1)), added in the order of the offsets; float32 (n, J). Computed sample-major (profiles transposed:
+    every array contiguous), each element's arithmetic as in a loop over the offsets."""
+    n, J = base.shape
+    width = model.shape[1]
+    prof_t = np.ascontiguousarray(prof.T)  # (m, n)
+    item = prof_t.itemsize
+    near = np.lib.stride_tricks.as_strided(prof_t[first:], (width, J, n), (n * item, n * item, item), writeable=False)
+    squares = np.empty((width, J, n), np.float32)
+    np.subtract(near, np.ascontiguousarray(model.T)[:, None, :], out=squares)
+    np.square(squares, out=squares)
+    np.minimum(squares, bound2.T[None], out=squares)
+    total = np.ascontiguousarray(base.T)  # (J, n)
+    for square in squares:
+        total += square
+    return total.T
+
+
 def _fit_edges(prof: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, sigma: np.ndarray,
                reach: float, stiffness: float) -> np.ndarray:
     """The boundary offset t (n,) pixels along each profile: least squares of the profile prof (n, m) dB at
@@ -328,23 +349,17 @@ def _fit_edges(prof: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndar
     n, m = prof.shape
     step = float(d[1] - d[0])
     bound = (np.abs(c_in - c_out) + np.float32(2.0))[:, None]
-    inside = np.cumsum(np.clip(prof - c_in[:, None], -bound, bound) ** 2, axis=1)
-    outside = np.cumsum((np.clip(prof - c_out[:, None], -bound, bound) ** 2)[:, ::-1], axis=1)[:, ::-1]
+    bound2 = bound**2  # clip(r, −b, b)² = min(r², b²), bit for bit (rounding is monotonic)
+    inside = np.cumsum(np.minimum(np.square(prof - c_in[:, None]), bound2), axis=1)
+    outside = np.cumsum(np.minimum(np.square(prof - c_out[:, None]), bound2)[:, ::-1], axis=1)[:, ::-1]
     half = int(np.ceil(_FIT_HALF_WIDTH * float(sigma.max()) / step))
-    js = np.flatnonzero(np.abs(d) <= reach + 1e-6)  # candidate t = d[j]
+    js = np.flatnonzero(np.abs(d) <= reach + 1e-6)  # candidate t = d[j], consecutive
     js = js[(js - half >= 1) & (js + half <= m - 2)]
     gain = (np.float32(10.0) ** ((c_in - c_out) / np.float32(10.0)) - np.float32(1.0))[:, None]
-    sse = inside[:, js - half - 1] + outside[:, js + half + 1]
     o = np.arange(-half, half + 1)
     model = c_out[:, None] + np.float32(10.0) * np.log10(  # (n, 2·half + 1): the PSF-blurred step near t
         np.maximum(1.0 + gain * ndtr((-o * step).astype(np.float32)[None, :] / sigma[:, None]), 1e-6))
-    near = np.lib.stride_tricks.sliding_window_view(prof, 2 * half + 1, axis=1)[:, js - half]  # (n, J, 2·half+1)
-    squares = np.empty((2 * half + 1, n, len(js)), np.float32)  # offset-major: contiguous per offset
-    np.subtract(near.transpose(2, 0, 1), model.T[:, :, None], out=squares)
-    np.clip(squares, -bound[None], bound[None], out=squares)
-    np.square(squares, out=squares)
-    for square in squares:  # summed in the order of the offsets
-        sse += square
+    sse = _near_edge_sse(inside[:, js - half - 1] + outside[:, js + half + 1], prof, model, bound2, js[0] - half)
     noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / _CORRELATED_SAMPLES)
     path = _smooth_path(sse / noise, stiffness) if stiffness > 0 else np.argmin(sse, axis=1)
     k = np.clip(path, 1, len(js) - 2)
