@@ -314,52 +314,59 @@ def _smooth_path(cost: np.ndarray, stiffness: float) -> np.ndarray:
     return np.array(path[::-1][:n], np.intp)
 
 
-def _near_edge_sse(base: np.ndarray, prof: np.ndarray, model: np.ndarray, bound2: np.ndarray,
+def _blurred_step(sigma: np.ndarray, step: float) -> np.ndarray:
+    """Φ(−o·step/σ) (n, 2·half + 1), float32, for the samples o = −half … half about a candidate edge, half the
+    samples within _FIT_HALF_WIDTH PSF σ (n,) pixels of it (profile samples `step` px apart): the PSF's blur of
+    a step, fraction of the inside level (`_fit_edges`)."""
+    half = int(np.ceil(_FIT_HALF_WIDTH * float(sigma.max()) / step))
+    o = np.arange(-half, half + 1)
+    return ndtr((-o * step).astype(np.float32)[None, :] / sigma[:, None])
+
+
+def _near_edge_sse(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bound2: np.ndarray,
                    first: int) -> np.ndarray:
-    """base (n, J) plus, for each candidate edge j at profile sample first + half + j, the clipped squared
-    residuals min((prof − model)², bound2) of the 2·half + 1 samples about it (model (n, 2·half + 1), bound2
-    (n, 1)), added in the order of the offsets; float32 (n, J). Computed sample-major (profiles transposed:
-    every array contiguous), each element's arithmetic as in a loop over the offsets."""
-    n, J = base.shape
+    """base_t (J, n) plus, for each candidate edge j at profile sample first + half + j, the clipped squared
+    residuals min((prof − model)², bound2) of the 2·half + 1 samples about it (prof_t (m, n) the profiles
+    transposed, model (n, 2·half + 1), bound2 (n, 1)), added in the order of the offsets; float32 (n, J).
+    Computed sample-major (every array contiguous), each element's arithmetic as in a loop over the offsets."""
+    J, n = base_t.shape
     width = model.shape[1]
-    prof_t = np.ascontiguousarray(prof.T)  # (m, n)
     item = prof_t.itemsize
     near = np.lib.stride_tricks.as_strided(prof_t[first:], (width, J, n), (n * item, n * item, item), writeable=False)
     squares = np.empty((width, J, n), np.float32)
     np.subtract(near, np.ascontiguousarray(model.T)[:, None, :], out=squares)
     np.square(squares, out=squares)
     np.minimum(squares, bound2.T[None], out=squares)
-    total = np.ascontiguousarray(base.T)  # (J, n)
+    total = base_t.copy()
     for square in squares:
         total += square
     return total.T
 
 
-def _fit_edges(prof: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, sigma: np.ndarray,
+def _fit_edges(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
                reach: float, stiffness: float) -> np.ndarray:
-    """The boundary offset t (n,) pixels along each profile: least squares of the profile prof (n, m) dB at
-    offsets d (m,) (a regular grid) against the expected log level of two speckle regions of mean levels
-    c_in, c_out (n,) dB blurred by the PSF, c_out + 10·log10(1 + (10^((c_in − c_out)/10) − 1)·Φ((t − d)/σ)),
-    σ (n,) the PSF's intensity σ along each normal, pixels. With fully developed speckle the mean log level is
-    10·log10 of the mean intensity plus a constant, so the fit is unbiased for any contrast, and the two regions
-    weigh alike (a level-crossing or change-point rule is pulled towards the region of smaller contrast to the
-    level). Residuals are clipped to ±(|c_in − c_out| + 2 dB) (other structures in the profile). Candidates t
-    on the profile grid within ±reach; the costs (far from t the model is flat: cumulative sums; near it, the
-    blurred step) go through `_smooth_path`, then a parabola through the chosen candidate and its neighbours."""
-    n, m = prof.shape
+    """The boundary offset t (n,) pixels along each profile: least squares of the profile (prof_t (m, n): the
+    profiles transposed) dB at offsets d (m,) (a regular grid) against the expected log level of two speckle
+    regions of mean levels c_in, c_out (n,) dB blurred by the PSF, c_out + 10·log10(1 + (10^((c_in − c_out)/10)
+    − 1)·Φ((t − d)/σ)), σ the PSF's intensity σ along each normal, pixels (blur (n, 2·half + 1): Φ near t,
+    `_blurred_step`). With fully developed speckle the mean log level is 10·log10 of the mean intensity plus a
+    constant, so the fit is unbiased for any contrast, and the two regions weigh alike (a level-crossing or
+    change-point rule is pulled towards the region of smaller contrast to the level). Residuals are clipped to
+    ±(|c_in − c_out| + 2 dB) (other structures in the profile). Candidates t on the profile grid within ±reach;
+    the costs (far from t the model is flat: cumulative sums; near it, the blurred step) go through
+    `_smooth_path`, then a parabola through the chosen candidate and its neighbours."""
+    m, n = prof_t.shape
     step = float(d[1] - d[0])
     bound = (np.abs(c_in - c_out) + np.float32(2.0))[:, None]
     bound2 = bound**2  # clip(r, −b, b)² = min(r², b²), bit for bit (rounding is monotonic)
-    inside = np.cumsum(np.minimum(np.square(prof - c_in[:, None]), bound2), axis=1)
-    outside = np.cumsum(np.minimum(np.square(prof - c_out[:, None]), bound2)[:, ::-1], axis=1)[:, ::-1]
-    half = int(np.ceil(_FIT_HALF_WIDTH * float(sigma.max()) / step))
+    inside = np.cumsum(np.minimum(np.square(prof_t - c_in[None, :]), bound2.T), axis=0)  # (m, n)
+    outside = np.cumsum(np.minimum(np.square(prof_t - c_out[None, :]), bound2.T)[::-1], axis=0)[::-1]
+    half = blur.shape[1] // 2
     js = np.flatnonzero(np.abs(d) <= reach + 1e-6)  # candidate t = d[j], consecutive
     js = js[(js - half >= 1) & (js + half <= m - 2)]
     gain = (np.float32(10.0) ** ((c_in - c_out) / np.float32(10.0)) - np.float32(1.0))[:, None]
-    o = np.arange(-half, half + 1)
-    model = c_out[:, None] + np.float32(10.0) * np.log10(  # (n, 2·half + 1): the PSF-blurred step near t
-        np.maximum(1.0 + gain * ndtr((-o * step).astype(np.float32)[None, :] / sigma[:, None]), 1e-6))
-    sse = _near_edge_sse(inside[:, js - half - 1] + outside[:, js + half + 1], prof, model, bound2, js[0] - half)
+    model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))  # (n, 2·half + 1)
+    sse = _near_edge_sse(inside[js - half - 1] + outside[js + half + 1], prof_t, model, bound2, js[0] - half)
     noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / _CORRELATED_SAMPLES)
     path = _smooth_path(sse / noise, stiffness) if stiffness > 0 else np.argmin(sse, axis=1)
     k = np.clip(path, 1, len(js) - 2)
@@ -413,11 +420,12 @@ def _edges(image_db: np.ndarray, P: np.ndarray, normals: np.ndarray, params: Seg
     prof = cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     sigma_pts = scale * params.tangential_px / params.spacing_px
     prof = _circular_smooth(prof, sigma_pts)
-    sigma = _psf_sigma_px(P, normals, bmode)
+    blur = _blurred_step(_psf_sigma_px(P, normals, bmode), step)
+    prof_t = np.ascontiguousarray(prof.T)  # (m, n) for the fit
     edge = np.zeros(len(P), np.float32)
     for smooth in (False, True):  # a first estimate for the statistics, then the optimal smooth boundary
         c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
-        offset = _fit_edges(prof, d, c_in, c_out, sigma, reach, params.stiffness if smooth else 0.0)
+        offset = _fit_edges(prof_t, d, c_in, c_out, blur, reach, params.stiffness if smooth else 0.0)
         offset = _echo_peaks(prof, d, offset, c_in, params.echo_db)
         edge = _circular_smooth(_median5(offset), sigma_pts)
     c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
