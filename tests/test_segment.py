@@ -17,9 +17,11 @@ from usvs.imaging.bmode import WHITE_DB, BmodeParams, SpeckleField, pixel_to_pro
 from usvs.imaging.contour_quality import assess, self_intersects
 from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals, wrap_half_pi
 from usvs.imaging.segment import (
+    _PATH_STEP,
     ContourTracker,
     SegmentationLost,
     SegmentParams,
+    _smooth_path,
     check_quality,
     extract_contour,
     segment,
@@ -262,3 +264,68 @@ def test_self_intersection_is_flagged_and_zeroes_the_confidence():
         check_quality(quality, SegmentParams())
     with pytest.raises(SegmentationLost, match="intersects itself"):
         check_quality(assess(eight, visible, 1.5), SegmentParams())
+
+
+def _brute_force_self_intersects(P: np.ndarray) -> bool:
+    """Reference: every pair of non-adjacent segments, one at a time, the same orientation test."""
+    n = len(P)
+
+    def orient(p, q, r):
+        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+
+    for i in range(n):
+        for j in range(i + 2, n):
+            if j - i == n - 1:
+                continue
+            a, b, c, e = P[i], P[(i + 1) % n], P[j], P[(j + 1) % n]
+            if orient(a, b, c) * orient(a, b, e) < 0 and orient(c, e, a) * orient(c, e, b) < 0:
+                return True
+    return False
+
+
+def test_self_intersection_sweep_matches_all_pairs():
+    rng = np.random.default_rng(3)
+    found = []
+    for trial in range(300):
+        n = int(rng.integers(4, 40))
+        if trial % 3 == 0:  # random polygons: mostly crossing
+            P = rng.random((n, 2)) * 10.0
+        elif trial % 3 == 1:  # star-shaped: simple
+            t = np.sort(rng.random(n)) * 2.0 * np.pi
+            P = np.stack([np.cos(t), np.sin(t)], axis=1) * (5.0 + rng.random((n, 1)))
+        else:  # a pixel lattice: collinear and touching segments, ties of the sweep
+            P = np.round(rng.random((n, 2)) * 4.0)
+        found.append(self_intersects(P))
+        assert found[-1] == _brute_force_self_intersects(P), P
+    assert any(found) and not all(found)
+
+
+def _reference_smooth_path(cost: np.ndarray, stiffness: float) -> np.ndarray:
+    """Reference: the closed-contour DP one point and one state at a time (float32 like the fast one)."""
+    n, K = cost.shape
+    h = n // 2
+    tiled = np.concatenate([cost[n - h:], cost, cost[:h]]).astype(np.float32)
+    S = _PATH_STEP
+    total, back = tiled[0].copy(), np.zeros((len(tiled), K), int)
+    for i in range(1, len(tiled)):
+        new = np.empty(K, np.float32)
+        for k in range(K):
+            options = [(total[k + s] + np.float32(stiffness * s * s), s) for s in range(-S, S + 1) if 0 <= k + s < K]
+            value, back[i, k] = min(options, key=lambda o: o[0])  # the first of equal minima
+            new[k] = tiled[i, k] + value
+        total = new
+    k = [int(np.argmin(total))]
+    for i in range(len(tiled) - 1, 0, -1):
+        k.append(k[-1] + back[i, k[-1]])
+    return np.array(k[::-1][h:h + n])
+
+
+def test_smooth_path_is_the_optimal_closed_path():
+    rng = np.random.default_rng(5)
+    for trial in range(6):
+        cost = rng.random((int(rng.integers(5, 40)), int(rng.integers(3, 14)))).astype(np.float32) * 4.0
+        if trial % 2:
+            cost = np.round(cost)  # equal costs: ties broken alike
+        path = _smooth_path(cost, 0.7)
+        assert np.array_equal(path, _reference_smooth_path(cost, 0.7))
+        assert np.all(np.abs(np.diff(path)) <= _PATH_STEP)
