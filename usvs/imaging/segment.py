@@ -287,7 +287,10 @@ def _smooth_path(cost: np.ndarray, stiffness: float) -> np.ndarray:
     """The grid index (n,) per contour point minimising Σ cost[i, k_i] + stiffness·Σ (k_i − k_{i−1})² over
     the closed contour, |k_i − k_{i−1}| ≤ _PATH_STEP (dynamic programming: the optimal smooth boundary through
     the fit's cost (n, K), so that noise cannot hold the contour at a local minimum). Closed by running the
-    recursion from half a turn before the first point to half a turn after the last and keeping the middle."""
+    recursion from half a turn before the first point to half a turn after the last and keeping the middle.
+    Vectorised over the states: three in-place float32 ufunc calls per point (the Python loop over points is
+    the cost), the predecessors recovered afterwards by one argmin over the stored options (the first of equal
+    minima, as a per-state loop would pick: tests/test_segment.py checks it against one)."""
     n, K = cost.shape
     h = n // 2
     tiled = np.concatenate([cost[n - h:], cost, cost[:h]]).astype(np.float32)
