@@ -21,6 +21,7 @@ from usvs.imaging.segment import (
     ContourTracker,
     SegmentationLost,
     SegmentParams,
+    _fit_edges,
     _smooth_path,
     check_quality,
     extract_contour,
@@ -329,3 +330,13 @@ def test_smooth_path_is_the_optimal_closed_path():
         path = _smooth_path(cost, 0.7)
         assert np.array_equal(path, _reference_smooth_path(cost, 0.7))
         assert np.all(np.abs(np.diff(path)) <= _PATH_STEP)
+
+
+def test_an_edge_search_shorter_than_the_psf_step_is_a_lost_contour_not_a_crash():
+    """Profiles of 9 samples, a blurred step of 7 (half 3): fewer than three edge candidates fit; the fit says
+    the contour is lost (the sensor's target-lost path) instead of failing on an empty candidate array."""
+    d = np.arange(-4.0, 5.0)  # (9,) offsets, px
+    prof_t = np.zeros((9, 5), np.float32)
+    level = np.full(5, 3.0, np.float32)
+    with pytest.raises(SegmentationLost, match="no edge candidate"):
+        _fit_edges(prof_t, d, level, -level, np.zeros((5, 7), np.float32), reach=3.0, stiffness=1.0)

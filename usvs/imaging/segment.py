@@ -367,6 +367,9 @@ def _fit_edges(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.nd
     half = blur.shape[1] // 2
     js = np.flatnonzero(np.abs(d) <= reach + 1e-6)  # candidate t = d[j], consecutive
     js = js[(js - half >= 1) & (js + half <= m - 2)]
+    if len(js) < 3:  # the PSF's blurred step does not fit inside the profile: no edge can be placed
+        raise SegmentationLost(f"the edge search (±{reach:.2g} px) is shorter than the PSF's step "
+                               f"({2 * half + 1} samples): no edge candidate")
     gain = (np.float32(10.0) ** ((c_in - c_out) / np.float32(10.0)) - np.float32(1.0))[:, None]
     model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))  # (n, 2·half + 1)
     sse = _near_edge_sse(inside[js - half - 1] + outside[js + half + 1], prof_t, model, bound2, js[0] - half)
