@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from usvs.analysis.accuracy import angles_deg, column_errors
 from usvs.analysis.cuts import exact_L
+from usvs.analysis.noisy_normals import ellipsoid_noise_case
 from usvs.analysis.normals_study import egg_case, feed_ellipsoid, feed_mesh
 from usvs.analysis.normals_study import random_case as generic_case
 from usvs.geometry import inverse, make_pose, pose_from_rotvec, twist_exp
@@ -331,11 +332,70 @@ def test_bad_inputs_raise_domain_errors():
         est.update(P, P, np.zeros(5), DT)
     with pytest.raises(NormalEstimationError, match="dt"):
         est.update(P, P, np.zeros(6), 0.0)
+    with pytest.raises(NormalEstimationError, match="weight"):
+        est.update(P, P, np.zeros(6), DT, weight=1.5)
     with pytest.raises(NormalEstimationError, match="zero area"):
         est.estimate(np.zeros((5, 2)))
     with pytest.raises(NormalEstimationError, match="prior"):
         est.set_prior(P, np.zeros(49))
     for kwargs in ({"n_bins": 2}, {"forgetting": 0.0}, {"prior_weight": 0.0}, {"parametrisation": "angle"},
-                   {"trend_length": -1.0}, {"search_window": 0}, {"prior_k": [0.0, 1.0]}):
+                   {"trend_length": -1.0}, {"search_window": 0}, {"prior_k": [0.0, 1.0]}, {"prior_sd": 0.0},
+                   {"outlier_sigma": -1.0}, {"min_motion": -1e-4}, {"min_motion": 1.0}):
         with pytest.raises(NormalEstimationError):
             NormalEstimator(**kwargs)
+
+
+# ---------------------------------------------------------------- noisy contours (the robust options)
+ROBUST = {"prior_sd": 1.0, "outlier_sigma": 3.0}
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_noise_aware_prior_halves_the_normal_error_at_bmode_noise(seed):
+    """0.3 mm Gaussian contour noise (heart_bmode's), the estimated model's dither plus a slow drift, 6 s: the
+    noise-aware prior (W from the measured residual noise) with outlier rejection keeps the median normal
+    error well under the plain estimator's (≈ 6° there: W of 50 µm noise forgets at full rate on noise)."""
+    plain = ellipsoid_noise_case({}, 3e-4, seed)
+    robust = ellipsoid_noise_case(ROBUST, 3e-4, seed)
+    assert plain > 4.0
+    assert robust < 0.6 * plain
+
+
+@pytest.mark.parametrize("options", [ROBUST, {"min_motion": 1e-4}])
+def test_robust_options_leave_exact_contours_unchanged(options):
+    """Without noise the robust options estimate as well as the plain estimator (within 0.1° median)."""
+    plain = ellipsoid_noise_case({}, 0.0, 2)
+    robust = ellipsoid_noise_case(options, 0.0, 2)
+    assert plain < 0.3
+    assert abs(robust - plain) < 0.1
+
+
+def test_min_motion_learns_only_from_key_contours_far_enough_apart():
+    """With min_motion, small steps are composed: no update until max |h| since the key contour ≥ min_motion;
+    a pure vz motion of 0.04 mm a frame (1 mm/s at 25 Hz) then learns every 5th frame for min_motion 0.2 mm;
+    the learnt k matches the plain estimator's to a few percent of its range."""
+    sMo = generic_case(3)[0]
+    v = np.array([0.0, 0.0, 1e-3, 0.0, 0.0, 0.0])
+    keyed, plain = NormalEstimator(min_motion=2e-4), NormalEstimator()
+    excitation = []
+    for k in range(26):
+        P = ellipse_polygon(exact_section(PAPER_AXES, sMo), N_POINTS)
+        for est in (keyed, plain):
+            est.observe(P, None if k == 0 else v, None if k == 0 else DT)
+        excitation.append(keyed.excitation_bins.sum())
+        sMo = twist_exp(-v * DT) @ sMo
+    changes = np.flatnonzero(np.diff(excitation) != 0.0) + 1
+    assert changes.tolist() == [5, 10, 15, 20, 25]
+    assert np.abs(keyed.k_bins - plain.k_bins).max() < 0.05 * np.abs(plain.k_bins).max()
+
+
+def test_update_weight_zero_learns_nothing_and_scales_the_information():
+    sMo0, twist = generic_case(1)
+    P0 = ellipse_polygon(exact_section(PAPER_AXES, sMo0), N_POINTS)
+    v = twist(0.0)
+    P1 = ellipse_polygon(exact_section(PAPER_AXES, twist_exp(-v * DT) @ sMo0), N_POINTS)
+    zero, half, full = NormalEstimator(), NormalEstimator(), NormalEstimator()
+    zero.update(P0, P1, v, DT, weight=0.0)
+    half.update(P0, P1, v, DT, weight=0.5)
+    full.update(P0, P1, v, DT)
+    assert np.all(zero.excitation_bins == 0.0) and np.all(zero.k_bins == 0.0)
+    assert np.allclose(half.excitation_bins, 0.5 * full.excitation_bins)

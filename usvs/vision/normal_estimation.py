@@ -219,7 +219,8 @@ def probing_twist(t: float, amplitude_m_s: float = 1e-3, frequency_hz: float = 1
 
 def _check_options(n_bins: int, forgetting: float, prior_weight: float, trend_length: float | None,
                    parametrisation: str, search_window: int, normal_span: int, smoothing: int, max_points: int,
-                   max_displacement: float, neighbour_weight: float) -> None:
+                   max_displacement: float, neighbour_weight: float, min_motion: float = 0.0,
+                   outlier_sigma: float | None = None, prior_sd: float | None = None) -> None:
     """Raise `NormalEstimationError` for an option of `NormalEstimator` out of its range (its docstring)."""
     if int(n_bins) != n_bins or n_bins < 4:
         raise NormalEstimationError(f"n_bins must be an integer ≥ 4, got {n_bins!r}")
@@ -240,6 +241,12 @@ def _check_options(n_bins: int, forgetting: float, prior_weight: float, trend_le
         raise NormalEstimationError(f"max_displacement must be > 0 (m), got {max_displacement!r}")
     if not neighbour_weight >= 0.0:
         raise NormalEstimationError(f"neighbour_weight must be ≥ 0, got {neighbour_weight!r}")
+    if not 0.0 <= min_motion < max_displacement:
+        raise NormalEstimationError(f"min_motion must be in [0, max_displacement) (m), got {min_motion!r}")
+    if prior_sd is not None and not prior_sd > 0.0:
+        raise NormalEstimationError(f"prior_sd must be > 0 or None, got {prior_sd!r}")
+    if outlier_sigma is not None and not outlier_sigma > 0.0:
+        raise NormalEstimationError(f"outlier_sigma must be > 0 or None, got {outlier_sigma!r}")
 
 
 class NormalEstimator:
@@ -271,6 +278,19 @@ class NormalEstimator:
             exponential forgetting at every update.
         neighbour_weight: fraction of each neighbour bin's information a bin borrows when solved (≥ 0):
             bins the contour barely visits take their neighbours' value instead of the prior.
+        min_motion: for noisy contours (m, 0: learn from every pair of successive frames). `observe` keeps a
+            key contour and composes the measured motion since it, and learns only once some vertex of the key
+            contour is min_motion or more off the current plane: τ = k·h then compares contours far enough
+            apart for h to stand out of the contour noise (at λ = 0.07 the probe moves by a few µm a frame).
+        outlier_sigma: residual-based rejection (None: off): a measurement whose residual τ − k̂·h to the
+            current estimate exceeds outlier_sigma × the robust spread (1.4826 × median |residual|) of the
+            update is discarded (snake jumps, mismatched segments).
+        prior_sd: noise-aware prior (None: off): σ_k, the prior standard deviation of k; the prior weight then
+            follows the measured noise, W = max(prior_weight, σ̂_τ²/σ_k²), σ̂_τ² the forgetting-averaged robust
+            variance (1.4826 × median |residual|)² of the displacement residuals τ − k̂·h. With noisy contours
+            the fixed W (50 µm of noise) makes every bin "confident" after a frame of motion whatever its
+            noise; the noise-aware W keeps the confidence (and the dither it gates) honest, and the gated
+            forgetting then forgets only as fast as information above the noise arrives.
     """
 
     def __init__(
@@ -289,9 +309,16 @@ class NormalEstimator:
         max_displacement: float = 3e-3,
         gated_forgetting: bool = True,
         neighbour_weight: float = 0.05,
+        min_motion: float = 0.0,
+        outlier_sigma: float | None = None,
+        prior_sd: float | None = None,
     ) -> None:
         _check_options(n_bins, forgetting, prior_weight, trend_length, parametrisation, search_window, normal_span,
-                       smoothing, max_points, max_displacement, neighbour_weight)
+                       smoothing, max_points, max_displacement, neighbour_weight, min_motion, outlier_sigma,
+                       prior_sd)
+        self.prior_sd = None if prior_sd is None else float(prior_sd)
+        self.min_motion = float(min_motion)
+        self.outlier_sigma = None if outlier_sigma is None else float(outlier_sigma)
         self.n_bins = int(n_bins)
         self.neighbour_weight = float(neighbour_weight)
         self.forgetting = float(forgetting)
@@ -338,6 +365,12 @@ class NormalEstimator:
         self.phi = 0.0  # reference direction of the parametrisation, rad in the image
         self.updates = 0
         self._cache: tuple[_Contour, np.ndarray, float] | None = None  # (contour, vertex parameters, φ)
+        # min_motion > 0: the key contour, its vertex parameters and φ, and the motion T (4, 4) since it
+        self._key: tuple[_Contour, np.ndarray, float] | None = None
+        self._T_key = np.eye(4)
+        self._key_weight = 1.0
+        self.rejected = 0  # measurements discarded by outlier_sigma so far
+        self.noise_var = 0.0  # prior_sd: the forgetting-averaged robust variance of the residuals τ − k̂·h, m²
 
     def _solve(self) -> tuple[np.ndarray, np.ndarray]:
         """(k, confidence) at the bin centres: the regularised least-squares solution of each bin (cached
@@ -347,13 +380,20 @@ class NormalEstimator:
         return self._solved
 
     def _solve_now(self) -> tuple[np.ndarray, np.ndarray]:
-        W = self.prior_weight
+        W = self.effective_prior_weight
         I00, I01, I11, g0, g1 = self._X @ self._smooth if self.neighbour_weight > 0.0 else self._X
         ell = self.trend_length
         M00, M11 = I00 + W, I11 + (W * ell * ell if ell is not None else 1.0)
         inv_det = 1.0 / (M00 * M11 - I01 * I01)
         k = (M11 * (g0 + W * self.prior_k) - I01 * g1) * inv_det
         return np.maximum(np.minimum(k, MAX_SLOPE), -MAX_SLOPE), 1.0 - W * M11 * inv_det
+
+    @property
+    def effective_prior_weight(self) -> float:
+        """W (m²): `prior_weight`, or with `prior_sd` the larger of it and σ̂_τ²/σ_k² (the measured noise)."""
+        if self.prior_sd is None:
+            return self.prior_weight
+        return max(self.prior_weight, self.noise_var / (self.prior_sd * self.prior_sd))
 
     @property
     def k_bins(self) -> np.ndarray:
@@ -434,7 +474,7 @@ class NormalEstimator:
 
     # ------------------------------------------------------------------ estimation
     def update(
-        self, contour_prev: np.ndarray, contour: np.ndarray, twist: np.ndarray, dt: float
+        self, contour_prev: np.ndarray, contour: np.ndarray, twist: np.ndarray, dt: float, weight: float = 1.0
     ) -> NormalEstimate:
         """Learn from one image period and return the estimate on the new contour.
 
@@ -446,15 +486,13 @@ class NormalEstimator:
                 the one that carries the previous probe pose to the current one (for a static organ
                 `usvs.sim.robot.measured_twist(wMs_prev, wMs, dt)`).
             dt: the period between the two images, s.
+            weight: ∈ [0, 1], the weight of this update's measurements (e.g. the segmentation's confidence in
+                the contours: 0 learns nothing, 1 is the plain update).
 
         Returns:
             The `NormalEstimate` on the segments of `contour`.
         """
-        v = np.asarray(twist, dtype=float)
-        if v.shape != (6,) or not np.isfinite(v).all():
-            raise NormalEstimationError(f"twist must be 6 finite numbers (m/s, rad/s), got {twist!r}")
-        if not dt > 0.0:
-            raise NormalEstimationError(f"dt must be > 0 s, got {dt!r}")
+        v = self._check_step(twist, dt, weight)
         cache = self._cache
         if (cache is not None and cache[2] == self.phi and np.shape(contour_prev) == cache[0].source.shape
                 and np.array_equal(contour_prev, cache[0].source)):
@@ -465,7 +503,7 @@ class NormalEstimator:
         new = _prepare(contour, self.normal_span, self.smoothing)
         T = twist_exp(-v * dt)  # p_new = T·p_old for organ points, {s} coordinates (docs/design.md)
         if T[2, 0] != 0.0 or T[2, 1] != 0.0 or T[2, 3] != 0.0:  # some out-of-plane motion
-            self._learn(old, u_old, new, T, -v[3:] * dt)
+            self._learn(old, u_old, new, T, -v[3:] * dt, weight)
         elif not self.gated_forgetting:  # plain forgetting happens at every update
             self._X *= self.forgetting
             self._solved = None
@@ -473,14 +511,56 @@ class NormalEstimator:
         self.updates += 1
         return self._remember(new)
 
+    @staticmethod
+    def _check_step(twist: np.ndarray, dt: float, weight: float) -> np.ndarray:
+        v = np.asarray(twist, dtype=float)
+        if v.shape != (6,) or not np.isfinite(v).all():
+            raise NormalEstimationError(f"twist must be 6 finite numbers (m/s, rad/s), got {twist!r}")
+        if not dt > 0.0:
+            raise NormalEstimationError(f"dt must be > 0 s, got {dt!r}")
+        if not 0.0 <= weight <= 1.0:
+            raise NormalEstimationError(f"weight must be in [0, 1], got {weight!r}")
+        return v
+
     def observe(
-        self, contour: np.ndarray, twist: np.ndarray | None = None, dt: float | None = None
+        self, contour: np.ndarray, twist: np.ndarray | None = None, dt: float | None = None, weight: float = 1.0
     ) -> NormalEstimate:
         """`update` from the contour of the previous call to `contour`; the first call (or twist None)
-        only returns the current estimate on `contour` and remembers it."""
+        only returns the current estimate on `contour` and remembers it. With `min_motion` > 0 it learns
+        from the key contour instead, once the motion since it is large enough (`_observe_key`)."""
         if self._cache is None or twist is None or dt is None:
-            return self._remember(_prepare(contour, self.normal_span, self.smoothing))
-        return self.update(self._cache[0].source, contour, twist, dt)
+            estimate = self._remember(_prepare(contour, self.normal_span, self.smoothing))
+            if self.min_motion > 0.0:
+                self._key, self._T_key = self._cache, np.eye(4)
+            return estimate
+        if self.min_motion > 0.0:
+            return self._observe_key(contour, twist, dt, weight)
+        return self.update(self._cache[0].source, contour, twist, dt, weight)
+
+    def _observe_key(self, contour: np.ndarray, twist: np.ndarray, dt: float, weight: float) -> NormalEstimate:
+        """One frame with a key contour: compose the frame's motion into T (key → now); learn τ = k·h from
+        the key contour to `contour` once max |h| of the key's vertices ≥ `min_motion`, then make `contour`
+        the key. The weight of that update is the least of the frames' weights since the key."""
+        v = self._check_step(twist, dt, weight)
+        T_step = twist_exp(-v * dt)
+        self._T_key = T_step @ self._T_key
+        self._key_weight = min(weight, self._key_weight)
+        self.phi = math.remainder(self.phi + math.atan2(T_step[1, 0], T_step[0, 0]), 2.0 * math.pi)
+        self.updates += 1
+        new = _prepare(contour, self.normal_span, self.smoothing)
+        key, u_key, phi_key = self._key
+        T = self._T_key
+        h = key.P @ T[2, :2] + T[2, 3]
+        if float(np.abs(h).max()) < self.min_motion:
+            return self._evaluate(new, self._parameters(new, self.phi)[1])
+        phi_now, self.phi = self.phi, phi_key  # the bins are those of the key frame while learning
+        R = T[:3, :3]
+        theta = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # small rotation
+        self._learn(key, u_key, new, T, theta, self._key_weight)
+        self.phi = phi_now
+        estimate = self._remember(new)
+        self._key, self._T_key, self._key_weight = self._cache, np.eye(4), 1.0
+        return estimate
 
     def _remember(self, c: _Contour) -> NormalEstimate:
         u_v, u_m = self._parameters(c, self.phi)
@@ -488,11 +568,12 @@ class NormalEstimator:
         return self._evaluate(c, u_m)
 
     def _learn(
-        self, old: _Contour, u_old: np.ndarray, new: _Contour, T: np.ndarray, theta: np.ndarray
+        self, old: _Contour, u_old: np.ndarray, new: _Contour, T: np.ndarray, theta: np.ndarray,
+        weight: float = 1.0,
     ) -> None:
         """The measurements τ = k·h (module docstring) of the move T: old → new, and the per-bin update.
 
-        theta: (3,) rotation vector of T (−ω·dt).
+        theta: (3,) rotation vector of T (−ω·dt); weight: ∈ [0, 1] scales the new information.
         """
         u, nu, hm, ht = self._measure(old, u_old, new, T)
         S, hat = self._bin_sums(u, hm, ht)
@@ -508,10 +589,10 @@ class NormalEstimator:
         else:
             X = np.array([I00, I01, I11, g0 + delta * I00, g1])
         # forgetting, gated by the new information, then the new measurements
-        e = S[2]
-        lam = 1.0 - (1.0 - self.forgetting) * (e / (e + self.prior_weight) if self.gated_forgetting else 1.0)
+        e = S[2] * weight
+        lam = 1.0 - (1.0 - self.forgetting) * (e / (e + self.effective_prior_weight) if self.gated_forgetting else 1.0)
         X *= lam
-        X += S[2:]
+        X += S[2:] if weight == 1.0 else weight * S[2:]
         self._X = X
         self._solved = None
 
@@ -549,8 +630,32 @@ class NormalEstimator:
         best = np.argmin(absT, axis=1)
         rows = np.arange(n)
         ok = absT[rows, best] <= self.max_displacement  # no crossing in the window: inf, rejected
+        tau = np.where(ok, tau[rows, best], 0.0)
+        if self.outlier_sigma is not None or self.prior_sd is not None:
+            ok &= self._screen(u_old, h, tau, ok)
         hm = h * ok  # rejected measurements (and their h for h̄) count as zero
-        return u_old, nu, hm, hm * np.where(ok, tau[rows, best], 0.0)
+        return u_old, nu, hm, hm * tau
+
+    def _screen(self, u: np.ndarray, h: np.ndarray, tau: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        """The residuals r = τ − k̂(u)·h (m) of the accepted measurements `ok` (n,) to the current estimate:
+        with `prior_sd` they update the noise variance σ̂_τ² (robust: (1.4826 × median |r|)²); with
+        `outlier_sigma` the measurements beyond outlier_sigma × 1.4826 × median |r| are rejected. Returns the
+        (n,) bool of the kept ones."""
+        if np.count_nonzero(ok) < 8:
+            return ok
+        kb = self._solve()[0]
+        i0, i1, f = _hat(u, self._wrap)
+        r = np.abs(tau - (kb[i0] + f * (kb[i1] - kb[i0])) * h)
+        spread = 1.4826 * float(np.median(r[ok]))
+        if self.prior_sd is not None:
+            a = self.forgetting if self.noise_var > 0.0 else 0.0
+            self.noise_var = a * self.noise_var + (1.0 - a) * spread * spread
+            self._solved = None
+        if self.outlier_sigma is None:
+            return ok
+        keep = r <= self.outlier_sigma * spread
+        self.rejected += int(np.count_nonzero(ok & ~keep))
+        return ok & keep
 
     def _bin_sums(
         self, u: np.ndarray, hm: np.ndarray, ht: np.ndarray
