@@ -13,22 +13,30 @@ out-of-plane column (vz, ωx, ωy) of `boundary_interaction` with the estimate, 
 ellipsoid on 8 random oblique cuts, exact and with 0.05 mm contour noise; an ellipsoid of the paper's egg
 size; the egg mesh; the heart mesh (arc-length bins). The measurements are `usvs.analysis.normals_study`.
 
+Noisy contours (`usvs.analysis.noisy_normals`): the median normal error on an ellipsoid with 0 and 0.3 mm
+contour noise under the model's dither, plain vs the robust options (`EstimatedModel`'s NOISY_CONTOUR_OPTIONS
+and variants); with --bmode also the closed loop on heart_bmode with the estimated L̂ (status, final / initial
+error, median L̂ error vs the exact L, median |k̂ − k|; minutes of wall time).
+
 The machine is shared: compare ratios from one run, not absolute times across runs.
 
-    python benchmarks/normal_estimation.py [--repeats 7] [--results DIR]
+    python benchmarks/normal_estimation.py [--repeats 7] [--bmode] [--results DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 
+from usvs.analysis.noisy_normals import PLAIN_NOISY, bmode_table, noise_table
 from usvs.analysis.normals_study import accuracy, timing
 from usvs.analysis.timing import add_results_option, print_table, write_results
+from usvs.vision.interaction_model import NOISY_CONTOUR_OPTIONS
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--bmode", action="store_true", help="also the heart_bmode closed loop (minutes)")
     add_results_option(parser)
     args = parser.parse_args()
     rows = timing(args.repeats)
@@ -39,7 +47,21 @@ def main() -> None:
         a, c = r["angle_deg"], r["column_error_vz_wx_wy"]
         print(f"  {name:<56} angle {a['median']:.2f} / {a['p95']:.2f} / {a['max']:.2f}   columns median "
               f"{' '.join(f'{x:.3f}' for x in c['median'])}  max {' '.join(f'{x:.3f}' for x in c['max'])}")
-    path = write_results("normal_estimation", {"timing_us": rows, "accuracy": acc}, args.results)
+    configs = {"plain": PLAIN_NOISY, "robust (model default)": NOISY_CONTOUR_OPTIONS,
+               "robust + outliers": {**NOISY_CONTOUR_OPTIONS, "outlier_sigma": 3.0}}
+    noisy = noise_table(configs)
+    print("\nnoisy contours, ellipsoid, dither + drift 6 s: median normal error (degrees) per seed")
+    for r in noisy:
+        print(f"  {r['config']:<24} noise {r['noise_mm']:.1f} mm  {' '.join(f'{a:.2f}' for a in r['median_deg'])}"
+              f"  mean {r['mean_deg']:.2f}")
+    results = {"timing_us": rows, "accuracy": acc, "noisy": noisy}
+    if args.bmode:
+        results["bmode"] = bmode_table()
+        print("\nheart_bmode, estimated L̂, λ = 0.07")
+        for r in results["bmode"]:
+            print(f"  {r['config']:<24} {r['status']:<10} e/e0 {r['error_ratio']:.3f}  L̂ error (median, t ≥ 5 s) "
+                  f"{r['median_interaction_error']:.2f}  |k̂ − k| {r['median_k_error']:.2f}")
+    path = write_results("normal_estimation", results, args.results)
     print(f"\nwrote {path}")
 
 

@@ -18,8 +18,13 @@ from usvs.analysis.normals_study import random_case as generic_case
 from usvs.geometry import inverse, make_pose, pose_from_rotvec, twist_exp
 from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals
 from usvs.imaging.organs import PAPER_EGG_AXES, egg_mesh, heart_mesh
+from usvs.imaging.sensors import Observation
+from usvs.resources import shipped_scene
+from usvs.scene import load_scene
+from usvs.vision.feature_set import make_feature_set
 from usvs.vision.features import error_norm, feature_error, features
 from usvs.vision.interaction import boundary_interaction
+from usvs.vision.interaction_model import NOISY_CONTOUR_OPTIONS, EstimatedModel
 from usvs.vision.moments import polygon_moments
 from usvs.vision.normal_estimation import (
     MAX_SLOPE,
@@ -346,27 +351,51 @@ def test_bad_inputs_raise_domain_errors():
 
 
 # ---------------------------------------------------------------- noisy contours (the robust options)
-ROBUST = {"prior_sd": 1.0, "outlier_sigma": 3.0}
+ROBUST = {**NOISY_CONTOUR_OPTIONS, "outlier_sigma": 3.0}
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_noise_aware_prior_halves_the_normal_error_at_bmode_noise(seed):
     """0.3 mm Gaussian contour noise (heart_bmode's), the estimated model's dither plus a slow drift, 6 s: the
-    noise-aware prior (W from the measured residual noise) with outlier rejection keeps the median normal
-    error well under the plain estimator's (≈ 6° there: W of 50 µm noise forgets at full rate on noise)."""
+    model's noisy-contour options (noise-aware prior, key contours), with or without outlier rejection, keep the
+    median normal error well under the plain estimator's (≈ 6° there: W of 50 µm noise forgets at full rate on
+    noise)."""
     plain = ellipsoid_noise_case({}, 3e-4, seed)
-    robust = ellipsoid_noise_case(ROBUST, 3e-4, seed)
     assert plain > 4.0
-    assert robust < 0.6 * plain
+    for options in (ROBUST, NOISY_CONTOUR_OPTIONS):
+        assert ellipsoid_noise_case(options, 3e-4, seed) < 0.6 * plain
 
 
-@pytest.mark.parametrize("options", [ROBUST, {"min_motion": 1e-4}])
-def test_robust_options_leave_exact_contours_unchanged(options):
-    """Without noise the robust options estimate as well as the plain estimator (within 0.1° median)."""
-    plain = ellipsoid_noise_case({}, 0.0, 2)
-    robust = ellipsoid_noise_case(options, 0.0, 2)
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_robust_options_leave_exact_contours_nearly_unchanged(seed):
+    """Without noise the robust options (the model's noisy-contour ones, and with outlier rejection) estimate
+    about as well as the plain estimator: median normal error within 0.3° of it and under 0.5°."""
+    plain = ellipsoid_noise_case({}, 0.0, seed)
     assert plain < 0.3
-    assert abs(robust - plain) < 0.1
+    for options in (ROBUST, NOISY_CONTOUR_OPTIONS):
+        robust = ellipsoid_noise_case(options, 0.0, seed)
+        assert robust < 0.5 and abs(robust - plain) < 0.3
+
+
+def test_estimated_model_uses_the_robust_options_only_for_noisy_contours():
+    """heart_bmode (B-mode, 0.3 mm contour noise) gets `NOISY_CONTOUR_OPTIONS`; a geometric, noise-free scene
+    the plain estimator; confidence weighting scales what a doubtful contour teaches."""
+    fs = make_feature_set("paper")
+    noisy = EstimatedModel.from_scene(fs, load_scene(shipped_scene("heart_bmode")), None).estimator
+    exact = EstimatedModel.from_scene(fs, load_scene(shipped_scene("ellipsoid_exact")), None).estimator
+    assert (noisy.smoothing, noisy.prior_sd, noisy.min_motion) == (3, 1.0, 1e-4)
+    assert (exact.smoothing, exact.prior_sd, exact.min_motion, exact.outlier_sigma) == (0, None, 0.0, None)
+    sMo0, twist = generic_case(1)
+    v = twist(0.0)
+    contours = [ellipse_polygon(exact_section(PAPER_AXES, M), N_POINTS) for M in (sMo0, twist_exp(-v * DT) @ sMo0)]
+    learnt = []
+    for weighting in (False, True):
+        model = EstimatedModel(fs, NormalEstimator(), confidence_weighting=weighting)
+        for P, twist_k in zip(contours, (None, v), strict=True):
+            obs = Observation(P, None, None, None, confidence=0.25)
+            model.interaction(obs, polygon_moments(P, fs.moment_order), np.eye(4), twist_k, DT)
+        learnt.append(model.estimator.excitation_bins)
+    assert np.allclose(learnt[1], 0.25 * learnt[0]) and learnt[0].sum() > 0.0
 
 
 def test_min_motion_learns_only_from_key_contours_far_enough_apart():

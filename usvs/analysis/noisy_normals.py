@@ -81,8 +81,9 @@ def _frame_diagnostics(exp, log: list) -> None:
 
 
 def bmode_run(scene: str = "heart_bmode", options: dict | None = None, duration_s: float | None = None,
-              settle_s: float = 5.0, overrides: dict | None = None) -> dict:
-    """One estimated-L̂ run of a B-mode scene with `NormalEstimator` options (None: the model's own).
+              settle_s: float = 5.0, overrides: dict | None = None, confidence_weighting: bool | None = None) -> dict:
+    """One estimated-L̂ run of a B-mode scene with `NormalEstimator` options (None: the model's own) and
+    `EstimatedModel.confidence_weighting` (None: the model's own).
 
     Returns a dict: status, error_ratio (final / initial error norm), median_interaction_error (frames with
     t ≥ settle_s), median_k_error (median over frames of the median |k̂ − k|), dither_off_s (time the dither
@@ -102,6 +103,8 @@ def bmode_run(scene: str = "heart_bmode", options: dict | None = None, duration_
     if options is not None:
         exp.model.estimator = NormalEstimator(**{**_model_options(exp.model.estimator), **options})
         exp.model.estimator.observe(exp.desired.contour)
+    if confidence_weighting is not None:
+        exp.model.confidence_weighting = confidence_weighting
     log: list = []
     _frame_diagnostics(exp, log)
     result = run_loop(exp, duration_s=duration_s)
@@ -115,6 +118,7 @@ def bmode_run(scene: str = "heart_bmode", options: dict | None = None, duration_
         "median_interaction_error": float(np.median(ie)) if ie else float("nan"),
         "median_k_error": float(np.median([row[1] for row in log])) if log else float("nan"),
         "dither_off_s": None if off is None else (off + 1) * DT,
+        "final_confidence": float(log[-1][2]) if log else float("nan"),
         "median_h_m": float(np.median([row[0] for row in log])) if log else float("nan"),
         "wall_time_s": time.perf_counter() - t0,
     }
@@ -123,3 +127,23 @@ def bmode_run(scene: str = "heart_bmode", options: dict | None = None, duration_
 def _model_options(est: NormalEstimator) -> dict:
     """The options of an estimator that `EstimatedModel.from_scene` sets (to keep them when adding others)."""
     return {"parametrisation": est.parametrisation, "smoothing": est.smoothing}
+
+
+#: The estimator before the robust options (what `EstimatedModel.from_scene` built for noisy contours).
+PLAIN_NOISY = {"smoothing": 3, "prior_sd": None, "min_motion": 0.0}
+
+
+def noise_table(configs: dict[str, dict], noises_m=(0.0, 3e-4), seeds=range(4)) -> list[dict]:
+    """Rows {config, noise_mm, median_deg (per seed), mean_deg} of `ellipsoid_noise_case` for named options."""
+    rows = []
+    for name, options in configs.items():
+        for noise in noises_m:
+            med = [ellipsoid_noise_case(options, noise, s) for s in seeds]
+            rows.append({"config": name, "noise_mm": noise * 1e3, "median_deg": med, "mean_deg": float(np.mean(med))})
+    return rows
+
+
+def bmode_table(scene: str = "heart_bmode", duration_s: float | None = None) -> list[dict]:
+    """`bmode_run` of the scene with the plain noisy-contour estimator and with the model's own (robust) one."""
+    return [{"config": name, **bmode_run(scene, options, duration_s)}
+            for name, options in (("plain", PLAIN_NOISY), ("robust (model default)", None))]

@@ -40,6 +40,11 @@ DITHER_FREQUENCY = 1.0  # Hz
 #: (`usvs.vision.normal_estimation.NormalEstimator`, prior_weight); the servo's own motion goes on refining it.
 LEARNT_CONFIDENCE = 0.9
 RELEARN_CONFIDENCE = 0.5
+#: `NormalEstimator` options for noisy contours: 7-vertex moving averages, the noise-aware prior (σ_k = 1: the
+#: confidence counts information above the measured contour noise) and key contours ≥ 0.1 mm apart out of plane.
+#: heart_bmode at λ = 0.07: median |k̂ − k| 1.6 → 0.28, L̂ 63 % → 22 % from the exact L over 5–40 s
+#: (`usvs.analysis.noisy_normals.bmode_run`; benchmarks/normal_estimation.py --bmode).
+NOISY_CONTOUR_OPTIONS = {"smoothing": 3, "prior_sd": 1.0, "min_motion": 1e-4}
 
 
 class InteractionModel(ABC):
@@ -133,27 +138,33 @@ class EstimatedModel(InteractionModel):
 
     uses_true_normals = True  # for the recorded L̂ error only
 
-    def __init__(self, feature_set: FeatureSet, estimator: NormalEstimator) -> None:
+    def __init__(self, feature_set: FeatureSet, estimator: NormalEstimator,
+                 confidence_weighting: bool = False) -> None:
+        """confidence_weighting: weigh each update by the segmentation's confidence in the contour
+        (`Observation.confidence` ∈ [0, 1], read from the image): a contour the segmentation doubts teaches less."""
         super().__init__(feature_set)
         self.estimator = estimator
+        self.confidence_weighting = bool(confidence_weighting)
         self.confidence = 0.0
         self.dithering = True
 
     @classmethod
     def from_scene(cls, feature_set: FeatureSet, scene: Scene, mesh: trimesh.Trimesh) -> EstimatedModel:
-        """Normals parametrised by direction on a convex organ, by arc length otherwise; smoothed across
-        bins when the contours are noisy."""
+        """Normals parametrised by direction on a convex organ, by arc length otherwise; with
+        `NOISY_CONTOUR_OPTIONS` when the contours are noisy (B-mode, contour noise), the plain estimator otherwise."""
         from usvs.imaging.organs import ORGAN_KINDS
         from usvs.imaging.sensors import IMAGING_MODES
 
         convex = ORGAN_KINDS.get(scene.organ.type).convex
         noisy = IMAGING_MODES.get(scene.imaging.mode).noisy_contours or scene.imaging.contour_noise_m > 0.0
-        estimator = NormalEstimator(parametrisation="normal" if convex else "arclength", smoothing=3 if noisy else 0)
+        robust = NOISY_CONTOUR_OPTIONS if noisy else {}
+        estimator = NormalEstimator(parametrisation="normal" if convex else "arclength", **robust)
         return cls(feature_set, estimator)
 
     def interaction(self, obs: Observation, M: np.ndarray, sMo_estimate: np.ndarray,
                     probe_twist: np.ndarray | None = None, dt: float | None = None) -> np.ndarray:
-        estimate = self.estimator.observe(obs.contour, probe_twist, dt)
+        weight = min(max(float(obs.confidence), 0.0), 1.0) if self.confidence_weighting else 1.0
+        estimate = self.estimator.observe(obs.contour, probe_twist, dt, weight)
         self.confidence = float(estimate.confidence.min())
         if self.dithering and self.confidence >= LEARNT_CONFIDENCE:
             self.dithering = False

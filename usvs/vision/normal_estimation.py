@@ -65,6 +65,16 @@ Noise: contour noise σ puts a bias of about −κ·σ²/2 on every distance to 
 on the circular moving average of 2s + 1 vertices of both contours, dividing that bias and the noise
 variance by 2s + 1; the shrinkage of the average is the same on both contours and cancels in τ.
 
+Noisy contours (B-mode: a snake's contour with ~0.3 mm jitter) need more (all opt-in, off by default):
+the fixed prior weight W stands for 50 µm of noise, so one frame of motion makes every bin "confident"
+whatever its noise, and the gated forgetting forgets at the full rate on measurements that are mostly
+noise: at λ = 0.07 the probe moves a few µm a frame, τ = k·h is 1–2 % of the contour noise, and k wanders
+by more than 1 (heart_bmode: median |k̂ − k| 1.6, L̂ 63 % from the exact L; `usvs.analysis.noisy_normals`).
+`prior_sd` makes W follow the measured residual noise (W = σ̂_τ²/σ_k²: the confidence and the forgetting then
+count information above the noise), `outlier_sigma` rejects measurements whose residual is far out of the
+robust spread, `min_motion` learns from key contours far enough apart for h to stand out of the noise, and
+`update(..., weight)` lets the segmentation's confidence scale what a pair of contours teaches.
+
 Excitation: with no out-of-plane motion (h = 0 everywhere) nothing is learnt and k stays exactly at the
 prior. vz alone excites every point equally (h = −vz·dt); ωx, ωy only away from their axes. With the
 default prior k0 = 0 the out-of-plane columns of L̂ are zero, so a servo using it alone would never move
