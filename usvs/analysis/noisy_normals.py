@@ -87,7 +87,8 @@ def bmode_run(scene: str = "heart_bmode", options: dict | None = None, duration_
 
     Returns a dict: status, error_ratio (final / initial error norm), median_interaction_error (frames with
     t ≥ settle_s), median_k_error (median over frames of the median |k̂ − k|), dither_off_s (time the dither
-    first stopped, None if never), median_h_m (median over frames of max |h|), wall_time_s.
+    first stopped, None if never), final_confidence, median_h_m (median over frames of max |h|), residual_sd_m
+    (σ̂_τ of the displacement residuals, with prior_sd), rejected (measurements, with outlier_sigma), wall_time_s.
     """
     import time
 
@@ -120,6 +121,8 @@ def bmode_run(scene: str = "heart_bmode", options: dict | None = None, duration_
         "dither_off_s": None if off is None else (off + 1) * DT,
         "final_confidence": float(log[-1][2]) if log else float("nan"),
         "median_h_m": float(np.median([row[0] for row in log])) if log else float("nan"),
+        "residual_sd_m": math.sqrt(exp.model.estimator.noise_var),
+        "rejected": exp.model.estimator.rejected,
         "wall_time_s": time.perf_counter() - t0,
     }
 
