@@ -12,13 +12,19 @@ from scipy.spatial.transform import Rotation
 
 from usvs.analysis.accuracy import angles_deg, column_errors
 from usvs.analysis.cuts import exact_L
+from usvs.analysis.noisy_normals import ellipsoid_noise_case
 from usvs.analysis.normals_study import egg_case, feed_ellipsoid, feed_mesh
 from usvs.analysis.normals_study import random_case as generic_case
 from usvs.geometry import inverse, make_pose, pose_from_rotvec, twist_exp
 from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals
 from usvs.imaging.organs import PAPER_EGG_AXES, egg_mesh, heart_mesh
+from usvs.imaging.sensors import Observation
+from usvs.resources import shipped_scene
+from usvs.scene import load_scene
+from usvs.vision.feature_set import make_feature_set
 from usvs.vision.features import error_norm, feature_error, features
 from usvs.vision.interaction import boundary_interaction
+from usvs.vision.interaction_model import NOISY_CONTOUR_OPTIONS, EstimatedModel
 from usvs.vision.moments import polygon_moments
 from usvs.vision.normal_estimation import (
     MAX_SLOPE,
@@ -331,11 +337,94 @@ def test_bad_inputs_raise_domain_errors():
         est.update(P, P, np.zeros(5), DT)
     with pytest.raises(NormalEstimationError, match="dt"):
         est.update(P, P, np.zeros(6), 0.0)
+    with pytest.raises(NormalEstimationError, match="weight"):
+        est.update(P, P, np.zeros(6), DT, weight=1.5)
     with pytest.raises(NormalEstimationError, match="zero area"):
         est.estimate(np.zeros((5, 2)))
     with pytest.raises(NormalEstimationError, match="prior"):
         est.set_prior(P, np.zeros(49))
     for kwargs in ({"n_bins": 2}, {"forgetting": 0.0}, {"prior_weight": 0.0}, {"parametrisation": "angle"},
-                   {"trend_length": -1.0}, {"search_window": 0}, {"prior_k": [0.0, 1.0]}):
+                   {"trend_length": -1.0}, {"search_window": 0}, {"prior_k": [0.0, 1.0]}, {"prior_sd": 0.0},
+                   {"outlier_sigma": -1.0}, {"min_motion": -1e-4}, {"min_motion": 1.0}):
         with pytest.raises(NormalEstimationError):
             NormalEstimator(**kwargs)
+
+
+# ---------------------------------------------------------------- noisy contours (the robust options)
+ROBUST = {**NOISY_CONTOUR_OPTIONS, "outlier_sigma": 3.0}
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_noise_aware_prior_halves_the_normal_error_at_bmode_noise(seed):
+    """0.3 mm Gaussian contour noise (heart_bmode's), the estimated model's dither plus a slow drift, 6 s: the
+    model's noisy-contour options (noise-aware prior, key contours), with or without outlier rejection, keep the
+    median normal error well under the plain estimator's (≈ 6° there: W of 50 µm noise forgets at full rate on
+    noise)."""
+    plain = ellipsoid_noise_case({}, 3e-4, seed)
+    assert plain > 4.0
+    for options in (ROBUST, NOISY_CONTOUR_OPTIONS):
+        assert ellipsoid_noise_case(options, 3e-4, seed) < 0.6 * plain
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_robust_options_leave_exact_contours_nearly_unchanged(seed):
+    """Without noise the robust options (the model's noisy-contour ones, and with outlier rejection) estimate
+    about as well as the plain estimator: median normal error within 0.3° of it and under 0.5°."""
+    plain = ellipsoid_noise_case({}, 0.0, seed)
+    assert plain < 0.3
+    for options in (ROBUST, NOISY_CONTOUR_OPTIONS):
+        robust = ellipsoid_noise_case(options, 0.0, seed)
+        assert robust < 0.5 and abs(robust - plain) < 0.3
+
+
+def test_estimated_model_uses_the_robust_options_only_for_noisy_contours():
+    """heart_bmode (B-mode, 0.3 mm contour noise) gets `NOISY_CONTOUR_OPTIONS`; a geometric, noise-free scene
+    the plain estimator; confidence weighting scales what a doubtful contour teaches."""
+    fs = make_feature_set("paper")
+    noisy = EstimatedModel.from_scene(fs, load_scene(shipped_scene("heart_bmode")), None).estimator
+    exact = EstimatedModel.from_scene(fs, load_scene(shipped_scene("ellipsoid_exact")), None).estimator
+    assert (noisy.smoothing, noisy.prior_sd, noisy.min_motion) == (3, 1.0, 1e-4)
+    assert (exact.smoothing, exact.prior_sd, exact.min_motion, exact.outlier_sigma) == (0, None, 0.0, None)
+    sMo0, twist = generic_case(1)
+    v = twist(0.0)
+    contours = [ellipse_polygon(exact_section(PAPER_AXES, M), N_POINTS) for M in (sMo0, twist_exp(-v * DT) @ sMo0)]
+    learnt = []
+    for weighting in (False, True):
+        model = EstimatedModel(fs, NormalEstimator(), confidence_weighting=weighting)
+        for P, twist_k in zip(contours, (None, v), strict=True):
+            obs = Observation(P, None, None, None, confidence=0.25)
+            model.interaction(obs, polygon_moments(P, fs.moment_order), np.eye(4), twist_k, DT)
+        learnt.append(model.estimator.excitation_bins)
+    assert np.allclose(learnt[1], 0.25 * learnt[0]) and learnt[0].sum() > 0.0
+
+
+def test_min_motion_learns_only_from_key_contours_far_enough_apart():
+    """With min_motion, small steps are composed: no update until max |h| since the key contour ≥ min_motion;
+    a pure vz motion of 0.04 mm a frame (1 mm/s at 25 Hz) then learns every 5th frame for min_motion 0.2 mm;
+    the learnt k matches the plain estimator's to a few percent of its range."""
+    sMo = generic_case(3)[0]
+    v = np.array([0.0, 0.0, 1e-3, 0.0, 0.0, 0.0])
+    keyed, plain = NormalEstimator(min_motion=2e-4), NormalEstimator()
+    excitation = []
+    for k in range(26):
+        P = ellipse_polygon(exact_section(PAPER_AXES, sMo), N_POINTS)
+        for est in (keyed, plain):
+            est.observe(P, None if k == 0 else v, None if k == 0 else DT)
+        excitation.append(keyed.excitation_bins.sum())
+        sMo = twist_exp(-v * DT) @ sMo
+    changes = np.flatnonzero(np.diff(excitation) != 0.0) + 1
+    assert changes.tolist() == [5, 10, 15, 20, 25]
+    assert np.abs(keyed.k_bins - plain.k_bins).max() < 0.05 * np.abs(plain.k_bins).max()
+
+
+def test_update_weight_zero_learns_nothing_and_scales_the_information():
+    sMo0, twist = generic_case(1)
+    P0 = ellipse_polygon(exact_section(PAPER_AXES, sMo0), N_POINTS)
+    v = twist(0.0)
+    P1 = ellipse_polygon(exact_section(PAPER_AXES, twist_exp(-v * DT) @ sMo0), N_POINTS)
+    zero, half, full = NormalEstimator(), NormalEstimator(), NormalEstimator()
+    zero.update(P0, P1, v, DT, weight=0.0)
+    half.update(P0, P1, v, DT, weight=0.5)
+    full.update(P0, P1, v, DT)
+    assert np.all(zero.excitation_bins == 0.0) and np.all(zero.k_bins == 0.0)
+    assert np.allclose(half.excitation_bins, 0.5 * full.excitation_bins)
