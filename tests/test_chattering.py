@@ -22,7 +22,7 @@ from usvs.vision.servo import (
     ServoOutput,
     SmoothSaturationLaw,
     control_twist,
-    rate_limited,
+    limited_change,
     saturate,
     speed_ratio,
 )
@@ -48,15 +48,15 @@ def test_metric_counts_only_pairs_of_saturated_twists_and_weighs_parts_by_their_
     assert chattering(swap, V, W)["chattering_deg"] == pytest.approx(90.0)
 
 
-def test_rate_limited_bounds_the_change_in_units_of_the_limits_and_stays_within_them():
+def test_limited_change_bounds_the_change_in_units_of_the_limits_and_stays_within_them():
     rng = np.random.default_rng(3)
     for _ in range(50):
         a, b = (saturate(rng.normal(size=6) * UNITS, V, W)[0] for _ in range(2))
-        c = rate_limited(a, b, 0.1, V, W)
+        c = limited_change(a, b, 0.1, V, W)
         step, wanted = (c - a) / UNITS, (b - a) / UNITS
         assert np.linalg.norm(step) <= 0.1 + 1e-12 and speed_ratio(c, V, W) <= 1.0 + 1e-12
         assert step @ wanted == pytest.approx(np.linalg.norm(step) * np.linalg.norm(wanted))  # straight towards b
-    assert np.array_equal(rate_limited(a, a + 1e-6, 0.1, V, W), a + 1e-6)  # a small change passes unchanged
+    assert np.array_equal(limited_change(a, a + 1e-6, 0.1, V, W), a + 1e-6)  # a small change passes unchanged
 
 
 def _random_system(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

@@ -296,7 +296,7 @@ def speed_ratio(twist: np.ndarray, max_linear: float, max_angular: float) -> flo
     return max(linear / max_linear, angular / max_angular)
 
 
-def rate_limited(previous: np.ndarray, twist: np.ndarray, max_change: float, max_linear: float,
+def limited_change(previous: np.ndarray, twist: np.ndarray, max_change: float, max_linear: float,
                  max_angular: float) -> np.ndarray:
     """The twist (6,) moved from `previous` (6,) towards `twist` by at most `max_change` in units of the limits:
     ‖((v − v_prev)/max_linear, (ω − ω_prev)/max_angular)‖ ≤ max_change. Both within the limits → the result
@@ -317,7 +317,7 @@ SATURATED_TWIST_RATE = 2.5
 @CONTROL_LAWS.register("smooth_saturation")
 class SmoothSaturationLaw(PseudoInverseLaw):
     """Eq 28 as `PseudoInverseLaw`, but while the twist is saturated (this image's or the previous one's) it
-    changes by at most `max_change` of the limits per image (`rate_limited`), so it turns smoothly instead of
+    changes by at most `max_change` of the limits per image (`limited_change`), so it turns smoothly instead of
     chattering where an ill-conditioned L̂ far from the goal swings the direction of L̂⁺·e from image to image.
     Within the limits on two successive images it is eq 28 exactly. Holds the previous twist: one law per run.
 
@@ -344,7 +344,7 @@ class SmoothSaturationLaw(PseudoInverseLaw):
         limits = (self.law.max_linear_speed, self.law.max_angular_speed)
         previous = self.previous
         if previous is not None and (out.saturation < 1.0 or speed_ratio(previous, *limits) >= 1.0 - 1e-9):
-            out = out._replace(twist=rate_limited(previous, out.twist, self.max_change, *limits))
+            out = out._replace(twist=limited_change(previous, out.twist, self.max_change, *limits))
         self.previous = out.twist
         return out
 
