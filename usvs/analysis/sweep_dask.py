@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from usvs.analysis import sweep
-from usvs.analysis.sweep import THREAD_VARIABLES, SweepConfig, TrialSpec
+from usvs.analysis.sweep import FIVE_FEATURES, THREAD_VARIABLES, SweepConfig, TrialSpec
 
 #: The only interface the sweep's own cluster binds to: scheduler, workers, nannies and the dashboard.
 LOOPBACK = "127.0.0.1"
@@ -61,11 +61,12 @@ def _organs(specs: list[TrialSpec]) -> list[str]:
     return list(dict.fromkeys(s.organ for s in specs))
 
 
-def trial_key(item: TrialSpec | dict) -> tuple[str, str, int]:
-    """(organ, model, trial index) of a spec or of its record: what identifies a trial in a sweep."""
+def trial_key(item: TrialSpec | dict) -> tuple[str, str, str, int]:
+    """(organ, model, feature set, trial index) of a spec or of its record: what identifies a trial in a sweep
+    (a record without a feature set is a five-feature one)."""
     if isinstance(item, dict):
-        return item["organ"], item["model"], int(item["trial"])
-    return item.organ, item.model, item.index
+        return item["organ"], item["model"], item.get("features", FIVE_FEATURES), int(item["trial"])
+    return item.organ, item.model, item.features, item.index
 
 
 class StreamMismatch(ValueError):
