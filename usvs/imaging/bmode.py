@@ -309,11 +309,6 @@ def speckle_elements(bounds_m, density_per_m3: float = 4e10, cell_m: float = 1e-
     return float(np.prod(n_cells) * max(1, round(density_per_m3 * cell_m**3)))
 
 
-def speckle_margin_m(psf_elevation_m: float) -> float:
-    """Margin of tissue around the organ's bounding box: three elevation widths and 2 mm (metres)."""
-    return 3.0 * psf_elevation_m + 2e-3
-
-
 class SpeckleField:
     """Random point scatterers fixed in the organ frame {o}: the tissue's acoustic texture.
 
@@ -519,15 +514,6 @@ def _psf(params: BmodeParams) -> _Psf:
                 energy.astype(np.float32), noise.astype(np.float32))
 
 
-def tissue_rms(params: BmodeParams, field, depth_m: float | None = None) -> float:
-    """Expected rms of the IQ signal of unit-backscatter tissue (no attenuation) at `depth_m` (default: the
-    transmit focus) before normalisation: √(ρ·√π σ_e·p² E[Σk²]); the images are in units of it."""
-    row = int(np.clip((params.focus_m if depth_m is None else depth_m) / params.pixel_size_m, 0, params.depth_px - 1))
-    psf = _psf(params)
-    return float(np.sqrt(field.density_per_m3 * np.sqrt(np.pi) * psf.elevation_m[row] * psf.energy[row]))
-
-
-@lru_cache(maxsize=4)
 def _noise_bank(H: int, W: int) -> np.ndarray:
     """(2H, 2W) circular complex white Gaussian noise of unit power, drawn once (fixed seed); each
     frame crops an (H, W) window at a random offset and turns it by a random phase, ~20x cheaper

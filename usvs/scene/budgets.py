@@ -23,8 +23,6 @@ from usvs.scene.errors import FieldIssue
 if TYPE_CHECKING:
     from usvs.scene.schema import Scene
 
-#: Organ kinds whose bounding box in {o} is ±semi_axes_m (their speckle field is known before building).
-
 
 def _time_budgets(scene: Scene) -> float:
     """Check physics steps per image, frames and physics steps per run; returns the number of frames."""
