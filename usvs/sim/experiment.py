@@ -78,14 +78,14 @@ class Experiment:
         and the sensor gives the true normals (the desired observation has them)."""
         return bool(self.model.reports_error and self.desired.normals is not None)
 
-    def estimated_probe_pose(self, wMe: np.ndarray | None = None) -> np.ndarray:
+    def estimated_probe_pose(self, wMe: np.ndarray) -> np.ndarray:
         """(4, 4) the probe pose the robot believes in, in the world: bMe·eMs_est (eq 27's first factor), the
         flange's forward kinematics from the joint encoders × the *estimated* calibration (scene
         ``probe.calibration_error``), never the true probe site. The probe motion the servo measures between
         images (for a model that learns L̂ and for the drift term) is the motion of this pose.
 
-        wMe: the flange pose (4, 4) of the current state when the caller has it (saves a forward kinematics)."""
-        return self.estimator.probe_pose(flange_pose(self.world) if wMe is None else wMe)
+        wMe: the flange pose (4, 4) of the current state (`usvs.sim.world.probe_and_flange_poses`)."""
+        return self.estimator.probe_pose(wMe)
 
     def exact_interaction(self, obs: Observation) -> np.ndarray | None:
         """The exact L (k, 6): the boundary form with the true normals, when the observation has them."""

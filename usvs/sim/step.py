@@ -114,7 +114,6 @@ class ServoStep:
         self.drift_estimator = FeatureDriftEstimator() if scene.servo.motion_compensation else None
         self.wMo_static = scene.organ.pose_at(0.0)
         self.wMs_previous: np.ndarray | None = None
-        self.wMe = np.eye(4)  # the flange pose (4, 4) of the current frame, from `run`
         self.wMs_estimate_previous: np.ndarray | None = None
         self.s_previous = self.L_previous = None
 
@@ -122,10 +121,10 @@ class ServoStep:
         """Frame k: the record (twist zero when it stops) and the stop, if the run ends here."""
         exp, world = self.exp, self.exp.world
         t = k * self.image_dt
-        wMs, self.wMe = probe_and_flange_poses(world)  # one mj_kinematics for both
+        wMs, wMe = probe_and_flange_poses(world)  # one mj_kinematics for both
         organ = exp.scene.organ
         wMo = organ.pose_at(world.data.time) if organ.motion is not None else self.wMo_static
-        wMs_estimate = exp.estimated_probe_pose(self.wMe)
+        wMs_estimate = exp.estimated_probe_pose(wMe)
         v_measured = measured_twist(self.wMs_previous, wMs, self.image_dt) if k > 0 else np.zeros(6)
         v_robot = measured_twist(self.wMs_estimate_previous, wMs_estimate, self.image_dt) if k > 0 else np.zeros(6)
         self.wMs_previous, self.wMs_estimate_previous = wMs, wMs_estimate
@@ -133,7 +132,7 @@ class ServoStep:
         out, obs, stop = _Servoed(nan, nan, float("nan"), np.zeros(6), float("nan"), float("nan")), None, None
         try:
             obs = self._observe(k, t, inverse(wMs) @ wMo)
-            out = self._servo(k, t, obs, v_robot)
+            out = self._servo(k, t, obs, v_robot, wMe)
         except _StopFrame as frame_stop:
             stop, out = frame_stop.stop, (frame_stop.servoed or out)._replace(twist=np.zeros(6))
         seen = obs.contour if obs is not None and np.isfinite(obs.contour).all() else None
@@ -156,7 +155,7 @@ class ServoStep:
         except TargetLost as err:
             raise _StopFrame("target_lost", f"target lost at frame {k} (t = {t:.2f} s): {err}") from None
 
-    def _servo(self, k: int, t: float, obs: Observation, v_measured: np.ndarray) -> _Servoed:
+    def _servo(self, k: int, t: float, obs: Observation, v_measured: np.ndarray, wMe: np.ndarray) -> _Servoed:
         """Features, error and, unless the run stops at this frame, L̂ and the twist."""
         exp, fs = self.exp, self.exp.feature_set
         try:
@@ -176,7 +175,7 @@ class ServoStep:
                                           f"(error norm {enorm:.3g} < {tol:g})", partial)
         if k == self.n_frames - 1:
             raise _StopFrame(*self.timeout, partial)
-        sMo_estimate = exp.estimator.sMo(self.wMe)  # the flange pose of this frame's state
+        sMo_estimate = exp.estimator.sMo(wMe)  # wMe (4, 4): the flange pose of this frame's state
         if jumped:  # the features jumped with the loop: no twist this frame, nothing learnt from the pair
             self.s_previous = self.L_previous = None
             exp.model.interaction(obs, M, sMo_estimate, None, self.image_dt)
