@@ -146,3 +146,16 @@ def _process_connections(cluster) -> list:
 
     processes = [psutil.Process(), *psutil.Process().children(recursive=True)]
     return [c for p in processes for c in p.net_connections(kind="tcp") if c.status == psutil.CONN_LISTEN]
+
+
+def test_the_same_trial_with_five_and_six_features_is_two_records(tmp_path):
+    """A trial is (organ, model, feature set, index): the six-feature run of trial 0 is not a re-run of its
+    five-feature twin; a record without a feature set is a five-feature one."""
+    path = tmp_path / "mixed.jsonl"
+    rows = [{"sweep_config": {}},
+            {"organ": "kidney", "model": "estimated", "trial": 0},
+            {"organ": "kidney", "model": "estimated", "features": "paper_chi", "trial": 0},
+            {"organ": "kidney", "model": "estimated", "features": "paper", "trial": 0}]
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
+    _, records = read_stream(path)
+    assert [r.get("features") for r in records] == [None, "paper_chi"]
