@@ -35,7 +35,7 @@ import rerun.blueprint as rrb
 import trimesh
 
 from usvs.geometry import matrix_from_quat_wxyz
-from usvs.imaging.bmode import pixel_to_plane
+from usvs.imaging.bmode_params import pixel_to_plane
 from usvs.output.interrupts import uninterrupted
 from usvs.output.report import RunLabel
 from usvs.sim.trace import FrameRecord

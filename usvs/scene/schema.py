@@ -32,7 +32,7 @@ from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from usvs import limits
 from usvs.geometry import pose_from_rotvec
-from usvs.imaging.bmode import BmodeParams
+from usvs.imaging.bmode_params import BmodeParams
 from usvs.imaging.medium import scanner_defaults
 from usvs.resources import DEFAULT_ARM_PATH
 from usvs.scene.errors import FieldIssue, format_number
