@@ -448,7 +448,7 @@ class _ColumnBuffer:
     def __init__(self) -> None:
         self._scalars: dict[str, tuple[list[int], list]] = {}
         self._bodies: tuple[list[str], list[int], list[np.ndarray], list[np.ndarray]] | None = None
-        self._poses: dict[str, tuple[list[int], list[np.ndarray], list[np.ndarray], bool]] = {}
+        self._poses: dict[str, tuple[list[int], list[np.ndarray], list[np.ndarray]]] = {}
         self._batches: dict[str, tuple[str, list[int], list[np.ndarray | None]]] = {}
 
     def scalar(self, entity: str, t: int, value) -> None:
@@ -468,13 +468,12 @@ class _ColumnBuffer:
         trans.append(translations)
         quats.append(quats_xyzw)
 
-    def pose(self, entity: str, t: int, translation, quat_xyzw=None, rotation=None) -> None:
-        """One pose row: translation (3,) with either a quaternion (4,) xyzw or a (3, 3) matrix."""
-        use_quat = quat_xyzw is not None
-        times, trans, rots, _ = self._poses.setdefault(entity, ([], [], [], use_quat))
+    def pose(self, entity: str, t: int, translation, rotation) -> None:
+        """One pose row: translation (3,) and rotation (3, 3) (copied)."""
+        times, trans, rots = self._poses.setdefault(entity, ([], [], []))
         times.append(t)
         trans.append(np.array(translation, float))
-        rots.append(np.array(quat_xyzw if use_quat else rotation, float))
+        rots.append(np.array(rotation, float))
 
     def batch(self, entity: str, t: int, kind: str, item: np.ndarray | None) -> None:
         """One row holding one line strip or point (`_BATCH_KINDS`), or nothing when None."""
@@ -497,11 +496,10 @@ class _ColumnBuffer:
                 rec.send_columns(entity, indexes=[_time_column(times)],
                                  columns=rr.Scalars.columns(scalars=values[finite]))
         self._send_bodies(rec)
-        for entity, (times, trans, rots, use_quat) in self._poses.items():
+        for entity, (times, trans, rots) in self._poses.items():
             if times:
-                rotation = {"quaternion": np.asarray(rots)} if use_quat else {"mat3x3": np.asarray(rots)}
                 rec.send_columns(entity, indexes=[_time_column(times)],
-                                 columns=rr.Transform3D.columns(translation=np.asarray(trans), **rotation))
+                                 columns=rr.Transform3D.columns(translation=np.asarray(trans), mat3x3=np.asarray(rots)))
         for entity, (kind, times, rows) in self._batches.items():
             if not times:
                 continue
@@ -844,9 +842,9 @@ class Recorder:
         buf = self._buffer
         if len(self._moving_ids):  # fancy indexing copies: the buffer may keep these arrays
             buf.bodies(self._moving_entities, t, data.xpos[self._moving_ids], data.xquat[self._moving_quat_index])
-        buf.pose(PROBE, t, rec.wMs[:3, 3], None, rec.wMs[:3, :3])
+        buf.pose(PROBE, t, rec.wMs[:3, 3], rec.wMs[:3, :3])
         if self._last_wMo is None or not np.array_equal(rec.wMo, self._last_wMo):
-            buf.pose(ORGAN, t, rec.wMo[:3, 3], None, rec.wMo[:3, :3])
+            buf.pose(ORGAN, t, rec.wMo[:3, 3], rec.wMo[:3, :3])
             self._last_wMo = np.array(rec.wMo, float)
         origin = np.array(rec.wMs[:3, 3], float)
         last = self._path_last
