@@ -159,3 +159,19 @@ def test_the_same_trial_with_five_and_six_features_is_two_records(tmp_path):
     path.write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
     _, records = read_stream(path)
     assert [r.get("features") for r in records] == [None, "paper_chi"]
+
+
+def test_a_sweep_of_two_feature_sets_pairs_their_trials_and_keeps_both_cells(tmp_path):
+    """``--features paper paper_chi``: each start runs with both feature sets (same offsets), the table and the
+    aggregates keep one cell per set; the paper's model with the sixth feature is refused before any run."""
+    from usvs.analysis.sweep_cli import main
+
+    assert main([*TINY_SWEEP, "--workers", "0", "--trials", "2", "--features", "paper", "paper_chi",
+                 "--results", str(tmp_path)]) == 0
+    payload = json.loads((tmp_path / "sweep.json").read_text())
+    assert set(payload["aggregates"]["cells"]) == {"ellipsoid/boundary/paper", "ellipsoid/boundary/paper_chi"}
+    by_set = {f: [r for r in payload["trials"] if r["features"] == f] for f in ("paper", "paper_chi")}
+    assert [r["offset_position_mm"] for r in by_set["paper"]] == [r["offset_position_mm"] for r in by_set["paper_chi"]]
+    with pytest.raises(SystemExit) as refused:
+        main(["--models", "paper_exact", "--features", "paper_chi", "--results", str(tmp_path)])
+    assert refused.value.code == 2

@@ -372,9 +372,14 @@ def worker_environment() -> dict:
 
 
 
-def check_scenes(organs: Sequence[str], rates: tuple[float, float, float], scenes_dir: str | Path = SCENES_DIR) -> None:
-    """Load each organ's scene with these rates (image_hz, control_hz, physics_dt_s) and geometric imaging;
-    raises `SceneError` (one line naming the field) on a bad combination, before any worker starts."""
+def check_scenes(organs: Sequence[str], rates: tuple[float, float, float], scenes_dir: str | Path = SCENES_DIR,
+                 feature_sets: Sequence[str] = (FIVE_FEATURES,)) -> None:
+    """Load each organ's scene of each feature set with these rates (image_hz, control_hz, physics_dt_s) and
+    geometric imaging; raises `SceneError` (one line naming the field) on a bad combination, before any worker
+    starts."""
     for organ in organs:
-        load_scene(scene_path(organ, scenes_dir), {"rates.image_hz": rates[0], "rates.control_hz": rates[1],
-                                                   "rates.physics_dt_s": rates[2], "imaging.mode": "geometric"})
+        for features in feature_sets:
+            load_scene(scene_path(organ, scenes_dir, features),
+                       {"rates.image_hz": rates[0], "rates.control_hz": rates[1], "rates.physics_dt_s": rates[2],
+                        "imaging.mode": "geometric", "servo.features": features,
+                        "servo.interaction": "paper" if features == FIVE_FEATURES else "boundary"})

@@ -71,7 +71,9 @@ import numpy as np
 from usvs.analysis.sweep import (
     DEFAULT_RATES,
     FAST_RATES,
+    FEATURE_SETS,
     FIELD_OF_VIEW_M,
+    FIVE_FEATURES,
     MODELS,
     ORGANS,
     SweepConfig,
@@ -88,9 +90,20 @@ def _fmt(x: float | None, spec: str) -> str:
     return "—" if x is None else format(x, spec)
 
 
+def _cells_of(agg: dict, organ: str) -> list[dict]:
+    """The cells of one organ, in the aggregate's order (model-major, then feature set)."""
+    return [c for c in agg["cells"].values() if c["organ"] == organ]
+
+
+def _label(cell: dict, several_feature_sets: bool) -> str:
+    return f"{cell['model']} {cell['features']}" if several_feature_sets else cell["model"]
+
+
 def print_table(agg: dict) -> None:
-    """One line per organ × model."""
-    head = (f"{'organ':<10}{'model':<14}{'runs':>5}{'inval':>6}{'valid':>6}{'conv':>6}{'success':>9}"
+    """One line per organ × model (× feature set when the sweep has several)."""
+    several = len({c["features"] for c in agg["cells"].values()}) > 1
+    width = 24 if several else 14
+    head = (f"{'organ':<10}{'model':<{width}}{'runs':>5}{'inval':>6}{'valid':>6}{'conv':>6}{'success':>9}"
             f"{'95% CI':>14}{'<1':>5}{'t50 s':>7}{'t90 s':>7}{'e/e0':>9}{'tmout':>6}{'lost':>5}{'err':>5}{'wall s':>8}")
     print(head)
     print("-" * len(head))
@@ -98,7 +111,7 @@ def print_table(agg: dict) -> None:
         lo, hi = c["success_ci95"]
         ci = f"[{_fmt(lo, '.0%')}, {_fmt(hi, '.0%')}]" if lo is not None else "—"
         st = c["statuses"]
-        print(f"{c['organ']:<10}{c['model']:<14}{c['trials']:>5}{c['invalid']:>6}{c['valid']:>6}"
+        print(f"{c['organ']:<10}{_label(c, several):<{width}}{c['trials']:>5}{c['invalid']:>6}{c['valid']:>6}"
               f"{c['converged']:>6}{_fmt(c['success_rate'], '.1%'):>9}{ci:>14}{c['final_below_1']:>5}"
               f"{_fmt(c['convergence_time_median_s'], '.2f'):>7}{_fmt(c['convergence_time_p90_s'], '.2f'):>7}"
               f"{_fmt(c['error_ratio_median'], '.1e'):>9}"
@@ -106,34 +119,37 @@ def print_table(agg: dict) -> None:
               f"{_fmt(c['wall_median_s'], '.2f'):>8}")
 
 
-def plot(agg: dict, organs: Sequence[str], models: Sequence[str], path: Path, title: str) -> None:
+def plot(agg: dict, organs: Sequence[str], path: Path, title: str) -> None:
     """Success rate (with 95 % Wilson intervals) against the initial position offset (top row) and angle
-    offset (bottom row), one panel per organ, one line per model; grey bars: invalid trials per bin."""
+    offset (bottom row), one panel per organ, one line per model (× feature set); grey bars: invalid trials
+    per bin."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, len(organs), figsize=(4.2 * len(organs), 6.4), squeeze=False, sharey=True)
+    several = len({c["features"] for c in agg["cells"].values()}) > 1
     for col, organ in enumerate(organs):
+        cells = _cells_of(agg, organ)
         for row, (key, label) in enumerate((("by_position_offset_mm", "initial position offset (mm)"),
                                             ("by_angle_offset_deg", "initial angle offset (deg)"))):
             ax = axes[row, col]
             # invalid trials per bin (the same draws for every model): grey bars
-            first = agg["cells"][f"{organ}/{models[0]}"][key]
+            first = cells[0][key]
             width = first[0]["bin"][1] - first[0]["bin"][0]
             invalid = [100 * b["invalid"] / b["trials"] if b["trials"] else 0.0 for b in first]
             ax.bar([0.5 * (b["bin"][0] + b["bin"][1]) for b in first], invalid, width=0.9 * width, color="0.85",
                    zorder=0, label="invalid (% of trials)")
-            for k, model in enumerate(models):
-                bins = agg["cells"][f"{organ}/{model}"][key]
-                shift = (k - (len(models) - 1) / 2) * 0.06 * width  # side by side error bars
+            for k, cell in enumerate(cells):
+                bins = cell[key]
+                shift = (k - (len(cells) - 1) / 2) * 0.06 * width  # side by side error bars
                 x = np.array([0.5 * (b["bin"][0] + b["bin"][1]) for b in bins]) + shift
                 y = np.array([np.nan if b["success_rate"] is None else b["success_rate"] for b in bins])
                 lo = np.array([np.nan if b["success_ci95"][0] is None else b["success_ci95"][0] for b in bins])
                 hi = np.array([np.nan if b["success_ci95"][1] is None else b["success_ci95"][1] for b in bins])
                 yerr = 100 * np.clip([y - lo, hi - y], 0.0, None)  # Wilson bounds bracket y (up to rounding)
-                ax.errorbar(x, 100 * y, yerr=yerr, marker="o", capsize=3, label=model)
+                ax.errorbar(x, 100 * y, yerr=yerr, marker="o", capsize=3, label=_label(cell, several))
             ax.set_ylim(-3, 103)
             ax.set_xlabel(label)
             ax.grid(alpha=0.3)
@@ -161,12 +177,16 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     n = p.add_mutually_exclusive_group()
     n.add_argument("--trials", type=int, default=None,
-                   help="trials per organ × model cell (the same starts for every model); default 10")
+                   help="trials per organ × model (× feature set) cell (the same starts for every model); "
+                        "default 10")
     n.add_argument("--total", type=int, default=None,
-                   help="or: runs in all, split evenly over the organ × model cells (rounded up)")
+                   help="or: runs in all, split evenly over the cells (rounded up)")
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run")
     p.add_argument("--organs", nargs="+", choices=list(ORGANS), default=list(ORGANS))
     p.add_argument("--models", nargs="+", choices=list(MODELS), default=list(MODELS))
+    p.add_argument("--features", nargs="+", choices=list(FEATURE_SETS), default=[FIVE_FEATURES],
+                   help="feature sets (servo.features; the same starts for each: paired); paper_chi runs an organ's "
+                        "six-feature scene where it has one")
     p.add_argument("--max-position-mm", type=float, default=15.0, help="largest initial position offset")
     p.add_argument("--max-angle-deg", type=float, default=20.0, help="largest initial rotation offset")
     p.add_argument("--axes-error", type=float, default=0.5, help="paper_errors: semi-axes × (1 ± up to this)")
@@ -204,6 +224,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         p.error("--duration must be > 0, offsets >= 0, --bins >= 1")
     if args.workers is not None and args.workers < 0 or args.batch is not None and args.batch < 1:
         p.error("--workers must be >= 0 and --batch >= 1")
+    paper_models = [m for m in args.models if m.startswith("paper")]
+    if paper_models and any(f != FIVE_FEATURES for f in args.features):
+        six = " ".join(f for f in args.features if f != FIVE_FEATURES)
+        p.error(f"the paper's model has no rows for the sixth feature: with --features {six} leave out --models "
+                f"{' '.join(paper_models)}")
     if args.dashboard is not None and not 0 <= args.dashboard <= 65535:
         p.error("--dashboard must be a port number (0 for any free one)")
     return args
@@ -249,6 +274,7 @@ def write_outputs(args: argparse.Namespace, config: SweepConfig, trials: int, or
         "benchmark": "sweep", "date": datetime.now().isoformat(timespec="seconds"), "machine": platform.machine(),
         "python": platform.python_version(), "cores": cores(), "command": " ".join(sys.argv),
         "config": {**asdict(config), "trials_per_cell": trials, "organs": organs, "models": models,
+                   "features": list(args.features),
                    "scenes": {o: ORGANS[o] for o in organs}, "field_of_view_m": FIELD_OF_VIEW_M,
                    "position_edges_mm": edges[0].tolist(), "angle_edges_deg": edges[1].tolist()},
         "timing": timing, "workers_env": info.get("workers_env"), "aggregates": agg, "trials": records,
@@ -257,25 +283,27 @@ def write_outputs(args: argparse.Namespace, config: SweepConfig, trials: int, or
     title = (f"{len(records)} runs, {args.duration:g} s, rates {rates[0]:g}/{rates[1]:g} Hz/{rates[2] * 1e3:g} ms, "
              f"λ = {config.gain or 'scene'}, tol {config.tolerance or 'scene'}, offsets ≤ {args.max_position_mm:g} mm,"
              f" ≤ {args.max_angle_deg:g}°, seed {args.seed}")
-    plot(agg, organs, models, png_path, title)
+    plot(agg, organs, png_path, title)
     return json_path, png_path
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     organs, models = list(dict.fromkeys(args.organs)), list(dict.fromkeys(args.models))
-    cells = len(organs) * len(models)
+    feature_sets = list(dict.fromkeys(args.features))
+    cells = len(organs) * len(models) * len(feature_sets)
     trials = args.trials if args.trials is not None else (math.ceil(args.total / cells) if args.total else 10)
     config = config_from_args(args)
     rates = config.rates
     try:  # fail fast (exit 2, one line) on a bad rate combination or scene before starting any worker
-        check_scenes(organs, rates)
+        check_scenes(organs, rates, feature_sets=feature_sets)
     except SceneError as err:
         print(f"sweep: {err}", file=sys.stderr)
         return 2
 
-    specs = make_specs(config, organs, models, trials)
-    print(f"sweep: {len(organs)} organs × {len(models)} models × {trials} trials = {len(specs)} runs of "
+    specs = make_specs(config, organs, models, trials, feature_sets)
+    sets = f" × {len(feature_sets)} feature sets" if len(feature_sets) > 1 else ""
+    print(f"sweep: {len(organs)} organs × {len(models)} models{sets} × {trials} trials = {len(specs)} runs of "
           f"{args.duration:g} s, rates {rates[0]:g} Hz / {rates[1]:g} Hz / {rates[2] * 1e3:g} ms, "
           f"gain {config.gain or 'scene'}, tolerance {config.tolerance or 'scene'}")
     load_before = os.getloadavg()
@@ -302,8 +330,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if info.get("dashboard"):
         print(f"dashboard was at {info['dashboard']}")
     records = kept + new
-    order = {(s.organ, s.model, s.index): k for k, s in enumerate(specs)}
-    records.sort(key=lambda r: order[(r["organ"], r["model"], r["trial"])])
+    order = {trial_key(s): k for k, s in enumerate(specs)}
+    records.sort(key=lambda r: order[trial_key(r)])
 
     edges = (np.linspace(0.0, args.max_position_mm, args.bins + 1), np.linspace(0.0, args.max_angle_deg, args.bins + 1))
     agg = aggregate(records, organs, models, *edges)
