@@ -40,6 +40,7 @@ trials done, and ``--resume`` (same options) runs only the trials the file does 
     usvs sweep --trials 10                                  # (or python benchmarks/sweep.py) 10 trials per cell
     python benchmarks/sweep.py --total 1000 --fast          # ≥ 1000 runs in all: 112 per cell, 1008
     python benchmarks/sweep.py --organs ellipsoid --models boundary paper_exact --trials 40
+    python benchmarks/sweep.py --organs kidney liver --models estimated --features paper paper_chi  # 5 vs 6
 
 Writes sweep.json (configuration, timings, every trial, aggregates per organ × model and per offset bin)
 and sweep.png (success rate against the initial position and angle offsets, one line per model, one panel
