@@ -19,11 +19,13 @@ the singularity, like MoveIt Servo's slow-down and hard-stop thresholds.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mink
 import numpy as np
-from scipy.linalg.lapack import dgesdd
+
+from usvs.sim import compiled
 
 
 def _geodesic_directions() -> np.ndarray:
@@ -96,12 +98,13 @@ class ProbeTwistLimit(mink.Limit):
 def condition_number(jacobian: np.ndarray) -> float:
     """κ = σ_max/σ_min of the (6, 6) probe Jacobian (m and rad rows as they are; inf when singular).
 
-    The singular values by LAPACK's dgesdd directly (what ``np.linalg.svd`` calls, without its wrapping: this
-    runs every control tick); a failed decomposition raises ``np.linalg.LinAlgError`` as numpy's does."""
-    _, sigma, _, info = dgesdd(jacobian, compute_uv=0)
-    if info != 0:
-        raise np.linalg.LinAlgError(f"SVD did not converge (LAPACK dgesdd info {info})")
-    return float(sigma[0] / sigma[-1]) if sigma[-1] > 0.0 else float("inf")
+    The singular values by one-sided Jacobi rotations, compiled (`usvs.sim.compiled.condition_number`: this runs
+    every control tick, where LAPACK's dgesdd costs ~7 µs); a non-finite matrix raises ``np.linalg.LinAlgError`` as
+    numpy's SVD does."""
+    kappa = compiled.jitted(compiled.condition_number)(np.asarray(jacobian, dtype=float))
+    if math.isnan(kappa):
+        raise np.linalg.LinAlgError("SVD of a matrix with non-finite entries")
+    return kappa
 
 
 @dataclass(frozen=True)

@@ -61,8 +61,11 @@ task's pull, balanced), so a zero twist leaves the arm exactly where it is.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Literal
 
 import daqp
@@ -71,10 +74,10 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 from mink.lie import _lie_ops_c as mink_lie
-from scipy.linalg.lapack import dposv
 
 from usvs.errors import NumericalFault, UsvsError
 from usvs.geometry import inverse, make_pose, pose_error, twist_exp, twist_log
+from usvs.sim import compiled
 from usvs.sim.motion_limits import (
     BALL_DIRECTIONS,
     BALL_INSCRIBED_RATIO,
@@ -182,15 +185,20 @@ class ProbeIK:
         self._pose_task = mink.FrameTask(
             probe_site, "site", position_cost=1.0, orientation_cost=1.0, gain=1.0, lm_damping=1.0
         )
-        # Box bounds of the direct backend (all limited dofs are the 6 hinges).
-        self._q_lower = self.configuration_limit.lower.copy()
-        self._q_upper = self.configuration_limit.upper.copy()
+        # The direct backend's QP (`usvs.sim.compiled.qp_terms`): box rows g·q_min, g·q_max (all limited dofs are
+        # the 6 hinges), the step bound v_max·dt, the acceleration limit's centre and half-width (inf: inactive).
         self._v_max = np.empty(6)
         self._v_max[self.velocity_limit.indices] = self.velocity_limit.limit  # JOINT_HEADROOM · max_joint_speed
-        self._gain_q_lower = limit_gain * self._q_lower
-        self._gain_q_upper = limit_gain * self._q_upper
-        self._diag = np.diag_indices(6)
+        self._box = np.full((5, 6), np.inf)
+        self._box[0] = limit_gain * self.configuration_limit.lower
+        self._box[1] = limit_gain * self.configuration_limit.upper
+        self._box[3] = 0.0
+        self._box_dt: float | None = None  # the dt of the step bound in `_box`
+        self._qp_H, self._qp_vectors, self._qp_x = np.empty((6, 6)), np.empty((3, 6)), np.empty(6)
+        self._no_posture = np.zeros(6)
         self._no_rows = np.zeros((0, 6))
+        self._world_jacobian = np.empty((6, 6))  # mj_jacSite's rows (linear, angular), world-aligned
+        self._kernels: _Kernels | None = None  # compiled on the first `step` (`_Kernels`)
         self._probe_jacobian = np.zeros((6, 6))
         self._q_key: bytes | None = None  # the q (bytes) the configuration's kinematics are at, by `_update`
         self._jacobian_at_key: np.ndarray | None = None
@@ -218,13 +226,24 @@ class ProbeIK:
         if key == self._q_key and self._qpos.tobytes() == key:
             return
         self.configuration.update(q)
-        self._q_key, self._jacobian_at_key = key, None
+        self._q_key, self._jacobian_at_key, self._lead_at_key = key, None, None
 
-    def _jacobian(self) -> np.ndarray:
-        """(6, 6) mink's body Jacobian of the probe site at the configuration's q (computed once per q)."""
+    def _jacobian(self, body_jacobian: Callable = compiled.body_jacobian) -> np.ndarray:
+        """(6, 6) the body Jacobian of the probe site at the configuration's q, mink's (``get_frame_jacobian``:
+        MuJoCo's site Jacobian rotated into the site frame, `usvs.sim.compiled.body_jacobian`, compiled or not);
+        computed once per q."""
         if self._jacobian_at_key is None:
-            self._jacobian_at_key = self.configuration.get_frame_jacobian(self.world.probe_site_id, "site")
+            raw = self._world_jacobian
+            mujoco.mj_jacSite(self.model, self.configuration.data, raw[:3], raw[3:], self.world.probe_site_id)
+            self._jacobian_at_key = jacobian = np.empty((6, 6))
+            body_jacobian(raw, self._probe_xmat, jacobian)
         return self._jacobian_at_key
+
+    def _kernels_compiled(self) -> _Kernels:
+        """The tick's kernels compiled (`usvs.sim.compiled.jitted`; numba is imported on the first call)."""
+        if self._kernels is None:
+            self._kernels = _compiled_kernels()
+        return self._kernels
 
     def forward(self, q: np.ndarray) -> np.ndarray:
         """wMs (4, 4): probe pose at joint angles q (6,) rad, by the IK's own forward kinematics."""
@@ -237,10 +256,20 @@ class ProbeIK:
         """(m, rad): the norms of the linear and angular parts of log(wMs(q)⁻¹ · wMs_target), the twist (6,) from
         the probe pose at q (6,) rad to the target (4, 4), by mink's Lie operations (its frame task's error)."""
         self._update(np.asarray(q, dtype=float))
-        frame = mink_lie.xmat_xpos_to_wxyz_xyz(self._probe_xmat, self._probe_xpos)
-        lead = mink_lie.se3_rminus(self._target_vector(wMs_target), frame)
+        self._target_vector(wMs_target)
+        lead = self._frame_error()[1]
         linear, angular = lead[:3], lead[3:]
         return math.sqrt(linear @ linear), math.sqrt(angular @ angular)
+
+    def _frame_error(self) -> tuple[np.ndarray, np.ndarray]:
+        """(7,) the probe frame at the configuration's q (mink's wxyz_xyz) and (6,) the frame task's error
+        ``se3_rminus(target, frame)`` to the last `_target_vector`, by mink's Lie operations; computed once per q and
+        target (the target cap looks, the step solves)."""
+        cached = self._lead_at_key
+        if cached is None or cached[0] is not self._target_key:
+            frame = mink_lie.xmat_xpos_to_wxyz_xyz(self._probe_xmat, self._probe_xpos)
+            self._lead_at_key = cached = (self._target_key, frame, mink_lie.se3_rminus(self._target, frame))
+        return cached[1], cached[2]
 
     def _target_vector(self, wMs_target: np.ndarray) -> np.ndarray:
         """(7,) mink's wxyz_xyz of the target pose (4, 4), converted once per target (the cap looks, the step
@@ -255,7 +284,7 @@ class ProbeIK:
         last `step` or `probe_jacobian` call (a copy)."""
         if q is not None:
             self._update(np.asarray(q, dtype=float))
-            self._probe_jacobian = self._jacobian()
+            self._probe_jacobian = self._jacobian(self._kernels_compiled().body_jacobian)
         return self._probe_jacobian.copy()
 
     # ------------------------------------------------------------------ control rate
@@ -285,7 +314,7 @@ class ProbeIK:
         if self.backend == "mink":
             self.frame_task.transform_target_to_world = mink.SE3(wxyz_xyz=target)
         self.posture_task.gain = min(1.0, dt / POSTURE_TIME_S)
-        self._probe_jacobian = jacobian = self._jacobian()
+        self._probe_jacobian = jacobian = self._jacobian(self._kernels_compiled().body_jacobian)
         self.acceleration_limit.last_step = None if last_step is None else np.asarray(last_step, dtype=float)
         solve = self._solve_mink if self.backend == "mink" else self._solve_direct
         delta_q = solve(q, jacobian, dt, target)
@@ -307,67 +336,56 @@ class ProbeIK:
         return velocity * dt
 
     def _solve_direct(self, q: np.ndarray, jacobian: np.ndarray, dt: float, target: np.ndarray) -> np.ndarray | None:
-        """Δq (6,) by the same QP handed straight to daqp (`_solve_box_qp`); None: infeasible. target: (7,) the
-        frame task's target pose, mink's wxyz_xyz."""
-        limit = self.twist_limit
-        frame = mink_lie.xmat_xpos_to_wxyz_xyz(self._probe_xmat, self._probe_xpos)
-        residual = _frame_residual(self.frame_task, frame, jacobian, target)
-        return self._solve_box_qp(q, residual, True, self._v_max * dt, None if limit is None else (jacobian, dt, limit),
-                                  self.acceleration_limit.bounds(dt))
+        """Δq (6,) by the same QP solved directly (`_solve_qp`, compiled kernels); None: infeasible. target: (7,) the
+        frame task's target pose, mink's wxyz_xyz (the last `_target_vector`)."""
+        box = self._box
+        if dt != self._box_dt:
+            box[2], self._box_dt = self._v_max * dt, dt
+        last_step = self.acceleration_limit.last_step
+        if last_step is None:
+            box[4] = np.inf
+        else:
+            box[3], box[4] = last_step, self.acceleration_limit.max_acceleration * dt * dt
+        frame, error = self._frame_error()
+        jlog = mink_lie.se3_jlog(mink_lie.se3_inverse_multiply(target, frame))
+        return self._solve_qp(self._kernels_compiled(), q, jacobian, jlog, error, self.frame_task, True, box,
+                              self.twist_limit, dt)
 
-    def _solve_box_qp(
-        self, q: np.ndarray, residual: tuple[np.ndarray, np.ndarray, float], posture: bool, step_bound: np.ndarray,
-        twist: tuple[np.ndarray, float, ProbeTwistLimit] | None = None,
-        step_box: tuple[np.ndarray, np.ndarray] | None = None,
+    def _solve_qp(
+        self, kernels: _Kernels, q: np.ndarray, jacobian: np.ndarray, jlog: np.ndarray, error: np.ndarray,
+        frame_task: mink.FrameTask, posture: bool, box: np.ndarray, twist: ProbeTwistLimit | None = None,
+        dt: float = 0.0,
     ) -> np.ndarray | None:
-        """mink's IK QP with box limits (and the probe twist rows), solved by daqp; None when infeasible.
+        """mink's IK QP with box limits (and the probe twist rows), solved; None when infeasible.
 
-        The terms ``mink.solve_ik`` stacks, written out for hinge joints:
-        H = W_fᵀW_f + diag(c_p²) + (μ_f + μ_p + 10⁻¹²) I and c = −W_fᵀẽ_f + c_p²·g_p·(q − q_home),
-        with residual = (W_f, ẽ_f, μ_f) the frame task's own weighted residual (``compute_qp_residual``,
-        mink's error and Jacobian), c_p, g_p the posture task's cost and gain (its Jacobian is
-        the identity, its error q − q_home); bounds
-        max(−step_bound, g·(q_min − q)) ≤ Δq ≤ min(step_bound, g·(q_max − q)) are mink's
-        ConfigurationLimit and VelocityLimit rows (step_bound = v_max·dt); twist = (J, dt, limit): the probe
-        twist polytopes −b ≤ A·Δq ≤ b (`usvs.sim.motion_limits.twist_rows`, mink's ``ProbeTwistLimit``); step_box =
-        (lower, upper): more bounds on Δq (``JointAccelerationLimit.bounds``).
+        The terms ``mink.solve_ik`` stacks for the frame task (its error, its Jacobian −jlog·J from J (6, 6), jlog
+        (6, 6), error (6,)), the posture task when `posture`, and box limits (5, 6) (`usvs.sim.compiled.qp_terms`:
+        mink's ConfigurationLimit and VelocityLimit rows, the JointAccelerationLimit's), by `kernels`; twist: the
+        probe twist polytopes −b ≤ A·Δq ≤ b of that limit (`usvs.sim.motion_limits.twist_rows` at J and dt).
 
         Fast path of the differential step (posture on), the same QP: H is positive definite, so when the
-        unconstrained minimiser −H⁻¹c (Cholesky) satisfies every bound and row it is the QP's solution; daqp is
-        called only when one would be violated (the two agree to ~1e-11 rad).
+        unconstrained minimiser −H⁻¹c (Cholesky, `usvs.sim.compiled.unconstrained_if_feasible`) satisfies every
+        bound and row it is the QP's solution; daqp is called only when one would be violated (the two agree to
+        ~1e-11 rad). The static IK (posture off) keeps daqp alone.
         """
-        weighted_jacobian, weighted_error, mu = residual
-        H = weighted_jacobian.T @ weighted_jacobian
-        c = weighted_error @ weighted_jacobian
-        c *= -1.0
-        mu += 1e-12  # mink.solve_ik's default global damping
+        H, vectors = self._qp_H, self._qp_vectors
+        posture_task = self.posture_task
+        posture_cost = posture_task.cost if posture else self._no_posture
+        if kernels.qp_terms(q, jacobian, jlog, error, frame_task.cost, frame_task.gain, frame_task.lm_damping,
+                            posture_cost, posture_task.target_q, posture_task.gain, posture_task.lm_damping,
+                            self.configuration_limit.gain, box, H, vectors) == compiled.QP_INFEASIBLE:
+            return None
         if posture:
-            task = self.posture_task
-            cost_sq = task.cost * task.cost
-            posture_error = q - task.target_q
-            if task.gain != 1.0:
-                posture_error *= task.gain
-            c += cost_sq * posture_error
-            if task.lm_damping > 0.0:
-                mu += task.lm_damping * float(cost_sq @ (posture_error * posture_error))
-            H[self._diag] += cost_sq + mu
-        else:
-            H[self._diag] += mu
-        gain = self.configuration_limit.gain
-        gq = gain * q
-        upper = np.minimum(step_bound, self._gain_q_upper - gq)
-        lower = np.maximum(-step_bound, self._gain_q_lower - gq)
-        if step_box is not None:
-            lower, upper = np.maximum(lower, step_box[0]), np.minimum(upper, step_box[1])
-            if (lower > upper).any():
-                return None
-        x = _unconstrained_if_feasible(H, c, lower, upper, twist) if posture else None
-        if x is not None:  # (the static IK keeps daqp alone: its start pose is the run's first frame, bit for bit)
-            return x
+            bounds = (math.inf, math.inf) if twist is None else \
+                (BALL_INSCRIBED_RATIO * twist.max_linear * dt, BALL_INSCRIBED_RATIO * twist.max_angular * dt)
+            x = self._qp_x
+            if kernels.unconstrained_if_feasible(H, vectors, jacobian, BALL_DIRECTIONS, *bounds, x):
+                return x.copy()
+        c, lower, upper = vectors
         if twist is None:
             x, _, exitflag, _ = daqp.solve(H, c, self._no_rows, upper, lower)
         else:
-            A, b = twist_rows(twist[0], twist[1], twist[2].max_linear, twist[2].max_angular)
+            A, b = twist_rows(jacobian, dt, twist.max_linear, twist.max_angular)
             x, _, exitflag, _ = daqp.solve(H, c, A, np.concatenate([upper, b]), np.concatenate([lower, -b]))
         if exitflag not in _DAQP_OPTIMAL:
             return None
@@ -428,13 +446,14 @@ class ProbeIK:
         wMs_target = np.asarray(wMs_target, dtype=float)
         q = (self.home_q if q0 is None else np.asarray(q0, dtype=float)).copy()
         self._pose_task.set_target(_se3(wMs_target))
-        bound = np.full(6, float(max_step_rad))
+        box = self._box.copy()  # the position limits, the trust region |Δq_i| ≤ max_step_rad, nothing else
+        box[2], box[4] = float(max_step_rad), np.inf
         err_m, err_rad = np.inf, np.inf
         for _ in range(max_iters + 1):
             err_m, err_rad = pose_error(self.forward(q), wMs_target)
             if err_m <= tol_m and err_rad <= tol_rad:
-                return self._polish(q, wMs_target, bound, err_m, err_rad)
-            delta_q = self._solve_box_qp(q, self._pose_task.compute_qp_residual(self.configuration), False, bound)
+                return self._polish(q, wMs_target, box, err_m, err_rad)
+            delta_q = self._pose_step(q, box)
             if delta_q is None:
                 break
             q = q + delta_q
@@ -446,15 +465,27 @@ class ProbeIK:
         )
 
     def _polish(
-        self, q: np.ndarray, wMs_target: np.ndarray, bound: np.ndarray, err_m: float, err_rad: float
+        self, q: np.ndarray, wMs_target: np.ndarray, box: np.ndarray, err_m: float, err_rad: float
     ) -> np.ndarray:
         """One more Gauss-Newton step once within tolerance (quadratic convergence: far below it)."""
-        delta_q = self._solve_box_qp(q, self._pose_task.compute_qp_residual(self.configuration), False, bound)
+        delta_q = self._pose_step(q, box)
         if delta_q is None:
             return q
         q_next = q + delta_q
         next_m, next_rad = pose_error(self.forward(q_next), wMs_target)
         return q_next if next_m <= err_m and next_rad <= err_rad else q
+
+    def _pose_step(self, q: np.ndarray, box: np.ndarray) -> np.ndarray | None:
+        """Δq (6,) of one static IK iteration from q (6,) rad: the pose task's QP (its LM damping, no posture) under the
+        bounds box (5, 6) (`_solve_qp`), by the kernels uncompiled (a few solves at build time: not worth numba's
+        import before the first frame; the same floats as compiled); None: no solution."""
+        self._update(q)
+        jacobian = self._jacobian(compiled.body_jacobian)
+        target = self._pose_task.transform_target_to_world.wxyz_xyz
+        frame = mink_lie.xmat_xpos_to_wxyz_xyz(self._probe_xmat, self._probe_xpos)
+        error = mink_lie.se3_rminus(target, frame)
+        jlog = mink_lie.se3_jlog(mink_lie.se3_inverse_multiply(target, frame))
+        return self._solve_qp(_PLAIN_KERNELS, q, jacobian, jlog, error, self._pose_task, False, box)
 
 
 def _checked_arguments(world: World, backend: str, max_joint_speed: float | npt.ArrayLike) -> np.ndarray:
@@ -486,31 +517,22 @@ def _wxyz_xyz(T: np.ndarray) -> np.ndarray:
     return wxyz_xyz
 
 
-def _frame_residual(task: mink.FrameTask, frame: np.ndarray, jacobian: np.ndarray,
-                    target: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """mink's ``FrameTask.compute_qp_residual`` (its error, Jacobian and weights, by mink's own Lie operations) for
-    the probe site at pose `frame` (7,) wxyz_xyz (as mink reads it from the configuration), given its body
-    Jacobian (6, 6) there and the target (7,): the same numbers without computing the Jacobian a second time."""
-    error = mink_lie.se3_rminus(target, frame)
-    task_jacobian = -mink_lie.se3_jlog(mink_lie.se3_inverse_multiply(target, frame)) @ jacobian
-    return task._weighted_residual(error, task_jacobian)
+@dataclass(frozen=True)
+class _Kernels:
+    """The IK's kernels (`usvs.sim.compiled`), all compiled or all not."""
+
+    body_jacobian: Callable
+    qp_terms: Callable
+    unconstrained_if_feasible: Callable
 
 
-def _unconstrained_if_feasible(H: np.ndarray, c: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                               twist: tuple[np.ndarray, float, ProbeTwistLimit] | None) -> np.ndarray | None:
-    """x = −H⁻¹c (6,) by Cholesky (LAPACK dposv) when it lies within lower ≤ x ≤ upper and, with twist = (J, dt,
-    limit), its probe twist step J·x within the speed polytopes (`twist_rows`): then it solves the QP
-    min ½xᵀHx + cᵀx under those limits. None when a limit would be violated (or H is not positive definite)."""
-    _, x, info = dposv(H, -c)
-    if info != 0 or not ((x >= lower).all() and (x <= upper).all()):
-        return None
-    if twist is not None:
-        jacobian, dt, limit = twist
-        step = jacobian @ x
-        if (abs(BALL_DIRECTIONS @ step[:3]).max() > BALL_INSCRIBED_RATIO * limit.max_linear * dt
-                or abs(BALL_DIRECTIONS @ step[3:]).max() > BALL_INSCRIBED_RATIO * limit.max_angular * dt):
-            return None
-    return x
+_PLAIN_KERNELS = _Kernels(compiled.body_jacobian, compiled.qp_terms, compiled.unconstrained_if_feasible)
+
+
+@functools.cache
+def _compiled_kernels() -> _Kernels:
+    """`_PLAIN_KERNELS` compiled (numba's import and the cached machine code's load: once per process)."""
+    return _Kernels(*(compiled.jitted(getattr(_PLAIN_KERNELS, f.name)) for f in dataclasses.fields(_Kernels)))
 
 
 def _failure_message(q: np.ndarray, wMs_target: np.ndarray, dt: float, why: str) -> str:

@@ -1,0 +1,149 @@
+"""The tick's compiled kernels (usvs.sim.compiled): the same floats compiled and interpreted, mink's QP and Jacobian,
+LAPACK's singular values, daqp's solution, and every limit enforced where it is active."""
+
+from __future__ import annotations
+
+import daqp
+import numpy as np
+import pytest
+
+from usvs.sim import compiled
+from usvs.sim.motion_limits import BALL_DIRECTIONS, BALL_INSCRIBED_RATIO, ProbeTwistLimit, twist_rows
+from usvs.sim.robot import IK_HEADROOM, ProbeIK
+from usvs.sim.world import build_world
+
+DAQP_PRIMAL_TOL = 1e-6
+"""daqp's default primal feasibility tolerance (absolute, rad here): where it solves, a row may be this far out."""
+
+
+@pytest.fixture(scope="module")
+def world():
+    import trimesh
+
+    from usvs.geometry import make_pose
+
+    return build_world(trimesh.creation.icosphere(subdivisions=1, radius=0.03), make_pose(None, [0.45, 0.0, 0.2]))
+
+
+def random_qp_inputs(rng: np.random.Generator) -> tuple:
+    """Arguments of `compiled.qp_terms` with random (finite) entries, a posture task and an acceleration box."""
+    box = np.vstack([-rng.uniform(1, 3, 6), rng.uniform(1, 3, 6), rng.uniform(1e-3, 1e-2, 6),
+                     rng.normal(0, 1e-3, 6), rng.uniform(1e-4, 1e-3, 6)])
+    return (rng.normal(size=6), rng.normal(size=(6, 6)), rng.normal(size=(6, 6)), rng.normal(0, 1e-2, 6),
+            rng.uniform(0.5, 2, 6), 1.0, 0.0, rng.uniform(0, 1e-2, 6), rng.normal(size=6), 0.002, 0.0, 0.95, box,
+            np.empty((6, 6)), np.empty((3, 6)))
+
+
+def test_kernels_give_the_same_floats_compiled_and_interpreted(rng):
+    """Bit for bit: the static IK runs them interpreted, the loop compiled (no fast-math, no contraction)."""
+    for _ in range(20):
+        args = random_qp_inputs(rng)
+        twin = [a.copy() if isinstance(a, np.ndarray) else a for a in args]
+        assert compiled.jitted(compiled.qp_terms)(*args) == compiled.qp_terms(*twin)
+        np.testing.assert_array_equal(args[-2], twin[-2])
+        np.testing.assert_array_equal(args[-1], twin[-1])
+        H, vectors = args[-2], args[-1]
+        vectors[1:] = [-1.0], [1.0]
+        x, x_twin = np.empty(6), np.empty(6)
+        bounds = (1e-2, 1e-1)
+        assert (compiled.jitted(compiled.unconstrained_if_feasible)(H, vectors, args[1], BALL_DIRECTIONS, *bounds, x)
+                == compiled.unconstrained_if_feasible(H, vectors, args[1], BALL_DIRECTIONS, *bounds, x_twin))
+        np.testing.assert_array_equal(x, x_twin)
+        J, xmat, out, out_twin = rng.normal(size=(6, 6)), rng.normal(size=9), np.empty((6, 6)), np.empty((6, 6))
+        compiled.jitted(compiled.body_jacobian)(J, xmat, out)
+        compiled.body_jacobian(J, xmat, out_twin)
+        np.testing.assert_array_equal(out, out_twin)
+        assert compiled.jitted(compiled.condition_number)(J) == compiled.condition_number(J)
+
+
+def test_body_jacobian_is_minks(world):
+    """The IK's probe Jacobian equals mink's ``Configuration.get_frame_jacobian`` at random joint angles."""
+    ik = ProbeIK(world)
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        q = world.home_q + rng.normal(0.0, 0.5, 6)
+        ours = ik.probe_jacobian(q)
+        np.testing.assert_allclose(ours, ik.configuration.get_frame_jacobian(world.probe_site_id, "site"),
+                                   rtol=0, atol=1e-15)
+
+
+def test_condition_number_matches_lapack_down_to_singular(rng):
+    condition_number = compiled.jitted(compiled.condition_number)
+    for decade in range(0, 13, 2):  # κ from 1 to 1e12
+        U, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+        V, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+        J = U @ np.diag(np.logspace(0, -decade, 6)) @ V.T
+        sigma = np.linalg.svd(J, compute_uv=False)
+        assert condition_number(J) == pytest.approx(sigma[0] / sigma[-1], rel=1e-12 * max(1.0, 10.0 ** (decade - 4)))
+    assert condition_number(np.zeros((6, 6))) == np.inf
+    singular = rng.normal(size=(6, 6))
+    singular[:, 5] = 0.0
+    assert condition_number(singular) == np.inf
+    assert np.isnan(condition_number(np.full((6, 6), np.nan)))
+
+
+def test_qp_fast_path_is_daqps_solution_or_declines(rng):
+    """The IK's fast path (`compiled.unconstrained_if_feasible`: −H⁻¹c by Cholesky, kept only when every bound and
+    polytope row holds) returns daqp's solution of the same QP; when it declines, daqp's solution has an active
+    constraint. Random QPs with box bounds and the probe-twist polytope rows, active and inactive cases."""
+    fast_path = compiled.jitted(compiled.unconstrained_if_feasible)
+    dt, limit = 0.004, ProbeTwistLimit("probe", 0.05, 0.5)
+    taken = {"fast": 0, "box active": 0, "row active": 0}
+    for case in range(300):
+        W = rng.normal(size=(6, 6))
+        H = W.T @ W + 1e-3 * np.eye(6)
+        J = rng.normal(size=(6, 6)) * [0.5, 0.5, 0.5, 1.0, 1.0, 1.0]
+        x_free = rng.normal(0.0, 10.0 ** rng.uniform(-4.5, -2.0), 6)
+        c = -H @ x_free
+        bound = 10.0 ** rng.uniform(-3.5, -2.0)
+        lower, upper = np.full(6, -bound), np.full(6, bound)
+        twisted = case % 4 != 0
+        if not twisted:
+            x_ref, _, flag, _ = daqp.solve(H, c, np.zeros((0, 6)), upper, lower)
+            rows_active = False
+            bounds = (np.inf, np.inf)
+        else:
+            A, b = twist_rows(J, dt, limit.max_linear, limit.max_angular)
+            x_ref, _, flag, _ = daqp.solve(H, c, A, np.concatenate([upper, b]), np.concatenate([lower, -b]))
+            rows_active = bool(np.any(np.abs(A @ x_ref) >= b * (1.0 - 1e-7)))
+            bounds = (BALL_INSCRIBED_RATIO * limit.max_linear * dt, BALL_INSCRIBED_RATIO * limit.max_angular * dt)
+        assert flag in (1, 2)
+        box_active = bool(np.any(np.abs(x_ref) >= bound * (1.0 - 1e-7)))
+        x = np.empty(6)
+        if fast_path(H, np.vstack([c, lower, upper]), J, BALL_DIRECTIONS, *bounds, x):
+            np.testing.assert_allclose(x, x_ref, rtol=1e-9, atol=1e-14)
+            taken["fast"] += 1
+        else:
+            assert box_active or rows_active, case
+            taken["box active" if box_active else "row active"] += 1
+    assert min(taken.values()) >= 10, taken
+
+
+def test_ik_step_is_mink_solve_ik_and_keeps_every_bound(world):
+    """On random configurations and targets, the compiled step equals ``mink.solve_ik``'s (central truth: mink),
+    with the joint speed, acceleration and probe twist bounds each active in some cases and held in all."""
+    pairs = [(ProbeIK(world, **limits), ProbeIK(world, backend="mink", **limits), limits)
+             for limits in ({"max_linear_speed": 0.05, "max_angular_speed": 0.5},
+                            {"max_linear_speed": 2.0, "max_angular_speed": 20.0})]
+    rng, dt = np.random.default_rng(7), 0.004
+    active = {"joint speed": 0, "acceleration": 0, "probe twist": 0, "none": 0}
+    for case in range(60):
+        ik, reference, limits = pairs[case % 3 != 0]
+        q = world.home_q + rng.normal(0.0, 0.3, 6)
+        size = 10.0 ** rng.uniform(-5, -1)
+        target = ik.forward(q) @ np.block([[np.eye(3), rng.normal(0.0, size, (3, 1))], [np.zeros((1, 3)), 1.0]])
+        last = rng.normal(0.0, 1e-4, 6) if case % 2 else None
+        step = ik.step(q, target, dt, last) - q
+        np.testing.assert_allclose(step, reference.step(q, target, dt, last) - q, rtol=0, atol=1e-9)
+        speed_bound = ik.joint_step_bound(dt)
+        assert np.all(np.abs(step) <= speed_bound * (1 + 1e-12))
+        J = ik.probe_jacobian(q)
+        A, b = twist_rows(J, dt, IK_HEADROOM * limits["max_linear_speed"], IK_HEADROOM * limits["max_angular_speed"])
+        assert np.all(np.abs(A @ step) <= b + DAQP_PRIMAL_TOL)  # (the polytope is at IK_HEADROOM of the limits)
+        change = ik.acceleration_limit.max_acceleration * dt * dt
+        accel_held = last is not None and np.all(np.abs(step - last) <= change + DAQP_PRIMAL_TOL)
+        which = ("joint speed" if np.any(np.abs(step) >= speed_bound * (1 - 1e-9)) else
+                 "acceleration" if accel_held and np.any(np.abs(step - last) >= change * (1 - 1e-7)) else
+                 "probe twist" if np.any(np.abs(A @ step) >= b * (1 - 1e-7)) else "none")
+        active[which] += 1
+    assert min(active.values()) >= 3, active
