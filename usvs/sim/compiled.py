@@ -201,3 +201,46 @@ def condition_number(jacobian: np.ndarray) -> float:
             s += A[k, j] * A[k, j]
         largest, smallest = max(largest, s), min(smallest, s)
     return math.sqrt(largest) / math.sqrt(smallest) if smallest > 0.0 else math.inf
+
+
+STATE_OK, STATE_WARNING, STATE_NON_FINITE, STATE_JOINT_RANGE, STATE_JOINT_SPEED, STATE_PROBE_SPEED = range(6)
+"""`check_state`'s answers, in the order it checks."""
+
+
+def check_state(warnings: np.ndarray, warnings_before: np.ndarray, qpos: np.ndarray, qvel: np.ndarray,
+                ctrl: np.ndarray, q_adr: np.ndarray, v_adr: np.ndarray, velocity: np.ndarray, limits: np.ndarray,
+                maxima: np.ndarray) -> int:
+    """One physics step's safety check (`usvs.sim.monitor.SafetyMonitor`), the maxima kept, the first fault named.
+
+    In order: a MuJoCo warning counter changed (warnings against warnings_before, (mjNWARNING,) int), a non-finite
+    joint position, speed or actuator command (qpos[q_adr], qvel[v_adr], ctrl), a joint outside [limits[0],
+    limits[1]] (rad), a joint speed |q̇| above limits[2] (rad/s), the probe's velocity (ω, v) = velocity (6,) (in
+    {s}) above the limits: ‖v‖² > limits[3, 0] or ‖ω‖² > limits[3, 1]. maxima (3,): the largest |q̇|, ‖v‖², ‖ω‖²
+    seen so far, raised by the joint speeds before their check and by the probe's before its own.
+    Returns ``STATE_OK`` or the first fault's ``STATE_*``.
+    """
+    for i in range(warnings.shape[0]):
+        if warnings[i] != warnings_before[i]:
+            return STATE_WARNING
+    for i in range(q_adr.shape[0]):
+        if not (math.isfinite(qpos[q_adr[i]]) and math.isfinite(qvel[v_adr[i]])):
+            return STATE_NON_FINITE
+    for i in range(ctrl.shape[0]):
+        if not math.isfinite(ctrl[i]):
+            return STATE_NON_FINITE
+    for i in range(q_adr.shape[0]):
+        if qpos[q_adr[i]] < limits[0, i] or qpos[q_adr[i]] > limits[1, i]:
+            return STATE_JOINT_RANGE
+    too_fast = False
+    for i in range(v_adr.shape[0]):
+        speed = abs(qvel[v_adr[i]])
+        maxima[0] = max(maxima[0], speed)
+        too_fast = too_fast or speed > limits[2, i]
+    if too_fast:
+        return STATE_JOINT_SPEED
+    angular_sq = velocity[0] * velocity[0] + velocity[1] * velocity[1] + velocity[2] * velocity[2]
+    linear_sq = velocity[3] * velocity[3] + velocity[4] * velocity[4] + velocity[5] * velocity[5]
+    maxima[1], maxima[2] = max(maxima[1], linear_sq), max(maxima[2], angular_sq)
+    if linear_sq > limits[3, 0] or angular_sq > limits[3, 1]:
+        return STATE_PROBE_SPEED
+    return STATE_OK

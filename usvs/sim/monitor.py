@@ -20,7 +20,8 @@ import mujoco
 import numpy as np
 
 from usvs.errors import UsvsError
-from usvs.sim.world import World, range_view
+from usvs.sim import compiled
+from usvs.sim.world import World
 
 #: Relative slack on the speed limits before a step counts as a violation (none: the servo saturates its
 #: twist below the limits, `usvs.vision.servo.SPEED_HEADROOM`, and the IK commands the probe and the joints
@@ -46,8 +47,8 @@ class SafetyMonitor:
         max_linear_speed: probe speed limit, m/s; max_angular_speed: rad/s.
         max_joint_speed: (6,) joint speed limits, rad/s.
         steps: physics steps checked so far.
-        max_probe_speed, max_probe_angular_speed: largest probe speeds seen (m/s, rad/s).
-        max_joint_speed_seen: largest |q̇| over the joints (rad/s).
+        max_probe_speed, max_probe_angular_speed: largest probe speeds seen (m/s, rad/s; properties).
+        max_joint_speed_seen: largest |q̇| over the joints (rad/s; a property).
         speed_limit_violations: steps where the probe exceeded a speed limit (with `SPEED_SLACK`).
         joint_limit_violations: steps where a joint left its range (with `JOINT_LIMIT_SLACK`).
         joint_speed_limit_violations: steps where a joint exceeded its speed limit (with `SPEED_SLACK`).
@@ -58,9 +59,6 @@ class SafetyMonitor:
     max_angular_speed: float
     max_joint_speed: np.ndarray
     steps: int = 0
-    max_probe_speed: float = 0.0
-    max_probe_angular_speed: float = 0.0
-    max_joint_speed_seen: float = 0.0
     speed_limit_violations: int = 0
     joint_limit_violations: int = 0
     joint_speed_limit_violations: int = 0
@@ -69,24 +67,38 @@ class SafetyMonitor:
     def __post_init__(self) -> None:
         self.max_joint_speed = np.broadcast_to(np.asarray(self.max_joint_speed, float), (6,)).copy()
         data, w = self.world.data, self.world
-        # Everything `check` reads is prepared once: attribute access on MjData builds a new view every
-        # time, fancy indexing copies, and numpy calls on 6-vectors cost more than the arithmetic, so the
-        # checks below run on plain Python floats.
+        # Everything `check` reads is prepared once (attribute access on MjData builds a new view every time) and
+        # checked by one compiled kernel (`usvs.sim.compiled.check_state`, on the first check).
         self._model, self._data = w.model, data
         self._site_type, self._site_id = mujoco.mjtObj.mjOBJ_SITE, int(w.probe_site_id)
         self._warning_view = data.warning.number  # (mjNWARNING,) counters, a live view
-        self._warnings = self._warning_view.tolist()
+        self._warnings = self._warning_view.copy()
         self._qpos, self._qvel, self._ctrl = data.qpos, data.qvel, data.ctrl
-        self._q_idx, self._v_idx = w.qpos_adr, w.dof_adr
-        self._q_view = range_view(data.qpos, w.qpos_adr)  # live views when the addresses are contiguous
-        self._v_view = range_view(data.qvel, w.dof_adr)
-        self._lower = (w.joint_limits[:, 0] - JOINT_LIMIT_SLACK).tolist()
-        self._upper = (w.joint_limits[:, 1] + JOINT_LIMIT_SLACK).tolist()
-        self._joint_speed_limit = (self.max_joint_speed * (1.0 + SPEED_SLACK)).tolist()
-        self._linear_limit_sq = (self.max_linear_speed * (1.0 + SPEED_SLACK)) ** 2
-        self._angular_limit_sq = (self.max_angular_speed * (1.0 + SPEED_SLACK)) ** 2
-        self._max_linear_sq = 0.0
-        self._max_angular_sq = 0.0
+        self._q_idx, self._v_idx = np.asarray(w.qpos_adr, np.int64), np.asarray(w.dof_adr, np.int64)
+        self._lower = w.joint_limits[:, 0] - JOINT_LIMIT_SLACK
+        self._upper = w.joint_limits[:, 1] + JOINT_LIMIT_SLACK
+        self._joint_speed_limit = self.max_joint_speed * (1.0 + SPEED_SLACK)
+        self._limits = np.zeros((4, 6))  # rows: lower, upper, joint speed limit, (‖v‖² limit, ‖ω‖² limit)
+        self._limits[0], self._limits[1], self._limits[2] = self._lower, self._upper, self._joint_speed_limit
+        self._limits[3, :2] = (self.max_linear_speed * (1.0 + SPEED_SLACK)) ** 2, \
+            (self.max_angular_speed * (1.0 + SPEED_SLACK)) ** 2
+        self._maxima = np.zeros(3)  # largest |q̇|, ‖v‖², ‖ω‖²
+        self._kernel = None
+
+    @property
+    def max_joint_speed_seen(self) -> float:
+        """rad/s: the largest |q̇| over the joints and the steps checked."""
+        return float(self._maxima[0])
+
+    @property
+    def max_probe_speed(self) -> float:
+        """m/s: the largest probe linear speed seen."""
+        return math.sqrt(self._maxima[1])
+
+    @property
+    def max_probe_angular_speed(self) -> float:
+        """rad/s: the largest probe angular speed seen."""
+        return math.sqrt(self._maxima[2])
 
     def check(self) -> None:
         """Check the state after one physics step; raise `UnsafeState` on a fault, `ProtectiveStop` on a limit.
@@ -112,41 +124,35 @@ class SafetyMonitor:
 
     def _check_state(self) -> None:
         self.steps += 1
-        if self._warning_view.tolist() != self._warnings:
-            changed = np.flatnonzero(self._warning_view != np.array(self._warnings))
-            names = ", ".join(mujoco.mjtWarning(int(i)).name for i in changed)
-            raise UnsafeState(f"MuJoCo warning {names} at t = {self._data.time:.3f} s")
-        q = (self._qpos[self._q_idx] if self._q_view is None else self._q_view).tolist()
-        qdot = (self._qvel[self._v_idx] if self._v_view is None else self._v_view).tolist()
-        if not math.isfinite(sum(q) + sum(qdot) + sum(self._ctrl.tolist())):  # NaN and inf propagate into the sum
-            raise UnsafeState(f"non-finite joint state or actuator command at t = {self._data.time:.3f} s")
-        for x, lower, upper in zip(q, self._lower, self._upper, strict=True):
-            if x < lower or x > upper:
-                self._joint_range_stop(q)
-        speed = [abs(x) for x in qdot]
-        fastest = max(speed)
-        if fastest > self.max_joint_speed_seen:
-            self.max_joint_speed_seen = fastest
-        for x, limit in zip(speed, self._joint_speed_limit, strict=True):
-            if x > limit:
-                self._joint_speed_stop(speed)
         # Probe velocity in its own frame: (ω, v), local coordinates.
         mujoco.mj_objectVelocity(self._model, self._data, self._site_type, self._site_id, self._velocity, 1)
+        if self._kernel is None:
+            self._kernel = compiled.jitted(compiled.check_state)
+        state = self._kernel(self._warning_view, self._warnings, self._qpos, self._qvel, self._ctrl, self._q_idx,
+                             self._v_idx, self._velocity, self._limits, self._maxima)
+        if state != compiled.STATE_OK:
+            self._raise(state)
+
+    def _raise(self, state: int) -> None:
+        """Raise for the fault `state` (a `usvs.sim.compiled.check_state` answer), counting a limit exceeded."""
+        if state == compiled.STATE_WARNING:
+            changed = np.flatnonzero(self._warning_view != self._warnings)
+            names = ", ".join(mujoco.mjtWarning(int(i)).name for i in changed)
+            raise UnsafeState(f"MuJoCo warning {names} at t = {self._data.time:.3f} s")
+        if state == compiled.STATE_NON_FINITE:
+            raise UnsafeState(f"non-finite joint state or actuator command at t = {self._data.time:.3f} s")
+        if state == compiled.STATE_JOINT_RANGE:
+            self._joint_range_stop(self._qpos[self._q_idx].tolist())
+        if state == compiled.STATE_JOINT_SPEED:
+            self._joint_speed_stop(np.abs(self._qvel[self._v_idx]).tolist())
         wx, wy, wz, vx, vy, vz = self._velocity.tolist()
         angular_sq, linear_sq = wx * wx + wy * wy + wz * wz, vx * vx + vy * vy + vz * vz
-        if linear_sq > self._max_linear_sq:
-            self._max_linear_sq = linear_sq
-            self.max_probe_speed = math.sqrt(linear_sq)
-        if angular_sq > self._max_angular_sq:
-            self._max_angular_sq = angular_sq
-            self.max_probe_angular_speed = math.sqrt(angular_sq)
-        if linear_sq > self._linear_limit_sq or angular_sq > self._angular_limit_sq:
-            self.speed_limit_violations += 1
-            if linear_sq > self._linear_limit_sq:
-                self._stop(f"probe linear speed {math.sqrt(linear_sq):.4g} m/s exceeds the limit "
-                           f"{self.max_linear_speed:.4g} m/s")
-            self._stop(f"probe angular speed {math.sqrt(angular_sq):.4g} rad/s exceeds the limit "
-                       f"{self.max_angular_speed:.4g} rad/s")
+        self.speed_limit_violations += 1
+        if linear_sq > self._limits[3, 0]:
+            self._stop(f"probe linear speed {math.sqrt(linear_sq):.4g} m/s exceeds the limit "
+                       f"{self.max_linear_speed:.4g} m/s")
+        self._stop(f"probe angular speed {math.sqrt(angular_sq):.4g} rad/s exceeds the limit "
+                   f"{self.max_angular_speed:.4g} rad/s")
 
     def _joint_range_stop(self, q: list[float]) -> None:
         """Count and raise for the first joint of q (6,) rad outside its range (lower or upper limit)."""
