@@ -240,10 +240,11 @@ def _wait_for(path: Path, proc: subprocess.Popen, bound_s: float = 120) -> None:
 
 
 def _wait_for_growth(path: Path, proc: subprocess.Popen, bound_s: float = 120) -> None:
-    """Until the recording at `path` has grown twice past its first size (the run sends frames), or the process
-    ends (a failure)."""
+    """Until the recording at `path` has grown four times past its first size (the run sends frames: the static
+    data comes in up to three sends, then the loop starts, loading its compiled kernels), or the process ends (a
+    failure)."""
     deadline, sizes = time.monotonic() + bound_s, {path.stat().st_size}
-    while len(sizes) < 3:
+    while len(sizes) < 5:
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "the run never logged frames"
         time.sleep(0.1)

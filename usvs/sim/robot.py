@@ -257,9 +257,8 @@ class ProbeIK:
         the probe pose at q (6,) rad to the target (4, 4), by mink's Lie operations (its frame task's error)."""
         self._update(np.asarray(q, dtype=float))
         self._target_vector(wMs_target)
-        lead = self._frame_error()[1]
-        linear, angular = lead[:3], lead[3:]
-        return math.sqrt(linear @ linear), math.sqrt(angular @ angular)
+        vx, vy, vz, wx, wy, wz = self._frame_error()[1].tolist()  # (floats: the cap's margin absorbs the rounding)
+        return math.sqrt(vx * vx + vy * vy + vz * vz), math.sqrt(wx * wx + wy * wy + wz * wz)
 
     def _frame_error(self) -> tuple[np.ndarray, np.ndarray]:
         """(7,) the probe frame at the configuration's q (mink's wxyz_xyz) and (6,) the frame task's error
@@ -512,7 +511,7 @@ def _se3(T: np.ndarray) -> mink.SE3:
 def _wxyz_xyz(T: np.ndarray) -> np.ndarray:
     """(7,) mink's pose vector (wxyz quaternion, position) of a 4x4 pose, by MuJoCo's matrix → quaternion."""
     wxyz_xyz = np.empty(7)
-    mujoco.mju_mat2Quat(wxyz_xyz[:4], np.ascontiguousarray(T[:3, :3]).ravel())
+    mujoco.mju_mat2Quat(wxyz_xyz[:4], T[:3, :3].flatten())
     wxyz_xyz[4:] = T[:3, 3]
     return wxyz_xyz
 
