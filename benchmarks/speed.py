@@ -4,7 +4,8 @@ First, ratios to the physics floor, measured in this process (`usvs.analysis.loo
 bare Python loop of ``mj_step`` on the arm's MJCF (2 ms steps) against the default loop without and with
 recording, egg_bmode and heart_bmode (CPU time per simulated second, best of ``--ratio-repeats``: the
 machine is shared; real-time factors from the median wall time), and the time to the first frame of
-``python -m usvs.run`` in a fresh process (median of ``--first-frame-runs``).
+``python -m usvs.run`` in a fresh process (median of ``--first-frame-runs``), and the one-off cost of the compiled
+tick (numba's import and its kernels' load from the cache, or their compile with a cold cache) in fresh processes.
 
 Stages (median over repeats of the mean of many calls, µs), on the default scene
 `usvs/scenes/ellipsoid_exact.yaml` at its initial joint angles (the section at the desired pose of each
@@ -97,6 +98,11 @@ def print_ratios(ratios: dict) -> None:
           f"{first['first_frame_s_min']:.2f} s): {first['first_frame_s']:.2f} s (interpreter and CLI imports "
           f"{first['startup_s']:.2f}, scene {first['scene_s']:.2f}, simulation imports {first['imports_s']:.2f}, "
           f"build {first['build_s']:.2f})")
+    kernels = ratios["compiled kernels one-off"]
+    print("  compiled tick, once per process (CPU s; it lands at the loop's start, after the first frame's stages): "
+          f"numba import {kernels['warm']['numba_import_s']:.2f} + kernels from the cache "
+          f"{kernels['warm']['kernels_s']:.2f}; cold cache (first run after an install or a kernel change): "
+          f"{kernels['cold']['numba_import_s']:.2f} + compile {kernels['cold']['kernels_s']:.2f}")
     print()
 
 

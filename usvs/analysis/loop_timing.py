@@ -11,6 +11,7 @@ the cost predicted from the isolated stage medians (`usvs.analysis.stage_timing`
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -149,6 +150,32 @@ def time_to_first_frame(tmp: Path, scene: str = "ellipsoid_exact") -> dict:
     return {"first_frame_s": sum(stages.values()), **stages, "command_wall_s": wall}
 
 
+_KERNEL_PROBE = """
+import json, time
+import numpy as np
+import usvs.sim.robot, usvs.sim.monitor
+t0 = time.process_time()
+import numba
+t1 = time.process_time()
+from usvs.sim import compiled
+compiled.load_all()
+print(json.dumps({"numba_import_s": t1 - t0, "kernels_s": time.process_time() - t1}))
+"""
+
+
+def compiled_kernels_one_off(tmp: Path) -> dict:
+    """CPU seconds a process pays once for the compiled tick (`usvs.sim.compiled`), in fresh processes: importing
+    numba and loading every kernel from numba's cache (warm: the cache next to the sources, as every run after the
+    first), and compiling them (cold: an empty ``NUMBA_CACHE_DIR``, as the first run after an install or a change of
+    the kernels' source)."""
+    out = {}
+    for name, env in (("warm", {}), ("cold", {"NUMBA_CACHE_DIR": str(tmp / f"numba_cold_{time.time_ns()}")})):
+        proc = subprocess.run([sys.executable, "-c", _KERNEL_PROBE], check=True, capture_output=True, text=True,
+                              env=os.environ | env)
+        out[name] = json.loads(proc.stdout.splitlines()[-1])
+    return out
+
+
 #: The runs of the floor-ratio table: name → (scene, overrides, recording on).
 RATIO_RUNS: dict[str, tuple[Path, dict, bool]] = {
     "default loop, no recording": (DEFAULT_SCENE, {}, False),
@@ -172,4 +199,5 @@ def floor_ratios(tmp: Path, duration: float, bmode_duration: float, repeats: int
                            "realtime_factor": 1.0 / run["wall_s_per_sim_s_median"],
                            "realtime_factor_cpu": 1.0 / run["cpu_s_per_sim_s"]}
     out["time to first frame"] = time_to_first_frame(tmp)
+    out["compiled kernels one-off"] = compiled_kernels_one_off(tmp)
     return out

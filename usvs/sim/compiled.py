@@ -244,3 +244,17 @@ def check_state(warnings: np.ndarray, warnings_before: np.ndarray, qpos: np.ndar
     if linear_sq > limits[3, 0] or angular_sq > limits[3, 1]:
         return STATE_PROBE_SPEED
     return STATE_OK
+
+
+def load_all() -> None:
+    """Compile (or load from numba's cache) every kernel for the argument types of the loop, by one call of each on
+    dummy arrays: the one-off cost of the compiled tick (`usvs.analysis.loop_timing.compiled_kernels_one_off`)."""
+    vector, matrix, vectors = np.zeros(6), np.eye(6), np.zeros((3, 6))
+    jitted(body_jacobian)(matrix, np.zeros(9), np.empty((6, 6)))
+    jitted(qp_terms)(vector, matrix, matrix, vector, vector, 1.0, 0.0, vector, vector, 1.0, 0.0, 0.95,
+                     np.zeros((5, 6)), np.empty((6, 6)), vectors)
+    jitted(unconstrained_if_feasible)(matrix, vectors, matrix, np.zeros((21, 3)), 1.0, 1.0, np.empty(6))
+    jitted(condition_number)(matrix)
+    counters, index = np.zeros(8, np.int32), np.arange(6)
+    jitted(check_state)(counters, counters.copy(), vector, vector, vector, index, index, vector, np.zeros((4, 6)),
+                        np.zeros(3))
