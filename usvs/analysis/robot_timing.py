@@ -10,13 +10,16 @@ from __future__ import annotations
 import time
 
 import daqp
+import mink
 import mujoco
 import numpy as np
 import trimesh
+from mink.lie import _lie_ops_c as mink_lie
 
 from usvs.analysis.timing import median_time
 from usvs.geometry import make_pose, pose_error, pose_from_rotvec, twist_exp
-from usvs.sim.robot import ProbeIK, TwistTracker, measured_twist
+from usvs.sim.motion_limits import BALL_DIRECTIONS
+from usvs.sim.robot import ProbeIK, TwistTracker, _wxyz_xyz, measured_twist
 from usvs.sim.world import World, build_world, probe_pose, set_joint_positions
 
 ORGAN_CENTRE = np.array([0.45, 0.0, 0.2])
@@ -35,22 +38,47 @@ def timings() -> dict[str, dict]:
     tracker = TwistTracker(world, ik, CONTROL_DT)
     tracker.hold(v)
 
-    # IK step breakdown (same calls as ProbeIK._solve_box_qp).
-    ik.step(q, target, CONTROL_DT)  # sets the frame task target; the configuration stays at q
+    # IK step breakdown: the calls of ProbeIK.step (direct backend), its kernels compiled.
+    ik.step(q, target, CONTROL_DT)  # compiles / loads the kernels; the configuration stays at q
+    kernels = ik._kernels_compiled()
+    data, site = ik.configuration.data, world.probe_site_id
+    raw, J = np.empty((6, 6)), np.empty((6, 6))
+    wxyz_xyz = _wxyz_xyz(target)
+    frame = mink_lie.xmat_xpos_to_wxyz_xyz(data.site_xmat[site], data.site_xpos[site])
+    error = mink_lie.se3_rminus(wxyz_xyz, frame)
+    jlog = mink_lie.se3_jlog(mink_lie.se3_inverse_multiply(wxyz_xyz, frame))
+    box, H, vectors, x = ik._box, np.empty((6, 6)), np.empty((3, 6)), np.empty(6)
+    box[2] = ik.joint_step_bound(CONTROL_DT)
+    ft, pt = ik.frame_task, ik.posture_task
+
+    def qp_terms() -> int:
+        return kernels.qp_terms(q, J, jlog, error, ft.cost, ft.gain, ft.lm_damping, pt.cost, pt.target_q, pt.gain,
+                                pt.lm_damping, ik.configuration_limit.gain, box, H, vectors)
+
+    mujoco.mj_jacSite(world.model, data, raw[:3], raw[3:], site)
+    kernels.body_jacobian(raw, data.site_xmat[site], J)
+    qp_terms()
+    ik.frame_task.set_target(mink.SE3(wxyz_xyz=wxyz_xyz))  # (the direct backend reads the target it is given)
     W, e, _ = ik.frame_task.compute_qp_residual(ik.configuration)
-    H, c = W.T @ W + 1e-8 * np.eye(6), -(e @ W)
     bound = np.full(6, np.pi * CONTROL_DT)
     empty = np.zeros((0, 6))
     wMs_prev = probe_pose(world)
 
     rows = {
-        "ik.step (direct daqp)": median_time(lambda: ik.step(q, target, CONTROL_DT), number=500),
+        "ik.step (direct, compiled kernels)": median_time(lambda: ik.step(q, target, CONTROL_DT), number=500),
         "ik.step (mink.solve_ik)": median_time(lambda: ik_mink.step(q, target, CONTROL_DT), number=500),
         "  configuration.update (FK)": median_time(lambda: ik.configuration.update(q), number=2000),
-        "  frame_task.compute_qp_residual": median_time(
-            lambda: ik.frame_task.compute_qp_residual(ik.configuration), number=2000
-        ),
-        "  daqp.solve (6 vars, 6 bounds)": median_time(lambda: daqp.solve(H, c, empty, bound, -bound), number=2000),
+        "  mj_jacSite + body Jacobian kernel": median_time(
+            lambda: (mujoco.mj_jacSite(world.model, data, raw[:3], raw[3:], site),
+                     kernels.body_jacobian(raw, data.site_xmat[site], J)), number=2000),
+        "  mink Lie ops (frame, error, jlog)": median_time(
+            lambda: mink_lie.se3_jlog(mink_lie.se3_inverse_multiply(
+                wxyz_xyz, mink_lie.xmat_xpos_to_wxyz_xyz(data.site_xmat[site], data.site_xpos[site]))), number=2000),
+        "  qp_terms kernel": median_time(qp_terms, number=2000),
+        "  Cholesky fast-path kernel": median_time(
+            lambda: kernels.unconstrained_if_feasible(H, vectors, J, BALL_DIRECTIONS, np.inf, np.inf, x), number=2000),
+        "  daqp.solve (6 vars, 6 bounds)": median_time(
+            lambda: daqp.solve(W.T @ W + 1e-8 * np.eye(6), -(e @ W), empty, bound, -bound), number=2000),
         "mj_step (one 2 ms physics step)": median_time(lambda: mujoco.mj_step(world.model, world.data), number=2000),
         "control tick (IK, ctrl, 2 mj_step)": median_time(tracker.tick, number=500),
         "tracker.hold (twist_exp, per image)": median_time(lambda: tracker.hold(v), number=2000),
