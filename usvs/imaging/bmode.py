@@ -514,12 +514,15 @@ def _psf(params: BmodeParams) -> _Psf:
                 energy.astype(np.float32), noise.astype(np.float32))
 
 
+@lru_cache(maxsize=4)
 def _noise_bank(H: int, W: int) -> np.ndarray:
-    """(2H, 2W) circular complex white Gaussian noise of unit power, drawn once (fixed seed); each
-    frame crops an (H, W) window at a random offset and turns it by a random phase, ~20x cheaper
+    """(2H, 2W) circular complex white Gaussian noise of unit power, drawn once per image size (fixed seed; cached,
+    read-only); each frame crops an (H, W) window at a random offset and turns it by a random phase, ~20x cheaper
     than drawing fresh normals."""
     noise = np.random.default_rng(0x5EED).standard_normal((2 * H, 2 * W, 2), dtype=np.float32)
-    return (noise * np.float32(0.5**0.5)).view(np.complex64)[..., 0]
+    bank = (noise * np.float32(0.5**0.5)).view(np.complex64)[..., 0]
+    bank.flags.writeable = False
+    return bank
 
 
 def _splat(h: int, w: int, u: np.ndarray, v: np.ndarray, weights: np.ndarray) -> np.ndarray:
