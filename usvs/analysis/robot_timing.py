@@ -37,9 +37,25 @@ def timings() -> dict[str, dict]:
     target = ik.forward(q) @ twist_exp(v * CONTROL_DT)
     tracker = TwistTracker(world, ik, CONTROL_DT)
     tracker.hold(v)
+    ik.step(q, target, CONTROL_DT)  # compiles or loads the tick's kernels (once per process); q stays as it is
+    wMs_prev = probe_pose(world)
+    rows = {
+        "ik.step (direct, compiled kernels)": median_time(lambda: ik.step(q, target, CONTROL_DT), number=500),
+        "ik.step (mink.solve_ik)": median_time(lambda: ik_mink.step(q, target, CONTROL_DT), number=500),
+        **_step_parts(world, ik, q, target),
+        "mj_step (one 2 ms physics step)": median_time(lambda: mujoco.mj_step(world.model, world.data), number=2000),
+        "control tick (IK, ctrl, 2 mj_step)": median_time(tracker.tick, number=500),
+        "tracker.hold (twist_exp, per image)": median_time(lambda: tracker.hold(v), number=2000),
+        "probe_pose + measured_twist": median_time(
+            lambda: measured_twist(wMs_prev, probe_pose(world), CONTROL_DT), number=2000
+        ),
+    }
+    return rows
 
-    # IK step breakdown: the calls of ProbeIK.step (direct backend), its kernels compiled.
-    ik.step(q, target, CONTROL_DT)  # compiles / loads the kernels; the configuration stays at q
+
+def _step_parts(world: World, ik: ProbeIK, q: np.ndarray, target: np.ndarray) -> dict[str, dict]:
+    """`median_time` rows (µs) of the parts of one IK step from q (6,) rad to target (4, 4): the calls of
+    ProbeIK.step (direct backend), its kernels compiled; and daqp on a box-bounded QP of the same size."""
     kernels = ik._kernels_compiled()
     data, site = ik.configuration.data, world.probe_site_id
     raw, J = np.empty((6, 6)), np.empty((6, 6))
@@ -62,11 +78,8 @@ def timings() -> dict[str, dict]:
     W, e, _ = ik.frame_task.compute_qp_residual(ik.configuration)
     bound = np.full(6, np.pi * CONTROL_DT)
     empty = np.zeros((0, 6))
-    wMs_prev = probe_pose(world)
 
-    rows = {
-        "ik.step (direct, compiled kernels)": median_time(lambda: ik.step(q, target, CONTROL_DT), number=500),
-        "ik.step (mink.solve_ik)": median_time(lambda: ik_mink.step(q, target, CONTROL_DT), number=500),
+    return {
         "  configuration.update (FK)": median_time(lambda: ik.configuration.update(q), number=2000),
         "  mj_jacSite + body Jacobian kernel": median_time(
             lambda: (mujoco.mj_jacSite(world.model, data, raw[:3], raw[3:], site),
@@ -79,14 +92,7 @@ def timings() -> dict[str, dict]:
             lambda: kernels.unconstrained_if_feasible(H, vectors, J, BALL_DIRECTIONS, np.inf, np.inf, x), number=2000),
         "  daqp.solve (6 vars, 6 bounds)": median_time(
             lambda: daqp.solve(W.T @ W + 1e-8 * np.eye(6), -(e @ W), empty, bound, -bound), number=2000),
-        "mj_step (one 2 ms physics step)": median_time(lambda: mujoco.mj_step(world.model, world.data), number=2000),
-        "control tick (IK, ctrl, 2 mj_step)": median_time(tracker.tick, number=500),
-        "tracker.hold (twist_exp, per image)": median_time(lambda: tracker.hold(v), number=2000),
-        "probe_pose + measured_twist": median_time(
-            lambda: measured_twist(wMs_prev, probe_pose(world), CONTROL_DT), number=2000
-        ),
     }
-    return rows
 
 
 def reachability() -> dict:

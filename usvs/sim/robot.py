@@ -185,6 +185,21 @@ class ProbeIK:
         self._pose_task = mink.FrameTask(
             probe_site, "site", position_cost=1.0, orientation_cost=1.0, gain=1.0, lm_damping=1.0
         )
+        self._init_tick_state(limit_gain)
+
+    def limit_twist(self, max_linear_speed: float | None, max_angular_speed: float | None) -> None:
+        """Bound the probe twist step of every `step`: ‖J_v Δq‖ ≤ v·dt and ‖J_ω Δq‖ ≤ ω·dt by inscribed
+        polytopes (`usvs.sim.motion_limits.twist_rows`), v, ω = ``IK_HEADROOM`` × the limits (m/s, rad/s)."""
+        if max_linear_speed is None or max_angular_speed is None:
+            raise ValueError("give both max_linear_speed and max_angular_speed")
+        limit = ProbeTwistLimit(self.world.arm.probe_site, IK_HEADROOM * max_linear_speed,
+                                IK_HEADROOM * max_angular_speed)
+        self.limits = [lim for lim in self.limits if not isinstance(lim, ProbeTwistLimit)] + [limit]
+        self.twist_limit = limit
+
+    def _init_tick_state(self, limit_gain: float) -> None:
+        """The buffers and caches of the control tick: the direct backend's QP, the kinematics' and the target's."""
+        site = self.world.probe_site_id
         # The direct backend's QP (`usvs.sim.compiled.qp_terms`): box rows g·q_min, g·q_max (all limited dofs are
         # the 6 hinges), the step bound v_max·dt, the acceleration limit's centre and half-width (inf: inactive).
         self._v_max = np.empty(6)
@@ -202,21 +217,12 @@ class ProbeIK:
         self._probe_jacobian = np.zeros((6, 6))
         self._q_key: bytes | None = None  # the q (bytes) the configuration's kinematics are at, by `_update`
         self._jacobian_at_key: np.ndarray | None = None
+        self._lead_at_key: tuple | None = None  # (target key, frame, error) of `_frame_error`
         data = self.configuration.data  # live views of what the tick reads (MjData builds a new view per access)
         self._qpos = data.qpos
-        self._probe_xmat, self._probe_xpos = data.site_xmat[world.probe_site_id], data.site_xpos[world.probe_site_id]
+        self._probe_xmat, self._probe_xpos = data.site_xmat[site], data.site_xpos[site]
         self._target_key: bytes | None = None  # the last target pose (bytes) and its mink vector (`_target_vector`)
         self._target = np.zeros(7)
-
-    def limit_twist(self, max_linear_speed: float | None, max_angular_speed: float | None) -> None:
-        """Bound the probe twist step of every `step`: ‖J_v Δq‖ ≤ v·dt and ‖J_ω Δq‖ ≤ ω·dt by inscribed
-        polytopes (`usvs.sim.motion_limits.twist_rows`), v, ω = ``IK_HEADROOM`` × the limits (m/s, rad/s)."""
-        if max_linear_speed is None or max_angular_speed is None:
-            raise ValueError("give both max_linear_speed and max_angular_speed")
-        limit = ProbeTwistLimit(self.world.arm.probe_site, IK_HEADROOM * max_linear_speed,
-                                IK_HEADROOM * max_angular_speed)
-        self.limits = [lim for lim in self.limits if not isinstance(lim, ProbeTwistLimit)] + [limit]
-        self.twist_limit = limit
 
     # ------------------------------------------------------------------ kinematics
     def _update(self, q: np.ndarray) -> None:
