@@ -147,3 +147,26 @@ def test_ik_step_is_mink_solve_ik_and_keeps_every_bound(world):
                  "probe twist" if np.any(np.abs(A @ step) >= b * (1 - 1e-7)) else "none")
         active[which] += 1
     assert min(active.values()) >= 3, active
+
+
+NUMBA_PROBE = """
+import json, sys
+from usvs.analysis.limits import TINY
+from usvs.scene import load_scene
+from usvs.sim.experiment import build_experiment
+from usvs.sim.loop import run_loop
+exp = build_experiment(load_scene(TINY, {"duration_s": 0.04}), TINY)
+built = "numba" in sys.modules
+run_loop(exp)
+print(json.dumps([built, "numba" in sys.modules]))
+"""
+
+
+def test_numba_is_imported_by_the_loop_not_before_the_first_frame():
+    """The scene's build (static IK included) runs without numba; the loop imports it (fresh interpreter)."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", NUMBA_PROBE], check=True, capture_output=True, text=True)
+    assert json.loads(out.stdout.splitlines()[-1]) == [False, True]
