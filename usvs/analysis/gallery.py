@@ -42,6 +42,17 @@ class Entry:
     depth_m: float
     bmode: BMode
     inclusions: tuple = ()  # (mesh in {o}, usvs.imaging.medium.Inclusion) pairs
+    outline_px: tuple = ()  # an operator's rough outline ((u, v) pixels) of the organ in the image at sMo
+
+
+#: Rough outlines of the organ drawn by hand on the B-mode image at the entry's pose (tissue seed 0), as an
+#: operator initialises the paper's snake on the first image: a dozen points clicked on the visible capsule
+#: and the brighter parenchyma, a few pixels off (pixels (u, v) of the entry's image).
+HEART_TISSUE_OUTLINE = ((125, 40), (100, 58), (80, 95), (68, 140), (75, 180), (100, 205), (140, 212), (175, 195),
+                        (186, 160), (183, 120), (170, 80), (150, 50))
+KIDNEY_OUTLINE = ((300, 100), (250, 110), (200, 128), (150, 150), (100, 163), (70, 175), (35, 200), (25, 235),
+                  (40, 270), (70, 290), (125, 307), (200, 313), (260, 300), (300, 280), (320, 250), (345, 200),
+                  (350, 150), (340, 100), (330, 88))
 
 
 def _scene_entry(name: str, caption: str, scene_file: str) -> Entry:
@@ -84,11 +95,12 @@ def entries() -> list[Entry]:
                      "paper's section IV-B image.", "egg_bmode.yaml"),
         _scene_entry("heart", "Heart in water like the paper's rabbit heart (heart_bmode.yaml, preset "
                      "water_phantom).", "heart_bmode.yaml"),
-        _with_preset(_scene_entry("heart_tissue", "The same heart and cut in soft tissue (heart_bmode.yaml with "
-                                  "imaging.bmode.preset: soft_tissue).", "heart_bmode.yaml"), "soft_tissue"),
+        dataclasses.replace(_with_preset(_scene_entry(
+            "heart_tissue", "The same heart and cut in soft tissue (heart_bmode.yaml with imaging.bmode.preset: "
+            "soft_tissue).", "heart_bmode.yaml"), "soft_tissue"), outline_px=HEART_TISSUE_OUTLINE),
         Entry("kidney", "Kidney (11 cm, shipped kind) in soft tissue, oblique long-axis cut, default probe "
               "(12 × 12 cm) and preset.", Organ(type="kidney", pose=origin),
-              _looking_down((90.0, 0.0, 70.0), 0.065), 0.12, 0.12, BMode()),
+              _looking_down((90.0, 0.0, 70.0), 0.065), 0.12, 0.12, BMode(), outline_px=KIDNEY_OUTLINE),
         _with_structures(Entry(
             "kidney_structures", "The same kidney with other structures (`render_bmode`'s inclusions): a vessel "
             "crossing the plane above it (anechoic, enhancement below) and a calcification inside it (bright wall, "

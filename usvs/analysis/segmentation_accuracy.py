@@ -4,7 +4,11 @@ For an organ of the gallery (`usvs.analysis.gallery.entries`: its desired pose, 
 ``imaging.bmode`` section, resolved like a scene's), each cut moves the probe from the desired pose by a random
 motion (uniform within ±`shift_m` along each axis and ±`tilt_deg` about each axis, in {s}), renders the image
 of every loop of the section (`usvs.imaging.bmode.render_bmode`, tissue `tissue_speckle`) and extracts the
-contour from that image alone, as a first frame (`usvs.imaging.segment.segment`, then its own quality check).
+contour from it as the servo would near its goal: the snake starts from the contour of the desired image
+(`desired_contour`: the image at the desired pose, segmented from the operator's rough outline of the entry
+when it has one, `usvs.analysis.gallery.Entry.outline_px`, else from that image alone), moved as a whole onto
+the organ and refined (`usvs.imaging.segment.segment` with ``align``; `usvs.imaging.align`), then its own
+quality check. Nothing of the true section reaches the contour.
 Scored against the true section's largest outer loop (ground truth, for the score only): centroid error in
 pixels, relative area error in per cent; a cut whose section leaves the image with a margin, or is cut in several
 outer loops, is redrawn. A lost image (the segmentation refuses it) counts as lost, not in the errors.
@@ -18,7 +22,7 @@ import numpy as np
 
 from usvs.analysis.gallery import Entry, entries
 from usvs.geometry import twist_exp
-from usvs.imaging.bmode import BmodeParams, probe_to_pixel, render_bmode, tissue_speckle
+from usvs.imaging.bmode import BmodeParams, pixel_to_probe, probe_to_pixel, render_bmode, tissue_speckle
 from usvs.imaging.organs import build_organ_mesh
 from usvs.imaging.section import Section, section_loops
 from usvs.imaging.segment import SegmentationLost, SegmentParams, check_quality, segment
@@ -59,10 +63,25 @@ def random_cuts(entry: Entry, mesh, params: BmodeParams, n: int, rng: np.random.
     return cuts
 
 
-def score(image: np.ndarray, truth: Section, params: BmodeParams) -> Cut:
-    """The segmentation of one image against the true loop."""
-    try:
+def desired_contour(entry: Entry, mesh, params: BmodeParams, field, rng: np.random.Generator) -> np.ndarray:
+    """The contour (N, 2) m in {s} extracted from the image at the entry's desired pose, as a run's teaching
+    step does: from the operator's outline (`Entry.outline_px`) when the entry has one (moved onto the organ,
+    then refined: `segment` with ``align``), else from the image alone (the coarse region)."""
+    image = render_bmode(section_loops(mesh, entry.sMo), entry.sMo, params, field, rng)
+    if entry.outline_px:
+        result = segment(image, params, initial_xy=pixel_to_probe(np.asarray(entry.outline_px, float), params),
+                         align=True)
+    else:
         result = segment(image, params)
+    check_quality(result.quality, SegmentParams())
+    return result.contour
+
+
+def score(image: np.ndarray, truth: Section, params: BmodeParams, prior: np.ndarray) -> Cut:
+    """The segmentation of one image, started from the desired image's contour `prior` (N, 2) m in {s}
+    (moved onto the organ, then refined: `segment` with ``align``), against the true loop."""
+    try:
+        result = segment(image, params, initial_xy=prior, align=True)
         check_quality(result.quality, SegmentParams())
     except SegmentationLost:
         return Cut(float("nan"), float("nan"), 0.0, True)
@@ -76,7 +95,8 @@ def organ_accuracy(entry: Entry, n: int, seed: int, shift_m: float = 0.003, tilt
     mesh = build_organ_mesh(entry.organ)
     field = tissue_speckle(params, seed)
     rng = np.random.default_rng(seed)
-    cuts = [score(render_bmode(loops, sMo, params, field, rng), loops[0], params)
+    prior = desired_contour(entry, mesh, params, field, rng)
+    cuts = [score(render_bmode(loops, sMo, params, field, rng), loops[0], params, prior)
             for sMo, loops in random_cuts(entry, mesh, params, n, rng, shift_m, tilt_deg)]
     kept = [c for c in cuts if not c.lost]
     cen = np.array([c.centroid_px for c in kept])

@@ -48,6 +48,7 @@ import cv2
 import numpy as np
 from scipy.special import ndtr
 
+from usvs.imaging.align import align_contour
 from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
 from usvs.imaging.bmode import BmodeParams, pixel_to_probe, probe_to_pixel
 from usvs.imaging.contour_quality import ContourQuality, assess
@@ -494,7 +495,8 @@ def _smoothing_scale(contrast_db: float) -> float:
 
 
 def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
-            seed_xy: np.ndarray | None = None, initial_xy: np.ndarray | None = None) -> Segmentation:
+            seed_xy: np.ndarray | None = None, initial_xy: np.ndarray | None = None,
+            align: bool = False) -> Segmentation:
     """The organ contour and the segmentation's confidence in it, from a B-mode image (module docstring).
 
     Args:
@@ -517,9 +519,13 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
         seed_uv = None if seed_xy is None else probe_to_pixel(np.asarray(seed_xy, float), bmode)
         P = _resample_closed(_region(image, params, seed_uv, db_per_gray), params.spacing_px)
         P = _circular_smooth(P, _COARSE_SMOOTHING_PX / params.spacing_px).astype(float)  # pixel staircase
-    else:
-        P = _resample_closed(probe_to_pixel(np.asarray(initial_xy, float), bmode), params.spacing_px)
     image_db = image.astype(np.float32) * np.float32(db_per_gray)
+    if initial_xy is not None:
+        P = probe_to_pixel(np.asarray(initial_xy, float), bmode)
+        P = P[::-1] if signed_area(P) < 0 else P
+        if align:
+            P = align_contour(image_db, P).contour
+        P = _resample_closed(P, params.spacing_px)
     P, contrast_db = _refine(image_db, P, params, bmode, coarse=initial_xy is None)
     area = signed_area(P)
     if area < params.min_area_px:
