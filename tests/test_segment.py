@@ -192,14 +192,16 @@ def test_organ_cut_by_the_image_border(field):
 
 
 def _tissue_image(contour_uv: np.ndarray, contrast_db: float, params: BmodeParams,
-                  rng: np.random.Generator) -> np.ndarray:
+                  rng: np.random.Generator, also_bright: tuple[np.ndarray, ...] = ()) -> np.ndarray:
     """Fully developed speckle on both sides of a boundary: circular Gaussian scatterers on the pixel grid,
     the organ's intensity `contrast_db` above the surroundings (exact area fractions of each pixel from a
-    4× supersampled fill), the PSF of `params` at the image centre's depth, log-compressed like a scanner."""
+    4× supersampled fill), the PSF of `params` at the image centre's depth, log-compressed like a scanner.
+    also_bright: polygons (pixels) of background as bright as the organ (texture of the medium)."""
     H, W = params.shape
     sub = 4
     fine = np.zeros((H * sub, W * sub), np.uint8)
-    cv2.fillPoly(fine, [np.round((contour_uv * sub + (sub - 1) / 2) * 256).astype(np.int32)], 1, shift=8)
+    for polygon in (contour_uv, *also_bright):
+        cv2.fillPoly(fine, [np.round((polygon * sub + (sub - 1) / 2) * 256).astype(np.int32)], 1, shift=8)
     inside = cv2.resize(fine.astype(np.float32), (W, H), interpolation=cv2.INTER_AREA)
     amplitude = np.sqrt(1.0 + inside * (10.0 ** (contrast_db / 10.0) - 1.0))
     field = (rng.normal(size=(H, W)) + 1j * rng.normal(size=(H, W))) * amplitude / np.sqrt(2.0)
@@ -236,6 +238,56 @@ def test_contour_in_tissue_of_a_few_db():
         results.append((c, signed_area(result.contour) / signed_area(truth) - 1.0))
     c, e = np.array(results).T
     assert np.sqrt(np.mean(c**2)) < 1.0 and np.sqrt(np.mean(e**2)) < 0.04 and np.abs(e).max() < 0.10, results
+
+
+def _bright_neighbour_case(rng: np.random.Generator, contrast_db: float = 4.0, prior_ellipse=((97.0, 97.0),
+                           (30.0, 20.0), 0.55)):
+    """(image, true ellipse (pixels), prior (pixels)): an organ `contrast_db` above speckled tissue, with a
+    disk of tissue as bright as the organ touching its right side (nothing in the image separates them), and
+    the contour of another image of it (by default shifted by (12, −8) px, 26 % smaller, turned by 0.15 rad)."""
+    P = _ellipse_uv((85.0, 105.0), (34.0, 24.0), 0.4)
+    blob = _ellipse_uv((135.0, 125.0), (18.0, 18.0), 0.0)
+    prior = _ellipse_uv(*prior_ellipse)
+    return _tissue_image(P, contrast_db, PARAMS, rng, also_bright=(blob,)), P, prior
+
+
+@pytest.mark.parametrize("contrast_db", [4.0, 6.0])
+def test_prior_contour_moved_onto_an_organ_beside_texture_as_bright(contrast_db):
+    """The coarse region grows into the bright neighbour (area +25 % or more), the snake started from the prior
+    without moving it first stays off (−30 %); the prior moved as a whole onto the organ (align) then
+    refined: centroid within 1.5 px, area within 5 %."""
+    rng = np.random.default_rng(3)
+    image, P, prior = _bright_neighbour_case(rng, contrast_db)
+    truth = pixel_to_probe(P, PARAMS)
+    coarse = segment(image, PARAMS).contour
+    assert signed_area(coarse) / signed_area(truth) - 1.0 > 0.25  # what the image alone gives
+    local = segment(image, PARAMS, initial_xy=pixel_to_probe(prior, PARAMS)).contour
+    assert signed_area(local) / signed_area(truth) - 1.0 < -0.15
+    result = segment(image, PARAMS, initial_xy=pixel_to_probe(prior, PARAMS), align=True)
+    check_quality(result.quality, SegmentParams())
+    c = float(np.hypot(*(centroid(result.contour) - centroid(truth)))) / PARAMS.pixel_size_m
+    assert c < 1.5 and abs(signed_area(result.contour) / signed_area(truth) - 1.0) < 0.05
+    assert result.quality.contrast_db > 0.5 * contrast_db
+
+
+def test_a_prior_with_no_organ_under_it_is_lost():
+    rng = np.random.default_rng(4)
+    image = _tissue_image(_ellipse_uv((90.0, 105.0), (30.0, 20.0), 0.0), 0.0, PARAMS, rng)  # tissue only
+    with pytest.raises(SegmentationLost, match="no organ along the prior"):
+        segment(image, PARAMS, initial_xy=pixel_to_probe(_ellipse_uv((90.0, 105.0), (30.0, 20.0), 0.0), PARAMS),
+                align=True)
+
+
+def test_tracker_starts_a_first_frame_from_its_reference_and_keeps_it_on_reset():
+    rng = np.random.default_rng(5)
+    image, P, prior = _bright_neighbour_case(rng, 6.0, ((92.0, 100.0), (32.0, 22.5), 0.5))
+    tracker = ContourTracker(PARAMS, reference=pixel_to_probe(prior, PARAMS))
+    truth = pixel_to_probe(P, PARAMS)
+    for _ in range(2):  # a first frame, then again after reset
+        contour = tracker.extract(image)
+        assert abs(signed_area(contour) / signed_area(truth) - 1.0) < 0.05
+        tracker.reset()
+    assert tracker.reference is not None
 
 
 def test_tracker_follows_from_the_previous_contour_and_reports_its_confidence():

@@ -12,8 +12,10 @@ a grid of translations and scales (one `cv2.remap` for all of them), then Nelder
 parameters from its best few, with a wide band, then a narrow one. Works at half resolution (`cv2.pyrDown`).
 The local active contour (`usvs.imaging.segment`) then moves each point to the edge.
 
-The contrast at the optimum is returned with the contour: a prior that finds no organ (contrast under the
-segmentation's `min_contrast_db`) is refused by the caller.
+The band contrast at the optimum is returned with the contour: a prior that finds no organ (contrast under
+the segmentation's `min_contrast_db`) is refused by the caller (`usvs.imaging.segment`). The boundary echo of
+the organ's wall also counts (the score adds its level on the contour over the bands' mean): the bands alone
+pull the contour out until the echo lies in the inner band.
 """
 
 from __future__ import annotations
@@ -26,7 +28,13 @@ from scipy.optimize import minimize
 
 #: σ (half-resolution pixels) of the blur that averages the speckle before the bands are read.
 _BLUR_PX = 1.5
-#: Spacing of the prior's points (half-resolution pixels).
+#: The boundary echo (a specular wall marks the surface where the beam meets it square): read within half a
+#: pixel of the contour in the half-resolution image blurred by σ = _RIDGE_BLUR_PX, weighted _RIDGE_WEIGHT
+#: against the band contrast (without it, the bands pull the contour out until the echo lies in the inner band).
+_RIDGE_BLUR_PX = 0.7
+_RIDGE_WEIGHT = 1.0
+_ON_CONTOUR = np.array([-0.5, 0.0, 0.5], np.float32)
+#: Spacing of the prior's points used (half-resolution pixels, about).
 _SPACING_PX = 2.0
 #: Gap (half-resolution pixels) left on each side of the contour before the bands (the boundary echo).
 _GAP_PX = 1.0
@@ -43,13 +51,16 @@ _GRID_SCALES = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2)
 #: (in some parameter, half-resolution pixels) they must be.
 _STARTS = 3
 _DISTINCT_PX = 4.0
+#: The motion prior: a motion of _SEARCH_PX (in θ's units, half-resolution pixels) costs this many dB of score.
+_MOTION_DB = 1.0
 #: Largest Nelder–Mead evaluations per stage.
 _MAX_EVALUATIONS = 150
 
 
 class Alignment(NamedTuple):
-    """contour (n, 2) full-resolution pixels (u, v), counter-clockwise; contrast_db: inside − outside band
-    mean at the optimum, dB; shift_px: the centroid's motion, full-resolution pixels."""
+    """contour (n, 2) full-resolution pixels (u, v), counter-clockwise (the prior's points, moved);
+    contrast_db: inside − outside (narrow) band mean at the optimum, dB; shift_px: the translation, full-resolution
+    pixels."""
 
     contour: np.ndarray
     contrast_db: float
@@ -70,36 +81,72 @@ def _band_offsets(width: float) -> np.ndarray:
     return np.concatenate([-out, out])
 
 
-def _contrast(blur: np.ndarray, Q: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """Inside − outside band mean (...,) dB of the contours Q (..., n, 2) in the blurred image."""
+def _sample(image: np.ndarray, Q: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """The image (bilinear) at offsets (k,) along the outward normals of the contours Q (..., n, 2): (..., n, k)."""
     N = _outward_normals(Q)
-    maps = (Q[..., None, :] + offsets[:, None] * N[..., None, :]).astype(np.float32)  # (..., n, 2k, 2)
+    maps = (Q[..., None, :] + offsets[:, None] * N[..., None, :]).astype(np.float32)  # (..., n, k, 2)
     flat = maps.reshape(-1, Q.shape[-2] * len(offsets), 2)  # one row per contour (rows and columns < 2¹⁵)
-    values = cv2.remap(blur, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    values = values.reshape(*Q.shape[:-1], len(offsets))
+    values = cv2.remap(image, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return values.reshape(*Q.shape[:-1], len(offsets))
+
+
+class _Problem(NamedTuple):
+    """The images (blurred, sharp: half-resolution dB) and the prior Q (n, 2) half-resolution pixels, with its
+    centroid (2,) and rms radius, pixels."""
+
+    images: tuple[np.ndarray, np.ndarray]
+    Q: np.ndarray
+    centre: np.ndarray
+    radius: float
+
+    def affine(self, theta: np.ndarray) -> np.ndarray:
+        """c + (I + B)(Q − c) + t for θ = (t_u, t_v, B × radius): a unit of each moves the contour ~1 px."""
+        B = np.eye(2) + np.asarray(theta[2:], float).reshape(2, 2) / self.radius
+        return self.centre + (self.Q - self.centre) @ B.T + np.asarray(theta[:2], float)
+
+
+def _bands(blur: np.ndarray, Q: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The mean (..., n) dB at each point of the inside and of the outside band of the contours Q (..., n, 2)."""
+    bands = _sample(blur, Q, offsets)
     k = len(offsets) // 2
-    return values[..., :k].mean(axis=(-1, -2)) - values[..., k:].mean(axis=(-1, -2))
+    return bands[..., :k].mean(axis=-1), bands[..., k:].mean(axis=-1)
 
 
-def _affine(Q: np.ndarray, centre: np.ndarray, radius: float, theta: np.ndarray) -> np.ndarray:
-    """c + (I + B)(Q − c) + t for θ = (t_u, t_v, B scaled by the radius: a unit moves the contour ~1 px)."""
-    B = np.eye(2) + np.asarray(theta[2:], float).reshape(2, 2) / radius
-    return centre + (Q - centre) @ B.T + np.asarray(theta[:2], float)
+def _score(images: tuple[np.ndarray, np.ndarray], Q: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """The alignment score (...,) dB of the contours Q (..., n, 2): inside − outside band mean in the blurred
+    image, plus _RIDGE_WEIGHT × the boundary echo (how far the sharp image's largest value within half a pixel
+    of each point rises above both the blurred image there and the inside band, when it does: a thin line
+    brighter than the organ; a contour just inside the organ gains nothing from it). images: (blurred, sharp)
+    half-resolution dB images."""
+    inside, outside = _bands(images[0], Q, offsets)
+    sharp = _sample(images[1], Q, _ON_CONTOUR).max(axis=-1)
+    level = np.maximum(_sample(images[0], Q, _ON_CONTOUR[1:2])[..., 0], inside)
+    echo = np.maximum(sharp - level, 0.0)
+    return (inside - outside + _RIDGE_WEIGHT * echo).mean(axis=-1)
 
 
-def _grid_starts(blur: np.ndarray, Q: np.ndarray, centre: np.ndarray, radius: float) -> list[np.ndarray]:
+def _motion_penalty(theta: np.ndarray) -> np.ndarray:
+    """_MOTION_DB × (|θ| / _SEARCH_PX)² (...,) for θ (..., 6): a prior on the motion since the prior contour, so
+    that another region as bright far off does not win by a fraction of a dB."""
+    return _MOTION_DB * np.sum(np.square(theta), axis=-1) / _SEARCH_PX**2
+
+
+def _grid_starts(problem: _Problem) -> list[np.ndarray]:
     """θ (6,) of the _STARTS contours of the grid of translations × scales (about the centroid) of largest
-    wide-band contrast, each more than _DISTINCT_PX from the others in some parameter."""
+    wide-band score, each more than _DISTINCT_PX from the others in some parameter."""
     steps = np.arange(-_SEARCH_PX, _SEARCH_PX + 1e-9, _GRID_STEP_PX)
     shifts = np.stack(np.meshgrid(steps, steps, indexing="ij"), axis=-1).reshape(-1, 2)
     scales = np.asarray(_GRID_SCALES)
-    scaled = centre + scales[:, None, None] * (Q - centre)[None]  # (S, n, 2)
-    contours = scaled[:, None] + shifts[None, :, None, :]  # (S, T, n, 2)
-    scores = _contrast(blur, contours, _band_offsets(_WIDE_PX))
-    starts = []
+    scaled = problem.centre + scales[:, None, None] * (problem.Q - problem.centre)[None]  # (S, n, 2)
+    scores = _score(problem.images, scaled[:, None] + shifts[None, :, None, :], _band_offsets(_WIDE_PX))
+    b = (scales - 1.0) * problem.radius
+    scores = scores - _motion_penalty(np.concatenate([np.broadcast_to(shifts, (len(scales), *shifts.shape)),
+                                                      np.repeat(b[:, None, None], len(shifts), 1) * [1, 0, 0, 1]],
+                                                     axis=-1))
+    starts: list[np.ndarray] = []
     for flat in np.argsort(scores, axis=None)[::-1]:  # the best, then the next ones far enough from those kept
         i, j = np.unravel_index(int(flat), scores.shape)
-        b = (scales[i] - 1.0) * radius
+        b = (scales[i] - 1.0) * problem.radius
         theta = np.array([shifts[j, 0], shifts[j, 1], b, 0.0, 0.0, b])
         if all(np.abs(theta - t).max() > _DISTINCT_PX for t in starts):
             starts.append(theta)
@@ -108,40 +155,32 @@ def _grid_starts(blur: np.ndarray, Q: np.ndarray, centre: np.ndarray, radius: fl
     return starts
 
 
-def _search(blur: np.ndarray, Q: np.ndarray, centre: np.ndarray, radius: float, start: np.ndarray,
-            width: float):
-    """Nelder–Mead from θ = start (6,) (steps of 2 px) on minus the band contrast of band width `width`
+def _search(problem: _Problem, start: np.ndarray, width: float):
+    """Nelder–Mead from θ = start (6,) (initial steps of 2 px) on minus the score with bands `width` wide
     (scipy's OptimizeResult: x, fun)."""
     offsets = _band_offsets(width)
 
     def cost(theta):
-        return -float(_contrast(blur, _affine(Q, centre, radius, theta), offsets))
+        return float(_motion_penalty(theta)) - float(_score(problem.images, problem.affine(theta), offsets))
 
     simplex = start + np.vstack([np.zeros(6), 2.0 * np.eye(6)])
     return minimize(cost, start, method="Nelder-Mead", options={
         "initial_simplex": simplex, "xatol": 0.05, "fatol": 1e-3, "maxfev": _MAX_EVALUATIONS})
 
 
-def _resampled(P: np.ndarray, spacing: float) -> np.ndarray:
-    """Points every `spacing` of arc length (at least 16) along the closed polyline P (n, 2)."""
-    Q = np.vstack([P, P[:1]])
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(Q, axis=0).T))])
-    t = np.arange(max(16, int(round(s[-1] / spacing)))) * (s[-1] / max(16, int(round(s[-1] / spacing))))
-    return np.stack([np.interp(t, s, Q[:, 0]), np.interp(t, s, Q[:, 1])], axis=1)
-
-
 def align_contour(image_db: np.ndarray, prior_uv: np.ndarray) -> Alignment:
-    """The prior contour prior_uv (n, 2) (full-resolution pixels (u, v), ccw) moved by the affine map that
-    maximises the band contrast in the dB image image_db (H, W) float32 (module docstring)."""
-    small = cv2.GaussianBlur(cv2.pyrDown(np.asarray(image_db, np.float32)), (0, 0), _BLUR_PX)
-    Q = 0.5 * (np.asarray(prior_uv, float) - 0.5)  # full-resolution pixel centres → half resolution
-    Q = _resampled(Q, _SPACING_PX)
+    """The prior contour prior_uv (n, 2) (full-resolution pixels (u, v), ccw, points about evenly spaced: the
+    caller resamples) moved by the affine map that maximises the score in the dB image image_db (H, W)
+    (module docstring)."""
+    half = cv2.pyrDown(np.asarray(image_db, np.float32))
+    images = (cv2.GaussianBlur(half, (0, 0), _BLUR_PX), cv2.GaussianBlur(half, (0, 0), _RIDGE_BLUR_PX))
+    prior = 0.5 * (np.asarray(prior_uv, float) - 0.5)  # full-resolution pixel centres → half resolution
+    spacing = float(np.mean(np.hypot(*np.diff(prior, axis=0).T)))
+    Q = prior[::max(1, int(round(_SPACING_PX / max(spacing, 1e-9))))]
     centre = Q.mean(axis=0)
-    radius = max(float(np.sqrt(np.mean(np.sum((Q - centre) ** 2, axis=1)))), 1.0)
-    found = [_search(small, Q, centre, radius, _search(small, Q, centre, radius, start, _WIDE_PX).x, _NARROW_PX)
-             for start in _grid_starts(small, Q, centre, radius)]
+    problem = _Problem(images, Q, centre, max(float(np.sqrt(np.mean(np.sum((Q - centre) ** 2, axis=1)))), 1.0))
+    found = [_search(problem, _search(problem, start, _WIDE_PX).x, _NARROW_PX) for start in _grid_starts(problem)]
     theta = min(found, key=lambda r: r.fun).x
-    best = _affine(Q, centre, radius, theta)
-    contrast = float(_contrast(small, best, _band_offsets(_NARROW_PX)))
-    full = 2.0 * _affine(0.5 * (np.asarray(prior_uv, float) - 0.5), centre, radius, theta) + 0.5
-    return Alignment(full, contrast, float(2.0 * np.hypot(*theta[:2])))
+    inside, outside = _bands(images[0], problem.affine(theta), _band_offsets(_NARROW_PX))
+    moved = 2.0 * problem._replace(Q=prior).affine(theta) + 0.5
+    return Alignment(moved, float(np.mean(inside - outside)), float(2.0 * np.hypot(*theta[:2])))

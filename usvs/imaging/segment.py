@@ -9,7 +9,11 @@ Pipeline per image (`segment`; `extract_contour` adds the quality check; `Contou
    its distance to the image centre; leaks into bright background cut off through their necks by openings
    that grow while the region still runs along the image border (`_cut_leaks`); its outer boundary (holes
    ignored) resampled every `spacing_px` and smoothed. In a sequence the snake starts from the previous
-   contour instead.
+   contour instead. In tissue, where texture as bright as the organ may touch it and a region grown from the
+   image leaks into it, the snake can start from a contour of another image instead (``align``: the desired
+   image's contour for images near the desired pose, an operator's rough outline of the first image, the
+   `ContourTracker`'s reference): moved as a whole onto the organ by the affine map of largest region
+   contrast across it (`usvs.imaging.align`), then `aligned_iterations` rounds of the refinement.
 2. Refinement, a region-based active contour (`_refine`, `_edges`): intensity profiles across the boundary
    along each point's normal, read bilinearly from the unblurred log image and averaged tangentially over
    neighbouring points; region statistics (mean log levels) inside and outside; on each profile the edge is
@@ -30,7 +34,7 @@ Pipeline per image (`segment`; `extract_contour` adds the quality check; `Contou
    change over `max_area_change` between frames.
 
 Accuracy: `usvs.analysis.segmentation_accuracy` (benchmarks/segmentation.py) on the realistic images;
-tests/test_segment.py against exact ellipse sections in water and in 6 dB tissue. Desired features computed
+tests/test_segment.py against exact ellipse sections in water and in 4–6 dB tissue. Desired features computed
 from the desired image through the same pipeline cancel a constant bias.
 
 The contour is returned in metres in the probe frame {s}, counter-clockwise (positive shoelace area
@@ -40,7 +44,7 @@ image rectangle when the organ is cut by the image border.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -85,6 +89,9 @@ class SegmentParams:
         stiffness: cost of a step of the edge offset between neighbouring contour points (the optimal smooth
             boundary, `_smooth_path`), in units of the fit's noise-normalised squared residual per grid step².
         iterations: most refinement rounds; refinement stops once the median offset is under 0.25 px.
+        aligned_iterations: most rounds after a prior contour was moved onto the organ (`segment`'s align):
+            it has the organ's shape already; more rounds let the snake drift into texture as bright as the
+            organ (tissue).
         max_centroid_jump_px: largest accepted centroid motion between frames (tracking).
         max_area_change: largest accepted relative area change between frames (tracking).
     """
@@ -102,6 +109,7 @@ class SegmentParams:
     regularization_px: float = 2.0
     echo_db: float = 3.0
     iterations: int = 3
+    aligned_iterations: int = 1
     stiffness: float = 1.0
     max_centroid_jump_px: float = 20.0
     max_area_change: float = 0.3
@@ -494,6 +502,16 @@ def _smoothing_scale(contrast_db: float) -> float:
     return float(np.clip(_SHARP_DB / max(abs(contrast_db), 1e-3), 1.0, _MAX_SCALE))
 
 
+def _aligned(image_db: np.ndarray, P: np.ndarray, params: SegmentParams) -> np.ndarray:
+    """The prior contour P (n, 2) pixels moved as a whole onto the organ (`usvs.imaging.align`), resampled; a
+    prior that finds no organ (band contrast under min_contrast_db) raises `SegmentationLost`."""
+    alignment = align_contour(image_db, P)
+    if alignment.contrast_db < params.min_contrast_db:
+        raise SegmentationLost(f"no organ along the prior contour moved onto the image (contrast "
+                               f"{alignment.contrast_db:.1f} dB < min_contrast_db={params.min_contrast_db})")
+    return _resample_closed(alignment.contour, params.spacing_px)
+
+
 def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
             seed_xy: np.ndarray | None = None, initial_xy: np.ndarray | None = None,
             align: bool = False) -> Segmentation:
@@ -507,9 +525,12 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
             picks the largest region nearest the image centre.
         initial_xy: (M, 2) a contour in {s} (metres) to start the active contour from (the previous image's:
             the snake follows the organ); None starts from the coarse region.
+        align: first move initial_xy as a whole onto the organ (`usvs.imaging.align`: for a contour of another
+            image, e.g. the desired image's or an operator's rough outline of the first image), then
+            `aligned_iterations` rounds of the snake.
 
     Raises:
-        SegmentationLost: no organ region, or one too small.
+        SegmentationLost: no organ region, or one too small; with align, no organ along the moved prior.
     """
     image = np.asarray(image)
     if image.shape != bmode.shape or image.dtype != np.uint8:
@@ -522,10 +543,9 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
     image_db = image.astype(np.float32) * np.float32(db_per_gray)
     if initial_xy is not None:
         P = probe_to_pixel(np.asarray(initial_xy, float), bmode)
-        P = P[::-1] if signed_area(P) < 0 else P
+        P = _resample_closed(P[::-1] if signed_area(P) < 0 else P, params.spacing_px)
         if align:
-            P = align_contour(image_db, P).contour
-        P = _resample_closed(P, params.spacing_px)
+            P, params = _aligned(image_db, P, params), replace(params, iterations=params.aligned_iterations)
     P, contrast_db = _refine(image_db, P, params, bmode, coarse=initial_xy is None)
     area = signed_area(P)
     if area < params.min_area_px:
@@ -563,19 +583,24 @@ class ContourTracker:
 
     Each image starts the active contour from the previous contour (`segment` with ``initial_xy``); when the
     segmentation does not trust that result (`check_quality`), it starts afresh from the coarse region seeded
-    by the previous centroid. A centroid jump larger than `max_centroid_jump_px` or a relative area change
-    larger than `max_area_change` from the previous contour raises `SegmentationLost` (the previous contour is
-    then kept; call `reset` to start afresh). `quality` is the last accepted contour's `ContourQuality`.
+    by the previous centroid. A first frame (none before it, or after `reset`) starts from the `reference`
+    contour when one is set (e.g. the desired image's, or an operator's outline: moved onto the organ,
+    `segment` with ``align``), else, or when that result is not trusted, from the coarse region. A centroid
+    jump larger than `max_centroid_jump_px` or a relative area change larger than `max_area_change` from the
+    previous contour raises `SegmentationLost` (the previous contour is then kept; call `reset` to start
+    afresh). `quality` is the last accepted contour's `ContourQuality`.
     """
 
-    def __init__(self, bmode: BmodeParams, params: SegmentParams = SegmentParams()) -> None:
+    def __init__(self, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
+                 reference: np.ndarray | None = None) -> None:
         self.bmode = bmode
         self.params = params
         self.previous: np.ndarray | None = None
         self.quality: ContourQuality | None = None
+        self.reference = reference  # (M, 2) m in {s}: where a first frame's snake starts, kept by reset
 
     def reset(self) -> None:
-        """Forget the previous contour (the next image is treated as a first frame)."""
+        """Forget the previous contour (the next image is treated as a first frame; the reference stays)."""
         self.previous = None
         self.quality = None
 
@@ -597,10 +622,18 @@ class ContourTracker:
         return result.contour
 
     def _segment(self, image: np.ndarray) -> Segmentation:
-        """From the previous contour if it leads to a trusted one, else from the seeded coarse region."""
+        """From the previous contour (or on a first frame the reference) if it leads to a trusted one, else
+        from the seeded coarse region."""
         if self.previous is not None:
             try:
                 result = segment(image, self.bmode, self.params, initial_xy=self.previous)
+                check_quality(result.quality, self.params)
+                return result
+            except SegmentationLost:
+                pass
+        elif self.reference is not None:
+            try:
+                result = segment(image, self.bmode, self.params, initial_xy=self.reference, align=True)
                 check_quality(result.quality, self.params)
                 return result
             except SegmentationLost:
