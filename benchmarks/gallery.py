@@ -22,7 +22,9 @@ HEADER = """# B-mode gallery
 Made by `python benchmarks/gallery.py` (`usvs.analysis.gallery`). For each shipped organ: the geometric
 section (left), the simulated B-mode image in its preset (middle: `imaging.bmode.preset`, the probe's field of
 view, the scanner defaults for its depth) and the same image with the true section (red) and the contour the
-current segmentation (`usvs.imaging.segment.extract_contour`, one image, no tracking) extracts (green).
+current segmentation extracts (green; `usvs.analysis.gallery.first_contour`, one image, no tracking: from the
+image alone, or for the heart in tissue and the kidney from an operator's rough outline of the organ moved onto
+it, like the paper's hand-initialised snake).
 """
 
 

@@ -1,5 +1,6 @@
 """The B-mode gallery: for each shipped organ, its geometric section, its B-mode image in its preset and the
-contour the segmentation (`usvs.imaging.segment.extract_contour`) extracts from that image.
+contour the segmentation extracts from that image (`first_contour`: from the image alone, or for the organs in
+tissue that have one from an operator's rough outline, like the paper's hand-initialised snake).
 
 Each entry is a probe pose sMo (4, 4) (the organ in the probe frame {s}), a probe field of view and an
 ``imaging.bmode`` section (`usvs.scene.schema.BMode`: the preset and the fields a scene would set); the image
@@ -20,11 +21,11 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from usvs.geometry import inverse, make_pose
-from usvs.imaging.bmode import BmodeParams, inside_mask, probe_to_pixel, render_bmode, tissue_speckle
+from usvs.imaging.bmode import BmodeParams, inside_mask, pixel_to_probe, probe_to_pixel, render_bmode, tissue_speckle
 from usvs.imaging.medium import CALCIFICATION, VESSEL
 from usvs.imaging.organs import build_organ_mesh
 from usvs.imaging.section import section_loops
-from usvs.imaging.segment import SegmentationLost, extract_contour
+from usvs.imaging.segment import SegmentationLost, SegmentParams, check_quality, segment
 from usvs.resources import SCENES_DIR
 from usvs.scene import load_scene
 from usvs.scene.schema import BMode, Organ, Pose
@@ -111,6 +112,20 @@ def entries() -> list[Entry]:
     ]
 
 
+def first_contour(entry: Entry, image: np.ndarray, params: BmodeParams) -> np.ndarray:
+    """The contour (N, 2) m in {s} of the organ in the entry's first image (at sMo), as a run's teaching step
+    extracts it: from the operator's outline (`Entry.outline_px`) when the entry has one (moved onto the organ,
+    then refined: `segment` with ``align``), else from the image alone; `SegmentationLost` when the
+    segmentation does not trust it (`check_quality`)."""
+    if entry.outline_px:
+        outline = pixel_to_probe(np.asarray(entry.outline_px, float), params)
+        result = segment(image, params, initial_xy=outline, align=True)
+    else:
+        result = segment(image, params)
+    check_quality(result.quality, SegmentParams())
+    return result.contour
+
+
 def _gray(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
 
@@ -138,9 +153,10 @@ def panels(entry: Entry, seed: int = 0) -> tuple[list[np.ndarray], str, BmodePar
     for loop in loops:
         _polyline(overlay, loop.contour, params, (0, 0, 255))
     try:
-        contour = extract_contour(image, params)
+        contour = first_contour(entry, image, params)
         _polyline(overlay, contour, params, (0, 255, 0))
-        outcome = f"extracted ({len(contour)} points)"
+        start = "from the operator's outline" if entry.outline_px else "from the image alone"
+        outcome = f"extracted {start} ({len(contour)} points)"
     except SegmentationLost as err:
         outcome = f"lost: {err}"
     return [geometric, _gray(image), overlay], outcome, params

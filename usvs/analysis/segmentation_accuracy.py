@@ -20,9 +20,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from usvs.analysis.gallery import Entry, entries
+from usvs.analysis.gallery import Entry, entries, first_contour
 from usvs.geometry import twist_exp
-from usvs.imaging.bmode import BmodeParams, pixel_to_probe, probe_to_pixel, render_bmode, tissue_speckle
+from usvs.imaging.bmode import BmodeParams, probe_to_pixel, render_bmode, tissue_speckle
 from usvs.imaging.organs import build_organ_mesh
 from usvs.imaging.section import Section, section_loops
 from usvs.imaging.segment import SegmentationLost, SegmentParams, check_quality, segment
@@ -65,16 +65,8 @@ def random_cuts(entry: Entry, mesh, params: BmodeParams, n: int, rng: np.random.
 
 def desired_contour(entry: Entry, mesh, params: BmodeParams, field, rng: np.random.Generator) -> np.ndarray:
     """The contour (N, 2) m in {s} extracted from the image at the entry's desired pose, as a run's teaching
-    step does: from the operator's outline (`Entry.outline_px`) when the entry has one (moved onto the organ,
-    then refined: `segment` with ``align``), else from the image alone (the coarse region)."""
-    image = render_bmode(section_loops(mesh, entry.sMo), entry.sMo, params, field, rng)
-    if entry.outline_px:
-        result = segment(image, params, initial_xy=pixel_to_probe(np.asarray(entry.outline_px, float), params),
-                         align=True)
-    else:
-        result = segment(image, params)
-    check_quality(result.quality, SegmentParams())
-    return result.contour
+    step does (`usvs.analysis.gallery.first_contour`: from the operator's outline when the entry has one)."""
+    return first_contour(entry, render_bmode(section_loops(mesh, entry.sMo), entry.sMo, params, field, rng), params)
 
 
 def score(image: np.ndarray, truth: Section, params: BmodeParams, prior: np.ndarray) -> Cut:
