@@ -81,9 +81,9 @@ def _band_offsets(width: float) -> np.ndarray:
     return np.concatenate([-out, out])
 
 
-def _sample(image: np.ndarray, Q: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """The image (bilinear) at offsets (k,) along the outward normals of the contours Q (..., n, 2): (..., n, k)."""
-    N = _outward_normals(Q)
+def _sample(image: np.ndarray, Q: np.ndarray, N: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """The image (bilinear) at offsets (k,) along the unit normals N (..., n, 2) of the contours Q (..., n, 2):
+    (..., n, k)."""
     maps = (Q[..., None, :] + offsets[:, None] * N[..., None, :]).astype(np.float32)  # (..., n, k, 2)
     flat = maps.reshape(-1, Q.shape[-2] * len(offsets), 2)  # one row per contour (rows and columns < 2¹⁵)
     values = cv2.remap(image, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -105,11 +105,12 @@ class _Problem(NamedTuple):
         return self.centre + (self.Q - self.centre) @ B.T + np.asarray(theta[:2], float)
 
 
-def _bands(blur: np.ndarray, Q: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The mean (..., n) dB at each point of the inside and of the outside band of the contours Q (..., n, 2)."""
-    bands = _sample(blur, Q, offsets)
+def _bands(blur: np.ndarray, Q: np.ndarray, N: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(inside, outside, on the contour): the mean (..., n) dB at each point of the contours Q (..., n, 2)
+    (unit normals N) of the inside and the outside band, and the blurred image on the contour."""
+    values = _sample(blur, Q, N, np.append(offsets, np.float32(0.0)))
     k = len(offsets) // 2
-    return bands[..., :k].mean(axis=-1), bands[..., k:].mean(axis=-1)
+    return values[..., :k].mean(axis=-1), values[..., k:2 * k].mean(axis=-1), values[..., -1]
 
 
 def _score(images: tuple[np.ndarray, np.ndarray], Q: np.ndarray, offsets: np.ndarray) -> np.ndarray:
@@ -118,10 +119,10 @@ def _score(images: tuple[np.ndarray, np.ndarray], Q: np.ndarray, offsets: np.nda
     of each point rises above both the blurred image there and the inside band, when it does: a thin line
     brighter than the organ; a contour just inside the organ gains nothing from it). images: (blurred, sharp)
     half-resolution dB images."""
-    inside, outside = _bands(images[0], Q, offsets)
-    sharp = _sample(images[1], Q, _ON_CONTOUR).max(axis=-1)
-    level = np.maximum(_sample(images[0], Q, _ON_CONTOUR[1:2])[..., 0], inside)
-    echo = np.maximum(sharp - level, 0.0)
+    N = _outward_normals(Q)
+    inside, outside, on = _bands(images[0], Q, N, offsets)
+    sharp = _sample(images[1], Q, N, _ON_CONTOUR).max(axis=-1)
+    echo = np.maximum(sharp - np.maximum(on, inside), 0.0)
     return (inside - outside + _RIDGE_WEIGHT * echo).mean(axis=-1)
 
 
@@ -165,7 +166,7 @@ def _search(problem: _Problem, start: np.ndarray, width: float):
 
     simplex = start + np.vstack([np.zeros(6), 2.0 * np.eye(6)])
     return minimize(cost, start, method="Nelder-Mead", options={
-        "initial_simplex": simplex, "xatol": 0.05, "fatol": 1e-3, "maxfev": _MAX_EVALUATIONS})
+        "initial_simplex": simplex, "xatol": 0.1, "fatol": 2e-3, "maxfev": _MAX_EVALUATIONS})
 
 
 def align_contour(image_db: np.ndarray, prior_uv: np.ndarray) -> Alignment:
@@ -179,8 +180,9 @@ def align_contour(image_db: np.ndarray, prior_uv: np.ndarray) -> Alignment:
     Q = prior[::max(1, int(round(_SPACING_PX / max(spacing, 1e-9))))]
     centre = Q.mean(axis=0)
     problem = _Problem(images, Q, centre, max(float(np.sqrt(np.mean(np.sum((Q - centre) ** 2, axis=1)))), 1.0))
-    found = [_search(problem, _search(problem, start, _WIDE_PX).x, _NARROW_PX) for start in _grid_starts(problem)]
-    theta = min(found, key=lambda r: r.fun).x
-    inside, outside = _bands(images[0], problem.affine(theta), _band_offsets(_NARROW_PX))
+    wide = min((_search(problem, start, _WIDE_PX) for start in _grid_starts(problem)), key=lambda r: r.fun)
+    theta = _search(problem, wide.x, _NARROW_PX).x
+    best = problem.affine(theta)
+    inside, outside, _ = _bands(images[0], best, _outward_normals(best), _band_offsets(_NARROW_PX))
     moved = 2.0 * problem._replace(Q=prior).affine(theta) + 0.5
     return Alignment(moved, float(np.mean(inside - outside)), float(2.0 * np.hypot(*theta[:2])))
