@@ -582,13 +582,13 @@ class ContourTracker:
     failure detection.
 
     Each image starts the active contour from the previous contour (`segment` with ``initial_xy``); when the
-    segmentation does not trust that result (`check_quality`), it starts afresh from the coarse region seeded
-    by the previous centroid. A first frame (none before it, or after `reset`) starts from the `reference`
-    contour when one is set (e.g. the desired image's, or an operator's outline: moved onto the organ,
-    `segment` with ``align``), else, or when that result is not trusted, from the coarse region. A centroid
-    jump larger than `max_centroid_jump_px` or a relative area change larger than `max_area_change` from the
-    previous contour raises `SegmentationLost` (the previous contour is then kept; call `reset` to start
-    afresh). `quality` is the last accepted contour's `ContourQuality`.
+    segmentation does not trust that result (`check_quality`), it tries in turn the previous contour moved as
+    a whole onto the organ first (`segment` with ``align``), the `reference` contour so moved when one is set
+    (e.g. the desired image's, or an operator's outline of the first image), and the coarse region seeded by
+    the previous centroid. A first frame (none before it, or after `reset`) tries the reference, then the
+    coarse region. A centroid jump larger than `max_centroid_jump_px` or a relative area change larger than
+    `max_area_change` from the previous contour raises `SegmentationLost` (the previous contour is then kept;
+    call `reset` to start afresh). `quality` is the last accepted contour's `ContourQuality`.
     """
 
     def __init__(self, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
@@ -622,18 +622,13 @@ class ContourTracker:
         return result.contour
 
     def _segment(self, image: np.ndarray) -> Segmentation:
-        """From the previous contour (or on a first frame the reference) if it leads to a trusted one, else
-        from the seeded coarse region."""
-        if self.previous is not None:
+        """The first trusted of: the snake from the previous contour; that contour moved as a whole onto the
+        organ first (``align``); the reference so moved; the coarse region seeded by the previous centroid."""
+        starts = [] if self.previous is None else [(self.previous, False), (self.previous, True)]
+        starts += [] if self.reference is None else [(self.reference, True)]
+        for start, align in starts:
             try:
-                result = segment(image, self.bmode, self.params, initial_xy=self.previous)
-                check_quality(result.quality, self.params)
-                return result
-            except SegmentationLost:
-                pass
-        elif self.reference is not None:
-            try:
-                result = segment(image, self.bmode, self.params, initial_xy=self.reference, align=True)
+                result = segment(image, self.bmode, self.params, initial_xy=start, align=align)
                 check_quality(result.quality, self.params)
                 return result
             except SegmentationLost:
