@@ -226,13 +226,16 @@ class BmodeImaging(Imaging):
                    with_normals: bool) -> BmodeImaging:
         """The scene's B-mode parameters (`usvs.scene.Scene.bmode_params`); the tissue's scatterers fixed in {o},
         generated on demand (`usvs.imaging.bmode.tissue_speckle`), seeded by the scene's seed, within the
-        speckle budget."""
+        speckle budget; ``imaging.outline_m`` as the tracker's reference (`ContourTracker`)."""
         params = scene.bmode_params()
         field = tissue_speckle(params, scene.seed, max_elements=scene.limits.speckle_elements)
         inclusions = tuple((structure_mesh(s.shape, s.radius_m, s.length_m, s.pose.matrix()), MATERIALS[s.material])
                            for s in scene.imaging.structures)
-        return cls(mesh, params, field, scene.imaging.contour_noise_m, rng, with_normals=with_normals,
-                   inclusions=inclusions)
+        imaging = cls(mesh, params, field, scene.imaging.contour_noise_m, rng, with_normals=with_normals,
+                      inclusions=inclusions)
+        if scene.imaging.outline_m:  # the operator's outline: where a first frame's snake starts
+            imaging.tracker.reference = np.asarray(scene.imaging.outline_m, float)
+        return imaging
 
     def reset(self) -> None:
         """Forget the previous contour (the next image is a first frame)."""

@@ -61,6 +61,7 @@ DEFAULT_ROBOT_MODEL = DEFAULT_ARM_PATH
 MESH_SUFFIXES = (".stl", ".obj", ".ply")
 MAX_PHYSICS_DT_S = 0.005
 MAX_STRUCTURES = 32  # imaging.structures: each is a mesh cut every frame
+MAX_OUTLINE_POINTS = 256  # imaging.outline_m: an operator's clicks
 MIN_PHYSICS_DT_S = 1e-6
 SCENE_VERSION = 1
 """The scene format version this code reads and writes (`usvs.scene.versions` migrates older ones)."""
@@ -479,6 +480,13 @@ class Imaging(SceneModel):
     structures: tuple[Structure, ...] = Field(
         (), max_length=MAX_STRUCTURES, description="Other structures in the B-mode image (vessels, "
         "calcifications), fixed in {o}: seen, never segmented (at most 32). B-mode mode only.")
+    outline_m: tuple[tuple[Finite, Finite], ...] = Field(
+        (), max_length=MAX_OUTLINE_POINTS, description="An operator's rough outline of the organ in the desired "
+        "image, as the paper's snake is initialised by hand: 3 to 256 points (x, y) in metres in the probe frame "
+        "{s} (x lateral from the image centre, y depth), inside the image. The segmentation starts a first "
+        "frame from it (moved as a whole onto the organ, then refined: usvs.imaging.align), then follows the "
+        "organ; for an organ in tissue, where a region grown from the image alone may leak into texture as "
+        "bright. Empty: from the image alone. B-mode mode only.")
 
     @model_validator(mode="after")
     def _tracking_is_geometric(self) -> Imaging:
@@ -487,6 +495,10 @@ class Imaging(SceneModel):
                              "segmentation itself)")
         if self.structures and self.mode != "bmode":
             raise FieldIssue("structures", "needs imaging.mode bmode (a geometric section has no other structures)")
+        if self.outline_m and self.mode != "bmode":
+            raise FieldIssue("outline_m", "needs imaging.mode bmode (a geometric section is not segmented)")
+        if 0 < len(self.outline_m) < 3:
+            raise FieldIssue("outline_m", f"needs at least 3 points (got {len(self.outline_m)})")
         return self
 
 
@@ -586,6 +598,21 @@ class Limits(SceneModel):
     )
 
 
+def _check_outline(points: np.ndarray, params: BmodeParams) -> None:
+    """imaging.outline_m (n, 2) m in {s}: inside the B-mode image, enclosing an area."""
+    half, depth = 0.5 * params.width_m, params.depth_m
+    outside = (np.abs(points[:, 0]) > half) | (points[:, 1] < 0.0) | (points[:, 1] > depth)
+    if outside.any():
+        k = int(np.argmax(outside))
+        raise FieldIssue("imaging.outline_m", f"point {k} ({format_number(points[k, 0])}, "
+                         f"{format_number(points[k, 1])}) m is outside the image (|x| <= {format_number(half)}, "
+                         f"0 <= y <= {format_number(depth)})")
+    x, y = points.T
+    area = 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    if area < params.pixel_size_m**2:
+        raise FieldIssue("imaging.outline_m", "encloses no area (the points are on a line)")
+
+
 class Scene(SceneModel):
     """One whole experiment (a validated scene file). Immutable; paths are absolute."""
 
@@ -656,6 +683,8 @@ class Scene(SceneModel):
             raise FieldIssue(
                 "duration_s", f"must cover at least one image frame (>= {format_number(1.0 / self.rates.image_hz)} s)"
             )
+        if self.imaging.outline_m:
+            _check_outline(np.asarray(self.imaging.outline_m, float), self.bmode_params())
         from usvs.scene.budgets import check_budgets  # imports the organ kinds
 
         check_budgets(self)
