@@ -290,6 +290,28 @@ def test_tracker_starts_a_first_frame_from_its_reference_and_keeps_it_on_reset()
     assert tracker.reference is not None
 
 
+def test_tracker_with_a_reference_follows_a_moving_organ_beside_bright_texture():
+    """Ten images of the organ moving 1 px right per image beside the bright disk: each image moves the
+    reference onto the organ from its last alignment (align_start), within 1.5 px and 5 % every time, and the
+    local search from there lands where a search from scratch does."""
+    rng = np.random.default_rng(6)
+    blob = _ellipse_uv((140.0, 125.0), (18.0, 18.0), 0.0)
+    prior = pixel_to_probe(_ellipse_uv((92.0, 100.0), (32.0, 22.5), 0.5), PARAMS)
+    tracker = ContourTracker(PARAMS, reference=prior)
+    for k in range(10):
+        P = _ellipse_uv((85.0 + k, 105.0), (34.0, 24.0), 0.4)
+        image = _tissue_image(P, 6.0, PARAMS, rng, also_bright=(blob,))
+        start = tracker._theta
+        contour = tracker.extract(image)
+        truth = pixel_to_probe(P, PARAMS)
+        c = float(np.hypot(*(centroid(contour) - centroid(truth)))) / PARAMS.pixel_size_m
+        assert c < 1.5 and abs(signed_area(contour) / signed_area(truth) - 1.0) < 0.05, (k, c)
+        assert (start is None) == (k == 0)  # from the second image on, the local search from the last one
+        if start is not None:
+            fresh = segment(image, PARAMS, initial_xy=prior, align=True).contour
+            assert float(np.hypot(*(centroid(fresh) - centroid(contour)))) / PARAMS.pixel_size_m < 0.5
+
+
 def test_tracker_follows_from_the_previous_contour_and_reports_its_confidence():
     """In tissue, the snake starts from the last contour; the tracker keeps the segmentation's confidence."""
     rng = np.random.default_rng(2)

@@ -60,11 +60,12 @@ _MAX_EVALUATIONS = 150
 class Alignment(NamedTuple):
     """contour (n, 2) full-resolution pixels (u, v), counter-clockwise (the prior's points, moved);
     contrast_db: inside − outside (narrow) band mean at the optimum, dB; shift_px: the translation, full-resolution
-    pixels."""
+    pixels; theta (6,): the map's parameters (`align_contour`'s ``start`` for the next image of a sequence)."""
 
     contour: np.ndarray
     contrast_db: float
     shift_px: float
+    theta: np.ndarray
 
 
 def _outward_normals(Q: np.ndarray) -> np.ndarray:
@@ -169,10 +170,11 @@ def _search(problem: _Problem, start: np.ndarray, width: float):
         "initial_simplex": simplex, "xatol": 0.1, "fatol": 2e-3, "maxfev": _MAX_EVALUATIONS})
 
 
-def align_contour(image_db: np.ndarray, prior_uv: np.ndarray) -> Alignment:
+def align_contour(image_db: np.ndarray, prior_uv: np.ndarray, start: np.ndarray | None = None) -> Alignment:
     """The prior contour prior_uv (n, 2) (full-resolution pixels (u, v), ccw, points about evenly spaced: the
     caller resamples) moved by the affine map that maximises the score in the dB image image_db (H, W)
-    (module docstring)."""
+    (module docstring). start: θ (6,) of this prior's alignment in the previous image of a sequence (the organ
+    moved little since): only the narrow-band search from it, without the grid (about 10× faster)."""
     half = cv2.pyrDown(np.asarray(image_db, np.float32))
     images = (cv2.GaussianBlur(half, (0, 0), _BLUR_PX), cv2.GaussianBlur(half, (0, 0), _RIDGE_BLUR_PX))
     prior = 0.5 * (np.asarray(prior_uv, float) - 0.5)  # full-resolution pixel centres → half resolution
@@ -180,9 +182,10 @@ def align_contour(image_db: np.ndarray, prior_uv: np.ndarray) -> Alignment:
     Q = prior[::max(1, int(round(_SPACING_PX / max(spacing, 1e-9))))]
     centre = Q.mean(axis=0)
     problem = _Problem(images, Q, centre, max(float(np.sqrt(np.mean(np.sum((Q - centre) ** 2, axis=1)))), 1.0))
-    wide = min((_search(problem, start, _WIDE_PX) for start in _grid_starts(problem)), key=lambda r: r.fun)
-    theta = _search(problem, wide.x, _NARROW_PX).x
+    if start is None:
+        start = min((_search(problem, s, _WIDE_PX) for s in _grid_starts(problem)), key=lambda r: r.fun).x
+    theta = _search(problem, np.asarray(start, float), _NARROW_PX).x
     best = problem.affine(theta)
     inside, outside, _ = _bands(images[0], best, _outward_normals(best), _band_offsets(_NARROW_PX))
     moved = 2.0 * problem._replace(Q=prior).affine(theta) + 0.5
-    return Alignment(moved, float(np.mean(inside - outside)), float(2.0 * np.hypot(*theta[:2])))
+    return Alignment(moved, float(np.mean(inside - outside)), float(2.0 * np.hypot(*theta[:2])), theta)

@@ -52,7 +52,7 @@ import cv2
 import numpy as np
 from scipy.special import ndtr
 
-from usvs.imaging.align import align_contour
+from usvs.imaging.align import Alignment, align_contour
 from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
 from usvs.imaging.bmode import BmodeParams, pixel_to_probe, probe_to_pixel
 from usvs.imaging.contour_quality import ContourQuality, assess
@@ -464,10 +464,12 @@ def _median5(a: np.ndarray) -> np.ndarray:
 
 class Segmentation(NamedTuple):
     """One extracted contour: contour (N, 2) m in {s}, counter-clockwise; quality: the segmentation's own
-    confidence in it (`usvs.imaging.contour_quality.ContourQuality`)."""
+    confidence in it (`usvs.imaging.contour_quality.ContourQuality`); theta: with ``align``, the parameters (6,)
+    of the map that moved the prior (`usvs.imaging.align.Alignment.theta`), else None."""
 
     contour: np.ndarray
     quality: ContourQuality
+    theta: np.ndarray | None = None
 
 
 def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, bmode: BmodeParams,
@@ -502,19 +504,19 @@ def _smoothing_scale(contrast_db: float) -> float:
     return float(np.clip(_SHARP_DB / max(abs(contrast_db), 1e-3), 1.0, _MAX_SCALE))
 
 
-def _aligned(image_db: np.ndarray, P: np.ndarray, params: SegmentParams) -> np.ndarray:
-    """The prior contour P (n, 2) pixels moved as a whole onto the organ (`usvs.imaging.align`), resampled; a
-    prior that finds no organ (band contrast under min_contrast_db) raises `SegmentationLost`."""
-    alignment = align_contour(image_db, P)
+def _aligned(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, start: np.ndarray | None) -> Alignment:
+    """The prior contour P (n, 2) pixels moved as a whole onto the organ (`usvs.imaging.align`, from θ = start
+    when given); a prior that finds no organ (band contrast under min_contrast_db) raises `SegmentationLost`."""
+    alignment = align_contour(image_db, P, start)
     if alignment.contrast_db < params.min_contrast_db:
         raise SegmentationLost(f"no organ along the prior contour moved onto the image (contrast "
                                f"{alignment.contrast_db:.1f} dB < min_contrast_db={params.min_contrast_db})")
-    return _resample_closed(alignment.contour, params.spacing_px)
+    return alignment
 
 
 def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
             seed_xy: np.ndarray | None = None, initial_xy: np.ndarray | None = None,
-            align: bool = False) -> Segmentation:
+            align: bool = False, align_start: np.ndarray | None = None) -> Segmentation:
     """The organ contour and the segmentation's confidence in it, from a B-mode image (module docstring).
 
     Args:
@@ -528,6 +530,8 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
         align: first move initial_xy as a whole onto the organ (`usvs.imaging.align`: for a contour of another
             image, e.g. the desired image's or an operator's rough outline of the first image), then
             `aligned_iterations` rounds of the snake.
+        align_start: θ (6,) of the same initial_xy's alignment in the previous image (`Segmentation.theta`):
+            only a local search from it (a sequence).
 
     Raises:
         SegmentationLost: no organ region, or one too small; with align, no organ along the moved prior.
@@ -541,18 +545,21 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
         P = _resample_closed(_region(image, params, seed_uv, db_per_gray), params.spacing_px)
         P = _circular_smooth(P, _COARSE_SMOOTHING_PX / params.spacing_px).astype(float)  # pixel staircase
     image_db = image.astype(np.float32) * np.float32(db_per_gray)
+    theta = None
     if initial_xy is not None:
         P = probe_to_pixel(np.asarray(initial_xy, float), bmode)
         P = _resample_closed(P[::-1] if signed_area(P) < 0 else P, params.spacing_px)
         if align:
-            P, params = _aligned(image_db, P, params), replace(params, iterations=params.aligned_iterations)
+            alignment = _aligned(image_db, P, params, align_start)
+            P, theta = _resample_closed(alignment.contour, params.spacing_px), alignment.theta
+            params = replace(params, iterations=params.aligned_iterations)
     P, contrast_db = _refine(image_db, P, params, bmode, coarse=initial_xy is None)
     area = signed_area(P)
     if area < params.min_area_px:
         raise SegmentationLost(f"the organ contour encloses {max(area, 0.0):.0f} px, fewer than "
                                f"min_area_px={params.min_area_px}")
     quality = assess(P, contrast_db, params.min_contrast_db)
-    return Segmentation(pixel_to_probe(P, bmode), quality)
+    return Segmentation(pixel_to_probe(P, bmode), quality, theta)
 
 
 def check_quality(quality: ContourQuality, params: SegmentParams) -> None:
@@ -581,12 +588,15 @@ class ContourTracker:
     """Contour extraction over an image sequence (the paper's snake following the organ), with frame-to-frame
     failure detection.
 
-    Each image starts the active contour from the previous contour (`segment` with ``initial_xy``); when the
-    segmentation does not trust that result (`check_quality`), it tries in turn the previous contour moved as
-    a whole onto the organ first (`segment` with ``align``), the `reference` contour so moved when one is set
-    (e.g. the desired image's, or an operator's outline of the first image), and the coarse region seeded by
-    the previous centroid. A first frame (none before it, or after `reset`) tries the reference, then the
-    coarse region. A centroid jump larger than `max_centroid_jump_px` or a relative area change larger than
+    Without a `reference`, each image starts the active contour from the previous contour (`segment` with
+    ``initial_xy``); when the segmentation does not trust that result (`check_quality`), it tries that contour
+    moved as a whole onto the organ first (``align``), then the coarse region seeded by the previous centroid.
+    With a reference (the desired image's contour, an operator's outline of the first image: a shape the
+    segmentation trusts), each image moves the reference onto the organ instead, searching from where it lay
+    in the last image (``align_start``), then from scratch, before the starts above: in tissue a snake
+    carried from image to image creeps into texture as bright as the organ (its area grew by 39 % over 100
+    images from the initial to the desired pose of heart_bmode in soft tissue; 3 % from the reference).
+    A centroid jump larger than `max_centroid_jump_px` or a relative area change larger than
     `max_area_change` from the previous contour raises `SegmentationLost` (the previous contour is then kept;
     call `reset` to start afresh). `quality` is the last accepted contour's `ContourQuality`.
     """
@@ -598,15 +608,17 @@ class ContourTracker:
         self.previous: np.ndarray | None = None
         self.quality: ContourQuality | None = None
         self.reference = reference  # (M, 2) m in {s}: where a first frame's snake starts, kept by reset
+        self._theta: np.ndarray | None = None  # the reference's alignment in the last accepted image
 
     def reset(self) -> None:
         """Forget the previous contour (the next image is treated as a first frame; the reference stays)."""
         self.previous = None
         self.quality = None
+        self._theta = None
 
     def extract(self, image: np.ndarray) -> np.ndarray:
         """The contour (N, 2) in metres in {s}, counter-clockwise, of the organ in `image`."""
-        result = self._segment(image)
+        result, theta = self._segment(image)
         if self.previous is not None:
             p = self.bmode.pixel_size_m
             jump = float(np.hypot(*(centroid(result.contour) - centroid(self.previous)))) / p
@@ -618,22 +630,33 @@ class ContourTracker:
             if change > self.params.max_area_change:
                 raise SegmentationLost(f"contour area changed by {100 * change:.0f}% between frames "
                                        f"(max_area_change={self.params.max_area_change})")
-        self.previous, self.quality = result.contour, result.quality
+        self.previous, self.quality, self._theta = result.contour, result.quality, theta
         return result.contour
 
-    def _segment(self, image: np.ndarray) -> Segmentation:
-        """The first trusted of: the snake from the previous contour; that contour moved as a whole onto the
-        organ first (``align``); the reference so moved; the coarse region seeded by the previous centroid."""
-        starts = [] if self.previous is None else [(self.previous, False), (self.previous, True)]
-        starts += [] if self.reference is None else [(self.reference, True)]
-        for start, align in starts:
+    def _starts(self) -> list[tuple[np.ndarray, bool, np.ndarray | None]]:
+        """(contour in {s}, align, θ to align from) to try in turn: with a reference, the reference moved
+        from its alignment in the last image (when the last contour came from it), then from scratch; then
+        the snake from the previous contour, and that contour moved as a whole first."""
+        starts: list[tuple[np.ndarray, bool, np.ndarray | None]] = []
+        if self.reference is not None:
+            if self._theta is not None:
+                starts.append((self.reference, True, self._theta))
+            starts.append((self.reference, True, None))
+        if self.previous is not None:
+            starts += [(self.previous, False, None), (self.previous, True, None)]
+        return starts
+
+    def _segment(self, image: np.ndarray) -> tuple[Segmentation, np.ndarray | None]:
+        """The first trusted result of `_starts`, else the coarse region seeded by the previous centroid; with
+        the alignment θ of the reference when the result came from it (else None)."""
+        for start, align, theta in self._starts():
             try:
-                result = segment(image, self.bmode, self.params, initial_xy=start, align=align)
+                result = segment(image, self.bmode, self.params, initial_xy=start, align=align, align_start=theta)
                 check_quality(result.quality, self.params)
-                return result
+                return result, (result.theta if start is self.reference else None)
             except SegmentationLost:
                 pass
         seed = None if self.previous is None else centroid(self.previous)
         result = segment(image, self.bmode, self.params, seed)
         check_quality(result.quality, self.params)
-        return result
+        return result, None
