@@ -1,6 +1,11 @@
 """Segmentation accuracy on the realistic B-mode images (`usvs.analysis.segmentation_accuracy`): random cuts near
 the desired pose of the egg and the heart in water, the heart and the kidney in soft tissue, one image each.
 
+Each cut is initialised as the servo would near its goal: the snake starts from the contour of the desired
+image, moved as a whole onto the organ (`usvs.imaging.align`) and refined; the desired image itself is segmented
+from the image alone (egg, heart in water) or from an operator's rough outline drawn by hand on it (heart in
+tissue, kidney: `usvs.analysis.gallery.Entry.outline_px`, like a scene's ``imaging.outline_m``).
+
     python benchmarks/segmentation.py [--cuts N] [--seed S] [--results DIR]
 
 Prints one row per organ (cuts, lost, centroid rms px, area rms / mean / worst %, lowest confidence) and writes
