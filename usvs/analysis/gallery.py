@@ -1,5 +1,6 @@
 """The B-mode gallery: for each shipped organ, its geometric section, its B-mode image in its preset and the
-contour the segmentation (`usvs.imaging.segment.extract_contour`) extracts from that image.
+contour the segmentation extracts from that image (`first_contour`: from the image alone, or for the organs in
+tissue that have one from an operator's rough outline, like the paper's hand-initialised snake).
 
 Each entry is a probe pose sMo (4, 4) (the organ in the probe frame {s}), a probe field of view and an
 ``imaging.bmode`` section (`usvs.scene.schema.BMode`: the preset and the fields a scene would set); the image
@@ -20,11 +21,11 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from usvs.geometry import inverse, make_pose
-from usvs.imaging.bmode import BmodeParams, inside_mask, probe_to_pixel, render_bmode, tissue_speckle
+from usvs.imaging.bmode import BmodeParams, inside_mask, pixel_to_probe, probe_to_pixel, render_bmode, tissue_speckle
 from usvs.imaging.medium import CALCIFICATION, VESSEL
 from usvs.imaging.organs import build_organ_mesh
 from usvs.imaging.section import section_loops
-from usvs.imaging.segment import SegmentationLost, extract_contour
+from usvs.imaging.segment import SegmentationLost, SegmentParams, check_quality, segment
 from usvs.resources import SCENES_DIR
 from usvs.scene import load_scene
 from usvs.scene.schema import BMode, Organ, Pose
@@ -42,6 +43,17 @@ class Entry:
     depth_m: float
     bmode: BMode
     inclusions: tuple = ()  # (mesh in {o}, usvs.imaging.medium.Inclusion) pairs
+    outline_px: tuple = ()  # an operator's rough outline ((u, v) pixels) of the organ in the image at sMo
+
+
+#: Rough outlines of the organ drawn by hand on the B-mode image at the entry's pose (tissue seed 0), as an
+#: operator initialises the paper's snake on the first image: a dozen points clicked on the visible capsule
+#: and the brighter parenchyma, a few pixels off (pixels (u, v) of the entry's image).
+HEART_TISSUE_OUTLINE = ((125, 40), (100, 58), (80, 95), (68, 140), (75, 180), (100, 205), (140, 212), (175, 195),
+                        (186, 160), (183, 120), (170, 80), (150, 50))
+KIDNEY_OUTLINE = ((300, 100), (250, 110), (200, 128), (150, 150), (100, 163), (70, 175), (35, 200), (25, 235),
+                  (40, 270), (70, 290), (125, 307), (200, 313), (260, 300), (300, 280), (320, 250), (345, 200),
+                  (350, 150), (340, 100), (330, 88))
 
 
 def _scene_entry(name: str, caption: str, scene_file: str) -> Entry:
@@ -84,11 +96,12 @@ def entries() -> list[Entry]:
                      "paper's section IV-B image.", "egg_bmode.yaml"),
         _scene_entry("heart", "Heart in water like the paper's rabbit heart (heart_bmode.yaml, preset "
                      "water_phantom).", "heart_bmode.yaml"),
-        _with_preset(_scene_entry("heart_tissue", "The same heart and cut in soft tissue (heart_bmode.yaml with "
-                                  "imaging.bmode.preset: soft_tissue).", "heart_bmode.yaml"), "soft_tissue"),
+        dataclasses.replace(_with_preset(_scene_entry(
+            "heart_tissue", "The same heart and cut in soft tissue (heart_bmode.yaml with imaging.bmode.preset: "
+            "soft_tissue).", "heart_bmode.yaml"), "soft_tissue"), outline_px=HEART_TISSUE_OUTLINE),
         Entry("kidney", "Kidney (11 cm, shipped kind) in soft tissue, oblique long-axis cut, default probe "
               "(12 × 12 cm) and preset.", Organ(type="kidney", pose=origin),
-              _looking_down((90.0, 0.0, 70.0), 0.065), 0.12, 0.12, BMode()),
+              _looking_down((90.0, 0.0, 70.0), 0.065), 0.12, 0.12, BMode(), outline_px=KIDNEY_OUTLINE),
         _with_structures(Entry(
             "kidney_structures", "The same kidney with other structures (`render_bmode`'s inclusions): a vessel "
             "crossing the plane above it (anechoic, enhancement below) and a calcification inside it (bright wall, "
@@ -97,6 +110,20 @@ def entries() -> list[Entry]:
         Entry("liver", "Liver (10 cm, shipped kind) in soft tissue, transverse cut, default probe and preset.",
               Organ(type="liver", pose=origin), _looking_down((10.0, 0.0, 0.0), 0.06), 0.12, 0.12, BMode()),
     ]
+
+
+def first_contour(entry: Entry, image: np.ndarray, params: BmodeParams) -> np.ndarray:
+    """The contour (N, 2) m in {s} of the organ in the entry's first image (at sMo), as a run's teaching step
+    extracts it: from the operator's outline (`Entry.outline_px`) when the entry has one (moved onto the organ,
+    then refined: `segment` with ``align``), else from the image alone; `SegmentationLost` when the
+    segmentation does not trust it (`check_quality`)."""
+    if entry.outline_px:
+        outline = pixel_to_probe(np.asarray(entry.outline_px, float), params)
+        result = segment(image, params, initial_xy=outline, align=True)
+    else:
+        result = segment(image, params)
+    check_quality(result.quality, SegmentParams())
+    return result.contour
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
@@ -126,9 +153,10 @@ def panels(entry: Entry, seed: int = 0) -> tuple[list[np.ndarray], str, BmodePar
     for loop in loops:
         _polyline(overlay, loop.contour, params, (0, 0, 255))
     try:
-        contour = extract_contour(image, params)
+        contour = first_contour(entry, image, params)
         _polyline(overlay, contour, params, (0, 255, 0))
-        outcome = f"extracted ({len(contour)} points)"
+        start = "from the operator's outline" if entry.outline_px else "from the image alone"
+        outcome = f"extracted {start} ({len(contour)} points)"
     except SegmentationLost as err:
         outcome = f"lost: {err}"
     return [geometric, _gray(image), overlay], outcome, params

@@ -9,7 +9,11 @@ Pipeline per image (`segment`; `extract_contour` adds the quality check; `Contou
    its distance to the image centre; leaks into bright background cut off through their necks by openings
    that grow while the region still runs along the image border (`_cut_leaks`); its outer boundary (holes
    ignored) resampled every `spacing_px` and smoothed. In a sequence the snake starts from the previous
-   contour instead.
+   contour instead. In tissue, where texture as bright as the organ may touch it and a region grown from the
+   image leaks into it, the snake can start from a contour of another image instead (``align``: the desired
+   image's contour for images near the desired pose, an operator's rough outline of the first image, the
+   `ContourTracker`'s reference): moved as a whole onto the organ by the affine map of largest region
+   contrast across it (`usvs.imaging.align`), then `aligned_iterations` rounds of the refinement.
 2. Refinement, a region-based active contour (`_refine`, `_edges`): intensity profiles across the boundary
    along each point's normal, read bilinearly from the unblurred log image and averaged tangentially over
    neighbouring points; region statistics (mean log levels) inside and outside; on each profile the edge is
@@ -30,7 +34,7 @@ Pipeline per image (`segment`; `extract_contour` adds the quality check; `Contou
    change over `max_area_change` between frames.
 
 Accuracy: `usvs.analysis.segmentation_accuracy` (benchmarks/segmentation.py) on the realistic images;
-tests/test_segment.py against exact ellipse sections in water and in 6 dB tissue. Desired features computed
+tests/test_segment.py against exact ellipse sections in water and in 4–6 dB tissue. Desired features computed
 from the desired image through the same pipeline cancel a constant bias.
 
 The contour is returned in metres in the probe frame {s}, counter-clockwise (positive shoelace area
@@ -40,7 +44,7 @@ image rectangle when the organ is cut by the image border.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -48,6 +52,7 @@ import cv2
 import numpy as np
 from scipy.special import ndtr
 
+from usvs.imaging.align import Alignment, align_contour
 from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
 from usvs.imaging.bmode import BmodeParams, pixel_to_probe, probe_to_pixel
 from usvs.imaging.contour_quality import ContourQuality, assess
@@ -84,6 +89,9 @@ class SegmentParams:
         stiffness: cost of a step of the edge offset between neighbouring contour points (the optimal smooth
             boundary, `_smooth_path`), in units of the fit's noise-normalised squared residual per grid step².
         iterations: most refinement rounds; refinement stops once the median offset is under 0.25 px.
+        aligned_iterations: most rounds after a prior contour was moved onto the organ (`segment`'s align):
+            it has the organ's shape already; more rounds let the snake drift into texture as bright as the
+            organ (tissue).
         max_centroid_jump_px: largest accepted centroid motion between frames (tracking).
         max_area_change: largest accepted relative area change between frames (tracking).
     """
@@ -101,6 +109,7 @@ class SegmentParams:
     regularization_px: float = 2.0
     echo_db: float = 3.0
     iterations: int = 3
+    aligned_iterations: int = 1
     stiffness: float = 1.0
     max_centroid_jump_px: float = 20.0
     max_area_change: float = 0.3
@@ -455,10 +464,12 @@ def _median5(a: np.ndarray) -> np.ndarray:
 
 class Segmentation(NamedTuple):
     """One extracted contour: contour (N, 2) m in {s}, counter-clockwise; quality: the segmentation's own
-    confidence in it (`usvs.imaging.contour_quality.ContourQuality`)."""
+    confidence in it (`usvs.imaging.contour_quality.ContourQuality`); theta: with ``align``, the parameters (6,)
+    of the map that moved the prior (`usvs.imaging.align.Alignment.theta`), else None."""
 
     contour: np.ndarray
     quality: ContourQuality
+    theta: np.ndarray | None = None
 
 
 def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, bmode: BmodeParams,
@@ -493,8 +504,19 @@ def _smoothing_scale(contrast_db: float) -> float:
     return float(np.clip(_SHARP_DB / max(abs(contrast_db), 1e-3), 1.0, _MAX_SCALE))
 
 
+def _aligned(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, start: np.ndarray | None) -> Alignment:
+    """The prior contour P (n, 2) pixels moved as a whole onto the organ (`usvs.imaging.align`, from θ = start
+    when given); a prior that finds no organ (band contrast under min_contrast_db) raises `SegmentationLost`."""
+    alignment = align_contour(image_db, P, start)
+    if alignment.contrast_db < params.min_contrast_db:
+        raise SegmentationLost(f"no organ along the prior contour moved onto the image (contrast "
+                               f"{alignment.contrast_db:.1f} dB < min_contrast_db={params.min_contrast_db})")
+    return alignment
+
+
 def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
-            seed_xy: np.ndarray | None = None, initial_xy: np.ndarray | None = None) -> Segmentation:
+            seed_xy: np.ndarray | None = None, initial_xy: np.ndarray | None = None,
+            align: bool = False, align_start: np.ndarray | None = None) -> Segmentation:
     """The organ contour and the segmentation's confidence in it, from a B-mode image (module docstring).
 
     Args:
@@ -505,9 +527,14 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
             picks the largest region nearest the image centre.
         initial_xy: (M, 2) a contour in {s} (metres) to start the active contour from (the previous image's:
             the snake follows the organ); None starts from the coarse region.
+        align: first move initial_xy as a whole onto the organ (`usvs.imaging.align`: for a contour of another
+            image, e.g. the desired image's or an operator's rough outline of the first image), then
+            `aligned_iterations` rounds of the snake.
+        align_start: θ (6,) of the same initial_xy's alignment in the previous image (`Segmentation.theta`):
+            only a local search from it (a sequence).
 
     Raises:
-        SegmentationLost: no organ region, or one too small.
+        SegmentationLost: no organ region, or one too small; with align, no organ along the moved prior.
     """
     image = np.asarray(image)
     if image.shape != bmode.shape or image.dtype != np.uint8:
@@ -517,16 +544,22 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
         seed_uv = None if seed_xy is None else probe_to_pixel(np.asarray(seed_xy, float), bmode)
         P = _resample_closed(_region(image, params, seed_uv, db_per_gray), params.spacing_px)
         P = _circular_smooth(P, _COARSE_SMOOTHING_PX / params.spacing_px).astype(float)  # pixel staircase
-    else:
-        P = _resample_closed(probe_to_pixel(np.asarray(initial_xy, float), bmode), params.spacing_px)
     image_db = image.astype(np.float32) * np.float32(db_per_gray)
+    theta = None
+    if initial_xy is not None:
+        P = probe_to_pixel(np.asarray(initial_xy, float), bmode)
+        P = _resample_closed(P[::-1] if signed_area(P) < 0 else P, params.spacing_px)
+        if align:
+            alignment = _aligned(image_db, P, params, align_start)
+            P, theta = _resample_closed(alignment.contour, params.spacing_px), alignment.theta
+            params = replace(params, iterations=params.aligned_iterations)
     P, contrast_db = _refine(image_db, P, params, bmode, coarse=initial_xy is None)
     area = signed_area(P)
     if area < params.min_area_px:
         raise SegmentationLost(f"the organ contour encloses {max(area, 0.0):.0f} px, fewer than "
                                f"min_area_px={params.min_area_px}")
     quality = assess(P, contrast_db, params.min_contrast_db)
-    return Segmentation(pixel_to_probe(P, bmode), quality)
+    return Segmentation(pixel_to_probe(P, bmode), quality, theta)
 
 
 def check_quality(quality: ContourQuality, params: SegmentParams) -> None:
@@ -555,27 +588,37 @@ class ContourTracker:
     """Contour extraction over an image sequence (the paper's snake following the organ), with frame-to-frame
     failure detection.
 
-    Each image starts the active contour from the previous contour (`segment` with ``initial_xy``); when the
-    segmentation does not trust that result (`check_quality`), it starts afresh from the coarse region seeded
-    by the previous centroid. A centroid jump larger than `max_centroid_jump_px` or a relative area change
-    larger than `max_area_change` from the previous contour raises `SegmentationLost` (the previous contour is
-    then kept; call `reset` to start afresh). `quality` is the last accepted contour's `ContourQuality`.
+    Without a `reference`, each image starts the active contour from the previous contour (`segment` with
+    ``initial_xy``); when the segmentation does not trust that result (`check_quality`), it tries that contour
+    moved as a whole onto the organ first (``align``), then the coarse region seeded by the previous centroid.
+    With a reference (the desired image's contour, an operator's outline of the first image: a shape the
+    segmentation trusts), each image moves the reference onto the organ instead, searching from where it lay
+    in the last image (``align_start``), then from scratch, before the starts above: in tissue a snake
+    carried from image to image creeps into texture as bright as the organ (its area grew by 39 % over 100
+    images from the initial to the desired pose of heart_bmode in soft tissue; 3 % from the reference).
+    A centroid jump larger than `max_centroid_jump_px` or a relative area change larger than
+    `max_area_change` from the previous contour raises `SegmentationLost` (the previous contour is then kept;
+    call `reset` to start afresh). `quality` is the last accepted contour's `ContourQuality`.
     """
 
-    def __init__(self, bmode: BmodeParams, params: SegmentParams = SegmentParams()) -> None:
+    def __init__(self, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
+                 reference: np.ndarray | None = None) -> None:
         self.bmode = bmode
         self.params = params
         self.previous: np.ndarray | None = None
         self.quality: ContourQuality | None = None
+        self.reference = reference  # (M, 2) m in {s}: where a first frame's snake starts, kept by reset
+        self._theta: np.ndarray | None = None  # the reference's alignment in the last accepted image
 
     def reset(self) -> None:
-        """Forget the previous contour (the next image is treated as a first frame)."""
+        """Forget the previous contour (the next image is treated as a first frame; the reference stays)."""
         self.previous = None
         self.quality = None
+        self._theta = None
 
     def extract(self, image: np.ndarray) -> np.ndarray:
         """The contour (N, 2) in metres in {s}, counter-clockwise, of the organ in `image`."""
-        result = self._segment(image)
+        result, theta = self._segment(image)
         if self.previous is not None:
             p = self.bmode.pixel_size_m
             jump = float(np.hypot(*(centroid(result.contour) - centroid(self.previous)))) / p
@@ -587,19 +630,33 @@ class ContourTracker:
             if change > self.params.max_area_change:
                 raise SegmentationLost(f"contour area changed by {100 * change:.0f}% between frames "
                                        f"(max_area_change={self.params.max_area_change})")
-        self.previous, self.quality = result.contour, result.quality
+        self.previous, self.quality, self._theta = result.contour, result.quality, theta
         return result.contour
 
-    def _segment(self, image: np.ndarray) -> Segmentation:
-        """From the previous contour if it leads to a trusted one, else from the seeded coarse region."""
+    def _starts(self) -> list[tuple[np.ndarray, bool, np.ndarray | None]]:
+        """(contour in {s}, align, θ to align from) to try in turn: with a reference, the reference moved
+        from its alignment in the last image (when the last contour came from it), then from scratch; then
+        the snake from the previous contour, and that contour moved as a whole first."""
+        starts: list[tuple[np.ndarray, bool, np.ndarray | None]] = []
+        if self.reference is not None:
+            if self._theta is not None:
+                starts.append((self.reference, True, self._theta))
+            starts.append((self.reference, True, None))
         if self.previous is not None:
+            starts += [(self.previous, False, None), (self.previous, True, None)]
+        return starts
+
+    def _segment(self, image: np.ndarray) -> tuple[Segmentation, np.ndarray | None]:
+        """The first trusted result of `_starts`, else the coarse region seeded by the previous centroid; with
+        the alignment θ of the reference when the result came from it (else None)."""
+        for start, align, theta in self._starts():
             try:
-                result = segment(image, self.bmode, self.params, initial_xy=self.previous)
+                result = segment(image, self.bmode, self.params, initial_xy=start, align=align, align_start=theta)
                 check_quality(result.quality, self.params)
-                return result
+                return result, (result.theta if start is self.reference else None)
             except SegmentationLost:
                 pass
         seed = None if self.previous is None else centroid(self.previous)
         result = segment(image, self.bmode, self.params, seed)
         check_quality(result.quality, self.params)
-        return result
+        return result, None
