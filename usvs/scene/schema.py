@@ -60,6 +60,7 @@ if TYPE_CHECKING:
 DEFAULT_ROBOT_MODEL = DEFAULT_ARM_PATH
 MESH_SUFFIXES = (".stl", ".obj", ".ply")
 MAX_PHYSICS_DT_S = 0.005
+MAX_FILTER_TIME_CONSTANT_S = 10.0  # servo.feature_filter.time_constant_s
 MAX_STRUCTURES = 32  # imaging.structures: each is a mesh cut every frame
 MIN_PHYSICS_DT_S = 1e-6
 SCENE_VERSION = 1
@@ -316,6 +317,16 @@ class EstimateModel(SceneModel):
         return self
 
 
+class FeatureFilter(SceneModel):
+    """A causal first-order low-pass on the measured features (usvs.vision.feature_filter), for noisy images."""
+
+    time_constant_s: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0, le=MAX_FILTER_TIME_CONSTANT_S)] = (
+        Field(0.0, description="τ (s) of ŝ ← ŝ + (1 − exp(−Δt/τ))·(s − ŝ) at each image; 0 = off (the features as "
+              f"measured), at most {MAX_FILTER_TIME_CONSTANT_S:g} s. The law, the feature drift and the convergence "
+              "test read ŝ; keep τ well below the loop's 1/λ (no overshoot for τ ≤ 1/(4λ)).")
+    )
+
+
 class Servo(SceneModel):
     """The control law v = −λ·L̂⁺·(s − s*) (eq 28) and its interaction-matrix model."""
 
@@ -349,6 +360,9 @@ class Servo(SceneModel):
     max_linear_speed_m_s: Positive = Field(0.05, description="Saturation of ‖(vx, vy, vz)‖ (clinical 5 cm/s).")
     max_angular_speed_rad_s: Positive = Field(0.5, description="Saturation of ‖(ωx, ωy, ωz)‖.")
     model: EstimateModel = Field(EstimateModel(), description="Estimates used by the paper's L̂.")
+    feature_filter: FeatureFilter = Field(
+        FeatureFilter(), description="Low-pass filter on the measured features (off by default)."
+    )
     motion_compensation: StrictBool = Field(
         False,
         description="Add the estimated feature drift of a moving organ to the law: v = −L̂⁺(λe + ∂e/∂t^), with "

@@ -24,6 +24,7 @@ from usvs.sim.experiment import Experiment
 from usvs.sim.robot import measured_twist
 from usvs.sim.trace import FrameRecord
 from usvs.sim.world import joint_positions, probe_and_flange_poses
+from usvs.vision.feature_filter import FeatureFilter
 from usvs.vision.moments import polygon_moments
 from usvs.vision.servo import FeatureDriftEstimator, ServoOutput, saturate
 
@@ -112,6 +113,10 @@ class ServoStep:
         self.timeout = Stop("timeout", f"not converged within {duration_s:g} s")
         self.score_interaction = score_interaction and exp.scores_interaction
         self.drift_estimator = FeatureDriftEstimator() if scene.servo.motion_compensation else None
+        tau = scene.servo.feature_filter.time_constant_s
+        self.feature_filter = FeatureFilter(tau, self.image_dt, exp.feature_set.angles) if tau > 0 else None
+        self.measured_error_norm = float("nan")
+        self.true_section = None
         self.wMo_static = scene.organ.pose_at(0.0)
         self.wMs_previous: np.ndarray | None = None
         self.wMs_estimate_previous: np.ndarray | None = None
@@ -151,22 +156,26 @@ class ServoStep:
 
     def _observe(self, k: int, t: float, sMo: np.ndarray) -> Observation:
         try:
-            return self.exp.imaging.observe(sMo)
+            obs = self.exp.imaging.observe(sMo)
         except TargetLost as err:
+            self.true_section = None
             raise _StopFrame("target_lost", f"target lost at frame {k} (t = {t:.2f} s): {err}") from None
+        self.true_section = obs.true_section  # ground truth, for `final_errors` only
+        return obs
 
     def _servo(self, k: int, t: float, obs: Observation, v_measured: np.ndarray, wMe: np.ndarray) -> _Servoed:
         """Features, error and, unless the run stops at this frame, L̂ and the twist."""
         exp, fs = self.exp, self.exp.feature_set
         try:
             M = polygon_moments(obs.contour, fs.moment_order)
-            s = fs.features(M)
+            s_measured = fs.features(M)
         except NumericalFault as err:  # NaN/inf or degenerate contour: never let it reach the servo
             raise _StopFrame("error", f"unusable contour at frame {k} (t = {t:.2f} s): {err}") from None
+        jumped = k > 0 and obs.loop_event in LOOP_DISCONTINUITIES
+        s = self._filtered(s_measured, jumped)
         e = fs.error(s, exp.s_star)
         enorm = fs.error_norm(e)
         partial = _Servoed(s, e, enorm, np.zeros(6), float("nan"), float("nan"))
-        jumped = k > 0 and obs.loop_event in LOOP_DISCONTINUITIES
         if jumped:
             self.convergence.reset()
         elif self.convergence.update(t, enorm):
@@ -192,6 +201,40 @@ class ServoStep:
         if not np.all(np.isfinite(command.twist)):
             raise _StopFrame("error", f"non-finite twist at frame {k}", servoed)
         return servoed
+
+    def _filtered(self, s_measured: np.ndarray, jumped: bool) -> np.ndarray:
+        """The features (k,) the servo acts on: the measured ones through the scene's feature filter (restarted
+        when the followed loop jumped), or as measured without one. Keeps the measured error norm of the frame."""
+        fs = self.exp.feature_set
+        self.measured_error_norm = fs.error_norm(fs.error(s_measured, self.exp.s_star))
+        if self.feature_filter is None:
+            return s_measured
+        if jumped:
+            self.feature_filter.reset()
+        return self.feature_filter.update(s_measured)
+
+    def final_errors(self) -> dict:
+        """Summary keys on the last frame's error, beside ``error_norm_final`` (the error the servo acted on and
+        the convergence test read: the filtered one with ``servo.feature_filter``):
+
+        - ``error_norm_final_measured``: the error norm of the features as measured on that image, unfiltered;
+        - ``error_norm_final_true``: ground truth, for the record only: the features of the true section at the
+          final pose against those of the true section at the desired pose (in B-mode both differ from the
+          measured ones by the segmentation's error); None without a true section.
+        """
+        exp, fs = self.exp, self.exp.feature_set
+        true_norm = None
+        desired = exp.desired.true_section
+        if self.true_section is not None and desired is not None:
+            try:
+                s_true = fs.features(polygon_moments(self.true_section.contour, fs.moment_order))
+                s_star_true = fs.features(polygon_moments(desired.contour, fs.moment_order))
+                true_norm = float(fs.error_norm(fs.error(s_true, s_star_true)))
+            except NumericalFault:  # a degenerate true section: nothing to score
+                true_norm = None
+        measured = self.measured_error_norm
+        return {"error_norm_final_measured": float(measured) if np.isfinite(measured) else None,
+                "error_norm_final_true": true_norm}
 
     def _twist(self, k: int, t: float, L_hat: np.ndarray, s: np.ndarray, e: np.ndarray,
                v_measured: np.ndarray, partial: _Servoed) -> ServoOutput:
