@@ -2,7 +2,8 @@
 
     python benchmarks/paper_runs.py [--only NAME ...] [--results DIR]
 
-Prints one row per run (status, convergence time, error norms and their ratio, final feature errors,
+Prints one row per run (status, convergence time, error norms and their ratio, the final error as measured on the
+last image (unfiltered, `servo.feature_filter`) and the true sections' (ground truth), final feature errors,
 final probe pose error, wall time and real-time factor) and writes paper_runs.json in the results folder
 (default benchmarks/results here). Each run is `usvs.analysis.runs.run_scene` on a shipped scene.
 """
@@ -35,13 +36,18 @@ RUNS = {
 }
 
 
+def _number(x: float | None) -> str:
+    return "—" if x is None else f"{x:.4f}"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--only", nargs="*", default=None, help="run names containing these words")
     add_results_option(parser)
     args = parser.parse_args()
     results = {}
-    header = (f"{'run':<36}{'status':<11}{'t_conv s':>9}{'e0':>8}{'e_final':>9}{'ratio':>9}{'rms':>7}"
+    header = (f"{'run':<36}{'status':<11}{'t_conv s':>9}{'e0':>8}{'e_final':>9}{'ratio':>9}{'e_meas':>8}{'e_true':>8}"
+              f"{'rms':>7}"
               f"{'pose mm':>8}{'pose °':>7}{'wall s':>8}{'×RT':>6}")
     print(header)
     for name, (file, overrides) in RUNS.items():
@@ -52,7 +58,9 @@ def main() -> None:
         ratio = out["error_norm_final"] / out["error_norm_initial"] if out["error_norm_initial"] else float("nan")
         t_conv = out["convergence_time_s"]
         print(f"{name:<36}{out['status']:<11}{'' if t_conv is None else f'{t_conv:.2f}':>9}"
-              f"{out['error_norm_initial']:>8.2f}{out['error_norm_final']:>9.4f}{ratio:>9.1e}{out['error_norm_rms']:>7.2f}"
+              f"{out['error_norm_initial']:>8.2f}{out['error_norm_final']:>9.4f}{ratio:>9.1e}"
+              f"{_number(out['error_norm_final_measured']):>8}{_number(out['error_norm_final_true']):>8}"
+              f"{out['error_norm_rms']:>7.2f}"
               f"{out['probe_pose_error_final']['position_m'] * 1e3:>8.2f}"
               f"{np.rad2deg(out['probe_pose_error_final']['angle_rad']):>7.2f}"
               f"{out['wall_time_s']:>8.2f}{out['real_time_factor']:>6.0f}")

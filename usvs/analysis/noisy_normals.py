@@ -85,7 +85,10 @@ def bmode_run(scene: str = "heart_bmode", options: dict | None = None, duration_
     """One estimated-L̂ run of a B-mode scene with `NormalEstimator` options (None: the model's own) and
     `EstimatedModel.confidence_weighting` (None: the model's own).
 
-    Returns a dict: status, error_ratio (final / initial error norm), median_interaction_error (frames with
+    Returns a dict: status, convergence_time_s (None unless converged), error_ratio (final / initial error norm:
+    the error the servo acted on, filtered with ``servo.feature_filter``), error_ratio_measured (the last image's
+    unfiltered error / initial), error_ratio_true (ground truth: the true sections' error at the final pose /
+    initial measured error norm, `usvs.sim.step.ServoStep.final_errors`), median_interaction_error (frames with
     t ≥ settle_s), median_k_error (median over frames of the median |k̂ − k|), dither_off_s (time the dither
     first stopped, None if never), final_confidence, median_h_m (median over frames of max |h|), residual_sd_m
     (σ̂_τ of the displacement residuals, with prior_sd), rejected (measurements, with outlier_sigma), wall_time_s.
@@ -113,9 +116,14 @@ def bmode_run(scene: str = "heart_bmode", options: dict | None = None, duration_
     skip = int(settle_s / DT)
     ie = [row[5] for row in log[skip:] if math.isfinite(row[5])]
     off = next((i for i, row in enumerate(log) if not row[4]), None)
+    e0 = frames[0].error_norm
+    true_final = result.extras.get("error_norm_final_true")
     return {
         "status": result.status,
-        "error_ratio": float(frames[-1].error_norm / frames[0].error_norm),
+        "convergence_time_s": result.convergence_time_s,
+        "error_ratio": float(frames[-1].error_norm / e0),
+        "error_ratio_measured": float(result.extras["error_norm_final_measured"] / e0),
+        "error_ratio_true": None if true_final is None else float(true_final / e0),
         "median_interaction_error": float(np.median(ie)) if ie else float("nan"),
         "median_k_error": float(np.median([row[1] for row in log])) if log else float("nan"),
         "dither_off_s": None if off is None else (off + 1) * DT,
@@ -150,3 +158,9 @@ def bmode_table(scene: str = "heart_bmode", duration_s: float | None = None) -> 
     """`bmode_run` of the scene with the plain noisy-contour estimator and with the model's own (robust) one."""
     return [{"config": name, **bmode_run(scene, options, duration_s)}
             for name, options in (("plain", PLAIN_NOISY), ("robust (model default)", None))]
+
+
+def bmode_seeds(scene: str = "heart_bmode", seeds=range(1, 6), duration_s: float | None = None) -> list[dict]:
+    """`bmode_run` of the scene with the model's own estimator for each seed (``seed``: the speckle, the image
+    noise and the contour noise): rows {seed, ...}, one closed-loop run each (minutes of wall time each)."""
+    return [{"seed": seed, **bmode_run(scene, None, duration_s, overrides={"seed": seed})} for seed in seeds]

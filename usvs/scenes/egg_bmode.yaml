@@ -12,8 +12,9 @@
 # The egg's half extents are (0.6, 0.8, 1.6) cm, long axis along the organ z axis, vertical in the world.
 # The probe face is ≈ 2 cm above the centre so that the section (≤ 3.2 cm long) fits in the image; the
 # desired cut is oblique, 3 mm from the centre. Convergence tolerance is looser than in geometric mode:
-# the extracted contour is noisy. The closed loop converges in ≈ 13 s (12.8 s: benchmarks/paper_runs.py on
-# h/imgworld, the water-phantom world).
+# the extracted contour is noisy; 0.5 is 4 % of the initial error norm (12.2), read on the features after
+# the causal low-pass a real servo runs on them (servo.feature_filter, τ = 0.4 s, short against the loop's
+# 1/λ ≈ 3.3 s; docs/design.md §6).
 version: 1
 name: egg_bmode
 description: "Paper simulation B (Fig. 6): egg in B-mode images, rough estimates, lambda = 0.3."
@@ -30,6 +31,7 @@ desired:
 servo:
   gain: 0.3
   interaction: paper
+  feature_filter: {time_constant_s: 0.4}
   model:
     semi_axes_m: [0.0056, 0.008, 0.0165]
     organ_pose_error: {position_m: [0.002, -0.002, 0.003], rotation_deg: [0.0, 0.0, 0.0]}

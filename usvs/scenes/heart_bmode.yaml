@@ -14,8 +14,12 @@
 # than the tissue around it, a capsule echo R ≈ 0.065, attenuation along every beam line) is
 # `imaging.bmode.preset: soft_tissue` (docs/gallery.md); the segmentation of usvs.imaging.segment does not
 # extract it yet.
-# λ = 0.07 is slow (time constant ≈ 14 s), hence the long duration: the closed loop converges to the
-# tolerance in ≈ 52 s (51.7 s: benchmarks/paper_runs.py on h/imgworld, the water-phantom world).
+# λ = 0.07 is slow (time constant ≈ 14 s), hence the long duration. Like a real servo on a shaky contour,
+# the features go through a causal low-pass (servo.feature_filter, τ = 0.4 s: the image noise on the error
+# cut to about a fifth, a lag short against 14 s) and the convergence test reads the filtered error; the
+# tolerance 0.35 is 4.5 % of the initial error norm (7.71). The summary gives beside it the last image's
+# unfiltered error (error_norm_final_measured) and the true sections' (error_norm_final_true, ground truth):
+# the segmentation's error, which changes with the pose, leaves the true error above the measured one.
 version: 1
 name: heart_bmode
 description: "Paper in-vitro experiment (Fig. 8) in simulation: heart mesh, B-mode, noisy contour, lambda = 0.07."
@@ -31,6 +35,7 @@ desired:
 servo:
   gain: 0.07
   interaction: paper
+  feature_filter: {time_constant_s: 0.4}
   model:
     semi_axes_m: [0.013, 0.010, 0.018]
     organ_pose_error: {position_m: [0.003, -0.002, 0.004], rotation_deg: [5.0, -4.0, 3.0]}
@@ -39,7 +44,7 @@ rates:
   control_hz: 250
   physics_dt_s: 0.002
 convergence:
-  tolerance: 1.0
+  tolerance: 0.35
   frames: 10
 probe:
   image_width_m: 0.048

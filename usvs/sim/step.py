@@ -2,7 +2,8 @@
 
 `ServoStep.run` reads the current MuJoCo state (the true probe and organ poses, to simulate the image),
 and returns the frame's `FrameRecord` and, when the run must stop at this frame, a `Stop`. What reaches
-the servo: the contour from the sensor, the moments and features of that contour, the robot's own pose
+the servo: the contour from the sensor, the moments and features of that contour (low-passed by the scene's
+``servo.feature_filter``, `usvs.vision.feature_filter`, when it is on), the robot's own pose
 estimate (eq 27: flange kinematics × its calibration belief) and the probe's motion between images, measured
 on that same estimate (`Experiment.estimated_probe_pose`: a calibration error shows in it). The true probe
 motion is only recorded (the achieved twist, `FrameRecord.measured_twist`). The true section reaches the
