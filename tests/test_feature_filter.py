@@ -154,3 +154,23 @@ def test_bad_filter_time_constant_exits_2_naming_file_and_field(value, tmp_path)
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and str(bad) in lines[0] and "servo.feature_filter.time_constant_s" in lines[0], lines
     assert not (tmp_path / "out").exists()
+
+
+def test_a_lost_target_still_reports_the_true_error_at_the_final_pose():
+    """The sensor loses the target at the first frame: the true error is the mesh section's at that pose."""
+    from usvs.imaging.sensors import TargetLost
+    from usvs.sim.step import ServoStep
+
+    exp = build_experiment(load_scene(BMODE_TINY, FILTERED), BMODE_TINY)
+
+    def lost(sMo):
+        raise TargetLost("contour extraction failed (test)")
+
+    exp.imaging.observe = lost
+    step = ServoStep(exp, 1.0, 26)
+    record, stop = step.run(0)
+    assert stop.status == "target_lost"
+    errors = step.final_errors()
+    assert errors["error_norm_final_measured"] is None
+    assert errors["error_norm_final_true"] == pytest.approx(_final_true_norm(exp, [record]), rel=1e-12)
+    assert errors["error_norm_final_true"] > 1.0  # bmode_short starts ≈ 7.6 from the goal

@@ -12,9 +12,10 @@
 # The egg's half extents are (0.6, 0.8, 1.6) cm, long axis along the organ z axis, vertical in the world.
 # The probe face is ≈ 2 cm above the centre so that the section (≤ 3.2 cm long) fits in the image; the
 # desired cut is oblique, 3 mm from the centre. Convergence tolerance is looser than in geometric mode:
-# the extracted contour is noisy; 0.5 is 4 % of the initial error norm (12.2), read on the features after
+# the extracted contour is noisy; 0.25 is 2 % of the initial error norm (12.2), read on the features after
 # the causal low-pass a real servo runs on them (servo.feature_filter, τ = 0.4 s, short against the loop's
-# 1/λ ≈ 3.3 s; docs/design.md §6).
+# 1/λ ≈ 3.3 s; docs/design.md §6). The true sections' error at the end (error_norm_final_true, ground truth)
+# stays near 5 % of it: the segmentation's error changes with the pose, which no filter in time removes.
 version: 1
 name: egg_bmode
 description: "Paper simulation B (Fig. 6): egg in B-mode images, rough estimates, lambda = 0.3."
@@ -40,7 +41,7 @@ rates:
   control_hz: 250
   physics_dt_s: 0.002
 convergence:
-  tolerance: 0.5
+  tolerance: 0.25
   frames: 10
 probe:
   image_width_m: 0.036

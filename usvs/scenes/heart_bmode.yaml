@@ -20,6 +20,9 @@
 # tolerance 0.35 is 4.5 % of the initial error norm (7.71). The summary gives beside it the last image's
 # unfiltered error (error_norm_final_measured) and the true sections' (error_norm_final_true, ground truth):
 # the segmentation's error, which changes with the pose, leaves the true error above the measured one.
+# benchmarks/paper_runs.py: converged at 79.6 s, filtered 1.8 %, measured 4.5 %, true 15 % of e0. With
+# servo.interaction: estimated (normals learnt from the noisy contours) it converges too: seeds 1–5 in
+# 61–88 s, L̂ a median 34 % from the exact L (benchmarks/normal_estimation.py --bmode).
 version: 1
 name: heart_bmode
 description: "Paper in-vitro experiment (Fig. 8) in simulation: heart mesh, B-mode, noisy contour, lambda = 0.07."

@@ -19,6 +19,7 @@ import numpy as np
 
 from usvs.errors import NumericalFault
 from usvs.geometry import inverse
+from usvs.imaging.section import section
 from usvs.imaging.sensors import Observation, TargetLost
 from usvs.imaging.tracking import TrackEvent
 from usvs.sim.experiment import Experiment
@@ -159,7 +160,7 @@ class ServoStep:
         try:
             obs = self.exp.imaging.observe(sMo)
         except TargetLost as err:
-            self.true_section = None
+            self.true_section = section(self.exp.mesh, sMo)  # ground truth, for `final_errors` only
             raise _StopFrame("target_lost", f"target lost at frame {k} (t = {t:.2f} s): {err}") from None
         self.true_section = obs.true_section  # ground truth, for `final_errors` only
         return obs
@@ -218,10 +219,12 @@ class ServoStep:
         """Summary keys on the last frame's error, beside ``error_norm_final`` (the error the servo acted on and
         the convergence test read: the filtered one with ``servo.feature_filter``):
 
-        - ``error_norm_final_measured``: the error norm of the features as measured on that image, unfiltered;
+        - ``error_norm_final_measured``: the error norm of the features as measured, unfiltered, on the same image as
+          ``error_norm_final`` (the last with features);
         - ``error_norm_final_true``: ground truth, for the record only: the features of the true section at the
           final pose against those of the true section at the desired pose (in B-mode both differ from the
-          measured ones by the segmentation's error); None without a true section.
+          measured ones by the segmentation's error; after a lost target, the mesh section at the final pose);
+          None when the plane misses the organ.
         """
         exp, fs = self.exp, self.exp.feature_set
         true_norm = None
