@@ -177,6 +177,7 @@ class ServoStep:
         s = self._filtered(s_measured, jumped)
         e = fs.error(s, exp.s_star)
         enorm = fs.error_norm(e)
+        self.measured_error_norm = enorm if s is s_measured else fs.error_norm(fs.error(s_measured, exp.s_star))
         partial = _Servoed(s, e, enorm, np.zeros(6), float("nan"), float("nan"))
         if jumped:
             self.convergence.reset()
@@ -206,9 +207,7 @@ class ServoStep:
 
     def _filtered(self, s_measured: np.ndarray, jumped: bool) -> np.ndarray:
         """The features (k,) the servo acts on: the measured ones through the scene's feature filter (restarted
-        when the followed loop jumped), or as measured without one. Keeps the measured error norm of the frame."""
-        fs = self.exp.feature_set
-        self.measured_error_norm = fs.error_norm(fs.error(s_measured, self.exp.s_star))
+        when the followed loop jumped), or `s_measured` itself without one."""
         if self.feature_filter is None:
             return s_measured
         if jumped:
