@@ -90,14 +90,16 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
     except BaseException:  # an interruption (a signal: KeyboardInterrupt and the CLI's own): hold the arm first
         arm.hold_still()
         raise
+    extras: dict = {}
     try:
         arm.hold_still()
+        extras = step.final_errors()
     except Exception as exc:
         if exception is None:
             stop, exception = internal_error(stop_frame, stop_frame * step.image_dt, exc), exc
     converged_at = step.convergence_time_s if stop.status == "converged" else None
     return RunResult(stop.status, stop.message, stop_frame, frames, monitor, converged_at,
-                     time.perf_counter() - wall_start, extras=step.final_errors(), exception=exception)
+                     time.perf_counter() - wall_start, extras=extras, exception=exception)
 
 
 def _frame(k: int, step: ServoStep, arm: ArmDriver, frames: list[FrameRecord], recorder) -> Stop | None:
