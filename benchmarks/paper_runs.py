@@ -25,6 +25,7 @@ RUNS = {
     "egg_bmode (paper L̂)": ("egg_bmode.yaml", {}),
     "egg_bmode (exact L̂)": ("egg_bmode.yaml", {"servo.interaction": "boundary"}),
     "heart_bmode (paper L̂)": ("heart_bmode.yaml", {}),
+    "heart_tissue (paper L̂)": ("heart_tissue.yaml", {}),
     "ellipsoid_exact (estimated L̂)": ("ellipsoid_exact.yaml", {"servo.interaction": "estimated"}),
     "heart_estimated (estimated L̂)": ("heart_estimated.yaml", {}),
     "heart_six (6 features)": ("heart_six.yaml", {}),
