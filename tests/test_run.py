@@ -177,6 +177,20 @@ def test_final_line_names_the_first_warning_worst_first():
     assert "; no warnings;" in final_line(payload, Path("o"))
 
 
+def test_final_line_gives_the_last_images_and_the_true_error_when_they_differ_from_the_one_stopped_on():
+    """A filtered B-mode run converges on its filtered error: the line also says what the last image measured
+    and what the true sections give (ground truth), so "converged" is read with them; a geometric run's three
+    agree and the line stays short."""
+    from usvs.run import final_line
+
+    payload = {"status": "converged", "error_norm_initial": 6.42, "error_norm_final": 0.313,
+               "error_norm_final_measured": 1.03, "error_norm_final_true": 2.86}
+    assert final_line(payload, Path("o")).startswith(
+        "converged: error norm 6.42 → 0.313 (ratio 0.049), last image 1.03, true sections' 2.86; ")
+    payload.update(error_norm_final_measured=0.313, error_norm_final_true=0.313)
+    assert final_line(payload, Path("o")).startswith("converged: error norm 6.42 → 0.313 (ratio 0.049); ")
+
+
 BUGGY_RUN = """
 import sys
 from usvs.vision.feature_set import FEATURE_SETS, PaperFeatures

@@ -349,12 +349,24 @@ def _features(payload: dict, key: str):
     return np.full(n, np.nan) if values is None else np.array([np.nan if v is None else v for v in values])
 
 
+def _other_errors(payload: dict) -> str:
+    """", last image X, true sections' Y" when the error the run stopped on is not the last image's own (a feature
+    filter) or not the true sections' (an extracted contour); "" when all three agree (geometric imaging)."""
+    e1 = payload.get("error_norm_final")
+    parts = [(label, payload.get(key)) for label, key in (("last image", "error_norm_final_measured"),
+                                                          ("true sections'", "error_norm_final_true"))]
+    if e1 is None or all(value is None or abs(value - e1) <= 1e-9 * max(1.0, e1) for _, value in parts):
+        return ""
+    return "".join(f", {label} {value:.3g}" for label, value in parts if value is not None)
+
+
 def final_line(payload: dict, folder: Path) -> str:
     """The last line a run prints: status, error norms and their ratio, the first warning, the output folder."""
     from usvs.output.summary import warnings
 
     e0, e1 = payload.get("error_norm_initial"), payload.get("error_norm_final")
     norms = f"error norm {e0:.3g} → {e1:.3g} (ratio {e1 / e0:.2g})" if e0 and e1 is not None else "error norm —"
+    norms += _other_errors(payload)
     found = warnings(payload)
     more = f" (+{len(found) - 1} more)" if len(found) > 1 else ""
     warning = f"warning: {found[0]}{more}" if found else "no warnings"
