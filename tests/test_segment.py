@@ -414,3 +414,25 @@ def test_an_edge_search_shorter_than_the_psf_step_is_a_lost_contour_not_a_crash(
     level = np.full(5, 3.0, np.float32)
     with pytest.raises(SegmentationLost, match="no edge candidate"):
         _fit_edges(prof_t, d, level, -level, np.zeros((5, 7), np.float32), reach=3.0, stiffness=1.0)
+
+
+def _spiked_ellipse_uv(centre, axes, height: float, width: float, n: int = 400) -> np.ndarray:
+    """An ellipse (pixels) with a pointed spike `height` px out at its +u end, `width` rad wide."""
+    t = np.linspace(-np.pi, np.pi, n, endpoint=False)
+    bump = height * np.clip(1.0 - np.abs(t) / width, 0.0, None) ** 2
+    return np.asarray(centre) + np.stack([(axes[0] + bump) * np.cos(t), axes[1] * np.sin(t)], axis=1)
+
+
+@pytest.mark.parametrize("align", [False, True])
+def test_a_prior_with_a_tip_sharper_than_the_organ_gives_a_simple_contour(align):
+    """A prior (another image's contour, a pole sharper than the organ's here) whose spike the snake pulls in:
+    its points, moved along converging normals, crossed over in a swallowtail and the whole contour was refused
+    as self-intersecting (4 of 20 kidney cuts near the desired pose); the loop is cut off: a simple contour
+    within 3 % of the area."""
+    rng = np.random.default_rng(0)
+    P = _ellipse_uv((95.0, 105.0), (40.0, 25.0), 0.0)
+    image = _tissue_image(P, 6.0, PARAMS, rng)
+    prior = pixel_to_probe(_spiked_ellipse_uv((95.0, 105.0), (40.0, 25.0), 8.0, 0.1), PARAMS)
+    result = segment(image, PARAMS, initial_xy=prior, align=align)
+    check_quality(result.quality, SegmentParams())
+    assert abs(signed_area(result.contour) / signed_area(pixel_to_probe(P, PARAMS)) - 1.0) < 0.03

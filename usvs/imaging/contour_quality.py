@@ -44,16 +44,18 @@ def _overlapping_x(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return order[a], order[b]
 
 
-def self_intersects(P: np.ndarray) -> bool:
-    """Whether two non-adjacent segments P[i] → P[i+1] of the closed polyline P (n, 2) properly cross.
+def crossings(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j), i < j (k,) each, of the non-adjacent segments P[i] → P[i+1] of the closed polyline
+    P (n, 2) that properly cross.
 
     The pairs whose bounding boxes overlap (a sweep along x, `_overlapping_x`: short segments meet few others),
     then the signs of the four orientation determinants; touching end points of neighbouring segments do not
     count."""
     P = np.asarray(P, float)
     n = len(P)
+    none = np.zeros(0, np.intp)
     if n < 4:
-        return False
+        return none, none
     A, B = P, np.roll(P, -1, axis=0)
     lo, hi = np.minimum(A, B), np.maximum(A, B)
     i, j = _overlapping_x(lo, hi)
@@ -63,14 +65,20 @@ def self_intersects(P: np.ndarray) -> bool:
     boxes = np.all((lo[i] <= hi[j]) & (lo[j] <= hi[i]), axis=1)
     i, j = i[boxes], j[boxes]
     if len(i) == 0:
-        return False
+        return none, none
 
     def orient(p, q, r):
         return (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
 
     d1, d2 = orient(A[i], B[i], A[j]), orient(A[i], B[i], B[j])
     d3, d4 = orient(A[j], B[j], A[i]), orient(A[j], B[j], B[i])
-    return bool(np.any((d1 * d2 < 0) & (d3 * d4 < 0)))
+    cross = (d1 * d2 < 0) & (d3 * d4 < 0)
+    return np.minimum(i[cross], j[cross]), np.maximum(i[cross], j[cross])
+
+
+def self_intersects(P: np.ndarray) -> bool:
+    """Whether two non-adjacent segments of the closed polyline P (n, 2) properly cross (`crossings`)."""
+    return len(crossings(P)[0]) > 0
 
 
 def assess(P: np.ndarray, contrast_db: np.ndarray, min_contrast_db: float) -> ContourQuality:

@@ -55,7 +55,7 @@ from scipy.special import ndtr
 from usvs.imaging.align import Alignment, align_contour
 from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
 from usvs.imaging.bmode import BmodeParams, pixel_to_probe, probe_to_pixel
-from usvs.imaging.contour_quality import ContourQuality, assess
+from usvs.imaging.contour_quality import ContourQuality, assess, crossings
 from usvs.vision.moments import centroid, signed_area
 
 
@@ -154,6 +154,9 @@ _PATH_STEP = 2
 _CORRELATED_SAMPLES = 4.0
 #: The edge fit models the blurred step within this many PSF σ of the candidate edge (flat beyond).
 _FIT_HALF_WIDTH = 3.0
+#: A loop of the contour of at most this share of its points is cut off (`_remove_loops`); a larger one is kept
+#: (a contour crossed over a large part: the quality check refuses it).
+_LOOP_SHARE = 0.1
 
 
 def _resample_closed(P: np.ndarray, spacing: float) -> np.ndarray:
@@ -492,10 +495,33 @@ def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, bmode: B
         if it == 0:
             scale = _smoothing_scale(float(np.median(edges.contrast_db)))
         offset = _circular_smooth(_median5(edges.offset), scale * params.regularization_px / params.spacing_px)
-        P = _resample_closed(np.clip(P + offset[:, None] * nrm, -0.5, far), params.spacing_px)
+        P = _resample_closed(_remove_loops(np.clip(P + offset[:, None] * nrm, -0.5, far)), params.spacing_px)
         if np.median(np.abs(offset)) < _CONVERGED_PX:
             break
     return P, edges.contrast_db[inside]
+
+
+def _remove_loops(P: np.ndarray) -> np.ndarray:
+    """The closed polyline P (n, 2) with its small loops cut off: where two segments P[i] → P[i+1] and
+    P[j] → P[j+1] cross and the arc between them has at most _LOOP_SHARE of the points, that arc is replaced by
+    the crossing point. Points moved along converging normals (inwards at a tip sharper than the offset, or
+    outwards into a notch) cross over in such a swallowtail, which no boundary has; without this the quality
+    check refuses the whole contour (4 of 20 cuts of the kidney near its desired pose, at its pole)."""
+    for _ in range(8):
+        first, last = crossings(P)
+        n = len(P)
+        arcs = np.minimum(last - first, n - (last - first))
+        if not len(arcs) or arcs.min() > _LOOP_SHARE * n:
+            return P
+        k = int(np.argmin(arcs))
+        i, j = int(first[k]), int(last[k])
+        a, b, c, e = P[i], P[(i + 1) % n], P[j], P[(j + 1) % n]
+        r, s = b - a, e - c
+        t = ((c[0] - a[0]) * s[1] - (c[1] - a[1]) * s[0]) / (r[0] * s[1] - r[1] * s[0])
+        cross = (a + t * r)[None]
+        inner = j - i <= n // 2  # the loop is the arc i+1 … j, else the rest
+        P = np.concatenate([P[:i + 1], cross, P[j + 1:]] if inner else [cross, P[i + 1:j + 1]])
+    return P
 
 
 def _smoothing_scale(contrast_db: float) -> float:
