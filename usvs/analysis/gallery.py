@@ -48,12 +48,15 @@ class Entry:
 
 #: Rough outlines of the organ drawn by hand on the B-mode image at the entry's pose (tissue seed 0), as an
 #: operator initialises the paper's snake on the first image: a dozen points clicked on the visible capsule
-#: and the brighter parenchyma, a few pixels off (pixels (u, v) of the entry's image).
+#: and the brighter parenchyma, a few pixels off (pixels (u, v) of the entry's image). The kidney's: points
+#: read every 25–50 px off the capsule's echo line (top, left, bottom) and the edge of the brighter
+#: parenchyma (right) in the image alone, at 2× with ticks every 50 px (an earlier outline that cut under
+#: the faint upper wall's echo, 11 % small, left a desired contour 5 % small, 7 px off).
 HEART_TISSUE_OUTLINE = ((125, 40), (100, 58), (80, 95), (68, 140), (75, 180), (100, 205), (140, 212), (175, 195),
                         (186, 160), (183, 120), (170, 80), (150, 50))
-KIDNEY_OUTLINE = ((300, 100), (250, 110), (200, 128), (150, 150), (100, 163), (70, 175), (35, 200), (25, 235),
-                  (40, 270), (70, 290), (125, 307), (200, 313), (260, 300), (300, 280), (320, 250), (345, 200),
-                  (350, 150), (340, 100), (330, 88))
+KIDNEY_OUTLINE = ((325, 88), (300, 84), (275, 86), (250, 92), (225, 98), (200, 105), (150, 145), (100, 162),
+                  (65, 175), (40, 190), (25, 210), (20, 225), (25, 255), (35, 270), (65, 290), (115, 308), (165, 312),
+                  (215, 312), (260, 300), (300, 280), (330, 250), (345, 215), (355, 175), (352, 135), (340, 105))
 
 
 def _scene_entry(name: str, caption: str, scene_file: str) -> Entry:
