@@ -191,37 +191,19 @@ def test_organ_cut_by_the_image_border(field):
     assert np.isclose(contour[:, 0].min(), -PARAMS.width_m / 2)  # runs along the left border
 
 
-def _wall_echo(contour_uv: np.ndarray, shape: tuple[int, int], sub: int) -> np.ndarray:
-    """Area fractions (H, W) of a 1 px line along the parts of the closed contour (pixels) that the beam meets
-    within 60° of square (|outward normal's v| > ½: top and bottom walls), from a `sub`× supersampled fill."""
-    fine = np.zeros((shape[0] * sub, shape[1] * sub), np.uint8)
-    nxt = np.roll(contour_uv, -1, axis=0)
-    t = nxt - contour_uv
-    square = np.abs(t[:, 0]) > 0.5 * np.hypot(t[:, 0], t[:, 1])
-    for a, b in zip(contour_uv[square], nxt[square], strict=True):
-        p, q = (np.round((x * sub + (sub - 1) / 2) * 256).astype(int) for x in (a, b))
-        cv2.line(fine, tuple(p), tuple(q), 1, sub, shift=8)
-    return cv2.resize(fine.astype(np.float32), shape[::-1], interpolation=cv2.INTER_AREA)
-
-
 def _tissue_image(contour_uv: np.ndarray, contrast_db: float, params: BmodeParams,
-                  rng: np.random.Generator, also_bright: tuple[np.ndarray, ...] = (),
-                  echo_gain: float = 0.0) -> np.ndarray:
+                  rng: np.random.Generator, also_bright: tuple[np.ndarray, ...] = ()) -> np.ndarray:
     """Fully developed speckle on both sides of a boundary: circular Gaussian scatterers on the pixel grid,
     the organ's intensity `contrast_db` above the surroundings (exact area fractions of each pixel from a
     4× supersampled fill), the PSF of `params` at the image centre's depth, log-compressed like a scanner.
-    also_bright: polygons (pixels) of background as bright as the organ (texture of the medium); echo_gain:
-    a wall echo on the top and bottom walls, this many times the organ's intensity added along a 1 px line
-    (`_wall_echo`)."""
+    also_bright: polygons (pixels) of background as bright as the organ (texture of the medium)."""
     H, W = params.shape
     sub = 4
     fine = np.zeros((H * sub, W * sub), np.uint8)
     for polygon in (contour_uv, *also_bright):
         cv2.fillPoly(fine, [np.round((polygon * sub + (sub - 1) / 2) * 256).astype(np.int32)], 1, shift=8)
     inside = cv2.resize(fine.astype(np.float32), (W, H), interpolation=cv2.INTER_AREA)
-    gain = 10.0 ** (contrast_db / 10.0)
-    echo = echo_gain * gain * _wall_echo(contour_uv, (H, W), sub) if echo_gain else 0.0
-    amplitude = np.sqrt(1.0 + inside * (gain - 1.0) + echo)
+    amplitude = np.sqrt(1.0 + inside * (10.0 ** (contrast_db / 10.0) - 1.0))
     field = (rng.normal(size=(H, W)) + 1j * rng.normal(size=(H, W))) * amplitude / np.sqrt(2.0)
     p = params.pixel_size_m
     sigma = (display_sigma(lateral_sigma_m(params, 0.5 * params.depth_m), p) / p,
@@ -454,19 +436,3 @@ def test_a_prior_with_a_tip_sharper_than_the_organ_gives_a_simple_contour(align)
     result = segment(image, PARAMS, initial_xy=prior, align=align)
     check_quality(result.quality, SegmentParams())
     assert abs(signed_area(result.contour) / signed_area(pixel_to_probe(P, PARAMS)) - 1.0) < 0.03
-
-
-def test_a_weak_wall_echo_in_tissue_marks_the_edge():
-    """Organ 5 dB above speckled tissue with a wall echo on its top and bottom walls (a 1 px line at twice the
-    organ's intensity added: a peak of a few dB, under echo_db): counted in the fit's inside region, it put the
-    edge at its outer side (area +5 … +8 %); the echo threshold falls with the contrast (echo_min_db): every
-    area within 3 %."""
-    errors_pct = []
-    for seed in range(4):
-        rng = np.random.default_rng(seed)
-        P = _ellipse_uv(rng.uniform([80, 90], [100, 120]), rng.uniform([30, 22], [40, 30]), rng.uniform(0, np.pi))
-        image = _tissue_image(P, 5.0, PARAMS, rng, echo_gain=2.0)
-        truth = pixel_to_probe(P, PARAMS)
-        result = segment(image, PARAMS, initial_xy=truth)
-        errors_pct.append(100.0 * (signed_area(result.contour) / signed_area(truth) - 1.0))
-    assert np.abs(errors_pct).max() < 3.0, errors_pct

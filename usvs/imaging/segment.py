@@ -22,8 +22,7 @@ Pipeline per image (`segment`; `extract_contour` adds the quality check; `Contou
    intensity minus a constant, so the fit is unbiased whatever the contrast, unlike a level crossing
    (`_fit_edges`). The fit's costs of every candidate offset of every point go through a dynamic programme
    that picks the optimal smooth closed boundary (`_smooth_path`: noise cannot hold a point at a local
-   minimum). A specular echo that rises `echo_db` above the organ's level (less across a weak boundary:
-   `echo_min_db`) marks the surface instead. Offsets
+   minimum). A specular echo that rises `echo_db` above the organ's level marks the surface instead. Offsets
    are filtered along the contour (running median of 5, Gaussian `regularization_px`: the internal energy),
    with widths that grow as the contrast falls (`_smoothing_scale`), and applied; rounds until the median
    offset is under 0.25 px. Sub-pixel contour, every `spacing_px`.
@@ -86,13 +85,7 @@ class SegmentParams:
         track_px: the same from the previous image's contour (`ContourTracker`).
         tangential_px: σ (arc length) of the tangential averaging of profiles.
         regularization_px: σ (arc length) of the Gaussian smoothing of the normal offsets.
-        echo_db: an echo peak that rises this much above the organ's level is taken as the edge (across a
-            boundary of 15 dB or more: in water, the organ's own speckle stays under it).
-        echo_min_db: the same across a weak boundary (tissue, a few dB): the threshold is _ECHO_SHARE of the
-            local contrast, within echo_min_db … echo_db. A wall echo of 2 dB, under echo_db, otherwise counts
-            in the fit's inside region and the edge lands at its outer side (the heart in soft tissue,
-            started from the true section: centroid rms 0.48–1.17 px over four speckle fields, 0.45–0.78 px
-            with it).
+        echo_db: an echo peak that rises this much above the organ's level is taken as the edge.
         stiffness: cost of a step of the edge offset between neighbouring contour points (the optimal smooth
             boundary, `_smooth_path`), in units of the fit's noise-normalised squared residual per grid step².
         iterations: most refinement rounds; refinement stops once the median offset is under 0.25 px.
@@ -115,7 +108,6 @@ class SegmentParams:
     tangential_px: float = 4.0
     regularization_px: float = 2.0
     echo_db: float = 3.0
-    echo_min_db: float = 1.5
     iterations: int = 3
     aligned_iterations: int = 1
     stiffness: float = 1.0
@@ -165,8 +157,6 @@ _FIT_HALF_WIDTH = 3.0
 #: A loop of the contour of at most this share of its points is cut off (`_remove_loops`); a larger one is kept
 #: (a contour crossed over a large part: the quality check refuses it).
 _LOOP_SHARE = 0.1
-#: Share of the local contrast an echo must rise above the organ's level to mark the edge (`_echo_threshold`).
-_ECHO_SHARE = 0.2
 
 
 def _resample_closed(P: np.ndarray, spacing: float) -> np.ndarray:
@@ -419,12 +409,6 @@ def _echo_peaks(prof: np.ndarray, d: np.ndarray, offset: np.ndarray, plateau: np
     return np.where(y1 - plateau > echo_db, d[k] + dk * float(d[1] - d[0]), offset)
 
 
-def _echo_threshold(contrast_db: np.ndarray, params: SegmentParams) -> np.ndarray:
-    """How far (n,) dB an echo must rise above the organ's level to mark the edge: echo_db across a strong
-    boundary, down to echo_min_db across a weak one (_ECHO_SHARE of the contrast |c_in − c_out| (n,) dB)."""
-    return np.clip(_ECHO_SHARE * np.abs(contrast_db), params.echo_min_db, params.echo_db)
-
-
 def _psf_sigma_px(P: np.ndarray, normals: np.ndarray, bmode: BmodeParams) -> np.ndarray:
     """σ (n,) pixels of the intensity PSF (the amplitude PSF's σ/√2) along each unit normal (n, 2) at the
     contour points P (n, 2) (pixels), from the scanner's PSF at their depth as displayed (`usvs.imaging.beam`:
@@ -460,7 +444,7 @@ def _edges(image_db: np.ndarray, P: np.ndarray, normals: np.ndarray, params: Seg
     for smooth in (False, True):  # a first estimate for the statistics, then the optimal smooth boundary
         c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
         offset = _fit_edges(prof_t, d, c_in, c_out, blur, reach, params.stiffness if smooth else 0.0)
-        offset = _echo_peaks(prof, d, offset, c_in, _echo_threshold(c_in - c_out, params))
+        offset = _echo_peaks(prof, d, offset, c_in, params.echo_db)
         edge = _circular_smooth(_median5(offset), sigma_pts)
     c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
     return _Edges(offset, c_in - c_out)
