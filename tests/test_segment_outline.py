@@ -35,8 +35,11 @@ def test_the_first_frame_starts_from_the_operators_outline():
     contour = sensor.observe(sMo).contour
     assert abs(signed_area(contour) / signed_area(truth) - 1.0) < 0.05
     assert np.hypot(*(centroid(contour) - centroid(truth))) < scene.bmode_params().pixel_size_m  # 1 px
-    sensor.reset()
-    assert sensor.tracker.reference is not None  # kept for the next first frame
+    sensor.reset()  # after the teaching step: the desired contour, segmented from the outline, is the reference
+    np.testing.assert_allclose(sensor.tracker.reference, contour)
+    sensor.observe(sMo)
+    sensor.reset()  # kept for the next first frame
+    np.testing.assert_allclose(sensor.tracker.reference, contour)
 
 
 @pytest.mark.parametrize("outline, words", [

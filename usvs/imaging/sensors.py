@@ -235,10 +235,19 @@ class BmodeImaging(Imaging):
                       inclusions=inclusions)
         if scene.imaging.outline_m:  # the operator's outline: where a first frame's snake starts
             imaging.tracker.reference = np.asarray(scene.imaging.outline_m, float)
+            imaging.teach_reference = True
         return imaging
 
+    teach_reference = False
+    """With an operator's outline as the tracker's reference: the first reset after an accepted contour (the
+    teaching step's, `usvs.sim.experiment`: the desired image is observed, then the sensor resets) makes that
+    contour, segmented from the outline, the reference in its place (the organ's shape from the image, not the
+    operator's rough clicks)."""
+
     def reset(self) -> None:
-        """Forget the previous contour (the next image is a first frame)."""
+        """Forget the previous contour (the next image is a first frame); see `teach_reference`."""
+        if self.teach_reference and self.tracker.previous is not None:
+            self.tracker.reference, self.teach_reference = self.tracker.previous, False
         self.tracker.reset()
 
     def observe(self, sMo: np.ndarray) -> Observation:
