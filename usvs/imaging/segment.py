@@ -24,8 +24,9 @@ Pipeline per image (`segment`; `extract_contour` adds the quality check; `Contou
    that picks the optimal smooth closed boundary (`_smooth_path`: noise cannot hold a point at a local
    minimum). A specular echo that rises `echo_db` above the organ's level marks the surface instead. Offsets
    are filtered along the contour (running median of 5, Gaussian `regularization_px`: the internal energy),
-   with widths that grow as the contrast falls (`_smoothing_scale`), and applied; rounds until the median
-   offset is under 0.25 px. Sub-pixel contour, every `spacing_px`.
+   with widths that grow as the contrast falls (`_smoothing_scale`), and applied; from a prior contour, small
+   loops (swallowtails, where points moved along converging normals cross over) are cut off (`_remove_loops`);
+   rounds until the median offset is under 0.25 px. Sub-pixel contour, every `spacing_px`.
 3. Failure detection (`SegmentationLost`, with the reason) and confidence (`usvs.imaging.contour_quality`): no
    bright region, a region or contour of fewer than `min_area_px`, a region touching the image border
    (`reject_border`), a self-intersecting contour, a boundary not visible (local contrast under
@@ -482,7 +483,10 @@ def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, bmode: B
     _CONVERGED_PX or after `iterations` rounds. The smoothing widths grow as the contrast falls
     (`_smoothing_scale`): a boundary of a few dB needs more averaging along it. The edge is looked for within
     profile_px of a coarse region (coarse), within track_px of the previous image's contour (the organ moves
-    little between images; a wider search drifts into the texture of the surroundings). Points are kept inside
+    little between images; a wider search drifts into the texture of the surroundings); from a prior contour,
+    small loops are cut off after each round (`_remove_loops`; from a coarse region a crossing marks a ragged,
+    leaking region, which the quality check refuses: the liver and the kidney with structures of the
+    gallery). Points are kept inside
     the image (an organ cut by its border: the visible part). Returns (P, the last round's contrast (dB) at the
     points off the image border, whose boundary is the organ's)."""
     scale = 1.0
@@ -495,7 +499,8 @@ def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, bmode: B
         if it == 0:
             scale = _smoothing_scale(float(np.median(edges.contrast_db)))
         offset = _circular_smooth(_median5(edges.offset), scale * params.regularization_px / params.spacing_px)
-        P = _resample_closed(_remove_loops(np.clip(P + offset[:, None] * nrm, -0.5, far)), params.spacing_px)
+        P = np.clip(P + offset[:, None] * nrm, -0.5, far)
+        P = _resample_closed(P if coarse else _remove_loops(P), params.spacing_px)
         if np.median(np.abs(offset)) < _CONVERGED_PX:
             break
     return P, edges.contrast_db[inside]
