@@ -82,6 +82,45 @@ def test_condition_number_matches_lapack_down_to_singular(rng):
     assert np.isnan(condition_number(np.full((6, 6), np.nan)))
 
 
+def test_sure_condition_test_never_claims_more_than_lapack(rng):
+    """`condition_surely_at_most` (the singularity guard's shortcut): where it says κ ≤ bound, LAPACK's κ is below
+    the bound; it decides most well-conditioned cases (κ under a third of the bound) and never a singular or
+    non-finite matrix. The same answers compiled and interpreted."""
+    surely = compiled.jitted(compiled.condition_surely_at_most)
+    decided_easy = easy = 0
+    for case in range(400):
+        U, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+        V, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+        J = U @ np.diag(np.logspace(0, -rng.uniform(0, 3), 6)) @ V.T * [0.5, 0.5, 0.5, 1, 1, 1]
+        sigma = np.linalg.svd(J, compute_uv=False)
+        kappa, bound = sigma[0] / sigma[-1], 19.0
+        answer = surely(J, bound)
+        assert answer == compiled.condition_surely_at_most(J, bound)
+        if answer:
+            assert kappa <= bound, case
+        if kappa < bound / 3:
+            easy += 1
+            decided_easy += answer
+    assert easy >= 50 and decided_easy >= 0.8 * easy, (easy, decided_easy)
+    singular = rng.normal(size=(6, 6))
+    singular[:, 2] = 0.0
+    assert not surely(singular, 1e6) and not surely(np.full((6, 6), np.nan), 1e6) and not surely(np.zeros((6, 6)), 19.0)
+
+
+def test_joint_targets_are_numpys_clip_bit_for_bit(rng):
+    """`compiled.joint_targets` (compiled and not) against the numpy expression it replaced, bounds active or not."""
+    kernel = compiled.jitted(compiled.joint_targets)
+    for _ in range(50):
+        q, qdot, lag, last = rng.normal(size=6), rng.normal(size=6), rng.uniform(0, 0.1, 6), rng.normal(size=6)
+        max_step = rng.uniform(0, 2, 6)
+        reference = np.minimum(np.maximum(q + lag * qdot, last - max_step), last + max_step)
+        ours, plain = np.empty(6), np.empty(6)
+        kernel(q, qdot, lag, last, max_step, ours)
+        compiled.joint_targets(q, qdot, lag, last, max_step, plain)
+        np.testing.assert_array_equal(ours, reference)
+        np.testing.assert_array_equal(plain, reference)
+
+
 def test_qp_fast_path_is_daqps_solution_or_declines(rng):
     """The IK's fast path (`compiled.unconstrained_if_feasible`: −H⁻¹c by Cholesky, kept only when every bound and
     polytope row holds) returns daqp's solution of the same QP; when it declines, daqp's solution has an active

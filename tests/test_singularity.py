@@ -186,3 +186,21 @@ def test_singularity_guard_slows_down_towards_and_never_away():
 def test_singularity_guard_rejects_bad_thresholds():
     with pytest.raises(ValueError, match="slow_down < hard_stop"):
         SingularityGuard(slow_down=30.0, hard_stop=20.0)
+
+
+def test_driver_scale_is_the_guards_with_its_shortcut(rng):
+    """`ArmDriver.singularity_scale` (κ surely below the slow-down: 1 without the SVD) equals the guard's own
+    answer at random joint targets, well conditioned and near the elbow and wrist singularities."""
+    exp = tiny_experiment()
+    servo = exp.scene.servo
+    arm = ArmDriver(exp, SafetyMonitor(exp.world, servo.max_linear_speed_m_s, servo.max_angular_speed_rad_s,
+                                       exp.ik.max_joint_speed))
+    ik, slowed = exp.ik, 0
+    for case in range(90):
+        q0 = [exp.q_initial, np.array(ELBOW_STRAIGHT_Q), wrist_aligned_q()][case % 3]
+        arm.tracker.q_target = q = q0 + rng.normal(0.0, 10.0 ** rng.uniform(-3, -0.5), 6)
+        twist = rng.normal(size=6) * [0.05, 0.05, 0.05, 0.5, 0.5, 0.5]
+        expected = arm.guard.scale(ik.probe_jacobian(q), twist, lambda dq, q=q: ik.probe_jacobian(q + dq))
+        assert arm.singularity_scale(twist) == expected, case
+        slowed += expected < 1.0
+    assert slowed >= 5

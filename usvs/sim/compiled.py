@@ -203,6 +203,53 @@ def condition_number(jacobian: np.ndarray) -> float:
     return math.sqrt(largest) / math.sqrt(smallest) if smallest > 0.0 else math.inf
 
 
+def condition_surely_at_most(jacobian: np.ndarray, bound: float) -> bool:
+    """A cheap sufficient test of κ(jacobian) ≤ bound for a (6, 6) matrix (`condition_number`'s κ, the singularity
+    guard's first test): True only when the Gram matrix G = JᵀJ has λ_max(G) ≤ r (r its largest absolute row sum,
+    a bound on every eigenvalue) and G − (r/bound²)·I is positive definite (its Cholesky factorisation succeeds), so
+    σ_min² ≥ r/bound² ≥ σ_max²/bound². False: undecided (κ may still be ≤ bound; compute it). Call it with a bound a
+    few percent below the threshold that matters: the test's rounding (~1e-15 relative) then cannot flip a
+    decision. A non-finite entry gives False."""
+    G = np.empty((6, 6))
+    r = 0.0
+    for i in range(6):
+        row = 0.0
+        for j in range(6):
+            s = 0.0
+            for k in range(6):
+                s += jacobian[k, i] * jacobian[k, j]
+            G[i, j] = s
+            row += abs(s)
+        r = max(r, row)
+    if not (math.isfinite(r) and r > 0.0):
+        return False
+    shift = r / (bound * bound)
+    for j in range(6):  # Cholesky of G − shift·I, in place in the lower triangle
+        s = G[j, j] - shift
+        for k in range(j):
+            s -= G[j, k] * G[j, k]
+        if not s > 0.0:
+            return False
+        G[j, j] = math.sqrt(s)
+        for i in range(j + 1, 6):
+            s = G[i, j]
+            for k in range(j):
+                s -= G[i, k] * G[j, k]
+            G[i, j] = s / G[j, j]
+    return True
+
+
+def joint_targets(q_target: np.ndarray, qdot_target: np.ndarray, servo_lag: np.ndarray, last_ctrl: np.ndarray,
+                  max_step: np.ndarray, ctrl: np.ndarray) -> None:
+    """ctrl (6,) rad ← the position actuators' targets (`usvs.sim.robot.send_joint_targets`): q_target (6,) rad
+    fed forward by servo_lag (6,) s · qdot_target (6,) rad/s, then moved at most max_step (6,) rad from last_ctrl
+    (6,) rad: min(max(q + lag·q̇, last − max_step), last + max_step), numpy's ``np.minimum(np.maximum(...))``
+    bit for bit on finite values."""
+    for i in range(6):
+        value = q_target[i] + servo_lag[i] * qdot_target[i]
+        ctrl[i] = min(max(value, last_ctrl[i] - max_step[i]), last_ctrl[i] + max_step[i])
+
+
 STATE_OK, STATE_WARNING, STATE_NON_FINITE, STATE_JOINT_RANGE, STATE_JOINT_SPEED, STATE_PROBE_SPEED = range(6)
 """`check_state`'s answers, in the order it checks."""
 
@@ -255,6 +302,8 @@ def load_all() -> None:
                      np.zeros((5, 6)), np.empty((6, 6)), vectors)
     jitted(unconstrained_if_feasible)(matrix, vectors, matrix, np.zeros((21, 3)), 1.0, 1.0, np.empty(6))
     jitted(condition_number)(matrix)
+    jitted(condition_surely_at_most)(matrix, 19.0)
+    jitted(joint_targets)(vector, vector, vector, vector, vector, np.empty(6))
     counters, index = np.zeros(8, np.int32), np.arange(6)
     jitted(check_state)(counters, counters.copy(), vector, vector, vector, index, index, vector, np.zeros((4, 6)),
                         np.zeros(3))

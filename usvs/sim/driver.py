@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from usvs.errors import NumericalFault
+from usvs.sim import compiled
 from usvs.sim.experiment import Experiment
 from usvs.sim.monitor import SafetyMonitor, UnsafeState
 from usvs.sim.motion_limits import SingularityGuard
@@ -31,6 +32,9 @@ from usvs.sim.world import joint_positions, set_organ_pose
 #: The twist sent to the IK may go from rest to the speed limits in no less than this (s): its
 #: acceleration limits are (max linear speed, max angular speed) / RAMP_TIME_S.
 RAMP_TIME_S = 0.2
+#: The singularity guard is skipped where κ is surely below this fraction of its slow-down threshold (a margin far
+#: above the rounding of the sufficient test, so the guard's answer, 1, is never changed).
+SURE_MARGIN = 0.95
 
 
 def rate_limited(current: np.ndarray, target: np.ndarray, max_dv: float, max_dw: float) -> np.ndarray:
@@ -93,9 +97,14 @@ class ArmDriver:
         return None
 
     def singularity_scale(self, twist: np.ndarray) -> float:
-        """The guard's factor in [0, 1] for the twist (6,) at the current joint target."""
+        """The guard's factor in [0, 1] for the twist (6,) at the current joint target: 1 at once where the probe
+        Jacobian's κ is surely below the guard's slow-down threshold (`usvs.sim.compiled.condition_surely_at_most`
+        at `SURE_MARGIN` of it, ~0.3 µs; the guard's own κ is a Jacobi SVD, ~4 µs), else the guard's answer."""
         q, ik = self.tracker.q_target, self.ik
-        return self.guard.scale(ik.probe_jacobian(q), twist, lambda dq: ik.probe_jacobian(q + dq))
+        jacobian = ik.probe_jacobian(q)
+        if compiled.jitted(compiled.condition_surely_at_most)(jacobian, SURE_MARGIN * self.guard.slow_down):
+            return 1.0
+        return self.guard.scale(jacobian, twist, lambda dq: ik.probe_jacobian(q + dq))
 
     def hold_still(self) -> None:
         """Stop the arm where it is: position targets at the measured joints, no velocity feed-forward."""
