@@ -1,7 +1,8 @@
 """The B-scan section: the closed contour where the image plane z = 0 of {s} cuts an organ mesh.
 
 The mesh is a closed, consistently wound `trimesh.Trimesh` in the organ frame {o} (metres, outward
-face normals); ``sMo`` (4, 4) maps {o} points to {s}. The cut is vectorised in numpy:
+face normals); ``sMo`` (4, 4) maps {o} points to {s}. The cut runs as plain loops compiled by numba
+(`usvs.imaging.compiled_section`, interpreted for a process's first few sections):
 
 1. signed distances d = (sRo p + sto)_z of the vertices to the plane; a vertex exactly on the plane
    (d == 0) counts as below it (d > 0 is "above"), a consistent tie-break, so every loop still
@@ -22,11 +23,18 @@ mesh data change.
 from __future__ import annotations
 
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import trimesh
 
+from usvs.imaging.compiled_section import (
+    END_SLOT,
+    NON_MANIFOLD,
+    START_SLOT,
+    section_kernels,
+)
 from usvs.vision.moments import signed_area
 
 
@@ -54,14 +62,6 @@ class Section:
     n_loops: int
 
 
-# Face side code: bit k set when vertex k of the face is above the plane (d > 0); codes 1..6 are cut. For a cut face the
-# segment starts on slot START[code] and ends on slot END[code] of the face's edges, slot k being the
-# directed edge (v_k → v_{k+1}): the start edge goes from above to below in the face winding.
-_ONE = np.uint8(1)
-_START = np.array([0, 0, 1, 1, 2, 0, 2, 0], dtype=np.intp)
-_END = np.array([0, 2, 0, 2, 1, 1, 0, 0], dtype=np.intp)
-
-
 class MeshSlicer:
     """Precomputed plane sections of one closed mesh in {o}.
 
@@ -83,11 +83,16 @@ class MeshSlicer:
             raise SectionError("cannot section a mesh wound inward (negative volume): invert it first")
         self.vertices = np.array(mesh.vertices, dtype=float)  # (V, 3) m in {o}
         self.faces = np.array(mesh.faces, dtype=np.intp)  # (F, 3)
-        self._f0, self._f1, self._f2 = (np.ascontiguousarray(self.faces[:, k]) for k in range(3))
         self.face_normals = np.array(mesh.face_normals, dtype=float)  # (F, 3) unit, outward, {o}
         self.edges = np.array(mesh.edges_unique, dtype=np.intp)  # (E, 2) vertex indices
         # slot k of face f is the directed edge (v_k -> v_k+1); trimesh lists mesh.edges in that order.
         self._face_edges_flat = np.array(mesh.edges_unique_inverse, dtype=np.intp)  # (3F,)
+        n_faces = len(self.faces)  # the kernels' buffers (`usvs.imaging.compiled_section`)
+        self._local, self._d = np.full(len(self.edges), -1, dtype=np.intp), np.empty(len(self.vertices))
+        self._cut, self._succ, self._start_edge = (np.empty(n_faces, dtype=np.intp) for _ in range(3))
+        self._points = np.empty((n_faces, 2))
+        self._order, self._loop_ends = np.empty(n_faces, dtype=np.intp), np.empty(n_faces, dtype=np.intp)
+        self._visited = np.empty(n_faces, dtype=np.uint8)
 
     def loops(self, sMo: np.ndarray) -> list[Section]:
         """All loops of the section by the plane z = 0 of {s}, largest signed area first.
@@ -97,32 +102,26 @@ class MeshSlicer:
 
         Returns:
             A list of `Section` (empty when the plane misses the mesh); holes have negative area.
+
+        Raises:
+            SectionError: a non-manifold cut.
         """
-        sMo = np.asarray(sMo, dtype=float)
-        d = self.vertices @ sMo[2, :3] + sMo[2, 3]
-        above = (d > 0.0).view(np.uint8)
-        code = above[self._f0] | (above[self._f1] << 1) | (above[self._f2] << 2)
-        cut = np.flatnonzero(code - _ONE < 6)  # codes 1..6 (uint8: 0 wraps to 255): not all on one side
-        if cut.size == 0:
-            return []
-        cc = code[cut]
-        start_edge = self._face_edges_flat[3 * cut + _START[cc]]
-        end_edge = self._face_edges_flat[3 * cut + _END[cc]]
-        n = cut.size
-        local = np.full(len(self.edges), -1, dtype=np.intp)
-        local[start_edge] = np.arange(n)
-        succ = local[end_edge]
-        if (succ < 0).any():  # a segment ending on an edge where none starts (the walk catches the rest)
+        sMo = np.ascontiguousarray(sMo, dtype=float)
+        cut, succ, start_edge, points = self._cut, self._succ, self._start_edge, self._points
+        cut_segments, walk_loops, gather_loop = section_kernels()
+        n = cut_segments(self.vertices, self.faces, self._face_edges_flat, self.edges, sMo, START_SLOT,
+                         END_SLOT, self._local, self._d, cut, succ, start_edge, points)
+        if n == NON_MANIFOLD:  # a segment ending on an edge where none starts (the walk catches the rest)
             raise SectionError("non-manifold cut: the mesh is not a closed 2-manifold")
-        # intersection point on each start edge, in {o} then {s}
-        a, b = self.edges[start_edge, 0], self.edges[start_edge, 1]
-        da, db = d[a], d[b]
-        t = (da / (da - db))[:, None]
-        va = self.vertices[a]
-        points = (va + t * (self.vertices[b] - va)) @ sMo[:2, :3].T + sMo[:2, 3]
-        loops = _walk(succ.tolist())
-        n_loops = len(loops)
-        sections = [self._make_section(points, cut, order, sMo, n_loops) for order in loops]
+        if n == 0:
+            return []
+        order, loop_ends = self._order, self._loop_ends
+        n_loops = walk_loops(succ, n, self._visited, order, loop_ends)
+        if n_loops == NON_MANIFOLD:
+            raise SectionError("non-manifold cut: a loop does not close")
+        starts = [0, *loop_ends[:n_loops - 1].tolist()]
+        sections = [self._make_section(gather_loop, points, cut, order[a:b], sMo, n_loops)
+                    for a, b in zip(starts, loop_ends[:n_loops].tolist(), strict=True)]
         sections.sort(key=lambda s: s.area, reverse=True)
         return sections
 
@@ -131,48 +130,16 @@ class MeshSlicer:
         loops = self.loops(sMo)
         return loops[0] if loops else None
 
-    def _make_section(
-        self, points: np.ndarray, cut: np.ndarray, order: np.ndarray, sMo: np.ndarray, n_loops: int
-    ) -> Section:
-        contour = points[order]
-        faces = cut[order]
-        # drop zero-length segments (a vertex on the plane yields the same point on two edges)
-        keep = (contour != np.concatenate([contour[1:], contour[:1]])).any(axis=1)
-        if not keep.all() and keep.sum() >= 3:
-            contour, faces = contour[keep], faces[keep]
-        normals = self.face_normals[faces] @ sMo[:3, :3].T
+    def _make_section(self, gather_loop: Callable, points: np.ndarray, cut: np.ndarray, order: np.ndarray,
+                      sMo: np.ndarray, n_loops: int) -> Section:
+        """One loop's `Section` (`usvs.imaging.compiled_section.gather_loop`, compiled or not), order (n,) its
+        segments in walking order."""
+        n = len(order)
+        contour, faces, normals = np.empty((n, 2)), np.empty(n, dtype=np.intp), np.empty((n, 3))
+        m = gather_loop(points, cut, order, self.face_normals, sMo, contour, faces, normals)
+        if m < n:
+            contour, faces, normals = contour[:m].copy(), faces[:m].copy(), normals[:m].copy()
         return Section(contour, normals, faces, signed_area(contour), n_loops)
-
-
-def _walk(successor: list[int]) -> list[np.ndarray]:
-    """The cycles of the successor map of the cut segments (segment k is followed by successor[k]), each as the
-    (n,) segment indices in walking order, from the lowest unvisited segment.
-
-    Raises:
-        SectionError: a walk that does not come back to its first segment (a non-manifold cut).
-    """
-    n = len(successor)
-    order, k = [0], successor[0]
-    while k != 0 and len(order) < n:  # one loop through every segment: the common case, no bookkeeping
-        order.append(k)
-        k = successor[k]
-    if k == 0 and len(order) == n:
-        return [np.array(order, dtype=np.intp)]
-    loops = []
-    visited = bytearray(n)
-    for first in range(n):
-        if visited[first]:
-            continue
-        order = []
-        k = first
-        while not visited[k]:
-            visited[k] = 1
-            order.append(k)
-            k = successor[k]
-        if k != first:
-            raise SectionError("non-manifold cut: a loop does not close")
-        loops.append(np.array(order, dtype=np.intp))
-    return loops
 
 
 _SLICERS: dict[int, tuple[weakref.ref, int, MeshSlicer]] = {}

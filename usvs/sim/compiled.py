@@ -41,6 +41,11 @@ def jitted(kernel: Callable) -> Callable:
     return compiled
 
 
+def numba_loaded() -> bool:
+    """Whether `jitted` has imported numba already in this process (then a compile costs only its cache load)."""
+    return bool(_JITTED)
+
+
 def body_jacobian(world_jacobian: np.ndarray, xmat: np.ndarray, out: np.ndarray) -> None:
     """out (6, 6) ← the frame's body Jacobian: both row blocks of MuJoCo's jacobian (6, nv=6; rows linear, angular,
     world-aligned, as ``mj_jacSite`` gives them) rotated into the frame, Rᵀ·J_v and Rᵀ·J_ω, with R = xmat (9,)
