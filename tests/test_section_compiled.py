@@ -1,5 +1,5 @@
 """The compiled mesh section (usvs.imaging.compiled_section): the same polygons as the numpy path it replaced (kept
-here as the reference), the same floats compiled and interpreted, and the same image moments."""
+here as the reference) bit for bit, the same answers compiled and interpreted, numba off a build's path."""
 
 from __future__ import annotations
 
@@ -54,7 +54,7 @@ def numpy_loops(slicer: MeshSlicer, sMo: np.ndarray) -> list[tuple[np.ndarray, n
 @pytest.mark.parametrize("mesh", [ellipsoid_mesh(np.array(PAPER_ELLIPSOID_AXES)), heart_mesh(), lopsided_torus()],
                          ids=["ellipsoid", "heart", "torus"])
 def test_compiled_section_is_the_numpy_section(mesh):
-    """Same loops, same vertex order and faces; points, normals, areas and moments equal to 1e-12 (relative)."""
+    """Same loops, same vertex order, faces, points, normals and areas, bit for bit."""
     slicer = MeshSlicer(mesh)
     scale, compared = float(np.max(mesh.extents)), 0
     for sMo in oblique_poses(25, seed=5):
@@ -64,33 +64,39 @@ def test_compiled_section_is_the_numpy_section(mesh):
         assert len(ours) == len(reference)
         for section, (contour, normals, faces, area) in zip(ours, reference, strict=True):
             np.testing.assert_array_equal(section.faces, faces)
-            np.testing.assert_allclose(section.contour, contour, rtol=0, atol=1e-12 * scale)
-            np.testing.assert_allclose(section.normals, normals, rtol=0, atol=1e-12)
-            assert section.area == pytest.approx(area, rel=1e-12)
+            np.testing.assert_array_equal(section.contour, contour)
+            np.testing.assert_array_equal(section.normals, normals)
+            assert section.area == area
             assert section.n_loops == len(reference)
             compared += 1
     assert compared >= 20
 
 
-def test_kernels_give_the_same_floats_compiled_and_interpreted():
-    """Bit for bit (no fast-math): the first sections of a process run interpreted, the loop's compiled."""
+def test_kernels_give_the_same_answers_compiled_and_interpreted():
+    """The first sections of a process run interpreted, the loop's compiled: the same segments and loops."""
     slicer = MeshSlicer(lopsided_torus())
-    for sMo in [*oblique_poses(5, seed=2), make_pose(np.eye(3), [0.0, 0.0, 0.0])]:
+    for sMo in [*oblique_poses(5, seed=2), make_pose(np.eye(3), [0.0, 0.0, 0.0]), make_pose(np.eye(3), [0, 0, 9])]:
+        d = slicer.vertices @ sMo[2, :3] + sMo[2, 3]
+        above = (d > 0.0).astype(np.uint8)
+        code = above[slicer.faces[:, 0]] | (above[slicer.faces[:, 1]] << 1) | (above[slicer.faces[:, 2]] << 2)
+        cut = np.flatnonzero((code > 0) & (code < 7))
         outputs = []
-        for kernel in (compiled_section.cut_segments, compiled.jitted(compiled_section.cut_segments)):
-            buffers = [slicer._local.copy(), np.empty_like(slicer._d)] + [np.empty_like(slicer._cut) for _ in range(3)]
-            buffers.append(np.empty_like(slicer._points))
-            n = kernel(slicer.vertices, slicer.faces, slicer._face_edges_flat, slicer.edges, sMo,
-                       compiled_section.START_SLOT, compiled_section.END_SLOT, *buffers)
-            np.testing.assert_array_equal(buffers[0], slicer._local)  # (left all −1)
-            outputs.append((n, *(b[:n] for b in buffers[2:]), buffers[1]))
-            gathered = []
-            for gather in (compiled_section.gather_loop, compiled.jitted(compiled_section.gather_loop)):
-                out = np.empty((n, 2)), np.empty(n, dtype=np.intp), np.empty((n, 3))
-                m = gather(buffers[-1], buffers[2], np.arange(n), slicer.face_normals, sMo, *out)
-                gathered.append((m, *(o[:m] for o in out)))
-            for x, y in zip(*gathered, strict=True):
-                np.testing.assert_array_equal(x, y)
+        for kernels in ((compiled_section.link_segments, compiled_section.walk_loops, compiled_section.gather_loop),
+                        tuple(compiled.jitted(k) for k in (compiled_section.link_segments, compiled_section.walk_loops,
+                                                           compiled_section.gather_loop))):
+            local, F = slicer._local.copy(), len(slicer.faces)
+            succ, start, order, ends = (np.empty(F, dtype=np.intp) for _ in range(4))
+            n = kernels[0](cut, code[cut], slicer._face_edges_flat, compiled_section.START_SLOT,
+                           compiled_section.END_SLOT, local, succ, start)
+            np.testing.assert_array_equal(local, slicer._local)  # (left all −1)
+            loops = kernels[1](succ, n, np.empty(F, dtype=np.uint8), order, ends)
+            points = np.random.default_rng(n).normal(size=(n, 2))
+            if n >= 4:
+                points[order[1]] = points[order[2]]  # one zero-length segment
+            contour, faces = np.empty((n, 2)), np.empty(n, dtype=np.intp)
+            m = kernels[2](points, cut, order[:n], contour, faces)
+            outputs.append((n, loops, m, succ[:n], start[:n], order[:n], ends[:loops], contour[:m], faces[:m]))
+        assert outputs[0][0] == 0 or outputs[0][2] == outputs[0][0] - 1
         for x, y in zip(*outputs, strict=True):
             np.testing.assert_array_equal(x, y)
 

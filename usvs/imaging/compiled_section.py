@@ -1,12 +1,15 @@
 """The mesh section's loops, written once as plain Python loops and compiled by numba where it pays.
 
 `usvs.imaging.section.MeshSlicer` cuts a closed triangle mesh by the plane z = 0 of {s} every image (25 Hz):
-the signed distance of every vertex, the side code of every face, one segment per cut face, the intersection
-point on each segment's start edge, the successor map and its walk into loops. As numpy calls, a mesh of 2000
-faces costs ~70 µs; compiled, a few µs. The kernels follow `usvs.sim.compiled`'s pattern: plain functions on
-numpy arrays (loops and ``math``), `usvs.sim.compiled.jitted` compiles them; `section_kernels` keeps them interpreted
-for the first `PLAIN_CALLS` sections of a process unless numba is loaded already, so a scene's build and its first
-frame never import numba (a handful of sections, ~2 ms each interpreted), while the loop and a pose search do.
+one segment per cut face and the successor map, its walk into loops and their gathering: loops over the n
+segments (~100), as numpy calls ~40 µs of a 2000-face mesh's ~70. The arithmetic over the mesh (the vertices'
+distances, the faces' side codes) and the intersection points and normals stay numpy's: vectorised where the
+interpreted kernels would be slow, and bit for bit the floats the section always had (BLAS rounds its small
+products with fused multiply-adds that a loop would not reproduce).
+The kernels follow `usvs.sim.compiled`'s pattern: plain functions on numpy arrays (loops only),
+`usvs.sim.compiled.jitted` compiles them; `section_kernels` keeps them interpreted for the first `PLAIN_CALLS`
+sections of a process unless numba is loaded already, so a scene's build and its first frame never import numba
+(a handful of sections, ~1 ms each interpreted), while the loop and a pose search do.
 
 Face side code: bit k set when vertex k of the face is above the plane (d > 0, a vertex on the plane counts as
 below); codes 1..6 are cut. For a cut face the segment starts on slot START[code] and ends on slot END[code] of the
@@ -25,7 +28,7 @@ from usvs.sim import compiled
 START_SLOT = np.array([0, 0, 1, 1, 2, 0, 2, 0], dtype=np.int64)
 END_SLOT = np.array([0, 2, 0, 2, 1, 1, 0, 0], dtype=np.int64)
 NON_MANIFOLD = -1
-"""`cut_segments`' and `walk_loops`' answer for a cut that is not a set of closed loops."""
+"""`link_segments`' and `walk_loops`' answer for a cut that is not a set of closed loops."""
 PLAIN_CALLS = 8
 """Sections of a process run interpreted before the kernels are compiled (unless numba is loaded already)."""
 
@@ -33,52 +36,38 @@ _sections = [0]
 
 
 def section_kernels() -> tuple[Callable, Callable, Callable]:
-    """(`cut_segments`, `walk_loops`, `gather_loop`) for one more section: compiled (`usvs.sim.compiled.jitted`)
+    """(`link_segments`, `walk_loops`, `gather_loop`) for one more section: compiled (`usvs.sim.compiled.jitted`)
     once numba is loaded or after `PLAIN_CALLS` sections in the process, else interpreted (the same floats: no
     fast-math)."""
     _sections[0] += 1
-    kernels = (cut_segments, walk_loops, gather_loop)
+    kernels = (link_segments, walk_loops, gather_loop)
     if _sections[0] > PLAIN_CALLS or compiled.numba_loaded():
         return tuple(compiled.jitted(k) for k in kernels)
     return kernels
 
 
-def cut_segments(vertices: np.ndarray, faces: np.ndarray, face_edges: np.ndarray, edges: np.ndarray,
-                 sMo: np.ndarray, start_slot: np.ndarray, end_slot: np.ndarray, local: np.ndarray,
-                 d: np.ndarray, cut: np.ndarray, succ: np.ndarray, start_edge: np.ndarray,
-                 points: np.ndarray) -> int:
-    """The segments of the section of a closed mesh by the plane z = 0 of {s}; returns their number n.
+def link_segments(cut: np.ndarray, code: np.ndarray, face_edges: np.ndarray, start_slot: np.ndarray,
+                  end_slot: np.ndarray, local: np.ndarray, succ: np.ndarray, start_edge: np.ndarray) -> int:
+    """The successor map of the section's segments, one per cut face; returns their number n, or `NON_MANIFOLD`
+    when a segment ends on an edge where none starts.
 
-    Inputs: vertices (V, 3) m in {o}, faces (F, 3) int64, face_edges (3F,) the unique edge of each face slot,
-    edges (E, 2) vertex indices, sMo (4, 4), `START_SLOT`, `END_SLOT`. Scratch: local (E,) int64 all −1 (left so),
-    d (V,). Outputs, first n rows: cut (F,) the cut faces in index order, succ (F,) the segment that follows each
-    (its start edge is this one's end edge), start_edge (F,), points (F, 2) the intersection (x, y) in {s} on each
-    start edge, p = a + t·(b − a) with t = d_a/(d_a − d_b), computed once per edge so consecutive segments share
-    their endpoints exactly. Returns `NON_MANIFOLD` when a segment ends on an edge where none starts.
+    Inputs: cut (n,) the cut faces in index order, code (n,) their side codes (1..6), face_edges (3F,) the unique
+    edge of each face slot, `START_SLOT`, `END_SLOT`. Scratch: local (E,) int64 all −1 (left so). Outputs (first n
+    entries): start_edge (F,) the edge each segment starts on, succ (F,) the segment that follows each (its start
+    edge is this one's end edge). No float arithmetic: the caller computes the side codes and the points with numpy,
+    as the section always did.
     """
-    for v in range(vertices.shape[0]):
-        d[v] = vertices[v, 0] * sMo[2, 0] + vertices[v, 1] * sMo[2, 1] + vertices[v, 2] * sMo[2, 2] + sMo[2, 3]
-    n = 0
-    for f in range(faces.shape[0]):
-        code = (d[faces[f, 0]] > 0.0) + 2 * (d[faces[f, 1]] > 0.0) + 4 * (d[faces[f, 2]] > 0.0)
-        if 0 < code < 7:
-            cut[n] = f
-            start_edge[n] = face_edges[3 * f + start_slot[code]]
-            succ[n] = face_edges[3 * f + end_slot[code]]  # (the end edge, until mapped below)
-            local[start_edge[n]] = n
-            n += 1
+    n = cut.shape[0]
+    for k in range(n):
+        base = 3 * cut[k]
+        start_edge[k] = face_edges[base + start_slot[code[k]]]
+        succ[k] = face_edges[base + end_slot[code[k]]]  # (the end edge, until mapped below)
+        local[start_edge[k]] = k
     closed = True
     for k in range(n):
         succ[k] = local[succ[k]]
         closed = closed and succ[k] >= 0
     for k in range(n):
-        a, b = edges[start_edge[k], 0], edges[start_edge[k], 1]
-        t = d[a] / (d[a] - d[b])
-        x = vertices[a, 0] + t * (vertices[b, 0] - vertices[a, 0])
-        y = vertices[a, 1] + t * (vertices[b, 1] - vertices[a, 1])
-        z = vertices[a, 2] + t * (vertices[b, 2] - vertices[a, 2])
-        points[k, 0] = x * sMo[0, 0] + y * sMo[0, 1] + z * sMo[0, 2] + sMo[0, 3]
-        points[k, 1] = x * sMo[1, 0] + y * sMo[1, 1] + z * sMo[1, 2] + sMo[1, 3]
         local[start_edge[k]] = -1
     return n if closed else NON_MANIFOLD
 
@@ -107,30 +96,25 @@ def walk_loops(succ: np.ndarray, n: int, visited: np.ndarray, order: np.ndarray,
     return loops
 
 
-def gather_loop(points: np.ndarray, cut: np.ndarray, order: np.ndarray, face_normals: np.ndarray, sMo: np.ndarray,
-                contour: np.ndarray, faces: np.ndarray, normals: np.ndarray) -> int:
+def gather_loop(points: np.ndarray, cut: np.ndarray, order: np.ndarray, contour: np.ndarray,
+                faces: np.ndarray) -> int:
     """One loop's contour in walking order; returns its number of vertices m (the first m rows written).
 
-    contour (n, 2) ← points[order] (m, {s}), faces (n,) ← cut[order], normals (n, 3) ← the outward unit normal in
-    {s} of each face, sRo · face_normals[face]. Zero-length segments (a vertex on the plane yields the same point
-    on two edges: contour[k] == contour[k+1], cyclically) are dropped, unless fewer than 3 vertices would remain.
+    contour (n, 2) ← points[order] (m, {s}), faces (n,) ← cut[order]. Zero-length segments (a vertex on the
+    plane yields the same point on two edges: contour[k] == contour[k+1], cyclically) are dropped, unless fewer
+    than 3 vertices would remain.
     """
     n = order.shape[0]
     drop = 0
     for i in range(n):
-        j = order[(i + 1) % n]
-        same = points[order[i], 0] == points[j, 0] and points[order[i], 1] == points[j, 1]
-        drop += same
+        k, j = order[i], order[(i + 1) % n]
+        drop += points[k, 0] == points[j, 0] and points[k, 1] == points[j, 1]
     m = 0
     for i in range(n):
-        k = order[i]
-        j = order[(i + 1) % n]
+        k, j = order[i], order[(i + 1) % n]
         if drop > 0 and n - drop >= 3 and points[k, 0] == points[j, 0] and points[k, 1] == points[j, 1]:
             continue
         contour[m, 0], contour[m, 1] = points[k, 0], points[k, 1]
-        faces[m] = f = cut[k]
-        for r in range(3):
-            normals[m, r] = (sMo[r, 0] * face_normals[f, 0] + sMo[r, 1] * face_normals[f, 1]
-                             + sMo[r, 2] * face_normals[f, 2])
+        faces[m] = cut[k]
         m += 1
     return m

@@ -1,8 +1,9 @@
 """The B-scan section: the closed contour where the image plane z = 0 of {s} cuts an organ mesh.
 
 The mesh is a closed, consistently wound `trimesh.Trimesh` in the organ frame {o} (metres, outward
-face normals); ``sMo`` (4, 4) maps {o} points to {s}. The cut runs as plain loops compiled by numba
-(`usvs.imaging.compiled_section`, interpreted for a process's first few sections):
+face normals); ``sMo`` (4, 4) maps {o} points to {s}. The arithmetic is numpy's, the bookkeeping (side codes,
+successors, the walk, the gathering) plain loops compiled by numba (`usvs.imaging.compiled_section`,
+interpreted for a process's first few sections):
 
 1. signed distances d = (sRo p + sto)_z of the vertices to the plane; a vertex exactly on the plane
    (d == 0) counts as below it (d > 0 is "above"), a consistent tie-break, so every loop still
@@ -62,6 +63,9 @@ class Section:
     n_loops: int
 
 
+_ONE = np.uint8(1)
+
+
 class MeshSlicer:
     """Precomputed plane sections of one closed mesh in {o}.
 
@@ -83,14 +87,14 @@ class MeshSlicer:
             raise SectionError("cannot section a mesh wound inward (negative volume): invert it first")
         self.vertices = np.array(mesh.vertices, dtype=float)  # (V, 3) m in {o}
         self.faces = np.array(mesh.faces, dtype=np.intp)  # (F, 3)
+        self._f0, self._f1, self._f2 = (np.ascontiguousarray(self.faces[:, k]) for k in range(3))
         self.face_normals = np.array(mesh.face_normals, dtype=float)  # (F, 3) unit, outward, {o}
         self.edges = np.array(mesh.edges_unique, dtype=np.intp)  # (E, 2) vertex indices
         # slot k of face f is the directed edge (v_k -> v_k+1); trimesh lists mesh.edges in that order.
         self._face_edges_flat = np.array(mesh.edges_unique_inverse, dtype=np.intp)  # (3F,)
         n_faces = len(self.faces)  # the kernels' buffers (`usvs.imaging.compiled_section`)
-        self._local, self._d = np.full(len(self.edges), -1, dtype=np.intp), np.empty(len(self.vertices))
-        self._cut, self._succ, self._start_edge = (np.empty(n_faces, dtype=np.intp) for _ in range(3))
-        self._points = np.empty((n_faces, 2))
+        self._local = np.full(len(self.edges), -1, dtype=np.intp)
+        self._succ, self._start_edge = np.empty(n_faces, dtype=np.intp), np.empty(n_faces, dtype=np.intp)
         self._order, self._loop_ends = np.empty(n_faces, dtype=np.intp), np.empty(n_faces, dtype=np.intp)
         self._visited = np.empty(n_faces, dtype=np.uint8)
 
@@ -106,15 +110,24 @@ class MeshSlicer:
         Raises:
             SectionError: a non-manifold cut.
         """
-        sMo = np.ascontiguousarray(sMo, dtype=float)
-        cut, succ, start_edge, points = self._cut, self._succ, self._start_edge, self._points
-        cut_segments, walk_loops, gather_loop = section_kernels()
-        n = cut_segments(self.vertices, self.faces, self._face_edges_flat, self.edges, sMo, START_SLOT,
-                         END_SLOT, self._local, self._d, cut, succ, start_edge, points)
+        sMo = np.asarray(sMo, dtype=float)
+        d = self.vertices @ sMo[2, :3] + sMo[2, 3]
+        above = (d > 0.0).view(np.uint8)
+        code = above[self._f0] | (above[self._f1] << 1) | (above[self._f2] << 2)
+        cut = np.flatnonzero(code - _ONE < 6)  # codes 1..6 (uint8: 0 wraps to 255): not all on one side
+        if cut.size == 0:
+            return []
+        link_segments, walk_loops, gather_loop = section_kernels()
+        succ = self._succ
+        n = link_segments(cut, code[cut], self._face_edges_flat, START_SLOT, END_SLOT, self._local, succ,
+                          self._start_edge)
         if n == NON_MANIFOLD:  # a segment ending on an edge where none starts (the walk catches the rest)
             raise SectionError("non-manifold cut: the mesh is not a closed 2-manifold")
-        if n == 0:
-            return []
+        a, b = self.edges[self._start_edge[:n]].T  # intersection point on each start edge, in {o} then {s}
+        da, db = d[a], d[b]
+        t = (da / (da - db))[:, None]
+        va = self.vertices[a]
+        points = (va + t * (self.vertices[b] - va)) @ sMo[:2, :3].T + sMo[:2, 3]
         order, loop_ends = self._order, self._loop_ends
         n_loops = walk_loops(succ, n, self._visited, order, loop_ends)
         if n_loops == NON_MANIFOLD:
@@ -135,10 +148,11 @@ class MeshSlicer:
         """One loop's `Section` (`usvs.imaging.compiled_section.gather_loop`, compiled or not), order (n,) its
         segments in walking order."""
         n = len(order)
-        contour, faces, normals = np.empty((n, 2)), np.empty(n, dtype=np.intp), np.empty((n, 3))
-        m = gather_loop(points, cut, order, self.face_normals, sMo, contour, faces, normals)
+        contour, faces = np.empty((n, 2)), np.empty(n, dtype=np.intp)
+        m = gather_loop(points, cut, order, contour, faces)
         if m < n:
-            contour, faces, normals = contour[:m].copy(), faces[:m].copy(), normals[:m].copy()
+            contour, faces = contour[:m].copy(), faces[:m].copy()
+        normals = self.face_normals[faces] @ sMo[:3, :3].T
         return Section(contour, normals, faces, signed_area(contour), n_loops)
 
 
