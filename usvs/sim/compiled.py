@@ -46,6 +46,11 @@ def numba_loaded() -> bool:
     return bool(_JITTED)
 
 
+def compiled_if_loaded(kernel: Callable) -> Callable:
+    """`kernel` compiled (`jitted`) once numba is loaded, else `kernel` itself (the same floats either way)."""
+    return jitted(kernel) if numba_loaded() else kernel
+
+
 def body_jacobian(world_jacobian: np.ndarray, xmat: np.ndarray, out: np.ndarray) -> None:
     """out (6, 6) ← the frame's body Jacobian: both row blocks of MuJoCo's jacobian (6, nv=6; rows linear, angular,
     world-aligned, as ``mj_jacSite`` gives them) rotated into the frame, Rᵀ·J_v and Rᵀ·J_ω, with R = xmat (9,)

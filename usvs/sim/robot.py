@@ -567,24 +567,17 @@ def send_joint_targets(
     With last_ctrl (6,) and max_step (6,) rad, the targets move at most max_step from last_ctrl: the
     servos never see a jump (a change of q̇* would step the feed-forward term), and since the servo is a
     low-pass filter of ctrl, the joints follow a target that moves no faster than max_step per period.
-    The arithmetic is `usvs.sim.compiled.joint_targets`, compiled with both bounds (the control tick), else
-    interpreted (a few calls per run).
+    The arithmetic is `usvs.sim.compiled.joint_targets`, compiled on the control tick's path (both bounds, or once
+    numba is loaded), else interpreted (a few calls per run).
     """
     ctrl = np.empty(6)
-    if last_ctrl is not None and max_step is not None:
-        qdot = _ZERO_SPEED if qdot_target is None else qdot_target
-        compiled.jitted(compiled.joint_targets)(q_target, qdot, world.servo_lag, last_ctrl, max_step, ctrl)
-    else:
-        qdot = _ZERO_SPEED if qdot_target is None else np.asarray(qdot_target, dtype=float)
-        compiled.joint_targets(np.asarray(q_target, dtype=float), qdot, world.servo_lag, _ZERO_SPEED, _NO_BOUND,
-                               ctrl)
+    qdot = np.zeros(6) if qdot_target is None else np.asarray(qdot_target, dtype=float)
+    bounded = last_ctrl is not None and max_step is not None
+    kernel = compiled.jitted(compiled.joint_targets) if bounded else compiled.compiled_if_loaded(compiled.joint_targets)
+    kernel(np.asarray(q_target, dtype=float), qdot, world.servo_lag, last_ctrl if bounded else np.zeros(6),
+           max_step if bounded else np.full(6, np.inf), ctrl)
     world.data.ctrl[world.actuator_ids] = ctrl
     return ctrl
-
-
-_ZERO_SPEED, _NO_BOUND = np.zeros(6), np.full(6, np.inf)
-_ZERO_SPEED.flags.writeable = _NO_BOUND.flags.writeable = False
-"""`send_joint_targets`' defaults: no velocity feed-forward, no bound on the targets' step."""
 
 
 def physics_steps_per_control(world: World, control_dt: float) -> int:
