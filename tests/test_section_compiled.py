@@ -1,0 +1,113 @@
+"""The compiled mesh section (usvs.imaging.compiled_section): the same polygons as the numpy path it replaced (kept
+here as the reference) bit for bit, the same answers compiled and interpreted, numba off a build's path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.test_section import lopsided_torus, oblique_poses
+from usvs.geometry import make_pose
+from usvs.imaging import compiled_section
+from usvs.imaging.organs import PAPER_ELLIPSOID_AXES, ellipsoid_mesh, heart_mesh
+from usvs.imaging.section import MeshSlicer
+from usvs.sim import compiled
+from usvs.vision.moments import signed_area
+
+_START = np.array([0, 0, 1, 1, 2, 0, 2, 0], dtype=np.intp)
+_END = np.array([0, 2, 0, 2, 1, 1, 0, 0], dtype=np.intp)
+
+
+def numpy_loops(slicer: MeshSlicer, sMo: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
+    """The vectorised numpy section before the kernels (commit b933b8b), largest area first: (contour, normals,
+    faces, area) per loop."""
+    d = slicer.vertices @ sMo[2, :3] + sMo[2, 3]
+    above = (d > 0.0).astype(np.intp)
+    code = above[slicer.faces[:, 0]] | (above[slicer.faces[:, 1]] << 1) | (above[slicer.faces[:, 2]] << 2)
+    cut = np.flatnonzero((code > 0) & (code < 7))
+    if cut.size == 0:
+        return []
+    cc, flat = code[cut], slicer._face_edges_flat
+    start_edge, end_edge = flat[3 * cut + _START[cc]], flat[3 * cut + _END[cc]]
+    local = np.full(len(slicer.edges), -1, dtype=np.intp)
+    local[start_edge] = np.arange(cut.size)
+    succ = local[end_edge].tolist()
+    a, b = slicer.edges[start_edge, 0], slicer.edges[start_edge, 1]
+    t = (d[a] / (d[a] - d[b]))[:, None]
+    points = (slicer.vertices[a] + t * (slicer.vertices[b] - slicer.vertices[a])) @ sMo[:2, :3].T + sMo[:2, 3]
+    out, visited = [], [False] * cut.size
+    for first in range(cut.size):
+        order, k = [], first
+        while not visited[k]:
+            visited[k] = True
+            order.append(k)
+            k = succ[k]
+        if order:
+            contour, faces = points[order], cut[order]
+            keep = (contour != np.roll(contour, -1, axis=0)).any(axis=1)
+            if not keep.all() and keep.sum() >= 3:
+                contour, faces = contour[keep], faces[keep]
+            out.append((contour, slicer.face_normals[faces] @ sMo[:3, :3].T, faces, signed_area(contour)))
+    return sorted(out, key=lambda loop: loop[3], reverse=True)
+
+
+@pytest.mark.parametrize("mesh", [ellipsoid_mesh(np.array(PAPER_ELLIPSOID_AXES)), heart_mesh(), lopsided_torus()],
+                         ids=["ellipsoid", "heart", "torus"])
+def test_compiled_section_is_the_numpy_section(mesh):
+    """Same loops, same vertex order, faces, points, normals and areas, bit for bit."""
+    slicer = MeshSlicer(mesh)
+    scale, compared = float(np.max(mesh.extents)), 0
+    for sMo in oblique_poses(25, seed=5):
+        sMo = sMo.copy()
+        sMo[:3, 3] *= scale / 0.1  # (the poses are sized for the paper ellipsoid, ~0.1 m)
+        ours, reference = slicer.loops(sMo), numpy_loops(slicer, sMo)
+        assert len(ours) == len(reference)
+        for section, (contour, normals, faces, area) in zip(ours, reference, strict=True):
+            np.testing.assert_array_equal(section.faces, faces)
+            np.testing.assert_array_equal(section.contour, contour)
+            np.testing.assert_array_equal(section.normals, normals)
+            assert section.area == area
+            assert section.n_loops == len(reference)
+            compared += 1
+    assert compared >= 20
+
+
+def test_kernels_give_the_same_answers_compiled_and_interpreted():
+    """The first sections of a process run interpreted, the loop's compiled: the same segments and loops."""
+    slicer = MeshSlicer(lopsided_torus())
+    for sMo in [*oblique_poses(5, seed=2), make_pose(np.eye(3), [0.0, 0.0, 0.0]), make_pose(np.eye(3), [0, 0, 9])]:
+        d = slicer.vertices @ sMo[2, :3] + sMo[2, 3]
+        above = (d > 0.0).astype(np.uint8)
+        code = above[slicer.faces[:, 0]] | (above[slicer.faces[:, 1]] << 1) | (above[slicer.faces[:, 2]] << 2)
+        cut = np.flatnonzero((code > 0) & (code < 7))
+        outputs = []
+        for kernels in ((compiled_section.link_segments, compiled_section.walk_loops, compiled_section.gather_loop),
+                        tuple(compiled.jitted(k) for k in (compiled_section.link_segments, compiled_section.walk_loops,
+                                                           compiled_section.gather_loop))):
+            local, F = slicer._local.copy(), len(slicer.faces)
+            succ, start, order, ends = (np.empty(F, dtype=np.intp) for _ in range(4))
+            n = kernels[0](cut, code[cut], slicer._face_edges_flat, compiled_section.START_SLOT,
+                           compiled_section.END_SLOT, local, succ, start)
+            np.testing.assert_array_equal(local, slicer._local)  # (left all −1)
+            loops = kernels[1](succ, n, np.empty(F, dtype=np.uint8), order, ends)
+            points = np.random.default_rng(n).normal(size=(n, 2))
+            if n >= 4:
+                points[order[1]] = points[order[2]]  # one zero-length segment
+            contour, faces = np.empty((n, 2)), np.empty(n, dtype=np.intp)
+            m = kernels[2](points, cut, order[:n], contour, faces)
+            outputs.append((n, loops, m, succ[:n], start[:n], order[:n], ends[:loops], contour[:m], faces[:m]))
+        assert outputs[0][0] == 0 or outputs[0][2] == outputs[0][0] - 1
+        for x, y in zip(*outputs, strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_the_first_sections_of_a_process_run_without_numba():
+    """A scene's build and first frame section a few times: interpreted, numba not imported (fresh interpreter)."""
+    import subprocess
+    import sys
+
+    probe = ("import sys; from usvs.imaging.organs import heart_mesh; from usvs.imaging.section import section; "
+             "from usvs.geometry import make_pose; import numpy as np; m = heart_mesh(); "
+             "[section(m, make_pose(np.eye(3), [0, 0, 0.001 * k])) for k in range(3)]; print('numba' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", probe], check=True, capture_output=True, text=True)
+    assert out.stdout.split()[-1] == "False"
