@@ -44,8 +44,37 @@ def test_estimated_interaction_measures_the_probe_motion_with_the_estimated_cali
     wrong = {**estimated, "probe.calibration_error": CALIBRATION_ERROR}
     believed = _twists("ellipsoid_short.yaml", wrong)
     true_site = _twists("ellipsoid_short.yaml", wrong, true_probe_motion=True)
-    np.testing.assert_allclose(true_site, exact_calibration, atol=1e-9)  # the true site ignores the belief
     assert np.abs(believed - true_site).max() > 1e-4  # the robot's belief reaches L̂
+
+
+def test_the_robot_executes_its_twist_for_the_probe_frame_it_believes_in():
+    """With a calibration error C = sMŝ the flange moves as the twist of the believed frame ŝ asks: the true
+    probe site moves with Ad(C) @ twist, the same flange motion (a rigid body): checked on the flange's twist
+    measured by forward kinematics over one image period, against the flange twist the belief implies."""
+    from usvs.geometry import twist_adjoint, twist_log
+    from usvs.sim.driver import ArmDriver
+    from usvs.sim.monitor import SafetyMonitor
+    from usvs.sim.world import flange_pose, probe_calibration
+
+    path = TINY / "ellipsoid_short.yaml"
+    flange_twists = {}
+    for name, overrides in (("exact", {}), ("wrong", {"probe.calibration_error": CALIBRATION_ERROR})):
+        scene = load_scene(path, overrides)
+        exp = build_experiment(scene, path)
+        servo = scene.servo
+        arm = ArmDriver(exp, SafetyMonitor(exp.world, servo.max_linear_speed_m_s, servo.max_angular_speed_rad_s,
+                                           exp.ik.max_joint_speed))
+        twist_s_hat = np.array([0.002, -0.001, 0.001, 0.02, 0.01, -0.015])  # (v m/s, ω rad/s) in ŝ
+        for _ in range(8):  # past the rate limiter's ramp: a steady twist
+            assert arm.hold(twist_s_hat) is None
+        wMe0 = flange_pose(exp.world)
+        assert arm.hold(twist_s_hat) is None
+        dt = 1.0 / scene.rates.image_hz
+        flange_twists[name] = twist_log(inverse(wMe0) @ flange_pose(exp.world)) / dt  # in {e}
+        eMs_hat = probe_calibration(exp.world) @ scene.probe.calibration_error.matrix()
+        expected = twist_adjoint(eMs_hat) @ twist_s_hat  # the flange twist the robot's belief asks for
+        np.testing.assert_allclose(flange_twists[name], expected, rtol=0.02, atol=2e-5)
+    assert np.abs(flange_twists["wrong"] - flange_twists["exact"]).max() > 1e-3
 
 
 def _poisoned(cut):

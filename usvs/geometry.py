@@ -62,6 +62,15 @@ def hat(w: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+def twist_adjoint(T: np.ndarray) -> np.ndarray:
+    """(6, 6) adjoint of the rigid transform T = aMb (4, 4) on twists (v, ω): a body twist of frame {b},
+    expressed in {b}, is Ad(T) @ V_b = (R v + p × (R ω), R ω) expressed in {a}, for the rigidly attached {a}."""
+    R, p = np.asarray(T, float)[:3, :3], np.asarray(T, float)[:3, 3]
+    Ad = np.zeros((6, 6))
+    Ad[:3, :3], Ad[3:, 3:], Ad[:3, 3:] = R, R, hat(p) @ R
+    return Ad
+
+
 def twist_exp(twist: np.ndarray) -> np.ndarray:
     """SE(3) exponential of a twist (6,) = (v, ω), already multiplied by its duration.
 

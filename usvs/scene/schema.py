@@ -254,8 +254,10 @@ class Probe(SceneModel):
                                 "image's too, unless imaging.bmode.depth_px is set; its preset follows it).")
     calibration_error: Pose = Field(
         ZERO_POSE,
-        description="Error on the probe calibration eMs used by the pose estimator (eq 27): "
-        "eMs_est = eMs · calibration_error.",
+        description="Error on the probe calibration eMs the robot believes in: eMs_est = eMs · calibration_error, "
+        "used by the pose estimator (eq 27), the probe motion the estimated L̂ measures and the twist the robot "
+        "executes (commanded for the probe frame it believes in, so the true probe moves with the adjoint of "
+        "calibration_error).",
     )
 
 

@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from usvs.errors import NumericalFault
+from usvs.geometry import twist_adjoint
 from usvs.sim import compiled
 from usvs.sim.experiment import Experiment
 from usvs.sim.monitor import SafetyMonitor, UnsafeState
@@ -73,9 +74,18 @@ class ArmDriver:
         self.max_dw = servo.max_angular_speed_rad_s * control_dt / RAMP_TIME_S
         world, organ = exp.world, exp.scene.organ
         self.move_organ = (lambda: set_organ_pose(world, organ.pose_at(world.data.time))) if organ.motion else None
+        believed = exp.scene.probe.calibration_error.matrix()  # sMŝ: the probe frame the robot believes in, in {s}
+        self.executed = None if np.array_equal(believed, np.eye(4)) else twist_adjoint(believed)
 
     def hold(self, twist: np.ndarray) -> Stop | None:
-        """Run one image period of control ticks towards `twist` (6,); a `Stop` on an IK or physics fault."""
+        """Run one image period of control ticks towards `twist` (6,) (v, ω) of the probe frame the robot
+        believes in ({ŝ}: flange × its calibration, eq 27), expressed in {ŝ}; a `Stop` on an IK or physics fault.
+
+        With a calibration error (scene ``probe.calibration_error`` = sMŝ) the robot moves its flange as that
+        belief asks, so the true probe site moves with Ad(sMŝ) @ twist (the same flange motion); the speed
+        limits of the IK and the monitor hold on the true probe."""
+        if self.executed is not None:
+            twist = self.executed @ twist
         tracker, data = self.tracker, self.world.data
         check, check_computed = self.monitor.check, self.monitor.check_computed
         try:
