@@ -288,6 +288,17 @@ def write_outputs(args: argparse.Namespace, config: SweepConfig, trials: int, or
     return json_path, png_path
 
 
+def _announcement(config: SweepConfig, duration: float, cells: tuple[list, list, list], trials: int,
+                  runs: int) -> str:
+    """The sweep's first line: its cells (organs, models, feature sets), trials, runs, rates, gain, tolerance."""
+    organs, models, feature_sets = cells
+    sets = f" × {len(feature_sets)} feature sets" if len(feature_sets) > 1 else ""
+    rates = config.rates
+    return (f"sweep: {len(organs)} organs × {len(models)} models{sets} × {trials} trials = {runs} runs of "
+            f"{duration:g} s, rates {rates[0]:g} Hz / {rates[1]:g} Hz / {rates[2] * 1e3:g} ms, "
+            f"gain {config.gain or 'scene'}, tolerance {config.tolerance or 'scene'}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     organs, models = list(dict.fromkeys(args.organs)), list(dict.fromkeys(args.models))
@@ -295,18 +306,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     cells = len(organs) * len(models) * len(feature_sets)
     trials = args.trials if args.trials is not None else (math.ceil(args.total / cells) if args.total else 10)
     config = config_from_args(args)
-    rates = config.rates
     try:  # fail fast (exit 2, one line) on a bad rate combination or scene before starting any worker
-        check_scenes(organs, rates, feature_sets=feature_sets)
+        check_scenes(organs, config.rates, feature_sets=feature_sets)
     except SceneError as err:
         print(f"sweep: {err}", file=sys.stderr)
         return 2
 
     specs = make_specs(config, organs, models, trials, feature_sets)
-    sets = f" × {len(feature_sets)} feature sets" if len(feature_sets) > 1 else ""
-    print(f"sweep: {len(organs)} organs × {len(models)} models{sets} × {trials} trials = {len(specs)} runs of "
-          f"{args.duration:g} s, rates {rates[0]:g} Hz / {rates[1]:g} Hz / {rates[2] * 1e3:g} ms, "
-          f"gain {config.gain or 'scene'}, tolerance {config.tolerance or 'scene'}")
+    print(_announcement(config, args.duration, (organs, models, feature_sets), trials, len(specs)))
     load_before = os.getloadavg()
     stream_path = args.stream or results_dir(args.results) / f"{args.out}.jsonl"
     try:
