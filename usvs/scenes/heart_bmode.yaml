@@ -12,15 +12,14 @@
 # Like the paper's rabbit heart, it sits in water (imaging.bmode.preset: water_phantom; 7 MHz from the
 # preset for 5.6 cm). The heart in soft tissue (speckle on both sides of the wall, the organ 5 dB brighter
 # than the tissue around it, a capsule echo R ≈ 0.065, attenuation along every beam line) is
-# `imaging.bmode.preset: soft_tissue` (docs/gallery.md); the segmentation of usvs.imaging.segment does not
-# extract it yet.
+# the scene heart_tissue (there the segmentation starts from an operator's outline, imaging.outline_m).
 # λ = 0.07 is slow (time constant ≈ 14 s), hence the long duration. Like a real servo on a shaky contour,
 # the features go through a causal low-pass (servo.feature_filter, τ = 0.4 s: the image noise on the error
 # cut to about a fifth, a lag short against 14 s) and the convergence test reads the filtered error; the
 # tolerance 0.35 is 4.5 % of the initial error norm (7.71). The summary gives beside it the last image's
 # unfiltered error (error_norm_final_measured) and the true sections' (error_norm_final_true, ground truth):
 # the segmentation's error, which changes with the pose, leaves the true error above the measured one.
-# benchmarks/paper_runs.py: converged at 79.6 s, filtered 1.8 %, measured 4.5 %, true 15 % of e0. With
+# benchmarks/paper_runs.py: converged at 85.8 s, filtered 4.1 %, measured 11 %, true 21 % of e0. With
 # servo.interaction: estimated (normals learnt from the noisy contours) it converges too: seeds 1–5 in
 # 61–88 s, L̂ a median 34 % from the exact L (benchmarks/normal_estimation.py --bmode).
 version: 1
