@@ -127,13 +127,12 @@ def _poisoned(cut):
 
 
 def test_the_filtered_servo_reads_no_ground_truth():
-    """The true section falsified once the image is rendered (and the true calibration): same twists."""
+    """The true section falsified once the image is rendered: the same twists."""
     overrides = {**FILTERED, "duration_s": 0.4, "convergence.tolerance": 1e-9}
     twists = []
     for poison in (False, True):
         exp = build_experiment(load_scene(BMODE_TINY, overrides), BMODE_TINY)
         if poison:
-            exp.eMs = np.full((4, 4), np.nan)
             render = exp.imaging.render
             exp.imaging.render = lambda sMo, render=render: (lambda image, cut: (image, _poisoned(cut)))(*render(sMo))
         twists.append(np.array([f.twist for f in run_loop(exp).frames]))

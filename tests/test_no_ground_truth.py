@@ -2,8 +2,9 @@
 
 - The probe motion the estimated L̂ and the drift term use is the robot's own estimate (flange kinematics ×
   the estimated calibration): a calibration error changes an estimated-mode run, none leaves it as it was.
-- B-mode: the twists do not change when the true section (contour and normals) and the true calibration are
-  falsified once the image is rendered; the same falsification changes a geometric run (an oracle sensor).
+- B-mode: the twists do not change when the true section (contour and normals) is falsified once the image is
+  rendered; the same falsification changes a geometric run (an oracle sensor).
+- The robot executes its twist for the probe frame it believes in (flange × its calibration belief).
 - B-mode: whether the target is in view is decided from the image, not from the true section.
 """
 
@@ -86,11 +87,11 @@ def _poisoned(cut):
 
 def _run_poisoned(name: str, overrides: dict, monkeypatch, poison: bool) -> np.ndarray:
     """The commanded twists (frames, 6); poison: the sensor's true section is falsified after the image is
-    rendered (B-mode) or as it is cut (geometric: the section is the image), and the true calibration too."""
+    rendered (B-mode) or as it is cut (geometric: the section is the image). (The true calibration is the world's
+    probe site, which renders the image; the loop reads the robot's belief only: the first test.)"""
     path = TINY / name
     exp = build_experiment(load_scene(path, overrides), path)
     if poison:
-        exp.eMs = np.full((4, 4), np.nan)
         if isinstance(exp.imaging, sensors.BmodeImaging):
             render = exp.imaging.render
             exp.imaging.render = lambda sMo: (lambda image, cut: (image, _poisoned(cut)))(*render(sMo))

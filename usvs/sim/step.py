@@ -19,7 +19,7 @@ import numpy as np
 
 from usvs.errors import NumericalFault
 from usvs.geometry import inverse
-from usvs.imaging.section import section
+from usvs.imaging.section import SectionError, section
 from usvs.imaging.sensors import Observation, TargetLost
 from usvs.imaging.tracking import TrackEvent
 from usvs.sim.experiment import Experiment
@@ -160,7 +160,10 @@ class ServoStep:
         try:
             obs = self.exp.imaging.observe(sMo)
         except TargetLost as err:
-            self.true_section = section(self.exp.mesh, sMo)  # ground truth, for `final_errors` only
+            try:
+                self.true_section = section(self.exp.mesh, sMo)  # ground truth, for `final_errors` only
+            except SectionError:  # a non-manifold cut: nothing to score; the stop stays the target lost
+                self.true_section = None
             raise _StopFrame("target_lost", f"target lost at frame {k} (t = {t:.2f} s): {err}") from None
         self.true_section = obs.true_section  # ground truth, for `final_errors` only
         return obs
@@ -194,7 +197,7 @@ class ServoStep:
             return partial
         L_current = exp.model.interaction(obs, M, sMo_estimate, v_measured if k > 0 else None, self.image_dt)
         L_hat = exp.law.interaction(L_current, exp.L_star)
-        command = self._twist(k, t, L_hat, s, e, v_measured, partial)
+        command = self._twist(k, t, L_hat, s_measured, e, v_measured, partial)
         interaction_error = float("nan")
         if self.score_interaction:
             L_exact = exp.exact_interaction(obs)
@@ -241,7 +244,9 @@ class ServoStep:
 
     def _twist(self, k: int, t: float, L_hat: np.ndarray, s: np.ndarray, e: np.ndarray,
                v_measured: np.ndarray, partial: _Servoed) -> ServoOutput:
-        """The law's twist, with the drift of a moving organ and the model's excitation added."""
+        """The law's twist on the error e, with the drift of a moving organ and the model's excitation added. s: the
+        measured features, unfiltered: the drift estimator differences them against L̂·v of the same images (it
+        has its own low-pass); filtered features would lag L̂·v and show as drift."""
         exp = self.exp
         drift = None
         if self.drift_estimator is not None and self.L_previous is not None:
