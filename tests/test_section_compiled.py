@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_section import lopsided_torus, oblique_poses
 
-from tests.test_section import lopsided_torus, oblique_poses
 from usvs.geometry import make_pose
 from usvs.imaging import compiled_section
 from usvs.imaging.organs import PAPER_ELLIPSOID_AXES, ellipsoid_mesh, heart_mesh
