@@ -66,28 +66,28 @@ def test_stream_reads_back_whole_lines_and_refuses_another_configuration(tmp_pat
 def test_a_killed_sweep_keeps_its_finished_trials_and_resumes_the_rest(tmp_path):
     """SIGKILL (no clean-up at all) in the middle of a serial sweep: the finished trials are in the file, whole;
     ``--resume`` runs only the missing ones; the trials then equal a sweep's that ran through."""
-    stream = tmp_path / "sweep.jsonl"
-    first = _sweep(tmp_path, "--trials", "6", "--workers", "0")
+    stream, trials = tmp_path / "sweep.jsonl", 12  # trials left to run when the kill lands (each a few tens of ms)
+    first = _sweep(tmp_path, "--trials", str(trials), "--workers", "0")
     _wait_for_records(stream, 2, first)
     first.send_signal(signal.SIGKILL)
     first.wait(timeout=30)
     _, done = read_stream(stream)
-    assert 2 <= len(done) < 6, len(done)
-    resumed = _sweep(tmp_path, "--trials", "6", "--workers", "0", "--resume")
+    assert 2 <= len(done) < trials, len(done)
+    resumed = _sweep(tmp_path, "--trials", str(trials), "--workers", "0", "--resume")
     out, err = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, err
-    assert f"{len(done)} trials already in" in out and f"{6 - len(done)} to run" in out
+    assert f"{len(done)} trials already in" in out and f"{trials - len(done)} to run" in out
     _, records = read_stream(stream)
     assert [r["trial"] for r in records[: len(done)]] == [r["trial"] for r in done]  # kept, not re-run
     assert sorted(trial_key(r) for r in records) == sorted(trial_key(s) for s in
-                                                           make_specs(_config(), ["ellipsoid"], ["boundary"], 6))
+                                                           make_specs(_config(), ["ellipsoid"], ["boundary"], trials))
     summary = json.loads((tmp_path / "sweep.json").read_text())
-    assert summary["timing"]["resumed_runs"] == len(done) and len(summary["trials"]) == 6
+    assert summary["timing"]["resumed_runs"] == len(done) and len(summary["trials"]) == trials
 
 
 def test_an_interrupted_sweep_says_where_its_trials_are(tmp_path):
     stream = tmp_path / "sweep.jsonl"
-    run = _sweep(tmp_path, "--trials", "8", "--workers", "0")
+    run = _sweep(tmp_path, "--trials", "40", "--workers", "0")  # enough trials still to run when the signal lands
     _wait_for_records(stream, 1, run)
     run.send_signal(signal.SIGINT)
     _, err = run.communicate(timeout=60)
