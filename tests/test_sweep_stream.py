@@ -29,9 +29,16 @@ def _config(**changes) -> SweepConfig:
     return SweepConfig(**(base | changes))
 
 
+def _default_sigint() -> None:
+    """In the child before exec: SIGINT at its default (a shell's background job, e.g. a CI step, starts with SIGINT
+    ignored, which the child would inherit and Python would then keep: Ctrl-C could not reach the sweep)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _sweep(tmp_path: Path, *options: str) -> subprocess.Popen:
     command = [sys.executable, "-m", "usvs.cli", "sweep", *TINY_SWEEP, "--results", str(tmp_path), *options]
-    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
 
 
 def _wait_for_records(path: Path, count: int, process: subprocess.Popen, timeout_s: float = 120.0) -> None:
@@ -91,7 +98,7 @@ def test_an_interrupted_sweep_says_where_its_trials_are(tmp_path):
     _wait_for_records(stream, 1, run)
     run.send_signal(signal.SIGINT)
     _, err = run.communicate(timeout=60)
-    assert run.returncode == 130 and "--resume runs the rest" in err
+    assert run.returncode == 130 and "--resume runs the rest" in err, (run.returncode, err[-3000:])
     assert len(read_stream(stream)[1]) >= 1
 
 
