@@ -35,11 +35,15 @@ def test_the_first_frame_starts_from_the_operators_outline():
     contour = sensor.observe(sMo).contour
     assert abs(signed_area(contour) / signed_area(truth) - 1.0) < 0.05
     assert np.hypot(*(centroid(contour) - centroid(truth))) < scene.bmode_params().pixel_size_m  # 1 px
-    sensor.reset()  # after the teaching step: the desired contour, segmented from the outline, is the reference
-    np.testing.assert_allclose(sensor.tracker.reference, contour)
+    sensor.reset()  # a reset alone changes no reference
+    np.testing.assert_allclose(sensor.tracker.reference, scene.imaging.outline_m)
+    desired = sensor.observe(sMo)
+    sensor.teach(desired)  # the teaching step: the desired contour, segmented from the outline, is the reference
+    sensor.reset()
+    np.testing.assert_allclose(sensor.tracker.reference, desired.contour)
     sensor.observe(sMo)
     sensor.reset()  # kept for the next first frame
-    np.testing.assert_allclose(sensor.tracker.reference, contour)
+    np.testing.assert_allclose(sensor.tracker.reference, desired.contour)
 
 
 @pytest.mark.parametrize("outline, words", [

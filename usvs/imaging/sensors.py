@@ -112,6 +112,10 @@ class Imaging(ABC):
     def reset(self) -> None:  # noqa: B027 (an optional hook: a stateless sensor has nothing to forget)
         """Forget what the previous images taught (the next image is a first frame)."""
 
+    def teach(self, desired: Observation) -> None:  # noqa: B027 (an optional hook)
+        """The teaching step: `desired` is the observation at the desired pose (the paper's learnt image); a sensor
+        may keep what it needs of it for the run, then is `reset`."""
+
 
 IMAGING_MODES: Registry[type[Imaging]] = Registry("imaging mode")
 
@@ -235,19 +239,18 @@ class BmodeImaging(Imaging):
                       inclusions=inclusions)
         if scene.imaging.outline_m:  # the operator's outline: where a first frame's snake starts
             imaging.tracker.reference = np.asarray(scene.imaging.outline_m, float)
-            imaging.teach_reference = True
         return imaging
 
-    teach_reference = False
-    """With an operator's outline as the tracker's reference: the first reset after an accepted contour (the
-    teaching step's, `usvs.sim.experiment`: the desired image is observed, then the sensor resets) makes that
-    contour, segmented from the outline, the reference in its place (the organ's shape from the image, not the
-    operator's rough clicks)."""
+    def teach(self, desired: Observation) -> None:
+        """Called right after `desired` was observed. With an operator's outline as the tracker's reference, the
+        contour the segmentation extracted from the desired image (its own, before the scene's contour noise),
+        segmented from that outline, becomes the reference in its place: the organ's shape from the image, not the
+        operator's rough clicks. Without an outline the tracker has no reference and gets none."""
+        if self.tracker.reference is not None and self.tracker.previous is not None:
+            self.tracker.reference = self.tracker.previous
 
     def reset(self) -> None:
-        """Forget the previous contour (the next image is a first frame); see `teach_reference`."""
-        if self.teach_reference and self.tracker.previous is not None:
-            self.tracker.reference, self.teach_reference = self.tracker.previous, False
+        """Forget the previous contour (the next image is a first frame)."""
         self.tracker.reset()
 
     def observe(self, sMo: np.ndarray) -> Observation:

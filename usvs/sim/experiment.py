@@ -161,11 +161,13 @@ def _pose_estimator(scene: Scene, eMs: np.ndarray, rng: np.random.Generator) -> 
 
 
 def _desired_observation(scene: Scene, scene_path: Path, imaging: Imaging) -> Observation:
-    """The image at the desired pose (the paper's teaching step); the sensor then forgets it."""
+    """The image at the desired pose (the paper's teaching step): the sensor is taught it (`Imaging.teach`), then
+    forgets it as a previous image."""
     try:
         desired = imaging.observe(inverse(scene.desired.pose.matrix()))
     except TargetLost as err:
         raise SceneError(scene_path, f"no usable desired image: {err}", "desired.pose") from None
+    imaging.teach(desired)
     imaging.reset()
     return desired
 
