@@ -75,11 +75,11 @@ class SafetyMonitor:
         self._warnings = self._warning_view.copy()
         self._qpos, self._qvel, self._ctrl = data.qpos, data.qvel, data.ctrl
         self._q_idx, self._v_idx = np.asarray(w.qpos_adr, np.int64), np.asarray(w.dof_adr, np.int64)
-        self._lower = w.joint_limits[:, 0] - JOINT_LIMIT_SLACK
-        self._upper = w.joint_limits[:, 1] + JOINT_LIMIT_SLACK
-        self._joint_speed_limit = self.max_joint_speed * (1.0 + SPEED_SLACK)
         self._limits = np.zeros((4, 6))  # rows: lower, upper, joint speed limit, (‖v‖² limit, ‖ω‖² limit)
-        self._limits[0], self._limits[1], self._limits[2] = self._lower, self._upper, self._joint_speed_limit
+        self._lower, self._upper, self._joint_speed_limit = self._limits[0], self._limits[1], self._limits[2]  # views
+        self._lower[:] = w.joint_limits[:, 0] - JOINT_LIMIT_SLACK
+        self._upper[:] = w.joint_limits[:, 1] + JOINT_LIMIT_SLACK
+        self._joint_speed_limit[:] = self.max_joint_speed * (1.0 + SPEED_SLACK)
         self._limits[3, :2] = (self.max_linear_speed * (1.0 + SPEED_SLACK)) ** 2, \
             (self.max_angular_speed * (1.0 + SPEED_SLACK)) ** 2
         self._maxima = np.zeros(3)  # largest |q̇|, ‖v‖², ‖ω‖²
