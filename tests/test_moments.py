@@ -4,7 +4,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from usvs.vision.moments import polygon_moments
+from usvs.sim import compiled
+from usvs.vision.compiled_moments import quadrature_rows
+from usvs.vision.moments import gauss_legendre_unit, polygon_moments
 
 
 def star_polygon(rng, n, center=(0.0, 0.0), radius=1.0):
@@ -106,3 +108,53 @@ def test_signed_area_and_centroid(rng):
     M = polygon_moments(P, order=1)
     assert signed_area(P) == pytest.approx(M[0, 0]) and signed_area(P[::-1]) == pytest.approx(-M[0, 0])
     np.testing.assert_allclose(centroid(P[::-1]), [M[1, 0] / M[0, 0], M[0, 1] / M[0, 0]])
+
+
+def numpy_moments(contour, order, rows=None):
+    """The vectorised numpy moments before the compiled kernel (commit 818461d, verbatim but for the checks), the
+    reference: the vertex operator product, the powers at the quadrature points and one matrix product, then the
+    finishing factors; rows: (X, Yw) of a kernel, checked equal to its own."""
+    P = np.asarray(contour, dtype=float)
+    t, w = gauss_legendre_unit((order + 3) // 2)
+    n, N = len(t), len(P)
+    K = np.zeros((2 + 6 * n, 2))
+    K[0, 0] = K[1, 1] = 1.0
+    start, end = K[2 : 2 + 3 * n], K[2 + 3 * n :]
+    start[:n, 0], end[:n, 0] = 1.0 - t, t  # x(t)
+    start[n : 2 * n, 1], end[n : 2 * n, 1] = 1.0 - t, t  # y(t)
+    start[2 * n :, 1], end[2 * n :, 1] = -w, w  # w·dy
+    H = K @ np.concatenate((P, P[:1])).T  # (2 + 6n, N + 1)
+    G = H[2 : 2 + 3 * n, :-1] + H[2 + 3 * n :, 1:]  # (3n, N): rows x(t_l), y(t_l), w_l·dy per edge
+    X = np.empty((order + 1, n * N))  # rows x^1 … x^(order+1)
+    Yw = np.empty((order + 1, n * N))  # rows w·dy·y^0 … w·dy·y^order
+    x, y = G[:n].ravel(), G[n : 2 * n].ravel()
+    X[0] = x
+    Yw[0] = G[2 * n :].ravel()
+    for k in range(1, order + 1):
+        np.multiply(X[k - 1], x, out=X[k])
+        np.multiply(Yw[k - 1], y, out=Yw[k])
+    if rows is not None:
+        np.testing.assert_array_equal(rows[0], X)
+        np.testing.assert_array_equal(rows[1], Yw)
+    M = X @ Yw.T
+    i, j = np.indices((order + 1, order + 1))
+    factors = np.where(i + j <= order, 1.0 / (i + 1.0), 0.0)
+    M *= factors if M[0, 0] > 0.0 else -factors
+    return M
+
+
+@pytest.mark.parametrize("order", [1, 2, 4, 5])
+def test_kernel_is_the_numpy_reference(rng, order):
+    """The compiled quadrature rows give the vectorised numpy implementation's moments bit for bit (the rows are
+    the same floats, the product the same BLAS call), on random star polygons of 3 to 2000 vertices, off-centre,
+    either winding; the kernel's rows are the reference's, compiled and interpreted."""
+    nodes, weights = gauss_legendre_unit((order + 3) // 2)
+    for n in (3, 7, 119, 2000):
+        contour = star_polygon(rng, n, center=rng.normal(0.0, 0.03, 2), radius=0.02)
+        contour = contour[::-1] if rng.random() < 0.5 else contour
+        reference = numpy_moments(contour, order)
+        np.testing.assert_array_equal(polygon_moments(contour, order), reference)
+        for kernel in (quadrature_rows, compiled.jitted(quadrature_rows)):
+            X, Yw = np.empty((2, order + 1, len(nodes) * n))
+            assert kernel(contour, nodes, weights, X, Yw) > 0.0
+            np.testing.assert_array_equal(numpy_moments(contour, order, rows=(X, Yw)), reference)

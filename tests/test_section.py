@@ -249,3 +249,6 @@ def test_leaves_field_of_view():
     assert leaves_field_of_view(None, 0.04, 0.05)
     s = Section(square, np.zeros((4, 3)), np.zeros(4, int), 4e-4, 1)
     assert not leaves_field_of_view(s, 0.04, 0.05)
+    with_nan = np.vstack([square, [[np.nan, 0.02], [0.03, 0.02]]])  # a NaN point does not hide the one outside
+    assert leaves_field_of_view(with_nan, width_m=0.04, depth_m=0.05)
+    assert not leaves_field_of_view(with_nan[:-1], width_m=0.04, depth_m=0.05)

@@ -111,3 +111,28 @@ def test_the_first_sections_of_a_process_run_without_numba():
              "[section(m, make_pose(np.eye(3), [0, 0, 0.001 * k])) for k in range(3)]; print('numba' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", probe], check=True, capture_output=True, text=True)
     assert out.stdout.split()[-1] == "False"
+
+
+def test_side_codes_and_segment_points_compiled_are_the_vectorised_ones():
+    """`side_codes` (compiled) gives the faces and codes numpy's `side_codes_vectorised` does, and `segment_points`
+    numpy's element-wise intersection points, bit for bit, compiled and interpreted."""
+    slicer = MeshSlicer(heart_mesh())
+    F = len(slicer.faces)
+    for sMo in [*oblique_poses(6, seed=3), make_pose(np.eye(3), [0.0, 0.0, 0.0])]:
+        d = slicer.vertices @ sMo[2, :3] + sMo[2, 3]
+        answers = []
+        for side_codes in (compiled_section.side_codes_vectorised, compiled.jitted(compiled_section.side_codes)):
+            cut, code = np.full(F, -7, dtype=np.intp), np.zeros(F, dtype=np.uint8)
+            n = side_codes(d, slicer._f0, slicer._f1, slicer._f2, cut, code)
+            answers.append((cut[:n].copy(), code[:n].copy()))
+        np.testing.assert_array_equal(answers[0][0], answers[1][0])
+        np.testing.assert_array_equal(answers[0][1], answers[1][1])
+        start = slicer._face_edges_flat[3 * answers[0][0]]  # any edges of the mesh cut by the plane
+        start = start[(d[slicer.edges[start, 0]] > 0.0) != (d[slicer.edges[start, 1]] > 0.0)]
+        a, b = slicer.edges[start].T
+        t = (d[a] / (d[a] - d[b]))[:, None]
+        reference = slicer.vertices[a] + t * (slicer.vertices[b] - slicer.vertices[a])
+        for segment_points in (compiled_section.segment_points, compiled.jitted(compiled_section.segment_points)):
+            out = np.empty((len(start), 3))
+            segment_points(start, len(start), slicer.edges, d, slicer.vertices, out)
+            np.testing.assert_array_equal(out, reference)

@@ -6,10 +6,15 @@ segments (~100), as numpy calls ~40 µs of a 2000-face mesh's ~70. The arithmeti
 distances, the faces' side codes) and the intersection points and normals stay numpy's: vectorised where the
 interpreted kernels would be slow, and bit for bit the floats the section always had (BLAS rounds its small
 products with fused multiply-adds that a loop would not reproduce).
+Compiled, the faces' side codes also come from a kernel (`side_codes`, one pass over the F faces instead of numpy's
+five over temporaries), and the intersection points in {o} from another (`segment_points`): integer work,
+comparisons and the same element-wise float operations as numpy's, so the same bits; the rotation of the points
+into {s} stays numpy's product.
 The kernels follow `usvs.sim.compiled`'s pattern: plain functions on numpy arrays (loops only),
 `usvs.sim.compiled.jitted` compiles them; `section_kernels` keeps them interpreted for the first `PLAIN_CALLS`
 sections of a process unless numba is loaded already, so a scene's build and its first frame never import numba
-(a handful of sections, ~1 ms each interpreted), while the loop and a pose search do.
+(a handful of sections, ~1 ms each interpreted; the side codes then by `side_codes_vectorised`, a loop over every
+face being slow interpreted), while the loop and a pose search do.
 
 Face side code: bit k set when vertex k of the face is above the plane (d > 0, a vertex on the plane counts as
 below); codes 1..6 are cut. For a cut face the segment starts on slot START[code] and ends on slot END[code] of the
@@ -20,6 +25,7 @@ face winding, so the material lies on the segment's left seen from +z.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -35,15 +41,60 @@ PLAIN_CALLS = 8
 _sections = [0]
 
 
-def section_kernels() -> tuple[Callable, Callable, Callable]:
-    """(`link_segments`, `walk_loops`, `gather_loop`) for one more section: compiled (`usvs.sim.compiled.jitted`)
-    once numba is loaded or after `PLAIN_CALLS` sections in the process, else interpreted (the same floats: no
-    fast-math)."""
+class SectionKernels(NamedTuple):
+    """The section's kernels for one section (`section_kernels`), each compiled or interpreted."""
+
+    side_codes: Callable
+    link_segments: Callable
+    segment_points: Callable
+    walk_loops: Callable
+    gather_loop: Callable
+
+
+def section_kernels() -> SectionKernels:
+    """The `SectionKernels` for one more section: compiled (`usvs.sim.compiled.jitted`) once numba is loaded or
+    after `PLAIN_CALLS` sections in the process, else interpreted, with `side_codes_vectorised` for `side_codes`
+    (the same floats and integers either way: no fast-math)."""
     _sections[0] += 1
-    kernels = (link_segments, walk_loops, gather_loop)
     if _sections[0] > PLAIN_CALLS or compiled.numba_loaded():
-        return tuple(compiled.jitted(k) for k in kernels)
-    return kernels
+        if not _compiled:
+            kernels = (side_codes, link_segments, segment_points, walk_loops, gather_loop)
+            _compiled.append(SectionKernels(*(compiled.jitted(k) for k in kernels)))
+        return _compiled[0]
+    return SectionKernels(side_codes_vectorised, link_segments, segment_points, walk_loops, gather_loop)
+
+
+_compiled: list[SectionKernels] = []
+
+
+def side_codes(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, cut: np.ndarray,
+               code: np.ndarray) -> int:
+    """The cut faces and their side codes; returns their number n.
+
+    d (V,) the vertices' signed distances to the plane (m), f0, f1, f2 (F,) the faces' vertex indices. Outputs
+    (first n entries): cut (F,) the indices of the cut faces (codes 1..6) in index order, code (F,) uint8 their
+    side codes (module docstring: bit k set when d > 0 at vertex k).
+    """
+    n = 0
+    for f in range(f0.shape[0]):
+        c = (d[f0[f]] > 0.0) + 2 * (d[f1[f]] > 0.0) + 4 * (d[f2[f]] > 0.0)
+        if 0 < c < 7:
+            cut[n] = f
+            code[n] = c
+            n += 1
+    return n
+
+
+def side_codes_vectorised(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, cut: np.ndarray,
+                          code: np.ndarray) -> int:
+    """`side_codes` by numpy (same contract, same answers): the interpreted sections' version, for which a
+    Python loop over every face would be slow."""
+    above = (d > 0.0).view(np.uint8)
+    codes = above[f0] | (above[f1] << 1) | (above[f2] << 2)
+    faces = np.flatnonzero(codes - np.uint8(1) < 6)  # codes 1..6 (uint8: 0 wraps to 255)
+    n = faces.size
+    cut[:n], code[:n] = faces, codes[faces]
+    return n
 
 
 def link_segments(cut: np.ndarray, code: np.ndarray, face_edges: np.ndarray, start_slot: np.ndarray,
@@ -70,6 +121,18 @@ def link_segments(cut: np.ndarray, code: np.ndarray, face_edges: np.ndarray, sta
     for k in range(n):
         local[start_edge[k]] = -1
     return n if closed else NON_MANIFOLD
+
+
+def segment_points(start_edge: np.ndarray, n: int, edges: np.ndarray, d: np.ndarray, vertices: np.ndarray,
+                   out: np.ndarray) -> None:
+    """out (n, 3) m in {o} ← the point where each of the n segments starts: on its start edge (a, b) = edges
+    [start_edge[k]] (E, 2), p = v_a + t·(v_b − v_a) with t = d_a / (d_a − d_b) (vertices (V, 3) m in {o}, d (V,)
+    their signed distances), numpy's element-wise ``va + t * (vb - va)`` bit for bit."""
+    for k in range(n):
+        a, b = edges[start_edge[k], 0], edges[start_edge[k], 1]
+        t = d[a] / (d[a] - d[b])
+        for c in range(3):
+            out[k, c] = vertices[a, c] + t * (vertices[b, c] - vertices[a, c])
 
 
 def walk_loops(succ: np.ndarray, n: int, visited: np.ndarray, order: np.ndarray, loop_ends: np.ndarray) -> int:

@@ -23,6 +23,7 @@ mesh data change.
 
 from __future__ import annotations
 
+import math
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,12 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from usvs.imaging.compiled_section import (
-    END_SLOT,
-    NON_MANIFOLD,
-    START_SLOT,
-    section_kernels,
-)
+from usvs.imaging.compiled_section import END_SLOT, NON_MANIFOLD, START_SLOT, section_kernels
 from usvs.vision.moments import signed_area
 
 
@@ -61,9 +57,6 @@ class Section:
     faces: np.ndarray
     area: float
     n_loops: int
-
-
-_ONE = np.uint8(1)
 
 
 class MeshSlicer:
@@ -97,6 +90,8 @@ class MeshSlicer:
         self._succ, self._start_edge = np.empty(n_faces, dtype=np.intp), np.empty(n_faces, dtype=np.intp)
         self._order, self._loop_ends = np.empty(n_faces, dtype=np.intp), np.empty(n_faces, dtype=np.intp)
         self._visited = np.empty(n_faces, dtype=np.uint8)
+        self._cut, self._code = np.empty(n_faces, dtype=np.intp), np.empty(n_faces, dtype=np.uint8)
+        self._points = np.empty((n_faces, 3))
 
     def loops(self, sMo: np.ndarray) -> list[Section]:
         """All loops of the section by the plane z = 0 of {s}, largest signed area first.
@@ -112,28 +107,25 @@ class MeshSlicer:
         """
         sMo = np.asarray(sMo, dtype=float)
         d = self.vertices @ sMo[2, :3] + sMo[2, 3]
-        above = (d > 0.0).view(np.uint8)
-        code = above[self._f0] | (above[self._f1] << 1) | (above[self._f2] << 2)
-        cut = np.flatnonzero(code - _ONE < 6)  # codes 1..6 (uint8: 0 wraps to 255): not all on one side
-        if cut.size == 0:
+        kernels = section_kernels()
+        n_cut = kernels.side_codes(d, self._f0, self._f1, self._f2, self._cut, self._code)
+        if n_cut == 0:
             return []
-        link_segments, walk_loops, gather_loop = section_kernels()
-        succ = self._succ
-        n = link_segments(cut, code[cut], self._face_edges_flat, START_SLOT, END_SLOT, self._local, succ,
-                          self._start_edge)
+        cut, succ = self._cut[:n_cut], self._succ
+        n = kernels.link_segments(cut, self._code[:n_cut], self._face_edges_flat, START_SLOT, END_SLOT, self._local,
+                                  succ, self._start_edge)
         if n == NON_MANIFOLD:  # a segment ending on an edge where none starts (the walk catches the rest)
             raise SectionError("non-manifold cut: the mesh is not a closed 2-manifold")
-        a, b = self.edges[self._start_edge[:n]].T  # intersection point on each start edge, in {o} then {s}
-        da, db = d[a], d[b]
-        t = (da / (da - db))[:, None]
-        va = self.vertices[a]
-        points = (va + t * (self.vertices[b] - va)) @ sMo[:2, :3].T + sMo[:2, 3]
+        kernels.segment_points(self._start_edge, n, self.edges, d, self.vertices, self._points)  # {o}
+        points = self._points[:n] @ sMo[:2, :3].T + sMo[:2, 3]  # {s}
         order, loop_ends = self._order, self._loop_ends
-        n_loops = walk_loops(succ, n, self._visited, order, loop_ends)
+        n_loops = kernels.walk_loops(succ, n, self._visited, order, loop_ends)
         if n_loops == NON_MANIFOLD:
             raise SectionError("non-manifold cut: a loop does not close")
+        if n_loops == 1:
+            return [self._make_section(kernels.gather_loop, points, cut, order[:n], sMo, 1)]
         starts = [0, *loop_ends[:n_loops - 1].tolist()]
-        sections = [self._make_section(gather_loop, points, cut, order[a:b], sMo, n_loops)
+        sections = [self._make_section(kernels.gather_loop, points, cut, order[a:b], sMo, n_loops)
                     for a, b in zip(starts, loop_ends[:n_loops].tolist(), strict=True)]
         sections.sort(key=lambda s: s.area, reverse=True)
         return sections
@@ -156,13 +148,13 @@ class MeshSlicer:
         return Section(contour, normals, faces, signed_area(contour), n_loops)
 
 
-_SLICERS: dict[int, tuple[weakref.ref, int, MeshSlicer]] = {}
+_SLICERS: dict[int, tuple[weakref.ref, tuple[int, int], MeshSlicer]] = {}
 
 
 def slicer_for(mesh: trimesh.Trimesh) -> MeshSlicer:
     """The cached `MeshSlicer` of this mesh object, rebuilt when its vertices or faces change."""
     key = id(mesh)
-    data_hash = hash(mesh)
+    data_hash = (hash(mesh.vertices), hash(mesh.faces))  # trimesh's array hashes: cached until a write
     entry = _SLICERS.get(key)
     if entry is not None and entry[0]() is mesh and entry[1] == data_hash:
         return entry[2]
@@ -207,6 +199,9 @@ def leaves_field_of_view(section_or_contour: Section | np.ndarray | None, width_
     contour = np.asarray(contour, dtype=float)
     if contour.size == 0:
         return True
-    x, y = contour[:, 0], contour[:, 1]
     half = 0.5 * width_m
-    return bool((x < -half).any() or (x > half).any() or (y < 0.0).any() or (y > depth_m).any())
+    (x_min, y_min), (x_max, y_max) = contour.min(axis=0).tolist(), contour.max(axis=0).tolist()
+    if math.isnan(x_min + y_min + x_max + y_max):  # a NaN coordinate hides the others' extremes: each point
+        x, y = contour[:, 0], contour[:, 1]
+        return bool((x < -half).any() or (x > half).any() or (y < 0.0).any() or (y > depth_m).any())
+    return x_min < -half or x_max > half or y_min < 0.0 or y_max > depth_m

@@ -4,17 +4,18 @@ m_ij = ∬_S x^i y^j dx dy = ∮_∂S x^(i+1) y^j / (i+1) dy. Along each polygon
 in the edge parameter, so the integrand is a polynomial of degree i + j + 1 and Gauss–Legendre
 quadrature with ceil((order + 2) / 2) nodes per edge integrates it exactly. All moments up to the
 requested order come out of one small matrix product: M = X @ (Y * w)ᵀ, with X the rows x^(i+1) and Y
-the rows y^j at the quadrature points (then each row i divided by i + 1).
+the rows y^j at the quadrature points (written by `usvs.vision.compiled_moments.quadrature_rows`, compiled by
+numba in the loop), then each row i divided by i + 1.
 """
 
 from __future__ import annotations
 
-import math
 from functools import lru_cache
 
 import numpy as np
 
 from usvs.errors import NumericalFault
+from usvs.vision.compiled_moments import moment_kernel
 
 
 @lru_cache(maxsize=16)
@@ -27,26 +28,6 @@ def gauss_legendre_unit(n: int) -> tuple[np.ndarray, np.ndarray]:
     """
     nodes, weights = np.polynomial.legendre.leggauss(n)
     return 0.5 * (nodes + 1.0), 0.5 * weights
-
-
-@lru_cache(maxsize=16)
-def _vertex_operator(order: int) -> np.ndarray:
-    """(2 + 6n, 2) matrix K for H = K·Qᵀ, Q the (N + 1, 2) closed vertex list, n = ceil((order + 2) / 2).
-
-    Rows of H: x_k and y_k (for the extent), then the start-vertex parts and the end-vertex parts of the
-    per-edge quantities (x(t_1..n), y(t_1..n), w_1..n·dy), so that with S = H[2 : 2 + 3n], E = H[2 + 3n :]
-    the quantities of edge k → k+1 are S[:, k] + E[:, k + 1]: x(t) = (1 − t)·x_k + t·x_k+1, same for y,
-    and w·dy = w·(y_k+1 − y_k), for the Gauss–Legendre nodes t and weights w on [0, 1].
-    """
-    t, w = gauss_legendre_unit((order + 3) // 2)  # exact for degree order + 1
-    n = len(t)
-    K = np.zeros((2 + 6 * n, 2))
-    K[0, 0] = K[1, 1] = 1.0
-    start, end = K[2 : 2 + 3 * n], K[2 + 3 * n :]
-    start[:n, 0], end[:n, 0] = 1.0 - t, t  # x(t)
-    start[n : 2 * n, 1], end[n : 2 * n, 1] = 1.0 - t, t  # y(t)
-    start[2 * n :, 1], end[2 * n :, 1] = -w, w  # w·dy
-    return K
 
 
 @lru_cache(maxsize=16)
@@ -79,31 +60,18 @@ def polygon_moments(contour: np.ndarray, order: int = 4) -> np.ndarray:
     N = len(P)
     if N < 3:
         raise NumericalFault(f"a polygon needs at least 3 vertices, got {N}")
-    # A finite sum proves every coordinate finite (NaN and inf propagate); the full test only when it is not.
-    if not math.isfinite(P.sum()) and not np.all(np.isfinite(P)):
-        raise NumericalFault("contour has NaN or infinite coordinates")
     if order < 0:
         raise ValueError(f"order must be ≥ 0, got {order}")
 
-    # One product gives the vertices and, per edge k, the quadrature points and the weights w·dy.
-    K = _vertex_operator(order)
-    n = (len(K) - 2) // 6
-    H = K @ np.concatenate((P, P[:1])).T  # (2 + 6n, N + 1)
-    extent_x, extent_y = (H[:2].max(axis=1) - H[:2].min(axis=1)).tolist()
-    G = H[2 : 2 + 3 * n, :-1] + H[2 + 3 * n :, 1:]  # (3n, N): rows x(t_l), y(t_l), w_l·dy per edge
-
-    # M[i, j] = Σ x^(i+1)/(i+1) · y^j · w·dy over the quadrature points (Green: m_ij = ∮ x^(i+1)/(i+1) y^j dy).
-    X = np.empty((order + 1, n * N))  # rows x^1 … x^(order+1)
-    Yw = np.empty((order + 1, n * N))  # rows w·dy·y^0 … w·dy·y^order
-    x, y = G[:n].ravel(), G[n : 2 * n].ravel()
-    X[0] = x
-    Yw[0] = G[2 * n :].ravel()
-    for k in range(1, order + 1):
-        np.multiply(X[k - 1], x, out=X[k])
-        np.multiply(Yw[k - 1], y, out=Yw[k])
+    # The quadrature points' rows (`usvs.vision.compiled_moments.quadrature_rows`, column l·N + k for node l of
+    # edge k), then M[i, j] = Σ x^(i+1)/(i+1) · y^j · w·dy (Green: m_ij = ∮ x^(i+1)/(i+1) y^j dy) as one product.
+    nodes, weights = gauss_legendre_unit((order + 3) // 2)  # exact for degree order + 1
+    X, Yw = np.empty((order + 1, len(nodes) * N)), np.empty((order + 1, len(nodes) * N))
+    extent = moment_kernel()(np.ascontiguousarray(P), nodes, weights, X, Yw)
+    if extent < 0.0:
+        raise NumericalFault("contour has NaN or infinite coordinates")
     M = X @ Yw.T
-
-    if not abs(M[0, 0]) > 1e-12 * (extent_x * extent_y):
+    if not abs(M[0, 0]) > 1e-12 * extent:
         raise NumericalFault("polygon has zero enclosed area")
     positive, negative = _finishing_factors(order)
     M *= positive if M[0, 0] > 0.0 else negative
