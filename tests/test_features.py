@@ -1,11 +1,16 @@
+import math
+
 import numpy as np
 import pytest
 from conftest import PAPER_AXES, random_cut
 
 from usvs.imaging.ellipsoid import ellipse_polygon, exact_features, exact_section
+from usvs.sim import compiled
+from usvs.vision.compiled_features import jacobian_rows
 from usvs.vision.features import (
     MOMENT_INDICES,
     SCALE,
+    central_moments,
     error_norm,
     feature_error,
     feature_jacobian,
@@ -99,3 +104,55 @@ def test_order_two_moments_suffice_and_error_norm_is_the_scaled_norm(rng):
     e = rng.normal(size=5) * SCALE
     assert error_norm(e) == pytest.approx(np.linalg.norm(e / SCALE), rel=1e-15)
     assert np.isnan(error_norm(np.full(5, np.nan)))
+
+
+def reference_jacobian(M):
+    """`feature_jacobian` before its kernel (commit 818461d, `_sqrt` inlined): Python floats, numpy's for a zero
+    area."""
+    a, xg, yg, mu20, mu02, mu11 = central_moments(M)
+    xx, yy, xy = xg * xg, yg * yg, xg * yg
+    d_d = (xx - yy, -2.0 * xg, 2.0 * yg, 1.0, 0.0, -1.0)
+    d_S = (xx + yy, -2.0 * xg, -2.0 * yg, 1.0, 0.0, 1.0)
+    d_mu11 = (xy, -yg, -xg, 0.0, 1.0, 0.0)
+    d = mu20 - mu02
+    delta2 = d * d + 4.0 * mu11 * mu11
+    delta = math.sqrt(delta2) if delta2 >= 0.0 else math.nan
+    S = mu20 + mu02
+    tiny = 1e-12 * S * S
+    if delta2 > tiny:
+        d_alpha = [(d * p - mu11 * q) / delta2 for p, q in zip(d_mu11, d_d, strict=True)]
+        d_delta = [(d * q + 4.0 * mu11 * p) / delta for p, q in zip(d_mu11, d_d, strict=True)]
+    else:
+        d_alpha = d_delta = [0.0] * 6
+    l1_squared = 2.0 / a * (S + delta)
+    two_l1 = 2.0 * (math.sqrt(l1_squared) if l1_squared >= 0.0 else math.nan)
+    if two_l1 == 0.0:
+        two_l1 = np.float64(two_l1)
+    c = 2.0 / a
+    d_l1 = [c * (q + r) / two_l1 for q, r in zip(d_S, d_delta, strict=True)]
+    d_l1[0] = (-2.0 / (a * a) * (S + delta) + c * (d_S[0] + d_delta[0])) / two_l1
+    J = [-xg / a, 1.0 / a, 0.0, 0.0, 0.0, 0.0, -yg / a, 0.0, 1.0 / a, 0.0, 0.0, 0.0]
+    return np.array(J + d_alpha + d_l1 + [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]).reshape(5, 6)
+
+
+def test_jacobian_kernel_is_the_python_reference(rng):
+    """The kernel's ∂s/∂m is the Python-float reference's bit for bit, compiled and interpreted, on random
+    polygons (order 2 and 4), a circle-like section (α's row zero) and a degenerate one (inf/NaN, no exception)."""
+    kernels = (jacobian_rows, compiled.jitted(jacobian_rows))
+    cases = []
+    for n in (3, 9, 120):
+        P = rng.normal(size=(n, 2)) * [0.02, 0.01] + [0.005, 0.03]
+        P = P[np.argsort(np.arctan2(*(P - P.mean(0)).T[::-1]))]
+        cases += [polygon_moments(P, order=2), polygon_moments(P, order=4)]
+    angles = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
+    cases.append(polygon_moments(0.01 * np.c_[np.cos(angles), np.sin(angles)] + [0.0, 0.03]))
+    for M in cases:
+        for kernel in kernels:
+            J = np.full((5, 6), np.nan)
+            kernel(M, J)
+            np.testing.assert_array_equal(J, reference_jacobian(M))
+        np.testing.assert_array_equal(feature_jacobian(M), reference_jacobian(M))
+    assert np.all(feature_jacobian(cases[-1])[2] == 0.0)
+    with np.errstate(all="ignore"):
+        degenerate = feature_jacobian(np.zeros((3, 3)))
+    assert degenerate.shape == (5, 6) and not np.all(np.isfinite(degenerate))

@@ -6,7 +6,7 @@ per-call overhead; one loop over the edges compiled writes the same rows in a fe
 stays numpy's (its BLAS sums, which a loop would not reproduce bit for bit: the loop's results stay those of
 before, not only close to them). The kernel follows `usvs.sim.compiled`'s
 pattern: a plain function on float64 arrays (loops and ``math`` only, no fast-math), compiled by
-`usvs.sim.compiled.jitted`, the same floats bit for bit interpreted; `moment_kernel` keeps it interpreted for the
+`usvs.sim.compiled.jitted`, the same floats bit for bit interpreted; `frame_kernel` keeps it interpreted for the
 first `PLAIN_CALLS` calls of a process unless numba is loaded already, so a scene's build and its first frame
 never import numba (a handful of calls, ~1 ms each interpreted), while the loop and a pose search do.
 """
@@ -21,18 +21,19 @@ import numpy as np
 from usvs.sim import compiled
 
 PLAIN_CALLS = 8
-"""Moment computations of a process run interpreted before the kernel is compiled (unless numba is loaded)."""
+"""Calls of each frame kernel in a process that run interpreted before it is compiled (unless numba is loaded)."""
 
-_calls = [0]
+_calls: dict[Callable, int] = {}
 
 
-def moment_kernel() -> Callable:
-    """`quadrature_rows` for one more call: compiled (`usvs.sim.compiled.jitted`) once numba is loaded or
-    after `PLAIN_CALLS` calls in the process, else interpreted (the same floats)."""
-    _calls[0] += 1
-    if _calls[0] > PLAIN_CALLS or compiled.numba_loaded():
-        return compiled.jitted(quadrature_rows)
-    return quadrature_rows
+def frame_kernel(kernel: Callable) -> Callable:
+    """A frame-path kernel (this module's, `usvs.vision.compiled_features`') for one more call: compiled
+    (`usvs.sim.compiled.jitted`) once numba is loaded or after `PLAIN_CALLS` calls of it in the process, else
+    itself, interpreted (the same floats)."""
+    calls = _calls[kernel] = _calls.get(kernel, 0) + 1
+    if calls > PLAIN_CALLS or compiled.numba_loaded():
+        return compiled.jitted(kernel)
+    return kernel
 
 
 def quadrature_rows(P: np.ndarray, nodes: np.ndarray, weights: np.ndarray, X: np.ndarray, Yw: np.ndarray) -> float:

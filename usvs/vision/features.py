@@ -12,6 +12,8 @@ import math
 import numpy as np
 
 from usvs.errors import NumericalFault
+from usvs.vision.compiled_features import jacobian_rows
+from usvs.vision.compiled_moments import frame_kernel
 
 FEATURE_NAMES = ("xg", "yg", "alpha", "l1", "a")
 FEATURE_UNITS = ("m", "m", "rad", "m", "m^2")
@@ -79,40 +81,15 @@ def error_norm(error: np.ndarray) -> float:
 
 
 def feature_jacobian(M: np.ndarray) -> np.ndarray:
-    """Analytic ∂s/∂m (5, 6): features against the moments of `MOMENT_INDICES`.
+    """Analytic ∂s/∂m (5, 6): features against the moments of `MOMENT_INDICES` (`usvs.vision.compiled_features`).
 
-    Columns follow (m00, m10, m01, m20, m11, m02). For a circular section (μ20 = μ02, μ11 = 0) α is
-    undefined; its row is then set to zero and the l1 row uses the limit Δ → 0 on one side.
+    Columns follow (m00, m10, m01, m20, m11, m02); M: moments of order ≥ 2. For a circular section (μ20 = μ02,
+    μ11 = 0) α is undefined; its row is then set to zero and the l1 row uses the limit Δ → 0 on one side. A
+    degenerate section (zero area or l1) gives numpy's inf/NaN (with a warning).
     """
-    a, xg, yg, mu20, mu02, mu11 = central_moments(M)
-    # Differentials against (m00, m10, m01, m20, m11, m02) of the centred moments (μ20 = m20 − m10²/m00, …):
-    #   dμ20 = (xg², −2xg, 0, 1, 0, 0), dμ02 = (yg², 0, −2yg, 0, 0, 1), dμ11 = (xg·yg, −yg, −xg, 0, 1, 0),
-    # hence of d = μ20 − μ02 and S = μ20 + μ02:
-    xx, yy, xy = xg * xg, yg * yg, xg * yg
-    d_d = (xx - yy, -2.0 * xg, 2.0 * yg, 1.0, 0.0, -1.0)
-    d_S = (xx + yy, -2.0 * xg, -2.0 * yg, 1.0, 0.0, 1.0)
-    d_mu11 = (xy, -yg, -xg, 0.0, 1.0, 0.0)
-
-    d = mu20 - mu02
-    delta2 = d * d + 4.0 * mu11 * mu11
-    delta = _sqrt(delta2)
-    S = mu20 + mu02
-    tiny = 1e-12 * S * S
-    if delta2 > tiny:
-        # α = ½ atan2(2μ11, d): dα = (d·dμ11 − μ11·dd) / Δ²;  Δ = sqrt(d² + 4μ11²): dΔ = (d·dd + 4μ11·dμ11) / Δ.
-        d_alpha = [(d * p - mu11 * q) / delta2 for p, q in zip(d_mu11, d_d, strict=True)]
-        d_delta = [(d * q + 4.0 * mu11 * p) / delta for p, q in zip(d_mu11, d_d, strict=True)]
-    else:
-        d_alpha = d_delta = [0.0] * 6
-    # l1² = (2/a)(S + Δ): d(l1²) = −(2/a²)(S + Δ)·da + (2/a)(dS + dΔ), da = (1, 0, …); dl1 = d(l1²) / (2 l1).
-    two_l1 = 2.0 * _sqrt(2.0 / a * (S + delta))
-    if two_l1 == 0.0:
-        two_l1 = np.float64(two_l1)  # degenerate section: numpy's inf/NaN, as for the other rows
-    c = 2.0 / a
-    d_l1 = [c * (q + r) / two_l1 for q, r in zip(d_S, d_delta, strict=True)]
-    d_l1[0] = (-2.0 / (a * a) * (S + delta) + c * (d_S[0] + d_delta[0])) / two_l1
-    J = [-xg / a, 1.0 / a, 0.0, 0.0, 0.0, 0.0, -yg / a, 0.0, 1.0 / a, 0.0, 0.0, 0.0]
-    J += d_alpha
-    J += d_l1
-    J += (1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    return np.array(J).reshape(5, 6)
+    J = np.empty((5, 6))
+    try:
+        frame_kernel(jacobian_rows)(M, J)
+    except ZeroDivisionError:  # compiled, a degenerate section: interpreted on numpy floats, inf/NaN
+        jacobian_rows(M, J)
+    return J

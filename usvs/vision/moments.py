@@ -15,7 +15,7 @@ from functools import lru_cache
 import numpy as np
 
 from usvs.errors import NumericalFault
-from usvs.vision.compiled_moments import moment_kernel
+from usvs.vision.compiled_moments import frame_kernel, quadrature_rows
 
 
 @lru_cache(maxsize=16)
@@ -67,7 +67,7 @@ def polygon_moments(contour: np.ndarray, order: int = 4) -> np.ndarray:
     # edge k), then M[i, j] = Σ x^(i+1)/(i+1) · y^j · w·dy (Green: m_ij = ∮ x^(i+1)/(i+1) y^j dy) as one product.
     nodes, weights = gauss_legendre_unit((order + 3) // 2)  # exact for degree order + 1
     X, Yw = np.empty((order + 1, len(nodes) * N)), np.empty((order + 1, len(nodes) * N))
-    extent = moment_kernel()(np.ascontiguousarray(P), nodes, weights, X, Yw)
+    extent = frame_kernel(quadrature_rows)(np.ascontiguousarray(P), nodes, weights, X, Yw)
     if extent < 0.0:
         raise NumericalFault("contour has NaN or infinite coordinates")
     M = X @ Yw.T
