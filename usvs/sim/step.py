@@ -28,7 +28,7 @@ from usvs.sim.trace import FrameRecord
 from usvs.sim.world import joint_positions, probe_and_flange_poses
 from usvs.vision.feature_filter import FeatureFilter
 from usvs.vision.moments import polygon_moments
-from usvs.vision.servo import FeatureDriftEstimator, ServoOutput, saturate
+from usvs.vision.servo import FeatureDriftEstimator, ServoOutput, all_finite, saturate
 
 STATUSES = ("converged", "timeout", "target_lost", "error")
 """The run's status (docs/design.md run contract)."""
@@ -115,6 +115,7 @@ class ServoStep:
         self.timeout = Stop("timeout", f"not converged within {duration_s:g} s")
         self.score_interaction = score_interaction and exp.scores_interaction
         self.drift_estimator = FeatureDriftEstimator() if scene.servo.motion_compensation else None
+        self.uses_probe_twist = exp.model.uses_probe_twist or self.drift_estimator is not None
         tau = scene.servo.feature_filter.time_constant_s
         self.feature_filter = FeatureFilter(tau, self.image_dt, exp.feature_set.angles) if tau > 0 else None
         self.measured_error_norm = float("nan")
@@ -131,10 +132,14 @@ class ServoStep:
         wMs, wMe = probe_and_flange_poses(world)  # one mj_kinematics for both
         organ = exp.scene.organ
         wMo = organ.pose_at(world.data.time) if organ.motion is not None else self.wMo_static
-        wMs_estimate = exp.estimated_probe_pose(wMe)
         v_measured = measured_twist(self.wMs_previous, wMs, self.image_dt) if k > 0 else np.zeros(6)
-        v_robot = measured_twist(self.wMs_estimate_previous, wMs_estimate, self.image_dt) if k > 0 else np.zeros(6)
-        self.wMs_previous, self.wMs_estimate_previous = wMs, wMs_estimate
+        self.wMs_previous = wMs
+        v_robot = None  # the robot's own measure of the probe's motion: only for a model or a drift term that use it
+        if self.uses_probe_twist:
+            wMs_estimate = exp.estimated_probe_pose(wMe)
+            v_robot = (measured_twist(self.wMs_estimate_previous, wMs_estimate, self.image_dt) if k > 0
+                       else np.zeros(6))
+            self.wMs_estimate_previous = wMs_estimate
         nan = np.full(len(exp.s_star), np.nan)
         out, obs, stop = _Servoed(nan, nan, float("nan"), np.zeros(6), float("nan"), float("nan")), None, None
         try:
@@ -142,7 +147,7 @@ class ServoStep:
             out = self._servo(k, t, obs, v_robot, wMe)
         except _StopFrame as frame_stop:
             stop, out = frame_stop.stop, (frame_stop.servoed or out)._replace(twist=np.zeros(6))
-        seen = obs.contour if obs is not None and np.isfinite(obs.contour).all() else None
+        seen = obs.contour if obs is not None and all_finite(obs.contour) else None
         record = FrameRecord(
             index=k, t=t, wMs=wMs, wMo=wMo, q=joint_positions(world), contour=seen, s=out.s, error=out.error,
             error_norm=out.error_norm, twist=out.twist.copy(), measured_twist=v_measured, condition=out.condition,
@@ -168,8 +173,9 @@ class ServoStep:
         self.true_section = obs.true_section  # ground truth, for `final_errors` only
         return obs
 
-    def _servo(self, k: int, t: float, obs: Observation, v_measured: np.ndarray, wMe: np.ndarray) -> _Servoed:
-        """Features, error and, unless the run stops at this frame, L̂ and the twist."""
+    def _servo(self, k: int, t: float, obs: Observation, v_measured: np.ndarray | None, wMe: np.ndarray) -> _Servoed:
+        """Features, error and, unless the run stops at this frame, L̂ and the twist; v_measured: the robot's measure
+        of the probe's twist (6,) since the last image, None when neither the model nor a drift term reads it."""
         exp, fs = self.exp, self.exp.feature_set
         try:
             M = polygon_moments(obs.contour, fs.moment_order)
@@ -204,7 +210,7 @@ class ServoStep:
             if L_exact is not None:
                 interaction_error = relative_interaction_error(L_hat, L_exact, fs.scale)
         servoed = _Servoed(s, e, enorm, command.twist, command.condition, interaction_error)
-        if not np.all(np.isfinite(command.twist)):
+        if not all_finite(command.twist):
             raise _StopFrame("error", f"non-finite twist at frame {k}", servoed)
         return servoed
 

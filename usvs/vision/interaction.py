@@ -158,8 +158,8 @@ def paper_moment_interaction(M: np.ndarray, sMo: np.ndarray, axes) -> np.ndarray
         raise ValueError(f"the paper's interaction matrix needs moments up to order 4, got order {M.shape[0] - 1}")
     A, B = _paper_coefficients(sMo, axes)
     c = np.array([1.0, *A, *B])
-    # Eqs 7, 22, 23 for all six moments at once: L_m = W·(m ⊗ c) (see `_paper_operator`).
-    return (_paper_operator() @ np.outer(M[:5, :5], c).ravel()).reshape(6, 6)
+    # Eqs 7, 22, 23 for all six moments at once: L_m = W·(m ⊗ c) (see `_paper_operator`; m ⊗ c as np.outer has it).
+    return (_paper_operator() @ (M[:5, :5].reshape(25, 1) * c).reshape(325)).reshape(6, 6)
 
 
 def paper_interaction(M: np.ndarray, sMo: np.ndarray, axes) -> np.ndarray:

@@ -53,9 +53,12 @@ class InteractionModel(ABC):
     Class attributes:
         uses_true_normals: the observations must carry the true surface normals of the section (an oracle
             sensor); a model that uses them only to report its own error says so with `reports_error`.
+        uses_probe_twist: `interaction` reads its ``probe_twist`` (the probe's measured motion between images);
+            False: the loop may pass None and spare its computation.
     """
 
     uses_true_normals: ClassVar[bool] = False
+    uses_probe_twist: ClassVar[bool] = True
 
     def __init__(self, feature_set: FeatureSet) -> None:
         self.feature_set = feature_set
@@ -95,6 +98,8 @@ INTERACTION_MODELS: Registry[type[InteractionModel]] = Registry("interaction mod
 class PaperModel(InteractionModel):
     """The paper's model (eqs 7, 20–23) with the estimated pose and semi-axes (3,) m of the ellipsoid."""
 
+    uses_probe_twist = False
+
     def __init__(self, feature_set: FeatureSet, axes: np.ndarray) -> None:
         super().__init__(feature_set)
         self.axes = np.asarray(axes, float)
@@ -115,6 +120,7 @@ class ExactModel(InteractionModel):
     """The exact L: the boundary form with the observation's true surface normals."""
 
     uses_true_normals = True
+    uses_probe_twist = False
 
     def interaction(self, obs: Observation, M: np.ndarray, sMo_estimate: np.ndarray,
                     probe_twist: np.ndarray | None = None, dt: float | None = None) -> np.ndarray:

@@ -137,7 +137,7 @@ def saturate(twist: np.ndarray, max_linear: float, max_angular: float) -> tuple[
     return twist * k, k
 
 
-def _all_finite(a: np.ndarray) -> bool:
+def all_finite(a: np.ndarray) -> bool:
     """np.isfinite(a).all(), by the sum first: a finite sum proves every entry finite (NaN and inf propagate)."""
     return math.isfinite(a.sum()) or bool(np.isfinite(a).all())
 
@@ -163,9 +163,9 @@ def control_twist(L_hat: np.ndarray, error: np.ndarray, law: ServoLaw, *, drift:
     else:
         scale = np.asarray(scale, dtype=float)
         scale_column = scale[:, None]
-    if not (_all_finite(L_hat) and _all_finite(error)):
+    if not (all_finite(L_hat) and all_finite(error)):
         raise NumericalFault("interaction matrix or feature error is not finite")
-    if drift is not None and not _all_finite(np.asarray(drift, dtype=float)):
+    if drift is not None and not all_finite(np.asarray(drift, dtype=float)):
         raise NumericalFault("feature drift estimate is not finite")
     scaled_error = error / scale
     if isinstance(law.gain, AdaptiveGain):
