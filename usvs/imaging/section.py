@@ -32,7 +32,6 @@ import numpy as np
 import trimesh
 
 from usvs.imaging.compiled_section import END_SLOT, NON_MANIFOLD, START_SLOT, section_kernels
-from usvs.vision.moments import signed_area
 
 
 class SectionError(ValueError):
@@ -50,6 +49,8 @@ class Section:
     faces: (N,) index of that mesh face.
     area: signed area in m² (Green's theorem), > 0 for a counter-clockwise loop.
     n_loops: number of loops the plane cut in the mesh (this one included, holes counted).
+    bounds: (x_min, y_min, x_max, y_max) of the contour in metres, or None (then `leaves_field_of_view`
+        computes them).
     """
 
     contour: np.ndarray
@@ -57,6 +58,7 @@ class Section:
     faces: np.ndarray
     area: float
     n_loops: int
+    bounds: tuple[float, float, float, float] | None = None
 
 
 class MeshSlicer:
@@ -92,6 +94,7 @@ class MeshSlicer:
         self._visited = np.empty(n_faces, dtype=np.uint8)
         self._cut, self._code = np.empty(n_faces, dtype=np.intp), np.empty(n_faces, dtype=np.uint8)
         self._points = np.empty((n_faces, 3))
+        self._summary = np.empty(5)
 
     def loops(self, sMo: np.ndarray) -> list[Section]:
         """All loops of the section by the plane z = 0 of {s}, largest signed area first.
@@ -140,12 +143,13 @@ class MeshSlicer:
         """One loop's `Section` (`usvs.imaging.compiled_section.gather_loop`, compiled or not), order (n,) its
         segments in walking order."""
         n = len(order)
-        contour, faces = np.empty((n, 2)), np.empty(n, dtype=np.intp)
-        m = gather_loop(points, cut, order, contour, faces)
+        contour, faces, summary = np.empty((n, 2)), np.empty(n, dtype=np.intp), self._summary
+        m = gather_loop(points, cut, order, contour, faces, summary)
         if m < n:
             contour, faces = contour[:m].copy(), faces[:m].copy()
         normals = self.face_normals[faces] @ sMo[:3, :3].T
-        return Section(contour, normals, faces, signed_area(contour), n_loops)
+        area, *bounds = summary.tolist()
+        return Section(contour, normals, faces, area, n_loops, tuple(bounds))
 
 
 _SLICERS: dict[int, tuple[weakref.ref, tuple[int, int], MeshSlicer]] = {}
@@ -195,11 +199,14 @@ def leaves_field_of_view(section_or_contour: Section | np.ndarray | None, width_
     """
     if section_or_contour is None:
         return True
+    half = 0.5 * width_m
+    if isinstance(section_or_contour, Section) and section_or_contour.bounds is not None:
+        x_min, y_min, x_max, y_max = section_or_contour.bounds  # (a mesh section's contour: finite)
+        return x_min < -half or x_max > half or y_min < 0.0 or y_max > depth_m
     contour = section_or_contour.contour if isinstance(section_or_contour, Section) else section_or_contour
     contour = np.asarray(contour, dtype=float)
     if contour.size == 0:
         return True
-    half = 0.5 * width_m
     (x_min, y_min), (x_max, y_max) = contour.min(axis=0).tolist(), contour.max(axis=0).tolist()
     if math.isnan(x_min + y_min + x_max + y_max):  # a NaN coordinate hides the others' extremes: each point
         x, y = contour[:, 0], contour[:, 1]
