@@ -123,3 +123,16 @@ def test_six_feature_law_needs_its_scale(rng):
         control_twist(L, e, law)
     out = control_twist(L, e, law, scale=np.ones(6))
     np.testing.assert_allclose(L @ out.twist, -e, atol=1e-12)
+
+
+def test_damped_factors_in_floats_are_numpys():
+    """The damped inverse's factors σ/(σ² + μ), computed in plain floats, are numpy's array expression bit for bit."""
+    from usvs.vision.servo import _inverted_singular_values
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        sigma = np.sort(np.exp(rng.normal(0.0, 4.0, 5)))[::-1]
+        damping = float(10.0 ** rng.uniform(-12, -2))
+        inv, condition = _inverted_singular_values(sigma, "damped", damping)
+        np.testing.assert_array_equal(inv, sigma / (sigma**2 + damping * float(sigma[0]) ** 2))
+        assert condition == float(sigma[0]) / float(sigma[-1])

@@ -53,6 +53,10 @@ def internal_error(k: int, t: float, exc: BaseException) -> Stop:
     return Stop("error", f"internal error at frame {k} (t = {t:.3f} s): {type(exc).__name__}: {detail}")
 
 
+_NO_TWIST = np.zeros(6)
+_NO_TWIST.flags.writeable = False  # (shared by the frames that command none: read-only, the record takes a copy)
+
+
 class _Servoed(NamedTuple):
     s: np.ndarray
     error: np.ndarray
@@ -140,13 +144,12 @@ class ServoStep:
             v_robot = (measured_twist(self.wMs_estimate_previous, wMs_estimate, self.image_dt) if k > 0
                        else np.zeros(6))
             self.wMs_estimate_previous = wMs_estimate
-        nan = np.full(len(exp.s_star), np.nan)
-        out, obs, stop = _Servoed(nan, nan, float("nan"), np.zeros(6), float("nan"), float("nan")), None, None
+        obs = stop = None
         try:
             obs = self._observe(k, t, inverse(wMs) @ wMo)
             out = self._servo(k, t, obs, v_robot, wMe)
         except _StopFrame as frame_stop:
-            stop, out = frame_stop.stop, (frame_stop.servoed or out)._replace(twist=np.zeros(6))
+            stop, out = frame_stop.stop, (frame_stop.servoed or self._nothing_seen())._replace(twist=np.zeros(6))
         seen = obs.contour if obs is not None and all_finite(obs.contour) else None
         record = FrameRecord(
             index=k, t=t, wMs=wMs, wMo=wMo, q=joint_positions(world), contour=seen, s=out.s, error=out.error,
@@ -155,6 +158,11 @@ class ServoStep:
             loop_event=None if obs is None or k == 0 or obs.loop_event is TrackEvent.NONE else obs.loop_event.name,
         )
         return record, stop
+
+    def _nothing_seen(self) -> _Servoed:
+        """The frame's outputs when it stops before its features: NaN features and error, no twist."""
+        nan = np.full(len(self.exp.s_star), np.nan)
+        return _Servoed(nan, nan, float("nan"), _NO_TWIST, float("nan"), float("nan"))
 
     @property
     def convergence_time_s(self) -> float | None:
@@ -187,7 +195,7 @@ class ServoStep:
         e = fs.error(s, exp.s_star)
         enorm = fs.error_norm(e)
         self.measured_error_norm = enorm if s is s_measured else fs.error_norm(fs.error(s_measured, exp.s_star))
-        partial = _Servoed(s, e, enorm, np.zeros(6), float("nan"), float("nan"))
+        partial = _Servoed(s, e, enorm, _NO_TWIST, float("nan"), float("nan"))
         if jumped:
             self.convergence.reset()
         elif self.convergence.update(t, enorm):

@@ -110,10 +110,12 @@ def _svd(L: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _inverted_singular_values(sigma: np.ndarray, inverse: Inverse, damping: float) -> tuple[np.ndarray, float]:
     """(the factors that replace σ in L̂⁺ = V·diag(·)·Uᵀ, condition number σ_max/σ_min)."""
-    smax, smin = float(sigma[0]), float(sigma[-1])
+    values = sigma.tolist()
+    smax, smin = values[0], values[-1]
     condition = smax / smin if smin > 0 else float("inf")
-    if inverse == "damped":
-        inv = sigma / (sigma**2 + damping * smax**2)
+    if inverse == "damped":  # σ/(σ² + μ) in plain floats: numpy's sigma / (sigma**2 + μ) bit for bit
+        mu = damping * smax**2
+        inv = np.array([x / (x * x + mu) for x in values])
     elif inverse == "pinv":
         inv = np.where(sigma > 1e-12 * smax, 1.0 / np.where(sigma > 0, sigma, 1.0), 0.0)
     else:
@@ -163,7 +165,7 @@ def control_twist(L_hat: np.ndarray, error: np.ndarray, law: ServoLaw, *, drift:
     else:
         scale = np.asarray(scale, dtype=float)
         scale_column = scale[:, None]
-    if not (all_finite(L_hat) and all_finite(error)):
+    if not (math.isfinite(L_hat.sum() + error.sum()) or (all_finite(L_hat) and all_finite(error))):
         raise NumericalFault("interaction matrix or feature error is not finite")
     if drift is not None and not all_finite(np.asarray(drift, dtype=float)):
         raise NumericalFault("feature drift estimate is not finite")
