@@ -6,7 +6,7 @@ from conftest import PAPER_AXES, random_cut
 
 from usvs.analysis.accuracy import column_errors
 from usvs.analysis.cuts import exact_L
-from usvs.geometry import inverse
+from usvs.geometry import inverse, pose_from_rotvec
 from usvs.imaging.ellipsoid import (
     ellipse_polygon,
     exact_section,
@@ -209,3 +209,52 @@ def test_paper_model_is_the_boundary_form_with_its_two_approximations(rng):
         scale = np.abs(L_paper).max()
         np.testing.assert_allclose(boundary_moment_interaction(P, n_paper)[:, 2:5], L_paper, rtol=0, atol=1e-6 * scale)
         assert np.abs(boundary_moment_interaction(P, n)[:, 2:5] - L_paper).max() > 0.05 * scale
+
+
+def reference_coefficients(sMo, axes):
+    """`paper_coefficients` before its kernel (commit 818461d, verbatim): two lists of 6 Python floats."""
+    a1, a2, a3 = np.asarray(axes, dtype=float).tolist()
+    r = (a1 + a2 + a3) / 3.0
+    c1, c2, c3 = r / (a1 * a1), r / (a2 * a2), r / (a3 * a3)
+    (r00, r01, r02, t0), (r10, r11, r12, t1), (r20, r21, r22, t2), _ = np.asarray(sMo, dtype=float).tolist()
+    # Q = R·C·Rᵀ (symmetric): Q_kl = Σ_m c_m·R_km·R_lm; only rows 0, 1, 2 against columns 0, 1, 2 are needed.
+    q00 = c1 * r00 * r00 + c2 * r01 * r01 + c3 * r02 * r02
+    q01 = c1 * r00 * r10 + c2 * r01 * r11 + c3 * r02 * r12
+    q02 = c1 * r00 * r20 + c2 * r01 * r21 + c3 * r02 * r22
+    q11 = c1 * r10 * r10 + c2 * r11 * r11 + c3 * r12 * r12
+    q12 = c1 * r10 * r20 + c2 * r11 * r21 + c3 * r12 * r22
+    q22 = c1 * r20 * r20 + c2 * r21 * r21 + c3 * r22 * r22
+    # ñ = Q[:, 0]·x + Q[:, 1]·y + c with c = −Q·t
+    e0 = -(q00 * t0 + q01 * t1 + q02 * t2)
+    e1 = -(q01 * t0 + q11 * t1 + q12 * t2)
+    e2 = -(q02 * t0 + q12 * t1 + q22 * t2)
+
+    def product(p0: float, p1: float, ck: float) -> list[float]:
+        """Coefficients of −ñ_k·ñz in the monomials (x², xy, y², x, y, 1); ñ_k = p0·x + p1·y + ck."""
+        return [
+            -(p0 * q02),
+            -(p0 * q12 + p1 * q02),
+            -(p1 * q12),
+            -(p0 * e2 + ck * q02),
+            -(p1 * e2 + ck * q12),
+            -(ck * e2),
+        ]
+
+    return product(q00, q01, e0), product(q01, q11, e1)
+
+
+def test_coefficient_kernel_is_the_python_reference(rng):
+    """Eq 21's coefficients from the kernel, compiled and interpreted, are the Python-float reference's bit for
+    bit, at random poses and semi-axes."""
+    from usvs.sim import compiled
+    from usvs.vision.compiled_interaction import paper_coefficient_vector
+
+    for _ in range(50):
+        sMo = pose_from_rotvec(rng.normal(0.0, 0.05, 3), rng.normal(0.0, 1.5, 3))
+        axes = rng.uniform(0.005, 0.05, 3)
+        A, B = reference_coefficients(sMo, axes)
+        for kernel in (paper_coefficient_vector, compiled.jitted(paper_coefficient_vector)):
+            c = np.full(13, np.nan)
+            kernel(sMo, axes, c)
+            assert c.tolist() == [1.0, *A, *B]
+        np.testing.assert_array_equal(np.concatenate(paper_coefficients(sMo, axes)), A + B)

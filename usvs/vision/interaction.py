@@ -17,6 +17,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from usvs.vision.compiled_interaction import paper_coefficient_vector
+from usvs.vision.compiled_moments import frame_kernel
 from usvs.vision.features import MOMENT_INDICES, feature_jacobian
 from usvs.vision.moments import gauss_legendre_unit, polygon_moments
 
@@ -39,7 +41,8 @@ def inplane_columns(M: np.ndarray, i, j) -> np.ndarray:
 
 
 def paper_coefficients(sMo: np.ndarray, axes) -> tuple[np.ndarray, np.ndarray]:
-    """The coefficients A1..A6 and B1..B6 of eq 21 (each (6,)) from eqs 18–20.
+    """The coefficients A1..A6 and B1..B6 of eq 21 (each (6,)) from eqs 18–20
+    (`usvs.vision.compiled_interaction.paper_coefficient_vector`).
 
     ñ = sRo·C·sRoᵀ·(sP − sto) with C = r·diag(1/a1², 1/a2², 1/a3²), r = (a1 + a2 + a3)/3 and sP = (x, y, 0):
     ñx·ñz = −(A1x² + A2xy + A3y² + A4x + A5y + A6), ñy·ñz = −(B1x² + … + B6).
@@ -48,40 +51,15 @@ def paper_coefficients(sMo: np.ndarray, axes) -> tuple[np.ndarray, np.ndarray]:
         sMo: (4, 4) estimated pose of the organ frame in {s}.
         axes: (3,) estimated semi-axes (a1, a2, a3) in metres.
     """
-    A, B = _paper_coefficients(sMo, axes)
-    return np.array(A), np.array(B)
+    c = _coefficient_vector(sMo, axes)
+    return c[1:7].copy(), c[7:].copy()
 
 
-def _paper_coefficients(sMo: np.ndarray, axes) -> tuple[list[float], list[float]]:
-    """`paper_coefficients` as two lists of 6 plain floats (the per-frame path)."""
-    a1, a2, a3 = np.asarray(axes, dtype=float).tolist()
-    r = (a1 + a2 + a3) / 3.0
-    c1, c2, c3 = r / (a1 * a1), r / (a2 * a2), r / (a3 * a3)
-    (r00, r01, r02, t0), (r10, r11, r12, t1), (r20, r21, r22, t2), _ = np.asarray(sMo, dtype=float).tolist()
-    # Q = R·C·Rᵀ (symmetric): Q_kl = Σ_m c_m·R_km·R_lm; only rows 0, 1, 2 against columns 0, 1, 2 are needed.
-    q00 = c1 * r00 * r00 + c2 * r01 * r01 + c3 * r02 * r02
-    q01 = c1 * r00 * r10 + c2 * r01 * r11 + c3 * r02 * r12
-    q02 = c1 * r00 * r20 + c2 * r01 * r21 + c3 * r02 * r22
-    q11 = c1 * r10 * r10 + c2 * r11 * r11 + c3 * r12 * r12
-    q12 = c1 * r10 * r20 + c2 * r11 * r21 + c3 * r12 * r22
-    q22 = c1 * r20 * r20 + c2 * r21 * r21 + c3 * r22 * r22
-    # ñ = Q[:, 0]·x + Q[:, 1]·y + c with c = −Q·t
-    e0 = -(q00 * t0 + q01 * t1 + q02 * t2)
-    e1 = -(q01 * t0 + q11 * t1 + q12 * t2)
-    e2 = -(q02 * t0 + q12 * t1 + q22 * t2)
-
-    def product(p0: float, p1: float, ck: float) -> list[float]:
-        """Coefficients of −ñ_k·ñz in the monomials (x², xy, y², x, y, 1); ñ_k = p0·x + p1·y + ck."""
-        return [
-            -(p0 * q02),
-            -(p0 * q12 + p1 * q02),
-            -(p1 * q12),
-            -(p0 * e2 + ck * q02),
-            -(p1 * e2 + ck * q12),
-            -(ck * e2),
-        ]
-
-    return product(q00, q01, e0), product(q01, q11, e1)
+def _coefficient_vector(sMo: np.ndarray, axes) -> np.ndarray:
+    """(1, A1..A6, B1..B6) (13,) of eq 21 (`paper_coefficients`)."""
+    c = np.empty(13)
+    frame_kernel(paper_coefficient_vector)(np.asarray(sMo, dtype=float), np.asarray(axes, dtype=float), c)
+    return c
 
 
 def paper_f(M: np.ndarray, A: np.ndarray, B: np.ndarray, i, j):
@@ -156,8 +134,7 @@ def paper_moment_interaction(M: np.ndarray, sMo: np.ndarray, axes) -> np.ndarray
     """Rows L_mij (6, 6) of the moments in `MOMENT_INDICES` (eqs 7, 22, 23); M needs order ≥ 4."""
     if M.shape[0] < 5:
         raise ValueError(f"the paper's interaction matrix needs moments up to order 4, got order {M.shape[0] - 1}")
-    A, B = _paper_coefficients(sMo, axes)
-    c = np.array([1.0, *A, *B])
+    c = _coefficient_vector(sMo, axes)
     # Eqs 7, 22, 23 for all six moments at once: L_m = W·(m ⊗ c) (see `_paper_operator`; m ⊗ c as np.outer has it).
     return (_paper_operator() @ (M[:5, :5].reshape(25, 1) * c).reshape(325)).reshape(6, 6)
 

@@ -1,0 +1,46 @@
+"""The paper's coefficients of eq 21 (from eqs 18–20), one plain-Python kernel compiled by numba where it pays.
+
+`usvs.vision.interaction.paper_moment_interaction` needs them every image: as Python float arithmetic (with
+the conversions of the pose and the semi-axes) they cost ~3 µs, compiled well under 1 µs. The kernel follows
+`usvs.sim.compiled`'s pattern (``math`` only, no fast-math: the same floats bit for bit interpreted or compiled by
+`usvs.sim.compiled.jitted`); `usvs.vision.compiled_moments.frame_kernel` decides which one runs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def paper_coefficient_vector(sMo: np.ndarray, axes: np.ndarray, c: np.ndarray) -> None:
+    """c (13,) ← (1, A1..A6, B1..B6): the coefficients of eq 21 at the estimated organ pose sMo (4, 4) in {s}
+    and semi-axes (a1, a2, a3) (3,) m.
+
+    ñ = sRo·C·sRoᵀ·(sP − sto) with C = r·diag(1/a1², 1/a2², 1/a3²), r = (a1 + a2 + a3)/3 and sP = (x, y, 0):
+    ñx·ñz = −(A1x² + A2xy + A3y² + A4x + A5y + A6), ñy·ñz = −(B1x² + … + B6).
+    """
+    a1, a2, a3 = axes[0], axes[1], axes[2]
+    r = (a1 + a2 + a3) / 3.0
+    c1, c2, c3 = r / (a1 * a1), r / (a2 * a2), r / (a3 * a3)
+    r00, r01, r02, t0 = sMo[0, 0], sMo[0, 1], sMo[0, 2], sMo[0, 3]
+    r10, r11, r12, t1 = sMo[1, 0], sMo[1, 1], sMo[1, 2], sMo[1, 3]
+    r20, r21, r22, t2 = sMo[2, 0], sMo[2, 1], sMo[2, 2], sMo[2, 3]
+    # Q = R·C·Rᵀ (symmetric): Q_kl = Σ_m c_m·R_km·R_lm; only rows 0, 1, 2 against columns 0, 1, 2 are needed.
+    q00 = c1 * r00 * r00 + c2 * r01 * r01 + c3 * r02 * r02
+    q01 = c1 * r00 * r10 + c2 * r01 * r11 + c3 * r02 * r12
+    q02 = c1 * r00 * r20 + c2 * r01 * r21 + c3 * r02 * r22
+    q11 = c1 * r10 * r10 + c2 * r11 * r11 + c3 * r12 * r12
+    q12 = c1 * r10 * r20 + c2 * r11 * r21 + c3 * r12 * r22
+    q22 = c1 * r20 * r20 + c2 * r21 * r21 + c3 * r22 * r22
+    # ñ = Q[:, 0]·x + Q[:, 1]·y + e with e = −Q·t
+    e0 = -(q00 * t0 + q01 * t1 + q02 * t2)
+    e1 = -(q01 * t0 + q11 * t1 + q12 * t2)
+    e2 = -(q02 * t0 + q12 * t1 + q22 * t2)
+    c[0] = 1.0
+    # Coefficients of −ñ_k·ñz in the monomials (x², xy, y², x, y, 1), ñ_k = p0·x + p1·y + e_k: A for k = x, B for y.
+    for base, p0, p1, ek in ((1, q00, q01, e0), (7, q01, q11, e1)):
+        c[base] = -(p0 * q02)
+        c[base + 1] = -(p0 * q12 + p1 * q02)
+        c[base + 2] = -(p1 * q12)
+        c[base + 3] = -(p0 * e2 + ek * q02)
+        c[base + 4] = -(p1 * e2 + ek * q12)
+        c[base + 5] = -(ek * e2)
