@@ -55,11 +55,12 @@ def section_kernels() -> SectionKernels:
     """The `SectionKernels` for one more section: compiled (`usvs.sim.compiled.jitted`) once numba is loaded or
     after `PLAIN_CALLS` sections in the process, else interpreted, with `side_codes_vectorised` for `side_codes`
     (the same floats and integers either way: no fast-math)."""
+    if _compiled:
+        return _compiled[0]
     _sections[0] += 1
     if _sections[0] > PLAIN_CALLS or compiled.numba_loaded():
-        if not _compiled:
-            kernels = (side_codes, link_segments, segment_points, walk_loops, gather_loop)
-            _compiled.append(SectionKernels(*(compiled.jitted(k) for k in kernels)))
+        kernels = (side_codes, link_segments, segment_points, walk_loops, gather_loop)
+        _compiled.append(SectionKernels(*(compiled.jitted(k) for k in kernels)))
         return _compiled[0]
     return SectionKernels(side_codes_vectorised, link_segments, segment_points, walk_loops, gather_loop)
 

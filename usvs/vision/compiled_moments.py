@@ -24,15 +24,20 @@ PLAIN_CALLS = 8
 """Calls of each frame kernel in a process that run interpreted before it is compiled (unless numba is loaded)."""
 
 _calls: dict[Callable, int] = {}
+_compiled: dict[Callable, Callable] = {}
 
 
 def frame_kernel(kernel: Callable) -> Callable:
-    """A frame-path kernel (this module's, `usvs.vision.compiled_features`') for one more call: compiled
-    (`usvs.sim.compiled.jitted`) once numba is loaded or after `PLAIN_CALLS` calls of it in the process, else
-    itself, interpreted (the same floats)."""
+    """A frame-path kernel (this module's, `usvs.vision.compiled_features`', `usvs.vision.compiled_interaction`')
+    for one more call: compiled (`usvs.sim.compiled.jitted`) once numba is loaded or after `PLAIN_CALLS` calls of
+    it in the process, else itself, interpreted (the same floats)."""
+    fast = _compiled.get(kernel)
+    if fast is not None:
+        return fast
     calls = _calls[kernel] = _calls.get(kernel, 0) + 1
     if calls > PLAIN_CALLS or compiled.numba_loaded():
-        return compiled.jitted(kernel)
+        fast = _compiled[kernel] = compiled.jitted(kernel)
+        return fast
     return kernel
 
 
