@@ -8,8 +8,10 @@ tissue, kidney: `usvs.analysis.gallery.Entry.outline_px`, like a scene's ``imagi
 
     python benchmarks/segmentation.py [--cuts N] [--seed S] [--results DIR]
 
-Prints one row per organ (cuts, lost, centroid rms px, area rms / mean / worst %, lowest confidence) and writes
-segmentation.json. Goals (the imaging issue): centroid rms ≤ 0.5 px, area rms ≤ 3 %, worst area error ≤ 10 %.
+Prints one row per organ (cuts, lost, centroid rms px, area rms / mean / worst %, lowest confidence; then where
+the error comes from: the desired image's contour against the true section at the desired pose, px and %, and the
+same cuts segmented from their true loops, a diagnostic the servo never runs: centroid rms px, area rms %) and
+writes segmentation.json. Goals (the imaging issue): centroid rms ≤ 0.5 px, area rms ≤ 3 %, worst area error ≤ 10 %.
 """
 
 from __future__ import annotations
@@ -28,12 +30,14 @@ def main() -> None:
     args = parser.parse_args()
     rows = study(args.cuts, args.seed)
     print(f"{'organ':<13}{'image px':>11}{'pixel mm':>9}{'cuts':>6}{'lost':>6}{'centroid px':>12}{'area rms %':>11}"
-          f"{'mean %':>8}{'worst %':>8}{'conf min':>9}")
+          f"{'mean %':>8}{'worst %':>8}{'conf min':>9}{'desired px':>11}{'desired %':>10}{'truth px':>9}{'truth %':>8}")
     for r in rows:
         size = "x".join(map(str, r["image_px"]))
+        t = r["from_truth"]
         print(f"{r['organ']:<13}{size:>11}{r['pixel_mm']:>9.2f}{r['cuts']:>6}{r['lost']:>6}"
               f"{r['centroid_rms_px']:>12.2f}{r['area_rms_pct']:>11.2f}{r['area_mean_pct']:>8.2f}"
-              f"{r['area_worst_pct']:>8.2f}{r['confidence_min']:>9.2f}")
+              f"{r['area_worst_pct']:>8.2f}{r['confidence_min']:>9.2f}{r['desired_centroid_px']:>11.2f}"
+              f"{r['desired_area_pct']:>10.2f}{t['centroid_rms_px']:>9.2f}{t['area_rms_pct']:>8.2f}")
     print("wrote", write_results("segmentation", {"rows": rows, "cuts": args.cuts, "seed": args.seed}, args.results))
 
 

@@ -297,3 +297,27 @@ def test_sweep_feature_sets_and_models_give_paired_records_on_the_tiny_ct_organs
     row = cell_rate(records, "kidney", ("paper", "boundary"), Level(3.0, 4.0))
     assert row["trials"] == 1 and row["valid"] == 1
     assert len(domain_table(records, levels=[Level(3.0, 4.0)])) == 2 * len(CELLS)
+
+
+def test_segmentation_study_splits_the_error_by_its_source():
+    """The segmentation study's row reports the desired contour's own error against the true section at the
+    desired pose, and the diagnostic start from each cut's true loop: on the egg in water the edge model holds
+    that loop within a pixel and a few per cent, and a loop it was not started from scores as far off as it is."""
+    from usvs.analysis.gallery import entries
+    from usvs.analysis.segmentation_accuracy import from_true_contour, organ_accuracy
+    from usvs.imaging.bmode import render_bmode, tissue_speckle
+    from usvs.imaging.organs import build_organ_mesh
+    from usvs.imaging.section import section_loops
+
+    entry = next(e for e in entries() if e.name == "egg")
+    params = entry.bmode.resolved(entry.width_m, entry.depth_m)
+    mesh = build_organ_mesh(entry.organ)
+    loops = section_loops(mesh, entry.sMo)
+    image = render_bmode(loops, entry.sMo, params, tissue_speckle(params, 0), np.random.default_rng(0))
+    cut = from_true_contour(image, loops[0], params)
+    assert not cut.lost and cut.centroid_px < 1.0 and abs(cut.area_error) < 0.05
+    shifted = replace(loops[0], contour=loops[0].contour + [8 * params.pixel_size_m, 0.0])
+    assert from_true_contour(image, shifted, params).centroid_px > 3.0  # scored against the loop it is given
+    row = organ_accuracy(entry, 2, 0)
+    assert row["desired_centroid_px"] < 1.0 and abs(row["desired_area_pct"]) < 5.0
+    assert row["from_truth"]["lost"] == 0 and row["from_truth"]["centroid_rms_px"] < 1.5

@@ -12,6 +12,9 @@ quality check. Nothing of the true section reaches the contour.
 Scored against the true section's largest outer loop (ground truth, for the score only): centroid error in
 pixels, relative area error in per cent; a cut whose section leaves the image with a margin, or is cut in several
 outer loops, is redrawn. A lost image (the segmentation refuses it) counts as lost, not in the errors.
+Two more figures split that error by where it comes from: the desired image's contour against the true section at
+the desired pose (every cut inherits it), and, a diagnostic the servo never runs, each cut segmented from its true
+loop itself (`from_true_contour`: the edge model's own accuracy, apart from where the snake starts).
 """
 
 from __future__ import annotations
@@ -81,28 +84,60 @@ def score(image: np.ndarray, truth: Section, params: BmodeParams, prior: np.ndar
     return Cut(c, signed_area(result.contour) / signed_area(truth.contour) - 1.0, result.quality.confidence, False)
 
 
+def from_true_contour(image: np.ndarray, truth: Section, params: BmodeParams) -> Cut:
+    """A diagnostic, not what the servo does: the segmentation of one image started from its true loop itself (the
+    snake's `SegmentParams.iterations` rounds, no alignment), against that loop: the edge model's own accuracy, apart
+    from where the snake starts."""
+    try:
+        result = segment(image, params, initial_xy=truth.contour)
+        check_quality(result.quality, SegmentParams())
+    except SegmentationLost:
+        return Cut(float("nan"), float("nan"), 0.0, True)
+    c = float(np.hypot(*(centroid(result.contour) - centroid(truth.contour)))) / params.pixel_size_m
+    return Cut(c, signed_area(result.contour) / signed_area(truth.contour) - 1.0, result.quality.confidence, False)
+
+
+def _errors(cuts: list[Cut]) -> dict:
+    """cuts, lost, centroid rms (px), area rms / mean / worst (%), lowest confidence, over the cuts not lost."""
+    kept = [c for c in cuts if not c.lost]
+    out = {"cuts": len(cuts), "lost": len(cuts) - len(kept)}
+    if not kept:
+        return out | dict.fromkeys(("centroid_rms_px", "area_rms_pct", "area_mean_pct", "area_worst_pct",
+                                    "confidence_min"), float("nan"))
+    cen = np.array([c.centroid_px for c in kept])
+    area = np.array([c.area_error for c in kept]) * 100.0
+    return out | {"centroid_rms_px": float(np.sqrt(np.mean(cen**2))), "area_rms_pct": float(np.sqrt(np.mean(area**2))),
+                  "area_mean_pct": float(np.mean(area)), "area_worst_pct": float(np.max(np.abs(area))),
+                  "confidence_min": float(min(c.confidence for c in kept))}
+
+
+def _desired_error(entry: Entry, mesh, prior: np.ndarray, params: BmodeParams) -> dict:
+    """The desired image's contour `prior` (N, 2) m against the true loop at the desired pose: centroid error (px),
+    area error (%): what every cut started from it inherits."""
+    truth = next(loop for loop in section_loops(mesh, entry.sMo) if loop.area > 0)
+    c = float(np.hypot(*(centroid(prior) - centroid(truth.contour)))) / params.pixel_size_m
+    area = 100.0 * (signed_area(prior) / signed_area(truth.contour) - 1.0)
+    return {"desired_centroid_px": c, "desired_area_pct": area}
+
+
 def organ_accuracy(entry: Entry, n: int, seed: int, shift_m: float = 0.003, tilt_deg: float = 5.0) -> dict:
-    """The study's row for one organ: cuts, lost, centroid rms (px), area rms / mean / worst (%)."""
+    """The study's row for one organ: cuts, lost, centroid rms (px), area rms / mean / worst (%), lowest confidence
+    (each cut started from the desired image's contour, as the servo does); the desired contour's own error
+    (``desired_*``); and, as a diagnostic, the same cuts started from their true loops (``from_truth``)."""
     params = entry.bmode.resolved(entry.width_m, entry.depth_m)
     mesh = build_organ_mesh(entry.organ)
     field = tissue_speckle(params, seed)
     rng = np.random.default_rng(seed)
     prior = desired_contour(entry, mesh, params, field, rng)
-    cuts = [score(render_bmode(loops, sMo, params, field, rng), loops[0], params, prior)
-            for sMo, loops in random_cuts(entry, mesh, params, n, rng, shift_m, tilt_deg)]
-    kept = [c for c in cuts if not c.lost]
-    cen = np.array([c.centroid_px for c in kept])
-    area = np.array([c.area_error for c in kept]) * 100.0
-    nan = float("nan")
-    return {
-        "organ": entry.name, "image_px": list(params.shape), "pixel_mm": params.pixel_size_m * 1e3,
-        "cuts": len(cuts), "lost": len(cuts) - len(kept),
-        "centroid_rms_px": float(np.sqrt(np.mean(cen**2))) if len(kept) else nan,
-        "area_rms_pct": float(np.sqrt(np.mean(area**2))) if len(kept) else nan,
-        "area_mean_pct": float(np.mean(area)) if len(kept) else nan,
-        "area_worst_pct": float(np.max(np.abs(area))) if len(kept) else nan,
-        "confidence_min": float(min(c.confidence for c in kept)) if kept else nan,
-    }
+    cuts, from_truth = [], []
+    for sMo, loops in random_cuts(entry, mesh, params, n, rng, shift_m, tilt_deg):
+        image = render_bmode(loops, sMo, params, field, rng)
+        cuts.append(score(image, loops[0], params, prior))
+        from_truth.append(from_true_contour(image, loops[0], params))
+    truth_row = _errors(from_truth)
+    return {"organ": entry.name, "image_px": list(params.shape), "pixel_mm": params.pixel_size_m * 1e3,
+            **_errors(cuts), **_desired_error(entry, mesh, prior, params),
+            "from_truth": {k: truth_row[k] for k in ("lost", "centroid_rms_px", "area_rms_pct", "area_mean_pct")}}
 
 
 def study(n: int = 20, seed: int = 0, organs: tuple[str, ...] = ORGANS) -> list[dict]:
