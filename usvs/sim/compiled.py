@@ -18,6 +18,7 @@ Layouts: vectors (6,) float64, matrices (6, 6) C-ordered, rows (v, ω) for twist
 from __future__ import annotations
 
 import math
+import types
 from collections.abc import Callable
 
 import numpy as np
@@ -28,17 +29,39 @@ _DAMPING = 1e-12
 """mink.solve_ik's default global damping, added to the QP's diagonal."""
 
 _JITTED: dict[Callable, Callable] = {}
+_CALLABLE_FROM_KERNELS: set[Callable] = set()
+
+
+def callable_from_kernels(kernel: Callable) -> Callable:
+    """Mark `kernel` (a plain function of this module) as called by other kernels: `jitted` compiles it first and
+    hands its compiled version to the callers (numba compiles a call to a compiled function only). Kernels call
+    each other only within this file: numba's cache of a caller does not notice a change in another file."""
+    _CALLABLE_FROM_KERNELS.add(kernel)
+    return kernel
 
 
 def jitted(kernel: Callable) -> Callable:
     """`kernel` (one of this module's functions) compiled by ``numba.njit(cache=True)``: compiled, or loaded from
-    numba's cache, on the first call with a new argument type; numba is imported on the first use."""
+    numba's cache, on the first call with a new argument type; numba is imported on the first use. The kernels it
+    calls (`callable_from_kernels`) are compiled with it."""
     compiled = _JITTED.get(kernel)
     if compiled is None:
         import numba  # (here: importing numba costs ~0.3 s, only the loop needs it)
 
-        compiled = _JITTED[kernel] = numba.njit(cache=True)(kernel)
+        compiled = _JITTED[kernel] = numba.njit(cache=True)(_calling_compiled(kernel))
     return compiled
+
+
+def _calling_compiled(kernel: Callable) -> Callable:
+    """`kernel`, or when it calls other kernels a twin of it (same code, same file and line for numba's cache)
+    whose global names of those kernels are bound to their `jitted` versions."""
+    code, names = kernel.__code__, kernel.__globals__
+    callees = {name: jitted(names[name]) for name in code.co_names if names.get(name) in _CALLABLE_FROM_KERNELS}
+    if not callees:
+        return kernel
+    twin = types.FunctionType(code, {**names, **callees}, kernel.__name__, kernel.__defaults__, kernel.__closure__)
+    twin.__qualname__, twin.__module__, twin.__doc__ = kernel.__qualname__, kernel.__module__, kernel.__doc__
+    return twin
 
 
 def numba_loaded() -> bool:
@@ -51,6 +74,7 @@ def compiled_if_loaded(kernel: Callable) -> Callable:
     return jitted(kernel) if numba_loaded() else kernel
 
 
+@callable_from_kernels
 def body_jacobian(world_jacobian: np.ndarray, xmat: np.ndarray, out: np.ndarray) -> None:
     """out (6, 6) ← the frame's body Jacobian: both row blocks of MuJoCo's jacobian (6, nv=6; rows linear, angular,
     world-aligned, as ``mj_jacSite`` gives them) rotated into the frame, Rᵀ·J_v and Rᵀ·J_ω, with R = xmat (9,)
@@ -62,6 +86,7 @@ def body_jacobian(world_jacobian: np.ndarray, xmat: np.ndarray, out: np.ndarray)
                                      + xmat[6 + i] * world_jacobian[block + 2, j])
 
 
+@callable_from_kernels
 def qp_terms(q: np.ndarray, jacobian: np.ndarray, jlog: np.ndarray, error: np.ndarray, frame_cost: np.ndarray,
              frame_gain: float, frame_lm: float, posture_cost: np.ndarray, posture_target: np.ndarray,
              posture_gain: float, posture_lm: float, limit_gain: float, box: np.ndarray, H: np.ndarray,
@@ -124,6 +149,27 @@ def qp_terms(q: np.ndarray, jacobian: np.ndarray, jlog: np.ndarray, error: np.nd
     return QP_NEEDS_SOLVER if feasible else QP_INFEASIBLE
 
 
+@callable_from_kernels
+def cholesky_factor(A: np.ndarray, shift: float, L: np.ndarray) -> bool:
+    """L (6, 6) lower triangle ← the Cholesky factor of A − shift·I, A (6, 6) symmetric (its lower triangle and
+    diagonal read; L may be A: in place). True when A − shift·I is positive definite (every pivot > 0), else
+    False (L then partly written)."""
+    for j in range(6):
+        s = A[j, j] - shift
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
+        L[j, j] = math.sqrt(s)
+        for i in range(j + 1, 6):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    return True
+
+
+@callable_from_kernels
 def unconstrained_if_feasible(H: np.ndarray, vectors: np.ndarray, jacobian: np.ndarray, directions: np.ndarray,
                               linear_bound: float, angular_bound: float, x: np.ndarray) -> bool:
     """x (6,) ← −H⁻¹c by Cholesky, and whether it solves the QP of `qp_terms`: True when H (6, 6) is positive
@@ -133,18 +179,8 @@ def unconstrained_if_feasible(H: np.ndarray, vectors: np.ndarray, jacobian: np.n
     positive definite, the unconstrained minimiser is then the constrained one; False: a limit would be violated
     (or H is not positive definite), the QP needs its solver."""
     L = np.empty((6, 6))
-    for j in range(6):
-        s = H[j, j]
-        for k in range(j):
-            s -= L[j, k] * L[j, k]
-        if not s > 0.0:
-            return False
-        L[j, j] = math.sqrt(s)
-        for i in range(j + 1, 6):
-            s = H[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            L[i, j] = s / L[j, j]
+    if not cholesky_factor(H, 0.0, L):  # (H[j, j] − 0.0 is H[j, j], bit for bit)
+        return False
     for i in range(6):  # L·y = −c, then Lᵀ·x = y
         s = -vectors[0, i]
         for k in range(i):
@@ -213,6 +249,7 @@ def condition_number(jacobian: np.ndarray) -> float:
     return math.sqrt(largest) / math.sqrt(smallest) if smallest > 0.0 else math.inf
 
 
+@callable_from_kernels
 def condition_surely_at_most(jacobian: np.ndarray, bound: float) -> bool:
     """A cheap sufficient test of κ(jacobian) ≤ bound for a (6, 6) matrix (`condition_number`'s κ, the singularity
     guard's first test): True only when the Gram matrix G = JᵀJ has λ_max(G) ≤ r (r its largest absolute row sum,
@@ -233,22 +270,10 @@ def condition_surely_at_most(jacobian: np.ndarray, bound: float) -> bool:
         r = max(r, row)
     if not (math.isfinite(r) and r > 0.0):
         return False
-    shift = r / (bound * bound)
-    for j in range(6):  # Cholesky of G − shift·I, in place in the lower triangle
-        s = G[j, j] - shift
-        for k in range(j):
-            s -= G[j, k] * G[j, k]
-        if not s > 0.0:
-            return False
-        G[j, j] = math.sqrt(s)
-        for i in range(j + 1, 6):
-            s = G[i, j]
-            for k in range(j):
-                s -= G[i, k] * G[j, k]
-            G[i, j] = s / G[j, j]
-    return True
+    return cholesky_factor(G, r / (bound * bound), G)
 
 
+@callable_from_kernels
 def joint_targets(q_target: np.ndarray, qdot_target: np.ndarray, servo_lag: np.ndarray, last_ctrl: np.ndarray,
                   max_step: np.ndarray, ctrl: np.ndarray) -> None:
     """ctrl (6,) rad ← the position actuators' targets (`usvs.sim.robot.send_joint_targets`): q_target (6,) rad
@@ -258,6 +283,235 @@ def joint_targets(q_target: np.ndarray, qdot_target: np.ndarray, servo_lag: np.n
     for i in range(6):
         value = q_target[i] + servo_lag[i] * qdot_target[i]
         ctrl[i] = min(max(value, last_ctrl[i] - max_step[i]), last_ctrl[i] + max_step[i])
+
+
+# ---------------------------------------------------------------------- poses and mink's Lie operations
+# Ports of mink's C Lie operations (mink/lie/_lie_ops_c.c: the same operations in the same order, no FMA) and of
+# MuJoCo's mju_mat2Quat, so that the tick's frame task error is mink's, bit for bit (tests/test_compiled.py checks
+# them against mink and MuJoCo). Poses are mink's wxyz_xyz vectors (7,): unit quaternion (w, x, y, z), position;
+# tangents (6,) are (v, ω); 3 × 3 matrices are (9,) row-major.
+
+_LIE_EPS = 1e-10
+"""mink's small-angle threshold (``EPS`` of its Lie operations)."""
+_MJ_MINVAL = 1e-15
+"""MuJoCo's ``mjMINVAL`` (``mju_normalize4``)."""
+
+
+@callable_from_kernels
+def pose_wxyz_xyz(T: np.ndarray, out: np.ndarray) -> None:
+    """out (7,) ← the pose T (4, 4) as wxyz_xyz (``usvs.sim.robot._wxyz_xyz``), by MuJoCo's ``mju_mat2Quat``: the
+    largest of w, x, y, z first, then ``mju_normalize4`` (scaled by 1/‖q‖, the norm summed pairwise, unless it is
+    within 1e-15 of 1)."""
+    m0, m1, m2, m3, m4, m5, m6, m7, m8 = T[0, 0], T[0, 1], T[0, 2], T[1, 0], T[1, 1], T[1, 2], T[2, 0], T[2, 1], T[2, 2]
+    if m0 + m4 + m8 > 0.0:
+        w = 0.5 * math.sqrt(1.0 + m0 + m4 + m8)
+        x, y, z = 0.25 * (m7 - m5) / w, 0.25 * (m2 - m6) / w, 0.25 * (m3 - m1) / w
+    elif m0 > m4 and m0 > m8:
+        x = 0.5 * math.sqrt(1.0 + m0 - m4 - m8)
+        w, y, z = 0.25 * (m7 - m5) / x, 0.25 * (m1 + m3) / x, 0.25 * (m2 + m6) / x
+    elif m4 > m8:
+        y = 0.5 * math.sqrt(1.0 - m0 + m4 - m8)
+        w, x, z = 0.25 * (m2 - m6) / y, 0.25 * (m1 + m3) / y, 0.25 * (m5 + m7) / y
+    else:
+        z = 0.5 * math.sqrt(1.0 - m0 - m4 + m8)
+        w, x, y = 0.25 * (m3 - m1) / z, 0.25 * (m2 + m6) / z, 0.25 * (m5 + m7) / z
+    norm = math.sqrt((w * w + x * x) + (y * y + z * z))
+    if norm < _MJ_MINVAL:
+        w, x, y, z = 1.0, 0.0, 0.0, 0.0
+    elif abs(norm - 1.0) > _MJ_MINVAL:
+        inv = 1.0 / norm
+        w, x, y, z = w * inv, x * inv, y * inv, z * inv
+    out[0], out[1], out[2], out[3] = w, x, y, z
+    out[4], out[5], out[6] = T[0, 3], T[1, 3], T[2, 3]
+
+
+@callable_from_kernels
+def frame_wxyz_xyz(xmat: np.ndarray, xpos: np.ndarray, out: np.ndarray) -> None:
+    """out (7,) ← the frame of MuJoCo's xmat (9,) and xpos (3,) as wxyz_xyz, mink's ``xmat_xpos_to_wxyz_xyz``
+    (Shepperd's method, then scaled by 1/‖q‖)."""
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = xmat[0], xmat[1], xmat[2], xmat[3], xmat[4], xmat[5], xmat[6], xmat[7], xmat[8]
+    trace = r0 + r4 + r8
+    if trace > 0.0:
+        s = math.sqrt(trace + 1.0) * 2.0
+        w, x, y, z = 0.25 * s, (r7 - r5) / s, (r2 - r6) / s, (r3 - r1) / s
+    elif r0 > r4 and r0 > r8:
+        s = math.sqrt(1.0 + r0 - r4 - r8) * 2.0
+        w, x, y, z = (r7 - r5) / s, 0.25 * s, (r1 + r3) / s, (r2 + r6) / s
+    elif r4 > r8:
+        s = math.sqrt(1.0 + r4 - r0 - r8) * 2.0
+        w, x, y, z = (r2 - r6) / s, (r1 + r3) / s, 0.25 * s, (r5 + r7) / s
+    else:
+        s = math.sqrt(1.0 + r8 - r0 - r4) * 2.0
+        w, x, y, z = (r3 - r1) / s, (r2 + r6) / s, (r5 + r7) / s, 0.25 * s
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    if norm > 0.0:
+        inv = 1.0 / norm
+        w, x, y, z = w * inv, x * inv, y * inv, z * inv
+    out[0], out[1], out[2], out[3] = w, x, y, z
+    out[4], out[5], out[6] = xpos[0], xpos[1], xpos[2]
+
+
+@callable_from_kernels
+def quat_rotate(q: np.ndarray, v0: float, v1: float, v2: float) -> tuple[float, float, float]:
+    """The vector (v0, v1, v2) rotated by the unit quaternion q (4+,) (w, x, y, z): v + w·t + u × t, t = 2 u × v."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    tx, ty, tz = 2.0 * (y * v2 - z * v1), 2.0 * (z * v0 - x * v2), 2.0 * (x * v1 - y * v0)
+    return v0 + w * tx + (y * tz - z * ty), v1 + w * ty + (z * tx - x * tz), v2 + w * tz + (x * ty - y * tx)
+
+
+@callable_from_kernels
+def se3_inverse_multiply(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """out (7,) ← a⁻¹·b for poses a, b (7,) (mink's ``se3_inverse_multiply``)."""
+    inv = np.empty(4)
+    inv[0], inv[1], inv[2], inv[3] = a[0], -a[1], -a[2], -a[3]
+    tx, ty, tz = quat_rotate(inv, -a[4], -a[5], -a[6])
+    out[0] = inv[0] * b[0] - inv[1] * b[1] - inv[2] * b[2] - inv[3] * b[3]
+    out[1] = inv[0] * b[1] + inv[1] * b[0] + inv[2] * b[3] - inv[3] * b[2]
+    out[2] = inv[0] * b[2] - inv[1] * b[3] + inv[2] * b[0] + inv[3] * b[1]
+    out[3] = inv[0] * b[3] + inv[1] * b[2] - inv[2] * b[1] + inv[3] * b[0]
+    rx, ry, rz = quat_rotate(inv, b[4], b[5], b[6])
+    out[4], out[5], out[6] = rx + tx, ry + ty, rz + tz
+
+
+@callable_from_kernels
+def mat33_mul(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
+    """C (9,) ← A·B, 3 × 3 row-major (9,) (mink's ``mat33_mul``)."""
+    for i in range(3):
+        for j in range(3):
+            C[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j] + A[3 * i + 2] * B[6 + j]
+
+
+@callable_from_kernels
+def skew(v0: float, v1: float, v2: float, out: np.ndarray) -> None:
+    """out (9,) ← the skew matrix [v]×, row-major."""
+    out[0], out[1], out[2] = 0.0, -v2, v1
+    out[3], out[4], out[5] = v2, 0.0, -v0
+    out[6], out[7], out[8] = -v1, v0, 0.0
+
+
+@callable_from_kernels
+def se3_log(T: np.ndarray, out: np.ndarray) -> None:
+    """out (6,) ← log(T) = (V⁻¹·t, ω) of the pose T (7,) (mink's ``se3_log``: ω by ``so3_log``, w ≥ 0)."""
+    sign = -1.0 if T[0] < 0.0 else 1.0
+    w, ux, uy, uz = sign * T[0], sign * T[1], sign * T[2], sign * T[3]
+    norm = math.sqrt(ux * ux + uy * uy + uz * uz)
+    if norm > 0.0:
+        inv = 1.0 / norm
+        ux, uy, uz = ux * inv, uy * inv, uz * inv
+    wx = wy = wz = 0.0
+    if not norm < _LIE_EPS:
+        angle = 2.0 * math.atan2(norm, w)
+        wx, wy, wz = angle * ux, angle * uy, angle * uz
+    theta = math.sqrt(wx * wx + wy * wy + wz * wz)
+    t2 = theta * theta
+    skw, skw2 = np.empty(9), np.empty(9)
+    skew(wx, wy, wz, skw)
+    mat33_mul(skw, skw, skw2)
+    small = t2 < _LIE_EPS
+    half = 0.5 * theta
+    coeff = 0.0 if small else (1.0 - 0.5 * theta * math.cos(half) / math.sin(half)) / t2
+    vinv = np.empty(9)  # V⁻¹ = I − ½[ω]× + coeff·[ω]×², coeff → 1/12 for small angles
+    for i in range(9):
+        vinv[i] = -0.5 * skw[i] + (skw2[i] / 12.0 if small else coeff * skw2[i])
+    vinv[0] += 1.0
+    vinv[4] += 1.0
+    vinv[8] += 1.0
+    for i in range(3):
+        out[i] = vinv[3 * i] * T[4] + vinv[3 * i + 1] * T[5] + vinv[3 * i + 2] * T[6]
+    out[3], out[4], out[5] = wx, wy, wz
+
+
+@callable_from_kernels
+def se3_rminus(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """out (6,) ← log(b⁻¹·a) for poses a, b (7,) (mink's ``se3_rminus(a, b)``, the frame task's error)."""
+    relative = np.empty(7)
+    se3_inverse_multiply(b, a, relative)
+    se3_log(relative, out)
+
+
+@callable_from_kernels
+def so3_ljacinv(w0: float, w1: float, w2: float, out: np.ndarray) -> None:
+    """out (9,) ← the inverse left Jacobian of SO(3) at ω = (w0, w1, w2) (mink's ``so3_ljacinv``)."""
+    omega = np.empty(3)
+    omega[0], omega[1], omega[2] = w0, w1, w2
+    theta = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    t2 = theta * theta
+    if theta < _LIE_EPS:
+        beta = (1.0 / 12.0) * (1.0 + t2 / 60.0 * (1.0 + t2 / 42.0 * (1.0 + t2 / 40.0)))
+    else:
+        beta = (1.0 / t2) * (1.0 - (theta * math.sin(theta) / (2.0 * (1.0 - math.cos(theta)))))
+    inner = w0 * w0 + w1 * w1 + w2 * w2
+    for i in range(3):
+        for j in range(3):
+            out[3 * i + j] = beta * (omega[i] * omega[j] - (inner if i == j else 0.0))
+    a0, a1, a2 = -0.5 * w0, -0.5 * w1, -0.5 * w2
+    out[1] += -a2
+    out[2] += a1
+    out[3] += a2
+    out[5] += -a0
+    out[6] += -a1
+    out[7] += a0
+    out[0] += 1.0
+    out[4] += 1.0
+    out[8] += 1.0
+
+
+@callable_from_kernels
+def se3_q_block(c: np.ndarray, Q: np.ndarray) -> None:
+    """Q (9,) ← the coupling block of SE(3)'s left Jacobian at the tangent c (6,) (v, ω) (mink's ``_getQ``, Sola et
+    al. eq 180): A·V + B·(WV + VW + WVW) − C·(VWW − (VWW)ᵀ − 3·WVW) + D·(WVWW + WWVW), V = [v]×, W = [ω]×."""
+    theta = math.sqrt(c[3] * c[3] + c[4] * c[4] + c[5] * c[5])
+    t2 = theta * theta
+    if t2 < _LIE_EPS:
+        B, C, D = (1.0 / 6.0) + (1.0 / 120.0) * t2, -(1.0 / 24.0) + (1.0 / 720.0) * t2, -(1.0 / 60.0)
+    else:
+        t4, st, ct = t2 * t2, math.sin(theta), math.cos(theta)
+        B = (theta - st) / (t2 * theta)
+        C = (1.0 - 0.5 * t2 - ct) / t4
+        D = (2.0 * theta - 3.0 * st + theta * ct) / (2.0 * t4 * theta)
+    products = np.empty((8, 9))
+    V, W, VW, WV, WVW, VWW, WVWW, WWVW = products[0], products[1], products[2], products[3], products[4], \
+        products[5], products[6], products[7]
+    skew(c[0], c[1], c[2], V)
+    skew(c[3], c[4], c[5], W)
+    mat33_mul(V, W, VW)
+    for i in range(3):
+        for j in range(3):
+            WV[3 * i + j] = VW[3 * j + i]  # (VW)ᵀ = WV for skew matrices
+    mat33_mul(WV, W, WVW)
+    mat33_mul(VW, W, VWW)
+    mat33_mul(WVW, W, WVWW)
+    mat33_mul(W, WVW, WWVW)
+    for i in range(3):
+        for j in range(3):
+            k = 3 * i + j
+            Q[k] = (0.5 * V[k] + B * (WV[k] + VW[k] + WVW[k]) - C * (VWW[k] - VWW[3 * j + i] - 3.0 * WVW[k])
+                    + D * (WVWW[k] + WWVW[k]))
+
+
+@callable_from_kernels
+def se3_jlog(T: np.ndarray, jlog: np.ndarray) -> None:
+    """jlog (6, 6) ← the right Jacobian inverse of SE(3) at log(T) for the pose T (7,) (mink's ``se3_jlog``: the
+    identity for rotations below √1e-10 rad, else [[J⁻¹, −J⁻¹·Q·J⁻¹], [0, J⁻¹]] with J⁻¹ = ljacinv(−ω), Q at −log)."""
+    tangent = np.empty(6)
+    se3_log(T, tangent)
+    for i in range(6):
+        tangent[i] = -tangent[i]
+        for j in range(6):
+            jlog[i, j] = 0.0
+    if tangent[3] * tangent[3] + tangent[4] * tangent[4] + tangent[5] * tangent[5] < _LIE_EPS:
+        for i in range(6):
+            jlog[i, i] = 1.0
+        return
+    Q, lji, QJ, JQJ = np.empty(9), np.empty(9), np.empty(9), np.empty(9)
+    se3_q_block(tangent, Q)
+    so3_ljacinv(tangent[3], tangent[4], tangent[5], lji)
+    mat33_mul(Q, lji, QJ)
+    mat33_mul(lji, QJ, JQJ)
+    for i in range(3):
+        for j in range(3):
+            jlog[i, j] = jlog[i + 3, j + 3] = lji[3 * i + j]
+            jlog[i, j + 3] = -JQJ[3 * i + j]
 
 
 STATE_OK, STATE_WARNING, STATE_NON_FINITE, STATE_JOINT_RANGE, STATE_JOINT_SPEED, STATE_PROBE_SPEED = range(6)
@@ -301,6 +555,78 @@ def check_state(warnings: np.ndarray, warnings_before: np.ndarray, qpos: np.ndar
     if linear_sq > limits[3, 0] or angular_sq > limits[3, 1]:
         return STATE_PROBE_SPEED
     return STATE_OK
+
+
+# ---------------------------------------------------------------------- the control tick, fused
+def probe_jacobian_surely_conditioned(world_jacobian: np.ndarray, xmat: np.ndarray, jacobian: np.ndarray,
+                                      bound: float) -> bool:
+    """jacobian (6, 6) ← the probe's body Jacobian (`body_jacobian` of MuJoCo's world_jacobian (6, 6) and the
+    site's xmat (9,)); returns `condition_surely_at_most` (jacobian, bound): the singularity guard's quick test."""
+    body_jacobian(world_jacobian, xmat, jacobian)
+    return condition_surely_at_most(jacobian, bound)
+
+
+TICK_DONE, TICK_LEAD_UNDECIDED, TICK_NEEDS_SOLVER, TICK_NON_FINITE = range(4)
+"""`tick_step`'s answers: the tick is done, or (nothing written) the target cap must look closer, the QP needs
+daqp (a bound is active, or it is infeasible), the joint target is not finite."""
+
+
+def tick_step(target_pose: np.ndarray, xmat: np.ndarray, xpos: np.ndarray, jacobian: np.ndarray, q: np.ndarray,
+              last_step: np.ndarray, rows: np.ndarray, settings: np.ndarray, box: np.ndarray,
+              directions: np.ndarray, last_ctrl: np.ndarray, out: np.ndarray, data_ctrl: np.ndarray,
+              actuator_ids: np.ndarray) -> int:
+    """One control tick's IK step and actuator targets on its fast path (`usvs.sim.robot.TwistTracker.tick`).
+
+    target_pose (4, 4): the target probe pose in the world ({s} after the held twist); xmat (9,), xpos (3,) m:
+    the probe site at q (6,) rad in the IK's MjData; jacobian (6, 6): its body Jacobian (rows v, ω). The frame
+    task's target and frame (`pose_wxyz_xyz`, `frame_wxyz_xyz`), its error e = log(frame⁻¹·target) and
+    jlog(target⁻¹·frame) by mink's Lie operations; the target cap's quick look (‖e_v‖ ≤ settings[6] m and
+    ‖e_ω‖ ≤ settings[7] rad, else `TICK_LEAD_UNDECIDED`); the QP (`qp_terms`, box (5, 6) with its rows 3, 4 set
+    to last_step (6,) rad and rows[5]) solved by `unconstrained_if_feasible` (polytope rows `directions` (k, 3),
+    bounds settings[8] m and settings[9] rad; else `TICK_NEEDS_SOLVER`); q_next = q + Δq, finite (its sum, as
+    the tracker checks it; else `TICK_NON_FINITE`); then `joint_targets` fed forward by Δq/dt (when
+    settings[10] is 1) from last_ctrl (6,) rad. Writes out (3, 6): q_next, Δq, ctrl and data_ctrl[actuator_ids]
+    ← ctrl, only when it returns `TICK_DONE`.
+
+    rows (6, 6): frame task cost, posture cost, posture target (rad), servo lag (s), ctrl step bound (rad),
+    a_max·dt² (rad). settings (11,): frame gain, frame LM damping, posture gain, posture LM damping, limit gain,
+    dt (s), the cap's two thresholds, the polytopes' two bounds, feed-forward (1.0 or 0.0).
+    """
+    target, frame, relative = np.empty(7), np.empty(7), np.empty(7)
+    pose_wxyz_xyz(target_pose, target)
+    frame_wxyz_xyz(xmat, xpos, frame)
+    error = np.empty(6)
+    se3_rminus(target, frame, error)
+    lead_v = math.sqrt(error[0] * error[0] + error[1] * error[1] + error[2] * error[2])
+    lead_w = math.sqrt(error[3] * error[3] + error[4] * error[4] + error[5] * error[5])
+    if not (lead_v <= settings[6] and lead_w <= settings[7]):
+        return TICK_LEAD_UNDECIDED
+    se3_inverse_multiply(target, frame, relative)
+    jlog = np.empty((6, 6))
+    se3_jlog(relative, jlog)
+    for i in range(6):
+        box[3, i], box[4, i] = last_step[i], rows[5, i]
+    H, vectors, x = np.empty((6, 6)), np.empty((3, 6)), np.empty(6)
+    if qp_terms(q, jacobian, jlog, error, rows[0], settings[0], settings[1], rows[1], rows[2], settings[2],
+                settings[3], settings[4], box, H, vectors) == QP_INFEASIBLE:
+        return TICK_NEEDS_SOLVER
+    if not unconstrained_if_feasible(H, vectors, jacobian, directions, settings[8], settings[9], x):
+        return TICK_NEEDS_SOLVER
+    q_next, step, ctrl = out[0], out[1], out[2]
+    total = 0.0
+    for i in range(6):
+        q_next[i] = q[i] + x[i]
+        total += q_next[i]
+    if not math.isfinite(total):
+        return TICK_NON_FINITE
+    qdot = np.empty(6)
+    for i in range(6):
+        step[i] = q_next[i] - q[i]
+        qdot[i] = step[i] / settings[5] if settings[10] == 1.0 else 0.0
+    joint_targets(q_next, qdot, rows[3], last_ctrl, rows[4], ctrl)
+    for i in range(6):
+        data_ctrl[actuator_ids[i]] = ctrl[i]
+    return TICK_DONE
 
 
 def load_all() -> None:

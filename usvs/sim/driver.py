@@ -22,7 +22,6 @@ import numpy as np
 
 from usvs.errors import NumericalFault
 from usvs.geometry import twist_adjoint
-from usvs.sim import compiled
 from usvs.sim.experiment import Experiment
 from usvs.sim.monitor import SafetyMonitor, UnsafeState
 from usvs.sim.motion_limits import SingularityGuard
@@ -111,10 +110,9 @@ class ArmDriver:
         Jacobian's κ is surely below the guard's slow-down threshold (`usvs.sim.compiled.condition_surely_at_most`
         at `SURE_MARGIN` of it, ~0.3 µs; the guard's own κ is a Jacobi SVD, ~4 µs), else the guard's answer."""
         q, ik = self.tracker.q_target, self.ik
-        jacobian = ik.probe_jacobian(q)
-        if compiled.jitted(compiled.condition_surely_at_most)(jacobian, SURE_MARGIN * self.guard.slow_down):
+        if ik.surely_conditioned(q, SURE_MARGIN * self.guard.slow_down):
             return 1.0
-        return self.guard.scale(jacobian, twist, lambda dq: ik.probe_jacobian(q + dq))
+        return self.guard.scale(ik.probe_jacobian(q), twist, lambda dq: ik.probe_jacobian(q + dq))
 
     def hold_still(self) -> None:
         """Stop the arm where it is: position targets at the measured joints, no velocity feed-forward."""

@@ -213,6 +213,8 @@ class ProbeIK:
         self._no_posture = np.zeros(6)
         self._no_rows = np.zeros((0, 6))
         self._world_jacobian = np.empty((6, 6))  # mj_jacSite's rows (linear, angular), world-aligned
+        self._world_jacobian_rows = self._world_jacobian[:3], self._world_jacobian[3:]
+        self._bare_kinematics = self.model.neq == 0  # (mink's update adds mj_makeConstraint for equalities)
         self._kernels: _Kernels | None = None  # compiled on the first `step` (`_Kernels`)
         self._probe_jacobian = np.zeros((6, 6))
         self._q_key: bytes | None = None  # the q (bytes) the configuration's kinematics are at, by `_update`
@@ -231,7 +233,13 @@ class ProbeIK:
         key = q.tobytes()
         if key == self._q_key and self._qpos.tobytes() == key:
             return
-        self.configuration.update(q)
+        if self._bare_kinematics:  # mink's ``Configuration.update``, its calls made directly
+            data = self.configuration.data
+            self._qpos[:] = q
+            mujoco.mj_kinematics(self.model, data)
+            mujoco.mj_comPos(self.model, data)
+        else:
+            self.configuration.update(q)
         self._q_key, self._jacobian_at_key, self._lead_at_key = key, None, None
 
     def _jacobian(self, body_jacobian: Callable = compiled.body_jacobian) -> np.ndarray:
@@ -239,11 +247,29 @@ class ProbeIK:
         MuJoCo's site Jacobian rotated into the site frame, `usvs.sim.compiled.body_jacobian`, compiled or not);
         computed once per q."""
         if self._jacobian_at_key is None:
-            raw = self._world_jacobian
-            mujoco.mj_jacSite(self.model, self.configuration.data, raw[:3], raw[3:], self.world.probe_site_id)
+            self._site_jacobian()
             self._jacobian_at_key = jacobian = np.empty((6, 6))
-            body_jacobian(raw, self._probe_xmat, jacobian)
+            body_jacobian(self._world_jacobian, self._probe_xmat, jacobian)
         return self._jacobian_at_key
+
+    def _site_jacobian(self) -> None:
+        """MuJoCo's probe site Jacobian (6, 6; rows linear, angular, world-aligned) at the configuration's q."""
+        linear, angular = self._world_jacobian_rows
+        mujoco.mj_jacSite(self.model, self.configuration.data, linear, angular, self.world.probe_site_id)
+
+    def surely_conditioned(self, q: np.ndarray, bound: float) -> bool:
+        """Whether κ of the probe Jacobian at q (6,) rad is surely ≤ bound (`usvs.sim.compiled`'s
+        ``condition_surely_at_most``, compiled; False: undecided). The Jacobian is kept for `probe_jacobian`
+        and the tick's step at this q (one compiled call for both: `probe_jacobian_surely_conditioned`)."""
+        self._update(q)
+        jacobian = self._jacobian_at_key
+        if jacobian is not None:
+            self._probe_jacobian = jacobian
+            return compiled.jitted(compiled.condition_surely_at_most)(jacobian, bound)
+        self._site_jacobian()
+        self._jacobian_at_key = self._probe_jacobian = jacobian = np.empty((6, 6))
+        return compiled.jitted(compiled.probe_jacobian_surely_conditioned)(self._world_jacobian, self._probe_xmat,
+                                                                           jacobian, bound)
 
     def _kernels_compiled(self) -> _Kernels:
         """The tick's kernels compiled (`usvs.sim.compiled.jitted`; numba is imported on the first call)."""
@@ -329,6 +355,43 @@ class ProbeIK:
         if delta_q is None:
             raise IKFailure(_failure_message(q, wMs_target, dt, "daqp found no solution"))
         return q + delta_q
+
+    def tick_terms(self, dt: float, servo_lag: np.ndarray, max_step: np.ndarray,
+                   feedforward: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(rows (6, 6), settings (11,)): the constant inputs of `fused_step` (``usvs.sim.compiled.tick_step``) for
+        ticks of dt s, actuators of servo_lag (6,) s and ctrl step bound max_step (6,) rad, with or without velocity
+        feed-forward: this IK's task costs, gains and limits as `step` reads them now (rebuild them after a change).
+        """
+        limit, ratio, margin = self.twist_limit, BALL_INSCRIBED_RATIO, 1.0 - LEAD_CHECK_MARGIN
+        rows = np.vstack([self.frame_task.cost, self.posture_task.cost, self.posture_task.target_q, servo_lag,
+                          max_step, self.acceleration_limit.max_acceleration * dt * dt])
+        lead = (math.inf, math.inf) if limit is None else \
+            (margin * (limit.max_linear * LEAD_TIME_S), margin * (limit.max_angular * LEAD_TIME_S))
+        bounds = (math.inf, math.inf) if limit is None else \
+            (ratio * limit.max_linear * dt, ratio * limit.max_angular * dt)
+        settings = np.array([self.frame_task.gain, self.frame_task.lm_damping, min(1.0, dt / POSTURE_TIME_S),
+                             self.posture_task.lm_damping, self.configuration_limit.gain, dt, *lead, *bounds,
+                             1.0 if feedforward else 0.0])
+        return rows, settings
+
+    def fused_step(self, q: np.ndarray, wMs_target: np.ndarray, last_step: np.ndarray, last_ctrl: np.ndarray,
+                   terms: tuple[np.ndarray, np.ndarray], out: np.ndarray, data_ctrl: np.ndarray,
+                   actuator_ids: np.ndarray) -> int:
+        """The tick's fast path in one compiled call (``usvs.sim.compiled.tick_step``, direct backend): the target
+        cap's quick look at wMs_target (4, 4), `step` from q (6,) rad with last_step (6,) rad on the QP's
+        unconstrained minimiser, and the actuator targets from last_ctrl (6,) rad, written to out (3, 6)
+        (q_next, Δq, ctrl) and data_ctrl[actuator_ids]; terms: `tick_terms`. Returns its ``TICK_*`` answer:
+        anything but ``TICK_DONE`` wrote nothing, and the tick takes its general path (`TwistTracker.tick`)."""
+        self._update(q)
+        rows, settings = terms
+        dt = settings[5]
+        if dt != self._box_dt:
+            self._box[2], self._box_dt = self._v_max * dt, dt
+        kernels = self._kernels_compiled()
+        self._probe_jacobian = jacobian = self._jacobian(kernels.body_jacobian)
+        self.acceleration_limit.last_step = last_step
+        return kernels.tick_step(wMs_target, self._probe_xmat, self._probe_xpos, jacobian, q, last_step, rows,
+                                 settings, self._box, BALL_DIRECTIONS, last_ctrl, out, data_ctrl, actuator_ids)
 
     def _solve_mink(self, q: np.ndarray, jacobian: np.ndarray, dt: float, target: np.ndarray) -> np.ndarray | None:
         """Δq (6,) by ``mink.solve_ik`` with every limit (the acceleration limit while active); None: infeasible."""
@@ -529,9 +592,11 @@ class _Kernels:
     body_jacobian: Callable
     qp_terms: Callable
     unconstrained_if_feasible: Callable
+    tick_step: Callable
 
 
-_PLAIN_KERNELS = _Kernels(compiled.body_jacobian, compiled.qp_terms, compiled.unconstrained_if_feasible)
+_PLAIN_KERNELS = _Kernels(compiled.body_jacobian, compiled.qp_terms, compiled.unconstrained_if_feasible,
+                          compiled.tick_step)
 
 
 @functools.cache
@@ -623,6 +688,7 @@ class TwistTracker:
         self.n_physics = physics_steps_per_control(world, control_dt)
         self.velocity_feedforward = velocity_feedforward
         self._max_step = ik.joint_step_bound(self.control_dt)
+        self._data_ctrl = world.data.ctrl  # (a live view: MjData builds a new one per access)
         self.twist = np.zeros(6)
         self._displacement = np.eye(4)
         self.q_target = np.empty(6)
@@ -639,6 +705,7 @@ class TwistTracker:
         self.wMs_target = self.ik.rest_target(q, self.control_dt)
         self.ctrl = self.world.data.ctrl[self.world.actuator_ids].copy()
         self.last_step = np.zeros(6)
+        self._terms, self._terms_limit = None, None  # `ProbeIK.tick_terms`, read again from the IK
 
     def hold(self, v: np.ndarray) -> None:
         """Command the probe body twist v (6,) in {s} (m/s, rad/s) until the next ``hold``."""
@@ -659,11 +726,40 @@ class TwistTracker:
                 before_step, ``mj_step2`` — the same trajectory, bit for bit, without computing the kinematics
                 twice — and after_step checks the last step's result.
 
+        The IK step and the actuator targets take one compiled call where nothing is in the way
+        (`_fast_targets`: the target within the cap's quick look, no limit active), else the general path
+        (`_capped`, ``ik.step``, `send_joint_targets`): the same floats either way.
+
         Raises:
-            IKFailure: from ``ik.step``; ValueError: a non-finite joint target (never sent to the
+            IKFailure: from ``ik.step``; NumericalFault: a non-finite joint target (never sent to the
                 actuators). Either way the state is left as before the tick.
         """
-        wMs_target = self._capped(self.wMs_target @ self._displacement)
+        wMs_target = self.wMs_target @ self._displacement
+        if not self._fast_targets(wMs_target):
+            self._targets(self._capped(wMs_target))
+        self._step_physics(before_step, after_step, after_step_computed)
+
+    def _fast_targets(self, wMs_target: np.ndarray) -> bool:
+        """The tick's IK step and actuator targets in one compiled call (`ProbeIK.fused_step`) towards the
+        uncapped wMs_target (4, 4); False (nothing changed): the cap must look closer, a limit is active, the
+        target is not finite, or the IK's backend is mink: the general path (`_targets`) then decides."""
+        ik = self.ik
+        if ik.backend != "direct":
+            return False
+        if self._terms_limit is not ik.twist_limit or self._terms is None:
+            self._terms_limit = ik.twist_limit
+            self._terms = ik.tick_terms(self.control_dt, self.world.servo_lag, self._max_step,
+                                        self.velocity_feedforward)
+        out = np.empty((3, 6))
+        if ik.fused_step(self.q_target, wMs_target, self.last_step, self.ctrl, self._terms, out, self._data_ctrl,
+                         self.world.actuator_ids) != compiled.TICK_DONE:
+            return False
+        self.q_target, self.last_step, self.ctrl = out
+        self.wMs_target = wMs_target
+        return True
+
+    def _targets(self, wMs_target: np.ndarray) -> None:
+        """The tick's IK step towards wMs_target (4, 4) (capped), its finite check and the actuator targets."""
         q_next = self.ik.step(self.q_target, wMs_target, self.control_dt, self.last_step)
         if not math.isfinite(sum(q_next.tolist())):  # NaN and inf propagate into the sum
             raise NumericalFault(f"non-finite joint target {q_next}")
@@ -671,6 +767,10 @@ class TwistTracker:
         qdot = step / self.control_dt if self.velocity_feedforward else None
         self.ctrl = send_joint_targets(self.world, q_next, qdot, last_ctrl=self.ctrl, max_step=self._max_step)
         self.q_target, self.wMs_target, self.last_step = q_next, wMs_target, step
+
+    def _step_physics(self, before_step: Callable[[], None] | None, after_step: Callable[[], None] | None,
+                      after_step_computed: Callable[[], None] | None) -> None:
+        """The tick's physics steps with their hooks (`tick`)."""
         model, data = self.world.model, self.world.data
         if before_step is None and after_step is None:
             mujoco.mj_step(model, data, nstep=self.n_physics)
