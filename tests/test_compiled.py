@@ -4,13 +4,16 @@ LAPACK's singular values, daqp's solution, and every limit enforced where it is 
 from __future__ import annotations
 
 import daqp
+import mujoco
 import numpy as np
 import pytest
+from mink.lie import _lie_ops_c as mink_lie
 
+from usvs.geometry import twist_exp
 from usvs.sim import compiled
 from usvs.sim.motion_limits import BALL_DIRECTIONS, BALL_INSCRIBED_RATIO, ProbeTwistLimit, twist_rows
-from usvs.sim.robot import IK_HEADROOM, ProbeIK
-from usvs.sim.world import build_world
+from usvs.sim.robot import IK_HEADROOM, ProbeIK, TwistTracker
+from usvs.sim.world import build_world, set_joint_positions
 
 DAQP_PRIMAL_TOL = 1e-6
 """daqp's default primal feasibility tolerance (absolute, rad here): where it solves, a row may be this far out."""
@@ -186,6 +189,112 @@ def test_ik_step_is_mink_solve_ik_and_keeps_every_bound(world):
                  "probe twist" if np.any(np.abs(A @ step) >= b * (1 - 1e-7)) else "none")
         active[which] += 1
     assert min(active.values()) >= 3, active
+
+
+def test_lie_operations_are_minks_and_mujocos_bit_for_bit(rng):
+    """The tick's ports (compiled and interpreted) of MuJoCo's mju_mat2Quat and of mink's C Lie operations give
+    their floats, bit for bit: random poses from tiny to large rotations, nearly equal pairs (the small-angle
+    branches) and a target pose drifted off orthonormal by many products, as the tracker's is."""
+    drifted = np.eye(4)
+    for case in range(400):
+        scale = 10.0 ** rng.uniform(-9, 0.5)
+        drifted = drifted @ twist_exp(rng.normal(0.0, 0.02, 6))
+        T1 = drifted if case % 2 else twist_exp(np.r_[rng.normal(0.0, 0.3, 3), rng.normal(0.0, scale, 3)])
+        T2 = T1 @ twist_exp(rng.normal(0.0, 10.0 ** rng.uniform(-10, 0), 6))
+        a = np.empty(7)
+        mujoco.mju_mat2Quat(a[:4], T1[:3, :3].flatten())
+        a[4:] = T1[:3, 3]
+        xmat, xpos = T2[:3, :3].flatten(), T2[:3, 3].copy()
+        b = mink_lie.xmat_xpos_to_wxyz_xyz(xmat, xpos)
+        relative = mink_lie.se3_inverse_multiply(a, b)
+        expected = (a, b, relative, mink_lie.se3_rminus(a, b), mink_lie.se3_log(relative),
+                    mink_lie.se3_jlog(relative).reshape(6, 6))
+        for kernel in (lambda k: k, compiled.jitted):
+            ours = np.empty(7), np.empty(7), np.empty(7), np.empty(6), np.empty(6), np.empty((6, 6))
+            kernel(compiled.pose_wxyz_xyz)(T1, ours[0])
+            kernel(compiled.frame_wxyz_xyz)(xmat, xpos, ours[1])
+            kernel(compiled.se3_inverse_multiply)(a, b, ours[2])
+            kernel(compiled.se3_rminus)(a, b, ours[3])
+            kernel(compiled.se3_log)(relative, ours[4])
+            kernel(compiled.se3_jlog)(relative, ours[5])
+            for mine, theirs in zip(ours, expected, strict=True):
+                np.testing.assert_array_equal(mine, theirs)
+
+
+def test_shared_cholesky_is_the_same_compiled_and_interpreted(rng):
+    """`compiled.cholesky_factor` (the fast path's and the guard's): L·Lᵀ = A − shift·I, the same floats compiled,
+    interpreted and in place, and False where A − shift·I is not positive definite."""
+    factor = compiled.jitted(compiled.cholesky_factor)
+    for case in range(50):
+        W = rng.normal(size=(6, 6))
+        A, shift = W.T @ W + 1e-3 * np.eye(6), rng.uniform(0.0, 1e-3) if case % 2 else 0.0
+        L, L_plain, in_place = np.zeros((6, 6)), np.zeros((6, 6)), A.copy()
+        assert factor(A, shift, L) and compiled.cholesky_factor(A, shift, L_plain) and factor(in_place, shift, in_place)
+        np.testing.assert_array_equal(L, L_plain)
+        np.testing.assert_array_equal(np.tril(in_place), L)
+        np.testing.assert_allclose(L @ L.T, A - shift * np.eye(6), rtol=0, atol=1e-12 * np.abs(A).max())
+        assert not factor(A, np.linalg.eigvalsh(A)[0] * 1.01, np.empty((6, 6)))
+
+
+def test_tick_step_gives_the_same_floats_compiled_and_interpreted(world, rng):
+    """`compiled.tick_step` (the fused tick) compiled and interpreted: the same answer and the same floats, on the
+    IK's own inputs near random joint angles, with each of its answers given in some cases."""
+    ik = ProbeIK(world, max_linear_speed=0.05, max_angular_speed=0.5)
+    dt = 0.004
+    terms = ik.tick_terms(dt, world.servo_lag, ik.joint_step_bound(dt), True)
+    answers = set()
+    for _ in range(120):
+        q = world.home_q + rng.normal(0.0, 0.3, 6)
+        target = ik.forward(q) @ twist_exp(rng.normal(0.0, 10.0 ** rng.uniform(-6, -2), 6))
+        last_step, last_ctrl = rng.normal(0.0, 10.0 ** rng.uniform(-6, -3), 6), q + rng.normal(0.0, 1e-3, 6)
+        results = []
+        for kernel in (compiled.tick_step, compiled.jitted(compiled.tick_step)):
+            out, data_ctrl = np.full((3, 6), -1.0), np.full(6, -1.0)
+            box = ik._box.copy()
+            box[2] = ik.joint_step_bound(dt)
+            answer = kernel(target, ik._probe_xmat, ik._probe_xpos, ik.probe_jacobian(q), q, last_step, *terms, box,
+                            BALL_DIRECTIONS, last_ctrl, out, data_ctrl, world.actuator_ids)
+            results.append((answer, out, data_ctrl))
+        (answer, out, data_ctrl), (answer_jit, out_jit, data_ctrl_jit) = results
+        assert answer == answer_jit
+        np.testing.assert_array_equal(out, out_jit)
+        np.testing.assert_array_equal(data_ctrl, data_ctrl_jit)
+        if answer == compiled.TICK_DONE:
+            np.testing.assert_array_equal(data_ctrl, out[2])
+        else:
+            assert np.all(out == -1.0) and np.all(data_ctrl == -1.0)  # nothing written
+        answers.add(answer)
+    assert answers >= {compiled.TICK_DONE, compiled.TICK_LEAD_UNDECIDED, compiled.TICK_NEEDS_SOLVER}, answers
+
+
+def test_fused_tick_is_the_general_tick_bit_for_bit():
+    """Two identical arms, one ticking on the fused fast path where it can, one always on the general path
+    (`_capped`, ``ProbeIK.step``, ``send_joint_targets``): the same joint targets, actuator commands and physics
+    state, bit for bit, through a ramp of held twists that saturates the probe speed limit (the cap, daqp)."""
+    import trimesh
+
+    from usvs.geometry import make_pose
+
+    def arm() -> TwistTracker:
+        w = build_world(trimesh.creation.icosphere(subdivisions=1, radius=0.03), make_pose(None, [0.45, 0.0, 0.2]))
+        set_joint_positions(w, w.home_q)
+        return TwistTracker(w, ProbeIK(w, max_linear_speed=0.05, max_angular_speed=0.5), 0.004)
+
+    fast, general = arm(), arm()
+    general._fast_targets = lambda wMs_target: False
+    taken = 0
+    for tick in range(400):
+        v = np.array([0.02, -0.01, 0.03, 0.1, -0.2, 0.15]) * (1.0 + 2.0 * np.sin(tick / 40.0))  # up to 3× the limit
+        for tracker in (fast, general):
+            tracker.hold(v)
+            tracker.tick()
+        taken += fast.ctrl.base is not None  # (the fused path's ctrl: a row of its output array)
+        np.testing.assert_array_equal(fast.q_target, general.q_target)
+        np.testing.assert_array_equal(fast.ctrl, general.ctrl)
+        np.testing.assert_array_equal(fast.wMs_target, general.wMs_target)
+        np.testing.assert_array_equal(fast.world.data.qpos, general.world.data.qpos)
+        np.testing.assert_array_equal(fast.world.data.ctrl, general.world.data.ctrl)
+    assert 50 <= taken <= 390, taken  # both paths taken
 
 
 NUMBA_PROBE = """

@@ -91,6 +91,7 @@ def _wrap_experiment(exp: Experiment, timers: Timers) -> None:
     features and their error, and the control law."""
     fs, law = exp.feature_set, exp.law
     exp.ik.step = timers.wrap("ik.step", exp.ik.step)
+    exp.ik.fused_step = timers.wrap("ik.fused_step", exp.ik.fused_step)
     exp.imaging.observe = timers.wrap("imaging.observe", exp.imaging.observe)
     exp.model.interaction = timers.wrap("interaction", exp.model.interaction)
     exp.estimator.sMo = timers.wrap("estimator.sMo", exp.estimator.sMo)
@@ -157,7 +158,7 @@ IN_LOOP = {
     "frame glue (step.py, per image)": ("probe_pose", "probe_and_flange_poses", "inverse", "measured_twist",
                                         "feature_error", "error_norm",
                                         "law.interaction", "joint_positions", "FrameRecord"),
-    "IK step (ProbeIK.step)": ("ik.step",),
+    "IK step (fused tick: ProbeIK.fused_step)": ("ik.step", "ik.fused_step"),
     "tick glue (driver.py, per IK tick)": ("rate_limited", "send_joint_targets", "singularity_scale", "_capped"),
     "twist_exp (held twist)": ("twist_exp",),
     "physics step (mj_step)": ("mj_step", "mj_step1", "mj_step2"),

@@ -110,8 +110,9 @@ def frame_inputs(exp: Experiment) -> FrameInputs:
 
 def glue(exp: Experiment, x: FrameInputs) -> tuple[Callable[[], None], Callable[[], None]]:
     """(frame glue, tick glue): the loop's own work per image frame (without the organ pose) and per control
-    tick besides the IK, the physics and the safety check: the singularity guard's scale (`ArmDriver`), the
-    target cap (`TwistTracker._capped`), the twist's rate limit and the actuator targets."""
+    tick besides the IK, the physics and the safety check: the singularity guard's scale (`ArmDriver`) and the
+    twist's rate limit (the target cap's quick look and the actuator targets are in the fused IK step, `fused_step`;
+    their general path, `TwistTracker._capped` and `send_joint_targets`, runs only where a limit is active)."""
     scene, world = exp.scene, exp.world
     wMs_prev = x.wMs.copy()
     max_dv = scene.servo.max_linear_speed_m_s * x.control_dt / RAMP_TIME_S
@@ -131,13 +132,21 @@ def glue(exp: Experiment, x: FrameInputs) -> tuple[Callable[[], None], Callable[
         FrameRecord(index=0, t=0.0, wMs=wMs_now, wMo=x.wMo, q=joint_positions(world), contour=x.obs.contour, s=x.s,
                     error=err, error_norm=0.0, twist=x.twist.copy(), measured_twist=x.twist, condition=1.0)
 
-    def tick_glue() -> None:
+    def tick_glue() -> None:  # (the target cap and the actuator targets are in the fused IK step)
         arm.singularity_scale(x.twist)
-        arm.tracker._capped(x.wMs_target)
         rate_limited(held, x.twist, max_dv, max_dw)
-        send_joint_targets(world, x.q, (x.q - x.q) / x.control_dt)
 
     return frame_glue, tick_glue
+
+
+def fused_step(exp: Experiment, x: FrameInputs) -> Callable[[], int]:
+    """The tick's fused IK step (`usvs.sim.robot.ProbeIK.fused_step`: the target cap's quick look, the IK step and
+    the actuator targets, here into a scratch ctrl) at the frame's joints and target, from rest."""
+    ik, world = exp.ik, exp.world
+    terms = ik.tick_terms(x.control_dt, world.servo_lag, ik.joint_step_bound(x.control_dt), True)
+    last_step, last_ctrl, out, scratch_ctrl = np.zeros(6), x.q.copy(), np.empty((3, 6)), np.empty(world.model.nu)
+    return lambda: ik.fused_step(x.q, x.wMs_target, last_step, last_ctrl, terms, out, scratch_ctrl,
+                                 world.actuator_ids)
 
 
 def servo_rows(exp: Experiment, x: FrameInputs, repeats: int) -> dict[str, dict]:
@@ -159,7 +168,8 @@ def servo_rows(exp: Experiment, x: FrameInputs, repeats: int) -> dict[str, dict]
         "control law (eq 28)": timed(lambda: exp.law.twist(x.L_hat, x.e, fs.scale), 1000),
         "pose estimate (FK + eq 27)": timed(lambda: exp.estimator.sMo(flange_pose(world)), 2000),
         "frame glue (step.py, per image)": timed(frame_glue, 1000),
-        "IK step (ProbeIK.step)": timed(lambda: exp.ik.step(x.q, x.wMs_target, x.control_dt), 1000),
+        "IK step (fused tick: ProbeIK.fused_step)": timed(fused_step(exp, x), 1000),
+        "IK step, general path (ProbeIK.step)": timed(lambda: exp.ik.step(x.q, x.wMs_target, x.control_dt), 1000),
         "twist_exp (held twist)": timed(lambda: twist_exp(x.twist * x.control_dt), 2000),
         "tick glue (driver.py, per IK tick)": timed(tick_glue, 1000),
         "physics step (mj_step)": timed(lambda: mujoco.mj_step(world.model, world.data), 2000),

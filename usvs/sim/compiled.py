@@ -643,3 +643,7 @@ def load_all() -> None:
     counters, index = np.zeros(8, np.int32), np.arange(6)
     jitted(check_state)(counters, counters.copy(), vector, vector, vector, index, index, vector, np.zeros((4, 6)),
                         np.zeros(3))
+    jitted(probe_jacobian_surely_conditioned)(matrix, np.eye(3).ravel(), np.empty((6, 6)), 19.0)
+    pose = np.eye(4)
+    jitted(tick_step)(pose, np.eye(3).ravel(), np.zeros(3), matrix, vector, vector, np.zeros((6, 6)), np.zeros(11),
+                      np.zeros((5, 6)), np.zeros((21, 3)), vector, np.empty((3, 6)), np.zeros(6), index)
