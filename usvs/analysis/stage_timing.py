@@ -141,10 +141,12 @@ def glue(exp: Experiment, x: FrameInputs) -> tuple[Callable[[], None], Callable[
 
 def fused_step(exp: Experiment, x: FrameInputs) -> Callable[[], int]:
     """The tick's fused IK step (`usvs.sim.robot.ProbeIK.fused_step`: the target cap's quick look, the IK step and
-    the actuator targets, here into a scratch ctrl) at the frame's joints and target, from rest."""
+    the actuator targets, here into a scratch ctrl) at the frame's joints and target, the last step its own (the
+    fast path, as in most ticks of the loop: no limit active)."""
     ik, world = exp.ik, exp.world
     terms = ik.tick_terms(x.control_dt, world.servo_lag, ik.joint_step_bound(x.control_dt), True)
-    last_step, last_ctrl, out, scratch_ctrl = np.zeros(6), x.q.copy(), np.empty((3, 6)), np.empty(world.model.nu)
+    last_step = ik.step(x.q, x.wMs_target, x.control_dt) - x.q
+    last_ctrl, out, scratch_ctrl = x.q.copy(), np.empty((3, 6)), np.empty(world.model.nu)
     return lambda: ik.fused_step(x.q, x.wMs_target, last_step, last_ctrl, terms, out, scratch_ctrl,
                                  world.actuator_ids)
 

@@ -87,12 +87,13 @@ class ArmDriver:
             twist = self.executed @ twist
         tracker, data = self.tracker, self.world.data
         check, check_computed = self.monitor.check, self.monitor.check_computed
+        wanted = twist.tolist()
         try:
             for _ in range(self.ticks_per_image):
                 scale = self.singularity_scale(twist)
                 target = twist if scale == 1.0 else twist * scale
                 held = tracker.twist.tolist()
-                if target.tolist() != held:  # (equal: the rate limit leaves the held twist as it is)
+                if (wanted if scale == 1.0 else target.tolist()) != held:  # (equal: the rate limit leaves it as it is)
                     limited = rate_limited(tracker.twist, target, self.max_dv, self.max_dw)
                     if limited.tolist() != held:
                         tracker.hold(limited)

@@ -70,7 +70,7 @@ class SafetyMonitor:
         # Everything `check` reads is prepared once (attribute access on MjData builds a new view every time) and
         # checked by one compiled kernel (`usvs.sim.compiled.check_state`, on the first check).
         self._model, self._data = w.model, data
-        self._site_type, self._site_id = mujoco.mjtObj.mjOBJ_SITE, int(w.probe_site_id)
+        self._site_type, self._site_id = int(mujoco.mjtObj.mjOBJ_SITE), int(w.probe_site_id)  # (an int: ~0.4 µs less)
         self._warning_view = data.warning.number  # (mjNWARNING,) counters, a live view
         self._warnings = self._warning_view.copy()
         self._qpos, self._qvel, self._ctrl = data.qpos, data.qvel, data.ctrl
