@@ -4,13 +4,17 @@ Every control tick (250 Hz) runs a few dozen operations on 6-vectors and 6 × 6 
 Cholesky fast path (`usvs.sim.robot.ProbeIK.step`), the probe's body Jacobian, the condition number of the
 singularity guard (`usvs.sim.motion_limits.condition_number`), the safety check of every physics step
 (`usvs.sim.monitor.SafetyMonitor`). As numpy calls, each costs its ~1 µs of call overhead, far more than its
-arithmetic; compiled, the whole set costs a few µs.
+arithmetic; compiled, the whole set costs a few µs. The tick's fast path is one call (`tick_step`: the frame task's
+target and error by ports of mink's Lie operations and of MuJoCo's mju_mat2Quat, the target cap's quick look, the
+QP, its Cholesky solve, the actuator targets), between the MuJoCo calls the tick makes from Python (forward
+kinematics, the site Jacobian, the physics steps); each compiled call costs ~0.5 µs plus ~0.1 µs per array.
 
 Each kernel here is one plain function (loops on float64 numpy arrays, no numpy calls but ``math``): `jitted`
 returns it compiled by ``numba.njit(cache=True)`` (numba is imported then, on the first tick, not at ``import
 usvs`` nor before the first frame; the machine code is cached next to this file, so later processes load it in
 milliseconds). The same function also runs uncompiled where a compile would not pay (the static IK at build time,
-a handful of solves): without fast-math both give the same floats, bit for bit (tests/test_compiled.py).
+a handful of solves): without fast-math both give the same floats, bit for bit (tests/test_compiled.py). Kernels
+call kernels of this file only (`callable_from_kernels`: `jitted` compiles the callees with their caller).
 
 Layouts: vectors (6,) float64, matrices (6, 6) C-ordered, rows (v, ω) for twists and Jacobians (mink's order).
 """
