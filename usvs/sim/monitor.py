@@ -84,6 +84,10 @@ class SafetyMonitor:
             (self.max_angular_speed * (1.0 + SPEED_SLACK)) ** 2
         self._maxima = np.zeros(3)  # largest |q̇|, ‖v‖², ‖ω‖²
         self._kernel = None
+        # The two calls of every check, their arguments bound once (attribute loads cost more than the calls' work).
+        self._velocity_args = (self._model, data, self._site_type, self._site_id, self._velocity, 1)
+        self._state_args = (self._warning_view, self._warnings, self._qpos, self._qvel, self._ctrl, self._q_idx,
+                            self._v_idx, self._velocity, self._limits, self._maxima)
 
     @property
     def max_joint_speed_seen(self) -> float:
@@ -124,12 +128,10 @@ class SafetyMonitor:
 
     def _check_state(self) -> None:
         self.steps += 1
-        # Probe velocity in its own frame: (ω, v), local coordinates.
-        mujoco.mj_objectVelocity(self._model, self._data, self._site_type, self._site_id, self._velocity, 1)
+        mujoco.mj_objectVelocity(*self._velocity_args)  # the probe's velocity (ω, v) in its own frame
         if self._kernel is None:
             self._kernel = compiled.jitted(compiled.check_state)
-        state = self._kernel(self._warning_view, self._warnings, self._qpos, self._qvel, self._ctrl, self._q_idx,
-                             self._v_idx, self._velocity, self._limits, self._maxima)
+        state = self._kernel(*self._state_args)
         if state != compiled.STATE_OK:
             self._raise(state)
 
