@@ -699,7 +699,8 @@ class TwistTracker:
         """Restart the targets from q_target (default: the measured joint angles), e.g. after a
         teleport or an ``IKFailure``: ``wMs_target`` becomes the IK's rest target at q_target (the probe
         pose there, offset by the posture pull: `ProbeIK.rest_target`), so a zero twist holds the arm still;
-        ``ctrl`` restarts from the actuators' current targets."""
+        ``ctrl`` restarts from the actuators' current targets; the fused tick reads the IK's costs and gains again
+        (`ProbeIK.tick_terms`; a new probe twist limit is noticed without it)."""
         q = joint_positions(self.world) if q_target is None else np.asarray(q_target, dtype=float)
         self.q_target = q.copy()
         self.wMs_target = self.ik.rest_target(q, self.control_dt)
