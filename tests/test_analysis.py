@@ -321,3 +321,16 @@ def test_segmentation_study_splits_the_error_by_its_source():
     row = organ_accuracy(entry, 2, 0)
     assert row["desired_centroid_px"] < 1.0 and abs(row["desired_area_pct"]) < 5.0
     assert row["from_truth"]["lost"] == 0 and row["from_truth"]["centroid_rms_px"] < 1.5
+
+
+def test_every_default_sweep_cell_loads_its_scene_the_paper_model_on_the_ct_organs_included():
+    """`benchmarks/sweep.py` with its defaults (every organ × model) passes the up-front check: the paper's exact
+    model on the CT-like kidney and liver, whose scenes give no ellipsoid approximation, uses the base estimate
+    (the mesh's bounding-box half-sizes), as paper_errors varies it."""
+    from usvs.analysis.sweep import MODELS, ORGANS, _base, check_scenes, scene_overrides
+
+    config = _config()
+    check_scenes(config, list(ORGANS), list(MODELS))
+    spec = make_specs(config, ["kidney"], ["paper_exact"], 1)[0]
+    path, oMs_star, base_axes = _base("kidney", config.scenes_dir)
+    assert scene_overrides(spec, config, oMs_star, base_axes)["servo.model.semi_axes_m"] == list(base_axes)

@@ -14,8 +14,10 @@ heart-like mesh and the CT-like kidney and liver (`ORGANS`).
 - modelling errors of the paper's L̂ (used by the model ``paper_errors`` only, drawn for all): each
   estimated semi-axis times (1 + u), u uniform in [−50 %, 50 %], about the base estimate (the true axes of
   the ellipsoid; the scene's ellipsoid approximation ``servo.model.semi_axes_m`` of the egg and the
-  heart); an organ pose estimate bMo_est = bMo · E (``servo.model.organ_pose_error``), E a rotation of
-  random axis and angle uniform in [0, 30°] and a translation uniform in [−1, 1] cm on each axis of {o}.
+  heart; the half-sizes of the mesh's bounding box in {o} for the CT-like organs, whose scenes use the
+  estimated L̂ and give none: ``paper_exact`` uses that base estimate as it is); an organ pose estimate
+  bMo_est = bMo · E (``servo.model.organ_pose_error``), E a rotation of random axis and angle uniform in
+  [0, 30°] and a translation uniform in [−1, 1] cm on each axis of {o}.
 
 A trial whose initial pose the arm cannot reach (`SceneError` from `build_experiment`) or whose first
 image has no usable section (``target_lost`` at frame 0) is *invalid*: counted apart, not as a failure
@@ -222,6 +224,8 @@ def scene_overrides(spec: TrialSpec, config: SweepConfig, oMs_star: np.ndarray, 
         overrides["convergence.tolerance"] = float(config.tolerance)
     if config.convergence_frames is not None:
         overrides["convergence.frames"] = int(config.convergence_frames)
+    if spec.model == "paper_exact":  # the base estimate (the organ's scene may have none: the CT-like organs)
+        overrides["servo.model.semi_axes_m"] = [float(a) for a in base_axes]
     if spec.model == "paper_errors":
         overrides["servo.model.semi_axes_m"] = [float(a) for a in base_axes * np.asarray(spec.draw.axes_factor)]
         overrides["servo.model.organ_pose_error"] = _pose_dict(
@@ -372,14 +376,11 @@ def worker_environment() -> dict:
 
 
 
-def check_scenes(organs: Sequence[str], rates: tuple[float, float, float], scenes_dir: str | Path = SCENES_DIR,
+def check_scenes(config: SweepConfig, organs: Sequence[str], models: Sequence[str],
                  feature_sets: Sequence[str] = (FIVE_FEATURES,)) -> None:
-    """Load each organ's scene of each feature set with these rates (image_hz, control_hz, physics_dt_s) and
-    geometric imaging; raises `SceneError` (one line naming the field) on a bad combination, before any worker
-    starts."""
-    for organ in organs:
-        for features in feature_sets:
-            load_scene(scene_path(organ, scenes_dir, features),
-                       {"rates.image_hz": rates[0], "rates.control_hz": rates[1], "rates.physics_dt_s": rates[2],
-                        "imaging.mode": "geometric", "servo.features": features,
-                        "servo.interaction": "paper" if features == FIVE_FEATURES else "boundary"})
+    """Load the scene of the first trial of every organ × model × feature-set cell as its trials load it
+    (`scene_overrides`: rates, model, features, geometric imaging); raises `SceneError` (one line naming the
+    field) on a bad combination, before any worker starts."""
+    for spec in make_specs(config, organs, models, 1, feature_sets):
+        path, oMs_star, base_axes = _base(spec.organ, config.scenes_dir, spec.features)
+        load_scene(path, scene_overrides(spec, config, oMs_star, base_axes))

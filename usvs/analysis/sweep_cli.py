@@ -307,7 +307,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     trials = args.trials if args.trials is not None else (math.ceil(args.total / cells) if args.total else 10)
     config = config_from_args(args)
     try:  # fail fast (exit 2, one line) on a bad rate combination or scene before starting any worker
-        check_scenes(organs, config.rates, feature_sets=feature_sets)
+        check_scenes(config, organs, models, feature_sets)
     except SceneError as err:
         print(f"sweep: {err}", file=sys.stderr)
         return 2
