@@ -12,6 +12,7 @@ from scipy.ndimage import gaussian_filter
 from scipy.spatial.transform import Rotation
 
 from usvs.geometry import make_pose
+from usvs.imaging import compiled_bmode
 from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
 from usvs.imaging.bmode import WHITE_DB, BmodeParams, SpeckleField, pixel_to_probe, probe_to_pixel, render_bmode
 from usvs.imaging.contour_quality import assess, self_intersects
@@ -23,10 +24,12 @@ from usvs.imaging.segment import (
     SegmentParams,
     _fit_edges,
     _smooth_path,
+    _smooth_path_numpy,
     check_quality,
     extract_contour,
     segment,
 )
+from usvs.sim.compiled import jitted
 from usvs.vision.features import features
 from usvs.vision.moments import centroid, polygon_moments, signed_area
 
@@ -404,6 +407,25 @@ def test_smooth_path_is_the_optimal_closed_path():
         path = _smooth_path(cost, 0.7)
         assert np.array_equal(path, _reference_smooth_path(cost, 0.7))
         assert np.all(np.abs(np.diff(path)) <= _PATH_STEP)
+
+
+def test_the_compiled_smooth_path_is_the_numpy_one_bit_for_bit():
+    """The numba kernel (the loop's path once numba is loaded) and the numpy version the first frames use pick the
+    same states, ties included, on costs of the size of a real contour's fit."""
+    rng = np.random.default_rng(11)
+    compiled = jitted(compiled_bmode.smooth_path)
+    steps = np.arange(-_PATH_STEP, _PATH_STEP + 1, dtype=np.float32)
+    for trial in range(8):
+        n, K = int(rng.integers(5, 260)), int(rng.integers(3, 26))
+        cost = (rng.random((n, K)) * 40.0).astype(np.float32)
+        if trial % 2:
+            cost = np.round(cost)  # equal costs: ties
+        h = n // 2
+        tiled = np.concatenate([cost[n - h:], cost, cost[:h]])
+        penalty = np.float32(rng.choice([0.5, 1.0, 1.7])) * steps**2
+        path = np.empty(len(tiled) - h, np.int64)
+        compiled(tiled, penalty, h, path)
+        assert np.array_equal(path, _smooth_path_numpy(tiled, penalty, h))
 
 
 def test_an_edge_search_shorter_than_the_psf_step_is_a_lost_contour_not_a_crash():

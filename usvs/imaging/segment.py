@@ -53,6 +53,7 @@ import cv2
 import numpy as np
 from scipy.special import ndtr
 
+from usvs.imaging import compiled_bmode
 from usvs.imaging.align import Alignment, align_contour
 from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
 from usvs.imaging.bmode import BmodeParams, pixel_to_probe, probe_to_pixel
@@ -301,15 +302,29 @@ def _smooth_path(cost: np.ndarray, stiffness: float) -> np.ndarray:
     the closed contour, |k_i − k_{i−1}| ≤ _PATH_STEP (dynamic programming: the optimal smooth boundary through
     the fit's cost (n, K), so that noise cannot hold the contour at a local minimum). Closed by running the
     recursion from half a turn before the first point to half a turn after the last and keeping the middle.
-    Vectorised over the states: three in-place float32 ufunc calls per point (the Python loop over points is
-    the cost), the predecessors recovered afterwards by one argmin over the stored options (the first of equal
-    minima, as a per-state loop would pick: tests/test_segment.py checks it against one)."""
+    Compiled (`usvs.imaging.compiled_bmode.smooth_path`) once numba is loaded, else `_smooth_path_numpy`: the
+    same float32 sums and minima, the same path (tests/test_segment.py)."""
     n, K = cost.shape
     h = n // 2
     tiled = np.concatenate([cost[n - h:], cost, cost[:h]]).astype(np.float32)
-    S = _PATH_STEP
-    steps = np.arange(-S, S + 1, dtype=np.float32)
-    penalty = np.repeat((np.float32(stiffness) * steps**2)[:, None], K, axis=1)  # (2S+1, K), not broadcast: faster
+    steps = np.arange(-_PATH_STEP, _PATH_STEP + 1, dtype=np.float32)
+    penalty = np.float32(stiffness) * steps**2  # (2S+1,)
+    compiled = compiled_bmode.kernel(compiled_bmode.smooth_path)
+    if compiled is None:
+        return _smooth_path_numpy(tiled, penalty, h)[:n]
+    path = np.empty(len(tiled) - h, np.int64)
+    compiled(tiled, penalty, h, path)
+    return path[:n].astype(np.intp)
+
+
+def _smooth_path_numpy(tiled: np.ndarray, penalty: np.ndarray, start: int) -> np.ndarray:
+    """`usvs.imaging.compiled_bmode.smooth_path` vectorised over the states (tiled (L, K), penalty (2S+1,)
+    float32): three in-place float32 ufunc calls per row (the Python loop over rows is the cost), the
+    predecessors recovered afterwards by one argmin over the stored options (the first of equal minima, as a
+    per-state loop would pick). Returns the states (L − start,) of rows start … L − 1."""
+    K = tiled.shape[1]
+    S = (len(penalty) - 1) // 2
+    penalty = np.repeat(penalty[:, None], K, axis=1)  # (2S+1, K), not broadcast: faster
     padded = np.full(K + 2 * S, np.inf, np.float32)
     shifted = np.lib.stride_tricks.sliding_window_view(padded, K)  # (2S+1, K): row s is total[k − S + s]
     options = np.empty((len(tiled), 2 * S + 1, K), np.float32)
@@ -321,13 +336,13 @@ def _smooth_path(cost: np.ndarray, stiffness: float) -> np.ndarray:
         add(shifted, penalty, row)
         least(row, 0, None, best)
         add(cost_row, best, total)
-    back = (options[h + 1:].argmin(axis=1) - S).tolist()  # predecessor k + back, from point h on
+    back = (options[start + 1:].argmin(axis=1) - S).tolist()  # predecessor k + back, from row start on
     k = int(np.argmin(total))
     path = [k]
     for step in reversed(back):
         k += step[k]
         path.append(k)
-    return np.array(path[::-1][:n], np.intp)
+    return np.array(path[::-1], np.intp)
 
 
 def _blurred_step(sigma: np.ndarray, step: float) -> np.ndarray:
