@@ -339,7 +339,8 @@ def test_speckle_estimate_is_the_field_size():
     assert speckle_elements(bounds) == SpeckleField(0, bounds).n_scatterers
     with pytest.raises(BudgetError) as info:
         SpeckleField(0, bounds, max_elements=1000)
-    assert info.value.field == "imaging.bmode.psf_elevation_m"
+    assert info.value.field == "limits.speckle_elements"  # a scene field that exists (the budget itself)
+    assert "limits.speckle_elements" in str(info.value) and "organ.semi_axes_m" in str(info.value)
 
 
 @pytest.mark.parametrize("kind", ["kidney", "kidney_tiny", "liver", "liver_tiny"])

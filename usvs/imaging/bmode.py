@@ -65,7 +65,8 @@ from usvs.imaging.speckle import TissueSpeckle, affine_map, value_noise
 
 #: White level of the log compression, in dB above the tissue speckle rms at gain_db = 0.
 WHITE_DB = 20.0
-#: Tissue scatterers are taken within ±ELEVATION_CUTOFF·psf_elevation_m of the image plane.
+#: Tissue scatterers are taken within ±ELEVATION_CUTOFF·σ_e(y) of the image plane (σ_e: the elevation PSF at
+#: depth y, `usvs.imaging.beam.elevation_sigma_m`).
 ELEVATION_CUTOFF = 2.0
 #: Boundary echo sampling step along the contour, in pixels.
 _BOUNDARY_STEP_PX = 0.5
@@ -199,8 +200,8 @@ class SpeckleField:
                  max_elements: int = limits.SPECKLE_ELEMENTS) -> None:
         bounds = np.asarray(bounds_m, float)
         limits.check(speckle_elements(bounds, density_per_m3, cell_m), "speckle_elements", max_elements,
-                     what="speckle scatterers", hint="use a smaller imaging.bmode.psf_elevation_m or organ",
-                     field="imaging.bmode.psf_elevation_m")
+                     what="speckle scatterers", hint="use a smaller organ (organ.semi_axes_m, organ.scale)",
+                     field="limits.speckle_elements")
         self.seed = int(seed)
         self.cell_m = float(cell_m)
         n_cells = np.maximum(np.ceil((bounds[1] - bounds[0]) / cell_m).astype(int), 1)
