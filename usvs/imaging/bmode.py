@@ -56,6 +56,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from usvs import limits
+from usvs.imaging import compiled_bmode
 from usvs.imaging.beam import axial_sigma_m, display_sigma, elevation_sigma_m, lateral_sigma_m
 from usvs.imaging.bmode_params import BmodeParams, pixel_to_plane, probe_to_pixel
 from usvs.imaging.bmode_params import pixel_to_probe as pixel_to_probe  # re-exported
@@ -119,9 +120,11 @@ def _fill(loops: _Loops, shape: tuple[int, int]) -> np.ndarray:
     return (np.cumsum(toggles, axis=1, dtype=np.int16) & 1).astype(np.uint8)
 
 
-def _inside_points(loops: _Loops, u: np.ndarray, v: np.ndarray, bands: int = 16) -> np.ndarray:
-    """Boolean (n,): points (u, v) (pixel coordinates) inside the closed polygons, even–odd rule,
-    exact in u and to 1/`bands` pixel in v (each point is tested on its band's centre line)."""
+def _crossing_table(loops: _Loops, bands: int = 16) -> tuple[np.ndarray, np.float32]:
+    """The crossings of the closed polygons (pixel coordinates) with the centre lines of bands 1/`bands` pixel
+    high, v = v_min + (b + ½)/bands: (rows + 2, k) float32, each band's crossings sorted, +inf padded, with a
+    band of +inf above and below (no crossing: outside); and v_start (float32), the v where the padded table's
+    band 0 starts (a point's band is ⌊clip((v − v_start)·bands, 0, rows + 1)⌋)."""
     v_min = float(np.min(loops.uv[:, 1]))
     rows = int(np.ceil((float(np.max(loops.uv[:, 1])) - v_min) * bands)) + 1
     r, xc = _row_crossings(loops, rows, bands, v_min + 0.5 / bands)  # band b: v = v_min + (b + ½)/bands
@@ -129,16 +132,20 @@ def _inside_points(loops: _Loops, u: np.ndarray, v: np.ndarray, bands: int = 16)
     r, xc = r[order], xc[order]
     per_row = np.bincount(r, minlength=rows)
     k = int(per_row.max()) if len(r) else 0
-    table = np.full((rows, max(k, 1)), np.inf, np.float32)  # the crossings of each band, sorted
-    table[r, np.arange(len(r)) - np.repeat(np.cumsum(per_row) - per_row, per_row)] = xc
-    # Band b + 1 of a padded table: rows of +inf above and below the polygon (no crossing: outside).
-    b = np.clip((v - np.float32(v_min - 1.0 / bands)) * np.float32(bands), 0, rows + 1).astype(np.intp)
-    table = np.vstack([np.full((1, table.shape[1]), np.inf, np.float32), table,
-                       np.full((1, table.shape[1]), np.inf, np.float32)])
-    if k == 2:  # one span per row (convex-like rows): inside between the two crossings
+    table = np.full((rows + 2, max(k, 1)), np.inf, np.float32)  # the crossings of each band, sorted
+    table[1 + r, np.arange(len(r)) - np.repeat(np.cumsum(per_row) - per_row, per_row)] = xc
+    return table, np.float32(v_min - 1.0 / bands)
+
+
+def _inside_points(loops: _Loops, u: np.ndarray, v: np.ndarray, bands: int = 16) -> np.ndarray:
+    """Boolean (n,): points (u, v) (pixel coordinates) inside the closed polygons, even–odd rule,
+    exact in u and to 1/`bands` pixel in v (each point is tested on its band's centre line)."""
+    table, v_start = _crossing_table(loops, bands)
+    b = np.clip((v - v_start) * np.float32(bands), 0, len(table) - 1).astype(np.intp)
+    if table.shape[1] == 2:  # one span per row (convex-like rows): inside between the two crossings
         return (table[b, 0] < u) & (u <= table[b, 1])
     left = np.zeros(len(u), np.uint8)
-    for c in range(k):
+    for c in range(table.shape[1]):
         left += table[b, c] < u
     return (left & 1).astype(bool)
 
@@ -524,10 +531,16 @@ def _slab(region: _Region, sMo: np.ndarray, params: BmodeParams, field) -> tuple
 
 def _echo(region: _Region, P: np.ndarray, params: BmodeParams) -> np.ndarray:
     """(n,) float32 backscatter amplitude of the scatterers at P (region pixels): the medium's (0 for water),
-    the organ's inside the section, an inclusion's inside it (later layers win)."""
+    the organ's inside the section, an inclusion's inside it (later layers win). Compiled
+    (`usvs.imaging.compiled_bmode.inside_layer`) once numba is loaded: the same comparisons."""
     echo = np.full(P.shape[1], 10.0 ** (params.medium_echo_db / 20.0) if params.medium_speckle else 0.0, np.float32)
+    inside = compiled_bmode.kernel(compiled_bmode.inside_layer)
     for layer in region.layers:
         lo, hi = layer.loops.uv.min(axis=0), layer.loops.uv.max(axis=0)
+        if inside is not None:
+            table, v_start = _crossing_table(layer.loops)
+            inside(P[0], P[1], lo, hi, table, v_start, np.float32(16), np.float32(layer.echo), echo)
+            continue
         box = np.flatnonzero((P[0] >= lo[0]) & (P[0] <= hi[0]) & (P[1] >= lo[1]) & (P[1] <= hi[1]))
         echo[box[_inside_points(layer.loops, P[0, box], P[1, box])]] = layer.echo
     return echo

@@ -21,14 +21,14 @@ PLAIN_CALLS = 8
 """Calls of a process answered by the caller's numpy version before the kernel is compiled (unless numba is
 loaded already)."""
 
-_calls = [0]
+_calls: dict[Callable, int] = {}
 
 
 def kernel(fn: Callable) -> Callable | None:
     """`fn` (one of this module's kernels) compiled (`usvs.sim.compiled.jitted`) once numba is loaded or after
-    `PLAIN_CALLS` calls in the process, else None (the caller's numpy version: the same floats)."""
-    _calls[0] += 1
-    if _calls[0] > PLAIN_CALLS or compiled.numba_loaded():
+    `PLAIN_CALLS` calls of `fn` in the process, else None (the caller's numpy version: the same floats)."""
+    _calls[fn] = _calls.get(fn, 0) + 1
+    if _calls[fn] > PLAIN_CALLS or compiled.numba_loaded():
         return compiled.jitted(fn)
     return None
 
@@ -66,3 +66,64 @@ def smooth_path(tiled: np.ndarray, penalty: np.ndarray, start: int, path: np.nda
     for i in range(m - 1, 0, -1):
         k += choice[start + i, k] - S
         path[i - 1] = k
+
+
+def gather_blocks(slots: np.ndarray, kept: np.ndarray, per_block: int, positions: np.ndarray, out: np.ndarray,
+                  flat: np.ndarray, member: np.ndarray) -> None:
+    """The first kept[b] scatterers of each pool slot slots[b] (`usvs.imaging.speckle.TissueSpeckle.slab`), in
+    order: out (3, n) ← positions (3, N) float32 of the pool, flat (n,) their pool index slot·M + m, member (n,) m."""
+    i = 0
+    for b in range(slots.shape[0]):
+        base = slots[b] * per_block
+        for m in range(kept[b]):
+            out[0, i] = positions[0, base + m]
+            out[1, i] = positions[1, base + m]
+            out[2, i] = positions[2, base + m]
+            flat[i] = base + m
+            member[i] = m
+            i += 1
+
+
+def select_slab(P: np.ndarray, flat: np.ndarray, member: np.ndarray, box: np.ndarray, half_rows: np.ndarray,
+                count: np.ndarray, amplitudes: np.ndarray, out: np.ndarray, amp: np.ndarray, own: np.ndarray) -> int:
+    """The scatterers of `TissueSpeckle.slab` kept, in order: inside the box (a0, a1, b0, b1) float32 (open), within
+    the row's slab |c| < half_rows[row] (row = ⌊b⌋ clipped) and thinned (member < count[row'], row' = ⌊b + ½⌋
+    clipped). P (3, n) float32 mapped coordinates; writes out (3, m) ← P, amp (m,) ← amplitudes[flat] (complex64
+    pool), own (m,) ← count[row'] float32; returns m. Comparisons and copies only: the numpy version's values."""
+    n_rows = half_rows.shape[0]
+    n_count = count.shape[0]
+    m = 0
+    for i in range(P.shape[1]):
+        a, b, c = P[0, i], P[1, i], P[2, i]
+        if not (a > box[0] and a < box[1] and b > box[2] and b < box[3]):
+            continue
+        row = min(max(int(b), 0), n_rows - 1)
+        if not abs(c) < half_rows[row]:
+            continue
+        own_row = min(max(int(b + np.float32(0.5)), 0), n_count - 1)
+        if not member[i] < count[own_row]:
+            continue
+        out[0, m], out[1, m], out[2, m] = a, b, c
+        amp[m] = amplitudes[flat[i]]
+        own[m] = count[own_row]
+        m += 1
+    return m
+
+
+def inside_layer(u: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, table: np.ndarray, v_start: np.float32,
+                 bands: np.float32, value: np.float32, echo: np.ndarray) -> None:
+    """echo[i] ← value for the points (u, v) (n,) float32 in the box lo … hi (2,) float64 (closed) and inside the
+    polygons by the even–odd rule on their band's crossings: table (rows + 2, k) float32, each band's crossings
+    sorted, +inf padded, a band of +inf above and below (`usvs.imaging.bmode._inside_points`); the point's band
+    is ⌊clip((v − v_start)·bands, 0, rows + 1)⌋."""
+    top = np.float32(table.shape[0] - 1)
+    for i in range(u.shape[0]):
+        if not (u[i] >= lo[0] and u[i] <= hi[0] and v[i] >= lo[1] and v[i] <= hi[1]):
+            continue
+        x = (v[i] - v_start) * bands
+        b = int(min(max(x, np.float32(0.0)), top))
+        left = 0
+        for c in range(table.shape[1]):
+            left += table[b, c] < u[i]
+        if left & 1:
+            echo[i] = value

@@ -19,6 +19,7 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d
 
 from usvs import limits
+from usvs.imaging import compiled_bmode
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -104,6 +105,11 @@ def affine_map(affine: np.ndarray, points: np.ndarray) -> np.ndarray:
         np.matmul(R, points[:, block], out=out[:, block])
     out += t
     return out
+
+
+def _member_counts(fraction_rows: np.ndarray, per_block: int) -> np.ndarray:
+    """(n,) float32 ⌈f·M⌉ (at least 1): the members of a block of M a row of thinning fraction f keeps."""
+    return np.maximum(np.ceil(fraction_rows * per_block), 1.0).astype(np.float32)
 
 
 def _window_max(table: np.ndarray, reach: int) -> np.ndarray:
@@ -253,6 +259,11 @@ class TissueSpeckle:
         kept = np.full(len(slots), M, np.intp)
         if fraction_rows is not None:  # the members any row of the block may keep
             kept = np.clip(np.ceil(_window_max(fraction_rows, reach)[row] * M).astype(np.intp), 1, M)
+        if fraction_rows is not None and half_rows is not None:
+            gather = compiled_bmode.kernel(compiled_bmode.gather_blocks)
+            select = compiled_bmode.kernel(compiled_bmode.select_slab)
+            if gather is not None and select is not None:
+                return self._slab_compiled(gather, select, affine, slots, kept, box, fraction_rows, half_rows)
         member = np.arange(int(kept.sum())) - np.repeat(np.cumsum(kept) - kept, kept)
         flat = np.repeat(slots * M, kept) + member
         A = np.take(self._amplitudes, flat)  # np.take / np.compress: several times faster than fancy indexing
@@ -267,10 +278,22 @@ class TissueSpeckle:
             return np.compress(keep, P, axis=1), np.compress(keep, A)
         # Thinning by each scatterer's own row: member m of M is kept where m < ⌈f·M⌉, its amplitude
         # × √(M / ⌈f·M⌉): a tissue point keeps its scatterers as long as f at its depth allows them.
-        count = np.maximum(np.ceil(fraction_rows * M), 1.0).astype(np.float32)
-        own = np.take(count, (P[1] + np.float32(0.5)).astype(np.intp), mode="clip")  # P[1] > −½: rounds
+        own = np.take(_member_counts(fraction_rows, M), (P[1] + np.float32(0.5)).astype(np.intp), mode="clip")
         keep &= member < own
         return np.compress(keep, P, axis=1), np.compress(keep, A) * np.sqrt(np.float32(M) / np.compress(keep, own))
+
+    def _slab_compiled(self, gather, select, affine: np.ndarray, slots: np.ndarray, kept: np.ndarray, box,
+                       fraction_rows: np.ndarray, half_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`slab`'s gather, box, slab and thinning tests by the compiled kernels (`usvs.imaging.compiled_bmode`;
+        the map stays `affine_map`'s): the same scatterers in the same order, the same floats."""
+        n = int(kept.sum())
+        positions, flat, member = np.empty((3, n), np.float32), np.empty(n, np.int64), np.empty(n, np.int64)
+        gather(slots.astype(np.int64), kept.astype(np.int64), self.per_block, self._positions, positions, flat, member)
+        P = affine_map(affine, positions)
+        out, A, own = np.empty((3, n), np.float32), np.empty(n, np.complex64), np.empty(n, np.float32)
+        counts = _member_counts(fraction_rows, self.per_block)
+        m = select(P, flat, member, np.asarray(box, np.float32), half_rows, counts, self._amplitudes, out, A, own)
+        return out[:, :m], A[:m] * np.sqrt(np.float32(self.per_block) / own[:m])
 
     def _visited_blocks(self, affine: np.ndarray, half_thickness: float, box, region, fraction_rows,
                         half_rows) -> tuple[np.ndarray, np.ndarray | None, int]:

@@ -1,0 +1,66 @@
+"""The compiled B-mode kernels (usvs.imaging.compiled_bmode): the same echoes and contours as the numpy paths the
+first frames of a process use, bit for bit, in water, in tissue with an inclusion, and along a tracked sequence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_bmode import AXES, SMALL, TISSUE, cut, pose, translated
+
+from usvs.imaging import compiled_bmode
+from usvs.imaging.bmode import BmodeParams, _reflectivity, render_bmode, tissue_speckle
+from usvs.imaging.medium import CALCIFICATION
+from usvs.imaging.segment import ContourTracker
+from usvs.sim import compiled
+
+
+@pytest.fixture
+def numpy_only(monkeypatch):
+    """Switch the kernels off (None: the callers' numpy versions) or on (compiled) for the next calls."""
+
+    asked: set = set()
+
+    def use(on: bool) -> set:
+        monkeypatch.setattr(compiled_bmode, "kernel", lambda fn: asked.add(fn.__name__) or (compiled.jitted(fn) if on
+                                                                                            else None))
+        return asked
+
+    return use
+
+
+def _echoes(params: BmodeParams, sections, poses, seed: int, inclusions=()) -> list[np.ndarray]:
+    """The echoes before the PSF (`_reflectivity`: the stage the kernels serve) of a sequence of frames. (The PSF's
+    `cv2.sepFilter2D` rounds the last bit of a few pixels differently from call to call on equal inputs, numpy
+    paths or not: the whole envelope is not a bit-for-bit reference.)"""
+    field = tissue_speckle(params, seed)  # a fresh pool: the same blocks generated in the same order
+    return [_reflectivity(s, sMo, params, field, inclusions)[1] for s, sMo in zip(sections, poses, strict=True)]
+
+
+def test_water_and_tissue_echoes_are_the_numpy_paths_bit_for_bit(numpy_only):
+    poses = [translated(pose((0.2, -0.1, 0.3 + 0.05 * k)), (0.0004 * k, 0.0002 * k, 0.0003 * k)) for k in range(3)]
+    organ = [cut(AXES, sMo) for sMo in poses]
+    shadowed = BmodeParams(**{**TISSUE.__dict__, "shadowing": True, "medium_attenuation_db_cm_mhz": 0.5})
+    stone = cut(np.array([0.002, 0.002, 0.002]), translated(poses[0], (0.004, -0.006, 0.0)))
+    runs = {}
+    for on in (False, True):
+        numpy_only(on)
+        runs[on] = _echoes(SMALL, organ, poses, 3) + _echoes(shadowed, organ, poses, 4, [(stone, CALCIFICATION)])
+    for a, b in zip(runs[False], runs[True], strict=True):
+        assert np.array_equal(a, b)
+    assert all(np.count_nonzero(a) > 0.3 * a.size for a in runs[True])  # echoes, not blanks
+    assert numpy_only(True) >= {"gather_blocks", "select_slab", "inside_layer"}  # the kernels were used
+
+
+def test_a_tracked_sequence_is_the_numpy_paths_bit_for_bit(numpy_only):
+    """The snake following a sequence of images (the optimal smooth boundary's programme compiled or not)."""
+    poses = [translated(pose((0.1, 0.0, 0.2 + 0.02 * k)), (0.0003 * k, 0.0, 0.0)) for k in range(4)]
+    field, rng = tissue_speckle(SMALL, 5), np.random.default_rng(2)
+    images = [render_bmode(cut(AXES, sMo), sMo, SMALL, field, rng) for sMo in poses]
+    contours = {}
+    for on in (False, True):
+        numpy_only(on)
+        tracker = ContourTracker(SMALL)
+        contours[on] = [tracker.extract(image) for image in images]
+    for a, b in zip(contours[False], contours[True], strict=True):
+        assert np.array_equal(a, b)
+    assert "smooth_path" in numpy_only(True)
