@@ -68,20 +68,29 @@ def smooth_path(tiled: np.ndarray, penalty: np.ndarray, start: int, path: np.nda
         path[i - 1] = k
 
 
-def gather_blocks(slots: np.ndarray, kept: np.ndarray, per_block: int, positions: np.ndarray, out: np.ndarray,
-                  flat: np.ndarray, member: np.ndarray) -> None:
+def gather_near(slots: np.ndarray, kept: np.ndarray, per_block: int, positions: np.ndarray, affine: np.ndarray,
+                bounds: np.ndarray, out: np.ndarray, flat: np.ndarray, member: np.ndarray) -> int:
     """The first kept[b] scatterers of each pool slot slots[b] (`usvs.imaging.speckle.TissueSpeckle.slab`), in
-    order: out (3, n) ← positions (3, N) float32 of the pool, flat (n,) their pool index slot·M + m, member (n,) m."""
+    order, less those surely outside the box or the slab: q (3,) of positions (3, N) float32 in {o} mapped in float64
+    by affine (3, 4), dropped when a < bounds[0], a > bounds[1], b < bounds[2], b > bounds[3] or |c| > bounds[4]
+    (bounds (5,) float64: the box and the largest slab half-thickness widened by a margin far above float32's
+    rounding of the map, so every scatterer the float32 tests keep is here). Writes out (3, n) ← q, flat (n,) their
+    pool index slot·M + m, member (n,) m; returns n."""
     i = 0
     for b in range(slots.shape[0]):
         base = slots[b] * per_block
         for m in range(kept[b]):
-            out[0, i] = positions[0, base + m]
-            out[1, i] = positions[1, base + m]
-            out[2, i] = positions[2, base + m]
+            x, y, z = np.float64(positions[0, base + m]), np.float64(positions[1, base + m]), np.float64(
+                positions[2, base + m])
+            a = affine[0, 0] * x + affine[0, 1] * y + affine[0, 2] * z + affine[0, 3]
+            v = affine[1, 0] * x + affine[1, 1] * y + affine[1, 2] * z + affine[1, 3]
+            c = affine[2, 0] * x + affine[2, 1] * y + affine[2, 2] * z + affine[2, 3]
+            near = (a >= bounds[0]) & (a <= bounds[1]) & (v >= bounds[2]) & (v <= bounds[3]) & (abs(c) <= bounds[4])
+            out[0, i], out[1, i], out[2, i] = positions[0, base + m], positions[1, base + m], positions[2, base + m]
             flat[i] = base + m
             member[i] = m
-            i += 1
+            i += near
+    return i
 
 
 def select_slab(P: np.ndarray, flat: np.ndarray, member: np.ndarray, box: np.ndarray, half_rows: np.ndarray,
@@ -93,20 +102,16 @@ def select_slab(P: np.ndarray, flat: np.ndarray, member: np.ndarray, box: np.nda
     n_rows = half_rows.shape[0]
     n_count = count.shape[0]
     m = 0
-    for i in range(P.shape[1]):
+    for i in range(P.shape[1]):  # branch-free: every scatterer written at m, m advanced by the tests' outcome
         a, b, c = P[0, i], P[1, i], P[2, i]
-        if not (a > box[0] and a < box[1] and b > box[2] and b < box[3]):
-            continue
         row = min(max(int(b), 0), n_rows - 1)
-        if not abs(c) < half_rows[row]:
-            continue
         own_row = min(max(int(b + np.float32(0.5)), 0), n_count - 1)
-        if not member[i] < count[own_row]:
-            continue
+        keep = (a > box[0]) & (a < box[1]) & (b > box[2]) & (b < box[3]) & (abs(c) < half_rows[row]) & (
+            member[i] < count[own_row])
         out[0, m], out[1, m], out[2, m] = a, b, c
         amp[m] = amplitudes[flat[i]]
         own[m] = count[own_row]
-        m += 1
+        m += keep
     return m
 
 

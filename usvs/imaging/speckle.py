@@ -260,10 +260,10 @@ class TissueSpeckle:
         if fraction_rows is not None:  # the members any row of the block may keep
             kept = np.clip(np.ceil(_window_max(fraction_rows, reach)[row] * M).astype(np.intp), 1, M)
         if fraction_rows is not None and half_rows is not None:
-            gather = compiled_bmode.kernel(compiled_bmode.gather_blocks)
+            gather = compiled_bmode.kernel(compiled_bmode.gather_near)
             select = compiled_bmode.kernel(compiled_bmode.select_slab)
             if gather is not None and select is not None:
-                return self._slab_compiled(gather, select, affine, slots, kept, box, fraction_rows, half_rows)
+                return self._slab_compiled(gather, select, affine, ijk, slots, kept, box, fraction_rows, half_rows)
         member = np.arange(int(kept.sum())) - np.repeat(np.cumsum(kept) - kept, kept)
         flat = np.repeat(slots * M, kept) + member
         A = np.take(self._amplitudes, flat)  # np.take / np.compress: several times faster than fancy indexing
@@ -282,14 +282,23 @@ class TissueSpeckle:
         keep &= member < own
         return np.compress(keep, P, axis=1), np.compress(keep, A) * np.sqrt(np.float32(M) / np.compress(keep, own))
 
-    def _slab_compiled(self, gather, select, affine: np.ndarray, slots: np.ndarray, kept: np.ndarray, box,
-                       fraction_rows: np.ndarray, half_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """`slab`'s gather, box, slab and thinning tests by the compiled kernels (`usvs.imaging.compiled_bmode`;
-        the map stays `affine_map`'s): the same scatterers in the same order, the same floats."""
+    def _slab_compiled(self, gather, select, affine: np.ndarray, ijk: np.ndarray, slots: np.ndarray,
+                       kept: np.ndarray, box, fraction_rows: np.ndarray, half_rows: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """`slab` by the compiled kernels (`usvs.imaging.compiled_bmode`): the scatterers surely outside the box
+        or the slab dropped first (a float64 map with a margin of 10⁻⁵ of the coordinates' magnitude, ~100× the
+        float32 map's rounding), then the float32 map (`affine_map`, each column its own product: the same floats
+        for fewer columns) and `slab`'s float32 tests: the same scatterers in the same order, the same floats."""
         n = int(kept.sum())
         positions, flat, member = np.empty((3, n), np.float32), np.empty(n, np.int64), np.empty(n, np.int64)
-        gather(slots.astype(np.int64), kept.astype(np.int64), self.per_block, self._positions, positions, flat, member)
-        P = affine_map(affine, positions)
+        reach = (np.abs(ijk).max(axis=0) + 1.0) * self.block_m  # |q| per {o} axis over the visited blocks
+        margin = 1e-5 * (np.abs(affine[:, :3]) @ reach + np.abs(affine[:, 3])) + 1e-12
+        a0, a1, b0, b1 = box
+        bounds = np.array([a0 - margin[0], a1 + margin[0], b0 - margin[1], b1 + margin[1],
+                           float(np.max(half_rows)) + margin[2]])
+        n = gather(slots.astype(np.int64), kept.astype(np.int64), self.per_block, self._positions, affine, bounds,
+                   positions, flat, member)
+        P = affine_map(affine, positions[:, :n])
         out, A, own = np.empty((3, n), np.float32), np.empty(n, np.complex64), np.empty(n, np.float32)
         counts = _member_counts(fraction_rows, self.per_block)
         m = select(P, flat, member, np.asarray(box, np.float32), half_rows, counts, self._amplitudes, out, A, own)
