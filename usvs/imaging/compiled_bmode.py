@@ -68,37 +68,32 @@ def smooth_path(tiled: np.ndarray, penalty: np.ndarray, start: int, path: np.nda
         path[i - 1] = k
 
 
-def gather_near(slots: np.ndarray, kept: np.ndarray, per_block: int, positions: np.ndarray, affine: np.ndarray,
-                bounds: np.ndarray, out: np.ndarray, flat: np.ndarray, member: np.ndarray) -> int:
+def gather_near(slots: np.ndarray, kept: np.ndarray, per_block: int, positions: np.ndarray, plane: np.ndarray,
+                half_thickness: float, out: np.ndarray, flat: np.ndarray) -> int:
     """The first kept[b] scatterers of each pool slot slots[b] (`usvs.imaging.speckle.TissueSpeckle.slab`), in
-    order, less those surely outside the box or the slab: q (3,) of positions (3, N) float32 in {o} mapped in float64
-    by affine (3, 4), dropped when a < bounds[0], a > bounds[1], b < bounds[2], b > bounds[3] or |c| > bounds[4]
-    (bounds (5,) float64: the box and the largest slab half-thickness widened by a margin far above float32's
-    rounding of the map, so every scatterer the float32 tests keep is here). Writes out (3, n) ← q, flat (n,) their
-    pool index slot·M + m, member (n,) m; returns n."""
+    order, less those surely outside the slab: q (3,) of positions (3, N) float32 in {o}, dropped when the float64
+    distance |plane[:3]·q + plane[3]| exceeds half_thickness (the largest slab half-thickness widened by a margin
+    far above float32's rounding of the map, so every scatterer the float32 tests keep is here). Writes out (3, n)
+    ← q and flat (n,) int32 their pool index slot·M + m; returns n."""
     i = 0
     for b in range(slots.shape[0]):
         base = slots[b] * per_block
-        for m in range(kept[b]):
-            x, y, z = np.float64(positions[0, base + m]), np.float64(positions[1, base + m]), np.float64(
-                positions[2, base + m])
-            a = affine[0, 0] * x + affine[0, 1] * y + affine[0, 2] * z + affine[0, 3]
-            v = affine[1, 0] * x + affine[1, 1] * y + affine[1, 2] * z + affine[1, 3]
-            c = affine[2, 0] * x + affine[2, 1] * y + affine[2, 2] * z + affine[2, 3]
-            near = (a >= bounds[0]) & (a <= bounds[1]) & (v >= bounds[2]) & (v <= bounds[3]) & (abs(c) <= bounds[4])
-            out[0, i], out[1, i], out[2, i] = positions[0, base + m], positions[1, base + m], positions[2, base + m]
-            flat[i] = base + m
-            member[i] = m
-            i += near
+        for m in range(base, base + kept[b]):
+            x, y, z = positions[0, m], positions[1, m], positions[2, m]
+            c = plane[0] * np.float64(x) + plane[1] * np.float64(y) + plane[2] * np.float64(z) + plane[3]
+            out[0, i], out[1, i], out[2, i] = x, y, z
+            flat[i] = m
+            i += abs(c) <= half_thickness
     return i
 
 
-def select_slab(P: np.ndarray, flat: np.ndarray, member: np.ndarray, box: np.ndarray, half_rows: np.ndarray,
+def select_slab(P: np.ndarray, flat: np.ndarray, per_block: int, box: np.ndarray, half_rows: np.ndarray,
                 count: np.ndarray, amplitudes: np.ndarray, out: np.ndarray, amp: np.ndarray, own: np.ndarray) -> int:
     """The scatterers of `TissueSpeckle.slab` kept, in order: inside the box (a0, a1, b0, b1) float32 (open), within
-    the row's slab |c| < half_rows[row] (row = ⌊b⌋ clipped) and thinned (member < count[row'], row' = ⌊b + ½⌋
-    clipped). P (3, n) float32 mapped coordinates; writes out (3, m) ← P, amp (m,) ← amplitudes[flat] (complex64
-    pool), own (m,) ← count[row'] float32; returns m. Comparisons and copies only: the numpy version's values."""
+    the row's slab |c| < half_rows[row] (row = ⌊b⌋ clipped) and thinned (member flat mod M < count[row'], row' =
+    ⌊b + ½⌋ clipped). P (3, n) float32 mapped coordinates, flat (n,) pool indices; writes out (3, m) ← P, amp (m,)
+    ← amplitudes[flat] (complex64 pool), own (m,) ← count[row'] float32; returns m. Comparisons and copies only:
+    the numpy version's values."""
     n_rows = half_rows.shape[0]
     n_count = count.shape[0]
     m = 0
@@ -107,7 +102,7 @@ def select_slab(P: np.ndarray, flat: np.ndarray, member: np.ndarray, box: np.nda
         row = min(max(int(b), 0), n_rows - 1)
         own_row = min(max(int(b + np.float32(0.5)), 0), n_count - 1)
         keep = (a > box[0]) & (a < box[1]) & (b > box[2]) & (b < box[3]) & (abs(c) < half_rows[row]) & (
-            member[i] < count[own_row])
+            flat[i] % per_block < count[own_row])
         out[0, m], out[1, m], out[2, m] = a, b, c
         amp[m] = amplitudes[flat[i]]
         own[m] = count[own_row]

@@ -285,23 +285,22 @@ class TissueSpeckle:
     def _slab_compiled(self, gather, select, affine: np.ndarray, ijk: np.ndarray, slots: np.ndarray,
                        kept: np.ndarray, box, fraction_rows: np.ndarray, half_rows: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray]:
-        """`slab` by the compiled kernels (`usvs.imaging.compiled_bmode`): the scatterers surely outside the box
-        or the slab dropped first (a float64 map with a margin of 10⁻⁵ of the coordinates' magnitude, ~100× the
-        float32 map's rounding), then the float32 map (`affine_map`, each column its own product: the same floats
+        """`slab` by the compiled kernels (`usvs.imaging.compiled_bmode`): the scatterers surely outside the slab
+        dropped first (a float64 distance with a margin of 10⁻⁵ of the coordinates' magnitude, ~100× the float32
+        map's rounding), then the float32 map (`affine_map`, each column its own product: the same floats
         for fewer columns) and `slab`'s float32 tests: the same scatterers in the same order, the same floats."""
         n = int(kept.sum())
-        positions, flat, member = np.empty((3, n), np.float32), np.empty(n, np.int64), np.empty(n, np.int64)
+        index = np.int32 if len(self._amplitudes) < 2**31 else np.int64  # pool indices: 4 bytes where they fit
+        positions, flat = np.empty((3, n), np.float32), np.empty(n, index)
         reach = (np.abs(ijk).max(axis=0) + 1.0) * self.block_m  # |q| per {o} axis over the visited blocks
-        margin = 1e-5 * (np.abs(affine[:, :3]) @ reach + np.abs(affine[:, 3])) + 1e-12
-        a0, a1, b0, b1 = box
-        bounds = np.array([a0 - margin[0], a1 + margin[0], b0 - margin[1], b1 + margin[1],
-                           float(np.max(half_rows)) + margin[2]])
-        n = gather(slots.astype(np.int64), kept.astype(np.int64), self.per_block, self._positions, affine, bounds,
-                   positions, flat, member)
+        margin = 1e-5 * (np.abs(affine[2, :3]) @ reach + abs(affine[2, 3])) + 1e-12
+        n = gather(slots.astype(np.int64), kept.astype(np.int64), self.per_block, self._positions, affine[2],
+                   float(np.max(half_rows)) + margin, positions, flat)
         P = affine_map(affine, positions[:, :n])
         out, A, own = np.empty((3, n), np.float32), np.empty(n, np.complex64), np.empty(n, np.float32)
         counts = _member_counts(fraction_rows, self.per_block)
-        m = select(P, flat, member, np.asarray(box, np.float32), half_rows, counts, self._amplitudes, out, A, own)
+        m = select(P, flat, self.per_block, np.asarray(box, np.float32), half_rows, counts, self._amplitudes, out, A,
+                   own)
         return out[:, :m], A[:m] * np.sqrt(np.float32(self.per_block) / own[:m])
 
     def _visited_blocks(self, affine: np.ndarray, half_thickness: float, box, region, fraction_rows,
