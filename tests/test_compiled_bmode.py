@@ -48,7 +48,7 @@ def test_water_and_tissue_echoes_are_the_numpy_paths_bit_for_bit(numpy_only):
     for a, b in zip(runs[False], runs[True], strict=True):
         assert np.array_equal(a, b)
     assert all(np.count_nonzero(a) > 0.3 * a.size for a in runs[True])  # echoes, not blanks
-    assert numpy_only(True) >= {"gather_near", "select_slab", "inside_layer"}  # the kernels were used
+    assert numpy_only(True) >= {"gather_near", "select_slab", "inside_layer", "splat_complex"}  # the kernels were used
 
 
 def test_a_tracked_sequence_is_the_numpy_paths_bit_for_bit(numpy_only):

@@ -401,10 +401,18 @@ def _splat(h: int, w: int, u: np.ndarray, v: np.ndarray, weights: np.ndarray) ->
     """(h, w) image of weights (n,) (real or complex) splatted at sub-pixel positions (u, v) (pixel
     units) bilinearly, positions quantised to half a pixel: each weight goes to the nearest node of
     the half-pixel grid, which a tent filter ([½, 1, ½] per axis) brings back to pixels. That is
-    bilinear interpolation of positions rounded to ½ px, at the cost of one bincount. Points must
-    satisfy −0.25 < u < w − 0.75 and −0.25 < v < h − 0.75."""
+    bilinear interpolation of positions rounded to ½ px, at the cost of one bincount (complex weights: compiled,
+    `usvs.imaging.compiled_bmode.splat_complex`, once numba is loaded). Points must satisfy −0.25 < u < w − 0.75
+    and −0.25 < v < h − 0.75."""
     H2, W2 = 2 * h, 2 * w
     half = np.float32(0.5)
+    splat = compiled_bmode.kernel(compiled_bmode.splat_complex) if np.iscomplexobj(weights) else None
+    if splat is not None:  # compiled: the same float64 sums in the same order
+        sums = np.zeros((H2 * W2, 2))
+        splat(u, v, weights, W2, sums)
+        fine = sums.astype(np.float32).reshape(H2, W2, 2)
+        fine = cv2.sepFilter2D(fine, -1, _TENT, _TENT, borderType=cv2.BORDER_CONSTANT)[::2, ::2]
+        return np.ascontiguousarray(fine).view(np.complex64)[..., 0]
     idx = ((v + v + half).astype(np.intp)) * W2 + (u + u + half).astype(np.intp)
     if np.iscomplexobj(weights):
         fine = np.empty((H2, W2, 2), np.float32)

@@ -127,3 +127,14 @@ def inside_layer(u: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, t
             left += table[b, c] < u[i]
         if left & 1:
             echo[i] = value
+
+
+def splat_complex(u: np.ndarray, v: np.ndarray, weights: np.ndarray, width2: int, fine: np.ndarray) -> None:
+    """fine (H2·W2, 2) float64 += the complex64 weights (n,) at the half-pixel nodes ⌊2v + ½⌋·W2 + ⌊2u + ½⌋ of the
+    points (u, v) (n,) float32 (`usvs.imaging.bmode._splat`), real and imaginary parts summed in float64 in the
+    points' order, as two `np.bincount` calls would."""
+    half = np.float32(0.5)
+    for i in range(u.shape[0]):
+        k = int(v[i] + v[i] + half) * width2 + int(u[i] + u[i] + half)
+        fine[k, 0] += np.float64(weights[i].real)
+        fine[k, 1] += np.float64(weights[i].imag)
