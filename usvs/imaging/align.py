@@ -20,6 +20,7 @@ pull the contour out until the echo lies in the inner band.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import NamedTuple
 
 import cv2
@@ -70,9 +71,26 @@ class Alignment(NamedTuple):
 
 def _outward_normals(Q: np.ndarray) -> np.ndarray:
     """Unit outward normals (..., n, 2) of the ccw closed polylines Q (..., n, 2) (central differences)."""
-    t = np.roll(Q, -1, axis=-2) - np.roll(Q, 1, axis=-2)
+    n = Q.shape[-2]
+    t = np.take(Q, _successors(n), axis=-2) - np.take(Q, _predecessors(n), axis=-2)  # np.roll's values, faster
     t /= np.maximum(np.hypot(t[..., 0], t[..., 1]), 1e-9)[..., None]
     return np.stack([t[..., 1], -t[..., 0]], axis=-1)
+
+
+@lru_cache(maxsize=64)
+def _successors(n: int) -> np.ndarray:
+    """(n,) k + 1 mod n (read-only)."""
+    out = np.roll(np.arange(n), -1)
+    out.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=64)
+def _predecessors(n: int) -> np.ndarray:
+    """(n,) k − 1 mod n (read-only)."""
+    out = np.roll(np.arange(n), 1)
+    out.flags.writeable = False
+    return out
 
 
 def _band_offsets(width: float) -> np.ndarray:
