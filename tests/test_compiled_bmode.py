@@ -9,6 +9,7 @@ from test_bmode import AXES, SMALL, TISSUE, cut, pose, translated
 
 from usvs.imaging import compiled_bmode
 from usvs.imaging.bmode import BmodeParams, _reflectivity, render_bmode, tissue_speckle
+from usvs.imaging.contour_quality import crossings
 from usvs.imaging.medium import CALCIFICATION
 from usvs.imaging.segment import ContourTracker
 from usvs.sim import compiled
@@ -64,3 +65,25 @@ def test_a_tracked_sequence_is_the_numpy_paths_bit_for_bit(numpy_only):
     for a, b in zip(contours[False], contours[True], strict=True):
         assert np.array_equal(a, b)
     assert "smooth_path" in numpy_only(True)
+
+
+def test_compiled_crossings_are_the_numpy_pairs_in_the_same_order(numpy_only):
+    """The self-intersection sweep (`usvs.imaging.contour_quality.crossings`, whose order `_remove_loops` reads) on
+    random wiggly loops and on pixel lattices (collinear and touching segments, ties of the sweep)."""
+    rng = np.random.default_rng(4)
+    polylines = []
+    for trial in range(40):
+        n = int(rng.integers(4, 80))
+        if trial % 2:
+            t = np.sort(rng.random(n)) * 2 * np.pi
+            polylines.append(np.stack([np.cos(t), np.sin(t)], axis=1) * (5.0 + 3.0 * rng.random((n, 1))))
+        else:
+            polylines.append(np.round(rng.random((n, 2)) * 4.0))
+    found = {}
+    for on in (False, True):
+        numpy_only(on)
+        found[on] = [crossings(P) for P in polylines]
+    for (i0, j0), (i1, j1) in zip(found[False], found[True], strict=True):
+        assert np.array_equal(i0, i1) and np.array_equal(j0, j1)
+    assert sum(len(i) > 0 for i, _ in found[True]) > 10  # crossings found, not only empty answers
+    assert "crossing_pairs" in numpy_only(True)

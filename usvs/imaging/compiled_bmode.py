@@ -138,3 +138,30 @@ def splat_complex(u: np.ndarray, v: np.ndarray, weights: np.ndarray, width2: int
         k = int(v[i] + v[i] + half) * width2 + int(u[i] + u[i] + half)
         fine[k, 0] += np.float64(weights[i].real)
         fine[k, 1] += np.float64(weights[i].imag)
+
+
+def crossing_pairs(A: np.ndarray, B: np.ndarray, lo: np.ndarray, hi: np.ndarray, order: np.ndarray, end: np.ndarray,
+                   out_i: np.ndarray, out_j: np.ndarray) -> int:
+    """The properly crossing non-adjacent segments A[i] → B[i] (n, 2) float64 of a closed polyline
+    (`usvs.imaging.contour_quality.crossings`), in the sweep's order: for each a of `order` (the segments by their
+    boxes' lower x, lo / hi (n, 2)), the later ones before end[a]; pairs of overlapping boxes, then the signs of the
+    four orientation determinants (the numpy version's products, in float64). Writes out_i, out_j (min, max);
+    returns their number."""
+    n = A.shape[0]
+    count = 0
+    for a in range(order.shape[0]):
+        for b in range(a + 1, end[a]):
+            i, j = order[a], order[b]
+            gap = abs(i - j)
+            if gap <= 1 or gap == n - 1:
+                continue
+            if not (lo[i, 0] <= hi[j, 0] and lo[j, 0] <= hi[i, 0] and lo[i, 1] <= hi[j, 1] and lo[j, 1] <= hi[i, 1]):
+                continue
+            d1 = (B[i, 0] - A[i, 0]) * (A[j, 1] - A[i, 1]) - (B[i, 1] - A[i, 1]) * (A[j, 0] - A[i, 0])
+            d2 = (B[i, 0] - A[i, 0]) * (B[j, 1] - A[i, 1]) - (B[i, 1] - A[i, 1]) * (B[j, 0] - A[i, 0])
+            d3 = (B[j, 0] - A[j, 0]) * (A[i, 1] - A[j, 1]) - (B[j, 1] - A[j, 1]) * (A[i, 0] - A[j, 0])
+            d4 = (B[j, 0] - A[j, 0]) * (B[i, 1] - A[j, 1]) - (B[j, 1] - A[j, 1]) * (B[i, 0] - A[j, 0])
+            if d1 * d2 < 0 and d3 * d4 < 0:
+                out_i[count], out_j[count] = min(i, j), max(i, j)
+                count += 1
+    return count

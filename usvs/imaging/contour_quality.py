@@ -16,6 +16,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from usvs.imaging import compiled_bmode
+
 
 class ContourQuality(NamedTuple):
     """The segmentation's confidence in one contour.
@@ -50,7 +52,7 @@ def crossings(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     The pairs whose bounding boxes overlap (a sweep along x, `_overlapping_x`: short segments meet few others),
     then the signs of the four orientation determinants; touching end points of neighbouring segments do not
-    count."""
+    count. Compiled (`usvs.imaging.compiled_bmode.crossing_pairs`) once numba is loaded."""
     P = np.asarray(P, float)
     n = len(P)
     none = np.zeros(0, np.intp)
@@ -58,6 +60,14 @@ def crossings(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return none, none
     A, B = P, np.roll(P, -1, axis=0)
     lo, hi = np.minimum(A, B), np.maximum(A, B)
+    pairs = compiled_bmode.kernel(compiled_bmode.crossing_pairs)
+    if pairs is not None:  # compiled: the same pairs in the same order
+        order = np.argsort(lo[:, 0], kind="stable")
+        end = np.searchsorted(lo[order, 0], hi[order, 0], side="right")
+        size = int(np.maximum(end - np.arange(1, n + 1), 0).sum())
+        out_i, out_j = np.empty(size, np.intp), np.empty(size, np.intp)
+        k = pairs(A, B, lo, hi, order, end, out_i, out_j)
+        return out_i[:k], out_j[:k]
     i, j = _overlapping_x(lo, hi)
     gap = np.abs(i - j)
     keep = (gap > 1) & (gap != n - 1)  # neighbours share an end point (the first and last segments P[0])
