@@ -200,11 +200,11 @@ def _touching(mask: np.ndarray) -> int:
     return int(mask[0].sum() + mask[-1].sum() + mask[1:-1, 0].sum() + mask[1:-1, -1].sum())
 
 
-def _level_region(blur: np.ndarray, params: SegmentParams, seed: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """Mask and centroid of the organ in the blurred half-resolution image: Otsu's level, then rounds of the
+def _level_region(blur: np.ndarray, params: SegmentParams, seed: np.ndarray | None,
+                  otsu: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mask and centroid of the organ in the blurred half-resolution image: Otsu's level `otsu`, then rounds of the
     organ's median less _LEVEL_SHARE of its contrast to a ring around it (a small organ pulls Otsu's level
     towards the background; a speckled medium's ring gives the medium's level)."""
-    otsu, _ = cv2.threshold(blur, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     mask, centroid = _component(blur, otsu, params, seed)
     for _ in range(_MIDPOINT_ROUNDS):
         ring = cv2.dilate(mask, _RING_DISK) & (1 - mask)
@@ -241,9 +241,9 @@ def _region(image: np.ndarray, params: SegmentParams, seed_uv: np.ndarray | None
     small = cv2.pyrDown(image)
     blur = cv2.GaussianBlur(small, (0, 0), params.smoothing_px)
     seed = None if seed_uv is None else 0.5 * (np.asarray(seed_uv) - 0.5)
-    mask, centroid = _cut_leaks(*_level_region(blur, params, seed), params)
+    otsu, _ = cv2.threshold(blur, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)  # once: the same image twice
+    mask, centroid = _cut_leaks(*_level_region(blur, params, seed, otsu), params)
     level = float(np.median(blur[mask > 0])) - params.region_drop_db / db_per_gray
-    otsu, _ = cv2.threshold(blur, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     if level > otsu:
         core, _ = _component(blur, level, params, centroid)  # keep the boundary near the raised-level core
         mask, _ = _component(mask & cv2.dilate(core, _CORE_DISK), 0.5, params, centroid)
