@@ -1,12 +1,21 @@
-"""Kernels of the B-mode contour extraction, written once as plain Python loops and compiled by numba where it pays.
+"""Kernels of the B-mode frame (image and contour), written once as plain Python loops and compiled by numba where
+it pays.
 
-`usvs.imaging.segment._smooth_path`, the dynamic programme of the optimal smooth closed boundary, is a loop over the
-~300 rows of its tiled cost: vectorised over the states it is three numpy calls a row (~1 ms a frame), compiled it
-is ~30 µs. The kernel does the same float32 additions and minima in the same order (no fast-math: no reassociation,
-no fused multiply-adds), so its path is the numpy version's bit for bit (tests/test_segment.py checks both on ties).
-Like `usvs.imaging.compiled_section`, `kernel` hands out the compiled kernel only once numba is loaded in the process
-or after `PLAIN_CALLS` calls, so a scene's build and its first frames never import numba; before that the caller
-runs its numpy version.
+- `smooth_path`: the dynamic programme of the optimal smooth closed boundary (`usvs.imaging.segment._smooth_path`),
+  a loop over the ~300 rows of its tiled cost: three numpy calls a row vectorised (~1 ms a frame), ~30 µs compiled.
+- `gather_near`, `select_slab`: the speckle slab of `usvs.imaging.speckle.TissueSpeckle.slab` (the pool's scatterers
+  of the visited blocks, those surely off the slab dropped before the float32 map, then the box, slab and thinning
+  tests and the compaction in one pass each); the map itself stays BLAS's (`affine_map`).
+- `inside_layer`: the even–odd test of each scatterer against the section's band crossings (`bmode._echo`).
+- `splat_complex`: the tissue's complex weights summed on the half-pixel grid (`bmode._splat`), one pass.
+- `crossing_pairs`: the self-intersection sweep's pair tests (`usvs.imaging.contour_quality.crossings`).
+
+Each does the numpy version's float operations on the same values in the same order (no fast-math: no
+reassociation, no fused multiply-adds; sums in float64 where `np.bincount` sums in float64), or only comparisons
+and copies, so the images and contours are the numpy versions' bit for bit (tests/test_compiled_bmode.py,
+tests/test_segment.py). Like `usvs.imaging.compiled_section`, `kernel` hands out a compiled kernel only once numba
+is loaded in the process or after `PLAIN_CALLS` calls of it, so a scene's build and its first frames never import
+numba; before that the callers run their numpy versions.
 """
 
 from __future__ import annotations
