@@ -208,13 +208,12 @@ class TissueSpeckle:
         """n pool slots for new blocks: unused ones, else those of the least recently used blocks."""
         used = len(self._keys)
         self._capacity = max(self._capacity, len(protect) + n)  # one request always fits (budget-checked)
-        grow = min(self._capacity, used + n) - len(self._last_use)
-        if grow > 0:
-            extra = grow * self.per_block
-            self._positions = np.concatenate([self._positions, np.zeros((3, extra), np.float32)], axis=1)
-            self._amplitudes = np.concatenate([self._amplitudes, np.zeros(extra, np.complex64)])
-            self._last_use = np.concatenate([self._last_use, np.zeros(grow, np.int64)])
-        free = np.setdiff1d(np.arange(len(self._last_use)), self._slots, assume_unique=True)
+        size = len(self._last_use)
+        if min(self._capacity, used + n) > size:  # grown geometrically (within the capacity): few copies of the pool
+            self._grow(min(self._capacity, max(used + n, 2 * size)) - size)
+        taken = np.zeros(len(self._last_use), bool)
+        taken[self._slots] = True
+        free = np.flatnonzero(~taken)  # the unused slots, ascending: the lowest ones are taken first
         if len(free) >= n:
             return free[:n]
         age = self._last_use.copy()
@@ -224,6 +223,15 @@ class TissueSpeckle:
         keep = ~np.isin(self._slots, victims)
         self._keys, self._slots = self._keys[keep], self._slots[keep]
         return victims
+
+    def _grow(self, slots: int) -> None:
+        """`slots` more (unused) pool slots. Slots beyond those a request needs are never read before they are
+        assigned, and the lowest free ones are assigned first, so the growth step does not change the pool's
+        contents or the slots the blocks get."""
+        extra = slots * self.per_block
+        self._positions = np.concatenate([self._positions, np.zeros((3, extra), np.float32)], axis=1)
+        self._amplitudes = np.concatenate([self._amplitudes, np.zeros(extra, np.complex64)])
+        self._last_use = np.concatenate([self._last_use, np.zeros(slots, np.int64)])
 
     def slab(self, affine: np.ndarray, half_thickness: float, box: tuple[float, float, float, float],
              region: np.ndarray | None = None, fraction_rows: np.ndarray | None = None,
