@@ -19,6 +19,7 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d
 
 from usvs import limits
+from usvs.imaging import compiled_bmode
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -104,6 +105,11 @@ def affine_map(affine: np.ndarray, points: np.ndarray) -> np.ndarray:
         np.matmul(R, points[:, block], out=out[:, block])
     out += t
     return out
+
+
+def _member_counts(fraction_rows: np.ndarray, per_block: int) -> np.ndarray:
+    """(n,) float32 ⌈f·M⌉ (at least 1): the members of a block of M a row of thinning fraction f keeps."""
+    return np.maximum(np.ceil(fraction_rows * per_block), 1.0).astype(np.float32)
 
 
 def _window_max(table: np.ndarray, reach: int) -> np.ndarray:
@@ -202,13 +208,12 @@ class TissueSpeckle:
         """n pool slots for new blocks: unused ones, else those of the least recently used blocks."""
         used = len(self._keys)
         self._capacity = max(self._capacity, len(protect) + n)  # one request always fits (budget-checked)
-        grow = min(self._capacity, used + n) - len(self._last_use)
-        if grow > 0:
-            extra = grow * self.per_block
-            self._positions = np.concatenate([self._positions, np.zeros((3, extra), np.float32)], axis=1)
-            self._amplitudes = np.concatenate([self._amplitudes, np.zeros(extra, np.complex64)])
-            self._last_use = np.concatenate([self._last_use, np.zeros(grow, np.int64)])
-        free = np.setdiff1d(np.arange(len(self._last_use)), self._slots, assume_unique=True)
+        size = len(self._last_use)
+        if min(self._capacity, used + n) > size:  # grown geometrically (within the capacity): few copies of the pool
+            self._grow(min(self._capacity, max(used + n, 2 * size)) - size)
+        taken = np.zeros(len(self._last_use), bool)
+        taken[self._slots] = True
+        free = np.flatnonzero(~taken)  # the unused slots, ascending: the lowest ones are taken first
         if len(free) >= n:
             return free[:n]
         age = self._last_use.copy()
@@ -218,6 +223,15 @@ class TissueSpeckle:
         keep = ~np.isin(self._slots, victims)
         self._keys, self._slots = self._keys[keep], self._slots[keep]
         return victims
+
+    def _grow(self, slots: int) -> None:
+        """`slots` more (unused) pool slots. Slots beyond those a request needs are never read before they are
+        assigned, and the lowest free ones are assigned first, so the growth step does not change the pool's
+        contents or the slots the blocks get."""
+        extra = slots * self.per_block
+        self._positions = np.concatenate([self._positions, np.zeros((3, extra), np.float32)], axis=1)
+        self._amplitudes = np.concatenate([self._amplitudes, np.zeros(extra, np.complex64)])
+        self._last_use = np.concatenate([self._last_use, np.zeros(slots, np.int64)])
 
     def slab(self, affine: np.ndarray, half_thickness: float, box: tuple[float, float, float, float],
              region: np.ndarray | None = None, fraction_rows: np.ndarray | None = None,
@@ -253,6 +267,11 @@ class TissueSpeckle:
         kept = np.full(len(slots), M, np.intp)
         if fraction_rows is not None:  # the members any row of the block may keep
             kept = np.clip(np.ceil(_window_max(fraction_rows, reach)[row] * M).astype(np.intp), 1, M)
+        if fraction_rows is not None and half_rows is not None:
+            gather = compiled_bmode.kernel(compiled_bmode.gather_near)
+            select = compiled_bmode.kernel(compiled_bmode.select_slab)
+            if gather is not None and select is not None:
+                return self._slab_compiled(gather, select, affine, ijk, slots, kept, box, fraction_rows, half_rows)
         member = np.arange(int(kept.sum())) - np.repeat(np.cumsum(kept) - kept, kept)
         flat = np.repeat(slots * M, kept) + member
         A = np.take(self._amplitudes, flat)  # np.take / np.compress: several times faster than fancy indexing
@@ -267,10 +286,30 @@ class TissueSpeckle:
             return np.compress(keep, P, axis=1), np.compress(keep, A)
         # Thinning by each scatterer's own row: member m of M is kept where m < ⌈f·M⌉, its amplitude
         # × √(M / ⌈f·M⌉): a tissue point keeps its scatterers as long as f at its depth allows them.
-        count = np.maximum(np.ceil(fraction_rows * M), 1.0).astype(np.float32)
-        own = np.take(count, (P[1] + np.float32(0.5)).astype(np.intp), mode="clip")  # P[1] > −½: rounds
+        own = np.take(_member_counts(fraction_rows, M), (P[1] + np.float32(0.5)).astype(np.intp), mode="clip")
         keep &= member < own
         return np.compress(keep, P, axis=1), np.compress(keep, A) * np.sqrt(np.float32(M) / np.compress(keep, own))
+
+    def _slab_compiled(self, gather, select, affine: np.ndarray, ijk: np.ndarray, slots: np.ndarray,
+                       kept: np.ndarray, box, fraction_rows: np.ndarray, half_rows: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """`slab` by the compiled kernels (`usvs.imaging.compiled_bmode`): the scatterers surely outside the slab
+        dropped first (a float64 distance with a margin of 10⁻⁵ of the coordinates' magnitude, ~100× the float32
+        map's rounding), then the float32 map (`affine_map`, each column its own product: the same floats
+        for fewer columns) and `slab`'s float32 tests: the same scatterers in the same order, the same floats."""
+        n = int(kept.sum())
+        index = np.int32 if len(self._amplitudes) < 2**31 else np.int64  # pool indices: 4 bytes where they fit
+        positions, flat = np.empty((3, n), np.float32), np.empty(n, index)
+        reach = (np.abs(ijk).max(axis=0) + 1.0) * self.block_m  # |q| per {o} axis over the visited blocks
+        margin = 1e-5 * (np.abs(affine[2, :3]) @ reach + abs(affine[2, 3])) + 1e-12
+        n = gather(slots.astype(np.int64), kept.astype(np.int64), self.per_block, self._positions, affine[2],
+                   float(np.max(half_rows)) + margin, positions, flat)
+        P = affine_map(affine, positions[:, :n])
+        out, A, own = np.empty((3, n), np.float32), np.empty(n, np.complex64), np.empty(n, np.float32)
+        counts = _member_counts(fraction_rows, self.per_block)
+        m = select(P, flat, self.per_block, np.asarray(box, np.float32), half_rows, counts, self._amplitudes, out, A,
+                   own)
+        return out[:, :m], A[:m] * np.sqrt(np.float32(self.per_block) / own[:m])
 
     def _visited_blocks(self, affine: np.ndarray, half_thickness: float, box, region, fraction_rows,
                         half_rows) -> tuple[np.ndarray, np.ndarray | None, int]:

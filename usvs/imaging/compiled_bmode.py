@@ -1,0 +1,176 @@
+"""Kernels of the B-mode frame (image and contour), written once as plain Python loops and compiled by numba where
+it pays.
+
+- `smooth_path`: the dynamic programme of the optimal smooth closed boundary (`usvs.imaging.segment._smooth_path`),
+  a loop over the ~300 rows of its tiled cost: three numpy calls a row vectorised (~1 ms a frame), ~30 µs compiled.
+- `gather_near`, `select_slab`: the speckle slab of `usvs.imaging.speckle.TissueSpeckle.slab` (the pool's scatterers
+  of the visited blocks, those surely off the slab dropped before the float32 map, then the box, slab and thinning
+  tests and the compaction in one pass each); the map itself stays BLAS's (`affine_map`).
+- `inside_layer`: the even–odd test of each scatterer against the section's band crossings (`bmode._echo`).
+- `splat_complex`: the tissue's complex weights summed on the half-pixel grid (`bmode._splat`), one pass.
+- `crossing_pairs`: the self-intersection sweep's pair tests (`usvs.imaging.contour_quality.crossings`).
+
+Each does the numpy version's float operations on the same values in the same order (no fast-math: no
+reassociation, no fused multiply-adds; sums in float64 where `np.bincount` sums in float64), or only comparisons
+and copies, so the images and contours are the numpy versions' bit for bit (tests/test_compiled_bmode.py,
+tests/test_segment.py). Like `usvs.imaging.compiled_section`, `kernel` hands out a compiled kernel only once numba
+is loaded in the process or after `PLAIN_CALLS` calls of it, so a scene's build and its first frames never import
+numba; before that the callers run their numpy versions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from usvs.sim import compiled
+
+PLAIN_CALLS = 8
+"""Calls of a process answered by the caller's numpy version before the kernel is compiled (unless numba is
+loaded already)."""
+
+_calls: dict[Callable, int] = {}
+
+
+def kernel(fn: Callable) -> Callable | None:
+    """`fn` (one of this module's kernels) compiled (`usvs.sim.compiled.jitted`) once numba is loaded or after
+    `PLAIN_CALLS` calls of `fn` in the process, else None (the caller's numpy version: the same floats)."""
+    _calls[fn] = _calls.get(fn, 0) + 1
+    if _calls[fn] > PLAIN_CALLS or compiled.numba_loaded():
+        return compiled.jitted(fn)
+    return None
+
+
+def smooth_path(tiled: np.ndarray, penalty: np.ndarray, start: int, path: np.ndarray) -> None:
+    """The optimal path through the tiled cost (L, K) float32 (`usvs.imaging.segment._smooth_path`): per row r ≥ 1
+    and state k, total_r[k] = tiled[r, k] + min_s (total_{r−1}[k − S + s] + penalty[s]) over the states in range
+    (penalty (2S + 1,) float32, the first of equal minima); then back from the best final state. path (L − start,)
+    int64 ← the states of rows start … L − 1."""
+    L, K = tiled.shape
+    S = (penalty.shape[0] - 1) // 2
+    choice = np.zeros((L, K), np.int8)
+    total = tiled[0].copy()
+    new = np.empty(K, np.float32)
+    for r in range(1, L):
+        for k in range(K):
+            best = np.float32(np.inf)
+            arg = 0
+            for s in range(2 * S + 1):
+                j = k - S + s
+                if 0 <= j < K:
+                    v = total[j] + penalty[s]
+                    if v < best:
+                        best = v
+                        arg = s
+            new[k] = tiled[r, k] + best
+            choice[r, k] = arg
+        total[:] = new
+    k = 0
+    for j in range(1, K):  # the first of equal minima, as np.argmin
+        if total[j] < total[k]:
+            k = j
+    m = path.shape[0]
+    path[m - 1] = k
+    for i in range(m - 1, 0, -1):
+        k += choice[start + i, k] - S
+        path[i - 1] = k
+
+
+def gather_near(slots: np.ndarray, kept: np.ndarray, per_block: int, positions: np.ndarray, plane: np.ndarray,
+                half_thickness: float, out: np.ndarray, flat: np.ndarray) -> int:
+    """The first kept[b] scatterers of each pool slot slots[b] (`usvs.imaging.speckle.TissueSpeckle.slab`), in
+    order, less those surely outside the slab: q (3,) of positions (3, N) float32 in {o}, dropped when the float64
+    distance |plane[:3]·q + plane[3]| exceeds half_thickness (the largest slab half-thickness widened by a margin
+    far above float32's rounding of the map, so every scatterer the float32 tests keep is here). Writes out (3, n)
+    ← q and flat (n,) int32 their pool index slot·M + m; returns n."""
+    i = 0
+    for b in range(slots.shape[0]):
+        base = slots[b] * per_block
+        for m in range(base, base + kept[b]):
+            x, y, z = positions[0, m], positions[1, m], positions[2, m]
+            c = plane[0] * np.float64(x) + plane[1] * np.float64(y) + plane[2] * np.float64(z) + plane[3]
+            out[0, i], out[1, i], out[2, i] = x, y, z
+            flat[i] = m
+            i += abs(c) <= half_thickness
+    return i
+
+
+def select_slab(P: np.ndarray, flat: np.ndarray, per_block: int, box: np.ndarray, half_rows: np.ndarray,
+                count: np.ndarray, amplitudes: np.ndarray, out: np.ndarray, amp: np.ndarray, own: np.ndarray) -> int:
+    """The scatterers of `TissueSpeckle.slab` kept, in order: inside the box (a0, a1, b0, b1) float32 (open), within
+    the row's slab |c| < half_rows[row] (row = ⌊b⌋ clipped) and thinned (member flat mod M < count[row'], row' =
+    ⌊b + ½⌋ clipped). P (3, n) float32 mapped coordinates, flat (n,) pool indices; writes out (3, m) ← P, amp (m,)
+    ← amplitudes[flat] (complex64 pool), own (m,) ← count[row'] float32; returns m. Comparisons and copies only:
+    the numpy version's values."""
+    n_rows = half_rows.shape[0]
+    n_count = count.shape[0]
+    m = 0
+    for i in range(P.shape[1]):  # branch-free: every scatterer written at m, m advanced by the tests' outcome
+        a, b, c = P[0, i], P[1, i], P[2, i]
+        row = min(max(int(b), 0), n_rows - 1)
+        own_row = min(max(int(b + np.float32(0.5)), 0), n_count - 1)
+        keep = (a > box[0]) & (a < box[1]) & (b > box[2]) & (b < box[3]) & (abs(c) < half_rows[row]) & (
+            flat[i] % per_block < count[own_row])
+        out[0, m], out[1, m], out[2, m] = a, b, c
+        amp[m] = amplitudes[flat[i]]
+        own[m] = count[own_row]
+        m += keep
+    return m
+
+
+def inside_layer(u: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, table: np.ndarray, v_start: np.float32,
+                 bands: np.float32, value: np.float32, echo: np.ndarray) -> None:
+    """echo[i] ← value for the points (u, v) (n,) float32 in the box lo … hi (2,) float64 (closed) and inside the
+    polygons by the even–odd rule on their band's crossings: table (rows + 2, k) float32, each band's crossings
+    sorted, +inf padded, a band of +inf above and below (`usvs.imaging.bmode._inside_points`); the point's band
+    is ⌊clip((v − v_start)·bands, 0, rows + 1)⌋."""
+    top = np.float32(table.shape[0] - 1)
+    for i in range(u.shape[0]):
+        if not (u[i] >= lo[0] and u[i] <= hi[0] and v[i] >= lo[1] and v[i] <= hi[1]):
+            continue
+        x = (v[i] - v_start) * bands
+        b = int(min(max(x, np.float32(0.0)), top))
+        left = 0
+        for c in range(table.shape[1]):
+            left += table[b, c] < u[i]
+        if left & 1:
+            echo[i] = value
+
+
+def splat_complex(u: np.ndarray, v: np.ndarray, weights: np.ndarray, width2: int, fine: np.ndarray) -> None:
+    """fine (H2·W2, 2) float64 += the complex64 weights (n,) at the half-pixel nodes ⌊2v + ½⌋·W2 + ⌊2u + ½⌋ of the
+    points (u, v) (n,) float32 (`usvs.imaging.bmode._splat`), real and imaginary parts summed in float64 in the
+    points' order, as two `np.bincount` calls would."""
+    half = np.float32(0.5)
+    for i in range(u.shape[0]):
+        k = int(v[i] + v[i] + half) * width2 + int(u[i] + u[i] + half)
+        fine[k, 0] += np.float64(weights[i].real)
+        fine[k, 1] += np.float64(weights[i].imag)
+
+
+def crossing_pairs(A: np.ndarray, B: np.ndarray, lo: np.ndarray, hi: np.ndarray, order: np.ndarray, end: np.ndarray,
+                   out_i: np.ndarray, out_j: np.ndarray) -> int:
+    """The properly crossing non-adjacent segments A[i] → B[i] (n, 2) float64 of a closed polyline
+    (`usvs.imaging.contour_quality.crossings`), in the sweep's order: for each a of `order` (the segments by their
+    boxes' lower x, lo / hi (n, 2)), the later ones before end[a]; pairs of overlapping boxes, then the signs of the
+    four orientation determinants (the numpy version's products, in float64). Writes out_i, out_j (min, max);
+    returns their number."""
+    n = A.shape[0]
+    count = 0
+    for a in range(order.shape[0]):
+        for b in range(a + 1, end[a]):
+            i, j = order[a], order[b]
+            gap = abs(i - j)
+            if gap <= 1 or gap == n - 1:
+                continue
+            if not (lo[i, 0] <= hi[j, 0] and lo[j, 0] <= hi[i, 0] and lo[i, 1] <= hi[j, 1] and lo[j, 1] <= hi[i, 1]):
+                continue
+            d1 = (B[i, 0] - A[i, 0]) * (A[j, 1] - A[i, 1]) - (B[i, 1] - A[i, 1]) * (A[j, 0] - A[i, 0])
+            d2 = (B[i, 0] - A[i, 0]) * (B[j, 1] - A[i, 1]) - (B[i, 1] - A[i, 1]) * (B[j, 0] - A[i, 0])
+            d3 = (B[j, 0] - A[j, 0]) * (A[i, 1] - A[j, 1]) - (B[j, 1] - A[j, 1]) * (A[i, 0] - A[j, 0])
+            d4 = (B[j, 0] - A[j, 0]) * (B[i, 1] - A[j, 1]) - (B[j, 1] - A[j, 1]) * (B[i, 0] - A[j, 0])
+            if d1 * d2 < 0 and d3 * d4 < 0:
+                out_i[count], out_j[count] = min(i, j), max(i, j)
+                count += 1
+    return count
