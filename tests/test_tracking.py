@@ -56,6 +56,44 @@ def test_overlap_areas_match_exact_polygon_areas(rng):
         assert polygon_iou(a, b) == pytest.approx(pa.intersection(pb).area / pa.union(pb).area, abs=0.01)
 
 
+def _overlap_areas_by_product(first, second, resolution=512):
+    """The former `overlap_areas`, kept as the reference: every polygon filled on the whole grid as float32
+    masks, the intersections one matrix product, the areas the masks' sums."""
+    import cv2
+
+    bits = 8
+    polygons = [np.asarray(p, dtype=float) for p in (*first, *second)]
+    lo = np.min([p.min(axis=0) for p in polygons], axis=0)
+    hi = np.max([p.max(axis=0) for p in polygons], axis=0)
+    pixel = max(float(np.max(hi - lo)), 1e-9) / resolution
+    shape = tuple(int(n) + 2 for n in np.ceil((hi - lo) / pixel)[::-1])
+    masks = np.zeros((len(polygons), shape[0] * shape[1]), dtype=np.float32)
+    for k, p in enumerate(polygons):
+        mask = np.zeros(shape, dtype=np.uint8)
+        points = np.round((p - lo + 0.5 * pixel) * ((1 << bits) / pixel)).astype(np.int32)
+        cv2.fillPoly(mask, [points], 1, lineType=cv2.LINE_8, shift=bits)
+        masks[k] = mask.ravel()
+    n = len(first)
+    inter = masks[:n] @ masks[n:].T * pixel**2
+    areas = masks.sum(axis=1) * pixel**2
+    return inter.astype(float), areas[:n].astype(float), areas[n:].astype(float)
+
+
+@pytest.mark.parametrize("resolution", [64, 512])
+def test_overlap_areas_by_bounding_boxes_are_the_whole_grids_bit_for_bit(rng, resolution):
+    """Each polygon filled on its own bounding box gives the floats of the whole-grid masks and their product:
+    random polygons, several per side, apart, touching the grid's edge, and one thinner than a pixel."""
+    for trial in range(25):
+        count = 1 + trial % 3
+        first = [random_polygon(rng, rng.normal(0.0, 0.03, 2)) for _ in range(count)]
+        second = [random_polygon(rng, rng.normal(0.0, 0.03, 2)) for _ in range(1 + (trial + 1) % 3)]
+        if trial == 0:
+            second.append(np.array([[0.0, 0.0], [0.04, 0.0], [0.04, 1e-6]]))  # a sliver
+        for got, want in zip(overlap_areas(first, second, resolution),
+                             _overlap_areas_by_product(first, second, resolution), strict=True):
+            assert got.shape == want.shape and np.array_equal(got, want)
+
+
 def test_synthetic_split_merge_switch_and_loss():
     whole = loop(rectangle(0.0, 0.04))
     tracker = LoopTracker(whole)

@@ -21,7 +21,7 @@ another counts as inside its outer boundary, so an island appearing in the track
 
 Overlap is measured by rasterising the filled outer boundaries with OpenCV (`cv2.fillPoly`, 8 bits of
 sub-pixel precision) on one grid of `resolution` pixels across the union of all loops' bounding box, so
-the areas and intersections of every pair cost one matrix product; the relative area error is of the
+each loop filled on its own bounding box and the pixels of every pair counted; the relative area error is of the
 order of perimeter × pixel / area (about 1 % at the default 512 pixels for a loop spanning the grid; exact
 areas of tests/test_tracking.py by shapely). Contours are (N, 2) in metres in the image plane of {s}, as
 `usvs.imaging.section.Section` gives them.
@@ -32,6 +32,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -66,13 +67,50 @@ class TrackResult:
     n_loops: int
 
 
+class _Fill(NamedTuple):
+    """One filled polygon on the common grid: its mask (uint8, 0/1) over the rows and columns [r0, r0 + h) and
+    [c0, c0 + w) of the grid that hold it (its bounding box with a margin, clipped to the grid)."""
+
+    mask: np.ndarray
+    r0: int
+    c0: int
+
+
+def _fill(points: np.ndarray, shape: tuple[int, int]) -> _Fill:
+    """The polygon of fixed-point vertices `points` (N, 2) int32 (x, y, _SUBPIXEL_BITS fractional bits) filled
+    like ``cv2.fillPoly`` on a zero grid of `shape` (rows, columns), on its bounding box only: the polygon is moved
+    by a whole number of pixels, which leaves its rasterisation as it is, and a margin of two pixels holds every
+    pixel the 8-connected boundary can touch."""
+    lo, hi = points.min(axis=0) >> _SUBPIXEL_BITS, points.max(axis=0) >> _SUBPIXEL_BITS
+    c0, r0 = max(int(lo[0]) - 2, 0), max(int(lo[1]) - 2, 0)
+    c1, r1 = min(int(hi[0]) + 3, shape[1]), min(int(hi[1]) + 3, shape[0])
+    mask = np.zeros((max(r1 - r0, 0), max(c1 - c0, 0)), dtype=np.uint8)
+    if mask.size:
+        shifted = points - np.array([c0 << _SUBPIXEL_BITS, r0 << _SUBPIXEL_BITS], np.int32)
+        cv2.fillPoly(mask, [shifted], 1, lineType=cv2.LINE_8, shift=_SUBPIXEL_BITS)
+    return _Fill(mask, r0, c0)
+
+
+def _common_pixels(a: _Fill, b: _Fill) -> int:
+    """Pixels set in both fills (their masks over the rows and columns they share)."""
+    r0, c0 = max(a.r0, b.r0), max(a.c0, b.c0)
+    r1, c1 = min(a.r0 + a.mask.shape[0], b.r0 + b.mask.shape[0]), min(a.c0 + a.mask.shape[1], b.c0 + b.mask.shape[1])
+    if r1 <= r0 or c1 <= c0:
+        return 0
+    part_a = a.mask[r0 - a.r0:r1 - a.r0, c0 - a.c0:c1 - a.c0]
+    part_b = b.mask[r0 - b.r0:r1 - b.r0, c0 - b.c0:c1 - b.c0]
+    return int(np.count_nonzero(part_a & part_b))
+
+
 def overlap_areas(first: Sequence[np.ndarray], second: Sequence[np.ndarray],
                   resolution: int = 512) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rasterised areas and pairwise intersections of two lists of closed polygons (each (N, 2), m).
 
     Returns:
         (intersections (P, C) m², areas of `first` (P,) m², areas of `second` (C,) m²), each polygon filled
-        (holes ignored) on a common grid of `resolution` pixels across the union of their bounding boxes.
+        (holes ignored) on a common grid of `resolution` pixels across the union of their bounding boxes. Each
+        polygon is filled on its own bounding box (`_fill`) and the pixels are counted; the counts are scaled by
+        the pixel area in float32, as the product of float32 masks this replaces did (the same floats).
     """
     polygons = [np.asarray(p, dtype=float) for p in (*first, *second)]
     lo = np.min([p.min(axis=0) for p in polygons], axis=0)
@@ -80,15 +118,12 @@ def overlap_areas(first: Sequence[np.ndarray], second: Sequence[np.ndarray],
     pixel = max(float(np.max(hi - lo)), 1e-9) / resolution
     shape = tuple(int(n) + 2 for n in np.ceil((hi - lo) / pixel)[::-1])  # rows (y), columns (x)
     scale = (1 << _SUBPIXEL_BITS) / pixel
-    masks = np.zeros((len(polygons), shape[0] * shape[1]), dtype=np.float32)
-    for k, p in enumerate(polygons):
-        mask = np.zeros(shape, dtype=np.uint8)
-        points = np.round((p - lo + 0.5 * pixel) * scale).astype(np.int32)
-        cv2.fillPoly(mask, [points], 1, lineType=cv2.LINE_8, shift=_SUBPIXEL_BITS)
-        masks[k] = mask.ravel()
+    fills = [_fill(np.round((p - lo + 0.5 * pixel) * scale).astype(np.int32), shape) for p in polygons]
     n = len(first)
-    inter = masks[:n] @ masks[n:].T * pixel**2
-    areas = masks.sum(axis=1) * pixel**2
+    counts = np.array([[_common_pixels(a, b) for b in fills[n:]] for a in fills[:n]], np.float32).reshape(n, -1)
+    areas = np.array([np.count_nonzero(f.mask) for f in fills], np.float32)
+    inter = counts * pixel**2  # float32 × weak float → float32 (the counts are exact below 2²⁴)
+    areas = areas * pixel**2
     return inter.astype(float), areas[:n].astype(float), areas[n:].astype(float)
 
 
