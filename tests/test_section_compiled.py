@@ -54,8 +54,8 @@ def numpy_loops(slicer: MeshSlicer, sMo: np.ndarray) -> list[tuple[np.ndarray, n
 @pytest.mark.parametrize("mesh", [ellipsoid_mesh(np.array(PAPER_ELLIPSOID_AXES)), heart_mesh(), lopsided_torus()],
                          ids=["ellipsoid", "heart", "torus"])
 def test_compiled_section_is_the_numpy_section(mesh):
-    """Same loops, same vertex order, faces, points and normals, bit for bit; the same areas to rounding (the
-    kernel's shoelace sum against numpy's dot products) and the contour's exact bounds."""
+    """Same loops, same vertex order, faces, points, normals and areas, bit for bit, and the contour's exact
+    bounds."""
     slicer = MeshSlicer(mesh)
     scale, compared = float(np.max(mesh.extents)), 0
     for sMo in oblique_poses(25, seed=5):
@@ -67,7 +67,7 @@ def test_compiled_section_is_the_numpy_section(mesh):
             np.testing.assert_array_equal(section.faces, faces)
             np.testing.assert_array_equal(section.contour, contour)
             np.testing.assert_array_equal(section.normals, normals)
-            assert section.area == pytest.approx(area, rel=1e-12, abs=1e-15 * scale**2)
+            assert section.area == area
             assert section.bounds == (*contour.min(axis=0), *contour.max(axis=0))
             assert section.n_loops == len(reference)
             compared += 1
@@ -95,7 +95,7 @@ def test_kernels_give_the_same_answers_compiled_and_interpreted():
             points = np.random.default_rng(n).normal(size=(n, 2))
             if n >= 4:
                 points[order[1]] = points[order[2]]  # one zero-length segment
-            contour, faces, summary = np.empty((n, 2)), np.empty(n, dtype=np.intp), np.empty(5)
+            contour, faces, summary = np.empty((n, 2)), np.empty(n, dtype=np.intp), np.empty(4)
             m = kernels[2](points, cut, order[:n], contour, faces, summary) if n else 0
             outputs.append((n, loops, m, succ[:n], start[:n], order[:n], ends[:loops], contour[:m], faces[:m],
                             summary if n else None))

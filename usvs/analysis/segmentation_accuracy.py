@@ -72,29 +72,29 @@ def desired_contour(entry: Entry, mesh, params: BmodeParams, field, rng: np.rand
     return first_contour(entry, render_bmode(section_loops(mesh, entry.sMo), entry.sMo, params, field, rng), params)
 
 
-def score(image: np.ndarray, truth: Section, params: BmodeParams, prior: np.ndarray) -> Cut:
-    """The segmentation of one image, started from the desired image's contour `prior` (N, 2) m in {s}
-    (moved onto the organ, then refined: `segment` with ``align``), against the true loop."""
+def _scored(image: np.ndarray, truth: Section, params: BmodeParams, **start) -> Cut:
+    """`segment` of one image from `start` (its keyword arguments), checked (`check_quality`), against the true
+    loop: centroid error (px), relative area error; lost when refused."""
     try:
-        result = segment(image, params, initial_xy=prior, align=True)
+        result = segment(image, params, **start)
         check_quality(result.quality, SegmentParams())
     except SegmentationLost:
         return Cut(float("nan"), float("nan"), 0.0, True)
     c = float(np.hypot(*(centroid(result.contour) - centroid(truth.contour)))) / params.pixel_size_m
     return Cut(c, signed_area(result.contour) / signed_area(truth.contour) - 1.0, result.quality.confidence, False)
+
+
+def score(image: np.ndarray, truth: Section, params: BmodeParams, prior: np.ndarray) -> Cut:
+    """The segmentation of one image, started from the desired image's contour `prior` (N, 2) m in {s}
+    (moved onto the organ, then refined: `segment` with ``align``), against the true loop."""
+    return _scored(image, truth, params, initial_xy=prior, align=True)
 
 
 def from_true_contour(image: np.ndarray, truth: Section, params: BmodeParams) -> Cut:
     """A diagnostic, not what the servo does: the segmentation of one image started from its true loop itself (the
     snake's `SegmentParams.iterations` rounds, no alignment), against that loop: the edge model's own accuracy, apart
     from where the snake starts."""
-    try:
-        result = segment(image, params, initial_xy=truth.contour)
-        check_quality(result.quality, SegmentParams())
-    except SegmentationLost:
-        return Cut(float("nan"), float("nan"), 0.0, True)
-    c = float(np.hypot(*(centroid(result.contour) - centroid(truth.contour)))) / params.pixel_size_m
-    return Cut(c, signed_area(result.contour) / signed_area(truth.contour) - 1.0, result.quality.confidence, False)
+    return _scored(image, truth, params, initial_xy=truth.contour)
 
 
 def _errors(cuts: list[Cut]) -> dict:
@@ -114,7 +114,9 @@ def _errors(cuts: list[Cut]) -> dict:
 def _desired_error(entry: Entry, mesh, prior: np.ndarray, params: BmodeParams) -> dict:
     """The desired image's contour `prior` (N, 2) m against the true loop at the desired pose: centroid error (px),
     area error (%): what every cut started from it inherits."""
-    truth = next(loop for loop in section_loops(mesh, entry.sMo) if loop.area > 0)
+    truth = next((loop for loop in section_loops(mesh, entry.sMo) if loop.area > 0), None)
+    if truth is None:
+        raise ValueError(f"{entry.name}: the desired image plane cuts no outer loop of the organ")
     c = float(np.hypot(*(centroid(prior) - centroid(truth.contour)))) / params.pixel_size_m
     area = 100.0 * (signed_area(prior) / signed_area(truth.contour) - 1.0)
     return {"desired_centroid_px": c, "desired_area_pct": area}

@@ -411,15 +411,14 @@ def _splat(h: int, w: int, u: np.ndarray, v: np.ndarray, weights: np.ndarray) ->
         sums = np.zeros((H2 * W2, 2))
         splat(u, v, weights, W2, sums)
         fine = sums.astype(np.float32).reshape(H2, W2, 2)
-        fine = cv2.sepFilter2D(fine, -1, _TENT, _TENT, borderType=cv2.BORDER_CONSTANT)[::2, ::2]
-        return np.ascontiguousarray(fine).view(np.complex64)[..., 0]
-    idx = ((v + v + half).astype(np.intp)) * W2 + (u + u + half).astype(np.intp)
-    if np.iscomplexobj(weights):
-        fine = np.empty((H2, W2, 2), np.float32)
-        fine[..., 0] = np.bincount(idx, weights.real, minlength=H2 * W2).reshape(H2, W2)
-        fine[..., 1] = np.bincount(idx, weights.imag, minlength=H2 * W2).reshape(H2, W2)
     else:
-        fine = np.bincount(idx, weights, minlength=H2 * W2).astype(np.float32).reshape(H2, W2)
+        idx = ((v + v + half).astype(np.intp)) * W2 + (u + u + half).astype(np.intp)
+        if np.iscomplexobj(weights):
+            fine = np.empty((H2, W2, 2), np.float32)
+            fine[..., 0] = np.bincount(idx, weights.real, minlength=H2 * W2).reshape(H2, W2)
+            fine[..., 1] = np.bincount(idx, weights.imag, minlength=H2 * W2).reshape(H2, W2)
+        else:
+            fine = np.bincount(idx, weights, minlength=H2 * W2).astype(np.float32).reshape(H2, W2)
     fine = cv2.sepFilter2D(fine, -1, _TENT, _TENT, borderType=cv2.BORDER_CONSTANT)[::2, ::2]
     return np.ascontiguousarray(fine).view(np.complex64)[..., 0] if np.iscomplexobj(weights) else fine
 

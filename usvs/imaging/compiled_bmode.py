@@ -141,10 +141,13 @@ def inside_layer(u: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, t
 def splat_complex(u: np.ndarray, v: np.ndarray, weights: np.ndarray, width2: int, fine: np.ndarray) -> None:
     """fine (H2·W2, 2) float64 += the complex64 weights (n,) at the half-pixel nodes ⌊2v + ½⌋·W2 + ⌊2u + ½⌋ of the
     points (u, v) (n,) float32 (`usvs.imaging.bmode._splat`), real and imaginary parts summed in float64 in the
-    points' order, as two `np.bincount` calls would."""
+    points' order, as two `np.bincount` calls would. A node off the grid raises IndexError (compiled code checks
+    no bounds: the caller's box test is what keeps the points on it)."""
     half = np.float32(0.5)
     for i in range(u.shape[0]):
         k = int(v[i] + v[i] + half) * width2 + int(u[i] + u[i] + half)
+        if k < 0 or k >= fine.shape[0]:
+            raise IndexError("a speckle point off the image's half-pixel grid")
         fine[k, 0] += np.float64(weights[i].real)
         fine[k, 1] += np.float64(weights[i].imag)
 

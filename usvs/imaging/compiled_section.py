@@ -166,8 +166,8 @@ def gather_loop(points: np.ndarray, cut: np.ndarray, order: np.ndarray, contour:
 
     contour (n, 2) ← points[order] (m, {s}), faces (n,) ← cut[order]. Zero-length segments (a vertex on the
     plane yields the same point on two edges: contour[k] == contour[k+1], cyclically) are dropped, unless fewer
-    than 3 vertices would remain. summary (5,) ← the contour's signed area (m², the shoelace formula, > 0 when
-    counter-clockwise) and its bounds x_min, y_min, x_max, y_max (m).
+    than 3 vertices would remain. summary (4,) ← the contour's bounds x_min, y_min, x_max, y_max (m) (its area is
+    numpy's shoelace sum, `usvs.vision.moments.signed_area`: a running sum here would differ in the last bits).
     """
     n = order.shape[0]
     drop = 0
@@ -182,12 +182,10 @@ def gather_loop(points: np.ndarray, cut: np.ndarray, order: np.ndarray, contour:
         contour[m, 0], contour[m, 1] = points[k, 0], points[k, 1]
         faces[m] = cut[k]
         m += 1
-    twice_area = 0.0
     x_min = x_max = contour[0, 0]
     y_min = y_max = contour[0, 1]
     for i in range(m):
         x, y = contour[i, 0], contour[i, 1]
-        twice_area += x * contour[(i + 1) % m, 1] - contour[(i + 1) % m, 0] * y
         x_min, x_max, y_min, y_max = min(x_min, x), max(x_max, x), min(y_min, y), max(y_max, y)
-    summary[0], summary[1], summary[2], summary[3], summary[4] = 0.5 * twice_area, x_min, y_min, x_max, y_max
+    summary[0], summary[1], summary[2], summary[3] = x_min, y_min, x_max, y_max
     return m

@@ -34,14 +34,19 @@ class ContourQuality(NamedTuple):
     self_intersecting: bool
 
 
+def _sweep(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The sweep along x over the boxes [lo, hi] (n, 2): (order (n,), the boxes by lo_x (stable); end (n,), the
+    sorted box a meets the later sorted boxes before end[a] (lo_x at most its hi_x); count (n,) of those)."""
+    order = np.argsort(lo[:, 0], kind="stable")
+    end = np.searchsorted(lo[order, 0], hi[order, 0], side="right")
+    return order, end, np.maximum(end - np.arange(1, len(order) + 1), 0)
+
+
 def _overlapping_x(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Index pairs (i, j) of the boxes [lo, hi] (n, 2) whose x intervals overlap, each unordered pair once
-    (a sweep: boxes sorted by lo_x; box a meets the later boxes whose lo_x is at most its hi_x)."""
-    order = np.argsort(lo[:, 0], kind="stable")
-    x0 = lo[order, 0]
-    end = np.searchsorted(x0, hi[order, 0], side="right")
-    count = np.maximum(end - np.arange(1, len(x0) + 1), 0)
-    a = np.repeat(np.arange(len(x0)), count)
+    (`_sweep`)."""
+    order, _, count = _sweep(lo, hi)
+    a = np.repeat(np.arange(len(order)), count)
     b = a + 1 + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
     return order[a], order[b]
 
@@ -62,9 +67,8 @@ def crossings(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = np.minimum(A, B), np.maximum(A, B)
     pairs = compiled_bmode.kernel(compiled_bmode.crossing_pairs)
     if pairs is not None:  # compiled: the same pairs in the same order
-        order = np.argsort(lo[:, 0], kind="stable")
-        end = np.searchsorted(lo[order, 0], hi[order, 0], side="right")
-        size = int(np.maximum(end - np.arange(1, n + 1), 0).sum())
+        order, end, count = _sweep(lo, hi)
+        size = int(count.sum())
         out_i, out_j = np.empty(size, np.intp), np.empty(size, np.intp)
         k = pairs(A, B, lo, hi, order, end, out_i, out_j)
         return out_i[:k], out_j[:k]

@@ -32,6 +32,7 @@ import numpy as np
 import trimesh
 
 from usvs.imaging.compiled_section import END_SLOT, NON_MANIFOLD, START_SLOT, section_kernels
+from usvs.vision.moments import signed_area
 
 
 class SectionError(ValueError):
@@ -94,7 +95,7 @@ class MeshSlicer:
         self._visited = np.empty(n_faces, dtype=np.uint8)
         self._cut, self._code = np.empty(n_faces, dtype=np.intp), np.empty(n_faces, dtype=np.uint8)
         self._points = np.empty((n_faces, 3))
-        self._summary = np.empty(5)
+        self._summary = np.empty(4)
 
     def loops(self, sMo: np.ndarray) -> list[Section]:
         """All loops of the section by the plane z = 0 of {s}, largest signed area first.
@@ -148,8 +149,8 @@ class MeshSlicer:
         if m < n:
             contour, faces = contour[:m].copy(), faces[:m].copy()
         normals = self.face_normals[faces] @ sMo[:3, :3].T
-        area, *bounds = summary.tolist()
-        return Section(contour, normals, faces, area, n_loops, tuple(bounds))
+        bounds = tuple(summary.tolist())
+        return Section(contour, normals, faces, signed_area(contour), n_loops, bounds)
 
 
 _SLICERS: dict[int, tuple[weakref.ref, tuple[int, int], MeshSlicer]] = {}

@@ -120,7 +120,8 @@ def overlap_areas(first: Sequence[np.ndarray], second: Sequence[np.ndarray],
     scale = (1 << _SUBPIXEL_BITS) / pixel
     fills = [_fill(np.round((p - lo + 0.5 * pixel) * scale).astype(np.int32), shape) for p in polygons]
     n = len(first)
-    counts = np.array([[_common_pixels(a, b) for b in fills[n:]] for a in fills[:n]], np.float32).reshape(n, -1)
+    counts = np.array([[_common_pixels(a, b) for b in fills[n:]] for a in fills[:n]], np.float32)
+    counts = counts.reshape(n, len(fills) - n)
     areas = np.array([np.count_nonzero(f.mask) for f in fills], np.float32)
     inter = counts * pixel**2  # float32 × weak float → float32 (the counts are exact below 2²⁴)
     areas = areas * pixel**2

@@ -8,7 +8,8 @@ before, not only close to them). The kernel follows `usvs.sim.compiled`'s
 pattern: a plain function on float64 arrays (loops and ``math`` only, no fast-math), compiled by
 `usvs.sim.compiled.jitted`, the same floats bit for bit interpreted; `frame_kernel` keeps it interpreted for the
 first `PLAIN_CALLS` calls of a process unless numba is loaded already, so a scene's build and its first frame
-never import numba (a handful of calls, ~1 ms each interpreted), while the loop and a pose search do.
+never import numba (a handful of calls, ~20 µs a vertex interpreted: 2 ms for 100 vertices, 20 ms for 1000),
+while the loop and a pose search do.
 """
 
 from __future__ import annotations
