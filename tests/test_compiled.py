@@ -3,6 +3,8 @@ LAPACK's singular values, daqp's solution, and every limit enforced where it is 
 
 from __future__ import annotations
 
+import math
+
 import daqp
 import mujoco
 import numpy as np
@@ -252,8 +254,11 @@ def test_tick_step_gives_the_same_floats_compiled_and_interpreted(world, rng):
             out, data_ctrl = np.full((3, 6), -1.0), np.full(6, -1.0)
             box = ik._box.copy()
             box[2] = ik.joint_step_bound(dt)
-            answer = kernel(target, ik._probe_xmat, ik._probe_xpos, ik.probe_jacobian(q), q, last_step, *terms, box,
-                            BALL_DIRECTIONS, last_ctrl, out, data_ctrl, world.actuator_ids)
+            ik.probe_jacobian(q)  # (the site Jacobian at q into ik._world_jacobian)
+            jacobian = np.full((6, 6), -1.0)
+            answer = kernel(target, ik._world_jacobian, ik._probe_xmat, ik._probe_xpos, jacobian, q, last_step, *terms,
+                            box, BALL_DIRECTIONS, last_ctrl, out, data_ctrl, world.actuator_ids, math.inf)
+            np.testing.assert_array_equal(jacobian, ik.probe_jacobian(q))
             results.append((answer, out, data_ctrl))
         (answer, out, data_ctrl), (answer_jit, out_jit, data_ctrl_jit) = results
         assert answer == answer_jit
@@ -281,7 +286,7 @@ def test_fused_tick_is_the_general_tick_bit_for_bit():
         return TwistTracker(w, ProbeIK(w, max_linear_speed=0.05, max_angular_speed=0.5), 0.004)
 
     fast, general = arm(), arm()
-    general._fast_targets = lambda wMs_target: False
+    general._fast_targets = lambda wMs_target, sure_bound=math.inf: compiled.TICK_NEEDS_SOLVER
     taken = 0
     for tick in range(400):
         v = np.array([0.02, -0.01, 0.03, 0.1, -0.2, 0.15]) * (1.0 + 2.0 * np.sin(tick / 40.0))  # up to 3× the limit

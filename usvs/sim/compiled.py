@@ -570,19 +570,23 @@ def probe_jacobian_surely_conditioned(world_jacobian: np.ndarray, xmat: np.ndarr
     return condition_surely_at_most(jacobian, bound)
 
 
-TICK_DONE, TICK_LEAD_UNDECIDED, TICK_NEEDS_SOLVER, TICK_NON_FINITE = range(4)
+TICK_DONE, TICK_LEAD_UNDECIDED, TICK_NEEDS_SOLVER, TICK_NON_FINITE, TICK_GUARD_UNDECIDED = range(5)
 """`tick_step`'s answers: the tick is done, or (nothing written) the target cap must look closer, the QP needs
-daqp (a bound is active, or it is infeasible), the joint target is not finite."""
+daqp (a bound is active, or it is infeasible), the joint target is not finite, the singularity guard's quick test
+is undecided (the guard must look: `usvs.sim.driver.ArmDriver.singularity_scale`)."""
 
 
-def tick_step(target_pose: np.ndarray, xmat: np.ndarray, xpos: np.ndarray, jacobian: np.ndarray, q: np.ndarray,
-              last_step: np.ndarray, rows: np.ndarray, settings: np.ndarray, box: np.ndarray,
-              directions: np.ndarray, last_ctrl: np.ndarray, out: np.ndarray, data_ctrl: np.ndarray,
-              actuator_ids: np.ndarray) -> int:
+def tick_step(target_pose: np.ndarray, world_jacobian: np.ndarray, xmat: np.ndarray, xpos: np.ndarray,
+              jacobian: np.ndarray, q: np.ndarray, last_step: np.ndarray, rows: np.ndarray, settings: np.ndarray,
+              box: np.ndarray, directions: np.ndarray, last_ctrl: np.ndarray, out: np.ndarray,
+              data_ctrl: np.ndarray, actuator_ids: np.ndarray, sure_bound: float) -> int:
     """One control tick's IK step and actuator targets on its fast path (`usvs.sim.robot.TwistTracker.tick`).
 
     target_pose (4, 4): the target probe pose in the world ({s} after the held twist); xmat (9,), xpos (3,) m:
-    the probe site at q (6,) rad in the IK's MjData; jacobian (6, 6): its body Jacobian (rows v, ω). The frame
+    the probe site at q (6,) rad in the IK's MjData; world_jacobian (6, 6): its MuJoCo site Jacobian (rows
+    linear, angular, world-aligned), rotated into jacobian (6, 6), its body Jacobian (rows v, ω; written whatever
+    the answer). First, unless sure_bound is inf, the singularity guard's quick test (`condition_surely_at_most`
+    of the body Jacobian and sure_bound, else `TICK_GUARD_UNDECIDED`). The frame
     task's target and frame (`pose_wxyz_xyz`, `frame_wxyz_xyz`), its error e = log(frame⁻¹·target) and
     jlog(target⁻¹·frame) by mink's Lie operations; the target cap's quick look (‖e_v‖ ≤ settings[6] m and
     ‖e_ω‖ ≤ settings[7] rad, else `TICK_LEAD_UNDECIDED`); the QP (`qp_terms`, box (5, 6) with its rows 3, 4 set
@@ -596,6 +600,9 @@ def tick_step(target_pose: np.ndarray, xmat: np.ndarray, xpos: np.ndarray, jacob
     a_max·dt² (rad). settings (11,): frame gain, frame LM damping, posture gain, posture LM damping, limit gain,
     dt (s), the cap's two thresholds, the polytopes' two bounds, feed-forward (1.0 or 0.0).
     """
+    body_jacobian(world_jacobian, xmat, jacobian)
+    if sure_bound != math.inf and not condition_surely_at_most(jacobian, sure_bound):
+        return TICK_GUARD_UNDECIDED
     target, frame, relative = np.empty(7), np.empty(7), np.empty(7)
     pose_wxyz_xyz(target_pose, target)
     frame_wxyz_xyz(xmat, xpos, frame)
@@ -649,5 +656,6 @@ def load_all() -> None:
                         np.zeros(3))
     jitted(probe_jacobian_surely_conditioned)(matrix, np.eye(3).ravel(), np.empty((6, 6)), 19.0)
     pose = np.eye(4)
-    jitted(tick_step)(pose, np.eye(3).ravel(), np.zeros(3), matrix, vector, vector, np.zeros((6, 6)), np.zeros(11),
-                      np.zeros((5, 6)), np.zeros((21, 3)), vector, np.empty((3, 6)), np.zeros(6), index)
+    jitted(tick_step)(pose, matrix, np.eye(3).ravel(), np.zeros(3), np.empty((6, 6)), vector, vector, np.zeros((6, 6)),
+                      np.zeros(11), np.zeros((5, 6)), np.zeros((21, 3)), vector, np.empty((3, 6)), np.zeros(6), index,
+                      19.0)

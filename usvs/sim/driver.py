@@ -17,6 +17,7 @@ actuator targets, and the monitor stops the run (a protective stop) if a measure
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -75,6 +76,7 @@ class ArmDriver:
         self.move_organ = (lambda: set_organ_pose(world, organ.pose_at(world.data.time))) if organ.motion else None
         believed = exp.scene.probe.calibration_error.matrix()  # sMŝ: the probe frame the robot believes in, in {s}
         self.executed = None if np.array_equal(believed, np.eye(4)) else twist_adjoint(believed)
+        self.sure_bound = SURE_MARGIN * self.guard.slow_down  # κ surely below it: the guard's answer is 1
 
     def hold(self, twist: np.ndarray) -> Stop | None:
         """Run one image period of control ticks towards `twist` (6,) (v, ω) of the probe frame the robot
@@ -85,19 +87,16 @@ class ArmDriver:
         limits of the IK and the monitor hold on the true probe."""
         if self.executed is not None:
             twist = self.executed @ twist
-        tracker, data = self.tracker, self.world.data
+        tracker, data, move_organ = self.tracker, self.world.data, self.move_organ
         check, check_computed = self.monitor.check, self.monitor.check_computed
-        wanted = twist.tolist()
+        wanted, sure_bound = twist.tolist(), self.sure_bound
         try:
             for _ in range(self.ticks_per_image):
-                scale = self.singularity_scale(twist)
-                target = twist if scale == 1.0 else twist * scale
-                held = tracker.twist.tolist()
-                if (wanted if scale == 1.0 else target.tolist()) != held:  # (equal: the rate limit leaves it as it is)
-                    limited = rate_limited(tracker.twist, target, self.max_dv, self.max_dw)
-                    if limited.tolist() != held:
-                        tracker.hold(limited)
-                tracker.tick(self.move_organ, check, check_computed)
+                # The held twist at the wanted one and κ surely below the guard's threshold: one tick, the guard's
+                # quick test in its fused step; else the guard's scale and the rate limit first.
+                if tracker.twist_values != wanted or \
+                        not tracker.tick_if_conditioned(sure_bound, move_organ, check, check_computed):
+                    self._scaled_tick(twist, wanted, check, check_computed)
         except IKFailure as err:
             return Stop("error", f"IK has no solution at t = {data.time:.3f} s: {err}")
         except NumericalFault as err:
@@ -106,12 +105,26 @@ class ArmDriver:
             return Stop("error", str(err))
         return None
 
+    def _scaled_tick(self, twist: np.ndarray, wanted: list[float], check: Callable[[], None],
+                     check_computed: Callable[[], None]) -> None:
+        """One control tick towards twist (6,) (wanted: its floats), scaled by the singularity guard and through the
+        rate limit; check, check_computed: the monitor's checks after every physics step (`TwistTracker.tick`)."""
+        tracker = self.tracker
+        scale = self.singularity_scale(twist)
+        target = twist if scale == 1.0 else twist * scale
+        held = tracker.twist_values
+        if (wanted if scale == 1.0 else target.tolist()) != held:  # (equal: the rate limit leaves it as it is)
+            limited = rate_limited(tracker.twist, target, self.max_dv, self.max_dw)
+            if limited.tolist() != held:
+                tracker.hold(limited)
+        tracker.tick(self.move_organ, check, check_computed)
+
     def singularity_scale(self, twist: np.ndarray) -> float:
         """The guard's factor in [0, 1] for the twist (6,) at the current joint target: 1 at once where the probe
         Jacobian's κ is surely below the guard's slow-down threshold (`usvs.sim.compiled.condition_surely_at_most`
         at `SURE_MARGIN` of it, ~0.3 µs; the guard's own κ is a Jacobi SVD, ~4 µs), else the guard's answer."""
         q, ik = self.tracker.q_target, self.ik
-        if ik.surely_conditioned(q, SURE_MARGIN * self.guard.slow_down):
+        if ik.surely_conditioned(q, self.sure_bound):
             return 1.0
         return self.guard.scale(ik.probe_jacobian(q), twist, lambda dq: ik.probe_jacobian(q + dq))
 

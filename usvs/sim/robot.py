@@ -376,22 +376,29 @@ class ProbeIK:
 
     def fused_step(self, q: np.ndarray, wMs_target: np.ndarray, last_step: np.ndarray, last_ctrl: np.ndarray,
                    terms: tuple[np.ndarray, np.ndarray], out: np.ndarray, data_ctrl: np.ndarray,
-                   actuator_ids: np.ndarray) -> int:
-        """The tick's fast path in one compiled call (``usvs.sim.compiled.tick_step``, direct backend): the target
-        cap's quick look at wMs_target (4, 4), `step` from q (6,) rad with last_step (6,) rad on the QP's
-        unconstrained minimiser, and the actuator targets from last_ctrl (6,) rad, written to out (3, 6)
-        (q_next, Δq, ctrl) and data_ctrl[actuator_ids]; terms: `tick_terms`. Returns its ``TICK_*`` answer:
-        anything but ``TICK_DONE`` wrote nothing, and the tick takes its general path (`TwistTracker.tick`)."""
+                   actuator_ids: np.ndarray, sure_bound: float = math.inf) -> int:
+        """The tick's fast path in one compiled call (``usvs.sim.compiled.tick_step``, direct backend): the probe
+        Jacobian at q (6,) rad and, unless sure_bound is inf, the singularity guard's quick test of it
+        (`surely_conditioned` at sure_bound), the target cap's quick look at wMs_target (4, 4), `step` from q with
+        last_step (6,) rad on the QP's unconstrained minimiser, and the actuator targets from last_ctrl (6,) rad,
+        written to out (3, 6) (q_next, Δq, ctrl) and data_ctrl[actuator_ids]; terms: `tick_terms`. Returns its
+        ``TICK_*`` answer: anything but ``TICK_DONE`` wrote nothing but the Jacobian (kept for this q, as
+        `probe_jacobian` and `step` read it), and the tick takes its general path (`TwistTracker.tick`)."""
         self._update(q)
         rows, settings = terms
         dt = settings[5]
         if dt != self._box_dt:
             self._box[2], self._box_dt = self._v_max * dt, dt
         kernels = self._kernels_compiled()
-        self._probe_jacobian = jacobian = self._jacobian(kernels.body_jacobian)
+        jacobian = self._jacobian_at_key
+        if jacobian is None:  # (else the site Jacobian at this q is in `_world_jacobian` already)
+            self._site_jacobian()
+            self._jacobian_at_key = jacobian = np.empty((6, 6))
+        self._probe_jacobian = jacobian
         self.acceleration_limit.last_step = last_step
-        return kernels.tick_step(wMs_target, self._probe_xmat, self._probe_xpos, jacobian, q, last_step, rows,
-                                 settings, self._box, BALL_DIRECTIONS, last_ctrl, out, data_ctrl, actuator_ids)
+        return kernels.tick_step(wMs_target, self._world_jacobian, self._probe_xmat, self._probe_xpos, jacobian, q,
+                                 last_step, rows, settings, self._box, BALL_DIRECTIONS, last_ctrl, out, data_ctrl,
+                                 actuator_ids, sure_bound)
 
     def _solve_mink(self, q: np.ndarray, jacobian: np.ndarray, dt: float, target: np.ndarray) -> np.ndarray | None:
         """Δq (6,) by ``mink.solve_ik`` with every limit (the acceleration limit while active); None: infeasible."""
@@ -690,6 +697,7 @@ class TwistTracker:
         self._max_step = ik.joint_step_bound(self.control_dt)
         self._data_ctrl = world.data.ctrl  # (a live view: MjData builds a new one per access)
         self.twist = np.zeros(6)
+        self.twist_values = self.twist.tolist()  # the held twist as 6 floats (compared per tick by the driver)
         self._displacement = np.eye(4)
         self.q_target = np.empty(6)
         self.wMs_target = np.eye(4)
@@ -711,6 +719,7 @@ class TwistTracker:
     def hold(self, v: np.ndarray) -> None:
         """Command the probe body twist v (6,) in {s} (m/s, rad/s) until the next ``hold``."""
         self.twist = np.array(v, dtype=float)
+        self.twist_values = self.twist.tolist()
         self._displacement = twist_exp(self.twist * self.control_dt)
 
     def tick(self, before_step: Callable[[], None] | None = None,
@@ -735,29 +744,44 @@ class TwistTracker:
             IKFailure: from ``ik.step``; NumericalFault: a non-finite joint target (never sent to the
                 actuators). Either way the state is left as before the tick.
         """
+        self.tick_if_conditioned(math.inf, before_step, after_step, after_step_computed)
+
+    def tick_if_conditioned(self, sure_bound: float, before_step: Callable[[], None] | None = None,
+                            after_step: Callable[[], None] | None = None,
+                            after_step_computed: Callable[[], None] | None = None) -> bool:
+        """`tick`, once the singularity guard's quick test passes at ``q_target``: the probe Jacobian's κ there
+        surely ≤ sure_bound (`ProbeIK.surely_conditioned`; inf: no test), tested in the fused step's compiled call.
+        False: undecided, nothing done (the guard must look first: `usvs.sim.driver.ArmDriver.hold`)."""
         wMs_target = self.wMs_target @ self._displacement
-        if not self._fast_targets(wMs_target):
+        answer = self._fast_targets(wMs_target, sure_bound)
+        if answer == compiled.TICK_GUARD_UNDECIDED:
+            return False
+        if answer != compiled.TICK_DONE:
             self._targets(self._capped(wMs_target))
         self._step_physics(before_step, after_step, after_step_computed)
+        return True
 
-    def _fast_targets(self, wMs_target: np.ndarray) -> bool:
+    def _fast_targets(self, wMs_target: np.ndarray, sure_bound: float = math.inf) -> int:
         """The tick's IK step and actuator targets in one compiled call (`ProbeIK.fused_step`) towards the
-        uncapped wMs_target (4, 4); False (nothing changed): the cap must look closer, a limit is active, the
-        target is not finite, or the IK's backend is mink: the general path (`_targets`) then decides."""
+        uncapped wMs_target (4, 4), after the guard's quick test at sure_bound; its ``TICK_*`` answer (anything but
+        ``TICK_DONE``: nothing changed; the cap must look closer, a limit is active, the target is not finite, or
+        the IK's backend is mink: the general path (`_targets`) then decides)."""
         ik = self.ik
         if ik.backend != "direct":
-            return False
+            if sure_bound != math.inf and not ik.surely_conditioned(self.q_target, sure_bound):
+                return compiled.TICK_GUARD_UNDECIDED
+            return compiled.TICK_NEEDS_SOLVER
         if self._terms_limit is not ik.twist_limit or self._terms is None:
             self._terms_limit = ik.twist_limit
             self._terms = ik.tick_terms(self.control_dt, self.world.servo_lag, self._max_step,
                                         self.velocity_feedforward)
         out = np.empty((3, 6))
-        if ik.fused_step(self.q_target, wMs_target, self.last_step, self.ctrl, self._terms, out, self._data_ctrl,
-                         self.world.actuator_ids) != compiled.TICK_DONE:
-            return False
-        self.q_target, self.last_step, self.ctrl = out
-        self.wMs_target = wMs_target
-        return True
+        answer = ik.fused_step(self.q_target, wMs_target, self.last_step, self.ctrl, self._terms, out,
+                               self._data_ctrl, self.world.actuator_ids, sure_bound)
+        if answer == compiled.TICK_DONE:
+            self.q_target, self.last_step, self.ctrl = out
+            self.wMs_target = wMs_target
+        return answer
 
     def _targets(self, wMs_target: np.ndarray) -> None:
         """The tick's IK step towards wMs_target (4, 4) (capped), its finite check and the actuator targets."""
@@ -775,6 +799,18 @@ class TwistTracker:
         model, data = self.world.model, self.world.data
         if before_step is None and after_step is None:
             mujoco.mj_step(model, data, nstep=self.n_physics)
+            return
+        if after_step is not None and after_step_computed is not None:  # (the loop's case, the loop below unrolled)
+            if before_step is not None:
+                before_step()
+            mujoco.mj_step(model, data)
+            for _ in range(self.n_physics - 1):
+                mujoco.mj_step1(model, data)
+                after_step_computed()
+                if before_step is not None:
+                    before_step()
+                mujoco.mj_step2(model, data)
+            after_step()
             return
         for k in range(self.n_physics):
             if k > 0 and after_step_computed is not None:
