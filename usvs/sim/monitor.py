@@ -121,19 +121,19 @@ class SafetyMonitor:
         mujoco.mj_comVel(model, data)
         self._check_state()
 
-    def check_computed(self) -> None:
-        """`check` for a state whose positions and velocities MuJoCo has computed already (``mj_step1`` of the
-        next step: `usvs.sim.robot.TwistTracker.tick`), without computing them again."""
-        self._check_state()
-
     def _check_state(self) -> None:
+        """`check` for a state whose positions and velocities MuJoCo has computed already (``mj_step1`` of the
+        next step: `usvs.sim.robot.TwistTracker.tick`), without computing them again: `check_computed`."""
         self.steps += 1
         mujoco.mj_objectVelocity(*self._velocity_args)  # the probe's velocity (ω, v) in its own frame
-        if self._kernel is None:
-            self._kernel = compiled.jitted(compiled.check_state)
-        state = self._kernel(*self._state_args)
+        kernel = self._kernel
+        if kernel is None:
+            self._kernel = kernel = compiled.jitted(compiled.check_state)
+        state = kernel(*self._state_args)
         if state != compiled.STATE_OK:
             self._raise(state)
+
+    check_computed = _check_state  # (one name for the tracker, one for `check`: each may be wrapped apart)
 
     def _raise(self, state: int) -> None:
         """Raise for the fault `state` (a `usvs.sim.compiled.check_state` answer), counting a limit exceeded."""

@@ -372,7 +372,11 @@ def _make_world(model: mujoco.MjModel, data: mujoco.MjData, arm: ArmConfig) -> W
 
 
 def _site_pose(data: mujoco.MjData, site_id: int) -> np.ndarray:
-    return make_pose(data.site_xmat[site_id].reshape(3, 3), data.site_xpos[site_id])
+    """(4, 4) the pose of site site_id in the world, from MuJoCo's site_xmat (row-major) and site_xpos (m): the
+    `usvs.geometry.make_pose` of them, its floats copied as they are (one array built from plain floats)."""
+    (r00, r01, r02, r10, r11, r12, r20, r21, r22), (t0, t1, t2) = \
+        data.site_xmat[site_id].tolist(), data.site_xpos[site_id].tolist()
+    return np.array([[r00, r01, r02, t0], [r10, r11, r12, t1], [r20, r21, r22, t2], [0.0, 0.0, 0.0, 1.0]])
 
 
 def probe_pose(world: World) -> np.ndarray:
@@ -454,7 +458,7 @@ def range_view(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
 
 def joint_positions(world: World) -> np.ndarray:
     """q (6,): the measured arm joint angles in rad (a copy)."""
-    return world.data.qpos[world.qpos_adr].copy()
+    return world.data.qpos[world.qpos_adr]  # (fancy indexing copies)
 
 
 def set_joint_positions(world: World, q: np.ndarray) -> None:
