@@ -623,7 +623,17 @@ def tick_step(target_pose: np.ndarray, world_jacobian: np.ndarray, xmat: np.ndar
         return TICK_NEEDS_SOLVER
     if not unconstrained_if_feasible(H, vectors, jacobian, directions, settings[8], settings[9], x):
         return TICK_NEEDS_SOLVER
-    q_next, step, ctrl = out[0], out[1], out[2]
+    return tick_targets(q, x, rows, settings, last_ctrl, out, data_ctrl, actuator_ids)
+
+
+@callable_from_kernels
+def tick_targets(q: np.ndarray, x: np.ndarray, rows: np.ndarray, settings: np.ndarray, last_ctrl: np.ndarray,
+                 out: np.ndarray, data_ctrl: np.ndarray, actuator_ids: np.ndarray) -> int:
+    """`tick_step`'s end: q_next = q + x (6,) rad, finite (its sum, as the tracker checks it; else
+    `TICK_NON_FINITE`, nothing written), then out (3, 6) ← q_next, Δq = q_next − q, the actuator targets
+    (`joint_targets` fed forward by Δq/dt when settings[10] is 1, from last_ctrl (6,) rad) and data_ctrl[actuator_ids]
+    ← those targets; `TICK_DONE`. rows, settings: `tick_step`'s."""
+    q_next, step, ctrl = np.empty(6), out[1], out[2]
     total = 0.0
     for i in range(6):
         q_next[i] = q[i] + x[i]
@@ -632,6 +642,7 @@ def tick_step(target_pose: np.ndarray, world_jacobian: np.ndarray, xmat: np.ndar
         return TICK_NON_FINITE
     qdot = np.empty(6)
     for i in range(6):
+        out[0, i] = q_next[i]
         step[i] = q_next[i] - q[i]
         qdot[i] = step[i] / settings[5] if settings[10] == 1.0 else 0.0
     joint_targets(q_next, qdot, rows[3], last_ctrl, rows[4], ctrl)
