@@ -389,7 +389,7 @@ class ProbeIK:
         dt = settings[5]
         if dt != self._box_dt:
             self._box[2], self._box_dt = self._v_max * dt, dt
-        kernels = self._kernels_compiled()
+        kernels = self._kernels or self._kernels_compiled()
         jacobian = self._jacobian_at_key
         if jacobian is None:  # (else the site Jacobian at this q is in `_world_jacobian` already)
             self._site_jacobian()
@@ -752,7 +752,8 @@ class TwistTracker:
         """`tick`, once the singularity guard's quick test passes at ``q_target``: the probe Jacobian's κ there
         surely ≤ sure_bound (`ProbeIK.surely_conditioned`; inf: no test), tested in the fused step's compiled call.
         False: undecided, nothing done (the guard must look first: `usvs.sim.driver.ArmDriver.hold`)."""
-        wMs_target = self.wMs_target @ self._displacement
+        # (np.dot: the same BLAS product as @ for these two C-ordered 4 × 4 float arrays, bit for bit, ~0.5 µs sooner)
+        wMs_target = np.dot(self.wMs_target, self._displacement)
         answer = self._fast_targets(wMs_target, sure_bound)
         if answer == compiled.TICK_GUARD_UNDECIDED:
             return False
@@ -779,7 +780,7 @@ class TwistTracker:
         answer = ik.fused_step(self.q_target, wMs_target, self.last_step, self.ctrl, self._terms, out,
                                self._data_ctrl, self.world.actuator_ids, sure_bound)
         if answer == compiled.TICK_DONE:
-            self.q_target, self.last_step, self.ctrl = out
+            self.q_target, self.last_step, self.ctrl = out[0], out[1], out[2]  # (indexing: sooner than unpacking)
             self.wMs_target = wMs_target
         return answer
 
