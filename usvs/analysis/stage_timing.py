@@ -32,10 +32,10 @@ from usvs.imaging.section import Section, section
 from usvs.imaging.segment import ContourTracker
 from usvs.imaging.sensors import Observation, nearest_segment_normals
 from usvs.scene import load_scene
-from usvs.sim.driver import ArmDriver
+from usvs.sim.driver import RAMP_TIME_S, SURE_MARGIN, ArmDriver, rate_limited
 from usvs.sim.monitor import SafetyMonitor
 from usvs.sim.motion_limits import SingularityGuard
-from usvs.sim.robot import TwistTracker, measured_twist, send_joint_targets
+from usvs.sim.robot import measured_twist, send_joint_targets
 from usvs.sim.trace import FrameRecord
 from usvs.sim.world import flange_pose, joint_positions, probe_pose
 from usvs.vision.moments import polygon_moments
@@ -109,17 +109,19 @@ def frame_inputs(exp: Experiment) -> FrameInputs:
 
 
 def glue(exp: Experiment, x: FrameInputs) -> tuple[Callable[[], None], Callable[[], None]]:
-    """(frame glue, tick glue): the loop's own work per image frame (without the organ pose) and per control
-    tick besides the IK, the physics and the safety check: the held twist against the wanted one and the target
-    pose's advance (`ArmDriver.hold`, `TwistTracker.tick_if_conditioned`: the singularity guard's quick test, the
-    target cap's quick look and the actuator targets are in the fused IK step, `fused_step`; the guard's scale, the
-    rate limit and the general path, `TwistTracker._capped` and `send_joint_targets`, run only on the ticks where
-    the held twist changes, the guard is undecided or a limit is active)."""
+    """(frame glue, tick glue): the loop's own work per image frame (without the organ pose) and, on the control
+    ticks where the held twist changes, besides the IK, the physics and the safety check: the singularity guard's
+    scale (`ArmDriver.singularity_scale`) and the twist's rate limit. On the other ticks (most of them) the guard's
+    quick test, the target cap's quick look and the actuator targets are all in the fused IK step (`fused_step`);
+    the general path, `TwistTracker._capped` and `send_joint_targets`, runs only where a limit is active."""
     scene, world = exp.scene, exp.world
     wMs_prev = x.wMs.copy()
-    tracker = TwistTracker(world, exp.ik, x.control_dt, q_target=x.q)
-    tracker.hold(x.twist)
-    wanted = (0.9 * x.twist).tolist()
+    max_dv = scene.servo.max_linear_speed_m_s * x.control_dt / RAMP_TIME_S
+    max_dw = scene.servo.max_angular_speed_rad_s * x.control_dt / RAMP_TIME_S
+    held = 0.9 * x.twist
+    guard = SingularityGuard(scene.robot.singularity.slow_down, scene.robot.singularity.hard_stop)
+    arm = ArmDriver(exp, SafetyMonitor(world, scene.servo.max_linear_speed_m_s, scene.servo.max_angular_speed_rad_s,
+                                       exp.ik.max_joint_speed), guard)
 
     def frame_glue() -> None:
         wMs_now = probe_pose(world)
@@ -131,8 +133,9 @@ def glue(exp: Experiment, x: FrameInputs) -> tuple[Callable[[], None], Callable[
         FrameRecord(index=0, t=0.0, wMs=wMs_now, wMo=x.wMo, q=joint_positions(world), contour=x.obs.contour, s=x.s,
                     error=err, error_norm=0.0, twist=x.twist.copy(), measured_twist=x.twist, condition=1.0)
 
-    def tick_glue() -> None:  # (the guard's quick test, the target cap and the actuator targets: in the fused step)
-        _ = tracker.twist_values != wanted, tracker.wMs_target @ tracker._displacement
+    def tick_glue() -> None:  # (the target cap and the actuator targets are in the fused IK step)
+        arm.singularity_scale(x.twist)
+        rate_limited(held, x.twist, max_dv, max_dw)
 
     return frame_glue, tick_glue
 
@@ -145,8 +148,7 @@ def fused_step(exp: Experiment, x: FrameInputs) -> Callable[[], int]:
     terms = ik.tick_terms(x.control_dt, world.servo_lag, ik.joint_step_bound(x.control_dt), True)
     last_step = ik.step(x.q, x.wMs_target, x.control_dt) - x.q
     last_ctrl, out, scratch_ctrl = x.q.copy(), np.empty((3, 6)), np.empty(world.model.nu)
-    sure_bound = ArmDriver(exp, SafetyMonitor(world, 1.0, 1.0, 1.0),
-                           SingularityGuard(singularity.slow_down, singularity.hard_stop)).sure_bound
+    sure_bound = SURE_MARGIN * singularity.slow_down  # (`ArmDriver.sure_bound`)
     return lambda: ik.fused_step(x.q, x.wMs_target, last_step, last_ctrl, terms, out, scratch_ctrl,
                                  world.actuator_ids, sure_bound)
 
