@@ -302,6 +302,40 @@ def test_fused_tick_is_the_general_tick_bit_for_bit():
     assert 50 <= taken <= 390, taken  # both paths taken
 
 
+
+def test_tick_if_conditioned_does_nothing_when_the_guard_is_undecided_and_is_the_tick_otherwise():
+    """`TwistTracker.tick_if_conditioned`: with a bound no κ can be surely below (κ ≥ 1), False and nothing changed
+    (joint and pose targets, actuator commands, physics state); with a bound far above κ, True and the same floats as
+    `tick` on a twin arm, tick after tick (the guard's quick test in the fused step's compiled call)."""
+    import trimesh
+
+    from usvs.geometry import make_pose
+
+    def arm() -> TwistTracker:
+        w = build_world(trimesh.creation.icosphere(subdivisions=1, radius=0.03), make_pose(None, [0.45, 0.0, 0.2]))
+        set_joint_positions(w, w.home_q)
+        return TwistTracker(w, ProbeIK(w, max_linear_speed=0.05, max_angular_speed=0.5), 0.004)
+
+    guarded, plain = arm(), arm()
+    v = np.array([0.01, -0.005, 0.01, 0.05, -0.1, 0.08])
+    for tracker in (guarded, plain):
+        tracker.hold(v)
+    before = (guarded.q_target.copy(), guarded.ctrl.copy(), guarded.wMs_target.copy(), guarded.world.data.qpos.copy(),
+              guarded.world.data.ctrl.copy(), guarded.world.data.time)
+    assert not guarded.tick_if_conditioned(1.0)
+    after = (guarded.q_target, guarded.ctrl, guarded.wMs_target, guarded.world.data.qpos, guarded.world.data.ctrl,
+             guarded.world.data.time)
+    for x, y in zip(before, after, strict=True):
+        np.testing.assert_array_equal(x, y)
+    for _ in range(50):
+        assert guarded.tick_if_conditioned(1e6)
+        plain.tick()
+        np.testing.assert_array_equal(guarded.q_target, plain.q_target)
+        np.testing.assert_array_equal(guarded.wMs_target, plain.wMs_target)
+        np.testing.assert_array_equal(guarded.world.data.qpos, plain.world.data.qpos)
+        np.testing.assert_array_equal(guarded.world.data.ctrl, plain.world.data.ctrl)
+
+
 NUMBA_PROBE = """
 import json, sys
 from usvs.analysis.limits import TINY
