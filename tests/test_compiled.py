@@ -3,6 +3,8 @@ LAPACK's singular values, daqp's solution, and every limit enforced where it is 
 
 from __future__ import annotations
 
+import math
+
 import daqp
 import mujoco
 import numpy as np
@@ -252,8 +254,11 @@ def test_tick_step_gives_the_same_floats_compiled_and_interpreted(world, rng):
             out, data_ctrl = np.full((3, 6), -1.0), np.full(6, -1.0)
             box = ik._box.copy()
             box[2] = ik.joint_step_bound(dt)
-            answer = kernel(target, ik._probe_xmat, ik._probe_xpos, ik.probe_jacobian(q), q, last_step, *terms, box,
-                            BALL_DIRECTIONS, last_ctrl, out, data_ctrl, world.actuator_ids)
+            ik.probe_jacobian(q)  # (the site Jacobian at q into ik._world_jacobian)
+            jacobian = np.full((6, 6), -1.0)
+            answer = kernel(target, ik._world_jacobian, ik._probe_xmat, ik._probe_xpos, jacobian, q, last_step, *terms,
+                            box, BALL_DIRECTIONS, last_ctrl, out, data_ctrl, world.actuator_ids, math.inf)
+            np.testing.assert_array_equal(jacobian, ik.probe_jacobian(q))
             results.append((answer, out, data_ctrl))
         (answer, out, data_ctrl), (answer_jit, out_jit, data_ctrl_jit) = results
         assert answer == answer_jit
@@ -281,7 +286,7 @@ def test_fused_tick_is_the_general_tick_bit_for_bit():
         return TwistTracker(w, ProbeIK(w, max_linear_speed=0.05, max_angular_speed=0.5), 0.004)
 
     fast, general = arm(), arm()
-    general._fast_targets = lambda wMs_target: False
+    general._fast_targets = lambda wMs_target, sure_bound=math.inf: compiled.TICK_NEEDS_SOLVER
     taken = 0
     for tick in range(400):
         v = np.array([0.02, -0.01, 0.03, 0.1, -0.2, 0.15]) * (1.0 + 2.0 * np.sin(tick / 40.0))  # up to 3× the limit
@@ -295,6 +300,40 @@ def test_fused_tick_is_the_general_tick_bit_for_bit():
         np.testing.assert_array_equal(fast.world.data.qpos, general.world.data.qpos)
         np.testing.assert_array_equal(fast.world.data.ctrl, general.world.data.ctrl)
     assert 50 <= taken <= 390, taken  # both paths taken
+
+
+
+def test_tick_if_conditioned_does_nothing_when_the_guard_is_undecided_and_is_the_tick_otherwise():
+    """`TwistTracker.tick_if_conditioned`: with a bound no κ can be surely below (κ ≥ 1), False and nothing changed
+    (joint and pose targets, actuator commands, physics state); with a bound far above κ, True and the same floats as
+    `tick` on a twin arm, tick after tick (the guard's quick test in the fused step's compiled call)."""
+    import trimesh
+
+    from usvs.geometry import make_pose
+
+    def arm() -> TwistTracker:
+        w = build_world(trimesh.creation.icosphere(subdivisions=1, radius=0.03), make_pose(None, [0.45, 0.0, 0.2]))
+        set_joint_positions(w, w.home_q)
+        return TwistTracker(w, ProbeIK(w, max_linear_speed=0.05, max_angular_speed=0.5), 0.004)
+
+    guarded, plain = arm(), arm()
+    v = np.array([0.01, -0.005, 0.01, 0.05, -0.1, 0.08])
+    for tracker in (guarded, plain):
+        tracker.hold(v)
+    before = (guarded.q_target.copy(), guarded.ctrl.copy(), guarded.wMs_target.copy(), guarded.world.data.qpos.copy(),
+              guarded.world.data.ctrl.copy(), guarded.world.data.time)
+    assert not guarded.tick_if_conditioned(1.0)
+    after = (guarded.q_target, guarded.ctrl, guarded.wMs_target, guarded.world.data.qpos, guarded.world.data.ctrl,
+             guarded.world.data.time)
+    for x, y in zip(before, after, strict=True):
+        np.testing.assert_array_equal(x, y)
+    for _ in range(50):
+        assert guarded.tick_if_conditioned(1e6)
+        plain.tick()
+        np.testing.assert_array_equal(guarded.q_target, plain.q_target)
+        np.testing.assert_array_equal(guarded.wMs_target, plain.wMs_target)
+        np.testing.assert_array_equal(guarded.world.data.qpos, plain.world.data.qpos)
+        np.testing.assert_array_equal(guarded.world.data.ctrl, plain.world.data.ctrl)
 
 
 NUMBA_PROBE = """

@@ -32,7 +32,7 @@ from usvs.imaging.section import Section, section
 from usvs.imaging.segment import ContourTracker
 from usvs.imaging.sensors import Observation, nearest_segment_normals
 from usvs.scene import load_scene
-from usvs.sim.driver import RAMP_TIME_S, ArmDriver, rate_limited
+from usvs.sim.driver import RAMP_TIME_S, SURE_MARGIN, ArmDriver, rate_limited
 from usvs.sim.monitor import SafetyMonitor
 from usvs.sim.motion_limits import SingularityGuard
 from usvs.sim.robot import measured_twist, send_joint_targets
@@ -109,10 +109,11 @@ def frame_inputs(exp: Experiment) -> FrameInputs:
 
 
 def glue(exp: Experiment, x: FrameInputs) -> tuple[Callable[[], None], Callable[[], None]]:
-    """(frame glue, tick glue): the loop's own work per image frame (without the organ pose) and per control
-    tick besides the IK, the physics and the safety check: the singularity guard's scale (`ArmDriver`) and the
-    twist's rate limit (the target cap's quick look and the actuator targets are in the fused IK step, `fused_step`;
-    their general path, `TwistTracker._capped` and `send_joint_targets`, runs only where a limit is active)."""
+    """(frame glue, tick glue): the loop's own work per image frame (without the organ pose) and, on the control
+    ticks where the held twist changes, besides the IK, the physics and the safety check: the singularity guard's
+    scale (`ArmDriver.singularity_scale`) and the twist's rate limit. On the other ticks (most of them) the guard's
+    quick test, the target cap's quick look and the actuator targets are all in the fused IK step (`fused_step`);
+    the general path, `TwistTracker._capped` and `send_joint_targets`, runs only where a limit is active."""
     scene, world = exp.scene, exp.world
     wMs_prev = x.wMs.copy()
     max_dv = scene.servo.max_linear_speed_m_s * x.control_dt / RAMP_TIME_S
@@ -140,15 +141,16 @@ def glue(exp: Experiment, x: FrameInputs) -> tuple[Callable[[], None], Callable[
 
 
 def fused_step(exp: Experiment, x: FrameInputs) -> Callable[[], int]:
-    """The tick's fused IK step (`usvs.sim.robot.ProbeIK.fused_step`: the target cap's quick look, the IK step and
-    the actuator targets, here into a scratch ctrl) at the frame's joints and target, the last step its own (the
-    fast path, as in most ticks of the loop: no limit active)."""
-    ik, world = exp.ik, exp.world
+    """The tick's fused IK step (`usvs.sim.robot.ProbeIK.fused_step`: the singularity guard's quick test, the target
+    cap's quick look, the IK step and the actuator targets, here into a scratch ctrl) at the frame's joints and
+    target, the last step its own (the fast path, as in most ticks of the loop: no limit active)."""
+    ik, world, singularity = exp.ik, exp.world, exp.scene.robot.singularity
     terms = ik.tick_terms(x.control_dt, world.servo_lag, ik.joint_step_bound(x.control_dt), True)
     last_step = ik.step(x.q, x.wMs_target, x.control_dt) - x.q
     last_ctrl, out, scratch_ctrl = x.q.copy(), np.empty((3, 6)), np.empty(world.model.nu)
+    sure_bound = SURE_MARGIN * singularity.slow_down  # (`ArmDriver.sure_bound`)
     return lambda: ik.fused_step(x.q, x.wMs_target, last_step, last_ctrl, terms, out, scratch_ctrl,
-                                 world.actuator_ids)
+                                 world.actuator_ids, sure_bound)
 
 
 def servo_rows(exp: Experiment, x: FrameInputs, repeats: int) -> dict[str, dict]:
