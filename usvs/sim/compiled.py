@@ -10,11 +10,12 @@ QP, its Cholesky solve, the actuator targets), between the MuJoCo calls the tick
 kinematics, the site Jacobian, the physics steps); each compiled call costs ~0.5 µs plus ~0.1 µs per array.
 
 Each kernel here is one plain function (loops on float64 numpy arrays, no numpy calls but ``math``): `jitted`
-returns it compiled by ``numba.njit(cache=True)`` (numba is imported then, on the first tick, not at ``import
-usvs`` nor before the first frame; the machine code is cached next to this file, so later processes load it in
-milliseconds). The same function also runs uncompiled where a compile would not pay (the static IK at build time,
-a handful of solves): without fast-math both give the same floats, bit for bit (tests/test_compiled.py). Kernels
-call kernels of this file only (`callable_from_kernels`: `jitted` compiles the callees with their caller).
+returns it compiled by ``numba.njit(cache=True, error_model="numpy")`` (numba is imported then, on the first tick,
+not at ``import usvs`` nor before the first frame; the machine code is cached next to this file, so later
+processes load it in milliseconds). The same function also runs uncompiled where a compile would not pay (the
+static IK at build time, a handful of solves): without fast-math both give the same floats, bit for bit
+(tests/test_compiled.py). Kernels call kernels of this file only (`callable_from_kernels`: `jitted` compiles the
+callees with their caller).
 
 Layouts: vectors (6,) float64, matrices (6, 6) C-ordered, rows (v, ω) for twists and Jacobians (mink's order).
 """
@@ -45,14 +46,16 @@ def callable_from_kernels(kernel: Callable) -> Callable:
 
 
 def jitted(kernel: Callable) -> Callable:
-    """`kernel` (one of this module's functions) compiled by ``numba.njit(cache=True)``: compiled, or loaded from
-    numba's cache, on the first call with a new argument type; numba is imported on the first use. The kernels it
-    calls (`callable_from_kernels`) are compiled with it."""
+    """`kernel` (one of this module's functions) compiled by ``numba.njit(cache=True, error_model="numpy")`` (a
+    float division by zero gives IEEE inf/NaN, which the callers' finiteness checks catch, instead of raising
+    ZeroDivisionError out of a tick): compiled, or loaded from numba's cache, on the first call with a new
+    argument type; numba is imported on the first use. The kernels it calls (`callable_from_kernels`) are compiled
+    with it."""
     compiled = _JITTED.get(kernel)
     if compiled is None:
         import numba  # (here: importing numba costs ~0.3 s, only the loop needs it)
 
-        compiled = _JITTED[kernel] = numba.njit(cache=True)(_calling_compiled(kernel))
+        compiled = _JITTED[kernel] = numba.njit(cache=True, error_model="numpy")(_calling_compiled(kernel))
     return compiled
 
 

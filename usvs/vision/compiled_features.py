@@ -20,8 +20,8 @@ def jacobian_rows(M: np.ndarray, J: np.ndarray) -> None:
     With the centred moments μ20 = m20 − m00·xg², μ02, μ11, d = μ20 − μ02, S = μ20 + μ02 and Δ² = d² + 4μ11²:
     dα = (d·dμ11 − μ11·dd)/Δ², dΔ = (d·dd + 4μ11·dμ11)/Δ and, l1² = (2/a)(S + Δ), dl1 = d(l1²)/(2·l1). For a
     circular section (Δ² ≤ 10⁻¹²·S²) α is undefined: its row is zero and the l1 row takes Δ → 0 on one side.
-    A degenerate section (m00 = 0 or l1 = 0) divides by zero: compiled, that raises ZeroDivisionError;
-    interpreted, M's entries are numpy floats, which give inf/NaN (the caller's fallback).
+    A degenerate section (m00 = 0 or l1 = 0) divides by zero: inf/NaN, compiled (numba's numpy error model) as
+    interpreted (M's entries are numpy floats).
     """
     m00, m10, m01, m20, m11, m02 = M[0, 0], M[1, 0], M[0, 1], M[2, 0], M[1, 1], M[0, 2]
     a = m00

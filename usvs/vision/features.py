@@ -88,8 +88,5 @@ def feature_jacobian(M: np.ndarray) -> np.ndarray:
     degenerate section (zero area or l1) gives numpy's inf/NaN (with a warning).
     """
     J = np.empty((5, 6))
-    try:
-        frame_kernel(jacobian_rows)(M, J)
-    except ZeroDivisionError:  # compiled, a degenerate section: interpreted on numpy floats, inf/NaN
-        jacobian_rows(M, J)
+    frame_kernel(jacobian_rows)(M, J)
     return J
