@@ -10,12 +10,12 @@ it pays.
 - `splat_complex`: the tissue's complex weights summed on the half-pixel grid (`bmode._splat`), one pass.
 - `crossing_pairs`: the self-intersection sweep's pair tests (`usvs.imaging.contour_quality.crossings`).
 
-Each does the numpy version's float operations on the same values in the same order (no fast-math: no
-reassociation, no fused multiply-adds; sums in float64 where `np.bincount` sums in float64), or only comparisons
-and copies, so the images and contours are the numpy versions' bit for bit (tests/test_compiled_bmode.py,
-tests/test_segment.py). Like `usvs.imaging.compiled_section`, `kernel` hands out a compiled kernel only once numba
-is loaded in the process or after `PLAIN_CALLS` calls of it, so a scene's build and its first frames never import
-numba; before that the callers run their numpy versions.
+Each does the numpy version's float operations on the same values in the same order (no fast-math: no reassociation,
+no fused multiply-adds; sums in float64 where `np.bincount` sums in float64), or only comparisons and copies, so the
+images and contours are the numpy versions' bit for bit (tests/test_compiled_bmode.py, tests/test_segment.py). Like
+`usvs.imaging.compiled_section`, `kernel` hands out a compiled kernel only once numba is loaded in the process or
+after a few calls of it (`usvs.sim.compiled.compiled_once_it_pays`), so a scene's build and its first frames never
+import numba; before that the callers run their numpy versions.
 """
 
 from __future__ import annotations
@@ -26,20 +26,11 @@ import numpy as np
 
 from usvs.sim import compiled
 
-PLAIN_CALLS = 8
-"""Calls of a process answered by the caller's numpy version before the kernel is compiled (unless numba is
-loaded already)."""
-
-_calls: dict[Callable, int] = {}
-
 
 def kernel(fn: Callable) -> Callable | None:
-    """`fn` (one of this module's kernels) compiled (`usvs.sim.compiled.jitted`) once numba is loaded or after
-    `PLAIN_CALLS` calls of `fn` in the process, else None (the caller's numpy version: the same floats)."""
-    _calls[fn] = _calls.get(fn, 0) + 1
-    if _calls[fn] > PLAIN_CALLS or compiled.numba_loaded():
-        return compiled.jitted(fn)
-    return None
+    """`fn` (one of this module's kernels) compiled once it pays (`usvs.sim.compiled.compiled_once_it_pays`), else
+    None (the caller's numpy version: the same floats)."""
+    return compiled.compiled_once_it_pays(fn)
 
 
 def smooth_path(tiled: np.ndarray, penalty: np.ndarray, start: int, path: np.ndarray) -> None:

@@ -11,7 +11,7 @@ five over temporaries), and the intersection points in {o} from another (`segmen
 comparisons and the same element-wise float operations as numpy's, so the same bits; the rotation of the points
 into {s} stays numpy's product.
 The kernels follow `usvs.sim.compiled`'s pattern: plain functions on numpy arrays (loops only),
-`usvs.sim.compiled.jitted` compiles them; `section_kernels` keeps them interpreted for the first `PLAIN_CALLS`
+`usvs.sim.compiled.jitted` compiles them; `section_kernels` keeps them interpreted for the first
 sections of a process unless numba is loaded already, so a scene's build and its first frame never import numba
 (a handful of sections, ~1 ms each interpreted; the side codes then by `side_codes_vectorised`, a loop over every
 face being slow interpreted), while the loop and a pose search do.
@@ -35,11 +35,6 @@ START_SLOT = np.array([0, 0, 1, 1, 2, 0, 2, 0], dtype=np.int64)
 END_SLOT = np.array([0, 2, 0, 2, 1, 1, 0, 0], dtype=np.int64)
 NON_MANIFOLD = -1
 """`link_segments`' and `walk_loops`' answer for a cut that is not a set of closed loops."""
-PLAIN_CALLS = 8
-"""Sections of a process run interpreted before the kernels are compiled (unless numba is loaded already)."""
-
-_sections = [0]
-
 
 class SectionKernels(NamedTuple):
     """The section's kernels for one section (`section_kernels`), each compiled or interpreted."""
@@ -52,17 +47,16 @@ class SectionKernels(NamedTuple):
 
 
 def section_kernels() -> SectionKernels:
-    """The `SectionKernels` for one more section: compiled (`usvs.sim.compiled.jitted`) once numba is loaded or
-    after `PLAIN_CALLS` sections in the process, else interpreted, with `side_codes_vectorised` for `side_codes`
-    (the same floats and integers either way: no fast-math)."""
+    """The `SectionKernels` for one more section: compiled once it pays (`usvs.sim.compiled.compiled_once_it_pays`,
+    counted on `side_codes`: once numba is loaded or after a few sections in the process), else interpreted, with
+    `side_codes_vectorised` for `side_codes` (the same floats and integers either way: no fast-math)."""
     if _compiled:
         return _compiled[0]
-    _sections[0] += 1
-    if _sections[0] > PLAIN_CALLS or compiled.numba_loaded():
-        kernels = (side_codes, link_segments, segment_points, walk_loops, gather_loop)
-        _compiled.append(SectionKernels(*(compiled.jitted(k) for k in kernels)))
-        return _compiled[0]
-    return SectionKernels(side_codes_vectorised, link_segments, segment_points, walk_loops, gather_loop)
+    if compiled.compiled_once_it_pays(side_codes) is None:
+        return SectionKernels(side_codes_vectorised, link_segments, segment_points, walk_loops, gather_loop)
+    kernels = (side_codes, link_segments, segment_points, walk_loops, gather_loop)
+    _compiled.append(SectionKernels(*(compiled.jitted(k) for k in kernels)))
+    return _compiled[0]
 
 
 _compiled: list[SectionKernels] = []

@@ -81,6 +81,25 @@ def compiled_if_loaded(kernel: Callable) -> Callable:
     return jitted(kernel) if numba_loaded() else kernel
 
 
+PLAIN_CALLS = 8
+"""Calls of a kernel in a process answered uncompiled before `compiled_once_it_pays` compiles it (unless numba is
+loaded already): a scene's build and its first frames never import numba."""
+
+_plain_calls: dict[Callable, int] = {}
+
+
+def compiled_once_it_pays(kernel: Callable) -> Callable | None:
+    """`kernel` (a kernel of any module) compiled (`jitted`) once numba is loaded in the process or after
+    `PLAIN_CALLS` calls of it, else None: the caller runs it, or its numpy version, uncompiled (the same floats).
+    The policy of the frame path's and the B-mode frame's kernels (`usvs.imaging.compiled_section`,
+    `usvs.vision.compiled_moments`, `usvs.imaging.compiled_bmode`)."""
+    fast = _JITTED.get(kernel)
+    if fast is not None:
+        return fast
+    calls = _plain_calls[kernel] = _plain_calls.get(kernel, 0) + 1
+    return jitted(kernel) if calls > PLAIN_CALLS or numba_loaded() else None
+
+
 @callable_from_kernels
 def body_jacobian(world_jacobian: np.ndarray, xmat: np.ndarray, out: np.ndarray) -> None:
     """out (6, 6) ← the frame's body Jacobian: both row blocks of MuJoCo's jacobian (6, nv=6; rows linear, angular,

@@ -1,15 +1,14 @@
 """The polygon moments' quadrature rows (paper eq 1), one plain-Python kernel compiled by numba where it pays.
 
-`usvs.vision.moments.polygon_moments` runs every image (25 Hz) on a contour of ~100–1000 vertices: as numpy
-calls (a vertex operator product, slices, the powers, then the matrix product) it cost ~40 µs, most of it
-per-call overhead; one loop over the edges compiled writes the same rows in a few µs, and the matrix product
-stays numpy's (its BLAS sums, which a loop would not reproduce bit for bit: the loop's results stay those of
-before, not only close to them). The kernel follows `usvs.sim.compiled`'s
-pattern: a plain function on float64 arrays (loops and ``math`` only, no fast-math), compiled by
-`usvs.sim.compiled.jitted`, the same floats bit for bit interpreted; `frame_kernel` keeps it interpreted for the
-first `PLAIN_CALLS` calls of a process unless numba is loaded already, so a scene's build and its first frame
-never import numba (a handful of calls, ~20 µs a vertex interpreted: 2 ms for 100 vertices, 20 ms for 1000),
-while the loop and a pose search do.
+`usvs.vision.moments.polygon_moments` runs every image (25 Hz) on a contour of ~100–1000 vertices: as numpy calls (a
+vertex operator product, slices, the powers, then the matrix product) it cost ~40 µs, most of it per-call overhead;
+one loop over the edges compiled writes the same rows in a few µs, and the matrix product stays numpy's (its BLAS
+sums, which a loop would not reproduce bit for bit: the loop's results stay those of before, not only close to
+them). The kernel follows `usvs.sim.compiled`'s pattern: a plain function on float64 arrays (loops and ``math``
+only, no fast-math), compiled by `usvs.sim.compiled.jitted`, the same floats bit for bit interpreted; `frame_kernel`
+keeps it interpreted for the first calls of a process unless numba is loaded already
+(`usvs.sim.compiled.compiled_once_it_pays`), so a scene's build and its first frame never import numba (a handful of
+calls, ~20 µs a vertex interpreted: 2 ms for 100 vertices, 20 ms for 1000), while the loop and a pose search do.
 """
 
 from __future__ import annotations
@@ -21,25 +20,12 @@ import numpy as np
 
 from usvs.sim import compiled
 
-PLAIN_CALLS = 8
-"""Calls of each frame kernel in a process that run interpreted before it is compiled (unless numba is loaded)."""
-
-_calls: dict[Callable, int] = {}
-_compiled: dict[Callable, Callable] = {}
-
 
 def frame_kernel(kernel: Callable) -> Callable:
     """A frame-path kernel (this module's, `usvs.vision.compiled_features`', `usvs.vision.compiled_interaction`')
-    for one more call: compiled (`usvs.sim.compiled.jitted`) once numba is loaded or after `PLAIN_CALLS` calls of
-    it in the process, else itself, interpreted (the same floats)."""
-    fast = _compiled.get(kernel)
-    if fast is not None:
-        return fast
-    calls = _calls[kernel] = _calls.get(kernel, 0) + 1
-    if calls > PLAIN_CALLS or compiled.numba_loaded():
-        fast = _compiled[kernel] = compiled.jitted(kernel)
-        return fast
-    return kernel
+    for one more call: compiled once it pays (`usvs.sim.compiled.compiled_once_it_pays`), else itself,
+    interpreted (the same floats)."""
+    return compiled.compiled_once_it_pays(kernel) or kernel
 
 
 def quadrature_rows(P: np.ndarray, nodes: np.ndarray, weights: np.ndarray, X: np.ndarray, Yw: np.ndarray) -> float:
