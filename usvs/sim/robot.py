@@ -246,28 +246,33 @@ class ProbeIK:
         """(6, 6) the body Jacobian of the probe site at the configuration's q, mink's (``get_frame_jacobian``:
         MuJoCo's site Jacobian rotated into the site frame, `usvs.sim.compiled.body_jacobian`, compiled or not);
         computed once per q."""
-        if self._jacobian_at_key is None:
-            self._site_jacobian()
-            self._jacobian_at_key = jacobian = np.empty((6, 6))
+        jacobian, known = self._jacobian_slot()
+        if not known:
             body_jacobian(self._world_jacobian, self._probe_xmat, jacobian)
-        return self._jacobian_at_key
+        return jacobian
 
-    def _site_jacobian(self) -> None:
-        """MuJoCo's probe site Jacobian (6, 6; rows linear, angular, world-aligned) at the configuration's q."""
+    def _jacobian_slot(self) -> tuple[np.ndarray, bool]:
+        """(the body Jacobian's array (6, 6) at the configuration's q, whether it holds it already). When it does not,
+        MuJoCo's probe site Jacobian (rows linear, angular, world-aligned) at q has just been written to
+        ``_world_jacobian`` (`mj_jacSite`), and the caller fills the array from it (`usvs.sim.compiled.body_jacobian`,
+        alone or inside a fused kernel); either way ``_world_jacobian`` holds the site Jacobian at q."""
+        jacobian = self._jacobian_at_key
+        if jacobian is not None:
+            return jacobian, True
         linear, angular = self._world_jacobian_rows
         mujoco.mj_jacSite(self.model, self.configuration.data, linear, angular, self.world.probe_site_id)
+        self._jacobian_at_key = jacobian = np.empty((6, 6))
+        return jacobian, False
 
     def surely_conditioned(self, q: np.ndarray, bound: float) -> bool:
         """Whether κ of the probe Jacobian at q (6,) rad is surely ≤ bound (`usvs.sim.compiled`'s
         ``condition_surely_at_most``, compiled; False: undecided). The Jacobian is kept for `probe_jacobian`
         and the tick's step at this q (one compiled call for both: `probe_jacobian_surely_conditioned`)."""
         self._update(q)
-        jacobian = self._jacobian_at_key
-        if jacobian is not None:
-            self._probe_jacobian = jacobian
+        jacobian, known = self._jacobian_slot()
+        self._probe_jacobian = jacobian
+        if known:
             return compiled.jitted(compiled.condition_surely_at_most)(jacobian, bound)
-        self._site_jacobian()
-        self._jacobian_at_key = self._probe_jacobian = jacobian = np.empty((6, 6))
         return compiled.jitted(compiled.probe_jacobian_surely_conditioned)(self._world_jacobian, self._probe_xmat,
                                                                            jacobian, bound)
 
@@ -390,11 +395,7 @@ class ProbeIK:
         if dt != self._box_dt:
             self._box[2], self._box_dt = self._v_max * dt, dt
         kernels = self._kernels or self._kernels_compiled()
-        jacobian = self._jacobian_at_key
-        if jacobian is None:  # (else the site Jacobian at this q is in `_world_jacobian` already)
-            self._site_jacobian()
-            self._jacobian_at_key = jacobian = np.empty((6, 6))
-        self._probe_jacobian = jacobian
+        self._probe_jacobian = jacobian = self._jacobian_slot()[0]  # (tick_step writes it from `_world_jacobian`)
         self.acceleration_limit.last_step = last_step
         return kernels.tick_step(wMs_target, self._world_jacobian, self._probe_xmat, self._probe_xpos, jacobian, q,
                                  last_step, rows, settings, self._box, BALL_DIRECTIONS, last_ctrl, out, data_ctrl,
@@ -800,18 +801,6 @@ class TwistTracker:
         model, data = self.world.model, self.world.data
         if before_step is None and after_step is None:
             mujoco.mj_step(model, data, nstep=self.n_physics)
-            return
-        if after_step is not None and after_step_computed is not None:  # (the loop's case, the loop below unrolled)
-            if before_step is not None:
-                before_step()
-            mujoco.mj_step(model, data)
-            for _ in range(self.n_physics - 1):
-                mujoco.mj_step1(model, data)
-                after_step_computed()
-                if before_step is not None:
-                    before_step()
-                mujoco.mj_step2(model, data)
-            after_step()
             return
         for k in range(self.n_physics):
             if k > 0 and after_step_computed is not None:
