@@ -11,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -239,16 +240,27 @@ def _wait_for(path: Path, proc: subprocess.Popen, bound_s: float = 120) -> None:
         time.sleep(0.1)
 
 
-def _wait_for_growth(path: Path, proc: subprocess.Popen, bound_s: float = 120) -> None:
-    """Until the recording at `path` has grown four times past its first size (the run sends frames: the static
-    data comes in up to three sends, then the loop starts, loading its compiled kernels), or the process ends (a
-    failure)."""
-    deadline, sizes = time.monotonic() + bound_s, {path.stat().st_size}
-    while len(sizes) < 5:
+def _error_rows(path: Path) -> int:
+    """Frames logged so far to the recording at `path` (rows of /errors/norm on the simulated-time timeline); the
+    file may be partial, without its footer, or still too small to hold one message."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a recording still being written has no footer yet
+            chunks = list(rr.chunk.RrdReader(path).stream())
+    except RuntimeError:
+        return 0
+    batches = [chunk.to_record_batch() for chunk in chunks if str(chunk.entity_path) == "/errors/norm"]
+    return sum(batch.num_rows for batch in batches if "sim_time" in batch.schema.names)
+
+
+def _wait_for_frames(path: Path, proc: subprocess.Popen, frames: int, bound_s: float = 120) -> None:
+    """Until the recording at `path` holds `frames` logged frames (the loop is running, past any compile of its
+    kernels), or the process ends (a failure)."""
+    deadline = time.monotonic() + bound_s
+    while _error_rows(path) < frames:
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "the run never logged frames"
-        time.sleep(0.1)
-        sizes.add(path.stat().st_size)
+        time.sleep(0.2)
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
@@ -261,7 +273,7 @@ def test_signal_mid_run_closes_the_recording_and_claims_no_success(tmp_path, sig
         second = usvs_run(TINY, "--out", out, *FAST)
         assert second.returncode == 2 and "another usvs run" in one_line(second)
         assert (out / temp_name("recording.rrd")).exists() and proc.poll() is None
-    _wait_for_growth(out / temp_name("recording.rrd"), proc)  # frames logged and sent
+    _wait_for_frames(out / temp_name("recording.rrd"), proc, 3)  # so the second frame, past t = 0, was counted
     proc.send_signal(signum)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signum, stderr
@@ -269,9 +281,7 @@ def test_signal_mid_run_closes_the_recording_and_claims_no_success(tmp_path, sig
     assert summary["status"] == "interrupted" and signal.Signals(signum).name in summary["message"]
     assert stdout.strip().startswith("interrupted:")
     assert not (out / "figure.png").exists()
-    reader = rr.chunk.RrdReader(out / "recording.rrd")
-    batches = [chunk.to_record_batch() for chunk in reader.stream() if str(chunk.entity_path) == "/errors/norm"]
-    rows = sum(batch.num_rows for batch in batches if "sim_time" in batch.schema.names)
+    rows = _error_rows(out / "recording.rrd")
     # Stopped mid-loop with every frame kept (the signal may land between a frame's logging and its count).
     assert 0 < summary["frames"] <= rows <= summary["frames"] + 1 and summary["sim_time_s"] > 0
     if shutil.which("rerun"):
