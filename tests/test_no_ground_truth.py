@@ -4,7 +4,8 @@
   the estimated calibration): a calibration error changes an estimated-mode run, none leaves it as it was.
 - B-mode: the twists do not change when the true section (contour and normals) is falsified once the image is
   rendered; the same falsification changes a geometric run (an oracle sensor).
-- The robot executes its twist for the probe frame it believes in (flange × its calibration belief).
+- The robot executes its twist for the probe frame it believes in (flange × its calibration belief), and its
+  speed limits hold on that frame, the one it measures; the true probe's speed is only reported.
 - B-mode: whether the target is in view is decided from the image, not from the true section.
 """
 
@@ -76,6 +77,40 @@ def test_the_robot_executes_its_twist_for_the_probe_frame_it_believes_in():
         expected = twist_adjoint(eMs_hat) @ twist_s_hat  # the flange twist the robot's belief asks for
         np.testing.assert_allclose(flange_twists[name], expected, rtol=0.02, atol=2e-5)
     assert np.abs(flange_twists["wrong"] - flange_twists["exact"]).max() > 1e-3
+
+
+def test_the_speed_limits_hold_on_the_probe_frame_the_robot_measures():
+    """A calibration error whose believed frame ŝ sits 15 cm from the true probe, and a pure rotation of ŝ at
+    0.1 rad/s: ŝ barely moves, so the robot (IK and monitor) allows the rotation in full, although the true probe,
+    on the 15 cm lever, moves at 15 mm/s, over the 10 mm/s limit. The robot cannot know that speed (it would need
+    the true calibration): it is reported as ground truth, not enforced. Checked on both frames' twists over one
+    steady image period, by forward kinematics."""
+    from usvs.geometry import twist_log
+    from usvs.sim.driver import ArmDriver
+    from usvs.sim.monitor import SafetyMonitor
+    from usvs.sim.world import BELIEVED_PROBE_SITE, flange_pose, probe_calibration
+
+    path, limit = TINY / "ellipsoid_short.yaml", 0.01
+    lever = {"probe.calibration_error": {"position_m": [0.0, 0.15, 0.0], "rotation_deg": [0.0, 0.0, 0.0]},
+             "servo.max_linear_speed_m_s": limit}
+    scene = load_scene(path, lever)
+    exp = build_experiment(scene, path)
+    assert exp.world.control_site == BELIEVED_PROBE_SITE and exp.world.control_site_id != exp.world.probe_site_id
+    monitor = SafetyMonitor(exp.world, limit, scene.servo.max_angular_speed_rad_s, exp.ik.max_joint_speed)
+    arm = ArmDriver(exp, monitor)
+    rotation = np.array([0.0, 0.0, 0.0, 0.1, 0.0, 0.0])  # ω about x_ŝ, perpendicular to the lever along y_s
+    for _ in range(8):  # past the rate limiter's ramp
+        assert arm.hold(rotation) is None  # no protective stop, no IK refusal
+    eMs_hat = probe_calibration(exp.world) @ scene.probe.calibration_error.matrix()
+    before = flange_pose(exp.world) @ eMs_hat, probe_pose(exp.world)
+    assert arm.hold(rotation) is None
+    after = flange_pose(exp.world) @ eMs_hat, probe_pose(exp.world)
+    believed, true = (twist_log(inverse(a) @ b) * scene.rates.image_hz for a, b in zip(before, after, strict=True))
+    np.testing.assert_allclose(believed, rotation, atol=2e-3)  # the rotation in full, ŝ still
+    assert np.linalg.norm(true[:3]) == pytest.approx(0.015, rel=0.05)  # the true probe: over the limit
+    summary = monitor.summary()
+    assert summary["max_probe_speed_m_s"] <= limit and summary["speed_limit_violations"] == 0
+    assert summary["max_true_probe_speed_m_s"] > limit  # reported
 
 
 def _poisoned(cut):

@@ -370,7 +370,7 @@ def test_bad_arm_config_values_raise_world_error():
     cases = [
         ({"joint_names": MENAGERIE_JOINTS[:5]}, "6 distinct joints"),
         ({"joint_names": MENAGERIE_JOINTS[:5] + MENAGERIE_JOINTS[:1]}, "6 distinct joints"),
-        ({"probe_offset": np.eye(3)}, r"finite \(4, 4\) eMs, got shape \(3, 3\)"),
+        ({"probe_offset": np.eye(3)}, r"probe_offset must be a finite \(4, 4\) transform, got shape \(3, 3\)"),
         ({"probe_offset": np.diag([1.0, 1.0, -1.0, 1.0])}, "rigid transform"),
         ({"probe_offset": "probe"}, r"not a \(4, 4\) array"),
     ]

@@ -255,9 +255,9 @@ class Probe(SceneModel):
     calibration_error: Pose = Field(
         ZERO_POSE,
         description="Error on the probe calibration eMs the robot believes in: eMs_est = eMs · calibration_error, "
-        "used by the pose estimator (eq 27), the probe motion the estimated L̂ measures and the twist the robot "
-        "executes (commanded for the probe frame it believes in, so the true probe moves with the adjoint of "
-        "calibration_error).",
+        "used by the pose estimator (eq 27), the probe motion the estimated L̂ measures, and the frame the robot "
+        "moves and measures: the IK, its speed limits and the monitor act on the believed probe frame (so the true "
+        "probe moves with the adjoint of calibration_error). The initial and desired poses are the true probe's.",
     )
 
 

@@ -102,12 +102,12 @@ def _organ_mesh(scene: Scene, shown: str):
 
 def _reached(scene: Scene, shown: str, mesh, seed_shown: int):
     """Build the scene as a run does and check the arm reaches the desired pose too; returns the experiment."""
-    from usvs.sim.experiment import build_experiment
+    from usvs.sim.experiment import build_experiment, probe_pose_joints
     from usvs.sim.robot import IKError
 
     exp = build_experiment(scene, shown, mesh=mesh)
     try:
-        exp.ik.solve_pose(scene.organ.pose_at(0.0) @ scene.desired.pose.matrix())
+        probe_pose_joints(scene, exp.ik, scene.organ.pose_at(0.0) @ scene.desired.pose.matrix())
     except IKError as err:
         raise SceneError(shown, f"the arm cannot reach the suggested desired pose (draw {seed_shown}): {err}; move "
                          "organ.pose", "desired.pose") from None

@@ -22,7 +22,6 @@ from collections.abc import Callable
 import numpy as np
 
 from usvs.errors import NumericalFault
-from usvs.geometry import twist_adjoint
 from usvs.sim.experiment import Experiment
 from usvs.sim.monitor import SafetyMonitor, UnsafeState
 from usvs.sim.motion_limits import SingularityGuard
@@ -74,19 +73,16 @@ class ArmDriver:
         self.max_dw = servo.max_angular_speed_rad_s * control_dt / RAMP_TIME_S
         world, organ = exp.world, exp.scene.organ
         self.move_organ = (lambda: set_organ_pose(world, organ.pose_at(world.data.time))) if organ.motion else None
-        believed = exp.scene.probe.calibration_error.matrix()  # sMŝ: the probe frame the robot believes in, in {s}
-        self.executed = None if np.array_equal(believed, np.eye(4)) else twist_adjoint(believed)
         self.sure_bound = SURE_MARGIN * self.guard.slow_down  # κ surely below it: the guard's answer is 1
 
     def hold(self, twist: np.ndarray) -> Stop | None:
         """Run one image period of control ticks towards `twist` (6,) (v, ω) of the probe frame the robot
         believes in ({ŝ}: flange × its calibration, eq 27), expressed in {ŝ}; a `Stop` on an IK or physics fault.
 
-        With a calibration error (scene ``probe.calibration_error`` = sMŝ) the robot moves its flange as that
-        belief asks, so the true probe site moves with Ad(sMŝ) @ twist (the same flange motion); the speed
-        limits of the IK and the monitor hold on the true probe."""
-        if self.executed is not None:
-            twist = self.executed @ twist
+        The IK moves that frame (``world.control_site``): with a calibration error (scene
+        ``probe.calibration_error`` = sMŝ) the true probe then moves with Ad(sMŝ) @ twist, the same flange motion.
+        The speed limits of the IK and the monitor hold on the frame the robot measures, {ŝ}, as a real robot's
+        would; the true probe's speed is only reported (`SafetyMonitor`)."""
         tracker, data, move_organ = self.tracker, self.world.data, self.move_organ
         check, check_computed = self.monitor.check, self.monitor.check_computed
         wanted, sure_bound = twist.tolist(), self.sure_bound

@@ -112,7 +112,8 @@ _ARM_FIELDS = {"joint_names": "robot.joints", "flange_site": "robot.flange_site"
 def _world(scene: Scene, scene_path: Path, mesh: trimesh.Trimesh, wMo: np.ndarray) -> World:
     """The MuJoCo world; a `WorldError` (bad arm model, names, offset) becomes a `SceneError` naming the field."""
     try:
-        return build_world(mesh, wMo, scene.robot.arm_config(), physics_dt=scene.rates.physics_dt_s)
+        return build_world(mesh, wMo, scene.robot.arm_config(), physics_dt=scene.rates.physics_dt_s,
+                           calibration_error=scene.probe.calibration_error.matrix())
     except WorldError as err:
         named = re.search(r"ArmConfig\.(\w+)", str(err))
         field = _ARM_FIELDS.get(named.group(1), "robot.model") if named else "robot.model"
@@ -137,11 +138,22 @@ def _probe_ik(scene: Scene, world: World) -> ProbeIK:
                    max_linear_speed=servo.max_linear_speed_m_s, max_angular_speed=servo.max_angular_speed_rad_s)
 
 
+def probe_pose_joints(scene: Scene, ik: ProbeIK, wMs: np.ndarray, q0: np.ndarray | None = None) -> np.ndarray:
+    """(6,) joint angles (rad) placing the true probe {s} at wMs (4, 4), by `ProbeIK.solve_pose` from q0.
+
+    The IK moves the probe frame the robot believes in, {ŝ} = {s}·sMŝ (sMŝ: the scene's
+    ``probe.calibration_error``), so it is sent to wMs·sMŝ. The scene's poses (initial, desired) are the true
+    probe's: they set the experiment up (the teaching step places the probe as the operator did).
+    """
+    sMs_hat = scene.probe.calibration_error.matrix()
+    return ik.solve_pose(wMs if np.array_equal(sMs_hat, np.eye(4)) else wMs @ sMs_hat, q0)
+
+
 def _initial_joints(scene: Scene, scene_path: Path, world: World, ik: ProbeIK, wMo: np.ndarray) -> np.ndarray:
     """(6,) joint angles at the start: the IK solution of `initial.pose`, or `initial.joints_rad` checked."""
     if scene.initial.pose is not None:
         try:
-            return ik.solve_pose(wMo @ scene.initial.pose.matrix())
+            return probe_pose_joints(scene, ik, wMo @ scene.initial.pose.matrix())
         except IKError as err:
             raise SceneError(scene_path, f"the arm cannot reach this probe pose: {err}", "initial.pose") from None
     q0 = np.asarray(scene.initial.joints_rad, float)
@@ -175,7 +187,7 @@ def _desired_observation(scene: Scene, scene_path: Path, imaging: Imaging) -> Ob
 def _desired_interaction(exp: Experiment, wMo: np.ndarray) -> np.ndarray:
     """L̂ at the desired pose, with the estimate the robot makes there (eq 27) when the image is learned."""
     try:
-        set_joint_positions(exp.world, exp.ik.solve_pose(wMo @ exp.oMs_star, exp.q_initial))
+        set_joint_positions(exp.world, probe_pose_joints(exp.scene, exp.ik, wMo @ exp.oMs_star, exp.q_initial))
     except IKError as err:
         raise SceneError(exp.scene_path, f"the arm cannot reach the desired pose: {err}", "desired.pose") from None
     M_star = polygon_moments(exp.desired.contour, exp.feature_set.moment_order)

@@ -6,7 +6,10 @@ reads the state after each `mj_step` (the probe's velocity recomputed for that s
 such as a bad QACC, which MuJoCo otherwise answers by silently resetting the state), and
 `ProtectiveStop` (an `UnsafeState`) on the first step where a limit is exceeded: a joint outside its
 range, a joint faster than its speed limit, the probe faster than its linear or angular limit
-(measured: the probe site's velocity in {s}). The message names the limit, the value and the time; the
+(measured: the velocity of the probe frame the robot believes in, the world's control site, in that
+frame; the true probe {s} itself with an exact calibration). Under a calibration error the true probe's
+largest linear speed is kept beside it as ground truth, for the report only (the rigid probe's angular
+speed is the same in both frames). The message names the limit, the value and the time; the
 loop then holds the arm and the run ends with status ``error``. The counters (the maxima, the
 violations: at most one, the step that stopped the run) go into the summary.
 """
@@ -47,7 +50,8 @@ class SafetyMonitor:
         max_linear_speed: probe speed limit, m/s; max_angular_speed: rad/s.
         max_joint_speed: (6,) joint speed limits, rad/s.
         steps: physics steps checked so far.
-        max_probe_speed, max_probe_angular_speed: largest probe speeds seen (m/s, rad/s; properties).
+        max_probe_speed, max_probe_angular_speed: largest probe speeds measured (m/s, rad/s; properties).
+        max_true_probe_speed: largest linear speed of the true probe site (m/s; a property, ground truth).
         max_joint_speed_seen: largest |q̇| over the joints (rad/s; a property).
         speed_limit_violations: steps where the probe exceeded a speed limit (with `SPEED_SLACK`).
         joint_limit_violations: steps where a joint left its range (with `JOINT_LIMIT_SLACK`).
@@ -70,7 +74,7 @@ class SafetyMonitor:
         # Everything `check` reads is prepared once (attribute access on MjData builds a new view every time) and
         # checked by one compiled kernel (`usvs.sim.compiled.check_state`, on the first check).
         self._model, self._data = w.model, data
-        self._site_type, self._site_id = int(mujoco.mjtObj.mjOBJ_SITE), int(w.probe_site_id)  # (an int: ~0.4 µs less)
+        self._site_type, self._site_id = int(mujoco.mjtObj.mjOBJ_SITE), int(w.control_site_id)  # (int: ~0.4 µs less)
         self._warning_view = data.warning.number  # (mjNWARNING,) counters, a live view
         self._warnings = self._warning_view.copy()
         self._qpos, self._qvel, self._ctrl = data.qpos, data.qvel, data.ctrl
@@ -86,6 +90,9 @@ class SafetyMonitor:
         self._kernel = None
         # The two calls of every check, their arguments bound once (attribute loads cost more than the calls' work).
         self._velocity_args = (self._model, data, self._site_type, self._site_id, self._velocity, 1)
+        self._true_velocity, self._true_max_linear_sq = np.zeros(6), 0.0  # the true probe's, if not the measured one
+        self._true_velocity_args = None if w.control_site_id == w.probe_site_id else \
+            (self._model, data, self._site_type, int(w.probe_site_id), self._true_velocity, 1)
         self._state_args = (self._warning_view, self._warnings, self._qpos, self._qvel, self._ctrl, self._q_idx,
                             self._v_idx, self._velocity, self._limits, self._maxima)
 
@@ -98,6 +105,14 @@ class SafetyMonitor:
     def max_probe_speed(self) -> float:
         """m/s: the largest probe linear speed seen."""
         return math.sqrt(self._maxima[1])
+
+    @property
+    def max_true_probe_speed(self) -> float:
+        """m/s: the largest linear speed of the true probe site seen (ground truth; = `max_probe_speed` when the
+        robot measures the true probe, without a calibration error)."""
+        if self._true_velocity_args is None:
+            return self.max_probe_speed
+        return math.sqrt(self._true_max_linear_sq)
 
     @property
     def max_probe_angular_speed(self) -> float:
@@ -130,8 +145,16 @@ class SafetyMonitor:
         if kernel is None:
             self._kernel = kernel = compiled.jitted(compiled.check_state)
         state = kernel(*self._state_args)
+        if self._true_velocity_args is not None:
+            self._record_true_speed()
         if state != compiled.STATE_OK:
             self._raise(state)
+
+    def _record_true_speed(self) -> None:
+        """The true probe site's linear speed into its maximum (ground truth: reported, never checked)."""
+        mujoco.mj_objectVelocity(*self._true_velocity_args)
+        vx, vy, vz = self._true_velocity[3:].tolist()
+        self._true_max_linear_sq = max(self._true_max_linear_sq, vx * vx + vy * vy + vz * vz)
 
     check_computed = _check_state  # (one name for the tracker, one for `check`: each may be wrapped apart)
 
@@ -180,6 +203,7 @@ class SafetyMonitor:
             "physics_steps_checked": self.steps,
             "max_probe_speed_m_s": self.max_probe_speed,
             "max_probe_angular_speed_rad_s": self.max_probe_angular_speed,
+            "max_true_probe_speed_m_s": self.max_true_probe_speed,
             "max_joint_speed_rad_s": float(self.max_joint_speed_seen),
             "speed_limit_violations": self.speed_limit_violations,
             "joint_limit_violations": self.joint_limit_violations,

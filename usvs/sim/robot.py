@@ -120,7 +120,9 @@ class IKFailure(UsvsError, RuntimeError):
 
 
 class ProbeIK:
-    """Differential IK of the world's probe site ({s}, ``world.arm.probe_site``) with mink, solver daqp.
+    """Differential IK of the world's control site with mink, solver daqp: the probe frame the robot believes in
+    (``world.control_site``: the probe site {s}, or {ŝ} = flange × the calibration it believes in when the scene
+    has a calibration error). Its poses, twists and speed limits are those of that frame.
 
     Args:
         world: the world whose model the IK uses (the IK keeps its own ``mink.Configuration``,
@@ -158,7 +160,7 @@ class ProbeIK:
     ) -> None:
         speed = _checked_arguments(world, backend, max_joint_speed)
         model = world.model
-        names, probe_site = world.joint_names, world.arm.probe_site
+        names, probe_site = world.joint_names, world.control_site
         self.world = world
         self.model = model
         self.backend = backend
@@ -192,14 +194,14 @@ class ProbeIK:
         polytopes (`usvs.sim.motion_limits.twist_rows`), v, ω = ``IK_HEADROOM`` × the limits (m/s, rad/s)."""
         if max_linear_speed is None or max_angular_speed is None:
             raise ValueError("give both max_linear_speed and max_angular_speed")
-        limit = ProbeTwistLimit(self.world.arm.probe_site, IK_HEADROOM * max_linear_speed,
+        limit = ProbeTwistLimit(self.world.control_site, IK_HEADROOM * max_linear_speed,
                                 IK_HEADROOM * max_angular_speed)
         self.limits = [lim for lim in self.limits if not isinstance(lim, ProbeTwistLimit)] + [limit]
         self.twist_limit = limit
 
     def _init_tick_state(self, limit_gain: float) -> None:
         """The buffers and caches of the control tick: the direct backend's QP, the kinematics' and the target's."""
-        site = self.world.probe_site_id
+        site = self.world.control_site_id
         # The direct backend's QP (`usvs.sim.compiled.qp_terms`): box rows g·q_min, g·q_max (all limited dofs are
         # the 6 hinges), the step bound v_max·dt, the acceleration limit's centre and half-width (inf: inactive).
         self._v_max = np.empty(6)
@@ -260,7 +262,7 @@ class ProbeIK:
         if jacobian is not None:
             return jacobian, True
         linear, angular = self._world_jacobian_rows
-        mujoco.mj_jacSite(self.model, self.configuration.data, linear, angular, self.world.probe_site_id)
+        mujoco.mj_jacSite(self.model, self.configuration.data, linear, angular, self.world.control_site_id)
         self._jacobian_at_key = jacobian = np.empty((6, 6))
         return jacobian, False
 
@@ -283,10 +285,11 @@ class ProbeIK:
         return self._kernels
 
     def forward(self, q: np.ndarray) -> np.ndarray:
-        """wMs (4, 4): probe pose at joint angles q (6,) rad, by the IK's own forward kinematics."""
+        """wMs (4, 4): the pose of the IK's site (the probe frame the robot believes in, ``world.control_site``) at
+        joint angles q (6,) rad, by the IK's own forward kinematics."""
         self._update(np.asarray(q, dtype=float))
         data = self.configuration.data
-        sid = self.world.probe_site_id
+        sid = self.world.control_site_id
         return make_pose(data.site_xmat[sid].reshape(3, 3), data.site_xpos[sid])
 
     def lead_norms(self, q: np.ndarray, wMs_target: np.ndarray) -> tuple[float, float]:
@@ -508,7 +511,7 @@ class ProbeIK:
         max_iters: int = 200,
         max_step_rad: float = 0.5,
     ) -> np.ndarray:
-        """Joint angles q (6,) rad placing the probe at wMs_target (4, 4), by iterated IK.
+        """Joint angles q (6,) rad placing the IK's site (``world.control_site``) at wMs_target (4, 4), by iterated IK.
 
         Damped Gauss-Newton steps on the same frame task (Levenberg-Marquardt damping
         μ = ‖e‖², trust region |Δq_i| ≤ max_step_rad per iteration, joint limits enforced),

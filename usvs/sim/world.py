@@ -28,6 +28,8 @@ from usvs.resources import DEFAULT_ARM_PATH
 JOINT_NAMES: tuple[str, ...] = tuple(f"joint{i}" for i in range(1, 7))
 """Joint names of the default arm (``models/arm.xml``), base to flange."""
 PROBE_SITE = "probe"
+#: Site of the probe frame the robot believes in, {ŝ} = {s}·sMŝ, added with a calibration error (`build_world`).
+BELIEVED_PROBE_SITE = "probe_believed"
 FLANGE_SITE = "flange"
 ORGAN_BODY = "organ"
 HOME_KEY = "home"
@@ -92,18 +94,18 @@ class ArmConfig:
         return hash(self._key())
 
 
-def _rigid_transform(T: object, path: Path) -> np.ndarray:
+def _rigid_transform(T: object, path: Path, what: str = "ArmConfig.probe_offset") -> np.ndarray:
     """T as a read-only (4, 4) float array, checked to be a rigid transform (rotation, translation)."""
     try:
         M = np.array(T, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise WorldError(f"{path}: ArmConfig.probe_offset is not a (4, 4) array: {exc}") from exc
+        raise WorldError(f"{path}: {what} is not a (4, 4) array: {exc}") from exc
     if M.shape != (4, 4) or not np.all(np.isfinite(M)):
-        raise WorldError(f"{path}: ArmConfig.probe_offset must be a finite (4, 4) eMs, got shape {M.shape}")
+        raise WorldError(f"{path}: {what} must be a finite (4, 4) transform, got shape {M.shape}")
     R = M[:3, :3]
     rigid = np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0.0
     if not rigid or not np.array_equal(M[3], [0.0, 0.0, 0.0, 1.0]):
-        raise WorldError(f"{path}: ArmConfig.probe_offset must be a rigid transform (rotation, last row 0 0 0 1)")
+        raise WorldError(f"{path}: {what} must be a rigid transform (rotation, last row 0 0 0 1)")
     M.setflags(write=False)
     return M
 
@@ -115,8 +117,11 @@ class World:
     Attributes:
         model: compiled model (timestep = physics dt).
         data: its data; ``data.qpos[qpos_adr]`` are the 6 arm joint angles in rad.
-        probe_site_id: id of the probe site ({s}, ``arm.probe_site``).
+        probe_site_id: id of the probe site ({s}, ``arm.probe_site``): the true probe, which images.
         flange_site_id: id of the flange site ({e}, ``arm.flange_site``).
+        control_site: the site the robot moves and measures: the probe frame it believes in, flange × its
+            calibration (eq 27's eMs estimate): ``BELIEVED_PROBE_SITE`` with a calibration error, else the
+            probe site itself. control_site_id: its id.
         organ_body_id: id of the body ``organ``.
         organ_mocap_id: index of ``organ`` in ``data.mocap_pos`` / ``data.mocap_quat``.
         qpos_adr: (6,) int, qpos addresses of the arm joints (``arm.joint_names``, in order).
@@ -134,6 +139,8 @@ class World:
     data: mujoco.MjData
     probe_site_id: int
     flange_site_id: int
+    control_site: str
+    control_site_id: int
     organ_body_id: int
     organ_mocap_id: int
     qpos_adr: np.ndarray
@@ -157,6 +164,7 @@ def build_world(
     *,
     arm_path: Path | None = None,
     physics_dt: float = 0.002,
+    calibration_error: np.ndarray | None = None,
 ) -> World:
     """Compose the arm and the organ into a compiled world, with the arm at its home configuration.
 
@@ -167,6 +175,9 @@ def build_world(
             joint1..joint6, sites ``flange`` and ``probe``, keyframe ``home``).
         arm_path: shorthand for ``ArmConfig(model_path=arm_path)`` (default names); not with ``arm``.
         physics_dt: physics timestep in s.
+        calibration_error: (4, 4) sMŝ, how the probe frame the robot believes in sits in the true one (the
+            scene's ``probe.calibration_error``). Unless None or the identity, a site ``BELIEVED_PROBE_SITE``
+            is added at {s}·sMŝ, rigid with the probe: the world's control site (`World`).
 
     Returns:
         The world, forward kinematics done (``data`` at the home keyframe, ctrl = home).
@@ -192,10 +203,13 @@ def build_world(
     _add_organ(spec, vertices, faces, np.asarray(wMo, float))
     if arm.probe_offset is not None:
         _attach_probe(spec, arm)
+    control_site = arm.probe_site
+    if calibration_error is not None and not np.array_equal(calibration_error, np.eye(4)):
+        control_site = _attach_believed_probe(spec, arm, _rigid_transform(calibration_error, path, "calibration_error"))
     model = _compile(spec, path)
     _skip_collisions_if_none(model)
     data = mujoco.MjData(model)
-    world = _make_world(model, data, arm)
+    world = _make_world(model, data, arm, control_site)
     if arm.home_keyframe is None:
         mujoco.mj_resetData(model, data)
     else:
@@ -288,6 +302,23 @@ def _attach_probe(spec: mujoco.MjSpec, arm: ArmConfig) -> None:
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=bMs[:3, 3], size=[PROBE_RADIUS, 0, 0], **visual)
 
 
+def _attach_believed_probe(spec: mujoco.MjSpec, arm: ArmConfig, sMs_hat: np.ndarray) -> str:
+    """Add the site ``BELIEVED_PROBE_SITE`` at bMs · sMŝ on the probe site's body (bMs read from a compilation of
+    the spec as it is, like `_attach_probe`); returns its name."""
+    path = arm.model_path
+    probe = spec.site(arm.probe_site)
+    if probe is None:
+        raise WorldError(f"{path}: no site named {arm.probe_site!r} (ArmConfig.probe_site)")
+    if spec.site(BELIEVED_PROBE_SITE) is not None:
+        raise WorldError(f"{path}: already has a site named {BELIEVED_PROBE_SITE!r}, which a calibration error adds")
+    bare = _compile(spec, path)
+    sid = mujoco.mj_name2id(bare, mujoco.mjtObj.mjOBJ_SITE, arm.probe_site)
+    bMs_hat = make_pose(matrix_from_quat_wxyz(bare.site_quat[sid]), bare.site_pos[sid]) @ sMs_hat
+    probe.parent.add_site(name=BELIEVED_PROBE_SITE, pos=bMs_hat[:3, 3], quat=quat_wxyz_from_matrix(bMs_hat[:3, :3]),
+                          size=[0.002] * 3, group=5)
+    return BELIEVED_PROBE_SITE
+
+
 def _need(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str, path: Path, field: str) -> int:
     """Id of the element `name` of type `obj`; WorldError naming the file, the element and the ArmConfig field."""
     i = mujoco.mj_name2id(model, obj, name)
@@ -339,7 +370,7 @@ def _position_actuators(model: mujoco.MjModel, arm: ArmConfig, joint_ids: np.nda
     return np.array(actuator_ids)
 
 
-def _make_world(model: mujoco.MjModel, data: mujoco.MjData, arm: ArmConfig) -> World:
+def _make_world(model: mujoco.MjModel, data: mujoco.MjData, arm: ArmConfig, control_site: str) -> World:
     """Resolve names to ids, with a clear error naming the file and the missing element."""
     path = arm.model_path
     joint_ids = _arm_joints(model, arm)
@@ -359,6 +390,8 @@ def _make_world(model: mujoco.MjModel, data: mujoco.MjData, arm: ArmConfig) -> W
         data=data,
         probe_site_id=_need(model, mujoco.mjtObj.mjOBJ_SITE, arm.probe_site, path, "probe_site"),
         flange_site_id=_need(model, mujoco.mjtObj.mjOBJ_SITE, arm.flange_site, path, "flange_site"),
+        control_site=control_site,
+        control_site_id=_need(model, mujoco.mjtObj.mjOBJ_SITE, control_site, path, "probe_site"),
         organ_body_id=organ_body_id,
         organ_mocap_id=int(model.body_mocapid[organ_body_id]),
         qpos_adr=qpos_adr,
