@@ -203,9 +203,7 @@ def build_world(
     _add_organ(spec, vertices, faces, np.asarray(wMo, float))
     if arm.probe_offset is not None:
         _attach_probe(spec, arm)
-    control_site = arm.probe_site
-    if calibration_error is not None and not np.array_equal(calibration_error, np.eye(4)):
-        control_site = _attach_believed_probe(spec, arm, _rigid_transform(calibration_error, path, "calibration_error"))
+    control_site = _attach_believed_probe(spec, arm, calibration_error)
     model = _compile(spec, path)
     _skip_collisions_if_none(model)
     data = mujoco.MjData(model)
@@ -302,10 +300,14 @@ def _attach_probe(spec: mujoco.MjSpec, arm: ArmConfig) -> None:
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=bMs[:3, 3], size=[PROBE_RADIUS, 0, 0], **visual)
 
 
-def _attach_believed_probe(spec: mujoco.MjSpec, arm: ArmConfig, sMs_hat: np.ndarray) -> str:
-    """Add the site ``BELIEVED_PROBE_SITE`` at bMs · sMŝ on the probe site's body (bMs read from a compilation of
-    the spec as it is, like `_attach_probe`); returns its name."""
+def _attach_believed_probe(spec: mujoco.MjSpec, arm: ArmConfig, sMs_hat: np.ndarray | None) -> str:
+    """The world's control site: the probe site when sMŝ (4, 4) is None or the identity; else the site
+    ``BELIEVED_PROBE_SITE``, added at bMs · sMŝ on the probe site's body (bMs read from a compilation of the spec
+    as it is, like `_attach_probe`). Returns its name."""
+    if sMs_hat is None or np.array_equal(sMs_hat, np.eye(4)):
+        return arm.probe_site
     path = arm.model_path
+    sMs_hat = _rigid_transform(sMs_hat, path, "calibration_error")
     probe = spec.site(arm.probe_site)
     if probe is None:
         raise WorldError(f"{path}: no site named {arm.probe_site!r} (ArmConfig.probe_site)")
