@@ -19,6 +19,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from usvs.geometry import make_pose
+from usvs.output.columns import ColumnBuffer
 from usvs.output.interrupts import interrupt
 from usvs.output.record import (
     CLOSE_UP_MARGIN,
@@ -48,7 +49,6 @@ from usvs.output.record import (
     TWIST_MEAS_LINEAR,
     Recorder,
     RecordError,
-    _ColumnBuffer,
     bmode_image_transform,
     bmode_pixel_to_plane,
     close_up,
@@ -597,14 +597,14 @@ class _CountingStream:
 def test_a_signal_during_the_column_send_is_raised_after_it_and_no_row_is_sent_twice():
     """A signal landing inside `send` used to leave the buffer half sent and not emptied: closing the recording
     sent those rows again (a recording with more error-norm rows than frames)."""
-    buffer, stream = _ColumnBuffer(), _CountingStream()
+    buffer, stream = ColumnBuffer(), _CountingStream()
     for k in range(5):
-        buffer.scalar("errors/norm", k, float(k))
-        buffer.scalar("errors/xg", k, float(k))
+        buffer.pose("world/organ", k, np.zeros(3), np.eye(3))
+        buffer.batch("world/probe_path", k, "strips3", np.zeros((k + 2, 3)))
     with pytest.raises(_Interrupted):
         buffer.send(stream)
-    assert stream.rows == {"errors/norm": 5, "errors/xg": 5}  # the send went on to its end
+    assert stream.rows == {"world/organ": 5, "world/probe_path": 5}  # the send went on to its end
     buffer.send(stream)  # what close() does next: nothing left to send
-    assert stream.rows == {"errors/norm": 5, "errors/xg": 5}
+    assert stream.rows == {"world/organ": 5, "world/probe_path": 5}
     with pytest.raises(_Interrupted):  # outside a send, an interruption is raised at once
         interrupt(_Interrupted())

@@ -21,6 +21,7 @@ Its titles name the run's L̂ model, feature set and imaging mode (`usvs.output.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -29,20 +30,29 @@ from types import TracebackType
 
 import mujoco
 import numpy as np
-import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 import trimesh
 
 from usvs.geometry import matrix_from_quat_wxyz
 from usvs.imaging.bmode_params import pixel_to_plane
+from usvs.output.columns import (
+    TIMELINE,
+    ColumnBuffer,
+    GrowingPoints,
+    closed_contour_strips,
+    mat3x3_arrow,
+    nanos,
+    nanos_array,
+    send_batches,
+    send_scalars,
+    time_column,
+)
 from usvs.output.interrupts import uninterrupted
 from usvs.output.report import RunLabel
 from usvs.sim.trace import FrameRecord
 from usvs.sim.world import ORGAN_BODY
 from usvs.vision.feature_set import FeatureSet, PaperFeatures
-
-TIMELINE = "sim_time"
 
 WORLD = "world"
 ROBOT = "world/robot"
@@ -401,158 +411,6 @@ def make_blueprint(image_width_m: float, image_depth_m: float, feature_set: Feat
     )
 
 
-_BATCH_KINDS = {
-    "strips3": (rr.LineStrips3D, "strips", (0, 0, 3)),
-    "strips2": (rr.LineStrips2D, "strips", (0, 0, 2)),
-    "points2": (rr.Points2D, "positions", (0, 2)),
-}
-
-
-#: Rerun's Arrow types of a batch of 3D and 2D line strips (list of fixed-size lists of float32).
-_STRIP_ARROW_TYPES = {
-    "strips3": rr.components.LineStrip3DBatch([np.zeros((2, 3), np.float32)]).as_arrow_array().type,
-    "strips2": rr.components.LineStrip2DBatch([np.zeros((2, 2), np.float32)]).as_arrow_array().type,
-}
-
-
-def _strips_arrow(strips: list[np.ndarray], kind: str) -> pa.ListArray:
-    """Line strips (each (n_i, d), d = 3 for ``strips3`` or 2 for ``strips2``) as one Arrow array of Rerun's line
-    strip type, in float32: the array Rerun itself builds, strip by strip in Python (~50 µs a strip), at once."""
-    arrow_type = _STRIP_ARROW_TYPES[kind]
-    points = np.concatenate([np.asarray(s, np.float32) for s in strips]).reshape(-1)
-    offsets = np.zeros(len(strips) + 1, np.int32)
-    np.cumsum([len(s) for s in strips], out=offsets[1:])
-    inner = pa.FixedSizeListArray.from_arrays(pa.array(points, pa.float32()), type=arrow_type.value_type)
-    return pa.ListArray.from_arrays(pa.array(offsets), inner, type=arrow_type)
-
-
-def _nanos(t: float) -> int:
-    """Seconds → integer nanoseconds, rounded as `rr.set_time` rounds."""
-    return round(1e9 * float(t))
-
-
-def _time_column(nanos: list[int]) -> rr.TimeColumn:
-    return rr.TimeColumn(TIMELINE, duration=np.asarray(nanos, np.int64).astype("timedelta64[ns]"))
-
-
-class _ColumnBuffer:
-    """Per-entity rows at times t (integer nanoseconds of sim_time), sent with `rr.send_columns`
-    in one call per entity.
-
-    Logging a row through `rr.log` costs 40–180 µs (most of it argument conversion); appending
-    here costs ~1 µs (values are kept as given and converted once per send) and a column send of n
-    rows costs about one `rr.log`. Non-finite scalar rows are dropped at the send (a gap in the plot);
-    a None batch row is an empty row (nothing drawn).
-    """
-
-    def __init__(self) -> None:
-        self._scalars: dict[str, tuple[list[int], list]] = {}
-        self._bodies: tuple[list[str], list[int], list[np.ndarray], list[np.ndarray]] | None = None
-        self._poses: dict[str, tuple[list[int], list[np.ndarray], list[np.ndarray]]] = {}
-        self._batches: dict[str, tuple[str, list[int], list[np.ndarray | None]]] = {}
-
-    def scalar(self, entity: str, t: int, value) -> None:
-        """One row of scalars (a float, None for no value, or a (k,) array: k series on the entity; the
-        same k on every row of an entity). The value is not copied: pass a fresh one."""
-        times, rows = self._scalars.setdefault(entity, ([], []))
-        times.append(t)
-        rows.append(value)
-
-    def bodies(self, entities: list[str], t: int, translations: np.ndarray, quats_xyzw: np.ndarray) -> None:
-        """One pose row for each of several entities (the same list on every call): translations (b, 3) and
-        quaternions (b, 4) xyzw, row k for entities[k]; the arrays are kept, not copied: pass fresh ones."""
-        if self._bodies is None:
-            self._bodies = (entities, [], [], [])
-        _, times, trans, quats = self._bodies
-        times.append(t)
-        trans.append(translations)
-        quats.append(quats_xyzw)
-
-    def pose(self, entity: str, t: int, translation, rotation) -> None:
-        """One pose row: translation (3,) and rotation (3, 3) (copied)."""
-        times, trans, rots = self._poses.setdefault(entity, ([], [], []))
-        times.append(t)
-        trans.append(np.array(translation, float))
-        rots.append(np.array(rotation, float))
-
-    def batch(self, entity: str, t: int, kind: str, item: np.ndarray | None) -> None:
-        """One row holding one line strip or point (`_BATCH_KINDS`), or nothing when None."""
-        _, times, rows = self._batches.setdefault(entity, (kind, [], []))
-        times.append(t)
-        rows.append(item)
-
-    def send(self, rec: rr.RecordingStream) -> None:
-        """Send every buffered row and empty the buffer, whole: a signal arriving meanwhile is raised after it
-        (sent half and kept, the rows would be sent again on close)."""
-        with uninterrupted():
-            self._send(rec)
-
-    def _send(self, rec: rr.RecordingStream) -> None:
-        for entity, (times, rows) in self._scalars.items():
-            values = np.asarray(rows, float).reshape(len(rows), -1)
-            finite = np.isfinite(values).all(axis=1)
-            if finite.any():
-                times = [t for t, keep in zip(times, finite.tolist(), strict=True) if keep]
-                rec.send_columns(entity, indexes=[_time_column(times)],
-                                 columns=rr.Scalars.columns(scalars=values[finite]))
-        self._send_bodies(rec)
-        for entity, (times, trans, rots) in self._poses.items():
-            if times:
-                rec.send_columns(entity, indexes=[_time_column(times)],
-                                 columns=rr.Transform3D.columns(translation=np.asarray(trans), mat3x3=np.asarray(rots)))
-        for entity, (kind, times, rows) in self._batches.items():
-            if not times:
-                continue
-            archetype, field, empty_shape = _BATCH_KINDS[kind]
-            items = [r for r in rows if r is not None]
-            values = items if items else np.zeros(empty_shape, np.float32)
-            if kind == "points2" and items:
-                values = np.asarray(items, np.float32)
-            elif kind in _STRIP_ARROW_TYPES and items:
-                values = _strips_arrow(items, kind)
-            columns = archetype.columns(**{field: values}).partition([0 if r is None else 1 for r in rows])
-            rec.send_columns(entity, indexes=[_time_column(times)], columns=columns)
-        self._scalars.clear()
-        self._poses.clear()
-        self._batches.clear()
-
-    def _send_bodies(self, rec: rr.RecordingStream) -> None:
-        """The rows of `bodies`, one column send per entity (as `pose` rows would be)."""
-        if self._bodies is None or not self._bodies[1]:
-            return
-        entities, times, trans, quats = self._bodies
-        trans_all, quats_all = np.asarray(trans, float), np.asarray(quats, float)  # (n, b, 3), (n, b, 4)
-        index = [_time_column(times)]
-        for k, entity in enumerate(entities):
-            rec.send_columns(entity, indexes=index, columns=rr.Transform3D.columns(
-                translation=np.ascontiguousarray(trans_all[:, k]), quaternion=np.ascontiguousarray(quats_all[:, k])))
-        times.clear()
-        trans.clear()
-        quats.clear()
-
-
-class _GrowingPoints:
-    """A growing list of 3D points stored as float32 (a line strip as Rerun stores it): appending is O(1)
-    amortised and `points` is a view of the points so far, which later appends never change."""
-
-    def __init__(self) -> None:
-        self._points = np.empty((64, 3), np.float32)
-        self._n = 0
-
-    def __len__(self) -> int:
-        return self._n
-
-    def append(self, point: np.ndarray) -> None:
-        if self._n == len(self._points):  # a new, larger array: views of the old one stay valid
-            self._points = np.concatenate([self._points, np.empty_like(self._points)])
-        self._points[self._n] = point
-        self._n += 1
-
-    def points(self) -> np.ndarray:
-        """(n, 3) float32 view of the points so far."""
-        return self._points[: self._n]
-
-
 def _checked_arguments(image_width_m: float, image_depth_m: float, contour_star: np.ndarray) -> np.ndarray:
     """The desired contour as an (M ≥ 3, 2) float array; raises `RecordError` for a bad image size or contour."""
     if image_width_m <= 0 or image_depth_m <= 0:
@@ -647,11 +505,12 @@ class Recorder:
         self._flush_every = max(1, int(flush_every))
         self._flush_interval_s = float(flush_interval_s)
         self._next_send = time.perf_counter() + self._flush_interval_s
-        self._frames_buffered = 0
-        self._buffer = _ColumnBuffer()
+        self._frames: list[tuple[FrameRecord, np.ndarray, np.ndarray]] = []
+        self._buffer = ColumnBuffer()
         self._image_placed = False
         self._last_wMo: np.ndarray | None = None
-        self._path = _GrowingPoints()
+        self._last_wMo_seen: np.ndarray | None = None
+        self._path = GrowingPoints()
         self._path_last: np.ndarray | None = None
         feature_set = feature_set or PaperFeatures()
         self._error_series = error_series(feature_set)
@@ -731,8 +590,6 @@ class Recorder:
                     static=True)
         self._moving_ids = np.array([b for b, _ in self._moving_bodies], int)
         self._moving_entities = [entity for _, entity in self._moving_bodies]
-        # (b, 4) index of MuJoCo's xquat rows in Rerun's xyzw order (wxyz → xyzw)
-        self._moving_quat_index = (self._moving_ids[:, None], np.array([1, 2, 3, 0]))
 
     def _log_static_scene(self, organ_mesh: trimesh.Trimesh, contour_star: np.ndarray,
                           s_star: np.ndarray, wMs_star: np.ndarray | None) -> None:
@@ -820,69 +677,107 @@ class Recorder:
         """Log one image frame at ``sim_time = rec.t``: body poses from `data` (xpos, xquat),
         probe and organ poses, contours, image, probe path and the time series.
 
-        Poses, contours, the probe path and scalars are buffered and sent as columns (every `flush_every`
-        frames or `flush_interval_s` wall seconds, and on `close`); images are logged at once.
+        The frame is kept as it is (its arrays are not copied: a `FrameRecord` is not changed once made) with a
+        copy of the body poses, and sent with the frames before it as columns, one send per entity (every
+        `flush_every` frames or `flush_interval_s` wall seconds, and on `close`); images are logged at once.
         """
         if self._closed:
             raise RecordError(f"recorder for {self.path} is closed")
-        t = _nanos(rec.t)
-        self._rec.set_time(TIMELINE, duration=np.timedelta64(t, "ns"))
-        self._log_poses(rec, data, t)
-        self._log_section(rec, t)
-        self._log_series(rec, t)
-        self._frames_buffered += 1
-        now = time.perf_counter()
-        if self._frames_buffered >= self._flush_every or now >= self._next_send:
-            self._buffer.send(self._rec)
-            self._frames_buffered = 0
-            self._next_send = now + self._flush_interval_s
+        # One append per frame: an interruption lands before or after it, never between a frame and its bodies.
+        self._frames.append((rec, data.xpos.copy(), data.xquat.copy()))
+        t = nanos(rec.t)
+        self._log_organ_and_path(rec, t)
+        if rec.image is not None:
+            self._log_image(rec.image, t)
+        if len(self._frames) >= self._flush_every or time.perf_counter() >= self._next_send:
+            self._send()
 
-    def _log_poses(self, rec: FrameRecord, data: mujoco.MjData, t: int) -> None:
-        """Robot bodies (MuJoCo wxyz → Rerun xyzw), probe, organ (when it moved) and the probe path."""
-        buf = self._buffer
-        if len(self._moving_ids):  # fancy indexing copies: the buffer may keep these arrays
-            buf.bodies(self._moving_entities, t, data.xpos[self._moving_ids], data.xquat[self._moving_quat_index])
-        buf.pose(PROBE, t, rec.wMs[:3, 3], rec.wMs[:3, :3])
-        if self._last_wMo is None or not np.array_equal(rec.wMo, self._last_wMo):
-            buf.pose(ORGAN, t, rec.wMo[:3, 3], rec.wMo[:3, :3])
-            self._last_wMo = np.array(rec.wMo, float)
+    def _log_organ_and_path(self, rec: FrameRecord, t: int) -> None:
+        """The organ's pose when it moved, and the probe path when the probe origin moved `path_resolution_m`."""
+        if rec.wMo is not self._last_wMo_seen:  # the loop passes the same array while the organ stays put
+            self._last_wMo_seen = rec.wMo
+            if self._last_wMo is None or not np.array_equal(rec.wMo, self._last_wMo):
+                self._buffer.pose(ORGAN, t, rec.wMo[:3, 3], rec.wMo[:3, :3])
+                self._last_wMo = np.array(rec.wMo, float)
         origin = np.array(rec.wMs[:3, 3], float)
         last = self._path_last
-        if last is None or np.linalg.norm(origin - last) >= self._path_resolution:
-            self._path_last = origin
-            self._path.append(origin)
-            if len(self._path) >= 2:  # the whole path so far, each time it grows
-                buf.batch(PROBE_PATH, t, "strips3", self._path.points())
+        if last is not None:
+            step = origin - last
+            if math.sqrt(step.dot(step)) < self._path_resolution:  # np.linalg.norm's own arithmetic
+                return
+        self._path_last = origin
+        self._path.append(origin)
+        if len(self._path) >= 2:  # the whole path so far, each time it grows
+            self._buffer.batch(PROBE_PATH, t, "strips3", self._path.points())
 
-    def _log_section(self, rec: FrameRecord, t: int) -> None:
-        """The contour (3D and image plane), its centroid and the B-mode image, when the frame has them."""
-        buf = self._buffer
-        found = rec.contour is not None and len(rec.contour) >= 2
-        buf.batch(PROBE_CONTOUR, t, "strips3", _strip3(rec.contour) if found else None)
-        buf.batch(IMAGE_CONTOUR, t, "strips2", _strip2_mm(rec.contour) if found else None)
-        centroid = self._centroid(rec.s) if found else None
-        buf.batch(IMAGE_CENTROID, t, "points2", None if centroid is None else centroid * MM)
-        if rec.image is not None:
-            if not self._image_placed:  # images without a declared size: the pixel spans the width
-                self._place_image(rec.image.shape[1], self._width / rec.image.shape[1])
-            image = rr.Image(np.ascontiguousarray(rec.image), color_model="L")
-            self._rec.log(IMAGE_BMODE, image.compress(self._jpeg_quality) if self._jpeg_quality else image)
+    def _log_image(self, image: np.ndarray, t: int) -> None:
+        """The B-mode image at sim_time t (ns), at once (images are not buffered)."""
+        if not self._image_placed:  # images without a declared size: the pixel spans the width
+            self._place_image(image.shape[1], self._width / image.shape[1])
+        self._rec.set_time(TIMELINE, duration=np.timedelta64(t, "ns"))
+        rr_image = rr.Image(np.ascontiguousarray(image), color_model="L")
+        self._rec.log(IMAGE_BMODE, rr_image.compress(self._jpeg_quality) if self._jpeg_quality else rr_image)
 
-    def _log_series(self, rec: FrameRecord, t: int) -> None:
-        """Feature errors (display units), error norm, cond(L̂), L̂ error, twists (mm/s, deg/s), joints (deg)."""
-        buf = self._buffer
-        for (entity, _, factor, _), e in zip(self._error_series, np.asarray(rec.error, float), strict=True):
-            buf.scalar(entity, t, e * factor)
-        buf.scalar(ERROR_NORM, t, rec.error_norm)
-        buf.scalar(CONDITION, t, rec.condition)
-        buf.scalar(INTERACTION_ERROR, t, rec.interaction_error)
-        twist = np.asarray(rec.twist, float)
-        meas = np.asarray(rec.measured_twist, float)
-        buf.scalar(TWIST_CMD_LINEAR, t, twist[:3] * MM)
-        buf.scalar(TWIST_CMD_ANGULAR, t, np.rad2deg(twist[3:]))
-        buf.scalar(TWIST_MEAS_LINEAR, t, meas[:3] * MM)
-        buf.scalar(TWIST_MEAS_ANGULAR, t, np.rad2deg(meas[3:]))
-        buf.scalar(JOINTS, t, np.rad2deg(np.asarray(rec.q, float)))
+    def _send(self) -> None:
+        """Send the frames kept since the last send and the buffered rows, whole (`uninterrupted`)."""
+        with uninterrupted():
+            frames, self._frames = self._frames, []
+            if frames:
+                self._send_frames(frames)
+            self._buffer.send(self._rec)
+        self._next_send = time.perf_counter() + self._flush_interval_s
+
+    def _send_frames(self, frames: list[tuple[FrameRecord, np.ndarray, np.ndarray]]) -> None:
+        """The per-frame entities of n frames, one column send each: poses, the section and the time series."""
+        records = [rec for rec, _, _ in frames]
+        times = nanos_array([rec.t for rec in records])
+        send = self._rec.send_columns
+        index = [time_column(times)]
+        if len(self._moving_ids):  # MuJoCo's body poses, wxyz quaternions as Rerun's xyzw
+            xpos = np.array([x for _, x, _ in frames])[:, self._moving_ids]  # (n, b, 3)
+            xquat = np.array([x for _, _, x in frames])[:, self._moving_ids][:, :, [1, 2, 3, 0]]  # (n, b, 4)
+            for k, entity in enumerate(self._moving_entities):
+                send(entity, indexes=index, columns=rr.Transform3D.columns(
+                    translation=np.ascontiguousarray(xpos[:, k]), quaternion=np.ascontiguousarray(xquat[:, k])))
+        wMs = np.array([rec.wMs for rec in records], float)  # (n, 4, 4)
+        send(PROBE, indexes=index, columns=rr.Transform3D.columns(translation=wMs[:, :3, 3],
+                                                                  mat3x3=mat3x3_arrow(wMs[:, :3, :3])))
+        self._send_section(records, times)
+        self._send_series(records, times, index[0])
+
+    def _send_section(self, records: list[FrameRecord], times: np.ndarray) -> None:
+        """The contour in 3D and in the image plane (mm) and its centroid; an empty row where the section is lost."""
+        rows = [rec.contour if rec.contour is not None and len(rec.contour) >= 2 else None for rec in records]
+        found = [c for c in rows if c is not None]
+        for entity, kind, scale in ((PROBE_CONTOUR, "strips3", 1.0), (IMAGE_CONTOUR, "strips2", MM)):
+            send_batches(self._rec, entity, times, kind, rows,
+                         closed_contour_strips(found, kind, scale) if found else None)
+        centroids: list[np.ndarray | None] = [None] * len(records)
+        if self._centroid_index is not None and found:
+            xy = np.array([rec.s for rec in records], float)[:, self._centroid_index]  # (n, 2) m
+            visible = np.isfinite(xy).all(axis=1) & np.array([c is not None for c in rows])
+            centroids = [p if v else None for p, v in zip(xy * MM, visible.tolist(), strict=True)]
+        send_batches(self._rec, IMAGE_CENTROID, times, "points2", centroids)
+
+    def _send_series(self, records: list[FrameRecord], times: np.ndarray, index: rr.TimeColumn) -> None:
+        """Feature errors (display units), error norm, cond(L̂), L̂ error, twists (mm/s, deg/s), joints (deg);
+        index: the `time_column` of `times`."""
+        errors = np.array([r.error for r in records], float).reshape(len(records), -1)  # (n, k)
+        twist = np.array([r.twist for r in records], float)  # (n, 6)
+        meas = np.array([r.measured_twist for r in records], float)
+        series = [(entity, errors[:, k] * factor) for k, (entity, _, factor, _) in enumerate(self._error_series)]
+        series += [
+            (ERROR_NORM, np.array([r.error_norm for r in records], float)),
+            (CONDITION, np.array([r.condition for r in records], float)),
+            (INTERACTION_ERROR, np.array([r.interaction_error for r in records], float)),
+            (TWIST_CMD_LINEAR, twist[:, :3] * MM),
+            (TWIST_CMD_ANGULAR, np.rad2deg(twist[:, 3:])),
+            (TWIST_MEAS_LINEAR, meas[:, :3] * MM),
+            (TWIST_MEAS_ANGULAR, np.rad2deg(meas[:, 3:])),
+            (JOINTS, np.rad2deg(np.array([r.q for r in records], float))),
+        ]
+        for entity, values in series:
+            send_scalars(self._rec, entity, times, values, index)
 
     # ----------------------------------------------------------------------------- closing
 
@@ -905,7 +800,7 @@ class Recorder:
             return
         self._closed = True
         try:
-            self._buffer.send(self._rec)
+            self._send()
             self.sync()
         finally:
             self._rec.disconnect()
