@@ -24,6 +24,7 @@ from usvs.output.interrupts import interrupt
 from usvs.output.record import (
     CLOSE_UP_MARGIN,
     CONDITION,
+    ENTITY_PATHS,
     ERROR_ENTITIES,
     ERROR_NORM,
     FOV_Y_DEG,
@@ -34,6 +35,7 @@ from usvs.output.record import (
     IMAGE_CONTOUR_STAR,
     INTERACTION_ERROR,
     JOINTS,
+    MM,
     ORGAN,
     ORGAN_MESH,
     PROBE,
@@ -608,3 +610,84 @@ def test_a_signal_during_the_column_send_is_raised_after_it_and_no_row_is_sent_t
     assert stream.rows == {"world/organ": 5, "world/probe_path": 5}
     with pytest.raises(_Interrupted):  # outside a send, an interruption is raised at once
         interrupt(_Interrupted())
+
+
+def recorded_tiny_run(tmp_path: Path, **recorder_kwargs):
+    """A real run of the tiny ellipsoid scene (0.6 s, 16 frames) recorded as `usvs.run` records it: its result and
+    the recording read back."""
+    from usvs.resources import SCENES_DIR
+    from usvs.scene import load_scene
+    from usvs.sim.experiment import build_experiment
+    from usvs.sim.loop import run_loop
+
+    scene_file = SCENES_DIR / "tiny" / "ellipsoid_short.yaml"
+    scene = load_scene(scene_file)
+    exp = build_experiment(scene, scene_file)
+    width, depth = scene.field_of_view_m
+    path = tmp_path / "tiny.rrd"
+    with Recorder(path, model=exp.world.model, organ_mesh=exp.mesh, image_width_m=width, image_depth_m=depth,
+                  contour_star=exp.desired.contour, s_star=exp.s_star, feature_set=exp.feature_set,
+                  scene_name=scene.name, wMs_star=exp.wMs_star, wMo=scene.organ.pose_at(0.0),
+                  interaction_error=exp.scores_interaction, **recorder_kwargs) as rec:
+        result = run_loop(exp, duration_s=0.6, recorder=rec)
+    return exp, result, read_back(path)
+
+
+def expected_series(exp, frames) -> dict[str, list]:
+    """{entity: [(time_ns, [values])]} of every time series, from the run's own trace in display units, computed
+    frame by frame (rows with a non-finite value are gaps)."""
+    out: dict[str, list] = defaultdict(list)
+    for f in frames:
+        t = round(f.t * 1e9)
+        rows = {entity: [f.error[k] * factor] for k, (entity, _, factor, _) in enumerate(error_series(exp.feature_set))}
+        rows |= {ERROR_NORM: [f.error_norm], CONDITION: [f.condition], INTERACTION_ERROR: [f.interaction_error],
+                 TWIST_CMD_LINEAR: list(f.twist[:3] * 1e3), TWIST_CMD_ANGULAR: list(np.degrees(f.twist[3:])),
+                 TWIST_MEAS_LINEAR: list(f.measured_twist[:3] * 1e3),
+                 TWIST_MEAS_ANGULAR: list(np.degrees(f.measured_twist[3:])), JOINTS: list(np.degrees(f.q))}
+        for entity, values in rows.items():
+            if np.all(np.isfinite(values)):
+                out[entity].append((t, [float(v) for v in values]))
+    return out
+
+
+@pytest.mark.parametrize("flush_every", [4, 10**6])
+def test_a_recorded_run_holds_its_trace_frame_by_frame(tmp_path, flush_every):
+    """Every time series of a real recorded run equals the run's own trace in display units, row for row (sim_time
+    of each frame, the same float64), sent every 4 frames or all on close; the probe pose, contours and centroid
+    are the trace's in float32; the entities are the module's paths plus the arm's bodies and geoms."""
+    exp, result, got = recorded_tiny_run(tmp_path, flush_every=flush_every, flush_interval_s=1e9)
+    frames = result.frames
+    assert len(frames) == 16 and result.status == "timeout"
+    expected_rows = expected_series(exp, frames)
+    for entity, rows in expected_rows.items():
+        assert got[entity]["Scalars:scalars"] == rows, entity
+    # The last frame (the timeout) has no L̂: cond(L̂) and its error are gaps there, every other series has it.
+    assert {len(rows) for rows in expected_rows.values()} == {len(frames), len(frames) - 1}
+    assert len(expected_rows[CONDITION]) == len(expected_rows[INTERACTION_ERROR]) == len(frames) - 1
+    np.testing.assert_allclose(np.array([v[0] for _, v in got[ERROR_NORM]["Scalars:scalars"]]),
+                               [f.error_norm for f in frames], rtol=0, atol=0)  # the summary's error norms
+    times = [round(f.t * 1e9) for f in frames]
+    assert [t for t, _ in got[PROBE]["Transform3D:translation"]] == times
+    for f, (_, trans), (_, mat) in zip(frames, got[PROBE]["Transform3D:translation"], got[PROBE]["Transform3D:mat3x3"],
+                                       strict=True):
+        np.testing.assert_array_equal(trans[0], f.wMs[:3, 3].astype(np.float32))
+        np.testing.assert_array_equal(np.reshape(mat[0], (3, 3), order="F"), f.wMs[:3, :3].astype(np.float32))
+    strips2 = got[IMAGE_CONTOUR]["LineStrips2D:strips"]
+    strips3 = got[PROBE_CONTOUR]["LineStrips3D:strips"]
+    centroids = got[IMAGE_CENTROID]["Points2D:positions"]
+    assert [t for t, _ in strips2] == [t for t, _ in strips3] == [t for t, _ in centroids] == times
+    for f, (_, s2), (_, s3), (_, c) in zip(frames, strips2, strips3, centroids, strict=True):
+        c32 = f.contour.astype(np.float32)
+        np.testing.assert_array_equal(np.asarray(s2[0]), np.vstack([c32, c32[:1]]) * np.float32(MM))
+        np.testing.assert_array_equal(np.asarray(s3[0]), np.c_[np.vstack([c32, c32[:1]]), np.zeros(len(c32) + 1)])
+        np.testing.assert_array_equal(c[0], (f.s[:2] * MM).astype(np.float32))
+    geoms = {e for e, comps in got.items() if e.startswith(f"{ROBOT}/") and "Mesh3D:vertex_positions" in comps}
+    bodies = {e.rsplit("/", 1)[0] for e in geoms}
+    moving = {e for e in bodies if "Transform3D:quaternion" in got[e]}
+    model = exp.world.model
+    welded_to_a_joint = {f"{ROBOT}/{mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b)}" for b in range(model.nbody)
+                         if model.body_weldid[b] != 0}
+    assert moving == bodies & welded_to_a_joint and len(moving) == 7  # the arm's six links and the probe
+    assert all([t for t, _ in got[e]["Transform3D:quaternion"]] == times for e in moving)
+    expected = (set(ENTITY_PATHS) - {ROBOT, IMAGE_BMODE}) | geoms | bodies  # nothing is logged at world/robot itself
+    assert set(got) - {"__properties", "world", "image_plane"} == expected
