@@ -52,7 +52,7 @@ def time_column(times: Sequence[int] | np.ndarray) -> rr.TimeColumn:
 def strips_arrow(strips: Sequence[np.ndarray], kind: str) -> pa.ListArray:
     """Line strips (each (n_i, d), d = 3 for ``strips3`` or 2 for ``strips2``) as one Arrow array of Rerun's line
     strip type, in float32: the array Rerun itself builds, strip by strip in Python (~50 µs a strip), at once."""
-    points = np.concatenate([np.asarray(s, np.float32) for s in strips]).reshape(-1)
+    points = np.concatenate([np.asarray(s, np.float32) for s in strips])
     offsets = np.zeros(len(strips) + 1, np.int32)
     np.cumsum([len(s) for s in strips], out=offsets[1:])
     return _strips_from_points(points, offsets, kind)
@@ -61,26 +61,28 @@ def strips_arrow(strips: Sequence[np.ndarray], kind: str) -> pa.ListArray:
 def _strips_from_points(points: np.ndarray, offsets: np.ndarray, kind: str) -> pa.ListArray:
     """Strip k = points[offsets[k]:offsets[k + 1]] of flat float32 `points` (d per point), as Rerun's Arrow type."""
     arrow_type = _STRIP_ARROW_TYPES[kind]
-    inner = pa.FixedSizeListArray.from_arrays(pa.array(points, pa.float32()), type=arrow_type.value_type)
+    flat = pa.array(np.ascontiguousarray(points, np.float32).reshape(-1))  # float32 as it is (naming the type copies)
+    inner = pa.FixedSizeListArray.from_arrays(flat, type=arrow_type.value_type)
     return pa.ListArray.from_arrays(pa.array(offsets), inner, type=arrow_type)
 
 
-def closed_contour_strips(contours: Sequence[np.ndarray], kind: str, scale: float = 1.0) -> pa.ListArray:
+def closed_contour_strips(contours: Sequence[np.ndarray], scale: float = 1.0) -> tuple[pa.ListArray, pa.ListArray]:
     """Closed polygons (each (N_i, 2), N_i ≥ 1) as line strips of N_i + 1 points (the first point repeated), in
-    float32: times `scale` in the image plane (``strips2``, as ``float32(c) · float32(scale)``), or at z = 0 in 3D
+    float32: in the image plane times `scale` (``strips2``, as ``float32(c) · float32(scale)``) and in 3D at z = 0
     (``strips3``, unscaled). The same floats as building each strip alone, at once."""
     lengths = np.fromiter((len(c) for c in contours), np.int64, len(contours))
     flat = np.concatenate(contours).astype(np.float32)  # (ΣN, 2)
-    starts = np.zeros(len(contours), np.int64)
-    np.cumsum(lengths[:-1], out=starts[1:])
-    closed = np.insert(flat, starts + lengths, flat[starts], axis=0)  # each strip's first point after its last
-    if kind == "strips2":
-        closed *= np.float32(scale)
-    else:
-        closed = np.hstack([closed, np.zeros((len(closed), 1), np.float32)])
-    offsets = np.zeros(len(contours) + 1, np.int32)
+    offsets = np.zeros(len(contours) + 1, np.int64)
     np.cumsum(lengths + 1, out=offsets[1:])
-    return _strips_from_points(closed.reshape(-1), offsets, kind)
+    strip = np.repeat(np.arange(len(contours)), lengths + 1)  # the strip of each point of the closed strips
+    source = np.arange(offsets[-1]) - strip  # point j of strip k is flat[j − k] ...
+    source[offsets[1:] - 1] = offsets[:-1] - np.arange(len(contours))  # ... and its closing point its first
+    closed = flat[source]
+    in_3d = np.zeros((len(closed), 3), np.float32)
+    in_3d[:, :2] = closed
+    offsets = offsets.astype(np.int32)
+    return _strips_from_points(closed * np.float32(scale), offsets, "strips2"), _strips_from_points(in_3d, offsets,
+                                                                                                   "strips3")
 
 
 def mat3x3_arrow(rotations: np.ndarray) -> pa.FixedSizeListArray:

@@ -749,15 +749,17 @@ class Recorder:
         """The contour in 3D and in the image plane (mm) and its centroid; an empty row where the section is lost."""
         rows = [rec.contour if rec.contour is not None and len(rec.contour) >= 2 else None for rec in records]
         found = [c for c in rows if c is not None]
-        for entity, kind, scale in ((PROBE_CONTOUR, "strips3", 1.0), (IMAGE_CONTOUR, "strips2", MM)):
-            send_batches(self._rec, entity, times, kind, rows,
-                         closed_contour_strips(found, kind, scale) if found else None)
+        in_image, in_3d = closed_contour_strips(found, MM) if found else (None, None)
+        send_batches(self._rec, PROBE_CONTOUR, times, "strips3", rows, in_3d)
+        send_batches(self._rec, IMAGE_CONTOUR, times, "strips2", rows, in_image)
         centroids: list[np.ndarray | None] = [None] * len(records)
+        points = None
         if self._centroid_index is not None and found:
-            xy = np.array([rec.s for rec in records], float)[:, self._centroid_index]  # (n, 2) m
+            xy = np.array([rec.s for rec in records], float)[:, self._centroid_index] * MM  # (n, 2) mm
             visible = np.isfinite(xy).all(axis=1) & np.array([c is not None for c in rows])
-            centroids = [p if v else None for p, v in zip(xy * MM, visible.tolist(), strict=True)]
-        send_batches(self._rec, IMAGE_CENTROID, times, "points2", centroids)
+            centroids = [p if v else None for p, v in zip(xy, visible.tolist(), strict=True)]
+            points = xy[visible].astype(np.float32)
+        send_batches(self._rec, IMAGE_CENTROID, times, "points2", centroids, points)
 
     def _send_series(self, records: list[FrameRecord], times: np.ndarray, index: rr.TimeColumn) -> None:
         """Feature errors (display units), error norm, cond(L̂), L̂ error, twists (mm/s, deg/s), joints (deg);
