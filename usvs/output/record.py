@@ -452,10 +452,12 @@ class Recorder:
             this much since the last one (keeps the per-frame path log short).
         image_jpeg_quality: JPEG-compress B-mode images at this quality (1–100); None logs raw
             pixels.
-        flush_every, flush_interval_s: send the buffered poses, contours, probe path and time series when this many
-            frames are buffered or this many wall seconds passed since the last send, whichever comes first (a live
-            viewer lags by as much); everything is sent on `close`. A send costs ~0.2–0.4 ms per entity (two dozen
-            entities) whatever its number of rows, so sending rarely is what makes recording cheap.
+        flush_every, flush_interval_s: send the kept frames (poses, contours, probe path and time series) when this
+            many frames are kept or this many wall seconds passed since the last send, whichever comes first (a live
+            viewer lags by as much); everything is sent on `close` (which the command line's signal handling reaches:
+            only a SIGKILL loses the frames kept since the last send). Keeping a frame costs ~5 µs; a send costs
+            ~0.2–0.4 ms per entity (two dozen entities) plus ~20 µs per frame, so sending rarely is what makes
+            recording cheap.
         spawn: also stream to a Rerun viewer spawned for the purpose (needs the ``rerun``
             executable and a display). Off by default: the recorder is headless.
         application_id: Rerun application id.
