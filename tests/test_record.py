@@ -19,7 +19,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from usvs.geometry import make_pose
-from usvs.output.columns import ColumnBuffer
+from usvs.output.columns import ColumnBuffer, closed_contour_strips, mat3x3_arrow
 from usvs.output.interrupts import interrupt
 from usvs.output.record import (
     CLOSE_UP_MARGIN,
@@ -691,3 +691,19 @@ def test_a_recorded_run_holds_its_trace_frame_by_frame(tmp_path, flush_every):
     assert all([t for t, _ in got[e]["Transform3D:quaternion"]] == times for e in moving)
     expected = (set(ENTITY_PATHS) - {ROBOT, IMAGE_BMODE}) | geoms | bodies  # nothing is logged at world/robot itself
     assert set(got) - {"__properties", "world", "image_plane"} == expected
+
+
+def test_column_arrays_are_the_ones_rerun_builds_row_by_row():
+    """Closed contour strips (2D scaled, 3D at z = 0) and Mat3x3 columns built at once equal Rerun's own
+    conversion of each row, to the bit (contours of different lengths, one of a single point)."""
+    rng = np.random.default_rng(2)
+    contours = [rng.normal(size=(n, 2)) * 0.01 for n in (5, 1, 17, 3)]
+    in_image, in_3d = closed_contour_strips(contours, 1e3)
+    closed = [np.vstack([c, c[:1]]).astype(np.float32) for c in contours]
+    assert in_image == rr.components.LineStrip2DBatch([c * np.float32(1e3) for c in closed]).as_arrow_array()
+    assert in_3d == rr.components.LineStrip3DBatch([np.c_[c, np.zeros(len(c), np.float32)]
+                                                    for c in closed]).as_arrow_array()
+    rotations = Rotation.random(4, random_state=3).as_matrix()
+    rows = rr.Transform3D.columns(mat3x3=rotations)
+    (column,) = [c for c in rows if c.component_descriptor().component == "Transform3D:mat3x3"]
+    assert mat3x3_arrow(rotations) == column.component_batch.as_arrow_array()

@@ -61,7 +61,7 @@ def strips_arrow(strips: Sequence[np.ndarray], kind: str) -> pa.ListArray:
 def _strips_from_points(points: np.ndarray, offsets: np.ndarray, kind: str) -> pa.ListArray:
     """Strip k = points[offsets[k]:offsets[k + 1]] of flat float32 `points` (d per point), as Rerun's Arrow type."""
     arrow_type = _STRIP_ARROW_TYPES[kind]
-    flat = pa.array(np.ascontiguousarray(points, np.float32).reshape(-1))  # float32 as it is (naming the type copies)
+    flat = pa.array(np.ascontiguousarray(points, np.float32).reshape(-1))  # typed by numpy: pa.float32() is slower
     inner = pa.FixedSizeListArray.from_arrays(flat, type=arrow_type.value_type)
     return pa.ListArray.from_arrays(pa.array(offsets), inner, type=arrow_type)
 
@@ -81,8 +81,8 @@ def closed_contour_strips(contours: Sequence[np.ndarray], scale: float = 1.0) ->
     in_3d = np.zeros((len(closed), 3), np.float32)
     in_3d[:, :2] = closed
     offsets = offsets.astype(np.int32)
-    return _strips_from_points(closed * np.float32(scale), offsets, "strips2"), _strips_from_points(in_3d, offsets,
-                                                                                                   "strips3")
+    in_image = _strips_from_points(closed * np.float32(scale), offsets, "strips2")
+    return in_image, _strips_from_points(in_3d, offsets, "strips3")
 
 
 def mat3x3_arrow(rotations: np.ndarray) -> pa.FixedSizeListArray:
