@@ -565,9 +565,13 @@ def test_the_recording_is_the_same_whenever_the_buffer_is_sent(model, recording,
     components, times, values) as the module fixture's send every 7 frames; each path row is the path so far."""
     _, frames, states, got = recording
     every = dict(flush_every=1, flush_interval_s=0.0)
-    for name, kwargs in {"every frame": every, "on close": dict(flush_every=10**6, flush_interval_s=1e9)}.items():
+    never = dict(flush_every=10**6, flush_interval_s=1e9)
+    for name, kwargs in {"every frame": every, "on close": never, "at each image": never}.items():
         path = tmp_path / f"{name.replace(' ', '_')}.rrd"
-        write_recording(model, path, frames, states, **kwargs)
+        with pytest.MonkeyPatch.context() as mp:
+            if name == "at each image":  # the kept images' byte bound reached at each one
+                mp.setattr("usvs.output.record.IMAGE_SEND_BYTES", 1)
+            write_recording(model, path, frames, states, **kwargs)
         other = read_back(path)
         assert other.keys() == got.keys(), name
         for entity, comps in got.items():

@@ -10,6 +10,7 @@ matrices), so a row sent here reads back as the same row logged with `rr.log`.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import cache
 
 import numpy as np
 import pyarrow as pa
@@ -32,6 +33,7 @@ _STRIP_ARROW_TYPES = {
     "strips2": rr.components.LineStrip2DBatch([np.zeros((2, 2), np.float32)]).as_arrow_array().type,
 }
 _MAT3X3_ARROW_TYPE = rr.components.TransformMat3x3Batch._ARROW_DATATYPE
+_IMAGE_BUFFER_ARROW_TYPE = rr.components.ImageBufferBatch._ARROW_DATATYPE
 
 
 def nanos(t: float) -> int:
@@ -119,6 +121,27 @@ def send_batches(rec: rr.RecordingStream, entity: str, times: np.ndarray, kind: 
         values = np.asarray(items, np.float32) if kind == "points2" else strips_arrow(items, kind)
     columns = archetype.columns(**{field: values}).partition([0 if r is None else 1 for r in rows])
     rec.send_columns(entity, indexes=[time_column(times)], columns=columns)
+
+
+def send_grey_images(rec: rr.RecordingStream, entity: str, times: np.ndarray, images: Sequence[np.ndarray]) -> None:
+    """Greyscale images (each (H, W), any size and pixel type) at `times`, one row each with the buffer and format
+    `rr.Image(image, color_model="L")` gives it, in one send (~30 µs an image of 180 × 210 instead of ~300 µs)."""
+    sizes = np.fromiter((image.nbytes for image in images), np.int64, len(images))
+    offsets = np.zeros(len(images) + 1, np.int64)
+    np.cumsum(sizes, out=offsets[1:])
+    if offsets[-1] >= 2**31:
+        raise ValueError(f"{offsets[-1]} bytes of images in one send: more than an Arrow list holds")
+    pixels = np.concatenate([np.ascontiguousarray(image).reshape(-1).view(np.uint8) for image in images])
+    buffer = pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), pa.array(pixels),
+                                      type=_IMAGE_BUFFER_ARROW_TYPE)
+    formats = pa.concat_arrays([_grey_format(image.shape, image.dtype.str) for image in images])
+    rec.send_columns(entity, indexes=[time_column(times)], columns=rr.Image.columns(buffer=buffer, format=formats))
+
+
+@cache
+def _grey_format(shape: tuple[int, ...], dtype: str) -> pa.Array:
+    """Rerun's image format (one row) of a greyscale image of this shape and numpy type string."""
+    return rr.Image(np.zeros(shape, np.dtype(dtype)), color_model="L").format.as_arrow_array()
 
 
 class ColumnBuffer:

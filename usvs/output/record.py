@@ -45,6 +45,7 @@ from usvs.output.columns import (
     nanos,
     nanos_array,
     send_batches,
+    send_grey_images,
     send_scalars,
     time_column,
 )
@@ -138,6 +139,9 @@ EYE_ELEVATION = 0.6
 """Weight of the probe's back (−y_s, away from the depth) in the close-up's eye direction (plane normal: 1)."""
 EYE_SIDEWAYS = 0.35
 """Weight of the probe's lateral axis x_s in the close-up's eye direction (a slanted view of the plane)."""
+
+IMAGE_SEND_BYTES = 8 * 2**20
+"""The kept B-mode images are sent once they hold this many bytes, even before `Recorder`'s `flush_every` frames."""
 
 FLUSH_TIMEOUT_S = 10.0
 """Longest wait for the file sink to write what was logged (`Recorder.sync`); a sink stuck on a full disk never ends."""
@@ -452,10 +456,11 @@ class Recorder:
             this much since the last one (keeps the per-frame path log short).
         image_jpeg_quality: JPEG-compress B-mode images at this quality (1–100); None logs raw
             pixels.
-        flush_every, flush_interval_s: send the kept frames (poses, contours, probe path and time series) when this
-            many frames are kept or this many wall seconds passed since the last send, whichever comes first (a live
-            viewer lags by as much); everything is sent on `close` (which the command line's signal handling reaches:
-            only a SIGKILL loses the frames kept since the last send). Keeping a frame costs ~5 µs; a send costs
+        flush_every, flush_interval_s: send the kept frames (poses, contours, probe path, time series and B-mode
+            images) when this many frames are kept or this many wall seconds passed since the last send, whichever
+            comes first, or when the kept images hold `IMAGE_SEND_BYTES` (a live viewer lags by as much); everything
+            is sent on `close` (which the command line's signal handling reaches: only a SIGKILL loses the frames
+            kept since the last send). Keeping a frame costs ~5 µs (and a copy of its image); a send costs
             ~0.2–0.4 ms per entity (two dozen entities) plus ~20 µs per frame, so sending rarely is what makes
             recording cheap.
         spawn: also stream to a Rerun viewer spawned for the purpose (needs the ``rerun``
@@ -508,6 +513,8 @@ class Recorder:
         self._flush_interval_s = float(flush_interval_s)
         self._next_send = time.perf_counter() + self._flush_interval_s
         self._frames: list[tuple[FrameRecord, np.ndarray, np.ndarray]] = []
+        self._images: list[tuple[int, np.ndarray]] = []
+        self._image_bytes = 0
         self._buffer = ColumnBuffer()
         self._image_placed = False
         self._last_wMo: np.ndarray | None = None
@@ -681,7 +688,7 @@ class Recorder:
 
         The frame is kept as it is (its arrays are not copied: a `FrameRecord` is not changed once made) with a
         copy of the body poses, and sent with the frames before it as columns, one send per entity (every
-        `flush_every` frames or `flush_interval_s` wall seconds, and on `close`); images are logged at once.
+        `flush_every` frames, `IMAGE_SEND_BYTES` of images or `flush_interval_s` wall seconds, and on `close`).
         """
         if self._closed:
             raise RecordError(f"recorder for {self.path} is closed")
@@ -691,7 +698,8 @@ class Recorder:
         self._log_organ_and_path(rec, t)
         if rec.image is not None:
             self._log_image(rec.image, t)
-        if len(self._frames) >= self._flush_every or time.perf_counter() >= self._next_send:
+        if (len(self._frames) >= self._flush_every or self._image_bytes >= IMAGE_SEND_BYTES
+                or time.perf_counter() >= self._next_send):
             self._send()
 
     def _log_organ_and_path(self, rec: FrameRecord, t: int) -> None:
@@ -713,19 +721,28 @@ class Recorder:
             self._buffer.batch(PROBE_PATH, t, "strips3", self._path.points())
 
     def _log_image(self, image: np.ndarray, t: int) -> None:
-        """The B-mode image at sim_time t (ns), at once (images are not buffered)."""
+        """The B-mode image at sim_time t (ns): a copy kept for the next send, or JPEG-compressed and logged at once."""
         if not self._image_placed:  # images without a declared size: the pixel spans the width
             self._place_image(image.shape[1], self._width / image.shape[1])
-        self._rec.set_time(TIMELINE, duration=np.timedelta64(t, "ns"))
-        rr_image = rr.Image(np.ascontiguousarray(image), color_model="L")
-        self._rec.log(IMAGE_BMODE, rr_image.compress(self._jpeg_quality) if self._jpeg_quality else rr_image)
+        if self._jpeg_quality:
+            self._rec.set_time(TIMELINE, duration=np.timedelta64(t, "ns"))
+            image = rr.Image(np.ascontiguousarray(image), color_model="L")
+            self._rec.log(IMAGE_BMODE, image.compress(self._jpeg_quality))
+            return
+        kept = np.array(image, order="C")  # a copy: the imaging may reuse its array
+        self._images.append((t, kept))
+        self._image_bytes += kept.nbytes
 
     def _send(self) -> None:
         """Send the frames kept since the last send and the buffered rows, whole (`uninterrupted`)."""
         with uninterrupted():
             frames, self._frames = self._frames, []
+            images, self._images, self._image_bytes = self._images, [], 0
             if frames:
                 self._send_frames(frames)
+            if images:
+                send_grey_images(self._rec, IMAGE_BMODE, np.array([t for t, _ in images], np.int64),
+                                 [image for _, image in images])
             self._buffer.send(self._rec)
         self._next_send = time.perf_counter() + self._flush_interval_s
 
