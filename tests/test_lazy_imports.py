@@ -33,3 +33,42 @@ def test_lazy_scene_names_resolve_to_their_modules():
     assert set(usvs.scene.__all__) <= set(dir(usvs.scene))
     for name in usvs.scene.__all__:
         getattr(usvs.scene, name)
+
+
+FIRST_FRAME_PROBE = """
+import json, sys
+import usvs.sim.loop
+from usvs.run import run
+at_first_frame = []
+loop = usvs.sim.loop.run_loop
+def first_frame(exp, **kwargs):  # the command line's loop: sys.modules as its first frame is taken
+    at_first_frame.extend(sys.modules)
+    return loop(exp, **kwargs)
+usvs.sim.loop.run_loop = first_frame
+code = run(["--no-record", "--quiet", "--duration", "0.04", "--out", sys.argv[1]])
+print(json.dumps({"code": code, "modules": at_first_frame}))
+"""
+
+NOT_BEFORE_THE_FIRST_FRAME = (
+    "numba", "llvmlite",  # the compiled tick: imported by the loop (usvs.sim.compiled)
+    "matplotlib", "rerun",  # figure.png and recording.rrd: not written with --no-record
+    "dask", "distributed",  # sweeps
+    "scipy.integrate",  # the egg's volume only
+    "usvs.imaging.bmode", "usvs.imaging.segment", "usvs.imaging.speckle",  # B-mode imaging only
+    "usvs.output.record", "usvs.output.report",
+    "skimage", "pymust", "fast_simplification",
+)
+"""Modules the default scene's first frame must not wait for (a top-level import of one of them is a regression
+of the time to the first frame, benchmarks/speed.py)."""
+
+
+def test_the_default_runs_first_frame_waits_for_no_heavy_module_it_does_not_use(tmp_path):
+    """``python -m usvs.run --no-record`` on the default (geometric) scene: at its loop's start none of
+    `NOT_BEFORE_THE_FIRST_FRAME` is imported (fresh interpreter); the run itself succeeds."""
+    out = subprocess.run([sys.executable, "-c", FIRST_FRAME_PROBE, str(tmp_path / "run")], check=True,
+                         capture_output=True, text=True)
+    result = json.loads(out.stdout.splitlines()[-1])
+    assert result["code"] == 0
+    assert "trimesh" in result["modules"] and "mink" in result["modules"]  # the probe saw a built experiment
+    loaded = set(result["modules"])
+    assert sorted(m for m in NOT_BEFORE_THE_FIRST_FRAME if m in loaded) == []

@@ -33,7 +33,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import trimesh
-from scipy.integrate import quad
 
 from usvs import limits
 from usvs.errors import RegistryError, UsvsError
@@ -196,6 +195,8 @@ def egg_mesh(
         inside &= np.abs(mid * u[:, 2]) < 1.0
         lo, hi = np.where(inside, mid, lo), np.where(inside, hi, mid)
     vertices = (0.5 * (lo + hi))[:, None] * u * axes
+    from scipy.integrate import quad  # here: scipy.integrate costs a tenth of a second at import, only eggs need it
+
     area = quad(lambda zz: float(egg_profile(zz, asymmetry)) ** 2, -1.0, 1.0)[0]
     volume = np.pi * axes[0] * axes[1] * axes[2] * area
     vertices = _balance_volume(vertices, np.asarray(sphere.faces), volume)

@@ -26,15 +26,13 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from usvs.geometry import inverse
-from usvs.imaging.bmode import BmodeParams, SpeckleField, render_bmode, tissue_speckle
-from usvs.imaging.medium import MATERIALS, structure_mesh
 from usvs.imaging.section import Section, leaves_field_of_view, section, section_loops
-from usvs.imaging.segment import ContourTracker, SegmentationLost
-from usvs.imaging.speckle import TissueSpeckle
 from usvs.imaging.tracking import LoopTracker, TrackEvent
 from usvs.registry import Registry
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # the B-mode modules are imported by `BmodeImaging` (a geometric run never loads them)
+    from usvs.imaging.bmode import BmodeParams, SpeckleField
+    from usvs.imaging.speckle import TissueSpeckle
     from usvs.scene import Scene
 
 
@@ -219,6 +217,8 @@ class BmodeImaging(Imaging):
         self.field = field
         self.contour_noise_m = contour_noise_m
         self.rng = rng if rng is not None else np.random.default_rng(0)
+        from usvs.imaging.segment import ContourTracker
+
         self.tracker = ContourTracker(params)
         self.with_normals = with_normals
         self.inclusions = tuple(inclusions)
@@ -231,6 +231,9 @@ class BmodeImaging(Imaging):
         """The scene's B-mode parameters (`usvs.scene.Scene.bmode_params`); the tissue's scatterers fixed in {o},
         generated on demand (`usvs.imaging.bmode.tissue_speckle`), seeded by the scene's seed, within the
         speckle budget; ``imaging.outline_m`` as the tracker's reference (`ContourTracker`)."""
+        from usvs.imaging.bmode import tissue_speckle
+        from usvs.imaging.medium import MATERIALS, structure_mesh
+
         params = scene.bmode_params()
         field = tissue_speckle(params, scene.seed, max_elements=scene.limits.speckle_elements)
         inclusions = tuple((structure_mesh(s.shape, s.radius_m, s.length_m, s.pose.matrix()), MATERIALS[s.material])
@@ -264,6 +267,8 @@ class BmodeImaging(Imaging):
     def render(self, sMo: np.ndarray) -> tuple[np.ndarray, Section | None]:
         """The B-mode image (H, W) uint8 at the true organ pose sMo (4, 4), and the true section it shows (None
         when the plane misses the organ: the image then shows no organ). Ground truth, for the image only."""
+        from usvs.imaging.bmode import render_bmode
+
         loops = section_loops(self.mesh, sMo)  # every loop is imaged (holes included); largest first
         cuts = [(section_loops(m, sMo), inclusion) for m, inclusion in self.inclusions]
         image = render_bmode(loops, sMo, self.params, self.field, self.rng, inclusions=cuts)
@@ -273,6 +278,8 @@ class BmodeImaging(Imaging):
         """The contour (N, 2) m in {s} from the image alone; raises `TargetLost` when the segmentation says
         so: no organ region, a region on the image border (the section leaves the field of view), a contour it
         does not trust (`usvs.imaging.contour_quality`) or one that jumped since the last image."""
+        from usvs.imaging.segment import SegmentationLost
+
         try:
             contour = self.tracker.extract(image)
         except SegmentationLost as err:

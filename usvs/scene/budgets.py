@@ -15,7 +15,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from usvs import limits
-from usvs.imaging.bmode import frame_scatterers
 from usvs.imaging.organs import ORGAN_KINDS, OrganError, check_faces, faces_driver
 from usvs.limits import BudgetError
 from usvs.scene.errors import FieldIssue
@@ -41,6 +40,8 @@ def _time_budgets(scene: Scene) -> float:
 
 def _speckle(scene: Scene) -> float:
     """Scatterers one B-mode image of the scene takes (`usvs.imaging.bmode.frame_scatterers`), checked."""
+    from usvs.imaging.bmode import frame_scatterers  # here: a geometric scene never loads the B-mode modules
+
     elements = frame_scatterers(scene.bmode_params())
     limits.check(elements, "speckle_elements", scene.limits.speckle_elements, what="speckle scatterers per image",
                  hint="use a smaller field of view, a lower imaging.bmode.frequency_mhz or fewer scatterers_per_cell",
