@@ -4,7 +4,8 @@ First, ratios to the physics floor, measured in this process (`usvs.analysis.loo
 bare Python loop of ``mj_step`` on the arm's MJCF (2 ms steps) against the default loop without and with
 recording, egg_bmode and heart_bmode (CPU time per simulated second, best of ``--ratio-repeats``: the
 machine is shared; real-time factors from the median wall time), and the time to the first frame of
-``python -m usvs.run`` in a fresh process (median of ``--first-frame-runs``), and the one-off cost of the compiled
+``python -m usvs.run`` in a fresh process (median of ``--first-frame-runs``; bytecode written, as in a user's
+installation; ``--first-frame-only`` measures only that), and the one-off cost of the compiled
 tick (numba's import and its kernels' load from the cache, or their compile with a cold cache) in fresh processes.
 
 Stages (median over repeats of the mean of many calls, µs), on the default scene
@@ -29,7 +30,8 @@ OpenCV runs single-threaded (`cv2.setNumThreads(1)`). The machine is shared: com
 run, not absolute times across runs.
 
     python benchmarks/speed.py [--repeats 5] [--loop-repeats 9] [--duration 10] [--bmode-duration 4]
-                               [--ratio-repeats 3] [--ratios-only] [--first-frame-runs 5] [--results DIR]
+                               [--ratio-repeats 3] [--ratios-only] [--first-frame-runs 5] [--first-frame-only]
+                               [--results DIR]
 
 Prints the tables and writes speed.json in the results folder (default benchmarks/results here).
 """
@@ -93,17 +95,20 @@ def print_ratios(ratios: dict) -> None:
         if "floor_ratio" in r:
             print(f"  {name:<30}{r['sim_time_s']:>6.2f}{r['cpu_s_per_sim_s'] * 1e3:>14.1f}{r['floor_ratio']:>9.1f}"
                   f"{r['realtime_factor']:>12.1f}×{r['realtime_factor_cpu']:>7.1f}×")
-    first = ratios["time to first frame"]
-    print(f"  time to first frame (python -m usvs.run --no-record, median of {first['runs']}; min "
-          f"{first['first_frame_s_min']:.2f} s): {first['first_frame_s']:.2f} s (interpreter and CLI imports "
-          f"{first['startup_s']:.2f}, scene {first['scene_s']:.2f}, simulation imports {first['imports_s']:.2f}, "
-          f"build {first['build_s']:.2f})")
+    print_first_frame(ratios["time to first frame"])
     kernels = ratios["compiled kernels one-off"]
     print("  compiled tick, once per process (CPU s; it lands at the loop's start, after the first frame's stages): "
           f"numba import {kernels['warm']['numba_import_s']:.2f} + kernels from the cache "
           f"{kernels['warm']['kernels_s']:.2f}; cold cache (first run after an install or a kernel change): "
           f"{kernels['cold']['numba_import_s']:.2f} + compile {kernels['cold']['kernels_s']:.2f}")
     print()
+
+
+def print_first_frame(first: dict) -> None:
+    print(f"  time to first frame (python -m usvs.run --no-record, median of {first['runs']}; min "
+          f"{first['first_frame_s_min']:.2f} s): {first['first_frame_s']:.2f} s (interpreter and CLI imports "
+          f"{first['startup_s']:.2f}, scene {first['scene_s']:.2f}, simulation imports {first['imports_s']:.2f}, "
+          f"build {first['build_s']:.2f})")
 
 
 def first_frame_median(tmp: Path, first: dict, runs: int) -> dict:
@@ -133,6 +138,8 @@ def main() -> None:
     parser.add_argument("--ratios-only", action="store_true", help="only the ratios to the physics floor")
     parser.add_argument("--first-frame-runs", type=int, default=5,
                         help="fresh processes timed to their first frame (median)")
+    parser.add_argument("--first-frame-only", action="store_true",
+                        help="only the time to the first frame (--first-frame-runs fresh processes)")
     add_results_option(parser)
     args = parser.parse_args()
     cv2.setNumThreads(1)
@@ -142,6 +149,11 @@ def main() -> None:
     configs = loop_configs(args.duration)
     with tempfile.TemporaryDirectory(prefix="usvs_speed_") as tmpdir:
         tmp = Path(tmpdir)
+        if args.first_frame_only:
+            first = first_frame_median(tmp, time_to_first_frame(tmp), max(1, args.first_frame_runs))
+            print_first_frame(first)
+            print("wrote", write_results("speed", {"time to first frame": first}, args.results))
+            return
         ratios = floor_ratios(tmp, args.duration, args.bmode_duration, args.ratio_repeats)
         ratios["time to first frame"] = first_frame_median(tmp, ratios["time to first frame"],
                                                            max(1, args.first_frame_runs))

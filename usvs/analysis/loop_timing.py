@@ -139,11 +139,14 @@ def best_of(path: Path, overrides: dict, repeats: int, tmp: Path | None = None) 
 
 def time_to_first_frame(tmp: Path, scene: str = "ellipsoid_exact") -> dict:
     """Seconds from the start of ``python -m usvs.run SCENE --no-record`` to its first frame (the summary's
-    startup + scene + imports + build stages), and the whole command's wall time, in a fresh process."""
+    startup + scene + imports + build stages), and the whole command's wall time, in a fresh process. The process
+    may write bytecode (PYTHONDONTWRITEBYTECODE unset), as a user's installation does: without the cached
+    bytecode every run compiles its modules again, some 0.4 s more."""
     out = tmp / f"first_frame_{len(list(tmp.iterdir()))}"
+    env = {key: value for key, value in os.environ.items() if key != "PYTHONDONTWRITEBYTECODE"}
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "usvs.run", scene, "--no-record", "--quiet", "--duration", "0.04",
-                    "--out", str(out)], check=True, capture_output=True)
+                    "--out", str(out)], check=True, capture_output=True, env=env)
     wall = time.perf_counter() - t0
     timings = json.loads((out / "summary.json").read_text())["timings"]
     stages = {k: timings.get(k, 0.0) for k in ("startup_s", "scene_s", "imports_s", "build_s")}
