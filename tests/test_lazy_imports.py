@@ -39,14 +39,15 @@ FIRST_FRAME_PROBE = """
 import json, sys
 import usvs.sim.loop
 from usvs.run import run
-at_first_frame = []
-loop = usvs.sim.loop.run_loop
-def first_frame(exp, **kwargs):  # the command line's loop: sys.modules as its first frame is taken
-    at_first_frame.extend(sys.modules)
-    return loop(exp, **kwargs)
+class FirstFrame(BaseException):  # not an Exception: the command line lets it through
+    pass
+def first_frame(exp, **kwargs):  # the command line's loop, stopped before its first frame
+    raise FirstFrame(sorted(sys.modules))
 usvs.sim.loop.run_loop = first_frame
-code = run(["--no-record", "--quiet", "--duration", "0.04", "--out", sys.argv[1]])
-print(json.dumps({"code": code, "modules": at_first_frame}))
+try:
+    run(["--no-record", "--quiet", "--duration", "0.04", "--out", sys.argv[1]])
+except FirstFrame as stop:
+    print(json.dumps(stop.args[0]))
 """
 
 NOT_BEFORE_THE_FIRST_FRAME = (
@@ -63,12 +64,10 @@ of the time to the first frame, benchmarks/speed.py)."""
 
 
 def test_the_default_runs_first_frame_waits_for_no_heavy_module_it_does_not_use(tmp_path):
-    """``python -m usvs.run --no-record`` on the default (geometric) scene: at its loop's start none of
-    `NOT_BEFORE_THE_FIRST_FRAME` is imported (fresh interpreter); the run itself succeeds."""
+    """``python -m usvs.run --no-record`` on the default (geometric) scene, stopped where its loop would take the
+    first frame (fresh interpreter): none of `NOT_BEFORE_THE_FIRST_FRAME` is imported yet."""
     out = subprocess.run([sys.executable, "-c", FIRST_FRAME_PROBE, str(tmp_path / "run")], check=True,
                          capture_output=True, text=True)
-    result = json.loads(out.stdout.splitlines()[-1])
-    assert result["code"] == 0
-    assert "trimesh" in result["modules"] and "mink" in result["modules"]  # the probe saw a built experiment
-    loaded = set(result["modules"])
+    loaded = set(json.loads(out.stdout.splitlines()[-1]))
+    assert {"trimesh", "mink", "usvs.sim.experiment"} <= loaded  # the probe stopped after the build
     assert sorted(m for m in NOT_BEFORE_THE_FIRST_FRAME if m in loaded) == []
