@@ -33,3 +33,41 @@ def test_lazy_scene_names_resolve_to_their_modules():
     assert set(usvs.scene.__all__) <= set(dir(usvs.scene))
     for name in usvs.scene.__all__:
         getattr(usvs.scene, name)
+
+
+FIRST_FRAME_PROBE = """
+import json, sys
+import usvs.sim.loop
+from usvs.run import run
+class FirstFrame(BaseException):  # not an Exception: the command line lets it through
+    pass
+def first_frame(exp, **kwargs):  # the command line's loop, stopped before its first frame
+    raise FirstFrame(sorted(sys.modules))
+usvs.sim.loop.run_loop = first_frame
+try:
+    run(["--no-record", "--quiet", "--duration", "0.04", "--out", sys.argv[1]])
+except FirstFrame as stop:
+    print(json.dumps(stop.args[0]))
+"""
+
+NOT_BEFORE_THE_FIRST_FRAME = (
+    "numba", "llvmlite",  # the compiled tick: imported by the loop (usvs.sim.compiled)
+    "matplotlib", "rerun",  # figure.png and recording.rrd: not written with --no-record
+    "dask", "distributed",  # sweeps
+    "scipy.integrate",  # the egg's volume only
+    "usvs.imaging.bmode", "usvs.imaging.segment", "usvs.imaging.speckle",  # B-mode imaging only
+    "usvs.output.record", "usvs.output.report",
+    "skimage", "pymust", "fast_simplification",
+)
+"""Modules the default scene's first frame must not wait for (a top-level import of one of them is a regression
+of the time to the first frame, benchmarks/speed.py)."""
+
+
+def test_the_default_runs_first_frame_waits_for_no_heavy_module_it_does_not_use(tmp_path):
+    """``python -m usvs.run --no-record`` on the default (geometric) scene, stopped where its loop would take the
+    first frame (fresh interpreter): none of `NOT_BEFORE_THE_FIRST_FRAME` is imported yet."""
+    out = subprocess.run([sys.executable, "-c", FIRST_FRAME_PROBE, str(tmp_path / "run")], check=True,
+                         capture_output=True, text=True)
+    loaded = set(json.loads(out.stdout.splitlines()[-1]))
+    assert {"trimesh", "mink", "usvs.sim.experiment"} <= loaded  # the probe stopped after the build
+    assert sorted(m for m in NOT_BEFORE_THE_FIRST_FRAME if m in loaded) == []
