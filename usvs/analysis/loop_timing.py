@@ -116,16 +116,19 @@ def physics_floor(repeats: int = 5, steps: int = 2000) -> dict:
 
 
 def timed_run(path: Path, overrides: dict, tmp: Path | None = None) -> dict:
-    """One `run_loop` of a scene (recording into `tmp` when given): wall and CPU seconds per simulated second."""
+    """One `run_loop` of a scene (recording into `tmp` when given): wall and CPU seconds per simulated second. A
+    recorded run's time includes the recorder's close, which sends the frames it still keeps."""
     exp = experiment(path, overrides)
     rec = recorder(exp, tmp / f"timed_{len(list(tmp.iterdir()))}.rrd") if tmp is not None else None
     c0 = time.process_time()
     result = run_loop(exp, recorder=rec)
-    cpu = time.process_time() - c0
+    w0 = time.perf_counter()
     if rec is not None:
         rec.close()
+    close_wall = time.perf_counter() - w0
+    cpu = time.process_time() - c0
     sim = result.frames[-1].t
-    return {"sim_time_s": sim, "status": result.status, "wall_s_per_sim_s": result.wall_time_s / sim,
+    return {"sim_time_s": sim, "status": result.status, "wall_s_per_sim_s": (result.wall_time_s + close_wall) / sim,
             "cpu_s_per_sim_s": cpu / sim}
 
 
