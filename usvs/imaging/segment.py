@@ -13,7 +13,10 @@ Pipeline per image (`segment`; `extract_contour` adds the quality check; `Contou
    image leaks into it, the snake can start from a contour of another image instead (``align``: the desired
    image's contour for images near the desired pose, an operator's rough outline of the first image, the
    `ContourTracker`'s reference): moved as a whole onto the organ by the affine map of largest region
-   contrast across it (`usvs.imaging.align`), then `aligned_iterations` rounds of the refinement.
+   contrast across it (`usvs.imaging.align`), then refined under a shape prior (`usvs.imaging.region_fit`:
+   the contour is the prior up to an affine map plus a penalised deformation, fitted to the edge costs of
+   step 2; refinement "anchored") or, for comparison, by `aligned_iterations` rounds of the free snake
+   (refinement "snake").
 2. Refinement, a region-based active contour (`_refine`, `_edges`): intensity profiles across the boundary
    along each point's normal, read bilinearly from the unblurred log image and averaged tangentially over
    neighbouring points; region statistics (mean log levels) inside and outside; on each profile the edge is
@@ -47,7 +50,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from functools import lru_cache
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import cv2
 import numpy as np
@@ -91,9 +94,16 @@ class SegmentParams:
         stiffness: cost of a step of the edge offset between neighbouring contour points (the optimal smooth
             boundary, `_smooth_path`), in units of the fit's noise-normalised squared residual per grid step².
         iterations: most refinement rounds; refinement stops once the median offset is under 0.25 px.
-        aligned_iterations: most rounds after a prior contour was moved onto the organ (`segment`'s align):
-            it has the organ's shape already; more rounds let the snake drift into texture as bright as the
-            organ (tissue).
+        aligned_iterations: most rounds of the free snake (refinement "snake") after a prior contour was moved
+            onto the organ (`segment`'s align): it has the organ's shape already; more rounds let the snake drift
+            into texture as bright as the organ (tissue).
+        refinement: after a prior contour was moved onto the organ (`segment`'s align): "anchored", the
+            refinement held to the prior's shape up to an affine map (`usvs.imaging.region_fit`), or "snake",
+            `aligned_iterations` rounds of the free snake (the earlier method, kept for comparison).
+        shape_prior: κ of the anchored refinement from a contour extracted from another image: the cost of a
+            deformation from the affine-mapped prior, per px², in the edge fit's units (`_edge_costs`).
+        outline_prior: the same from an operator's rough outline (`usvs.imaging.region_fit.is_outline`): loose.
+        outline_reach_px: how far the anchored refinement looks for the edge per round from such an outline.
         max_centroid_jump_px: largest accepted centroid motion between frames (tracking).
         max_area_change: largest accepted relative area change between frames (tracking).
     """
@@ -112,6 +122,10 @@ class SegmentParams:
     echo_db: float = 3.0
     iterations: int = 3
     aligned_iterations: int = 1
+    refinement: Literal["anchored", "snake"] = "anchored"
+    shape_prior: float = 1.0
+    outline_prior: float = 0.2
+    outline_reach_px: float = 5.0
     stiffness: float = 1.0
     max_centroid_jump_px: float = 20.0
     max_area_change: float = 0.3
@@ -374,20 +388,19 @@ def _near_edge_sse(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bo
     return total.T
 
 
-def _fit_edges(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
-               reach: float, stiffness: float) -> np.ndarray:
-    """The boundary offset t (n,) pixels along each profile: least squares of the profile (prof_t (m, n): the
-    profiles transposed) dB at offsets d (m,) (a regular grid) against the expected log level of two speckle
-    regions of mean levels c_in, c_out (n,) dB blurred by the PSF, c_out + 10·log10(1 + (10^((c_in − c_out)/10)
-    − 1)·Φ((t − d)/σ)), σ the PSF's intensity σ along each normal, pixels (blur (n, 2·half + 1): Φ near t,
-    `_blurred_step`). With fully developed speckle the mean log level is 10·log10 of the mean intensity plus a
-    constant, so the fit is unbiased for any contrast, and the two regions weigh alike (a level-crossing or
-    change-point rule is pulled towards the region of smaller contrast to the level). Residuals are clipped to
-    ±(|c_in − c_out| + 2 dB) (other structures in the profile). Candidates t on the profile grid within ±reach;
-    the costs (far from t the model is flat: cumulative sums; near it, the blurred step) go through
-    `_smooth_path`, then a parabola through the chosen candidate and its neighbours."""
+def _edge_costs(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
+                reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """The cost (n, J) of each candidate boundary offset along each profile, and the candidates t (J,) pixels:
+    least squares of the profile (prof_t (m, n): the profiles transposed) dB at offsets d (m,) (a regular grid)
+    against the expected log level of two speckle regions of mean levels c_in, c_out (n,) dB blurred by the PSF,
+    c_out + 10·log10(1 + (10^((c_in − c_out)/10) − 1)·Φ((t − d)/σ)), σ the PSF's intensity σ along each normal,
+    pixels (blur (n, 2·half + 1): Φ near t, `_blurred_step`). With fully developed speckle the mean log level is
+    10·log10 of the mean intensity plus a constant, so the fit is unbiased for any contrast, and the two regions
+    weigh alike (a level-crossing or change-point rule is pulled towards the region of smaller contrast to the
+    level). Residuals are clipped to ±(|c_in − c_out| + 2 dB) (other structures in the profile). Candidates t on
+    the profile grid within ±reach; the costs (far from t the model is flat: cumulative sums; near it, the
+    blurred step), normalised by each profile's noise level (its least cost over the independent samples)."""
     m, n = prof_t.shape
-    step = float(d[1] - d[0])
     bound = (np.abs(c_in - c_out) + np.float32(2.0))[:, None]
     bound2 = bound**2  # clip(r, −b, b)² = min(r², b²), bit for bit (rounding is monotonic)
     inside = np.cumsum(np.minimum(np.square(prof_t - c_in[None, :]), bound2.T), axis=0)  # (m, n)
@@ -402,13 +415,29 @@ def _fit_edges(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.nd
     model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))  # (n, 2·half + 1)
     sse = _near_edge_sse(inside[js - half - 1] + outside[js + half + 1], prof_t, model, bound2, js[0] - half)
     noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / _CORRELATED_SAMPLES)
-    path = _smooth_path(sse / noise, stiffness) if stiffness > 0 else np.argmin(sse, axis=1)
-    k = np.clip(path, 1, len(js) - 2)
+    return sse / noise, d[js]
+
+
+def _fit_edges(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
+               reach: float, stiffness: float) -> np.ndarray:
+    """The boundary offset t (n,) pixels along each profile: the costs of `_edge_costs` through `_smooth_path`
+    (stiffness 0: each profile's own minimum), then a parabola through the chosen candidate and its neighbours
+    (`subsample_offsets`)."""
+    cost, candidates = _edge_costs(prof_t, d, c_in, c_out, blur, reach)
+    path = _smooth_path(cost, stiffness) if stiffness > 0 else np.argmin(cost, axis=1)
+    return subsample_offsets(cost, candidates, path)
+
+
+def subsample_offsets(cost: np.ndarray, candidates: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """The offsets (n,) of the chosen candidates path (n,) (indices into candidates (J,), a regular grid),
+    refined by a parabola through the cost (n, J) at the candidate and its neighbours (at most half a step)."""
+    n, J = cost.shape
+    k = np.clip(path, 1, J - 2)
     rows = np.arange(n)
-    y0, y1, y2 = sse[rows, k - 1], sse[rows, k], sse[rows, k + 1]
+    y0, y1, y2 = cost[rows, k - 1], cost[rows, k], cost[rows, k + 1]
     den = y0 - 2.0 * y1 + y2
     dk = np.clip(0.5 * (y0 - y2) / np.where(den > 1e-6, den, 1e-6), -0.5, 0.5)
-    return d[js[k]] + dk * step
+    return candidates[k] + dk * float(candidates[1] - candidates[0])
 
 
 def _echo_peaks(prof: np.ndarray, d: np.ndarray, offset: np.ndarray, plateau: np.ndarray,
@@ -594,12 +623,16 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
     theta = None
     if initial_xy is not None:
         P = probe_to_pixel(np.asarray(initial_xy, float), bmode)
+        outline = region_fit.is_outline(P)
         P = _resample_closed(P[::-1] if signed_area(P) < 0 else P, params.spacing_px)
         if align:
             alignment = _aligned(image_db, P, params, align_start)
             P, theta = _resample_closed(alignment.contour, params.spacing_px), alignment.theta
             params = replace(params, iterations=params.aligned_iterations)
-    P, contrast_db = _refine(image_db, P, params, bmode, coarse=initial_xy is None)
+    if align and initial_xy is not None and params.refinement == "anchored":
+        P, contrast_db = region_fit.anchored_fit(image_db, P, params, bmode, outline)
+    else:
+        P, contrast_db = _refine(image_db, P, params, bmode, coarse=initial_xy is None)
     area = signed_area(P)
     if area < params.min_area_px:
         raise SegmentationLost(f"the organ contour encloses {max(area, 0.0):.0f} px, fewer than "
@@ -706,3 +739,7 @@ class ContourTracker:
         result = segment(image, self.bmode, self.params, seed)
         check_quality(result.quality, self.params)
         return result, None
+
+
+# The anchored refinement builds on this module's profiles and edge costs: imported once they are defined.
+from usvs.imaging import region_fit  # noqa: E402
