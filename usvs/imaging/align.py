@@ -8,7 +8,8 @@ affine map x' = c + (I + B)(x − c) + t of the prior (c its centroid; t, B: 6 p
 region contrast across it: the mean of the locally averaged log image in a band inside the contour minus that
 in a band outside it (the Chan–Vese two-region model restricted to the bands, with the speckle averaged out by
 a blur: the mean log level of fully developed speckle is the log of the mean intensity less a constant). First
-a grid of translations and scales (one `cv2.remap` for all of them), then Nelder–Mead over the six
+a grid of translations, scales and small turns (one `cv2.remap` for all of them; without the turns, a kidney
+cut 21 px and a few degrees off its desired pose was moved 16 px off, onto texture), then Nelder–Mead over the six
 parameters from its best few, with a wide band, then a narrow one. Works at half resolution (`cv2.pyrDown`).
 The local active contour (`usvs.imaging.segment`) then moves each point to the edge.
 
@@ -48,6 +49,10 @@ _SEARCH_PX = 16.0
 _GRID_STEP_PX = 2.0
 #: The scales of the grid (about the prior's centroid): a section near the pose may be much smaller or larger.
 _GRID_SCALES = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2)
+#: The turns of the grid (rad, about the centroid): a cut a few degrees off turns a large section visibly.
+_GRID_TURNS_RAD = (-0.06, 0.0, 0.06)
+#: The grid scores every this many points of the prior (a long contour: the grid is the alignment's cost).
+_GRID_POINT_STEP = 2
 #: Starts of the wide-band search (the best of the grid, then the next best distinct ones), and how far apart
 #: (in some parameter, half-resolution pixels) they must be.
 _STARTS = 3
@@ -152,24 +157,26 @@ def _motion_penalty(theta: np.ndarray) -> np.ndarray:
 
 
 def _grid_starts(problem: _Problem) -> list[np.ndarray]:
-    """θ (6,) of the _STARTS contours of the grid of translations × scales (about the centroid) of largest
+    """θ (6,) of the _STARTS contours of the grid of translations × scales × turns (about the centroid) of largest
     wide-band score, each more than _DISTINCT_PX from the others in some parameter."""
     steps = np.arange(-_SEARCH_PX, _SEARCH_PX + 1e-9, _GRID_STEP_PX)
     shifts = np.stack(np.meshgrid(steps, steps, indexing="ij"), axis=-1).reshape(-1, 2)
-    scales = np.asarray(_GRID_SCALES)
-    scaled = problem.centre + scales[:, None, None] * (problem.Q - problem.centre)[None]  # (S, n, 2)
-    scores = _score(problem.images, scaled[:, None] + shifts[None, :, None, :], _band_offsets(_WIDE_PX))
-    b = (scales - 1.0) * problem.radius
-    scores = scores - _motion_penalty(np.concatenate([np.broadcast_to(shifts, (len(scales), *shifts.shape)),
-                                                      np.repeat(b[:, None, None], len(shifts), 1) * [1, 0, 0, 1]],
-                                                     axis=-1))
+    turns = np.asarray(_GRID_TURNS_RAD)
+    scale, turn = (a.ravel() for a in np.meshgrid(np.asarray(_GRID_SCALES), turns, indexing="ij"))
+    c, s = np.cos(turn), np.sin(turn)
+    maps = scale[:, None, None] * np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], axis=1)  # (S, 2, 2)
+    Q = problem.Q[::_GRID_POINT_STEP] if len(problem.Q) > 32 * _GRID_POINT_STEP else problem.Q
+    mapped = problem.centre + np.einsum("sij,nj->sni", maps, Q - problem.centre)  # (S, n, 2)
+    scores = _score(problem.images, mapped[:, None] + shifts[None, :, None, :], _band_offsets(_WIDE_PX))
+    b = ((maps - np.eye(2)) * problem.radius).reshape(-1, 4)  # (S, 4)
+    thetas = np.concatenate([np.broadcast_to(shifts, (len(b), *shifts.shape)),
+                             np.repeat(b[:, None, :], len(shifts), 1)], axis=-1)  # (S, T, 6)
+    scores = scores - _motion_penalty(thetas)
     starts: list[np.ndarray] = []
     for flat in np.argsort(scores, axis=None)[::-1]:  # the best, then the next ones far enough from those kept
-        i, j = np.unravel_index(int(flat), scores.shape)
-        b = (scales[i] - 1.0) * problem.radius
-        theta = np.array([shifts[j, 0], shifts[j, 1], b, 0.0, 0.0, b])
+        theta = thetas[np.unravel_index(int(flat), scores.shape)]
         if all(np.abs(theta - t).max() > _DISTINCT_PX for t in starts):
-            starts.append(theta)
+            starts.append(theta.copy())
         if len(starts) == _STARTS:
             break
     return starts
