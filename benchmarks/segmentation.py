@@ -6,39 +6,49 @@ image, moved as a whole onto the organ (`usvs.imaging.align`) and refined; the d
 from the image alone (egg, heart in water) or from an operator's rough outline drawn by hand on it (heart in
 tissue, kidney: `usvs.analysis.gallery.Entry.outline_px`, like a scene's ``imaging.outline_m``).
 
-    python benchmarks/segmentation.py [--cuts N] [--seed S] [--results DIR]
+    python benchmarks/segmentation.py [--cuts N] [--seed S] [--refinement anchored|snake] [--results DIR]
 
 Prints one row per organ (cuts, lost, centroid rms px, area rms / mean / worst %, lowest confidence; then where
 the error comes from: the desired image's contour against the true section at the desired pose, px and %, and the
-same cuts segmented from their true loops, a diagnostic the servo never runs: centroid rms px, area rms %) and
-writes segmentation.json. Goals (the imaging issue): centroid rms ≤ 0.5 px, area rms ≤ 3 %, worst area error ≤ 10 %.
+same cuts segmented from their true loops, a diagnostic the servo never runs: centroid rms px, area rms %; the
+median segmentation time per cut, ms) and writes segmentation.json. --refinement picks the refinement after the
+prior is moved onto the organ (`usvs.imaging.segment.SegmentParams.refinement`: the anchored one the run uses, or
+the free snake, for comparison). Goals (the imaging issue): centroid rms ≤ 0.5 px, area rms ≤ 3 %, worst area
+error ≤ 10 %.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 from usvs.analysis.segmentation_accuracy import study
 from usvs.analysis.timing import add_results_option, write_results
+from usvs.imaging.segment import SegmentParams
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--cuts", type=int, default=20, help="random cuts per organ (default 20)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--refinement", choices=("anchored", "snake"), default=SegmentParams().refinement)
     add_results_option(parser)
     args = parser.parse_args()
-    rows = study(args.cuts, args.seed)
+    segmentation = dataclasses.replace(SegmentParams(), refinement=args.refinement)
+    rows = study(args.cuts, args.seed, segmentation=segmentation)
     print(f"{'organ':<13}{'image px':>11}{'pixel mm':>9}{'cuts':>6}{'lost':>6}{'centroid px':>12}{'area rms %':>11}"
-          f"{'mean %':>8}{'worst %':>8}{'conf min':>9}{'desired px':>11}{'desired %':>10}{'truth px':>9}{'truth %':>8}")
+          f"{'mean %':>8}{'worst %':>8}{'conf min':>9}{'desired px':>11}{'desired %':>10}{'truth px':>9}{'truth %':>8}"
+          f"{'ms':>6}")
     for r in rows:
         size = "x".join(map(str, r["image_px"]))
         t = r["from_truth"]
         print(f"{r['organ']:<13}{size:>11}{r['pixel_mm']:>9.2f}{r['cuts']:>6}{r['lost']:>6}"
               f"{r['centroid_rms_px']:>12.2f}{r['area_rms_pct']:>11.2f}{r['area_mean_pct']:>8.2f}"
               f"{r['area_worst_pct']:>8.2f}{r['confidence_min']:>9.2f}{r['desired_centroid_px']:>11.2f}"
-              f"{r['desired_area_pct']:>10.2f}{t['centroid_rms_px']:>9.2f}{t['area_rms_pct']:>8.2f}")
-    print("wrote", write_results("segmentation", {"rows": rows, "cuts": args.cuts, "seed": args.seed}, args.results))
+              f"{r['desired_area_pct']:>10.2f}{t['centroid_rms_px']:>9.2f}{t['area_rms_pct']:>8.2f}"
+              f"{r['segment_ms_median']:>6.0f}")
+    print("wrote", write_results("segmentation", {"rows": rows, "cuts": args.cuts, "seed": args.seed,
+                                                  "refinement": args.refinement}, args.results))
 
 
 if __name__ == "__main__":

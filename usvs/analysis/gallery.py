@@ -115,17 +115,19 @@ def entries() -> list[Entry]:
     ]
 
 
-def first_contour(entry: Entry, image: np.ndarray, params: BmodeParams) -> np.ndarray:
+def first_contour(entry: Entry, image: np.ndarray, params: BmodeParams,
+                  segmentation: SegmentParams | None = None) -> np.ndarray:
     """The contour (N, 2) m in {s} of the organ in the entry's first image (at sMo), as a run's teaching step
     extracts it: from the operator's outline (`Entry.outline_px`) when the entry has one (moved onto the organ,
     then refined: `segment` with ``align``), else from the image alone; `SegmentationLost` when the
-    segmentation does not trust it (`check_quality`)."""
+    segmentation does not trust it (`check_quality`). segmentation: the extraction parameters (None: defaults)."""
+    segmentation = SegmentParams() if segmentation is None else segmentation
     if entry.outline_px:
         outline = pixel_to_probe(np.asarray(entry.outline_px, float), params)
-        result = segment(image, params, initial_xy=outline, align=True)
+        result = segment(image, params, segmentation, initial_xy=outline, align=True)
     else:
-        result = segment(image, params)
-    check_quality(result.quality, SegmentParams())
+        result = segment(image, params, segmentation)
+    check_quality(result.quality, segmentation)
     return result.contour
 
 

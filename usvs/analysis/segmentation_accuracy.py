@@ -19,6 +19,7 @@ loop itself (`from_true_contour`: the edge model's own accuracy, apart from wher
 
 from __future__ import annotations
 
+import time
 from typing import NamedTuple
 
 import numpy as np
@@ -33,6 +34,8 @@ from usvs.vision.moments import centroid, signed_area
 
 ORGANS = ("egg", "heart", "heart_tissue", "kidney")
 """The organs of the study: the paper's phantom and heart in water, the heart in soft tissue, a large CT-like organ."""
+DEFAULT_SEGMENTATION = SegmentParams()
+"""The extraction parameters a run uses (`usvs.imaging.segment.SegmentParams`' defaults)."""
 
 
 class Cut(NamedTuple):
@@ -66,35 +69,39 @@ def random_cuts(entry: Entry, mesh, params: BmodeParams, n: int, rng: np.random.
     return cuts
 
 
-def desired_contour(entry: Entry, mesh, params: BmodeParams, field, rng: np.random.Generator) -> np.ndarray:
+def desired_contour(entry: Entry, mesh, params: BmodeParams, field, rng: np.random.Generator,
+                    segmentation: SegmentParams = DEFAULT_SEGMENTATION) -> np.ndarray:
     """The contour (N, 2) m in {s} extracted from the image at the entry's desired pose, as a run's teaching
     step does (`usvs.analysis.gallery.first_contour`: from the operator's outline when the entry has one)."""
-    return first_contour(entry, render_bmode(section_loops(mesh, entry.sMo), entry.sMo, params, field, rng), params)
+    image = render_bmode(section_loops(mesh, entry.sMo), entry.sMo, params, field, rng)
+    return first_contour(entry, image, params, segmentation)
 
 
-def _scored(image: np.ndarray, truth: Section, params: BmodeParams, **start) -> Cut:
+def _scored(image: np.ndarray, truth: Section, params: BmodeParams, segmentation: SegmentParams, **start) -> Cut:
     """`segment` of one image from `start` (its keyword arguments), checked (`check_quality`), against the true
     loop: centroid error (px), relative area error; lost when refused."""
     try:
-        result = segment(image, params, **start)
-        check_quality(result.quality, SegmentParams())
+        result = segment(image, params, segmentation, **start)
+        check_quality(result.quality, segmentation)
     except SegmentationLost:
         return Cut(float("nan"), float("nan"), 0.0, True)
     c = float(np.hypot(*(centroid(result.contour) - centroid(truth.contour)))) / params.pixel_size_m
     return Cut(c, signed_area(result.contour) / signed_area(truth.contour) - 1.0, result.quality.confidence, False)
 
 
-def score(image: np.ndarray, truth: Section, params: BmodeParams, prior: np.ndarray) -> Cut:
+def score(image: np.ndarray, truth: Section, params: BmodeParams, prior: np.ndarray,
+          segmentation: SegmentParams = DEFAULT_SEGMENTATION) -> Cut:
     """The segmentation of one image, started from the desired image's contour `prior` (N, 2) m in {s}
     (moved onto the organ, then refined: `segment` with ``align``), against the true loop."""
-    return _scored(image, truth, params, initial_xy=prior, align=True)
+    return _scored(image, truth, params, segmentation, initial_xy=prior, align=True)
 
 
-def from_true_contour(image: np.ndarray, truth: Section, params: BmodeParams) -> Cut:
+def from_true_contour(image: np.ndarray, truth: Section, params: BmodeParams,
+                      segmentation: SegmentParams = DEFAULT_SEGMENTATION) -> Cut:
     """A diagnostic, not what the servo does: the segmentation of one image started from its true loop itself (the
     snake's `SegmentParams.iterations` rounds, no alignment), against that loop: the edge model's own accuracy, apart
     from where the snake starts."""
-    return _scored(image, truth, params, initial_xy=truth.contour)
+    return _scored(image, truth, params, segmentation, initial_xy=truth.contour)
 
 
 def _errors(cuts: list[Cut]) -> dict:
@@ -122,26 +129,33 @@ def _desired_error(entry: Entry, mesh, prior: np.ndarray, params: BmodeParams) -
     return {"desired_centroid_px": c, "desired_area_pct": area}
 
 
-def organ_accuracy(entry: Entry, n: int, seed: int, shift_m: float = 0.003, tilt_deg: float = 5.0) -> dict:
+def organ_accuracy(entry: Entry, n: int, seed: int, shift_m: float = 0.003, tilt_deg: float = 5.0,
+                   segmentation: SegmentParams = DEFAULT_SEGMENTATION) -> dict:
     """The study's row for one organ: cuts, lost, centroid rms (px), area rms / mean / worst (%), lowest confidence
     (each cut started from the desired image's contour, as the servo does); the desired contour's own error
-    (``desired_*``); and, as a diagnostic, the same cuts started from their true loops (``from_truth``)."""
+    (``desired_*``); and, as a diagnostic, the same cuts started from their true loops (``from_truth``), and
+    the segmentation time per cut (ms, wall clock: a ratio between methods measured in one run is what counts).
+    segmentation: the extraction parameters (e.g. ``refinement``)."""
     params = entry.bmode.resolved(entry.width_m, entry.depth_m)
     mesh = build_organ_mesh(entry.organ)
     field = tissue_speckle(params, seed)
     rng = np.random.default_rng(seed)
-    prior = desired_contour(entry, mesh, params, field, rng)
-    cuts, from_truth = [], []
+    prior = desired_contour(entry, mesh, params, field, rng, segmentation)
+    cuts, from_truth, seconds = [], [], []
     for sMo, loops in random_cuts(entry, mesh, params, n, rng, shift_m, tilt_deg):
         image = render_bmode(loops, sMo, params, field, rng)
-        cuts.append(score(image, loops[0], params, prior))
-        from_truth.append(from_true_contour(image, loops[0], params))
+        start = time.perf_counter()
+        cuts.append(score(image, loops[0], params, prior, segmentation))
+        seconds.append(time.perf_counter() - start)
+        from_truth.append(from_true_contour(image, loops[0], params, segmentation))
     truth_row = _errors(from_truth)
     return {"organ": entry.name, "image_px": list(params.shape), "pixel_mm": params.pixel_size_m * 1e3,
             **_errors(cuts), **_desired_error(entry, mesh, prior, params),
+            "segment_ms_median": 1e3 * float(np.median(seconds)) if seconds else float("nan"),
             "from_truth": {k: truth_row[k] for k in ("lost", "centroid_rms_px", "area_rms_pct", "area_mean_pct")}}
 
 
-def study(n: int = 20, seed: int = 0, organs: tuple[str, ...] = ORGANS) -> list[dict]:
-    """One row (`organ_accuracy`) per organ of `organs`."""
-    return [organ_accuracy(entry, n, seed) for entry in entries() if entry.name in organs]
+def study(n: int = 20, seed: int = 0, organs: tuple[str, ...] = ORGANS,
+          segmentation: SegmentParams = DEFAULT_SEGMENTATION) -> list[dict]:
+    """One row (`organ_accuracy`) per organ of `organs`, segmented with `segmentation`."""
+    return [organ_accuracy(entry, n, seed, segmentation=segmentation) for entry in entries() if entry.name in organs]
