@@ -4,9 +4,10 @@ boundary may be a few dB and the medium's texture as bright as the organ next to
 
 A snake left free creeps into bright texture of the medium (a patch next to the organ looks like organ to a
 local edge model): its fixed point is not the boundary. Here the contour is the prior mapped by an affine map
-plus a deformation along its normals that costs κ·(offset from the mapped prior)² px², a shape prior in the
-spirit of the statistical shape models' (Cremers, Rousson & Deriche's "shape prior up to a similarity") on a
-localised region model (Lankton & Tannenbaum's localised region competition, in 1D along the normals):
+plus a deformation along its normals that costs κ·(offset from the mapped prior)² px² (a shape prior invariant
+to a group of transformations, as in the level-set shape priors reviewed by Cremers, Rousson & Deriche, IJCV 2007)
+on a localised region model (Lankton & Tannenbaum's localised region competition, IEEE TIP 2008, in 1D along the
+normals):
 
     E(t, A) = Σ_i cost_i(t_i) + stiffness·Σ_i (t_i − t_{i−1})² + κ·Σ_i (t_i − a_i(A))²
 
@@ -56,8 +57,9 @@ from usvs.imaging.segment import (
     subsample_offsets,
 )
 
-#: The region statistics are smoothed along the contour over this many times the tangential σ (about 5–15 px:
-#: under the texture's scale; the free snake's 8× averages a bright patch of the medium away).
+#: The region statistics are smoothed along the contour over this many times the tangential σ (σ of about 8–24 px
+#: of arc: under the soft-tissue texture's 6 mm scale; the free snake's 8× averages a bright patch of the medium
+#: away, and the patch then looks like organ).
 _LOCAL_SMOOTHING = 2.0
 #: Rounds of (profiles, statistics, costs) about the moved contour, and alternations of the path and the map in
 #: each; a rough outline needs more rounds to reach the boundary.
