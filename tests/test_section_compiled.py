@@ -139,3 +139,82 @@ def test_side_codes_and_segment_points_compiled_are_the_vectorised_ones():
             out = np.empty((len(start), 3))
             segment_points(start, len(start), slicer.edges, d, slicer.vertices, out)
             np.testing.assert_array_equal(out, reference)
+
+
+def _planes_through_the_mesh(slicer: MeshSlicer, count: int, seed: int) -> list[np.ndarray]:
+    """Random sMo whose plane z = 0 passes exactly through a random vertex (its distance d is 0: the tie-break),
+    or at a random offset within the mesh."""
+    from scipy.spatial.transform import Rotation
+
+    rng, poses = np.random.default_rng(seed), []
+    for k, R in enumerate(Rotation.random(count, random_state=seed).as_matrix()):
+        sMo = make_pose(R, [*rng.uniform(-0.03, 0.03, 2), 0.0])
+        d = slicer.vertices @ sMo[2, :3]  # (the section's own products: d + offset is then exactly 0)
+        sMo[2, 3] = -float(d[rng.integers(len(d))]) + (0.0 if k % 2 else rng.normal(0.0, 0.002))
+        poses.append(sMo)
+    return poses
+
+
+@pytest.fixture(scope="module", params=["kidney", "liver"])
+def ct_slicer(request) -> MeshSlicer:
+    import trimesh
+
+    from usvs.resources import MODELS_DIR
+
+    return MeshSlicer(trimesh.load(MODELS_DIR / f"{request.param}.ply", force="mesh"))
+
+
+def test_near_side_codes_are_the_side_codes_of_every_face_on_a_ct_like_organ(ct_slicer):
+    """The clusters' culled test gives the cut faces and codes of the test of every face, bit for bit (compiled and
+    interpreted), at random planes through the organ, half of them through a vertex exactly (d = 0); and the
+    comparison catches a culling bound too tight (half the radii)."""
+    slicer, F = ct_slicer, len(ct_slicer.faces)
+    near = compiled.jitted(compiled_section.near_side_codes)
+    too_tight = slicer.clusters._replace(radii=0.5 * slicer.clusters.radii)
+    missed = compared = 0
+    for sMo in _planes_through_the_mesh(slicer, 30, seed=7):
+        d = slicer.vertices @ sMo[2, :3] + sMo[2, 3]
+        answers = []
+        for side_codes, clusters in ((compiled_section.near_side_codes_vectorised, slicer.clusters),
+                                     (near, slicer.clusters), (compiled_section.near_side_codes, slicer.clusters),
+                                     (near, too_tight)):
+            cut, code = np.full(F, -7, dtype=np.intp), np.zeros(F, dtype=np.uint8)
+            n = side_codes(d, slicer._f0, slicer._f1, slicer._f2, slicer._plane(sMo), *clusters, cut, code)
+            answers.append((cut[:n].copy(), code[:n].copy()))
+        compared += len(answers[0][0]) > 50  # (the plane cuts the organ)
+        for cut, code in answers[1:3]:
+            np.testing.assert_array_equal(cut, answers[0][0])
+            np.testing.assert_array_equal(code, answers[0][1])
+        missed += not np.array_equal(answers[3][0], answers[0][0])
+    assert compared >= 20 and missed >= compared - 5
+
+
+def test_ct_like_sections_are_the_numpy_sections(ct_slicer):
+    """Every loop of the section (contour, normals, faces, area) through the clusters is the vectorised numpy
+    section's, bit for bit, at random planes through a CT-like organ."""
+    compared = 0
+    for sMo in _planes_through_the_mesh(ct_slicer, 12, seed=11):
+        ours, reference = ct_slicer.loops(sMo), numpy_loops(ct_slicer, sMo)
+        assert len(ours) == len(reference)
+        compared += len(ours)
+        for section, (contour, normals, faces, area) in zip(ours, reference, strict=True):
+            np.testing.assert_array_equal(section.faces, faces)
+            np.testing.assert_array_equal(section.contour, contour)
+            np.testing.assert_array_equal(section.normals, normals)
+            assert section.area == area
+    assert compared >= 8
+
+
+def test_face_clusters_bound_their_faces():
+    """Every face in exactly one cluster, in index order within it, every vertex within its cluster's radius."""
+    from usvs.imaging.section import face_clusters
+
+    slicer = MeshSlicer(heart_mesh())
+    clusters = face_clusters(slicer.vertices, slicer.faces, per_cluster=8)
+    np.testing.assert_array_equal(np.sort(clusters.faces), np.arange(len(slicer.faces)))
+    np.testing.assert_array_equal(clusters.corners, slicer.faces[clusters.faces])
+    for k in range(len(clusters.radii)):
+        members = clusters.faces[clusters.start[k]:clusters.start[k + 1]]
+        assert len(members) and np.all(np.diff(members) > 0)
+        reach = np.linalg.norm(slicer.vertices[slicer.faces[members]] - clusters.centres[k], axis=2)
+        assert reach.max() <= clusters.radii[k]

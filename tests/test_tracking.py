@@ -193,3 +193,58 @@ def test_liver_tracker_follows_the_loop_sharing_the_mesh_faces(liver, rng):
         previous = result.section or previous
     assert checked >= 50
     assert tracker.tracked.area < max(s.area for s in loops)  # still on the smaller lobe
+
+
+def _reference_update(tracker: LoopTracker, loops, allow_jump: bool, resolution: int):
+    """The former `LoopTracker.update`'s decision, numpy array by array on `_overlap_areas_by_product`'s areas:
+    (event, iou, index of the followed loop among the outer ones) or None when lost; the tracker is not changed."""
+    outer = [s for s in loops if s.area > 0]
+    if not outer:
+        return None
+    inter, area_prev, area_cur = _overlap_areas_by_product(tracker._previous, [s.contour for s in outer], resolution)
+    t = tracker._index
+    iou = inter[t] / np.maximum(area_prev[t] + area_cur - inter[t], 1e-300)
+    best = int(np.argmax(iou))
+    if iou[best] <= 0.0:
+        if not allow_jump:
+            return None
+        centre = tracker.tracked.contour.mean(axis=0)
+        best = int(np.argmin([np.linalg.norm(s.contour.mean(axis=0) - centre) for s in outer]))
+    overlapping = inter >= tracker.min_share * np.minimum(area_prev[:, None], area_cur[None, :])
+    overlapping &= inter > 0.0
+    if overlapping[t].sum() >= 2:
+        event = TrackEvent.SPLIT
+    elif overlapping[:, best].sum() >= 2:
+        event = TrackEvent.MERGE
+    else:
+        event = TrackEvent.SWITCH if iou[best] < tracker.min_iou else TrackEvent.NONE
+    return event, float(iou[best]), best
+
+
+def test_tracker_decisions_are_the_numpy_ones_on_ct_like_cuts(liver, rng):
+    """Along random probe motions across the liver's lobes (one to three loops a frame: splits, merges, losses),
+    each frame's event, IoU (exactly) and followed loop are those of the former numpy decision on the whole-grid
+    areas; the same comparison catches a grid one pixel coarser."""
+    oMs, differs, frames, events = make_pose(None, (0.0, 0.0, -0.008)), 0, 0, set()
+    tracker = LoopTracker.at_pose(liver, inverse(oMs))
+    for _ in range(80):
+        oMs = oMs @ twist_exp(np.concatenate([rng.normal(0, 0.0015, 3), rng.normal(0, 0.02, 3)]))
+        loops = section_loops(liver, inverse(oMs))
+        want = _reference_update(tracker, loops, False, tracker.resolution)
+        coarser = _reference_update(tracker, loops, False, tracker.resolution - 1)
+        outer = [s for s in loops if s.area > 0]
+        got = tracker.update(loops)
+        if want is None:
+            assert got.event is TrackEvent.LOST and got.section is None
+            continue
+        assert (got.event, got.iou, got.n_loops) == (want[0], want[1], len(outer))
+        assert got.section is outer[want[2]]
+        frames, differs = frames + 1, differs + (coarser != want)
+        events.add(got.event)
+    assert frames >= 60 and differs >= 0.8 * frames
+    assert len(events) >= 2
+
+
+def test_overlap_areas_reject_an_empty_polygon():
+    with pytest.raises(ValueError):
+        overlap_areas([np.zeros((0, 2))], [rectangle(0.0, 0.01)])

@@ -6,8 +6,10 @@ segments (~100), as numpy calls ~40 µs of a 2000-face mesh's ~70. The arithmeti
 distances, the faces' side codes) and the intersection points and normals stay numpy's: vectorised where the
 interpreted kernels would be slow, and bit for bit the floats the section always had (BLAS rounds its small
 products with fused multiply-adds that a loop would not reproduce).
-Compiled, the faces' side codes also come from a kernel (`side_codes`, one pass over the F faces instead of numpy's
-five over temporaries), and the intersection points in {o} from another (`segment_points`): integer work,
+Compiled, the faces' side codes also come from a kernel (`near_side_codes`: only the faces of the clusters whose
+bounding sphere the plane may cut, `usvs.imaging.section.face_clusters`, a few % of a CT-like organ's; `side_codes`
+is the same over every face, one pass instead of numpy's five over temporaries), and the intersection points in {o}
+from another (`segment_points`): integer work,
 comparisons and the same element-wise float operations as numpy's, so the same bits; the rotation of the points
 into {s} stays numpy's product.
 The kernels follow `usvs.sim.compiled`'s pattern: plain functions on numpy arrays (loops only),
@@ -39,7 +41,7 @@ NON_MANIFOLD = -1
 class SectionKernels(NamedTuple):
     """The section's kernels for one section (`section_kernels`), each compiled or interpreted."""
 
-    side_codes: Callable
+    near_side_codes: Callable
     link_segments: Callable
     segment_points: Callable
     walk_loops: Callable
@@ -48,13 +50,13 @@ class SectionKernels(NamedTuple):
 
 def section_kernels() -> SectionKernels:
     """The `SectionKernels` for one more section: compiled once it pays (`usvs.sim.compiled.compiled_once_it_pays`,
-    counted on `side_codes`: once numba is loaded or after a few sections in the process), else interpreted, with
-    `side_codes_vectorised` for `side_codes` (the same floats and integers either way: no fast-math)."""
+    counted on `near_side_codes`: once numba is loaded or after a few sections in the process), else interpreted, with
+    `near_side_codes_vectorised` for `near_side_codes` (the same floats and integers either way: no fast-math)."""
     if _compiled:
         return _compiled[0]
-    if compiled.compiled_once_it_pays(side_codes) is None:
-        return SectionKernels(side_codes_vectorised, link_segments, segment_points, walk_loops, gather_loop)
-    kernels = (side_codes, link_segments, segment_points, walk_loops, gather_loop)
+    if compiled.compiled_once_it_pays(near_side_codes) is None:
+        return SectionKernels(near_side_codes_vectorised, link_segments, segment_points, walk_loops, gather_loop)
+    kernels = (near_side_codes, link_segments, segment_points, walk_loops, gather_loop)
     _compiled.append(SectionKernels(*(compiled.jitted(k) for k in kernels)))
     return _compiled[0]
 
@@ -90,6 +92,46 @@ def side_codes_vectorised(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.
     n = faces.size
     cut[:n], code[:n] = faces, codes[faces]
     return n
+
+
+def near_side_codes(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, plane: np.ndarray,
+                    cluster_faces: np.ndarray, cluster_corners: np.ndarray, cluster_start: np.ndarray,
+                    centres: np.ndarray, radii: np.ndarray, cut: np.ndarray, code: np.ndarray) -> int:
+    """`side_codes` (same contract, same answers: the cut faces in index order and their codes) looking only at
+    the faces of the clusters the plane may cut; returns their number n.
+
+    plane (6,): the plane's normal n (3,) in {o}, its offset c (d = n·v + c), a bound on |n| and a slack (m). The
+    faces are grouped in K clusters (`usvs.imaging.section.face_clusters`): cluster k holds the faces
+    cluster_faces[cluster_start[k]:cluster_start[k + 1]] (their vertex indices: the same rows of cluster_corners
+    (F, 3)), whose vertices lie within radii[k] (m) of centres[k] (K, 3) in {o}. When |n·centre + c| exceeds |n|
+    times that radius plus the slack, which bounds every rounding of d and of this test (~1e-16 m) by far, every
+    vertex of the cluster has the centre's side strictly (d > 0 everywhere, or d < 0): no face of it is cut.
+    f0, f1, f2 are `side_codes`' (unused: the clusters' copy is read in their order).
+    """
+    nx, ny, nz, c, scale, slack = plane[0], plane[1], plane[2], plane[3], plane[4], plane[5]
+    n = 0
+    for k in range(centres.shape[0]):
+        s = centres[k, 0] * nx + centres[k, 1] * ny + centres[k, 2] * nz + c
+        if abs(s) > radii[k] * scale + slack:  # (NaN compares false: the cluster is looked at)
+            continue
+        for i in range(cluster_start[k], cluster_start[k + 1]):
+            side = ((d[cluster_corners[i, 0]] > 0.0) + 2 * (d[cluster_corners[i, 1]] > 0.0)
+                    + 4 * (d[cluster_corners[i, 2]] > 0.0))
+            if 0 < side < 7:
+                cut[n] = 8 * cluster_faces[i] + side  # (sorted below by face, the code riding along)
+                n += 1
+    cut[:n].sort()
+    for i in range(n):
+        code[i] = cut[i] & 7
+        cut[i] >>= 3
+    return n
+
+
+def near_side_codes_vectorised(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, plane: np.ndarray,
+                               cluster_faces: np.ndarray, cluster_corners: np.ndarray, cluster_start: np.ndarray,
+                               centres: np.ndarray, radii: np.ndarray, cut: np.ndarray, code: np.ndarray) -> int:
+    """`near_side_codes` interpreted: `side_codes_vectorised` over every face (the clusters unused)."""
+    return side_codes_vectorised(d, f0, f1, f2, cut, code)
 
 
 def link_segments(cut: np.ndarray, code: np.ndarray, face_edges: np.ndarray, start_slot: np.ndarray,

@@ -16,9 +16,12 @@ interpreted for a process's first few sections):
    their endpoints exactly, and a successor array (the end edge of one segment is the start edge of
    the next) is walked into loops.
 
-Everything that depends only on the mesh (unique edges, the edges of each face, face normals) is
-precomputed once in a `MeshSlicer`; `section` keeps one slicer per mesh object, rebuilt when the
-mesh data change.
+Everything that depends only on the mesh (unique edges, the edges of each face, face normals, the faces grouped
+in small clusters of bounded radius, `face_clusters`) is precomputed once in a `MeshSlicer`; `section` keeps one
+slicer per mesh object, rebuilt when the mesh data change. Step 2 looks only at the faces of the clusters whose
+bounding sphere the plane may cut (a few % of a CT-like organ's 20 000 faces): every other cluster lies strictly
+on one side, with a slack far above the rounding of the distances, so the cut faces, and everything after, are
+those of the test of every face.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import math
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import trimesh
@@ -60,6 +64,59 @@ class Section:
     area: float
     n_loops: int
     bounds: tuple[float, float, float, float] | None = None
+
+
+class FaceClusters(NamedTuple):
+    """A mesh's faces grouped in K clusters of bounded radius (`face_clusters`).
+
+    faces: (F,) face indices, cluster after cluster; corners: (F, 3) their vertex indices (the mesh's faces in that
+    order); start: (K + 1,) cluster k is faces[start[k]:start[k + 1]]; centres: (K, 3) m in {o}; radii: (K,) m,
+    every vertex of a cluster's faces within its radius of its centre.
+    """
+
+    faces: np.ndarray
+    corners: np.ndarray
+    start: np.ndarray
+    centres: np.ndarray
+    radii: np.ndarray
+
+
+#: Faces per cell of `face_clusters`' grid, about (the per-frame cost: K cluster tests + the candidate clusters' faces).
+FACES_PER_CLUSTER = 16
+
+
+def face_clusters(vertices: np.ndarray, faces: np.ndarray, per_cluster: int = FACES_PER_CLUSTER) -> FaceClusters:
+    """The faces (F, 3) of a mesh (vertices (V, 3), m) grouped by the cell of a cubic grid holding their centroid,
+    the cell's side chosen so that a cell cut by the surface holds about `per_cluster` faces (its side² ≈
+    per_cluster × the mean face area); each cluster's centre is the middle of its vertices' bounding box, its radius
+    their largest distance to it. (Column by column: numpy's reductions over a short middle axis are slow.)"""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))  # (F, 3) each
+    side = math.sqrt(per_cluster * 0.5 * float(_norms(np.cross(b - a, c - a)).mean()))
+    side = side if side > 0.0 else 1.0  # (degenerate faces only: one cell)
+    centroids = ((a + b + c) / 3.0).T.copy()  # (3, F)
+    cells = np.floor((centroids - centroids.min(axis=1)[:, None]) / side).astype(np.int64)
+    dims = cells.max(axis=1) + 1
+    key = (cells[0] * dims[1] + cells[1]) * dims[2] + cells[2]
+    order = np.argsort(key, kind="stable").astype(np.intp)
+    key = key[order]
+    start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    a, b, c = a[order], b[order], c[order]
+    low = np.minimum.reduceat(np.minimum(np.minimum(a, b), c), start, axis=0)
+    high = np.maximum.reduceat(np.maximum(np.maximum(a, b), c), start, axis=0)
+    centres = 0.5 * (low + high)
+    centre_of_face = np.repeat(centres, np.diff(np.r_[start, len(faces)]), axis=0)
+    reach = np.maximum(np.maximum(_norms(a - centre_of_face), _norms(b - centre_of_face)), _norms(c - centre_of_face))
+    return FaceClusters(order, np.ascontiguousarray(faces[order], dtype=np.intp),
+                        np.r_[start, len(faces)].astype(np.intp), centres, np.maximum.reduceat(reach, start))
+
+
+def _norms(v: np.ndarray) -> np.ndarray:
+    """(N,) Euclidean norms of the rows of v (N, 3)."""
+    return np.sqrt(v[:, 0] ** 2 + v[:, 1] ** 2 + v[:, 2] ** 2)
+
+
+#: Relative slack of the clusters' plane test (`MeshSlicer.loops`): the rounding of the distances is ~1e-16.
+CLUSTER_SLACK = 1e-9
 
 
 class MeshSlicer:
@@ -96,6 +153,8 @@ class MeshSlicer:
         self._cut, self._code = np.empty(n_faces, dtype=np.intp), np.empty(n_faces, dtype=np.uint8)
         self._points = np.empty((n_faces, 3))
         self._summary = np.empty(4)
+        self.clusters = face_clusters(self.vertices, self.faces)
+        self._scale_m = 3.0 * float(np.abs(self.vertices).max())  # ≥ |v|, |centre|, radius of every cluster
 
     def loops(self, sMo: np.ndarray) -> list[Section]:
         """All loops of the section by the plane z = 0 of {s}, largest signed area first.
@@ -112,7 +171,8 @@ class MeshSlicer:
         sMo = np.asarray(sMo, dtype=float)
         d = self.vertices @ sMo[2, :3] + sMo[2, 3]
         kernels = section_kernels()
-        n_cut = kernels.side_codes(d, self._f0, self._f1, self._f2, self._cut, self._code)
+        n_cut = kernels.near_side_codes(d, self._f0, self._f1, self._f2, self._plane(sMo), *self.clusters, self._cut,
+                                        self._code)
         if n_cut == 0:
             return []
         cut, succ = self._cut[:n_cut], self._succ
@@ -133,6 +193,17 @@ class MeshSlicer:
                     for a, b in zip(starts, loop_ends[:n_loops].tolist(), strict=True)]
         sections.sort(key=lambda s: s.area, reverse=True)
         return sections
+
+    def _plane(self, sMo: np.ndarray) -> np.ndarray:
+        """(6,) the plane z = 0 of {s} for `usvs.imaging.compiled_section.near_side_codes`: its normal n (3,) in
+        {o}, its offset, |n| and the slack `CLUSTER_SLACK` × (1 + |offset| + |n| × the mesh's scale) (m); an
+        infinite slack (every cluster looked at) for a pose that is not finite."""
+        normal, offset = sMo[2, :3], float(sMo[2, 3])
+        norm = math.sqrt(float(normal @ normal))
+        slack = CLUSTER_SLACK * (1.0 + abs(offset) + norm * self._scale_m)
+        if not math.isfinite(slack):
+            slack = math.inf
+        return np.array([*normal.tolist(), offset, norm, slack])
 
     def section(self, sMo: np.ndarray) -> Section | None:
         """The loop of largest (signed) area cut by the plane z = 0 of {s}; None when it misses the mesh."""

@@ -30,6 +30,7 @@ areas of tests/test_tracking.py by shapely). Contours are (N, 2) in metres in th
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -81,9 +82,9 @@ def _fill(points: np.ndarray, shape: tuple[int, int]) -> _Fill:
     like ``cv2.fillPoly`` on a zero grid of `shape` (rows, columns), on its bounding box only: the polygon is moved
     by a whole number of pixels, which leaves its rasterisation as it is, and a margin of two pixels holds every
     pixel the 8-connected boundary can touch."""
-    lo, hi = points.min(axis=0) >> _SUBPIXEL_BITS, points.max(axis=0) >> _SUBPIXEL_BITS
-    c0, r0 = max(int(lo[0]) - 2, 0), max(int(lo[1]) - 2, 0)
-    c1, r1 = min(int(hi[0]) + 3, shape[1]), min(int(hi[1]) + 3, shape[0])
+    x, y, w, h = cv2.boundingRect(points)  # integer points: x..x + w − 1, y..y + h − 1 (one pass, exact)
+    c0, r0 = max((x >> _SUBPIXEL_BITS) - 2, 0), max((y >> _SUBPIXEL_BITS) - 2, 0)
+    c1, r1 = min(((x + w - 1) >> _SUBPIXEL_BITS) + 3, shape[1]), min(((y + h - 1) >> _SUBPIXEL_BITS) + 3, shape[0])
     mask = np.zeros((max(r1 - r0, 0), max(c1 - c0, 0)), dtype=np.uint8)
     if mask.size:
         shifted = points - np.array([c0 << _SUBPIXEL_BITS, r0 << _SUBPIXEL_BITS], np.int32)
@@ -99,7 +100,39 @@ def _common_pixels(a: _Fill, b: _Fill) -> int:
         return 0
     part_a = a.mask[r0 - a.r0:r1 - a.r0, c0 - a.c0:c1 - a.c0]
     part_b = b.mask[r0 - b.r0:r1 - b.r0, c0 - b.c0:c1 - b.c0]
-    return int(np.count_nonzero(part_a & part_b))
+    return cv2.countNonZero(cv2.bitwise_and(part_a, part_b))
+
+
+def _set_pixels(fill: _Fill) -> int:
+    """Pixels set in a fill."""
+    return cv2.countNonZero(fill.mask) if fill.mask.size else 0
+
+
+def _pixel_areas(polygons: Sequence[np.ndarray], n_first: int, resolution: int) -> list[float]:
+    """`overlap_areas` flat: [intersections of the first n_first polygons with the others, row by row, then the
+    areas of every polygon] (m², Python floats: the float32 products of `overlap_areas`, widened).
+
+    The grid's scalars are Python floats (the float64 operations numpy did on the (2,) corners, in the same order)
+    and every polygon's fixed-point vertices one numpy expression on all of them together (element-wise: the same
+    integers); the bounding box by contiguous one-axis reductions (numpy's ``min(axis=0)`` of an (N, 2) array is
+    several times slower; a NaN coordinate propagates, and fails the grid's size, as there)."""
+    both = np.concatenate([np.asarray(p, dtype=float) for p in polygons])  # (ΣN, 2)
+    columns = both.T.copy()  # (2, ΣN), each row contiguous
+    (x_lo, y_lo), (x_hi, y_hi) = columns.min(axis=1).tolist(), columns.max(axis=1).tolist()
+    width, height = x_hi - x_lo, y_hi - y_lo
+    pixel = max(max(width, height) if height == height else height, 1e-9) / resolution  # (np.max: NaN wins)
+    shape = (math.ceil(height / pixel) + 2, math.ceil(width / pixel) + 2)  # rows (y), columns (x)
+    scale = (1 << _SUBPIXEL_BITS) / pixel
+    points = np.round((both - np.array([x_lo, y_lo]) + 0.5 * pixel) * scale).astype(np.int32)
+    lengths = [len(p) for p in polygons]
+    if 0 in lengths:
+        raise ValueError("cannot rasterise an empty polygon")
+    ends = np.cumsum(lengths).tolist()
+    fills = [_fill(points[a:b], shape) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+    counts = [_common_pixels(a, b) for a in fills[:n_first] for b in fills[n_first:]]
+    counts += [_set_pixels(f) for f in fills]
+    # float32 × weak float → float32 (the counts are exact below 2²⁴), as the float32 masks' product this replaces
+    return (np.array(counts, np.float32) * pixel**2).astype(float).tolist()
 
 
 def overlap_areas(first: Sequence[np.ndarray], second: Sequence[np.ndarray],
@@ -112,20 +145,9 @@ def overlap_areas(first: Sequence[np.ndarray], second: Sequence[np.ndarray],
         polygon is filled on its own bounding box (`_fill`) and the pixels are counted; the counts are scaled by
         the pixel area in float32, as the product of float32 masks this replaces did (the same floats).
     """
-    polygons = [np.asarray(p, dtype=float) for p in (*first, *second)]
-    lo = np.min([p.min(axis=0) for p in polygons], axis=0)
-    hi = np.max([p.max(axis=0) for p in polygons], axis=0)
-    pixel = max(float(np.max(hi - lo)), 1e-9) / resolution
-    shape = tuple(int(n) + 2 for n in np.ceil((hi - lo) / pixel)[::-1])  # rows (y), columns (x)
-    scale = (1 << _SUBPIXEL_BITS) / pixel
-    fills = [_fill(np.round((p - lo + 0.5 * pixel) * scale).astype(np.int32), shape) for p in polygons]
-    n = len(first)
-    counts = np.array([[_common_pixels(a, b) for b in fills[n:]] for a in fills[:n]], np.float32)
-    counts = counts.reshape(n, len(fills) - n)
-    areas = np.array([np.count_nonzero(f.mask) for f in fills], np.float32)
-    inter = counts * pixel**2  # float32 × weak float → float32 (the counts are exact below 2²⁴)
-    areas = areas * pixel**2
-    return inter.astype(float), areas[:n].astype(float), areas[n:].astype(float)
+    n, c = len(first), len(second)
+    flat = np.array(_pixel_areas([*first, *second], n, resolution))
+    return flat[:n * c].reshape(n, c), flat[n * c:n * c + n], flat[n * c + n:]
 
 
 def polygon_iou(a: np.ndarray, b: np.ndarray, resolution: int = 512) -> float:
@@ -175,25 +197,28 @@ class LoopTracker:
         outer = [s for s in loops if s.area > 0]
         if not outer:
             return TrackResult(None, TrackEvent.LOST, 0.0, 0)
-        inter, area_prev, area_cur = overlap_areas(self._previous, [s.contour for s in outer], self.resolution)
-        t = self._index
-        iou = inter[t] / np.maximum(area_prev[t] + area_cur - inter[t], 1e-300)
-        best = int(np.argmax(iou))
+        n_prev, n_cur, t = len(self._previous), len(outer), self._index
+        flat = _pixel_areas([*self._previous, *(s.contour for s in outer)], n_prev, self.resolution)
+        inter = [flat[i * n_cur:(i + 1) * n_cur] for i in range(n_prev)]  # (P, C) m²
+        area_prev, area_cur = flat[n_prev * n_cur:n_prev * n_cur + n_prev], flat[n_prev * n_cur + n_prev:]
+        # numpy's float64 operations on the same floats, one by one (the areas are finite: no NaN to propagate)
+        iou = [inter[t][j] / max(area_prev[t] + area_cur[j] - inter[t][j], 1e-300) for j in range(n_cur)]
+        best = max(range(n_cur), key=iou.__getitem__)  # (the first of the largest, as np.argmax)
         if iou[best] <= 0.0:
             if not allow_jump:
-                return TrackResult(None, TrackEvent.LOST, 0.0, len(outer))
+                return TrackResult(None, TrackEvent.LOST, 0.0, n_cur)
             centre = self.tracked.contour.mean(axis=0)
             best = int(np.argmin([np.linalg.norm(s.contour.mean(axis=0) - centre) for s in outer]))
-        overlapping = inter >= self.min_share * np.minimum(area_prev[:, None], area_cur[None, :])
-        overlapping &= inter > 0.0
-        if overlapping[t].sum() >= 2:
+        overlapping = [[inter[i][j] >= self.min_share * min(area_prev[i], area_cur[j]) and inter[i][j] > 0.0
+                        for j in range(n_cur)] for i in range(n_prev)]
+        if sum(overlapping[t]) >= 2:
             event = TrackEvent.SPLIT
-        elif overlapping[:, best].sum() >= 2:
+        elif sum(row[best] for row in overlapping) >= 2:
             event = TrackEvent.MERGE
         else:
             event = TrackEvent.SWITCH if iou[best] < self.min_iou else TrackEvent.NONE
         self.tracked, self._previous, self._index = outer[best], [s.contour for s in outer], best
-        return TrackResult(outer[best], event, float(iou[best]), len(outer))
+        return TrackResult(outer[best], event, iou[best], n_cur)
 
     def track(self, mesh: trimesh.Trimesh, sMo: np.ndarray, allow_jump: bool = False) -> TrackResult:
         """`update` with the loops cut in mesh (closed, {o}) by the image plane at sMo (4, 4)."""
