@@ -94,6 +94,20 @@ def test_overlap_areas_by_bounding_boxes_are_the_whole_grids_bit_for_bit(rng, re
             assert got.shape == want.shape and np.array_equal(got, want)
 
 
+@pytest.mark.parametrize("resolution", [64, 512])
+def test_overlap_areas_of_one_pair_on_one_mask_are_the_whole_grids_bit_for_bit(rng, resolution):
+    """One polygon against one (the tracker's usual frame: both filled on one mask, `_pair_pixels`): the floats of
+    the whole-grid masks, for overlapping, nested, disjoint and sub-pixel polygons."""
+    sliver = np.array([[0.0, 0.0], [0.04, 0.0], [0.04, 1e-6]])
+    for trial in range(40):
+        a = random_polygon(rng, rng.normal(0.0, 0.01, 2))
+        b = [random_polygon(rng, rng.normal(0.0, 0.01, 2)), 0.3 * a + 0.001, a + 0.08, sliver][trial % 4]
+        for first, second in (([a], [b]), ([b], [a])):
+            for got, want in zip(overlap_areas(first, second, resolution),
+                                 _overlap_areas_by_product(first, second, resolution), strict=True):
+                assert got.shape == want.shape and np.array_equal(got, want)
+
+
 def test_synthetic_split_merge_switch_and_loss():
     whole = loop(rectangle(0.0, 0.04))
     tracker = LoopTracker(whole)

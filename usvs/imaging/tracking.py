@@ -77,19 +77,52 @@ class _Fill(NamedTuple):
     c0: int
 
 
-def _fill(points: np.ndarray, shape: tuple[int, int]) -> _Fill:
-    """The polygon of fixed-point vertices `points` (N, 2) int32 (x, y, _SUBPIXEL_BITS fractional bits) filled
-    like ``cv2.fillPoly`` on a zero grid of `shape` (rows, columns), on its bounding box only: the polygon is moved
-    by a whole number of pixels, which leaves its rasterisation as it is, and a margin of two pixels holds every
-    pixel the 8-connected boundary can touch."""
+def _box(points: np.ndarray, shape: tuple[int, int]) -> tuple[int, int, int, int]:
+    """(r0, r1, c0, c1): the rows [r0, r1) and columns [c0, c1) of a grid of `shape` (rows, columns) that a fill of
+    the fixed-point vertices `points` (N, 2) int32 (x, y, _SUBPIXEL_BITS fractional bits) can touch: their bounding
+    box with a margin of two pixels, which holds every pixel the 8-connected boundary can touch, clipped to the
+    grid."""
     x, y, w, h = cv2.boundingRect(points)  # integer points: x..x + w − 1, y..y + h − 1 (one pass, exact)
     c0, r0 = max((x >> _SUBPIXEL_BITS) - 2, 0), max((y >> _SUBPIXEL_BITS) - 2, 0)
     c1, r1 = min(((x + w - 1) >> _SUBPIXEL_BITS) + 3, shape[1]), min(((y + h - 1) >> _SUBPIXEL_BITS) + 3, shape[0])
-    mask = np.zeros((max(r1 - r0, 0), max(c1 - c0, 0)), dtype=np.uint8)
+    return r0, max(r1, r0), c0, max(c1, c0)
+
+
+def _fill_at(mask: np.ndarray, points: np.ndarray, r0: int, c0: int, value: int) -> None:
+    """Fill the polygon `points` (fixed point, grid coordinates) with `value` on `mask`, the grid's rows and
+    columns from (r0, c0) on, like ``cv2.fillPoly`` on the whole grid: the polygon moved by a whole number of
+    pixels, which leaves its rasterisation as it is."""
+    shifted = points - np.array([c0 << _SUBPIXEL_BITS, r0 << _SUBPIXEL_BITS], np.int32)
+    cv2.fillPoly(mask, [shifted], value, lineType=cv2.LINE_8, shift=_SUBPIXEL_BITS)
+
+
+def _fill(points: np.ndarray, shape: tuple[int, int]) -> _Fill:
+    """The polygon of fixed-point vertices `points` (N, 2) int32 filled like ``cv2.fillPoly`` on a zero grid of
+    `shape` (rows, columns), on its `_box` only."""
+    r0, r1, c0, c1 = _box(points, shape)
+    mask = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
     if mask.size:
-        shifted = points - np.array([c0 << _SUBPIXEL_BITS, r0 << _SUBPIXEL_BITS], np.int32)
-        cv2.fillPoly(mask, [shifted], 1, lineType=cv2.LINE_8, shift=_SUBPIXEL_BITS)
+        _fill_at(mask, points, r0, c0, 1)
     return _Fill(mask, r0, c0)
+
+
+def _pair_pixels(a: np.ndarray, b: np.ndarray, shape: tuple[int, int]) -> list[int] | None:
+    """[|A ∩ B|, |A|, |B|]: the pixel counts of the fills of two polygons (fixed point, `_fill`) on one mask over
+    both `_box`es, A filled with 1 and counted, then B with 2 over it: the mask then sums |A ∖ B| + 2·|B| over
+    |A ∖ B| + |B| set pixels (one mask and no pairwise product: the counts of `_fill`'s two masks). None when a
+    box is empty (then `_fill`'s masks)."""
+    boxes = _box(a, shape), _box(b, shape)
+    if any(r1 <= r0 or c1 <= c0 for r0, r1, c0, c1 in boxes):
+        return None
+    (ra0, ra1, ca0, ca1), (rb0, rb1, cb0, cb1) = boxes
+    r0, c0 = min(ra0, rb0), min(ca0, cb0)
+    mask = np.zeros((max(ra1, rb1) - r0, max(ca1, cb1) - c0), dtype=np.uint8)
+    _fill_at(mask, a, r0, c0, 1)
+    area_a = cv2.countNonZero(mask)
+    _fill_at(mask, b, r0, c0, 2)
+    set_pixels, total = cv2.countNonZero(mask), int(cv2.sumElems(mask)[0])
+    area_b = total - set_pixels
+    return [area_a - (set_pixels - area_b), area_a, area_b]
 
 
 def _common_pixels(a: _Fill, b: _Fill) -> int:
@@ -128,9 +161,12 @@ def _pixel_areas(polygons: Sequence[np.ndarray], n_first: int, resolution: int) 
     if 0 in lengths:
         raise ValueError("cannot rasterise an empty polygon")
     ends = np.cumsum(lengths).tolist()
-    fills = [_fill(points[a:b], shape) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
-    counts = [_common_pixels(a, b) for a in fills[:n_first] for b in fills[n_first:]]
-    counts += [_set_pixels(f) for f in fills]
+    parts = [points[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+    counts = _pair_pixels(*parts, shape) if n_first == 1 and len(parts) == 2 else None
+    if counts is None:
+        fills = [_fill(part, shape) for part in parts]
+        counts = [_common_pixels(a, b) for a in fills[:n_first] for b in fills[n_first:]]
+        counts += [_set_pixels(f) for f in fills]
     # float32 × weak float → float32 (the counts are exact below 2²⁴), as the float32 masks' product this replaces
     return (np.array(counts, np.float32) * pixel**2).astype(float).tolist()
 
