@@ -182,3 +182,16 @@ def test_a_sweep_of_two_feature_sets_pairs_their_trials_and_keeps_both_cells(tmp
     with pytest.raises(SystemExit) as refused:
         main(["--models", "paper_exact", "--features", "paper_chi", "--results", str(tmp_path)])
     assert refused.value.code == 2
+
+
+def test_dask_tasks_take_the_organs_in_turn_and_end_with_single_trials():
+    from usvs.analysis.sweep_dask import dask_tasks
+
+    specs = make_specs(_config(), ["ellipsoid", "kidney", "liver"], ["paper_exact", "boundary"], 7)  # 14 per organ
+    tasks = dask_tasks(specs, 4, workers=2)  # batches of 4, 4, 4, 2 per organ
+    assert sorted((s.organ, s.model, s.index) for t in tasks for s in t) == sorted(
+        (s.organ, s.model, s.index) for s in specs)
+    assert all(len({s.organ for s in t}) == 1 for t in tasks)
+    assert [t[0].organ for t in tasks[:6]] == ["ellipsoid", "kidney", "liver"] * 2
+    assert len(tasks) == 8 + 10 and all(len(t) == 1 for t in tasks[-10:])  # the last 4 batches: 4 + 2 + 2 + 2
+    assert [len(t) for t in tasks[:8]] == [4] * 8 and tasks[-10][0].organ == "liver"

@@ -57,6 +57,20 @@ def batches(specs: list[TrialSpec], size: int) -> list[list[TrialSpec]]:
     return out
 
 
+def dask_tasks(specs: list[TrialSpec], size: int, workers: int) -> list[list[TrialSpec]]:
+    """The tasks of a Dask sweep in submission order: `batches` of one organ, the organs taken in turn (batch j
+    of every organ before batch j + 1 of any), then the trials of the last 2 × workers tasks one per task, so
+    the workers run out of work within about one trial of each other (a batch of the slowest organ last would
+    leave the other workers idle for its whole length). Every spec once; the records are the same in any order."""
+    by_organ: dict[str, list[list[TrialSpec]]] = {}
+    for b in batches(specs, size):
+        by_organ.setdefault(b[0].organ, []).append(b)
+    turns = max((len(v) for v in by_organ.values()), default=0)
+    ordered = [v[j] for j in range(turns) for v in by_organ.values() if j < len(v)]
+    last = max(len(ordered) - 2 * workers, 0)
+    return ordered[:last] + [[spec] for b in ordered[last:] for spec in b]
+
+
 def _organs(specs: list[TrialSpec]) -> list[str]:
     return list(dict.fromkeys(s.organ for s in specs))
 
@@ -236,15 +250,15 @@ def _collect(futures: list, total: int, sink: Callable[[list[dict]], None]) -> l
 def run_dask(specs: list[TrialSpec], config: SweepConfig, workers: int | None, batch: int | None,
              scheduler: str | None, stream: ResultStream | None = None,
              dashboard_port: int | None = None) -> tuple[list[dict], dict]:
-    """Every trial on Dask, `batch` trials per task (default: about 4 tasks per worker, at most 8), each
-    task's records streamed as it finishes."""
+    """Every trial on Dask, `batch` trials per task (default: about 4 tasks per worker, at most 8; the last
+    ones a trial each, `dask_tasks`), each task's records streamed as it finishes."""
     t0 = time.perf_counter()
     workers = workers or cores()
     client, cluster = start_client(scheduler, workers, dashboard_port)
     try:
         n_workers = len(client.scheduler_info(n_workers=-1)["workers"]) if scheduler else workers
         size = batch or max(1, min(8, math.ceil(len(specs) / (4 * max(1, n_workers)))))
-        tasks = batches(specs, size)
+        tasks = dask_tasks(specs, size, n_workers)
         client.run(sweep.warm_up, _organs(specs), config.scenes_dir)  # imports, meshes
         info: dict = {"backend": f"dask {scheduler or 'LocalCluster'}", "workers": n_workers, "batch": size,
                       "tasks": len(tasks), "startup_s": time.perf_counter() - t0,
