@@ -117,16 +117,17 @@ def test_the_first_sections_of_a_process_run_without_numba():
 
 
 def test_side_codes_and_segment_points_compiled_are_the_vectorised_ones():
-    """`side_codes` (compiled) gives the faces and codes numpy's `side_codes_vectorised` does, and `segment_points`
+    """`near_side_codes` (compiled) gives the faces and codes numpy's `side_codes_vectorised` does, and `segment_points`
     numpy's element-wise intersection points, bit for bit, compiled and interpreted."""
     slicer = MeshSlicer(heart_mesh())
     F = len(slicer.faces)
     for sMo in [*oblique_poses(6, seed=3), make_pose(np.eye(3), [0.0, 0.0, 0.0])]:
         d = slicer.vertices @ sMo[2, :3] + sMo[2, 3]
         answers = []
-        for side_codes in (compiled_section.side_codes_vectorised, compiled.jitted(compiled_section.side_codes)):
+        near = compiled.jitted(compiled_section.near_side_codes)
+        for side_codes in (compiled_section.near_side_codes_vectorised, near):
             cut, code = np.full(F, -7, dtype=np.intp), np.zeros(F, dtype=np.uint8)
-            n = side_codes(d, slicer._f0, slicer._f1, slicer._f2, cut, code)
+            n = side_codes(d, slicer._f0, slicer._f1, slicer._f2, slicer._plane(sMo), *slicer.clusters, cut, code)
             answers.append((cut[:n].copy(), code[:n].copy()))
         np.testing.assert_array_equal(answers[0][0], answers[1][0])
         np.testing.assert_array_equal(answers[0][1], answers[1][1])

@@ -7,9 +7,9 @@ distances, the faces' side codes) and the intersection points and normals stay n
 interpreted kernels would be slow, and bit for bit the floats the section always had (BLAS rounds its small
 products with fused multiply-adds that a loop would not reproduce).
 Compiled, the faces' side codes also come from a kernel (`near_side_codes`: only the faces of the clusters whose
-bounding sphere the plane may cut, `usvs.imaging.section.face_clusters`, a few % of a CT-like organ's; `side_codes`
-is the same over every face, one pass instead of numpy's five over temporaries), and the intersection points in {o}
-from another (`segment_points`): integer work,
+bounding sphere the plane may cut, `usvs.imaging.section.face_clusters`, a few % of a CT-like organ's, instead of
+numpy's five passes over every face), and the intersection points in {o} from another (`segment_points`): integer
+work,
 comparisons and the same element-wise float operations as numpy's, so the same bits; the rotation of the points
 into {s} stays numpy's product.
 The kernels follow `usvs.sim.compiled`'s pattern: plain functions on numpy arrays (loops only),
@@ -64,28 +64,15 @@ def section_kernels() -> SectionKernels:
 _compiled: list[SectionKernels] = []
 
 
-def side_codes(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, cut: np.ndarray,
-               code: np.ndarray) -> int:
-    """The cut faces and their side codes; returns their number n.
+def side_codes_vectorised(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, cut: np.ndarray,
+                          code: np.ndarray) -> int:
+    """The cut faces and their side codes, by numpy over every face; returns their number n (the interpreted
+    sections' `near_side_codes`, for which a Python loop over the faces would be slow).
 
     d (V,) the vertices' signed distances to the plane (m), f0, f1, f2 (F,) the faces' vertex indices. Outputs
     (first n entries): cut (F,) the indices of the cut faces (codes 1..6) in index order, code (F,) uint8 their
     side codes (module docstring: bit k set when d > 0 at vertex k).
     """
-    n = 0
-    for f in range(f0.shape[0]):
-        c = (d[f0[f]] > 0.0) + 2 * (d[f1[f]] > 0.0) + 4 * (d[f2[f]] > 0.0)
-        if 0 < c < 7:
-            cut[n] = f
-            code[n] = c
-            n += 1
-    return n
-
-
-def side_codes_vectorised(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, cut: np.ndarray,
-                          code: np.ndarray) -> int:
-    """`side_codes` by numpy (same contract, same answers): the interpreted sections' version, for which a
-    Python loop over every face would be slow."""
     above = (d > 0.0).view(np.uint8)
     codes = above[f0] | (above[f1] << 1) | (above[f2] << 2)
     faces = np.flatnonzero(codes - np.uint8(1) < 6)  # codes 1..6 (uint8: 0 wraps to 255)
@@ -97,8 +84,8 @@ def side_codes_vectorised(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.
 def near_side_codes(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, plane: np.ndarray,
                     cluster_faces: np.ndarray, cluster_corners: np.ndarray, cluster_start: np.ndarray,
                     centres: np.ndarray, radii: np.ndarray, cut: np.ndarray, code: np.ndarray) -> int:
-    """`side_codes` (same contract, same answers: the cut faces in index order and their codes) looking only at
-    the faces of the clusters the plane may cut; returns their number n.
+    """`side_codes_vectorised` (same contract, same answers: the cut faces in index order and their codes) looking
+    only at the faces of the clusters the plane may cut; returns their number n.
 
     plane (6,): the plane's normal n (3,) in {o}, its offset c (d = n·v + c), a bound on |n| and a slack (m). The
     faces are grouped in K clusters (`usvs.imaging.section.face_clusters`): cluster k holds the faces
@@ -106,7 +93,7 @@ def near_side_codes(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.ndarra
     (F, 3)), whose vertices lie within radii[k] (m) of centres[k] (K, 3) in {o}. When |n·centre + c| exceeds |n|
     times that radius plus the slack, which bounds every rounding of d and of this test (~1e-16 m) by far, every
     vertex of the cluster has the centre's side strictly (d > 0 everywhere, or d < 0): no face of it is cut.
-    f0, f1, f2 are `side_codes`' (unused: the clusters' copy is read in their order).
+    f0, f1, f2 are `side_codes_vectorised`'s (unused: the clusters' copy is read in their order).
     """
     nx, ny, nz, c, scale, slack = plane[0], plane[1], plane[2], plane[3], plane[4], plane[5]
     n = 0
