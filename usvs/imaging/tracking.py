@@ -20,8 +20,9 @@ when their intersection is at least min_share of the smaller one's area (a loop 
 another counts as inside its outer boundary, so an island appearing in the tracked loop is a split).
 
 Overlap is measured by rasterising the filled outer boundaries with OpenCV (`cv2.fillPoly`, 8 bits of
-sub-pixel precision) on one grid of `resolution` pixels across the union of all loops' bounding box, so
-each loop filled on its own bounding box and the pixels of every pair counted; the relative area error is of the
+sub-pixel precision) on one grid of `resolution` pixels across the union of all loops' bounding box, each
+loop filled on its own bounding box and the pixels of every pair counted (one loop against one: both on one mask);
+the relative area error is of the
 order of perimeter × pixel / area (about 1 % at the default 512 pixels for a loop spanning the grid; exact
 areas of tests/test_tracking.py by shapely). Contours are (N, 2) in metres in the image plane of {s}, as
 `usvs.imaging.section.Section` gives them.
@@ -148,18 +149,18 @@ def _pixel_areas(polygons: Sequence[np.ndarray], n_first: int, resolution: int) 
     The grid's scalars are Python floats (the float64 operations numpy did on the (2,) corners, in the same order)
     and every polygon's fixed-point vertices one numpy expression on all of them together (element-wise: the same
     integers); the bounding box by contiguous one-axis reductions (numpy's ``min(axis=0)`` of an (N, 2) array is
-    several times slower; a NaN coordinate propagates, and fails the grid's size, as there)."""
+    several times slower)."""
+    lengths = [len(p) for p in polygons]
+    if 0 in lengths:
+        raise ValueError("cannot rasterise an empty polygon")
     both = np.concatenate([np.asarray(p, dtype=float) for p in polygons])  # (ΣN, 2)
     columns = both.T.copy()  # (2, ΣN), each row contiguous
     (x_lo, y_lo), (x_hi, y_hi) = columns.min(axis=1).tolist(), columns.max(axis=1).tolist()
     width, height = x_hi - x_lo, y_hi - y_lo
-    pixel = max(max(width, height) if height == height else height, 1e-9) / resolution  # (np.max: NaN wins)
+    pixel = max(max(width, height), 1e-9) / resolution  # (a NaN or infinite corner: the grid's size raises, as there)
     shape = (math.ceil(height / pixel) + 2, math.ceil(width / pixel) + 2)  # rows (y), columns (x)
     scale = (1 << _SUBPIXEL_BITS) / pixel
     points = np.round((both - np.array([x_lo, y_lo]) + 0.5 * pixel) * scale).astype(np.int32)
-    lengths = [len(p) for p in polygons]
-    if 0 in lengths:
-        raise ValueError("cannot rasterise an empty polygon")
     ends = np.cumsum(lengths).tolist()
     parts = [points[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True)]
     counts = _pair_pixels(*parts, shape) if n_first == 1 and len(parts) == 2 else None
