@@ -270,7 +270,7 @@ def _base(organ: str, scenes_dir: str, features: str = FIVE_FEATURES) -> tuple[P
         path = scene_path(organ, scenes_dir, features)
         scene = load_scene(path, {"imaging.mode": "geometric"})
         axes = scene.estimated_semi_axes_m
-        base_axes = np.asarray(axes if axes is not None else half_extents(build_organ_mesh(scene.organ)), float)
+        base_axes = np.asarray(axes if axes is not None else half_extents(cached_mesh(scene.organ)), float)
         _BASE[key] = (path, scene.desired.pose.matrix(), base_axes)
     return _BASE[key]
 
