@@ -110,7 +110,37 @@ def test_the_speed_limits_hold_on_the_probe_frame_the_robot_measures():
     assert np.linalg.norm(true[:3]) == pytest.approx(0.015, rel=0.05)  # the true probe: over the limit
     summary = monitor.summary()
     assert summary["max_probe_speed_m_s"] <= limit and summary["speed_limit_violations"] == 0
-    assert summary["max_true_probe_speed_m_s"] > limit  # reported
+    assert summary["max_true_probe_speed_m_s"] > limit  # reported, and warned of
+    from usvs.output.summary import warnings
+    assert any("true probe" in w for w in warnings({**summary, "scene_resolved": scene.model_dump(mode="json")}))
+
+
+def test_with_a_calibration_error_the_scene_poses_are_the_true_probes_and_the_record_the_believed_frames():
+    """The initial and desired poses place the true probe (they set the experiment up), the control site sits at
+    flange × the believed calibration, and the achieved twist on record is that of the frame the twist is
+    commanded for: it tracks the command (on the true probe, 15 cm away, it would be off by ~50 %)."""
+    from usvs.geometry import pose_error
+    from usvs.sim.experiment import probe_pose_joints
+    from usvs.sim.world import control_pose, flange_pose, probe_calibration, set_joint_positions
+
+    path = TINY / "ellipsoid_short.yaml"
+    lever = {"probe.calibration_error": {"position_m": [0.0, 0.15, 0.0], "rotation_deg": [5.0, 0.0, 0.0]},
+             "duration_s": 1.0, "convergence.tolerance": 1e-9}
+    scene = load_scene(path, lever)
+    exp = build_experiment(scene, path)
+    wMo = scene.organ.pose_at(0.0)
+    C = scene.probe.calibration_error.matrix()
+    for oMs in (scene.initial.pose.matrix(), scene.desired.pose.matrix()):
+        set_joint_positions(exp.world, probe_pose_joints(scene, exp.ik, wMo @ oMs))
+        error_m, error_rad = pose_error(probe_pose(exp.world), wMo @ oMs)
+        assert error_m < 1e-5 and error_rad < 1e-4
+        np.testing.assert_allclose(control_pose(exp.world), flange_pose(exp.world) @ probe_calibration(exp.world) @ C,
+                                   atol=1e-12)
+    frames = run_loop(build_experiment(scene, path)).frames
+    commanded = np.array([f.twist[:3] for f in frames[5:-1]])
+    achieved = np.array([f.measured_twist[:3] for f in frames[6:]])
+    relative = np.linalg.norm(achieved - commanded, axis=1) / np.linalg.norm(commanded, axis=1)
+    assert np.median(relative) < 0.15
 
 
 def _poisoned(cut):

@@ -18,11 +18,13 @@ import trimesh
 from usvs.geometry import make_pose, pose_from_rotvec
 from usvs.resources import MODELS_DIR
 from usvs.sim.world import (
+    BELIEVED_PROBE_SITE,
     DEFAULT_ARM_PATH,
     ArmConfig,
     World,
     WorldError,
     build_world,
+    control_pose,
     flange_pose,
     joint_positions,
     organ_pose,
@@ -394,3 +396,19 @@ def test_errors_are_usvs_errors(tmp_path):
     with pytest.raises(WorldError, match="cannot read the arm model") as info:
         build_world(small_organ(), np.eye(4), arm_path=broken)
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("arm", [None, MENAGERIE_ARM], ids=["probe site in the MJCF", "probe site added"])
+def test_a_calibration_error_adds_the_believed_probe_site_rigid_with_the_probe(arm, rng):
+    """The control site sits at {s}·C on the probe's body, whatever way the probe site came into the model; none
+    is added without an error, and a non-rigid C is refused naming the argument."""
+    C = pose_from_rotvec([0.004, -0.02, 0.01], [0.1, -0.05, 0.2])
+    w = build_world(small_organ(), np.eye(4), arm, calibration_error=C)
+    assert w.control_site == BELIEVED_PROBE_SITE and w.control_site_id != w.probe_site_id
+    for _ in range(3):
+        set_joint_positions(w, rng.uniform(*w.joint_limits.T))
+        np.testing.assert_allclose(control_pose(w), probe_pose(w) @ C, atol=1e-12)
+    exact = build_world(small_organ(), np.eye(4), arm, calibration_error=np.eye(4))
+    assert exact.control_site_id == exact.probe_site_id and exact.model.nsite == w.model.nsite - 1
+    with pytest.raises(WorldError, match="calibration_error must be a rigid transform"):
+        build_world(small_organ(), np.eye(4), arm, calibration_error=np.diag([1.0, 1.0, -1.0, 1.0]))

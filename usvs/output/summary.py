@@ -164,14 +164,20 @@ def stub_summary(scene_name: str, status: str, message: str, **fields) -> dict:
 
 def warnings(payload: dict) -> list[str]:
     """What went wrong or nearly so, worst first: a stop (error, protective or safety stop, target lost,
-    interruption), limit violations (every ``*_violations`` counter), a median twist-tracking error above
-    `TRACKING_WARNING`, events of the followed loop (split, merge, switch)."""
+    interruption), limit violations (every ``*_violations`` counter), the true probe faster than the linear
+    speed limit (possible under a calibration error: the robot holds it on its believed frame), a median
+    twist-tracking error above `TRACKING_WARNING`, events of the followed loop (split, merge, switch)."""
     out = []
     if payload.get("status") in STOP_STATUSES:
         out.append(str(payload.get("message")))
     for key, value in payload.items():
         if key.endswith("_violations") and isinstance(value, int) and value > 0:
             out.append(f"{value} {key.replace('_', ' ')[: -len(' violations')]} violation(s)")
+    true_speed, limit = payload.get("max_true_probe_speed_m_s"), \
+        ((payload.get("scene_resolved") or {}).get("servo") or {}).get("max_linear_speed_m_s")
+    if true_speed is not None and limit is not None and true_speed > limit:
+        out.append(f"the true probe reached {true_speed:.3g} m/s, over the {limit:.3g} m/s limit the robot holds on "
+                   "the probe frame it believes in (calibration error; ground truth)")
     for part, stats in (payload.get("twist_tracking_error") or {}).items():
         median = (stats or {}).get("median")
         if median is not None and median > TRACKING_WARNING:

@@ -123,8 +123,8 @@ class SafetyMonitor:
         """Check the state after one physics step; raise `UnsafeState` on a fault, `ProtectiveStop` on a limit.
 
         In order: MuJoCo warnings, non-finite joint state or actuator command, joint range (each lower and
-        upper limit), joint speed (record the maximum), probe linear and angular speed in {s} (record the
-        maxima). A limit exceeded is counted, then raised.
+        upper limit), joint speed (record the maximum), probe linear and angular speed, measured on the world's
+        control site in its own frame (record the maxima). A limit exceeded is counted, then raised.
 
         The probe's velocity is that of the state after the step: mj_step leaves the positions and velocities
         of the bodies at the state before it, so they are recomputed first (derived quantities only: the next

@@ -6,7 +6,8 @@ the servo: the contour from the sensor, the moments and features of that contour
 ``servo.feature_filter``, `usvs.vision.feature_filter`, when it is on), the robot's own pose
 estimate (eq 27: flange kinematics × its calibration belief) and the probe's motion between images, measured
 on that same estimate (`Experiment.estimated_probe_pose`: a calibration error shows in it). The true probe
-motion is only recorded (the achieved twist, `FrameRecord.measured_twist`). The true section reaches the
+motion is only recorded (the achieved twist, `FrameRecord.measured_twist`, of the frame the twist is
+commanded for: the probe frame the robot believes in, `usvs.sim.world.control_pose`). The true section reaches the
 servo only through an oracle interaction model (``boundary``) or the geometric sensor, and otherwise only
 the recorded L̂ error.
 """
@@ -25,7 +26,7 @@ from usvs.imaging.tracking import TrackEvent
 from usvs.sim.experiment import Experiment
 from usvs.sim.robot import measured_twist
 from usvs.sim.trace import FrameRecord
-from usvs.sim.world import joint_positions, probe_and_flange_poses
+from usvs.sim.world import control_pose, joint_positions, probe_and_flange_poses
 from usvs.vision.feature_filter import FeatureFilter
 from usvs.vision.moments import polygon_moments
 from usvs.vision.servo import FeatureDriftEstimator, ServoOutput, all_finite, saturate
@@ -125,7 +126,8 @@ class ServoStep:
         self.measured_error_norm = float("nan")
         self.true_section = None
         self.wMo_static = scene.organ.pose_at(0.0)
-        self.wMs_previous: np.ndarray | None = None
+        self.moves_true_probe = exp.world.control_site_id == exp.world.probe_site_id  # no calibration error
+        self.wMs_previous: np.ndarray | None = None  # the commanded frame's pose at the last frame (`control_pose`)
         self.wMs_estimate_previous: np.ndarray | None = None
         self.s_previous = self.L_previous = None
 
@@ -136,8 +138,9 @@ class ServoStep:
         wMs, wMe = probe_and_flange_poses(world)  # one mj_kinematics for both
         organ = exp.scene.organ
         wMo = organ.pose_at(world.data.time) if organ.motion is not None else self.wMo_static
-        v_measured = measured_twist(self.wMs_previous, wMs, self.image_dt) if k > 0 else np.zeros(6)
-        self.wMs_previous = wMs
+        wMs_moved = wMs if self.moves_true_probe else control_pose(world)  # the frame the twist is commanded for
+        v_measured = measured_twist(self.wMs_previous, wMs_moved, self.image_dt) if k > 0 else np.zeros(6)
+        self.wMs_previous = wMs_moved
         v_robot = None  # the robot's own measure of the probe's motion: only for a model or a drift term that use it
         if self.uses_probe_twist:
             wMs_estimate = exp.estimated_probe_pose(wMe)

@@ -25,7 +25,8 @@ class FrameRecord:
         error: (k,) feature error s − s* with angles wrapped; NaN when lost.
         error_norm: scaled error norm ‖(s − s*)/scale‖ with the feature set's scales; NaN when lost.
         twist: (6,) commanded probe twist (vx, vy, vz, ωx, ωy, ωz) in {s}, m/s and rad/s.
-        measured_twist: (6,) achieved probe twist over the last frame interval, same units.
+        measured_twist: (6,) achieved twist over the last frame interval, same units, of the frame the twist is
+            commanded for (the probe frame the robot believes in: {s} itself without a calibration error).
         condition: condition number of the L̂ used at this frame (NaN when lost).
         image: (H, W) uint8 B-mode image, or None in geometric mode.
         interaction_error: relative error ‖(L̂ − L)/SCALE‖_F / ‖L/SCALE‖_F of the L̂ used against the

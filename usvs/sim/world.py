@@ -430,6 +430,13 @@ def flange_pose(world: World) -> np.ndarray:
     return _site_pose(world.data, world.flange_site_id)
 
 
+def control_pose(world: World) -> np.ndarray:
+    """wMŝ (4, 4): pose of the frame the robot moves and measures (``world.control_site``: the probe frame it
+    believes in; the probe frame {s} itself without a calibration error), at the current ``data.qpos``."""
+    mujoco.mj_kinematics(world.model, world.data)
+    return _site_pose(world.data, world.control_site_id)
+
+
 def probe_and_flange_poses(world: World) -> tuple[np.ndarray, np.ndarray]:
     """(wMs, wMe), both (4, 4), at the current ``data.qpos``: `probe_pose` and `flange_pose` from one
     ``mj_kinematics``."""
