@@ -36,7 +36,7 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 import yaml  # noqa: E402  (after the environment MuJoCo reads at import)
 
 from usvs.output.files import OutputError, RunFolder, new_run_folder, write_latest  # noqa: E402
-from usvs.output.interrupts import interrupt  # noqa: E402
+from usvs.output.interrupts import interrupt, uninterrupted  # noqa: E402
 from usvs.output.provenance import Timings, provenance  # noqa: E402
 from usvs.scene import Scene, SceneError, default_scene_path, load_scene, parse_yaml_value  # noqa: E402
 
@@ -228,17 +228,20 @@ class Session:
             self.timings.lap("recording")
 
     def _close_recording(self) -> None:
-        """Close the recording (footer written) and rename it into place; discard it if it cannot be closed."""
+        """Close the recording (footer written) and rename it into place; discard it if it cannot be closed. A
+        signal arriving meanwhile is raised once the recording is in place (`uninterrupted`): raised from the
+        close's last send, it used to skip the flush and have the whole recording discarded."""
         recorder, self.recorder = self.recorder, None
         if recorder is None:
             return
-        try:
-            recorder.close()
-        except BaseException:
-            self.folder.discard(RECORDING)
-            raise
-        self.folder.commit(RECORDING)
-        self.outputs.append(RECORDING)
+        with uninterrupted():
+            try:
+                recorder.close()
+            except BaseException:
+                self.folder.discard(RECORDING)
+                raise
+            self.folder.commit(RECORDING)
+            self.outputs.append(RECORDING)
 
     def _figure(self) -> None:
         if not (self.record and self.scene.record.figure and self.result.frames):

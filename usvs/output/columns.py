@@ -177,25 +177,3 @@ class ColumnBuffer:
                 send_batches(rec, entity, np.asarray(times, np.int64), kind, rows)
             self._poses.clear()
             self._batches.clear()
-
-
-class GrowingPoints:
-    """A growing list of 3D points stored as float32 (a line strip as Rerun stores it): appending is O(1)
-    amortised and `points` is a view of the points so far, which later appends never change."""
-
-    def __init__(self) -> None:
-        self._points = np.empty((64, 3), np.float32)
-        self._n = 0
-
-    def __len__(self) -> int:
-        return self._n
-
-    def append(self, point: np.ndarray) -> None:
-        if self._n == len(self._points):  # a new, larger array: views of the old one stay valid
-            self._points = np.concatenate([self._points, np.empty_like(self._points)])
-        self._points[self._n] = point
-        self._n += 1
-
-    def points(self) -> np.ndarray:
-        """(n, 3) float32 view of the points so far."""
-        return self._points[: self._n]

@@ -39,7 +39,6 @@ from usvs.imaging.bmode_params import pixel_to_plane
 from usvs.output.columns import (
     TIMELINE,
     ColumnBuffer,
-    GrowingPoints,
     closed_contour_strips,
     mat3x3_arrow,
     nanos,
@@ -245,19 +244,26 @@ def _name(model: mujoco.MjModel, obj: mujoco.mjtObj, i: int, prefix: str) -> str
     return rr.escape_entity_path_part(name) if name else f"{prefix}_{i}"
 
 
-def _strip3(contour: np.ndarray) -> np.ndarray:
-    """(N, 2) closed contour in {s} → (N + 1, 3) line strip at z = 0, float32, closed."""
-    c = np.asarray(contour, np.float32)
-    out = np.zeros((len(c) + 1, 3), np.float32)
-    out[:-1, :2] = c
-    out[-1, :2] = c[0]
-    return out
+class GrowingPoints:
+    """A growing list of 3D points stored as float32 (a line strip as Rerun stores it): appending is O(1)
+    amortised and `points` is a view of the points so far, which later appends never change."""
 
+    def __init__(self) -> None:
+        self._points = np.empty((64, 3), np.float32)
+        self._n = 0
 
-def _strip2_mm(contour: np.ndarray) -> np.ndarray:
-    """(N, 2) closed contour in metres → (N + 1, 2) closed line strip in millimetres, float32."""
-    c = np.asarray(contour, np.float32) * np.float32(MM)
-    return np.vstack([c, c[:1]])
+    def __len__(self) -> int:
+        return self._n
+
+    def append(self, point: np.ndarray) -> None:
+        if self._n == len(self._points):  # a new, larger array: views of the old one stay valid
+            self._points = np.concatenate([self._points, np.empty_like(self._points)])
+        self._points[self._n] = point
+        self._n += 1
+
+    def points(self) -> np.ndarray:
+        """(n, 3) float32 view of the points so far."""
+        return self._points[: self._n]
 
 
 def _plane_outline(width_m: float, depth_m: float) -> np.ndarray:
@@ -613,19 +619,20 @@ class Recorder:
                                    face_rendering=rr.components.MeshFaceRendering.DoubleSided), static=True)
         outline = _plane_outline(self._width, self._depth)
         log(PROBE_PLANE_EDGE, rr.LineStrips3D([outline], colors=[PLANE_COLOR[:3]], radii=[2e-4]), static=True)
+        star_in_image, star_3d = closed_contour_strips([contour_star], MM)  # (mm, 2D), (m, 3D at z = 0)
         if wMs_star is not None:
             wMs_star = np.asarray(wMs_star, float)
             log(PROBE_STAR, rr.Transform3D(translation=wMs_star[:3, 3], mat3x3=wMs_star[:3, :3]), static=True)
             log(PROBE_STAR, rr.TransformAxes3D(axis_length=0.2 * self._width), static=True)
             log(PROBE_STAR_PLANE_EDGE, rr.LineStrips3D([outline], colors=[DESIRED_COLOR], radii=[1.5e-4]),
                 static=True)
-            log(PROBE_STAR_CONTOUR, rr.LineStrips3D([_strip3(contour_star)], colors=[DESIRED_COLOR],
-                                                    radii=[CONTOUR_RADIUS_3D_M]), static=True)
+            log(PROBE_STAR_CONTOUR, rr.LineStrips3D(star_3d, colors=[DESIRED_COLOR], radii=[CONTOUR_RADIUS_3D_M]),
+                static=True)
         # Image plane (mm): border, desired contour and centroid.
         log(IMAGE_BORDER, rr.LineStrips2D([outline[:, :2] * MM], colors=[(150, 150, 150)], radii=[0.15],
                                           draw_order=10.0), static=True)
-        log(IMAGE_CONTOUR_STAR, rr.LineStrips2D([_strip2_mm(contour_star)], colors=[DESIRED_COLOR],
-                                                radii=[DESIRED_RADIUS_MM], draw_order=20.0), static=True)
+        log(IMAGE_CONTOUR_STAR, rr.LineStrips2D(star_in_image, colors=[DESIRED_COLOR], radii=[DESIRED_RADIUS_MM],
+                                                draw_order=20.0), static=True)
         centroid_star = self._centroid(s_star)
         if centroid_star is not None:
             log(IMAGE_CENTROID_STAR, rr.Points2D([centroid_star * MM], colors=[DESIRED_COLOR], radii=[0.8],
@@ -734,15 +741,16 @@ class Recorder:
         self._image_bytes += kept.nbytes
 
     def _send(self) -> None:
-        """Send the frames kept since the last send and the buffered rows, whole (`uninterrupted`)."""
+        """Send the frames kept since the last send and the buffered rows, whole (`uninterrupted`). Each list is
+        emptied once its own send succeeded: a failed send keeps what it did not send for the next one."""
         with uninterrupted():
-            frames, self._frames = self._frames, []
-            images, self._images, self._image_bytes = self._images, [], 0
-            if frames:
-                self._send_frames(frames)
-            if images:
-                send_grey_images(self._rec, IMAGE_BMODE, np.array([t for t, _ in images], np.int64),
-                                 [image for _, image in images])
+            if self._frames:
+                self._send_frames(self._frames)
+                self._frames = []
+            if self._images:
+                send_grey_images(self._rec, IMAGE_BMODE, np.array([t for t, _ in self._images], np.int64),
+                                 [image for _, image in self._images])
+                self._images, self._image_bytes = [], 0
             self._buffer.send(self._rec)
         self._next_send = time.perf_counter() + self._flush_interval_s
 
@@ -815,20 +823,31 @@ class Recorder:
             raise RecordError(f"{self.path}: the recording cannot be written (is the disk full?): {err}") from None
 
     def close(self) -> None:
-        """Send buffered columns, flush everything to the file (`sync`) and close the sinks (idempotent); the sinks
-        are closed even when the flush fails."""
+        """Send the kept frames and buffered columns, flush everything to the file (`sync`) and close the sinks
+        (idempotent). The flush and the closing happen even when the send fails (the file then holds, whole, what
+        was sent before), and the send's error is raised after them."""
         if self._closed:
             return
         self._closed = True
         try:
             self._send()
-            self.sync()
         finally:
-            self._rec.disconnect()
+            try:
+                self.sync()
+            finally:
+                self._rec.disconnect()
 
     def __enter__(self) -> Recorder:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
-        self.close()
+        """Close; when the block raised, a failure to close is noted on the block's exception (which goes on), not
+        raised in its place."""
+        if exc is None:
+            self.close()
+            return
+        try:
+            self.close()
+        except Exception as err:
+            exc.add_note(f"and closing the recording {self.path} failed: {type(err).__name__}: {err}")
