@@ -19,6 +19,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from usvs.geometry import make_pose
+from usvs.output import record as record_module
 from usvs.output.columns import ColumnBuffer, closed_contour_strips, mat3x3_arrow
 from usvs.output.interrupts import interrupt
 from usvs.output.record import (
@@ -33,6 +34,7 @@ from usvs.output.record import (
     IMAGE_CENTROID,
     IMAGE_CONTOUR,
     IMAGE_CONTOUR_STAR,
+    IMAGE_SEND_BYTES,
     INTERACTION_ERROR,
     JOINTS,
     MM,
@@ -151,16 +153,26 @@ def make_frames(model: mujoco.MjModel):
     return frames, states
 
 
-def write_recording(model, path: Path, frames, states, **kwargs) -> None:
-    data = mujoco.MjData(model)
+def make_recorder(model, path: Path, **kwargs) -> Recorder:
+    """The synthetic run's recorder at `path` (kwargs override its arguments)."""
     contour_star = ellipse((0.0, 0.035), 0.012, 0.006, 0.3)
-    with Recorder(path, model=model, organ_mesh=trimesh.creation.icosphere(1, 0.02), image_width_m=WIDTH,
-                  image_depth_m=DEPTH, contour_star=contour_star, s_star=np.array([0, 0.035, 0.3, 0.012, 2e-4]),
-                  scene_name="test_scene", bmode_image_size=(H, W, PIXEL), wMs_star=np.eye(4), **kwargs) as rec:
-        for frame, (xpos, xquat, _) in zip(frames, states, strict=True):
-            data.xpos[:] = xpos
-            data.xquat[:] = xquat
-            rec.log_frame(frame, data)
+    arguments = dict(model=model, organ_mesh=trimesh.creation.icosphere(1, 0.02), image_width_m=WIDTH,
+                     image_depth_m=DEPTH, contour_star=contour_star, s_star=np.array([0, 0.035, 0.3, 0.012, 2e-4]),
+                     scene_name="test_scene", bmode_image_size=(H, W, PIXEL), wMs_star=np.eye(4))
+    return Recorder(path, **(arguments | kwargs))
+
+
+def log_frames(rec: Recorder, model, frames, states) -> None:
+    data = mujoco.MjData(model)
+    for frame, (xpos, xquat, _) in zip(frames, states, strict=True):
+        data.xpos[:] = xpos
+        data.xquat[:] = xquat
+        rec.log_frame(frame, data)
+
+
+def write_recording(model, path: Path, frames, states, **kwargs) -> None:
+    with make_recorder(model, path, **kwargs) as rec:
+        log_frames(rec, model, frames, states)
 
 
 def read_back(path: Path):
@@ -614,6 +626,96 @@ def test_a_signal_during_the_column_send_is_raised_after_it_and_no_row_is_sent_t
     assert stream.rows == {"world/organ": 5, "world/probe_path": 5}
     with pytest.raises(_Interrupted):  # outside a send, an interruption is raised at once
         interrupt(_Interrupted())
+
+
+class _FailingSends:
+    """Makes the recorder's next `fails` frame sends raise before sending anything (a sink refusing the write)."""
+
+    def __init__(self, mp: pytest.MonkeyPatch, fails: int) -> None:
+        self.fails, self.raised = fails, 0
+        send_frames = Recorder._send_frames
+
+        def failing(recorder, frames):
+            if self.raised < self.fails:
+                self.raised += 1
+                raise RuntimeError("the sink refused the write")
+            send_frames(recorder, frames)
+
+        mp.setattr(Recorder, "_send_frames", failing)
+
+
+def test_a_failed_send_keeps_its_frames_for_the_next_one(model, recording, tmp_path):
+    """A send that fails (the frames every 7, then one that raises) used to drop the frames it was sending: the
+    next send sends them, and the recording equals the fixture's, row for row."""
+    _, frames, states, got = recording
+    path = tmp_path / "failed_send.rrd"
+    data = mujoco.MjData(model)
+    with pytest.MonkeyPatch.context() as mp, make_recorder(model, path, flush_every=7) as rec:
+        failing = _FailingSends(mp, fails=1)
+        errors = 0
+        for frame, (xpos, xquat, _) in zip(frames, states, strict=True):
+            data.xpos[:], data.xquat[:] = xpos, xquat
+            try:
+                rec.log_frame(frame, data)
+            except RuntimeError:
+                errors += 1
+    assert errors == failing.raised == 1
+    other = read_back(path)
+    for entity, comps in got.items():
+        if entity != "__properties":
+            assert dict(other[entity]) == dict(comps), entity
+
+
+def test_a_close_that_fails_still_writes_the_file_and_does_not_hide_the_loop_error(model, recording, tmp_path):
+    """The loop raises, then closing fails in its send: the loop's error goes on with the close's as a note, and the
+    file is flushed and closed whole (its static rows and the frames sent before are there); closing again is a
+    no-op."""
+    _, frames, states, got = recording
+    path = tmp_path / "failed_close.rrd"
+    with pytest.MonkeyPatch.context() as mp, pytest.raises(ValueError, match="the loop's bug") as info:
+        with make_recorder(model, path, flush_every=7, flush_interval_s=1e9) as rec:
+            log_frames(rec, model, frames[:10], states[:10])  # 7 sent, 3 kept
+            _FailingSends(mp, fails=1)
+            raise ValueError("the loop's bug")
+    assert any("closing the recording" in note and "refused" in note for note in info.value.__notes__)
+    rec.close()
+    other = read_back(path)
+    assert other[ORGAN_MESH] == got[ORGAN_MESH] and other[PROBE_STAR_CONTOUR] == got[PROBE_STAR_CONTOUR]
+    assert [t for t, _ in other[ERROR_NORM]["Scalars:scalars"]] == [round(f.t * 1e9) for f in frames[:7]]
+
+
+def test_kept_frames_and_images_stay_within_their_bounds(model, tmp_path):
+    """300 frames of 256 × 512 B-mode images (39 MB) with no frame-count or time bound: each send holds at most
+    `IMAGE_SEND_BYTES` of images and one more image, and every image is sent; with `flush_every` = 10 no more than
+    9 frames are ever kept."""
+    template = make_frames(model)[0][0]
+    image = np.random.default_rng(4).integers(0, 255, (256, 512), dtype=np.uint8)
+    frames = [dataclasses.replace(template, index=i, t=0.04 * i, image=image) for i in range(300)]
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    sent: list[int] = []
+    with pytest.MonkeyPatch.context() as mp:
+        send_images = record_module.send_grey_images
+
+        def counting(rec, entity, times, images):
+            sent.append(sum(im.nbytes for im in images))
+            send_images(rec, entity, times, images)
+
+        mp.setattr(record_module, "send_grey_images", counting)
+        with make_recorder(model, tmp_path / "big.rrd", bmode_image_size=(256, 512, WIDTH / 512),
+                           flush_every=10**6, flush_interval_s=1e9) as rec:
+            for frame in frames:
+                rec.log_frame(frame, data)
+                assert rec._image_bytes < IMAGE_SEND_BYTES
+    assert sum(sent) == 300 * image.nbytes
+    assert len(sent) >= 300 * image.nbytes // (IMAGE_SEND_BYTES + image.nbytes)
+    assert max(sent) <= IMAGE_SEND_BYTES + image.nbytes
+    with make_recorder(model, tmp_path / "small.rrd", flush_every=10, flush_interval_s=1e9) as rec:
+        kept = []
+        for frame in frames[:35]:
+            rec.log_frame(dataclasses.replace(frame, image=None), data)
+            kept.append(len(rec._frames))
+    assert kept == [k % 10 for k in range(1, 36)]
 
 
 def recorded_tiny_run(tmp_path: Path, **recorder_kwargs):
