@@ -290,6 +290,45 @@ def test_signal_mid_run_closes_the_recording_and_claims_no_success(tmp_path, sig
         assert verify.returncode == 0, verify.stderr
 
 
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
+def test_a_signal_during_the_final_close_keeps_the_whole_recording(tmp_path, monkeypatch, signum):
+    """A signal arriving in the middle of the recorder's last send (on close, after the loop) used to be raised
+    there, skipping the flush, and the whole recording was discarded: now it is raised once the recording is
+    committed, with every frame, and the run says `interrupted`."""
+    from usvs import run as cli
+    from usvs.output import record
+
+    closing, send = [], record.ColumnBuffer.send
+    close = record.Recorder.close
+
+    def closing_close(recorder) -> None:
+        closing.append("closing")
+        close(recorder)
+
+    def signalled_send(buffer, rec) -> None:
+        if closing == ["closing"]:  # once, in the middle of the close's send (the frames sent, not the rows)
+            closing.append("signalled")
+            os.kill(os.getpid(), signum)
+        send(buffer, rec)
+
+    monkeypatch.setattr(record.Recorder, "close", closing_close)
+    monkeypatch.setattr(record.ColumnBuffer, "send", signalled_send)
+    out = tmp_path / "out"
+    code = cli.run([str(TINY), "--out", str(out), "--duration", "0.3", "--quiet"])
+    assert closing == ["closing", "signalled"] and code == 128 + signum
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and "after the loop" in summary["message"]
+    assert not (out / temp_name("recording.rrd")).exists()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a recording without its footer warns when read
+        assert list(rr.chunk.RrdReader(out / "recording.rrd").stream())
+    assert _error_rows(out / "recording.rrd") == summary["frames"] > 0  # every frame
+    if shutil.which("rerun"):
+        verify = subprocess.run(["rerun", "rrd", "verify", str(out / "recording.rrd")], capture_output=True,
+                                text=True, timeout=120)
+        assert verify.returncode == 0, verify.stderr
+
+
 def _file_size_limit(limit: int):
     def apply() -> None:
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG instead
