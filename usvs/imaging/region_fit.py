@@ -11,11 +11,11 @@ normals):
 
     E(t, A) = Σ_i cost_i(t_i) + stiffness·Σ_i (t_i − t_{i−1})² + κ·Σ_i (t_i − a_i(A))²
 
-t_i the boundary offset along the normal at contour point i, cost_i the edge fit of the profile across it
-(`usvs.imaging.segment._edge_costs`: the expected log level of two speckle regions of local mean levels c_in,
-c_out blurred by the PSF; with fully developed speckle, the mean log level is that of the mean intensity less a
-constant), a_i(A) the normal offset of the affine-mapped prior. Minimised alternately: over t by dynamic
-programming (`_smooth_path`: the optimal smooth closed path), over A by weighted least squares of the
+t_i the boundary offset along the normal at contour point i, cost_i the edge fit of the profile across it over
+its noise level (`usvs.imaging.segment._edge_sse`: the expected log level of two speckle regions of local mean
+levels c_in, c_out blurred by the PSF; with fully developed speckle, the mean log level is that of the mean
+intensity less a constant), a_i(A) the normal offset of the affine-mapped prior. Minimised alternately: over t
+by dynamic programming (`_smooth_path`: the optimal smooth closed path), over A by weighted least squares of the
 point-to-plane residuals (weights: the curvature of each point's cost at its optimum, its Fisher information:
 a stretch without contrast, where the medium is as bright as the organ, neither moves the contour nor the map;
 from an operator's outline, alike: measured better there).
@@ -46,7 +46,7 @@ from usvs.imaging.segment import (
     _blurred_step,
     _circular_smooth,
     _echo_peaks,
-    _edge_costs,
+    _edge_sse,
     _median5,
     _normals,
     _psf_sigma_px,
@@ -123,8 +123,10 @@ class _Round:
         self.c_in, c_out = self.band_means(np.zeros(len(X), np.float32))
         self.scale = _smoothing_scale(float(np.median(self.c_in - c_out))) if first else scale
         blur = _blurred_step(_psf_sigma_px(X, self.N, bmode), _STEP_PX)
-        self.cost, self.candidates = _edge_costs(np.ascontiguousarray(self.prof.T), self.d, self.c_in, c_out,
-                                                 blur, reach)
+        sse, noise, self.candidates = _edge_sse(np.ascontiguousarray(self.prof.T), self.d, self.c_in, c_out, blur,
+                                                reach)
+        self.cost = sse / noise  # (n, J), noise-normalised
+        self.step = float(self.candidates[1] - self.candidates[0])  # the grid's step as sampled, pixels
 
     def band_means(self, edge: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Local inside and outside mean levels (n,) dB about the offsets edge (n,)."""
@@ -140,7 +142,7 @@ def _fit_round(one: _Round, X: np.ndarray, prior: np.ndarray, anchored: np.ndarr
         anchor = np.sum((anchored - X) * one.N, axis=1).astype(np.float32)
         total = one.cost + np.float32(kappa) * np.square(one.candidates[None, :] - anchor[:, None])
         path = _smooth_path(total, params.stiffness)
-        offset = _echo_peaks(one.prof, one.d, subsample_offsets(total, one.candidates, path), one.c_in,
+        offset = _echo_peaks(one.prof, one.d, subsample_offsets(total, one.candidates, path, one.step), one.c_in,
                              params.echo_db)
         weights = (_circular_smooth(_information(one.cost, path), one.sigma_pts).astype(float) if weighted
                    else np.ones(len(X)))

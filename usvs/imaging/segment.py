@@ -101,7 +101,7 @@ class SegmentParams:
             refinement held to the prior's shape up to an affine map (`usvs.imaging.region_fit`), or "snake",
             `aligned_iterations` rounds of the free snake (the earlier method, kept for comparison).
         shape_prior: κ of the anchored refinement from a contour extracted from another image: the cost of a
-            deformation from the affine-mapped prior, per px², in the edge fit's units (`_edge_costs`).
+            deformation from the affine-mapped prior, per px², in the edge fit's noise-normalised units (`_edge_sse`).
         outline_prior: the same from an operator's rough outline (`usvs.imaging.region_fit.is_outline`): loose.
         outline_reach_px: how far the anchored refinement looks for the edge per round from such an outline.
         max_centroid_jump_px: largest accepted centroid motion between frames (tracking).
@@ -388,9 +388,11 @@ def _near_edge_sse(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bo
     return total.T
 
 
-def _edge_costs(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
-                reach: float) -> tuple[np.ndarray, np.ndarray]:
-    """The cost (n, J) of each candidate boundary offset along each profile, and the candidates t (J,) pixels:
+def _edge_sse(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
+              reach: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cost sse (n, J) float32 of each candidate boundary offset along each profile, each profile's noise
+    level (n, 1) (its least cost over the independent samples: sse / noise is the noise-normalised cost), and the
+    candidates t (J,) pixels:
     least squares of the profile (prof_t (m, n): the profiles transposed) dB at offsets d (m,) (a regular grid)
     against the expected log level of two speckle regions of mean levels c_in, c_out (n,) dB blurred by the PSF,
     c_out + 10·log10(1 + (10^((c_in − c_out)/10) − 1)·Φ((t − d)/σ)), σ the PSF's intensity σ along each normal,
@@ -398,8 +400,8 @@ def _edge_costs(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.n
     10·log10 of the mean intensity plus a constant, so the fit is unbiased for any contrast, and the two regions
     weigh alike (a level-crossing or change-point rule is pulled towards the region of smaller contrast to the
     level). Residuals are clipped to ±(|c_in − c_out| + 2 dB) (other structures in the profile). Candidates t on
-    the profile grid within ±reach; the costs (far from t the model is flat: cumulative sums; near it, the
-    blurred step), normalised by each profile's noise level (its least cost over the independent samples)."""
+    the profile grid within ±reach; the costs: far from t the model is flat (cumulative sums), near it the
+    blurred step."""
     m, n = prof_t.shape
     bound = (np.abs(c_in - c_out) + np.float32(2.0))[:, None]
     bound2 = bound**2  # clip(r, −b, b)² = min(r², b²), bit for bit (rounding is monotonic)
@@ -415,29 +417,30 @@ def _edge_costs(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.n
     model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))  # (n, 2·half + 1)
     sse = _near_edge_sse(inside[js - half - 1] + outside[js + half + 1], prof_t, model, bound2, js[0] - half)
     noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / _CORRELATED_SAMPLES)
-    return sse / noise, d[js]
+    return sse, noise, d[js]
 
 
 def _fit_edges(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
                reach: float, stiffness: float) -> np.ndarray:
-    """The boundary offset t (n,) pixels along each profile: the costs of `_edge_costs` through `_smooth_path`
-    (stiffness 0: each profile's own minimum), then a parabola through the chosen candidate and its neighbours
-    (`subsample_offsets`)."""
-    cost, candidates = _edge_costs(prof_t, d, c_in, c_out, blur, reach)
-    path = _smooth_path(cost, stiffness) if stiffness > 0 else np.argmin(cost, axis=1)
-    return subsample_offsets(cost, candidates, path)
+    """The boundary offset t (n,) pixels along each profile: the noise-normalised costs of `_edge_sse` through
+    `_smooth_path` (stiffness 0: each profile's own least raw cost), then a parabola through the raw cost at the
+    chosen candidate and its neighbours (`subsample_offsets`)."""
+    sse, noise, candidates = _edge_sse(prof_t, d, c_in, c_out, blur, reach)
+    path = _smooth_path(sse / noise, stiffness) if stiffness > 0 else np.argmin(sse, axis=1)
+    return subsample_offsets(sse, candidates, path, float(d[1] - d[0]))
 
 
-def subsample_offsets(cost: np.ndarray, candidates: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """The offsets (n,) of the chosen candidates path (n,) (indices into candidates (J,), a regular grid),
-    refined by a parabola through the cost (n, J) at the candidate and its neighbours (at most half a step)."""
+def subsample_offsets(cost: np.ndarray, candidates: np.ndarray, path: np.ndarray, step: float) -> np.ndarray:
+    """The offsets (n,) of the chosen candidates path (n,) (indices into candidates (J,), a regular grid `step`
+    pixels apart), refined by a parabola through the cost (n, J) at the candidate and its neighbours (at most half
+    a step; a curvature under 1e-6 in the cost's units counts as 1e-6)."""
     n, J = cost.shape
     k = np.clip(path, 1, J - 2)
     rows = np.arange(n)
     y0, y1, y2 = cost[rows, k - 1], cost[rows, k], cost[rows, k + 1]
     den = y0 - 2.0 * y1 + y2
     dk = np.clip(0.5 * (y0 - y2) / np.where(den > 1e-6, den, 1e-6), -0.5, 0.5)
-    return candidates[k] + dk * float(candidates[1] - candidates[0])
+    return candidates[k] + dk * step
 
 
 def _echo_peaks(prof: np.ndarray, d: np.ndarray, offset: np.ndarray, plateau: np.ndarray,
