@@ -32,6 +32,7 @@ def test_the_first_frame_starts_from_the_operators_outline():
     scene = load_scene(SCENE, {"imaging.outline_m": _rough_outline(truth)})
     sensor = BmodeImaging.from_scene(scene, mesh, np.random.default_rng(0), False)
     np.testing.assert_allclose(sensor.tracker.reference, scene.imaging.outline_m)
+    assert sensor.tracker.reference_is_outline  # the scene says the reference is an operator's outline
     contour = sensor.observe(sMo).contour
     assert abs(signed_area(contour) / signed_area(truth) - 1.0) < 0.05
     assert np.hypot(*(centroid(contour) - centroid(truth))) < scene.bmode_params().pixel_size_m  # 1 px
@@ -41,6 +42,7 @@ def test_the_first_frame_starts_from_the_operators_outline():
     sensor.teach(desired)  # the teaching step: the desired contour, segmented from the outline, is the reference
     sensor.reset()
     np.testing.assert_allclose(sensor.tracker.reference, desired.contour)
+    assert not sensor.tracker.reference_is_outline  # an extracted contour: the firm shape prior
     sensor.observe(sMo)
     sensor.reset()  # kept for the next first frame
     np.testing.assert_allclose(sensor.tracker.reference, desired.contour)

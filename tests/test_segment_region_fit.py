@@ -9,9 +9,9 @@ import pytest
 from scipy.ndimage import gaussian_filter
 
 from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
-from usvs.imaging.bmode import WHITE_DB, BmodeParams
-from usvs.imaging.region_fit import anchored_fit, is_outline
-from usvs.imaging.segment import SegmentParams, _resample_closed
+from usvs.imaging.bmode import WHITE_DB, BmodeParams, pixel_to_probe, probe_to_pixel
+from usvs.imaging.region_fit import anchored_fit
+from usvs.imaging.segment import ContourTracker, SegmentParams, _resample_closed, segment
 from usvs.vision.moments import centroid, signed_area
 
 PARAMS = BmodeParams()  # 180 × 210 px at 0.2 mm
@@ -84,8 +84,28 @@ def test_a_biased_prior_is_brought_onto_the_organ_in_textured_speckle(contrast_d
     assert np.sqrt(np.mean(c**2)) < 0.7 and np.sqrt(np.mean(e**2)) < 0.03, results
 
 
-def test_an_operator_outline_is_told_from_an_extracted_contour():
-    """A dozen clicks around an organ are an outline (a loose prior); the same shape every 1.5 px is not."""
-    P = _ellipse_uv((90.0, 100.0), (35.0, 25.0), 0.3, n=12)
-    assert is_outline(P)
-    assert not is_outline(_resample_closed(P, SEGMENT.spacing_px))
+def test_the_callers_word_on_an_operators_outline_reaches_the_fit():
+    """A small organ (a 16 × 11 px ellipse) outlined by 16 clicks 5 px apart, 1.8 px off-centre and 14 % too large
+    in area (an outline a point-spacing rule would have taken for an extracted contour): `segment` with
+    prior_is_outline holds it loosely (`SegmentParams.outline_prior`) and ends closer (measured 0.3 px, 8.5 %;
+    the firm prior 0.3 px, 9.3 %: the organ is small for the PSF); the tracker whose reference is flagged an
+    outline gives the same contour bit for bit, the firm prior another one."""
+    rng = np.random.default_rng(12)
+    P = _ellipse_uv((90.0, 100.0), (16.0, 11.0), 0.3)
+    image_db = _textured_image(P, 6.0, rng, medium_texture_db=1.0)
+    image = np.round(image_db / np.float32(PARAMS.dynamic_range_db / 255.0)).astype(np.uint8)
+    clicks = pixel_to_probe(_ellipse_uv((91.5, 99.0), (17.3, 11.9), 0.3, n=16), PARAMS)
+    loose = segment(image, PARAMS, SEGMENT, initial_xy=clicks, align=True, prior_is_outline=True)
+    c, e = _errors(probe_to_pixel(loose.contour, PARAMS), P)
+    assert c < 1.0 and abs(e) < 0.1, (c, e)
+    tracker = ContourTracker(PARAMS, SEGMENT, reference=clicks, reference_is_outline=True)
+    np.testing.assert_array_equal(tracker.extract(image), loose.contour)
+    firm = segment(image, PARAMS, SEGMENT, initial_xy=clicks, align=True, prior_is_outline=False)
+    assert not np.array_equal(firm.contour, loose.contour)
+
+
+def test_an_unknown_refinement_is_refused_naming_the_field():
+    """A typo no longer silently gives the free snake."""
+    with pytest.raises(ValueError, match=r"SegmentParams.refinement must be one of anchored, snake, got 'anchord'"):
+        SegmentParams(refinement="anchord")
+    assert SegmentParams(refinement="snake").refinement == "snake"

@@ -124,7 +124,7 @@ def first_contour(entry: Entry, image: np.ndarray, params: BmodeParams,
     segmentation = SegmentParams() if segmentation is None else segmentation
     if entry.outline_px:
         outline = pixel_to_probe(np.asarray(entry.outline_px, float), params)
-        result = segment(image, params, segmentation, initial_xy=outline, align=True)
+        result = segment(image, params, segmentation, initial_xy=outline, align=True, prior_is_outline=True)
     else:
         result = segment(image, params, segmentation)
     check_quality(result.quality, segmentation)

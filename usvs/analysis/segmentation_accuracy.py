@@ -93,7 +93,7 @@ def score(image: np.ndarray, truth: Section, params: BmodeParams, prior: np.ndar
           segmentation: SegmentParams = DEFAULT_SEGMENTATION) -> Cut:
     """The segmentation of one image, started from the desired image's contour `prior` (N, 2) m in {s}
     (moved onto the organ, then refined: `segment` with ``align``), against the true loop."""
-    return _scored(image, truth, params, segmentation, initial_xy=prior, align=True)
+    return _scored(image, truth, params, segmentation, initial_xy=prior, align=True, prior_is_outline=False)
 
 
 def from_true_contour(image: np.ndarray, truth: Section, params: BmodeParams,

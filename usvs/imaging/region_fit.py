@@ -27,8 +27,8 @@ boundary; rounds re-read the profiles about the moved contour until the median m
 
 A prior drawn by an operator (a rough outline of a dozen clicks, a few pixels off on some sides) holds its
 shape loosely (κ = `SegmentParams.outline_prior`, a wider search `outline_reach_px`, more rounds); a contour
-extracted from another image (the desired image's) firmly (κ = `SegmentParams.shape_prior`). They are told apart
-by their point spacing (`is_outline`).
+extracted from another image (the desired image's) firmly (κ = `SegmentParams.shape_prior`). The caller says
+which (`usvs.imaging.segment.segment`'s prior_is_outline).
 """
 
 from __future__ import annotations
@@ -68,17 +68,8 @@ _OUTLINE_ROUNDS = 8
 _ALTERNATIONS = 2
 #: The refinement has converged once its median move in a round is under this, pixels.
 _CONVERGED_PX = 0.25
-#: A prior whose points lie farther apart than this on average (pixels) is an operator's rough outline.
-_OUTLINE_SPACING_PX = 6.0
 #: Profile samples along the normals, pixels.
 _STEP_PX = 0.5
-
-
-def is_outline(prior_uv: np.ndarray) -> bool:
-    """Whether the closed polyline prior_uv (n, 2) pixels is an operator's rough outline (a few clicks, farther
-    apart than _OUTLINE_SPACING_PX on average) rather than a contour extracted from an image."""
-    Q = np.vstack([prior_uv, prior_uv[:1]])
-    return bool(np.mean(np.hypot(*np.diff(Q, axis=0).T)) > _OUTLINE_SPACING_PX)
 
 
 def affine_to(prior: np.ndarray, target: np.ndarray, normals: np.ndarray, weights: np.ndarray) -> np.ndarray:

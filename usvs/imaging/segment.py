@@ -102,7 +102,7 @@ class SegmentParams:
             `aligned_iterations` rounds of the free snake (the earlier method, kept for comparison).
         shape_prior: κ of the anchored refinement from a contour extracted from another image: the cost of a
             deformation from the affine-mapped prior, per px², in the edge fit's noise-normalised units (`_edge_sse`).
-        outline_prior: the same from an operator's rough outline (`usvs.imaging.region_fit.is_outline`): loose.
+        outline_prior: the same from an operator's rough outline (`segment`'s prior_is_outline): loose.
         outline_reach_px: how far the anchored refinement looks for the edge per round from such an outline.
         max_centroid_jump_px: largest accepted centroid motion between frames (tracking).
         max_area_change: largest accepted relative area change between frames (tracking).
@@ -130,7 +130,14 @@ class SegmentParams:
     max_centroid_jump_px: float = 20.0
     max_area_change: float = 0.3
 
+    def __post_init__(self) -> None:
+        if self.refinement not in REFINEMENTS:
+            raise ValueError(f"SegmentParams.refinement must be one of {', '.join(REFINEMENTS)}, "
+                             f"got {self.refinement!r}")
 
+
+#: The refinements after a prior contour was moved onto the organ (`SegmentParams.refinement`).
+REFINEMENTS = ("anchored", "snake")
 #: Half-resolution pixels by which Otsu's region may extend beyond the raised-level core.
 _CORE_REACH = 3
 #: A region may touch the image border along this many half-resolution pixels (blur of a nearby organ).
@@ -594,7 +601,8 @@ def _aligned(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, start: 
 
 def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
             seed_xy: np.ndarray | None = None, initial_xy: np.ndarray | None = None,
-            align: bool = False, align_start: np.ndarray | None = None) -> Segmentation:
+            align: bool = False, align_start: np.ndarray | None = None,
+            prior_is_outline: bool = False) -> Segmentation:
     """The organ contour and the segmentation's confidence in it, from a B-mode image (module docstring).
 
     Args:
@@ -606,10 +614,14 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
         initial_xy: (M, 2) a contour in {s} (metres) to start the active contour from (the previous image's:
             the snake follows the organ); None starts from the coarse region.
         align: first move initial_xy as a whole onto the organ (`usvs.imaging.align`: for a contour of another
-            image, e.g. the desired image's or an operator's rough outline of the first image), then
-            `aligned_iterations` rounds of the snake.
+            image, e.g. the desired image's or an operator's rough outline of the first image), then refine it
+            as `SegmentParams.refinement` says: "anchored", held to its shape (`usvs.imaging.region_fit`), or
+            "snake", `aligned_iterations` rounds of the free snake.
         align_start: θ (6,) of the same initial_xy's alignment in the previous image (`Segmentation.theta`):
             only a local search from it (a sequence).
+        prior_is_outline: with align, initial_xy is an operator's rough outline (a loose shape prior:
+            `SegmentParams.outline_prior`, `outline_reach_px`), not a contour extracted from another image
+            (`SegmentParams.shape_prior`). The caller knows which; ignored without align.
 
     Raises:
         SegmentationLost: no organ region, or one too small; with align, no organ along the moved prior.
@@ -626,14 +638,13 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
     theta = None
     if initial_xy is not None:
         P = probe_to_pixel(np.asarray(initial_xy, float), bmode)
-        outline = region_fit.is_outline(P)
         P = _resample_closed(P[::-1] if signed_area(P) < 0 else P, params.spacing_px)
         if align:
             alignment = _aligned(image_db, P, params, align_start)
             P, theta = _resample_closed(alignment.contour, params.spacing_px), alignment.theta
             params = replace(params, iterations=params.aligned_iterations)
     if align and initial_xy is not None and params.refinement == "anchored":
-        P, contrast_db = region_fit.anchored_fit(image_db, P, params, bmode, outline)
+        P, contrast_db = region_fit.anchored_fit(image_db, P, params, bmode, prior_is_outline)
     else:
         P, contrast_db = _refine(image_db, P, params, bmode, coarse=initial_xy is None)
     area = signed_area(P)
@@ -678,18 +689,21 @@ class ContourTracker:
     in the last image (``align_start``), then from scratch, before the starts above: in tissue a snake
     carried from image to image creeps into texture as bright as the organ (its area grew by 39 % over 100
     images from the initial to the desired pose of heart_bmode in soft tissue; 3 % from the reference).
+    reference_is_outline: the reference is an operator's rough outline (a loose shape prior, `segment`'s
+    prior_is_outline; the caller knows: the scene's ``imaging.outline_m``), not an extracted contour.
     A centroid jump larger than `max_centroid_jump_px` or a relative area change larger than
     `max_area_change` from the previous contour raises `SegmentationLost` (the previous contour is then kept;
     call `reset` to start afresh). `quality` is the last accepted contour's `ContourQuality`.
     """
 
     def __init__(self, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
-                 reference: np.ndarray | None = None) -> None:
+                 reference: np.ndarray | None = None, reference_is_outline: bool = False) -> None:
         self.bmode = bmode
         self.params = params
         self.previous: np.ndarray | None = None
         self.quality: ContourQuality | None = None
         self.reference = reference  # (M, 2) m in {s}: where a first frame's snake starts, kept by reset
+        self.reference_is_outline = reference_is_outline  # the reference is an operator's rough outline
         self._theta: np.ndarray | None = None  # the reference's alignment in the last accepted image
 
     def reset(self) -> None:
@@ -733,7 +747,9 @@ class ContourTracker:
         the alignment θ of the reference when the result came from it (else None)."""
         for start, align, theta in self._starts():
             try:
-                result = segment(image, self.bmode, self.params, initial_xy=start, align=align, align_start=theta)
+                outline = self.reference_is_outline and start is self.reference
+                result = segment(image, self.bmode, self.params, initial_xy=start, align=align, align_start=theta,
+                                 prior_is_outline=outline)
                 check_quality(result.quality, self.params)
                 return result, (result.theta if start is self.reference else None)
             except SegmentationLost:

@@ -242,6 +242,7 @@ class BmodeImaging(Imaging):
                       inclusions=inclusions)
         if scene.imaging.outline_m:  # the operator's outline: where a first frame's snake starts
             imaging.tracker.reference = np.asarray(scene.imaging.outline_m, float)
+            imaging.tracker.reference_is_outline = True
         return imaging
 
     def teach(self, desired: Observation) -> None:
@@ -251,6 +252,7 @@ class BmodeImaging(Imaging):
         operator's rough clicks. Without an outline the tracker has no reference and gets none."""
         if self.tracker.reference is not None and self.tracker.previous is not None:
             self.tracker.reference = self.tracker.previous
+            self.tracker.reference_is_outline = False  # a contour extracted from the image, not clicks
 
     def reset(self) -> None:
         """Forget the previous contour (the next image is a first frame)."""
