@@ -23,7 +23,7 @@ Where the data is clear, the contour follows it; where it is not, it keeps the p
 statistics are read close along the contour (smoothed over about the speckle texture's scale, not beyond: a
 bright patch of the medium then shows as a stretch without contrast, not as organ), again about each round's
 boundary; rounds re-read the profiles about the moved contour until the median move is under
-`_CONVERGED_PX`.
+`usvs.imaging.segment._CONVERGED_PX` (the free snake's criterion).
 
 A prior drawn by an operator (a rough outline of a dozen clicks, a few pixels off on some sides) holds its
 shape loosely (κ = `SegmentParams.outline_prior`, a wider search `outline_reach_px`, more rounds); a contour
@@ -33,7 +33,6 @@ which (`usvs.imaging.segment.segment`'s prior_is_outline).
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from usvs.imaging.bmode import BmodeParams
@@ -41,6 +40,8 @@ from usvs.imaging.segment import (
     _BAND_GAP_PX,
     _BAND_WIDTH_PX,
     _BORDER_PX,
+    _CONVERGED_PX,
+    _PROFILE_STEP_PX,
     SegmentParams,
     _band_means,
     _blurred_step,
@@ -54,6 +55,8 @@ from usvs.imaging.segment import (
     _resample_closed,
     _smooth_path,
     _smoothing_scale,
+    profile_offsets,
+    read_profiles,
     subsample_offsets,
 )
 
@@ -66,10 +69,6 @@ _LOCAL_SMOOTHING = 2.0
 _ROUNDS = 4
 _OUTLINE_ROUNDS = 8
 _ALTERNATIONS = 2
-#: The refinement has converged once its median move in a round is under this, pixels.
-_CONVERGED_PX = 0.25
-#: Profile samples along the normals, pixels.
-_STEP_PX = 0.5
 
 
 def affine_to(prior: np.ndarray, target: np.ndarray, normals: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -93,27 +92,19 @@ def _information(cost: np.ndarray, path: np.ndarray) -> np.ndarray:
     return np.maximum(cost[rows, k - 1] - 2.0 * cost[rows, k] + cost[rows, k + 1], 1e-3)
 
 
-def _profiles(image_db: np.ndarray, X: np.ndarray, N: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """The dB image read bilinearly at offsets d (m,) along the unit normals N (n, 2) of the points X (n, 2):
-    (n, m) float32."""
-    maps = X[:, None, :].astype(np.float32) + d[None, :, None] * N[:, None, :].astype(np.float32)
-    return cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-
-
 class _Round:
     """One round's profiles about the contour X (n, 2) pixels and their edge costs (module docstring)."""
 
     def __init__(self, image_db: np.ndarray, X: np.ndarray, params: SegmentParams, bmode: BmodeParams,
                  reach: float, scale: float | None) -> None:
-        gap, width = _BAND_GAP_PX, _BAND_WIDTH_PX
-        self.d = np.arange(-reach - gap - width, reach + gap + width + 0.5 * _STEP_PX, _STEP_PX, dtype=np.float32)
+        self.d = profile_offsets(reach)
         self.N = _normals(X)
         first = scale is None
         self.sigma_pts = (1.0 if first else scale) * params.tangential_px / params.spacing_px
-        self.prof = _circular_smooth(_profiles(image_db, X, self.N, self.d), self.sigma_pts)
+        self.prof = _circular_smooth(read_profiles(image_db, X, self.N, self.d), self.sigma_pts)
         self.c_in, c_out = self.band_means(np.zeros(len(X), np.float32))
         self.scale = _smoothing_scale(float(np.median(self.c_in - c_out))) if first else scale
-        blur = _blurred_step(_psf_sigma_px(X, self.N, bmode), _STEP_PX)
+        blur = _blurred_step(_psf_sigma_px(X, self.N, bmode), _PROFILE_STEP_PX)
         sse, noise, self.candidates = _edge_sse(np.ascontiguousarray(self.prof.T), self.d, self.c_in, c_out, blur,
                                                 reach)
         self.cost = sse / noise  # (n, J), noise-normalised

@@ -161,6 +161,8 @@ _COARSE_SMOOTHING_PX = 3.0
 #: side of the edge, pixels (clear of the PSF's blur of the boundary).
 _BAND_GAP_PX = 2.5
 _BAND_WIDTH_PX = 4.0
+#: Samples of a profile along the normal are this far apart, pixels.
+_PROFILE_STEP_PX = 0.5
 #: The region statistics are smoothed along the contour over this many times the tangential σ.
 _REGION_SMOOTHING = 8.0
 #: Largest factor on the smoothing widths (`_smoothing_scale`).
@@ -171,7 +173,7 @@ _CONVERGED_PX = 0.25
 _SHARP_DB = 12.0
 #: Contour points this close to the image border (pixels) follow the border, not the organ's boundary.
 _BORDER_PX = 0.5
-#: Largest step (grid steps of _FIT_STEP_PX) of the edge offset between neighbouring contour points.
+#: Largest step (grid steps of _PROFILE_STEP_PX) of the edge offset between neighbouring contour points.
 _PATH_STEP = 2
 #: Samples of a profile (0.5 px apart) per independent speckle sample, for the fit's noise level.
 _CORRELATED_SAMPLES = 4.0
@@ -485,12 +487,11 @@ def _edges(image_db: np.ndarray, P: np.ndarray, normals: np.ndarray, params: Seg
     change point of the profile about that level (`_change_points`); a strong echo overrides it
     (`_echo_peaks`). Two passes: the statistics are read again about the first pass's edges. reach: how far the
     edge is looked for on each side, pixels (default profile_px)."""
-    step = 0.5
+    step = _PROFILE_STEP_PX
     reach = params.profile_px if reach is None else reach
     gap, width = _BAND_GAP_PX, _BAND_WIDTH_PX
-    d = np.arange(-reach - gap - width, reach + gap + width + 0.5 * step, step, dtype=np.float32)
-    maps = P[:, None, :].astype(np.float32) + d[None, :, None] * normals[:, None, :].astype(np.float32)
-    prof = cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    d = profile_offsets(reach)
+    prof = read_profiles(image_db, P, normals, d)
     sigma_pts = scale * params.tangential_px / params.spacing_px
     prof = _circular_smooth(prof, sigma_pts)
     blur = _blurred_step(_psf_sigma_px(P, normals, bmode), step)
@@ -503,6 +504,20 @@ def _edges(image_db: np.ndarray, P: np.ndarray, normals: np.ndarray, params: Seg
         edge = _circular_smooth(_median5(offset), sigma_pts)
     c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
     return _Edges(offset, c_in - c_out)
+
+
+def profile_offsets(reach: float) -> np.ndarray:
+    """The offsets d (m,) float32 pixels along a normal at which a profile is read: every _PROFILE_STEP_PX over
+    the edge search ±reach and the region statistics' bands beyond it (`_BAND_GAP_PX`, `_BAND_WIDTH_PX`)."""
+    far = reach + _BAND_GAP_PX + _BAND_WIDTH_PX
+    return np.arange(-far, far + 0.5 * _PROFILE_STEP_PX, _PROFILE_STEP_PX, dtype=np.float32)
+
+
+def read_profiles(image_db: np.ndarray, X: np.ndarray, N: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """The dB image read bilinearly at offsets d (m,) along the unit normals N (n, 2) of the points X (n, 2)
+    (pixels): (n, m) float32."""
+    maps = X[:, None, :].astype(np.float32) + d[None, :, None] * N[:, None, :].astype(np.float32)
+    return cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 def _normals(P: np.ndarray) -> np.ndarray:
@@ -644,6 +659,8 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
             P, theta = _resample_closed(alignment.contour, params.spacing_px), alignment.theta
             params = replace(params, iterations=params.aligned_iterations)
     if align and initial_xy is not None and params.refinement == "anchored":
+        from usvs.imaging import region_fit  # it builds on this module's profiles and edge costs
+
         P, contrast_db = region_fit.anchored_fit(image_db, P, params, bmode, prior_is_outline)
     else:
         P, contrast_db = _refine(image_db, P, params, bmode, coarse=initial_xy is None)
@@ -759,6 +776,3 @@ class ContourTracker:
         check_quality(result.quality, self.params)
         return result, None
 
-
-# The anchored refinement builds on this module's profiles and edge costs: imported once they are defined.
-from usvs.imaging import region_fit  # noqa: E402
