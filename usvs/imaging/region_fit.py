@@ -11,11 +11,11 @@ normals):
 
     E(t, A) = Σ_i cost_i(t_i) + stiffness·Σ_i (t_i − t_{i−1})² + κ·Σ_i (t_i − a_i(A))²
 
-t_i the boundary offset along the normal at contour point i, cost_i the edge fit of the profile across it
-(`usvs.imaging.segment._edge_costs`: the expected log level of two speckle regions of local mean levels c_in,
-c_out blurred by the PSF; with fully developed speckle, the mean log level is that of the mean intensity less a
-constant), a_i(A) the normal offset of the affine-mapped prior. Minimised alternately: over t by dynamic
-programming (`_smooth_path`: the optimal smooth closed path), over A by weighted least squares of the
+t_i the boundary offset along the normal at contour point i, cost_i the edge fit of the profile across it over
+its noise level (`usvs.imaging.segment._edge_sse`: the expected log level of two speckle regions of local mean
+levels c_in, c_out blurred by the PSF; with fully developed speckle, the mean log level is that of the mean
+intensity less a constant), a_i(A) the normal offset of the affine-mapped prior. Minimised alternately: over t
+by dynamic programming (`_smooth_path`: the optimal smooth closed path), over A by weighted least squares of the
 point-to-plane residuals (weights: the curvature of each point's cost at its optimum, its Fisher information:
 a stretch without contrast, where the medium is as bright as the organ, neither moves the contour nor the map;
 from an operator's outline, alike: measured better there).
@@ -23,17 +23,16 @@ Where the data is clear, the contour follows it; where it is not, it keeps the p
 statistics are read close along the contour (smoothed over about the speckle texture's scale, not beyond: a
 bright patch of the medium then shows as a stretch without contrast, not as organ), again about each round's
 boundary; rounds re-read the profiles about the moved contour until the median move is under
-`_CONVERGED_PX`.
+`usvs.imaging.segment._CONVERGED_PX` (the free snake's criterion).
 
 A prior drawn by an operator (a rough outline of a dozen clicks, a few pixels off on some sides) holds its
 shape loosely (κ = `SegmentParams.outline_prior`, a wider search `outline_reach_px`, more rounds); a contour
-extracted from another image (the desired image's) firmly (κ = `SegmentParams.shape_prior`). They are told apart
-by their point spacing (`is_outline`).
+extracted from another image (the desired image's) firmly (κ = `SegmentParams.shape_prior`). The caller says
+which (`usvs.imaging.segment.segment`'s prior_is_outline).
 """
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from usvs.imaging.bmode import BmodeParams
@@ -41,12 +40,14 @@ from usvs.imaging.segment import (
     _BAND_GAP_PX,
     _BAND_WIDTH_PX,
     _BORDER_PX,
+    _CONVERGED_PX,
+    _PROFILE_STEP_PX,
     SegmentParams,
     _band_means,
     _blurred_step,
     _circular_smooth,
     _echo_peaks,
-    _edge_costs,
+    _edge_sse,
     _median5,
     _normals,
     _psf_sigma_px,
@@ -54,6 +55,8 @@ from usvs.imaging.segment import (
     _resample_closed,
     _smooth_path,
     _smoothing_scale,
+    profile_offsets,
+    read_profiles,
     subsample_offsets,
 )
 
@@ -66,19 +69,6 @@ _LOCAL_SMOOTHING = 2.0
 _ROUNDS = 4
 _OUTLINE_ROUNDS = 8
 _ALTERNATIONS = 2
-#: The refinement has converged once its median move in a round is under this, pixels.
-_CONVERGED_PX = 0.25
-#: A prior whose points lie farther apart than this on average (pixels) is an operator's rough outline.
-_OUTLINE_SPACING_PX = 6.0
-#: Profile samples along the normals, pixels.
-_STEP_PX = 0.5
-
-
-def is_outline(prior_uv: np.ndarray) -> bool:
-    """Whether the closed polyline prior_uv (n, 2) pixels is an operator's rough outline (a few clicks, farther
-    apart than _OUTLINE_SPACING_PX on average) rather than a contour extracted from an image."""
-    Q = np.vstack([prior_uv, prior_uv[:1]])
-    return bool(np.mean(np.hypot(*np.diff(Q, axis=0).T)) > _OUTLINE_SPACING_PX)
 
 
 def affine_to(prior: np.ndarray, target: np.ndarray, normals: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -102,29 +92,23 @@ def _information(cost: np.ndarray, path: np.ndarray) -> np.ndarray:
     return np.maximum(cost[rows, k - 1] - 2.0 * cost[rows, k] + cost[rows, k + 1], 1e-3)
 
 
-def _profiles(image_db: np.ndarray, X: np.ndarray, N: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """The dB image read bilinearly at offsets d (m,) along the unit normals N (n, 2) of the points X (n, 2):
-    (n, m) float32."""
-    maps = X[:, None, :].astype(np.float32) + d[None, :, None] * N[:, None, :].astype(np.float32)
-    return cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-
-
 class _Round:
     """One round's profiles about the contour X (n, 2) pixels and their edge costs (module docstring)."""
 
     def __init__(self, image_db: np.ndarray, X: np.ndarray, params: SegmentParams, bmode: BmodeParams,
                  reach: float, scale: float | None) -> None:
-        gap, width = _BAND_GAP_PX, _BAND_WIDTH_PX
-        self.d = np.arange(-reach - gap - width, reach + gap + width + 0.5 * _STEP_PX, _STEP_PX, dtype=np.float32)
+        self.d = profile_offsets(reach)
         self.N = _normals(X)
         first = scale is None
         self.sigma_pts = (1.0 if first else scale) * params.tangential_px / params.spacing_px
-        self.prof = _circular_smooth(_profiles(image_db, X, self.N, self.d), self.sigma_pts)
+        self.prof = _circular_smooth(read_profiles(image_db, X, self.N, self.d), self.sigma_pts)
         self.c_in, c_out = self.band_means(np.zeros(len(X), np.float32))
         self.scale = _smoothing_scale(float(np.median(self.c_in - c_out))) if first else scale
-        blur = _blurred_step(_psf_sigma_px(X, self.N, bmode), _STEP_PX)
-        self.cost, self.candidates = _edge_costs(np.ascontiguousarray(self.prof.T), self.d, self.c_in, c_out,
-                                                 blur, reach)
+        blur = _blurred_step(_psf_sigma_px(X, self.N, bmode), _PROFILE_STEP_PX)
+        sse, noise, self.candidates = _edge_sse(np.ascontiguousarray(self.prof.T), self.d, self.c_in, c_out, blur,
+                                                reach)
+        self.cost = sse / noise  # (n, J), noise-normalised
+        self.step = float(self.candidates[1] - self.candidates[0])  # the grid's step as sampled, pixels
 
     def band_means(self, edge: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Local inside and outside mean levels (n,) dB about the offsets edge (n,)."""
@@ -140,7 +124,7 @@ def _fit_round(one: _Round, X: np.ndarray, prior: np.ndarray, anchored: np.ndarr
         anchor = np.sum((anchored - X) * one.N, axis=1).astype(np.float32)
         total = one.cost + np.float32(kappa) * np.square(one.candidates[None, :] - anchor[:, None])
         path = _smooth_path(total, params.stiffness)
-        offset = _echo_peaks(one.prof, one.d, subsample_offsets(total, one.candidates, path), one.c_in,
+        offset = _echo_peaks(one.prof, one.d, subsample_offsets(total, one.candidates, path, one.step), one.c_in,
                              params.echo_db)
         weights = (_circular_smooth(_information(one.cost, path), one.sigma_pts).astype(float) if weighted
                    else np.ones(len(X)))

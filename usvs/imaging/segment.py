@@ -101,8 +101,8 @@ class SegmentParams:
             refinement held to the prior's shape up to an affine map (`usvs.imaging.region_fit`), or "snake",
             `aligned_iterations` rounds of the free snake (the earlier method, kept for comparison).
         shape_prior: κ of the anchored refinement from a contour extracted from another image: the cost of a
-            deformation from the affine-mapped prior, per px², in the edge fit's units (`_edge_costs`).
-        outline_prior: the same from an operator's rough outline (`usvs.imaging.region_fit.is_outline`): loose.
+            deformation from the affine-mapped prior, per px², in the edge fit's noise-normalised units (`_edge_sse`).
+        outline_prior: the same from an operator's rough outline (`segment`'s prior_is_outline): loose.
         outline_reach_px: how far the anchored refinement looks for the edge per round from such an outline.
         max_centroid_jump_px: largest accepted centroid motion between frames (tracking).
         max_area_change: largest accepted relative area change between frames (tracking).
@@ -130,7 +130,14 @@ class SegmentParams:
     max_centroid_jump_px: float = 20.0
     max_area_change: float = 0.3
 
+    def __post_init__(self) -> None:
+        if self.refinement not in REFINEMENTS:
+            raise ValueError(f"SegmentParams.refinement must be one of {', '.join(REFINEMENTS)}, "
+                             f"got {self.refinement!r}")
 
+
+#: The refinements after a prior contour was moved onto the organ (`SegmentParams.refinement`).
+REFINEMENTS = ("anchored", "snake")
 #: Half-resolution pixels by which Otsu's region may extend beyond the raised-level core.
 _CORE_REACH = 3
 #: A region may touch the image border along this many half-resolution pixels (blur of a nearby organ).
@@ -154,6 +161,8 @@ _COARSE_SMOOTHING_PX = 3.0
 #: side of the edge, pixels (clear of the PSF's blur of the boundary).
 _BAND_GAP_PX = 2.5
 _BAND_WIDTH_PX = 4.0
+#: Samples of a profile along the normal are this far apart, pixels.
+_PROFILE_STEP_PX = 0.5
 #: The region statistics are smoothed along the contour over this many times the tangential σ.
 _REGION_SMOOTHING = 8.0
 #: Largest factor on the smoothing widths (`_smoothing_scale`).
@@ -164,7 +173,7 @@ _CONVERGED_PX = 0.25
 _SHARP_DB = 12.0
 #: Contour points this close to the image border (pixels) follow the border, not the organ's boundary.
 _BORDER_PX = 0.5
-#: Largest step (grid steps of _FIT_STEP_PX) of the edge offset between neighbouring contour points.
+#: Largest step (grid steps of _PROFILE_STEP_PX) of the edge offset between neighbouring contour points.
 _PATH_STEP = 2
 #: Samples of a profile (0.5 px apart) per independent speckle sample, for the fit's noise level.
 _CORRELATED_SAMPLES = 4.0
@@ -388,9 +397,11 @@ def _near_edge_sse(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bo
     return total.T
 
 
-def _edge_costs(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
-                reach: float) -> tuple[np.ndarray, np.ndarray]:
-    """The cost (n, J) of each candidate boundary offset along each profile, and the candidates t (J,) pixels:
+def _edge_sse(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
+              reach: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cost sse (n, J) float32 of each candidate boundary offset along each profile, each profile's noise
+    level (n, 1) (its least cost over the independent samples: sse / noise is the noise-normalised cost), and the
+    candidates t (J,) pixels:
     least squares of the profile (prof_t (m, n): the profiles transposed) dB at offsets d (m,) (a regular grid)
     against the expected log level of two speckle regions of mean levels c_in, c_out (n,) dB blurred by the PSF,
     c_out + 10·log10(1 + (10^((c_in − c_out)/10) − 1)·Φ((t − d)/σ)), σ the PSF's intensity σ along each normal,
@@ -398,8 +409,8 @@ def _edge_costs(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.n
     10·log10 of the mean intensity plus a constant, so the fit is unbiased for any contrast, and the two regions
     weigh alike (a level-crossing or change-point rule is pulled towards the region of smaller contrast to the
     level). Residuals are clipped to ±(|c_in − c_out| + 2 dB) (other structures in the profile). Candidates t on
-    the profile grid within ±reach; the costs (far from t the model is flat: cumulative sums; near it, the
-    blurred step), normalised by each profile's noise level (its least cost over the independent samples)."""
+    the profile grid within ±reach; the costs: far from t the model is flat (cumulative sums), near it the
+    blurred step."""
     m, n = prof_t.shape
     bound = (np.abs(c_in - c_out) + np.float32(2.0))[:, None]
     bound2 = bound**2  # clip(r, −b, b)² = min(r², b²), bit for bit (rounding is monotonic)
@@ -415,29 +426,30 @@ def _edge_costs(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.n
     model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))  # (n, 2·half + 1)
     sse = _near_edge_sse(inside[js - half - 1] + outside[js + half + 1], prof_t, model, bound2, js[0] - half)
     noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / _CORRELATED_SAMPLES)
-    return sse / noise, d[js]
+    return sse, noise, d[js]
 
 
 def _fit_edges(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
                reach: float, stiffness: float) -> np.ndarray:
-    """The boundary offset t (n,) pixels along each profile: the costs of `_edge_costs` through `_smooth_path`
-    (stiffness 0: each profile's own minimum), then a parabola through the chosen candidate and its neighbours
-    (`subsample_offsets`)."""
-    cost, candidates = _edge_costs(prof_t, d, c_in, c_out, blur, reach)
-    path = _smooth_path(cost, stiffness) if stiffness > 0 else np.argmin(cost, axis=1)
-    return subsample_offsets(cost, candidates, path)
+    """The boundary offset t (n,) pixels along each profile: the noise-normalised costs of `_edge_sse` through
+    `_smooth_path` (stiffness 0: each profile's own least raw cost), then a parabola through the raw cost at the
+    chosen candidate and its neighbours (`subsample_offsets`)."""
+    sse, noise, candidates = _edge_sse(prof_t, d, c_in, c_out, blur, reach)
+    path = _smooth_path(sse / noise, stiffness) if stiffness > 0 else np.argmin(sse, axis=1)
+    return subsample_offsets(sse, candidates, path, float(d[1] - d[0]))
 
 
-def subsample_offsets(cost: np.ndarray, candidates: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """The offsets (n,) of the chosen candidates path (n,) (indices into candidates (J,), a regular grid),
-    refined by a parabola through the cost (n, J) at the candidate and its neighbours (at most half a step)."""
+def subsample_offsets(cost: np.ndarray, candidates: np.ndarray, path: np.ndarray, step: float) -> np.ndarray:
+    """The offsets (n,) of the chosen candidates path (n,) (indices into candidates (J,), a regular grid `step`
+    pixels apart), refined by a parabola through the cost (n, J) at the candidate and its neighbours (at most half
+    a step; a curvature under 1e-6 in the cost's units counts as 1e-6)."""
     n, J = cost.shape
     k = np.clip(path, 1, J - 2)
     rows = np.arange(n)
     y0, y1, y2 = cost[rows, k - 1], cost[rows, k], cost[rows, k + 1]
     den = y0 - 2.0 * y1 + y2
     dk = np.clip(0.5 * (y0 - y2) / np.where(den > 1e-6, den, 1e-6), -0.5, 0.5)
-    return candidates[k] + dk * float(candidates[1] - candidates[0])
+    return candidates[k] + dk * step
 
 
 def _echo_peaks(prof: np.ndarray, d: np.ndarray, offset: np.ndarray, plateau: np.ndarray,
@@ -475,12 +487,11 @@ def _edges(image_db: np.ndarray, P: np.ndarray, normals: np.ndarray, params: Seg
     change point of the profile about that level (`_change_points`); a strong echo overrides it
     (`_echo_peaks`). Two passes: the statistics are read again about the first pass's edges. reach: how far the
     edge is looked for on each side, pixels (default profile_px)."""
-    step = 0.5
+    step = _PROFILE_STEP_PX
     reach = params.profile_px if reach is None else reach
     gap, width = _BAND_GAP_PX, _BAND_WIDTH_PX
-    d = np.arange(-reach - gap - width, reach + gap + width + 0.5 * step, step, dtype=np.float32)
-    maps = P[:, None, :].astype(np.float32) + d[None, :, None] * normals[:, None, :].astype(np.float32)
-    prof = cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    d = profile_offsets(reach)
+    prof = read_profiles(image_db, P, normals, d)
     sigma_pts = scale * params.tangential_px / params.spacing_px
     prof = _circular_smooth(prof, sigma_pts)
     blur = _blurred_step(_psf_sigma_px(P, normals, bmode), step)
@@ -493,6 +504,20 @@ def _edges(image_db: np.ndarray, P: np.ndarray, normals: np.ndarray, params: Seg
         edge = _circular_smooth(_median5(offset), sigma_pts)
     c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
     return _Edges(offset, c_in - c_out)
+
+
+def profile_offsets(reach: float) -> np.ndarray:
+    """The offsets d (m,) float32 pixels along a normal at which a profile is read: every _PROFILE_STEP_PX over
+    the edge search ±reach and the region statistics' bands beyond it (`_BAND_GAP_PX`, `_BAND_WIDTH_PX`)."""
+    far = reach + _BAND_GAP_PX + _BAND_WIDTH_PX
+    return np.arange(-far, far + 0.5 * _PROFILE_STEP_PX, _PROFILE_STEP_PX, dtype=np.float32)
+
+
+def read_profiles(image_db: np.ndarray, X: np.ndarray, N: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """The dB image read bilinearly at offsets d (m,) along the unit normals N (n, 2) of the points X (n, 2)
+    (pixels): (n, m) float32."""
+    maps = X[:, None, :].astype(np.float32) + d[None, :, None] * N[:, None, :].astype(np.float32)
+    return cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 def _normals(P: np.ndarray) -> np.ndarray:
@@ -591,7 +616,8 @@ def _aligned(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, start: 
 
 def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
             seed_xy: np.ndarray | None = None, initial_xy: np.ndarray | None = None,
-            align: bool = False, align_start: np.ndarray | None = None) -> Segmentation:
+            align: bool = False, align_start: np.ndarray | None = None,
+            prior_is_outline: bool = False) -> Segmentation:
     """The organ contour and the segmentation's confidence in it, from a B-mode image (module docstring).
 
     Args:
@@ -603,10 +629,14 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
         initial_xy: (M, 2) a contour in {s} (metres) to start the active contour from (the previous image's:
             the snake follows the organ); None starts from the coarse region.
         align: first move initial_xy as a whole onto the organ (`usvs.imaging.align`: for a contour of another
-            image, e.g. the desired image's or an operator's rough outline of the first image), then
-            `aligned_iterations` rounds of the snake.
+            image, e.g. the desired image's or an operator's rough outline of the first image), then refine it
+            as `SegmentParams.refinement` says: "anchored", held to its shape (`usvs.imaging.region_fit`), or
+            "snake", `aligned_iterations` rounds of the free snake.
         align_start: θ (6,) of the same initial_xy's alignment in the previous image (`Segmentation.theta`):
             only a local search from it (a sequence).
+        prior_is_outline: with align, initial_xy is an operator's rough outline (a loose shape prior:
+            `SegmentParams.outline_prior`, `outline_reach_px`), not a contour extracted from another image
+            (`SegmentParams.shape_prior`). The caller knows which; ignored without align.
 
     Raises:
         SegmentationLost: no organ region, or one too small; with align, no organ along the moved prior.
@@ -623,14 +653,15 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
     theta = None
     if initial_xy is not None:
         P = probe_to_pixel(np.asarray(initial_xy, float), bmode)
-        outline = region_fit.is_outline(P)
         P = _resample_closed(P[::-1] if signed_area(P) < 0 else P, params.spacing_px)
         if align:
             alignment = _aligned(image_db, P, params, align_start)
             P, theta = _resample_closed(alignment.contour, params.spacing_px), alignment.theta
             params = replace(params, iterations=params.aligned_iterations)
     if align and initial_xy is not None and params.refinement == "anchored":
-        P, contrast_db = region_fit.anchored_fit(image_db, P, params, bmode, outline)
+        from usvs.imaging import region_fit  # it builds on this module's profiles and edge costs
+
+        P, contrast_db = region_fit.anchored_fit(image_db, P, params, bmode, prior_is_outline)
     else:
         P, contrast_db = _refine(image_db, P, params, bmode, coarse=initial_xy is None)
     area = signed_area(P)
@@ -675,18 +706,21 @@ class ContourTracker:
     in the last image (``align_start``), then from scratch, before the starts above: in tissue a snake
     carried from image to image creeps into texture as bright as the organ (its area grew by 39 % over 100
     images from the initial to the desired pose of heart_bmode in soft tissue; 3 % from the reference).
+    reference_is_outline: the reference is an operator's rough outline (a loose shape prior, `segment`'s
+    prior_is_outline; the caller knows: the scene's ``imaging.outline_m``), not an extracted contour.
     A centroid jump larger than `max_centroid_jump_px` or a relative area change larger than
     `max_area_change` from the previous contour raises `SegmentationLost` (the previous contour is then kept;
     call `reset` to start afresh). `quality` is the last accepted contour's `ContourQuality`.
     """
 
     def __init__(self, bmode: BmodeParams, params: SegmentParams = SegmentParams(),
-                 reference: np.ndarray | None = None) -> None:
+                 reference: np.ndarray | None = None, reference_is_outline: bool = False) -> None:
         self.bmode = bmode
         self.params = params
         self.previous: np.ndarray | None = None
         self.quality: ContourQuality | None = None
         self.reference = reference  # (M, 2) m in {s}: where a first frame's snake starts, kept by reset
+        self.reference_is_outline = reference_is_outline  # the reference is an operator's rough outline
         self._theta: np.ndarray | None = None  # the reference's alignment in the last accepted image
 
     def reset(self) -> None:
@@ -730,7 +764,9 @@ class ContourTracker:
         the alignment θ of the reference when the result came from it (else None)."""
         for start, align, theta in self._starts():
             try:
-                result = segment(image, self.bmode, self.params, initial_xy=start, align=align, align_start=theta)
+                outline = self.reference_is_outline and start is self.reference
+                result = segment(image, self.bmode, self.params, initial_xy=start, align=align, align_start=theta,
+                                 prior_is_outline=outline)
                 check_quality(result.quality, self.params)
                 return result, (result.theta if start is self.reference else None)
             except SegmentationLost:
@@ -740,6 +776,3 @@ class ContourTracker:
         check_quality(result.quality, self.params)
         return result, None
 
-
-# The anchored refinement builds on this module's profiles and edge costs: imported once they are defined.
-from usvs.imaging import region_fit  # noqa: E402
