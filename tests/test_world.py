@@ -412,3 +412,23 @@ def test_a_calibration_error_adds_the_believed_probe_site_rigid_with_the_probe(a
     assert exact.control_site_id == exact.probe_site_id and exact.model.nsite == w.model.nsite - 1
     with pytest.raises(WorldError, match="calibration_error must be a rigid transform"):
         build_world(small_organ(), np.eye(4), arm, calibration_error=np.diag([1.0, 1.0, -1.0, 1.0]))
+
+
+def test_a_world_built_again_gets_its_own_copy_of_the_same_compile(tmp_path):
+    """The per-process cache of compiled worlds: the same inputs give an equal model that is the caller's own (a
+    change to it reaches neither the cache nor the next build), and an arm file rewritten on disk is compiled
+    again."""
+    wMo = pose_from_rotvec(ORGAN_CENTRE, [0.2, -0.1, 0.3])
+    first, second = (build_world(small_organ(), wMo) for _ in range(2))
+    assert first.model is not second.model
+    for name in ("body_pos", "geom_size", "site_pos", "mesh_vert", "jnt_range", "actuator_gainprm"):
+        np.testing.assert_array_equal(getattr(first.model, name), getattr(second.model, name))
+    first.model.opt.timestep = 0.01
+    assert build_world(small_organ(), wMo).model.opt.timestep == 0.002
+    arm = tmp_path / "arm.xml"
+    text = DEFAULT_ARM_PATH.read_text()
+    arm.write_text(text)
+    assert not np.any(build_world(small_organ(), wMo, arm_path=arm).model.jnt_range[:, 1] == 3.0)
+    assert 'range="-6.283185307 6.283185307"' in text  # (a joint range of models/arm.xml)
+    arm.write_text(text.replace('range="-6.283185307 6.283185307"', 'range="-3.0 3.0"', 1))
+    assert np.any(build_world(small_organ(), wMo, arm_path=arm).model.jnt_range[:, 1] == 3.0)

@@ -14,6 +14,9 @@ of the transducer face, x lateral, y axial into the medium, z = x × y); {o} org
 
 from __future__ import annotations
 
+import copy
+import hashlib
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -198,14 +201,7 @@ def build_world(
     path = arm.model_path
     if not path.is_file():
         raise WorldError(f"arm model not found: {path}")
-    spec = _load_spec(path)
-    spec.option.timestep = physics_dt
-    _add_organ(spec, vertices, faces, np.asarray(wMo, float))
-    if arm.probe_offset is not None:
-        _attach_probe(spec, arm)
-    control_site = _attach_believed_probe(spec, arm, calibration_error)
-    model = _compile(spec, path)
-    _skip_collisions_if_none(model)
+    model, control_site = _compiled(arm, vertices, faces, np.asarray(wMo, float), physics_dt, calibration_error)
     data = mujoco.MjData(model)
     world = _make_world(model, data, arm, control_site)
     if arm.home_keyframe is None:
@@ -216,6 +212,42 @@ def build_world(
     data.ctrl[world.actuator_ids] = world.home_q
     mujoco.mj_forward(model, data)
     return world
+
+
+#: Compiled worlds kept per process (least recently used first out), by everything their compile reads
+#: (`_compiled`): a sweep or a test suite builds the same world again and again, and MuJoCo's compile of a CT-like
+#: organ's 20k-face mesh takes some 40 ms. Files the arm's MJCF includes (meshes) are not part of the key.
+MODEL_CACHE_SIZE = 8
+_MODELS: OrderedDict[bytes, tuple[mujoco.MjModel, str]] = OrderedDict()
+
+
+def _compiled(arm: ArmConfig, vertices: np.ndarray, faces: np.ndarray, wMo: np.ndarray, physics_dt: float,
+              calibration_error: np.ndarray | None) -> tuple[mujoco.MjModel, str]:
+    """(a model of its own, the control site's name): the arm's MJCF (its file's size and modification time in the
+    key) with the organ (vertices (n, 3) m, faces (k, 3), at wMo (4, 4)), the probe site and the believed probe
+    site, compiled at the timestep physics_dt s; a copy of the same compile when one was kept (`_MODELS`)."""
+    stat = arm.model_path.stat()
+    key = hashlib.blake2b(repr((arm._key(), stat.st_size, stat.st_mtime_ns, float(physics_dt), vertices.shape,
+                                faces.shape)).encode())
+    calibration = np.eye(4) if calibration_error is None else np.asarray(calibration_error, float)
+    for array in (vertices, faces, wMo, calibration):
+        key.update(np.ascontiguousarray(array).tobytes())
+    digest = key.digest()
+    if digest not in _MODELS:
+        spec = _load_spec(arm.model_path)
+        spec.option.timestep = physics_dt
+        _add_organ(spec, vertices, faces, wMo)
+        if arm.probe_offset is not None:
+            _attach_probe(spec, arm)
+        control_site = _attach_believed_probe(spec, arm, calibration_error)
+        model = _compile(spec, arm.model_path)
+        _skip_collisions_if_none(model)
+        _MODELS[digest] = model, control_site
+        while len(_MODELS) > MODEL_CACHE_SIZE:
+            _MODELS.popitem(last=False)
+    _MODELS.move_to_end(digest)
+    model, control_site = _MODELS[digest]
+    return copy.copy(model), control_site
 
 
 def _skip_collisions_if_none(model: mujoco.MjModel) -> None:
