@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -219,6 +220,7 @@ def build_world(
 #: organ's 20k-face mesh takes some 40 ms. Files the arm's MJCF includes (meshes) are not part of the key.
 MODEL_CACHE_SIZE = 8
 _MODELS: OrderedDict[bytes, tuple[mujoco.MjModel, str]] = OrderedDict()
+_MODELS_LOCK = threading.Lock()
 
 
 def _compiled(arm: ArmConfig, vertices: np.ndarray, faces: np.ndarray, wMo: np.ndarray, physics_dt: float,
@@ -233,20 +235,24 @@ def _compiled(arm: ArmConfig, vertices: np.ndarray, faces: np.ndarray, wMo: np.n
     for array in (vertices, faces, wMo, calibration):
         key.update(np.ascontiguousarray(array).tobytes())
     digest = key.digest()
-    if digest not in _MODELS:
+    with _MODELS_LOCK:  # (a threaded caller: one dict, consistent)
+        kept = _MODELS.get(digest)
+        if kept is not None:
+            _MODELS.move_to_end(digest)
+    if kept is None:
         spec = _load_spec(arm.model_path)
         spec.option.timestep = physics_dt
         _add_organ(spec, vertices, faces, wMo)
         if arm.probe_offset is not None:
             _attach_probe(spec, arm)
         control_site = _attach_believed_probe(spec, arm, calibration_error)
-        model = _compile(spec, arm.model_path)
-        _skip_collisions_if_none(model)
-        _MODELS[digest] = model, control_site
-        while len(_MODELS) > MODEL_CACHE_SIZE:
-            _MODELS.popitem(last=False)
-    _MODELS.move_to_end(digest)
-    model, control_site = _MODELS[digest]
+        kept = _compile(spec, arm.model_path), control_site
+        _skip_collisions_if_none(kept[0])
+        with _MODELS_LOCK:
+            _MODELS[digest] = kept
+            while len(_MODELS) > MODEL_CACHE_SIZE:
+                _MODELS.popitem(last=False)
+    model, control_site = kept
     return copy.copy(model), control_site
 
 
