@@ -145,8 +145,8 @@ def probe_pose_joints(scene: Scene, ik: ProbeIK, wMs: np.ndarray, q0: np.ndarray
     ``probe.calibration_error``), so it is sent to wMs·sMŝ. The scene's poses (initial, desired) are the true
     probe's: they set the experiment up (the teaching step places the probe as the operator did).
     """
-    sMs_hat = scene.probe.calibration_error.matrix()
-    return ik.solve_pose(wMs if np.array_equal(sMs_hat, np.eye(4)) else wMs @ sMs_hat, q0)
+    target = wMs if ik.world.measures_true_probe else wMs @ scene.probe.calibration_error.matrix()
+    return ik.solve_pose(target, q0)
 
 
 def _initial_joints(scene: Scene, scene_path: Path, world: World, ik: ProbeIK, wMo: np.ndarray) -> np.ndarray:

@@ -91,7 +91,7 @@ class SafetyMonitor:
         # The two calls of every check, their arguments bound once (attribute loads cost more than the calls' work).
         self._velocity_args = (self._model, data, self._site_type, self._site_id, self._velocity, 1)
         self._true_velocity, self._true_max_linear_sq = np.zeros(6), 0.0  # the true probe's, if not the measured one
-        self._true_velocity_args = None if w.control_site_id == w.probe_site_id else \
+        self._true_velocity_args = None if w.measures_true_probe else \
             (self._model, data, self._site_type, int(w.probe_site_id), self._true_velocity, 1)
         self._state_args = (self._warning_view, self._warnings, self._qpos, self._qvel, self._ctrl, self._q_idx,
                             self._v_idx, self._velocity, self._limits, self._maxima)

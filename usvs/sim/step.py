@@ -126,7 +126,6 @@ class ServoStep:
         self.measured_error_norm = float("nan")
         self.true_section = None
         self.wMo_static = scene.organ.pose_at(0.0)
-        self.moves_true_probe = exp.world.control_site_id == exp.world.probe_site_id  # no calibration error
         self.wMs_previous: np.ndarray | None = None  # the commanded frame's pose at the last frame (`control_pose`)
         self.wMs_estimate_previous: np.ndarray | None = None
         self.s_previous = self.L_previous = None
@@ -138,7 +137,7 @@ class ServoStep:
         wMs, wMe = probe_and_flange_poses(world)  # one mj_kinematics for both
         organ = exp.scene.organ
         wMo = organ.pose_at(world.data.time) if organ.motion is not None else self.wMo_static
-        wMs_moved = wMs if self.moves_true_probe else control_pose(world)  # the frame the twist is commanded for
+        wMs_moved = wMs if world.measures_true_probe else control_pose(world)  # the frame the twist is commanded for
         v_measured = measured_twist(self.wMs_previous, wMs_moved, self.image_dt) if k > 0 else np.zeros(6)
         self.wMs_previous = wMs_moved
         v_robot = None  # the robot's own measure of the probe's motion: only for a model or a drift term that use it

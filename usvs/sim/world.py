@@ -156,6 +156,12 @@ class World:
     arm: ArmConfig
 
     @property
+    def measures_true_probe(self) -> bool:
+        """Whether the control site is the probe site itself: no calibration error, the robot moves and measures
+        the true probe."""
+        return self.control_site_id == self.probe_site_id
+
+    @property
     def joint_names(self) -> tuple[str, ...]:
         """The 6 arm joint names, in the order of ``qpos_adr``."""
         return self.arm.joint_names
@@ -522,18 +528,6 @@ def organ_pose(world: World) -> np.ndarray:
         matrix_from_quat_wxyz(world.data.mocap_quat[world.organ_mocap_id]),
         world.data.mocap_pos[world.organ_mocap_id],
     )
-
-
-def range_view(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
-    """array[index] as a view (it follows later writes, and writes through) when index is a contiguous increasing
-    range, else None: fancy indexing copies, and costs more than the 6-vector arithmetic of a control tick."""
-    index = np.asarray(index)
-    if index.ndim != 1 or len(index) == 0:
-        return None
-    start = int(index[0])
-    if not np.array_equal(index, np.arange(start, start + len(index))):
-        return None
-    return array[start : start + len(index)]
 
 
 def joint_positions(world: World) -> np.ndarray:
