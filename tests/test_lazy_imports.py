@@ -58,6 +58,9 @@ NOT_BEFORE_THE_FIRST_FRAME = (
     "usvs.imaging.bmode", "usvs.imaging.segment", "usvs.imaging.speckle",  # B-mode imaging only
     "usvs.output.record", "usvs.output.report",
     "skimage", "pymust", "fast_simplification",
+    # trimesh and what it imports: the default organ is generated (usvs.imaging.organ_mesh.OrganMesh), trimesh is
+    # for mesh files; scipy.spatial's k-d tree for B-mode contours only (scipy.sparse comes with mink's qpsolvers)
+    "trimesh", "networkx", "shapely", "rtree", "scipy.spatial", "scipy.optimize",
 )
 """Modules the default scene's first frame must not wait for (a top-level import of one of them is a regression
 of the time to the first frame, benchmarks/speed.py)."""
@@ -69,5 +72,5 @@ def test_the_default_runs_first_frame_waits_for_no_heavy_module_it_does_not_use(
     out = subprocess.run([sys.executable, "-c", FIRST_FRAME_PROBE, str(tmp_path / "run")], check=True,
                          capture_output=True, text=True)
     loaded = set(json.loads(out.stdout.splitlines()[-1]))
-    assert {"trimesh", "mink", "usvs.sim.experiment"} <= loaded  # the probe stopped after the build
+    assert {"mink", "usvs.sim.experiment", "usvs.imaging.section"} <= loaded  # the probe stopped after the build
     assert sorted(m for m in NOT_BEFORE_THE_FIRST_FRAME if m in loaded) == []

@@ -61,7 +61,7 @@ def test_look_at_refuses_degenerate_directions():
 
 def test_principal_frame_of_a_rotated_ellipsoid():
     R = Rotation.from_euler("xyz", [30, -20, 50], degrees=True).as_matrix()
-    mesh = ellipsoid_mesh((0.01, 0.025, 0.04), 12)
+    mesh = ellipsoid_mesh((0.01, 0.025, 0.04), 12).copy()  # a trimesh.Trimesh (an OrganMesh cannot change)
     mesh.apply_transform(make_pose(R, (0.1, -0.2, 0.05)))
     centre, axes = principal_frame(mesh)
     np.testing.assert_allclose(centre, (0.1, -0.2, 0.05), atol=1e-9)

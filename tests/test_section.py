@@ -223,7 +223,7 @@ def test_vertices_exactly_on_the_plane():
 
 
 def test_cache_follows_mesh_changes():
-    mesh = ellipsoid_mesh(AXES, frequency=4)
+    mesh = ellipsoid_mesh(AXES, frequency=4).copy()  # a trimesh.Trimesh (an OrganMesh cannot change)
     sMo = make_pose(Rotation.from_rotvec([0.4, -0.3, 0.2]).as_matrix())
     a0 = section(mesh, sMo).area
     mesh.apply_scale(2.0)

@@ -22,12 +22,15 @@ What was done is a `MeshReport`, kept in the mesh's metadata (`mesh_report`) for
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from usvs import limits
 from usvs.errors import UsvsError
+
+if TYPE_CHECKING:  # trimesh is imported where a mesh file is repaired (half a second at import)
+    import trimesh
 
 #: The mesh's metadata key of its `MeshReport`.
 REPORT_KEY = "usvs_mesh_report"
@@ -123,6 +126,8 @@ def edge_defects(mesh: trimesh.Trimesh) -> tuple[int, int]:
 def fill_repair(mesh: trimesh.Trimesh) -> trimesh.Trimesh | None:
     """A copy with its holes filled (trimesh ``fill_holes``) and its winding made consistent, or None when it is
     still not closed (holes not bounded by simple loops, non-manifold edges)."""
+    import trimesh.repair
+
     out = mesh.copy()
     out.merge_vertices()
     trimesh.repair.fill_holes(out)
@@ -220,6 +225,8 @@ def decimate(mesh: trimesh.Trimesh, faces: int) -> tuple[trimesh.Trimesh, int]:
     if out is not None:
         return out, 0
     smoothed = mesh.copy()
+    import trimesh.smoothing
+
     trimesh.smoothing.filter_taubin(smoothed, iterations=_SMOOTHING_ITERATIONS)
     out = _quadric_pass(smoothed, faces)
     if out is not None:
@@ -249,6 +256,8 @@ def _repaired(mesh: trimesh.Trimesh, options: MeshOptions, name: str) -> trimesh
 def _oriented(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     """Consistent winding and outward normals (positive volume)."""
     if not mesh.is_winding_consistent:
+        import trimesh.repair
+
         trimesh.repair.fix_winding(mesh)
     if mesh.volume < 0:
         mesh.invert()

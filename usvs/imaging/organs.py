@@ -1,7 +1,9 @@
 """Organ meshes in the organ frame {o}: ellipsoid, egg, heart-like, or a user's mesh file.
 
-Every mesh is a closed, watertight, consistently wound `trimesh.Trimesh` in metres with outward
-face normals (positive volume), ready for `usvs.imaging.section`. Frame conventions of {o}:
+Every mesh is a closed, watertight, consistently wound triangle mesh in metres with outward face normals
+(positive volume), ready for `usvs.imaging.section`: a generated one (ellipsoid, egg) an
+`usvs.imaging.organ_mesh.OrganMesh` (numpy arrays; trimesh only on demand), one read from a file a
+`trimesh.Trimesh`. Frame conventions of {o}:
 
 - ellipsoid: centred at the origin, semi-axes (a1, a2, a3) along x, y, z (paper eq 15);
 - egg: a convex Hügelschäffer egg of revolution stretched to half-widths a1 along x and a2 along
@@ -32,15 +34,17 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from usvs import limits
 from usvs.errors import RegistryError, UsvsError
 from usvs.imaging.mesh_repair import MeshOptions, MeshRepairError, prepare_mesh
+from usvs.imaging.organ_mesh import OrganMesh
 from usvs.registry import Registry
 from usvs.resources import CT_LIKE_MESHES, HEART_PATH
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # trimesh is imported where a mesh file is read (half a second at import)
+    import trimesh
+
     from usvs.scene import Organ
 
 # Geodesic frequency of the ellipsoid and the egg: 20·f² faces. With f = 10 (2000 faces) and the volume
@@ -55,6 +59,16 @@ EGG_FREQUENCY = 10
 # the estimated egg phantom axes (0.56, 0.8, 1.65) cm.
 PAPER_ELLIPSOID_AXES = (0.01, 0.025, 0.04)
 PAPER_EGG_AXES = (0.0056, 0.008, 0.0165)
+
+_A, _B = 0.5257311121191336, 0.85065080835204
+ICOSAHEDRON_VERTICES = np.array([
+    [-_A, _B, 0.0], [_A, _B, 0.0], [-_A, -_B, 0.0], [_A, -_B, 0.0], [0.0, -_A, _B], [0.0, _A, _B],
+    [0.0, -_A, -_B], [0.0, _A, -_B], [_B, 0.0, -_A], [_B, 0.0, _A], [-_B, 0.0, -_A], [-_B, 0.0, _A]])
+ICOSAHEDRON_FACES = np.array([
+    [0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6],
+    [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
+    [8, 6, 7], [9, 8, 1]], dtype=np.int64)
+"""The unit icosahedron, outward faces: trimesh.creation.icosahedron's vertices and faces, the same floats."""
 
 
 class OrganError(UsvsError, ValueError):
@@ -72,7 +86,7 @@ class OrganError(UsvsError, ValueError):
         return (type(self), (str(self), self.field))
 
 
-def geodesic_sphere(frequency: int) -> trimesh.Trimesh:
+def geodesic_sphere(frequency: int) -> OrganMesh:
     """Unit geodesic sphere: an icosahedron with vertices at (0, 0, ±1), each face split into frequency².
 
     Returns a watertight mesh with 20·frequency² faces and 10·frequency² + 2 vertices, all on the
@@ -81,9 +95,8 @@ def geodesic_sphere(frequency: int) -> trimesh.Trimesh:
     if int(frequency) != frequency or frequency < 1:
         raise OrganError(f"geodesic frequency must be a positive integer, got {frequency!r}")
     f = int(frequency)
-    ico = trimesh.creation.icosahedron()
     # rotate about x so that the vertex (0, 1, φ)/|.| goes to +z
-    verts = np.asarray(ico.vertices, float)
+    verts = ICOSAHEDRON_VERTICES
     top = verts[np.argmax(verts[:, 2] + 1e-3 * verts[:, 1])]
     theta = np.arctan2(top[1], top[2])
     c, s = np.cos(theta), np.sin(theta)
@@ -99,7 +112,7 @@ def geodesic_sphere(frequency: int) -> trimesh.Trimesh:
             if i + j < f - 1:
                 tri.append((index[i + 1, j], index[i + 1, j + 1], index[i, j + 1]))
     tri = np.array(tri)
-    A, B, C = (verts[ico.faces[:, k]] for k in range(3))  # (20, 3)
+    A, B, C = (verts[ICOSAHEDRON_FACES[:, k]] for k in range(3))  # (20, 3)
     u = (ij[:, 0] / f)[None, :, None]
     v = (ij[:, 1] / f)[None, :, None]
     pts = A[:, None] + u * (B - A)[:, None] + v * (C - A)[:, None]  # (20, P, 3)
@@ -113,15 +126,13 @@ def geodesic_sphere(frequency: int) -> trimesh.Trimesh:
     rank[order] = np.arange(len(order))
     vertices = pts[first[order]]
     faces = rank[inverse.ravel()][faces]
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    if mesh.volume < 0:
-        mesh.invert()
-    return mesh
+    mesh = OrganMesh(vertices, faces)
+    return mesh if mesh.volume >= 0 else OrganMesh(vertices, np.fliplr(faces))
 
 
 def _balance_volume(vertices: np.ndarray, faces: np.ndarray, exact_volume: float) -> np.ndarray:
     """Vertices scaled about the origin so that the closed mesh encloses exact_volume."""
-    v = trimesh.Trimesh(vertices, faces, process=False).volume
+    v = OrganMesh(vertices, faces).volume
     return vertices * (exact_volume / v) ** (1.0 / 3.0)
 
 
@@ -134,7 +145,7 @@ def _check_axes(semi_axes: Sequence[float], what: str) -> np.ndarray:
 
 def ellipsoid_mesh(
     semi_axes: Sequence[float] = PAPER_ELLIPSOID_AXES, frequency: int = ELLIPSOID_FREQUENCY
-) -> trimesh.Trimesh:
+) -> OrganMesh:
     """Ellipsoid x²/a1² + y²/a2² + z²/a3² = 1 in {o} (paper eq 15), centred at the origin.
 
     The unit geodesic sphere, scaled by (1 + δ) so its volume is 4π/3, then by
@@ -148,7 +159,7 @@ def ellipsoid_mesh(
     axes = _check_axes(semi_axes, "ellipsoid")
     sphere = geodesic_sphere(frequency)
     unit = _balance_volume(np.asarray(sphere.vertices), np.asarray(sphere.faces), 4.0 * np.pi / 3.0)
-    return trimesh.Trimesh(unit * axes, sphere.faces, process=False)
+    return OrganMesh(unit * axes, sphere.faces)
 
 
 MAX_EGG_ASYMMETRY = 0.15
@@ -167,7 +178,7 @@ def egg_profile(zeta: np.ndarray, asymmetry: float) -> np.ndarray:
 
 def egg_mesh(
     semi_axes: Sequence[float] = PAPER_EGG_AXES, asymmetry: float = 0.1, frequency: int = EGG_FREQUENCY
-) -> trimesh.Trimesh:
+) -> OrganMesh:
     """Convex egg in {o}: a Hügelschäffer egg of revolution about z, stretched to an elliptic girth.
 
     Surface: (x/a1)² + (y/a2)² = ρ(z/a3)² with ρ the normalised Hügelschäffer profile
@@ -200,7 +211,7 @@ def egg_mesh(
     area = quad(lambda zz: float(egg_profile(zz, asymmetry)) ** 2, -1.0, 1.0)[0]
     volume = np.pi * axes[0] * axes[1] * axes[2] * area
     vertices = _balance_volume(vertices, np.asarray(sphere.faces), volume)
-    return trimesh.Trimesh(vertices, sphere.faces, process=False)
+    return OrganMesh(vertices, sphere.faces)
 
 
 def heart_mesh(path: str | Path = HEART_PATH) -> trimesh.Trimesh:
@@ -230,6 +241,8 @@ def read_mesh(path: str | Path, max_faces: int | None = limits.MESH_FACES) -> tr
     if max_faces is not None:
         limits.check(mesh_file_faces(path), "mesh_faces", max_faces, what=f"mesh faces in {path.name}",
                      hint="decimate the mesh file", field="organ.file")
+    import trimesh  # here: half a second at import, which a generated organ does not need
+
     try:
         mesh = trimesh.load(path, force="mesh")
     except Exception as exc:  # trimesh raises many exception types for bad files
@@ -320,7 +333,7 @@ def geodesic_faces(frequency: int) -> int:
     return 20 * int(frequency) ** 2
 
 
-def half_extents(mesh: trimesh.Trimesh) -> np.ndarray:
+def half_extents(mesh: trimesh.Trimesh | OrganMesh) -> np.ndarray:
     """(3,) half-sizes of the axis-aligned bounding box in {o}, metres (a rough ellipsoid estimate)."""
     return 0.5 * (mesh.bounds[1] - mesh.bounds[0])
 
@@ -346,11 +359,11 @@ class OrganKind:
             it with the organ's mesh options and budgets (`prepared_mesh`, `mesh_options`); None: use `build`.
     """
 
-    build: Callable[[Organ], trimesh.Trimesh]
+    build: Callable[[Organ], trimesh.Trimesh | OrganMesh]
     convex: bool
     requires: tuple[str, ...] = ()
     accepts: tuple[str, ...] = ()
-    make: Callable[..., trimesh.Trimesh] | None = None
+    make: Callable[..., trimesh.Trimesh | OrganMesh] | None = None
     faces: Callable[[Organ], int] | None = None
     multi_loop: bool = False
     source: Callable[[Organ], Path] | None = None
@@ -444,7 +457,7 @@ def check_faces(organ: Organ, max_faces: int = limits.MESH_FACES) -> None:
                      field=faces_driver(organ))
 
 
-def _check_size(organ: Organ, mesh: trimesh.Trimesh) -> None:
+def _check_size(organ: Organ, mesh: trimesh.Trimesh | OrganMesh) -> None:
     """OrganError unless every bounding-box side is within [MIN_SIZE_M, 2·MAX_SIZE_M] (physical sizes)."""
     sides = mesh.bounds[1] - mesh.bounds[0]
     if not (np.all(np.isfinite(sides)) and sides.min() >= limits.MIN_SIZE_M and sides.max() <= 2 * limits.MAX_SIZE_M):
@@ -456,7 +469,7 @@ def _check_size(organ: Organ, mesh: trimesh.Trimesh) -> None:
 
 
 def build_organ_mesh(organ: Organ, max_faces: int = limits.MESH_FACES,
-                     max_voxels: int = limits.VOXELS) -> trimesh.Trimesh:
+                     max_voxels: int = limits.VOXELS) -> trimesh.Trimesh | OrganMesh:
     """The organ mesh in {o}, metres, of a scene's ``organ`` section (`usvs.scene.Organ`).
 
     The face count is checked against `max_faces` before building (`check_faces`) and after; a mesh file is
@@ -482,7 +495,7 @@ def build_organ_mesh(organ: Organ, max_faces: int = limits.MESH_FACES,
     return mesh
 
 
-def make_organ_mesh(kind: str, **params) -> trimesh.Trimesh:
+def make_organ_mesh(kind: str, **params) -> trimesh.Trimesh | OrganMesh:
     """Build an organ mesh by kind and keyword parameters (tests, benchmarks).
 
     kind / params:

@@ -17,14 +17,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from usvs.errors import UsvsError
 from usvs.geometry import inverse, make_pose, pose_from_rotvec
 from usvs.imaging.section import Section, leaves_field_of_view, section_loops
 from usvs.vision.feature_set import PaperChiFeatures
+
+if TYPE_CHECKING:  # trimesh (half a second at import) only for mesh files; a generated organ is an OrganMesh
+    import trimesh
 
 #: Axis names of `principal_frame`, in its order (largest spread first).
 AXIS_NAMES = ("major", "middle", "minor")

@@ -30,13 +30,15 @@ import math
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-import trimesh
 
 from usvs.imaging.compiled_section import END_SLOT, NON_MANIFOLD, START_SLOT, section_kernels
 from usvs.vision.moments import signed_area
+
+if TYPE_CHECKING:  # trimesh (half a second at import) only for mesh files; a generated organ is an OrganMesh
+    import trimesh
 
 
 class SectionError(ValueError):

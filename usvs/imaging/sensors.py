@@ -22,8 +22,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
-import trimesh
-from scipy.spatial import cKDTree
 
 from usvs.geometry import inverse
 from usvs.imaging.section import Section, leaves_field_of_view, section, section_loops
@@ -31,6 +29,8 @@ from usvs.imaging.tracking import LoopTracker, TrackEvent
 from usvs.registry import Registry
 
 if TYPE_CHECKING:  # the B-mode modules are imported by `BmodeImaging` (a geometric run never loads them)
+    import trimesh  # (half a second at import) only for mesh files; a generated organ is an OrganMesh
+
     from usvs.imaging.bmode import BmodeParams, SpeckleField
     from usvs.imaging.speckle import TissueSpeckle
     from usvs.scene import Scene
@@ -83,6 +83,8 @@ def nearest_segment_normals(contour: np.ndarray, reference: Section) -> np.ndarr
     `reference` (the true section), found with a k-d tree."""
     mid = 0.5 * (contour + np.roll(contour, -1, axis=0))
     ref_mid = 0.5 * (reference.contour + np.roll(reference.contour, -1, axis=0))
+    from scipy.spatial import cKDTree  # here: scipy.spatial's import is a tenth of a second, B-mode contours only
+
     _, nearest = cKDTree(ref_mid).query(mid)
     return reference.normals[nearest]
 

@@ -34,13 +34,15 @@ import enum
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import cv2
 import numpy as np
-import trimesh
 
 from usvs.imaging.section import Section, section_loops
+
+if TYPE_CHECKING:  # trimesh (half a second at import) only for mesh files; a generated organ is an OrganMesh
+    import trimesh
 
 _SUBPIXEL_BITS = 8
 

@@ -15,9 +15,9 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from usvs.geometry import inverse
 from usvs.imaging.organs import OrganError, build_organ_mesh
@@ -31,6 +31,9 @@ from usvs.vision.feature_set import FeatureSet, make_feature_set
 from usvs.vision.interaction_model import INTERACTION_MODELS, InteractionModel
 from usvs.vision.moments import polygon_moments
 from usvs.vision.servo import CONTROL_LAWS, ControlLaw
+
+if TYPE_CHECKING:  # trimesh (half a second at import) only for mesh files; a generated organ is an OrganMesh
+    import trimesh
 
 
 @dataclass

@@ -20,14 +20,17 @@ import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
-import trimesh
 
 from usvs.errors import UsvsError
 from usvs.geometry import inverse, make_pose, matrix_from_quat_wxyz, quat_wxyz_from_matrix
 from usvs.resources import DEFAULT_ARM_PATH
+
+if TYPE_CHECKING:  # trimesh (half a second at import) only for mesh files; a generated organ is an OrganMesh
+    import trimesh
 
 JOINT_NAMES: tuple[str, ...] = tuple(f"joint{i}" for i in range(1, 7))
 """Joint names of the default arm (``models/arm.xml``), base to flange."""
