@@ -37,8 +37,8 @@ def test_lazy_scene_names_resolve_to_their_modules():
 
 FIRST_FRAME_PROBE = """
 import json, sys
+from usvs.run import run  # first, as `python -m usvs.run` (it sets MUJOCO_GL before MuJoCo is imported)
 import usvs.sim.loop
-from usvs.run import run
 class FirstFrame(BaseException):  # not an Exception: the command line lets it through
     pass
 def first_frame(exp, **kwargs):  # the command line's loop, stopped before its first frame
@@ -61,6 +61,7 @@ NOT_BEFORE_THE_FIRST_FRAME = (
     # trimesh and what it imports: the default organ is generated (usvs.imaging.organ_mesh.OrganMesh), trimesh is
     # for mesh files; scipy.spatial's k-d tree for B-mode contours only (scipy.sparse comes with mink's qpsolvers)
     "trimesh", "networkx", "shapely", "rtree", "scipy.spatial", "scipy.optimize",
+    "glfw",  # MuJoCo's OpenGL windows: the command line sets MUJOCO_GL=disable (Rerun draws the recording)
 )
 """Modules the default scene's first frame must not wait for (a top-level import of one of them is a regression
 of the time to the first frame, benchmarks/speed.py)."""
