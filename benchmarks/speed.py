@@ -108,11 +108,11 @@ def print_first_frame(first: dict) -> None:
     print(f"  time to first frame (python -m usvs.run --no-record, median of {first['runs']}; min "
           f"{first['first_frame_s_min']:.2f} s): {first['first_frame_s']:.2f} s (interpreter and CLI imports "
           f"{first['startup_s']:.2f}, scene {first['scene_s']:.2f}, simulation imports {first['imports_s']:.2f}, "
-          f"build {first['build_s']:.2f})")
+          f"build {first['build_s']:.2f}, loop set-up and frame 0 {first['loop_setup_s']:.2f})")
 
 
 def first_frame_median(tmp: Path, first: dict, runs: int) -> dict:
-    """The time to the first frame as the median (each stage and the sum) of `first` (a `time_to_first_frame`)
+    """The time to the first frame as the median (each stage and the whole) of `first` (a `time_to_first_frame`)
     and runs − 1 more fresh processes, with the fastest run's sum (one process is at the mercy of the load)."""
     samples = [first] + [time_to_first_frame(tmp) for _ in range(runs - 1)]
     median = {key: statistics.median(s[key] for s in samples) for key in first}

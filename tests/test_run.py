@@ -142,7 +142,9 @@ def test_summary_records_what_produced_the_run(tmp_path):
     assert stages <= timings.keys()
     assert timings["recording_s"] is None and timings["figure_s"] is None  # --no-record
     assert timings["total_s"] == s["wall_time_s"]
-    assert sum(v for k, v in timings.items() if k != "total_s" and v is not None) <= timings["total_s"]
+    assert sum(v for k, v in timings.items() if k in stages - {"total_s"} and v is not None) <= timings["total_s"]
+    before_loop = sum(timings[k] for k in ("startup_s", "scene_s", "imports_s", "build_s"))
+    assert before_loop < timings["first_frame_s"] < before_loop + timings["loop_s"]  # a moment inside the loop
     assert 0 < s["loop_wall_time_s"] <= timings["loop_s"] <= s["wall_time_s"]
     assert s["outputs"] == ["summary.json"]
 

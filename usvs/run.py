@@ -51,7 +51,9 @@ STAGES = ("startup_s", "scene_s", "imports_s", "build_s", "recording_s", "loop_s
 """The timed stages of a run (summary.json ``timings``, wall seconds, with ``total_s``): startup_s the interpreter and
 the imports before `run` (from the process start, where the system tells it), scene_s reading the scene, imports_s
 the simulation's imports, build_s the experiment, recording_s the recorder's set-up and close (its logging is part of
-loop_s), loop_s the loop, figure_s the figure."""
+loop_s), loop_s the loop, figure_s the figure. Beside them first_frame_s is a moment, not a stage: the seconds from
+that start until frame 0's servo step was done (`usvs.sim.loop.RunResult.first_frame_at`): the time to the first
+frame, the loop's own set-up (its compiled kernels loaded) included."""
 
 
 class Interrupted(KeyboardInterrupt):
@@ -223,6 +225,8 @@ class Session:
         progress = not self.args.quiet and sys.stderr.isatty()
         self.result = run_loop(self.exp, recorder=guard, progress=progress)
         self.timings.lap("loop")
+        if self.result.first_frame_at is not None:
+            self.timings.mark("first_frame", self.result.first_frame_at)
         if self.recorder is not None:
             self._close_recording()
             self.timings.lap("recording")

@@ -142,9 +142,11 @@ def best_of(path: Path, overrides: dict, repeats: int, tmp: Path | None = None) 
 
 def time_to_first_frame(tmp: Path, scene: str = "ellipsoid_exact") -> dict:
     """Seconds from the start of ``python -m usvs.run SCENE --no-record`` to its first frame (the summary's
-    startup + scene + imports + build stages), and the whole command's wall time, in a fresh process. The process
-    may write bytecode (PYTHONDONTWRITEBYTECODE unset), as a user's installation does: without the cached
-    bytecode every run compiles its modules again, some 0.4 s more."""
+    ``first_frame_s``: frame 0's servo step done, the loop's set-up included), the stages before it (startup,
+    scene, imports, build; ``loop_setup_s`` the rest: the loop's set-up, its compiled kernels loaded, and frame 0
+    itself), and the whole command's wall time, in a fresh process. The process may write bytecode
+    (PYTHONDONTWRITEBYTECODE unset), as a user's installation does: without the cached bytecode every run
+    compiles its modules again, some 0.4 s more."""
     out = tmp / f"first_frame_{len(list(tmp.iterdir()))}"
     env = {key: value for key, value in os.environ.items() if key != "PYTHONDONTWRITEBYTECODE"}
     t0 = time.perf_counter()
@@ -152,8 +154,9 @@ def time_to_first_frame(tmp: Path, scene: str = "ellipsoid_exact") -> dict:
                     "--out", str(out)], check=True, capture_output=True, env=env)
     wall = time.perf_counter() - t0
     timings = json.loads((out / "summary.json").read_text())["timings"]
-    stages = {k: timings.get(k, 0.0) for k in ("startup_s", "scene_s", "imports_s", "build_s")}
-    return {"first_frame_s": sum(stages.values()), **stages, "command_wall_s": wall}
+    stages = {k: timings.get(k) or 0.0 for k in ("startup_s", "scene_s", "imports_s", "build_s")}
+    first = timings["first_frame_s"]
+    return {"first_frame_s": first, **stages, "loop_setup_s": first - sum(stages.values()), "command_wall_s": wall}
 
 
 _KERNEL_PROBE = """

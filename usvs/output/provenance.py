@@ -119,6 +119,11 @@ class Timings:
         self.stages[f"{name}_s"] = self.stages.get(f"{name}_s", 0.0) + seconds
         return seconds
 
+    def mark(self, name: str, at: float) -> None:
+        """Record ``<name>_s``: the seconds from the start to `at`, a `time.perf_counter` reading (a moment of a
+        stage, not a stage: `total` does not count it twice)."""
+        self.stages[f"{name}_s"] = at - self._start
+
     def skip(self) -> None:
         """Start the next stage now, without recording the time since the last lap."""
         self._last = time.perf_counter()

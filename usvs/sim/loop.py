@@ -49,6 +49,7 @@ class RunResult:
     monitor: SafetyMonitor
     convergence_time_s: float | None
     wall_time_s: float
+    first_frame_at: float | None = None
     extras: dict = field(default_factory=dict)
     exception: Exception | None = None
 
@@ -71,6 +72,7 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
     guard = SingularityGuard(scene.robot.singularity.slow_down, scene.robot.singularity.hard_stop)
     arm = ArmDriver(exp, monitor, guard)
     frames: list[FrameRecord] = []
+    first_frame_at: list[float] = []
     stop, stop_frame = Stop("timeout", step.timeout.message), n_frames - 1
     exception: Exception | None = None
     wall_start = time.perf_counter()
@@ -78,7 +80,7 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
         with tqdm(total=n_frames, disable=not progress, unit="frame", leave=False) as bar:
             for k in range(n_frames):
                 try:
-                    frame_stop = _frame(k, step, arm, frames, recorder)
+                    frame_stop = _frame(k, step, arm, frames, recorder, first_frame_at)
                 except Exception as exc:  # a bug: stop here, hold the arm, say which frame and what was raised
                     frame_stop, exception = internal_error(k, k * step.image_dt, exc), exc
                 bar.update(1)
@@ -99,14 +101,18 @@ def run_loop(exp: Experiment, *, duration_s: float | None = None, recorder=None,
             stop, exception = internal_error(stop_frame, stop_frame * step.image_dt, exc), exc
     converged_at = step.convergence_time_s if stop.status == "converged" else None
     return RunResult(stop.status, stop.message, stop_frame, frames, monitor, converged_at,
-                     time.perf_counter() - wall_start, extras=extras, exception=exception)
+                     time.perf_counter() - wall_start, first_frame_at=next(iter(first_frame_at), None), extras=extras,
+                     exception=exception)
 
 
-def _frame(k: int, step: ServoStep, arm: ArmDriver, frames: list[FrameRecord], recorder) -> Stop | None:
-    """Image frame k: the servo step (its record appended to `frames` and logged), then the arm driven for one
-    image period; the stop if the run ends at this frame."""
+def _frame(k: int, step: ServoStep, arm: ArmDriver, frames: list[FrameRecord], recorder,
+           first_frame_at: list[float]) -> Stop | None:
+    """Image frame k: the servo step (its record appended to `frames` and logged; the time of frame 0's appended
+    to `first_frame_at`), then the arm driven for one image period; the stop if the run ends at this frame."""
     record, frame_stop = step.run(k)
     frames.append(record)
     if recorder is not None:
         recorder.log_frame(record, step.exp.world.data)
+    if k == 0:
+        first_frame_at.append(time.perf_counter())
     return frame_stop if frame_stop is not None else arm.hold(record.twist)
