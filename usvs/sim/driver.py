@@ -68,11 +68,14 @@ class ArmDriver:
         self.ik = exp.ik
         control_dt = 1.0 / exp.scene.rates.control_hz
         self.ticks_per_image = round(exp.scene.rates.control_hz / exp.scene.rates.image_hz)
-        self.tracker = TwistTracker(exp.world, exp.ik, control_dt, q_target=exp.q_initial)
-        self.max_dv = servo.max_linear_speed_m_s * control_dt / RAMP_TIME_S
-        self.max_dw = servo.max_angular_speed_rad_s * control_dt / RAMP_TIME_S
         world, organ = exp.world, exp.scene.organ
         self.move_organ = (lambda: set_organ_pose(world, organ.pose_at(world.data.time))) if organ.motion else None
+        # Each tick's last state checked by the next tick's mj_step1 (`TwistTracker.check_ahead`): nothing but the
+        # ticks changes the world's state between them here, unless the organ moves (before every step).
+        self.tracker = TwistTracker(exp.world, exp.ik, control_dt, q_target=exp.q_initial,
+                                    check_ahead=self.move_organ is None)
+        self.max_dv = servo.max_linear_speed_m_s * control_dt / RAMP_TIME_S
+        self.max_dw = servo.max_angular_speed_rad_s * control_dt / RAMP_TIME_S
         self.sure_bound = SURE_MARGIN * self.guard.slow_down  # κ surely below it: the guard's answer is 1
 
     def hold(self, twist: np.ndarray) -> Stop | None:

@@ -682,6 +682,8 @@ class TwistTracker:
         velocity_feedforward: feed the IK joint speed (q_next − q_target)/dt forward to the servos
             (``send_joint_targets``), removing their steady lag behind the target.
         q_target: (6,) initial joint target in rad (default: the measured joint angles).
+        check_ahead: end each tick checked by ``mj_step1`` (`_step_physics`): only for a caller that changes the
+            world's state between ticks by ticks alone (or calls `resync` after any other change).
     """
 
     def __init__(
@@ -692,8 +694,10 @@ class TwistTracker:
         *,
         velocity_feedforward: bool = True,
         q_target: np.ndarray | None = None,
+        check_ahead: bool = False,
     ) -> None:
         self.world = world
+        self.check_ahead = check_ahead
         self.ik = ik
         self.control_dt = float(control_dt)
         self.n_physics = physics_steps_per_control(world, control_dt)
@@ -719,6 +723,7 @@ class TwistTracker:
         self.ctrl = self.world.data.ctrl[self.world.actuator_ids].copy()
         self.last_step = np.zeros(6)
         self._terms, self._terms_limit = None, None  # `ProbeIK.tick_terms`, read again from the IK
+        self._step1_at: float | None = None  # the time at which `_step_physics` left an ``mj_step1`` done
 
     def hold(self, v: np.ndarray) -> None:
         """Command the probe body twist v (6,) in {s} (m/s, rad/s) until the next ``hold``."""
@@ -805,6 +810,9 @@ class TwistTracker:
         if before_step is None and after_step is None:
             mujoco.mj_step(model, data, nstep=self.n_physics)
             return
+        if before_step is None and after_step_computed is not None and self.check_ahead:
+            self._step_checked_ahead(after_step_computed)
+            return
         for k in range(self.n_physics):
             if k > 0 and after_step_computed is not None:
                 mujoco.mj_step1(model, data)
@@ -820,6 +828,27 @@ class TwistTracker:
             mujoco.mj_step(model, data)
         if after_step is not None:
             after_step()
+
+    def _step_checked_ahead(self, check_computed: Callable[[], None]) -> None:
+        """The tick's physics steps with every result checked by check_computed after ``mj_step1``, the last one's
+        too (`check_ahead`): that ``mj_step1`` is the next tick's first, which then runs ``mj_step2`` alone. The
+        same trajectory, bit for bit, as ``mj_step`` per step (``mj_step1`` reads no ``ctrl``: the IK of the next
+        tick may write it in between), and the same checks at the same times as a check after every ``mj_step``,
+        without the positions and velocities computed twice (``mj_kinematics``, ``mj_comPos``, ``mj_comVel`` of
+        `usvs.sim.monitor.SafetyMonitor.check`) at the end of every tick. Left at another time than its own (the
+        state was changed otherwise), the pending ``mj_step1`` is done again."""
+        model, data = self.world.model, self.world.data
+        if self._step1_at != data.time:
+            mujoco.mj_step1(model, data)
+        self._step1_at = None
+        mujoco.mj_step2(model, data)
+        for _ in range(1, self.n_physics):
+            mujoco.mj_step1(model, data)
+            check_computed()
+            mujoco.mj_step2(model, data)
+        mujoco.mj_step1(model, data)
+        self._step1_at = data.time
+        check_computed()
 
     def _capped(self, wMs_target: np.ndarray) -> np.ndarray:
         """The target pose, pulled back to at most LEAD_TIME_S of motion at the probe speed limits ahead of the
