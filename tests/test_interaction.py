@@ -258,3 +258,51 @@ def test_coefficient_kernel_is_the_python_reference(rng):
             kernel(sMo, axes, c)
             assert c.tolist() == [1.0, *A, *B]
         np.testing.assert_array_equal(np.concatenate(paper_coefficients(sMo, axes)), A + B)
+
+
+def numpy_boundary_rows(P, n, i, j):
+    """The boundary form's rows (K, 6) as vectorised numpy (the implementation before `boundary_node_rows`): the
+    reference the kernel must reproduce bit for bit."""
+    from usvs.vision.moments import gauss_legendre_unit
+
+    order = int((i + j).max())
+    q = (order + 3) // 2
+    t, w = gauss_legendre_unit(q)
+    Q = np.concatenate((P, P[:1]))
+    x, y = (1.0 - t)[:, None] * Q[None, :-1, 0] + t[:, None] * Q[None, 1:, 0], \
+        (1.0 - t)[:, None] * Q[None, :-1, 1] + t[:, None] * Q[None, 1:, 1]
+    dx, dy = -Q[:-1, 0] + Q[1:, 0], -Q[:-1, 1] + Q[1:, 1]
+    wdx, wdy = w[:, None] * dx, w[:, None] * dy
+    inplane = np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1])
+    kds = w[:, None] * (n[:, 2] / np.maximum(inplane, MIN_INPLANE_NORMAL) * np.sqrt(dx * dx + dy * dy))
+    speed = np.stack([-wdy, wdx, -kds, y * -kds, x * kds, y * wdy + x * wdx])
+    powers = np.ones((2, order + 1, x.size))
+    for p in range(1, order + 1):
+        powers[0, p], powers[1, p] = powers[0, p - 1] * x.ravel(), powers[1, p - 1] * y.ravel()
+    L = (powers[0, i] * powers[1, j]) @ speed.reshape(6, -1).T
+    signed_area = float(x.ravel() @ wdy.ravel())
+    if not signed_area > 0.0:
+        L[:, [0, 1, 5]] *= -1.0 if signed_area < 0.0 else 0.0
+    return L
+
+
+def test_boundary_rows_kernel_is_the_numpy_reference(rng):
+    """`boundary_moment_rows` (its element-wise rows in `usvs.vision.compiled_interaction.boundary_node_rows`,
+    interpreted for a process's first calls, compiled after) equals the vectorised numpy form bit for bit, for
+    either winding, orders 2 and 4, normals at and beyond the tangency clamp."""
+    from usvs.sim import compiled
+    from usvs.vision.interaction import boundary_moment_rows
+
+    indices = np.array([(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2), (3, 1), (2, 2)])
+    for trial in range(2 * compiled.PLAIN_CALLS + 2):
+        N = int(rng.integers(3, 300))
+        angles = np.sort(rng.uniform(0.0, 2.0 * np.pi, N))
+        P = 0.02 * rng.uniform(0.5, 1.0, N)[:, None] * np.c_[np.cos(angles), np.sin(angles)]
+        P = P[::-1].copy() if trial % 2 else P
+        n = rng.normal(size=(N, 3))
+        n /= np.linalg.norm(n, axis=1)[:, None]
+        n[0] = (0.0, 0.0, 1.0)  # tangent: clamped
+        n[1] = (0.01, 0.0, np.sqrt(1.0 - 1e-4))  # below the clamp
+        for rows in (indices[:6], indices):
+            reference = numpy_boundary_rows(P, n, rows[:, 0], rows[:, 1])
+            np.testing.assert_array_equal(boundary_moment_rows(P, n, rows), reference)

@@ -8,6 +8,8 @@ the conversions of the pose and the semi-axes) they cost ~3 µs, compiled well u
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -44,3 +46,38 @@ def paper_coefficient_vector(sMo: np.ndarray, axes: np.ndarray, c: np.ndarray) -
         c[base + 3] = -(p0 * e2 + ek * q02)
         c[base + 4] = -(p1 * e2 + ek * q12)
         c[base + 5] = -(ek * e2)
+
+
+def boundary_node_rows(P: np.ndarray, n: np.ndarray, nodes: np.ndarray, weights: np.ndarray, min_inplane: float,
+                       i: np.ndarray, j: np.ndarray, monomials: np.ndarray, speed: np.ndarray, xw: np.ndarray) -> None:
+    """The element-wise rows of the boundary form (`usvs.vision.interaction.boundary_moment_rows`) for the polygon
+    P (N, 2) m (closed implicitly) with unit outward surface normals n (N, 3) on its edges, at the q Gauss–Legendre
+    nodes t (weights w) on [0, 1] of every edge k → k+1, column l·N + k (node-major), with x = (1 − t)·x_k +
+    t·x_(k+1) (the same for y): monomials (K, q·N) ← x^i[r]·y^j[r] (powers by repeated products from 1); speed
+    (6, q·N) ← the normal speed · ds · w per unit twist component (−w·dy, w·dx, −k·ds·w, −k·ds·w·y, k·ds·w·x,
+    y·w·dy + x·w·dx; k = nz / max(√(nx² + ny²), min_inplane), ds = √(dx² + dy²)); xw (2, q·N) ← x, w·dy. The
+    element-wise floats of the vectorised numpy rows before this kernel, bit for bit (the sums over the nodes stay
+    numpy's products)."""
+    N, q, K = P.shape[0], nodes.shape[0], i.shape[0]
+    for node in range(q):
+        t, w = nodes[node], weights[node]
+        for k in range(N):
+            x0, y0 = P[k, 0], P[k, 1]
+            x1, y1 = P[(k + 1) % N, 0], P[(k + 1) % N, 1]
+            c = node * N + k
+            x, y = (1.0 - t) * x0 + t * x1, (1.0 - t) * y0 + t * y1
+            dx, dy = -x0 + x1, -y0 + y1
+            wdx, wdy = w * dx, w * dy
+            nx, ny = n[k, 0], n[k, 1]
+            inplane = math.sqrt(nx * nx + ny * ny)
+            kds = w * (n[k, 2] / (inplane if not inplane < min_inplane else min_inplane) * math.sqrt(dx * dx + dy * dy))
+            speed[0, c], speed[1, c], speed[2, c] = -wdy, wdx, -kds
+            speed[3, c], speed[4, c], speed[5, c] = y * -kds, x * kds, y * wdy + x * wdx
+            xw[0, c], xw[1, c] = x, wdy
+            for r in range(K):
+                xp = yp = 1.0
+                for _ in range(i[r]):
+                    xp = xp * x
+                for _ in range(j[r]):
+                    yp = yp * y
+                monomials[r, c] = xp * yp

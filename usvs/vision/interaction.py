@@ -17,7 +17,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from usvs.vision.compiled_interaction import paper_coefficient_vector
+from usvs.vision.compiled_interaction import boundary_node_rows, paper_coefficient_vector
 from usvs.vision.compiled_moments import frame_kernel
 from usvs.vision.features import MOMENT_INDICES, feature_jacobian
 from usvs.vision.moments import gauss_legendre_unit, polygon_moments
@@ -150,25 +150,6 @@ def paper_interaction(M: np.ndarray, sMo: np.ndarray, axes) -> np.ndarray:
     return feature_jacobian(M) @ paper_moment_interaction(M, sMo, axes)
 
 
-@lru_cache(maxsize=8)
-def _boundary_operator(q: int) -> np.ndarray:
-    """(4q + 4, 2) matrix K for H = K·Qᵀ, Q the (N + 1, 2) closed vertex list, q Gauss–Legendre nodes per edge.
-
-    Rows 0 … 2q + 1 of H are the start-vertex parts and rows 2q + 2 … the end-vertex parts of the per-edge
-    quantities (x(t_1..q), y(t_1..q), dx, dy), so that with S = H[: 2q + 2], E = H[2q + 2 :] the quantities
-    of edge k → k+1 are S[:, k] + E[:, k + 1]: x(t) = (1 − t)·x_k + t·x_k+1, same for y, and
-    dx = x_k+1 − x_k, dy = y_k+1 − y_k, for the nodes t of `usvs.vision.moments.gauss_legendre_unit`.
-    """
-    t, _ = gauss_legendre_unit(q)
-    K = np.zeros((4 * q + 4, 2))
-    start, end = K[: 2 * q + 2], K[2 * q + 2 :]
-    start[:q, 0], end[:q, 0] = 1.0 - t, t  # x(t)
-    start[q : 2 * q, 1], end[q : 2 * q, 1] = 1.0 - t, t  # y(t)
-    start[2 * q, 0], end[2 * q, 0] = -1.0, 1.0  # dx
-    start[2 * q + 1, 1], end[2 * q + 1, 1] = -1.0, 1.0  # dy
-    return K
-
-
 _NU_COLUMNS = [0, 1, 5]
 
 
@@ -181,34 +162,15 @@ def _boundary_rows(P: np.ndarray, n: np.ndarray, i: np.ndarray, j: np.ndarray) -
     """
     order = int((i + j).max())
     q = (order + 3) // 2  # exact: x^i y^j (degree ≤ order) times a normal speed linear along the edge
-    _, w = gauss_legendre_unit(q)
-    # Per edge k → k+1 (rows, one product): x and y at the q nodes, then dx, dy.
-    H = _boundary_operator(q) @ np.concatenate((P, P[:1])).T  # (4q + 4, N + 1): start parts, then end parts
-    G = H[: 2 * q + 2, :-1] + H[2 * q + 2 :, 1:]  # (2q + 2, N)
-    x, y = G[:q], G[q : 2 * q]  # (q, N) each: node-major, as the weight and speed rows below
-    dx, dy = G[2 * q], G[2 * q + 1]  # ν·ds = (dy, −dx) for a counter-clockwise contour
-    wdx, wdy = w[:, None] * dx, w[:, None] * dy  # (q, N): times the node weight
-    # k·ds per edge, k = nz / sqrt(nx² + ny²) with the in-plane norm clamped at MIN_INPLANE_NORMAL
-    # (sqrt of the sum of squares rather than np.hypot: same value for these magnitudes, 2x faster)
-    inplane = np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1])
-    kds = w[:, None] * (n[:, 2] / np.maximum(inplane, MIN_INPLANE_NORMAL) * np.sqrt(dx * dx + dy * dy))
-
-    speed = np.empty((6, q, len(P)))  # normal speed · ds · w per unit twist component (`boundary_moment_rows`)
-    np.negative(wdy, out=speed[0])  # vx: −νx
-    speed[1] = wdx  # vy: −νy
-    np.negative(kds, out=speed[2])  # vz: −k
-    np.multiply(y, speed[2], out=speed[3])  # ωx: −k·y
-    np.multiply(x, kds, out=speed[4])  # ωy: k·x
-    np.multiply(y, wdy, out=speed[5])  # ωz: y·νx − x·νy
-    speed[5] += x * wdx
-    powers = np.empty((2, order + 1, q * len(P)))  # x^p and y^p at the nodes
-    powers[:, 0] = 1.0
-    for p in range(1, order + 1):
-        np.multiply(powers[0, p - 1], x.ravel(), out=powers[0, p])
-        np.multiply(powers[1, p - 1], y.ravel(), out=powers[1, p])
-    L = (powers[0, i] * powers[1, j]) @ speed.reshape(6, -1).T  # ṁ_ij = Σ x^i y^j (ṗ·ν) ds
+    t, w = gauss_legendre_unit(q)
+    # Per node of every edge k → k+1 (column l·N + k): the monomials x^i y^j, the normal speed · ds · w per unit
+    # twist component (`boundary_moment_rows`), x and w·dy, element-wise in one kernel; the sums are numpy's.
+    columns = q * len(P)
+    monomials, speed, xw = np.empty((len(i), columns)), np.empty((6, columns)), np.empty((2, columns))
+    frame_kernel(boundary_node_rows)(P, n, t, w, MIN_INPLANE_NORMAL, i, j, monomials, speed, xw)
+    L = monomials @ speed.T  # ṁ_ij = Σ x^i y^j (ṗ·ν) ds
     # The ν columns (vx, vy, ωz) flip with the winding; the k columns do not. ∮ x dy = the signed area.
-    signed_area = float(x.ravel() @ wdy.ravel())
+    signed_area = float(xw[0] @ xw[1])
     if not signed_area > 0.0:
         L[:, _NU_COLUMNS] *= -1.0 if signed_area < 0.0 else 0.0
     return L
