@@ -240,3 +240,36 @@ def test_a_value_error_bug_in_a_frame_is_a_bug_not_a_named_stop():
     assert result.status == "error" and isinstance(result.exception, ValueError)
     assert not isinstance(result.exception, NumericalFault)
     assert "internal error at frame 0" in result.message and "unusable contour" not in result.message
+
+
+def stop_of_a_held_twist(joint_speed_limit: float, check_ahead: bool) -> tuple[int, str]:
+    """(the monitor's steps, the stop's message) of the tiny scene's arm driven from rest by a held twist with a
+    monitor at joint_speed_limit (rad/s), its ticks checked ahead (`TwistTracker.check_ahead`) or not."""
+    from usvs.sim.driver import ArmDriver
+
+    exp, _ = monitor_at_rest()
+    servo = exp.scene.servo
+    monitor = SafetyMonitor(exp.world, servo.max_linear_speed_m_s, servo.max_angular_speed_rad_s, joint_speed_limit)
+    driver = ArmDriver(exp, monitor)
+    assert driver.tracker.check_ahead and driver.tracker.n_physics == 2  # (a static organ; two steps a tick)
+    driver.tracker.check_ahead = check_ahead
+    twist = np.array([0.02, -0.01, 0.01, 0.1, 0.05, -0.1])
+    for _ in range(20):
+        stop = driver.hold(twist)
+        if stop is not None:
+            return monitor.steps, stop.message
+    return monitor.steps, ""
+
+
+def test_a_limit_exceeded_on_the_first_step_of_a_tick_stops_at_that_step_checked_ahead_or_not():
+    """Checked ahead (each tick's last state by the next tick's mj_step1), a joint speed over its limit on the
+    first of a tick's two physics steps stops the run at that step with its own time, as a check after every
+    mj_step does (the limits: between the speeds of successive steps as the arm speeds up from rest)."""
+    first_steps, dt = set(), load_scene(TINY).rates.physics_dt_s
+    for limit in np.geomspace(2e-4, 0.05, 9):
+        steps, message = stop_of_a_held_twist(limit, True)
+        assert (steps, message) == stop_of_a_held_twist(limit, False)
+        assert message.startswith("protective stop: joint") and message.endswith(f"at t = {steps * dt:.3f} s")
+        if steps % 2 == 1:
+            first_steps.add(steps)
+    assert len(first_steps) >= 3
