@@ -306,3 +306,26 @@ def test_boundary_rows_kernel_is_the_numpy_reference(rng):
         for rows in (indices[:6], indices):
             reference = numpy_boundary_rows(P, n, rows[:, 0], rows[:, 1])
             np.testing.assert_array_equal(boundary_moment_rows(P, n, rows), reference)
+
+
+def test_relative_interaction_error_is_numpys_bit_for_bit(rng):
+    """The recorded L̂ error (`usvs.sim.step.relative_interaction_error`, one kernel, interpreted for a process's
+    first calls, compiled after) equals numpy's sqrt(ΣD²/ΣR²) of the scaled rows bit for bit, for k = 5 and 6 rows
+    over magnitudes from 1e-6 to 1e2; L = 0 gives numpy's NaN."""
+    from usvs.sim import compiled
+    from usvs.sim.step import relative_interaction_error
+    from usvs.vision.compiled_interaction import relative_matrix_error
+
+    for trial in range(40 * compiled.PLAIN_CALLS):
+        k = 5 + trial % 2
+        L = rng.normal(size=(k, 6)) * 10.0 ** rng.uniform(-6.0, 2.0, (k, 6))
+        L_hat = L + rng.normal(size=(k, 6)) * 10.0 ** rng.uniform(-8.0, 0.0)
+        scale = 10.0 ** rng.uniform(-4.0, 0.0, k)
+        D, R = (L_hat - L) / scale[:, None], L / scale[:, None]
+        expected = float(np.sqrt((D * D).sum() / (R * R).sum()))
+        assert relative_interaction_error(L_hat, L, scale) == expected
+        if trial < 20:
+            for kernel in (relative_matrix_error, compiled.jitted(relative_matrix_error)):
+                assert kernel(L_hat, L, scale, np.empty((2, 6 * k))) == expected
+    with np.errstate(invalid="ignore"):
+        assert np.isnan(relative_interaction_error(np.zeros((5, 6)), np.zeros((5, 6)), np.ones(5)))

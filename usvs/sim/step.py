@@ -27,6 +27,8 @@ from usvs.sim.experiment import Experiment
 from usvs.sim.robot import measured_twist
 from usvs.sim.trace import FrameRecord
 from usvs.sim.world import control_pose, joint_positions, probe_and_flange_poses
+from usvs.vision.compiled_interaction import relative_matrix_error
+from usvs.vision.compiled_moments import frame_kernel
 from usvs.vision.feature_filter import FeatureFilter
 from usvs.vision.moments import polygon_moments
 from usvs.vision.servo import FeatureDriftEstimator, ServoOutput, all_finite, saturate
@@ -95,10 +97,14 @@ class ConvergenceTest:
 
 
 def relative_interaction_error(L_hat: np.ndarray, L: np.ndarray, scale: np.ndarray) -> float:
-    """‖(L̂ − L)/scale‖_F / ‖L/scale‖_F: how far an estimated interaction matrix (k, 6) is from the exact one."""
-    D = (L_hat - L) / scale[:, None]
-    R = L / scale[:, None]
-    return float(np.sqrt((D * D).sum() / (R * R).sum()))
+    """‖(L̂ − L)/scale‖_F / ‖L/scale‖_F: how far an estimated interaction matrix (k, 6) is from the exact one (scale
+    (k,); numpy's floats of ``np.sqrt((D * D).sum() / (R * R).sum())``, D and R the scaled rows, bit for bit, in one
+    kernel: `usvs.vision.compiled_interaction.relative_matrix_error`)."""
+    L_hat, L, scale = np.asarray(L_hat, float), np.asarray(L, float), np.asarray(scale, float)
+    if L.ndim != 2 or L.size > 128 or L_hat.shape != L.shape or scale.shape != L.shape[:1]:
+        raise ValueError(f"relative_interaction_error: (k, 6) matrices and (k,) scales, got {L_hat.shape}, "
+                         f"{L.shape}, {scale.shape}")
+    return frame_kernel(relative_matrix_error)(L_hat, L, scale, np.empty((2, L.size)))
 
 
 class ServoStep:

@@ -81,3 +81,38 @@ def boundary_node_rows(P: np.ndarray, n: np.ndarray, nodes: np.ndarray, weights:
                 for _ in range(j[r]):
                     yp = yp * y
                 monomials[r, c] = xp * yp
+
+
+def relative_matrix_error(L_hat: np.ndarray, L: np.ndarray, scale: np.ndarray, squares: np.ndarray) -> float:
+    """‖(L̂ − L)/scale‖_F / ‖L/scale‖_F of two (k, 6) matrices, rows scaled by scale (k,), k·6 ≤ 128; squares
+    (2, k·6) scratch. numpy's floats for ``np.sqrt((D * D).sum() / (R * R).sum())`` bit for bit: the element-wise
+    squares in row-major order, then its pairwise summation of fewer than 129 terms (eight partial sums of every
+    eighth term, added pairwise, then the remainder in order; a plain sum below eight terms)."""
+    rows, cols = L.shape[0], L.shape[1]
+    for r in range(rows):
+        for c in range(cols):
+            d, e = (L_hat[r, c] - L[r, c]) / scale[r], L[r, c] / scale[r]
+            squares[0, r * cols + c], squares[1, r * cols + c] = d * d, e * e
+    n, num, den = rows * cols, 0.0, 0.0
+    for which in range(2):
+        a = squares[which]
+        if n < 8:
+            s = 0.0
+            for i in range(n):
+                s += a[i]
+        else:
+            r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
+            m = n - n % 8
+            for i in range(8, m, 8):
+                r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
+                r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
+            s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+            for i in range(m, n):
+                s += a[i]
+        if which == 0:
+            num = s
+        else:
+            den = s
+    if den == 0.0:  # (numpy's x/0: inf, or NaN for 0/0 and NaN/0)
+        return math.inf if num > 0.0 else math.nan
+    return math.sqrt(num / den)
