@@ -273,3 +273,30 @@ def test_a_limit_exceeded_on_the_first_step_of_a_tick_stops_at_that_step_checked
         if steps % 2 == 1:
             first_steps.add(steps)
     assert len(first_steps) >= 3
+
+
+def test_the_checked_probe_velocity_is_mujocos_bit_for_bit():
+    """The monitor's probe velocity (`usvs.sim.compiled.site_velocity`, inside its check) is
+    ``mj_objectVelocity``'s in the site's own frame, bit for bit, at every physics step of a moving run."""
+    from usvs.sim import compiled
+    from usvs.sim.driver import ArmDriver
+
+    exp, monitor = monitor_at_rest()
+    model, data = exp.world.model, exp.world.data
+    expected, compared = np.zeros(6), []
+    check_computed = monitor.check_computed
+
+    def check_and_compare():
+        check_computed()
+        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, exp.world.control_site_id, expected, 1)
+        compared.append(np.array_equal(monitor._velocity, expected) and np.any(expected != 0.0))
+
+    monitor.check_computed = check_and_compare
+    driver = ArmDriver(exp, monitor)
+    for _ in range(6):
+        assert driver.hold(np.array([0.01, -0.005, 0.005, 0.05, 0.02, -0.05])) is None
+    assert len(compared) == monitor.steps and all(compared[2:])  # (the first steps from rest may be all zero)
+    site, body, root = monitor._index[2, :3].tolist()
+    out = np.empty(6)
+    compiled.site_velocity(data.cvel, data.subtree_com, data.site_xpos, data.site_xmat, site, body, root, out)
+    np.testing.assert_array_equal(out, monitor._velocity)  # interpreted: the same floats

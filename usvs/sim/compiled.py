@@ -545,42 +545,67 @@ STATE_OK, STATE_WARNING, STATE_NON_FINITE, STATE_JOINT_RANGE, STATE_JOINT_SPEED,
 
 
 def check_state(warnings: np.ndarray, warnings_before: np.ndarray, qpos: np.ndarray, qvel: np.ndarray,
-                ctrl: np.ndarray, q_adr: np.ndarray, v_adr: np.ndarray, velocity: np.ndarray, limits: np.ndarray,
-                maxima: np.ndarray) -> int:
+                ctrl: np.ndarray, index: np.ndarray, cvel: np.ndarray, subtree_com: np.ndarray, site_xpos: np.ndarray,
+                site_xmat: np.ndarray, buffer: np.ndarray) -> int:
     """One physics step's safety check (`usvs.sim.monitor.SafetyMonitor`), the maxima kept, the first fault named.
 
+    index (3, 6) int: the joints' qpos addresses, their dof addresses, then (site, its body, the body's root): the
+    probe frame whose velocity is checked. buffer (6, 6): row 0 ← that site's velocity (ω, v) in its own frame
+    (`site_velocity`); rows 1–4 the limits: lower and upper joint limits (rad), joint speed limits (rad/s), (‖v‖²
+    limit, ‖ω‖² limit); row 5 the maxima (largest |q̇|, ‖v‖², ‖ω‖² so far), raised by the joint speeds before their
+    check and by the probe's before its own.
+
     In order: a MuJoCo warning counter changed (warnings against warnings_before, (mjNWARNING,) int), a non-finite
-    joint position, speed or actuator command (qpos[q_adr], qvel[v_adr], ctrl), a joint outside [limits[0],
-    limits[1]] (rad), a joint speed |q̇| above limits[2] (rad/s), the probe's velocity (ω, v) = velocity (6,) (in
-    {s}) above the limits: ‖v‖² > limits[3, 0] or ‖ω‖² > limits[3, 1]. maxima (3,): the largest |q̇|, ‖v‖², ‖ω‖²
-    seen so far, raised by the joint speeds before their check and by the probe's before its own.
-    Returns ``STATE_OK`` or the first fault's ``STATE_*``.
+    joint position, speed or actuator command (qpos, qvel, ctrl), a joint outside its limits, a joint speed |q̇|
+    above its limit, the probe's speed above a limit. Returns ``STATE_OK`` or the first fault's ``STATE_*``.
     """
     for i in range(warnings.shape[0]):
         if warnings[i] != warnings_before[i]:
             return STATE_WARNING
-    for i in range(q_adr.shape[0]):
-        if not (math.isfinite(qpos[q_adr[i]]) and math.isfinite(qvel[v_adr[i]])):
+    joints = index.shape[1]
+    for i in range(joints):
+        if not (math.isfinite(qpos[index[0, i]]) and math.isfinite(qvel[index[1, i]])):
             return STATE_NON_FINITE
     for i in range(ctrl.shape[0]):
         if not math.isfinite(ctrl[i]):
             return STATE_NON_FINITE
-    for i in range(q_adr.shape[0]):
-        if qpos[q_adr[i]] < limits[0, i] or qpos[q_adr[i]] > limits[1, i]:
+    for i in range(joints):
+        if qpos[index[0, i]] < buffer[1, i] or qpos[index[0, i]] > buffer[2, i]:
             return STATE_JOINT_RANGE
     too_fast = False
-    for i in range(v_adr.shape[0]):
-        speed = abs(qvel[v_adr[i]])
-        maxima[0] = max(maxima[0], speed)
-        too_fast = too_fast or speed > limits[2, i]
+    for i in range(joints):
+        speed = abs(qvel[index[1, i]])
+        buffer[5, 0] = max(buffer[5, 0], speed)
+        too_fast = too_fast or speed > buffer[3, i]
     if too_fast:
         return STATE_JOINT_SPEED
+    velocity = buffer[0]
+    site_velocity(cvel, subtree_com, site_xpos, site_xmat, index[2, 0], index[2, 1], index[2, 2], velocity)
     angular_sq = velocity[0] * velocity[0] + velocity[1] * velocity[1] + velocity[2] * velocity[2]
     linear_sq = velocity[3] * velocity[3] + velocity[4] * velocity[4] + velocity[5] * velocity[5]
-    maxima[1], maxima[2] = max(maxima[1], linear_sq), max(maxima[2], angular_sq)
-    if linear_sq > limits[3, 0] or angular_sq > limits[3, 1]:
+    buffer[5, 1], buffer[5, 2] = max(buffer[5, 1], linear_sq), max(buffer[5, 2], angular_sq)
+    if linear_sq > buffer[4, 0] or angular_sq > buffer[4, 1]:
         return STATE_PROBE_SPEED
     return STATE_OK
+
+
+@callable_from_kernels
+def site_velocity(cvel: np.ndarray, subtree_com: np.ndarray, site_xpos: np.ndarray, site_xmat: np.ndarray,
+                  site: int, body: int, root: int, out: np.ndarray) -> None:
+    """out (6,) ← the velocity (ω, v) of site `site` (on body `body`, whose root body is `root`) in its own frame:
+    ``mj_objectVelocity(…, mjOBJ_SITE, site, out, 1)`` from MuJoCo's cvel (nbody, 6), subtree_com (nbody, 3),
+    site_xpos (nsite, 3) and site_xmat (nsite, 9) after its position and velocity stages (its mju_transformSpatial:
+    the linear part moved from the root's subtree centre of mass to the site, both parts rotated into the site
+    frame), the same floats, bit for bit (tests/test_faults.py)."""
+    w0, w1, w2, v0, v1, v2 = cvel[body, 0], cvel[body, 1], cvel[body, 2], cvel[body, 3], cvel[body, 4], cvel[body, 5]
+    d0 = site_xpos[site, 0] - subtree_com[root, 0]
+    d1 = site_xpos[site, 1] - subtree_com[root, 1]
+    d2 = site_xpos[site, 2] - subtree_com[root, 2]
+    t0, t1, t2 = v0 - (d1 * w2 - d2 * w1), v1 - (d2 * w0 - d0 * w2), v2 - (d0 * w1 - d1 * w0)
+    for i in range(3):
+        r0, r1, r2 = site_xmat[site, i], site_xmat[site, 3 + i], site_xmat[site, 6 + i]
+        out[i] = r0 * w0 + r1 * w1 + r2 * w2
+        out[3 + i] = r0 * t0 + r1 * t1 + r2 * t2
 
 
 # ---------------------------------------------------------------------- the control tick, fused
@@ -685,8 +710,8 @@ def load_all() -> None:
     jitted(condition_surely_at_most)(matrix, 19.0)
     jitted(joint_targets)(vector, vector, vector, vector, vector, np.empty(6))
     counters, index = np.zeros(8, np.int32), np.arange(6)
-    jitted(check_state)(counters, counters.copy(), vector, vector, vector, index, index, vector, np.zeros((4, 6)),
-                        np.zeros(3))
+    jitted(check_state)(counters, counters.copy(), vector, vector, vector, np.zeros((3, 6), np.int64), np.zeros((2, 6)),
+                        np.zeros((2, 3)), np.zeros((1, 3)), np.eye(3).reshape(1, 9), np.zeros((6, 6)))
     jitted(probe_jacobian_surely_conditioned)(matrix, np.eye(3).ravel(), np.empty((6, 6)), 19.0)
     pose = np.eye(4)
     jitted(tick_step)(pose, matrix, np.eye(3).ravel(), np.zeros(3), np.empty((6, 6)), vector, vector, np.zeros((6, 6)),

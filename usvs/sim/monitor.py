@@ -17,7 +17,7 @@ violations: at most one, the step that stopped the run) go into the summary.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -66,7 +66,6 @@ class SafetyMonitor:
     speed_limit_violations: int = 0
     joint_limit_violations: int = 0
     joint_speed_limit_violations: int = 0
-    _velocity: np.ndarray = field(default_factory=lambda: np.zeros(6), repr=False)
 
     def __post_init__(self) -> None:
         self.max_joint_speed = np.broadcast_to(np.asarray(self.max_joint_speed, float), (6,)).copy()
@@ -74,27 +73,33 @@ class SafetyMonitor:
         # Everything `check` reads is prepared once (attribute access on MjData builds a new view every time) and
         # checked by one compiled kernel (`usvs.sim.compiled.check_state`, on the first check).
         self._model, self._data = w.model, data
-        self._site_type, self._site_id = int(mujoco.mjtObj.mjOBJ_SITE), int(w.control_site_id)  # (int: ~0.4 µs less)
         self._warning_view = data.warning.number  # (mjNWARNING,) counters, a live view
         self._warnings = self._warning_view.copy()
         self._qpos, self._qvel, self._ctrl = data.qpos, data.qvel, data.ctrl
         self._q_idx, self._v_idx = np.asarray(w.qpos_adr, np.int64), np.asarray(w.dof_adr, np.int64)
-        self._limits = np.zeros((4, 6))  # rows: lower, upper, joint speed limit, (‖v‖² limit, ‖ω‖² limit)
+        site = int(w.control_site_id)
+        body = int(w.model.site_bodyid[site])
+        # The kernel's index rows: qpos and dof addresses, (site, body, root) of the probe frame checked.
+        self._index = np.zeros((3, 6), np.int64)
+        self._index[0], self._index[1] = self._q_idx, self._v_idx
+        self._index[2, :3] = site, body, int(w.model.body_rootid[body])
+        # Rows: the probe's velocity (ω, v) in its frame (the kernel writes it), lower, upper, joint speed limit,
+        # (‖v‖² limit, ‖ω‖² limit), the maxima (largest |q̇|, ‖v‖², ‖ω‖²).
+        self._buffer = np.zeros((6, 6))
+        self._velocity, self._limits, self._maxima = self._buffer[0], self._buffer[1:5], self._buffer[5, :3]  # views
         self._lower, self._upper, self._joint_speed_limit = self._limits[0], self._limits[1], self._limits[2]  # views
         self._lower[:] = w.joint_limits[:, 0] - JOINT_LIMIT_SLACK
         self._upper[:] = w.joint_limits[:, 1] + JOINT_LIMIT_SLACK
         self._joint_speed_limit[:] = self.max_joint_speed * (1.0 + SPEED_SLACK)
         self._limits[3, :2] = (self.max_linear_speed * (1.0 + SPEED_SLACK)) ** 2, \
             (self.max_angular_speed * (1.0 + SPEED_SLACK)) ** 2
-        self._maxima = np.zeros(3)  # largest |q̇|, ‖v‖², ‖ω‖²
         self._kernel = None
-        # The two calls of every check, their arguments bound once (attribute loads cost more than the calls' work).
-        self._velocity_args = (self._model, data, self._site_type, self._site_id, self._velocity, 1)
         self._true_velocity, self._true_max_linear_sq = np.zeros(6), 0.0  # the true probe's, if not the measured one
         self._true_velocity_args = None if w.measures_true_probe else \
-            (self._model, data, self._site_type, int(w.probe_site_id), self._true_velocity, 1)
-        self._state_args = (self._warning_view, self._warnings, self._qpos, self._qvel, self._ctrl, self._q_idx,
-                            self._v_idx, self._velocity, self._limits, self._maxima)
+            (self._model, data, int(mujoco.mjtObj.mjOBJ_SITE), int(w.probe_site_id), self._true_velocity, 1)
+        # The kernel's arguments bound once (attribute loads cost more than its work): live views of MjData.
+        self._state_args = (self._warning_view, self._warnings, self._qpos, self._qvel, self._ctrl, self._index,
+                            data.cvel, data.subtree_com, data.site_xpos, data.site_xmat, self._buffer)
 
     @property
     def max_joint_speed_seen(self) -> float:
@@ -140,7 +145,6 @@ class SafetyMonitor:
         """`check` for a state whose positions and velocities MuJoCo has computed already (``mj_step1`` of the
         next step: `usvs.sim.robot.TwistTracker.tick`), without computing them again: `check_computed`."""
         self.steps += 1
-        mujoco.mj_objectVelocity(*self._velocity_args)  # the probe's velocity (ω, v) in its own frame
         kernel = self._kernel
         if kernel is None:
             self._kernel = kernel = compiled.jitted(compiled.check_state)
