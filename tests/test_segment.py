@@ -17,14 +17,11 @@ from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
 from usvs.imaging.bmode import WHITE_DB, BmodeParams, SpeckleField, pixel_to_probe, probe_to_pixel, render_bmode
 from usvs.imaging.contour_quality import assess, self_intersects
 from usvs.imaging.ellipsoid import ellipse_polygon, exact_section, section_normals, wrap_half_pi
+from usvs.imaging.profiles import PATH_STEP, fit_edges, smooth_path, smooth_path_numpy
 from usvs.imaging.segment import (
-    _PATH_STEP,
     ContourTracker,
     SegmentationLost,
     SegmentParams,
-    _fit_edges,
-    _smooth_path,
-    _smooth_path_numpy,
     check_quality,
     extract_contour,
     segment,
@@ -384,7 +381,7 @@ def _reference_smooth_path(cost: np.ndarray, stiffness: float) -> np.ndarray:
     n, K = cost.shape
     h = n // 2
     tiled = np.concatenate([cost[n - h:], cost, cost[:h]]).astype(np.float32)
-    S = _PATH_STEP
+    S = PATH_STEP
     total, back = tiled[0].copy(), np.zeros((len(tiled), K), int)
     for i in range(1, len(tiled)):
         new = np.empty(K, np.float32)
@@ -405,9 +402,9 @@ def test_smooth_path_is_the_optimal_closed_path():
         cost = rng.random((int(rng.integers(5, 40)), int(rng.integers(3, 14)))).astype(np.float32) * 4.0
         if trial % 2:
             cost = np.round(cost)  # equal costs: ties broken alike
-        path = _smooth_path(cost, 0.7)
+        path = smooth_path(cost, 0.7)
         assert np.array_equal(path, _reference_smooth_path(cost, 0.7))
-        assert np.all(np.abs(np.diff(path)) <= _PATH_STEP)
+        assert np.all(np.abs(np.diff(path)) <= PATH_STEP)
 
 
 def test_the_compiled_smooth_path_is_the_numpy_one_bit_for_bit():
@@ -415,7 +412,7 @@ def test_the_compiled_smooth_path_is_the_numpy_one_bit_for_bit():
     same states, ties included, on costs of the size of a real contour's fit."""
     rng = np.random.default_rng(11)
     compiled = jitted(compiled_bmode.smooth_path)
-    steps = np.arange(-_PATH_STEP, _PATH_STEP + 1, dtype=np.float32)
+    steps = np.arange(-PATH_STEP, PATH_STEP + 1, dtype=np.float32)
     for trial in range(8):
         n, K = int(rng.integers(5, 260)), int(rng.integers(3, 26))
         cost = (rng.random((n, K)) * 40.0).astype(np.float32)
@@ -426,7 +423,7 @@ def test_the_compiled_smooth_path_is_the_numpy_one_bit_for_bit():
         penalty = np.float32(rng.choice([0.5, 1.0, 1.7])) * steps**2
         path = np.empty(len(tiled) - h, np.int64)
         compiled(tiled, penalty, h, path)
-        assert np.array_equal(path, _smooth_path_numpy(tiled, penalty, h))
+        assert np.array_equal(path, smooth_path_numpy(tiled, penalty, h))
 
 
 def test_an_edge_search_shorter_than_the_psf_step_is_a_lost_contour_not_a_crash():
@@ -436,7 +433,7 @@ def test_an_edge_search_shorter_than_the_psf_step_is_a_lost_contour_not_a_crash(
     prof_t = np.zeros((9, 5), np.float32)
     level = np.full(5, 3.0, np.float32)
     with pytest.raises(SegmentationLost, match="no edge candidate"):
-        _fit_edges(prof_t, d, level, -level, np.zeros((5, 7), np.float32), reach=3.0, stiffness=1.0)
+        fit_edges(prof_t, d, level, -level, np.zeros((5, 7), np.float32), reach=3.0, stiffness=1.0)
 
 
 def _spiked_ellipse_uv(centre, axes, height: float, width: float, n: int = 400) -> np.ndarray:

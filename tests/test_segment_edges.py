@@ -1,4 +1,4 @@
-"""The free snake's edge fit (`usvs.imaging.segment._fit_edges`) gives the floats of its implementation before the
+"""The free snake's edge fit (`usvs.imaging.profiles.fit_edges`) gives the floats of its implementation before the
 anchored refinement split `_edge_sse` and `subsample_offsets` out of it (commit 5156de7): the reference below is
 that former code, copied verbatim (only renamed), run on random profiles; equality is exact."""
 
@@ -7,21 +7,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from usvs.imaging.segment import (
-    _BAND_GAP_PX,
-    _BAND_WIDTH_PX,
-    _CORRELATED_SAMPLES,
+from usvs.imaging.profiles import (
+    BAND_GAP_PX,
+    BAND_WIDTH_PX,
+    CORRELATED_SAMPLES,
     SegmentationLost,
-    _blurred_step,
-    _fit_edges,
-    _near_edge_sse,
-    _smooth_path,
+    blurred_step,
+    fit_edges,
+    near_edge_sse,
+    smooth_path,
 )
 
 
 def _former_fit_edges(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
                       reach: float, stiffness: float) -> np.ndarray:
-    """`_fit_edges` as of `git show 5156de7^:usvs/imaging/segment.py` (docstring left out)."""
+    """`fit_edges` as of `git show 5156de7^:usvs/imaging/segment.py` (docstring left out)."""
     m, n = prof_t.shape
     step = float(d[1] - d[0])
     bound = (np.abs(c_in - c_out) + np.float32(2.0))[:, None]
@@ -36,9 +36,9 @@ def _former_fit_edges(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out
                                f"({2 * half + 1} samples): no edge candidate")
     gain = (np.float32(10.0) ** ((c_in - c_out) / np.float32(10.0)) - np.float32(1.0))[:, None]
     model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))  # (n, 2·half + 1)
-    sse = _near_edge_sse(inside[js - half - 1] + outside[js + half + 1], prof_t, model, bound2, js[0] - half)
-    noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / _CORRELATED_SAMPLES)
-    path = _smooth_path(sse / noise, stiffness) if stiffness > 0 else np.argmin(sse, axis=1)
+    sse = near_edge_sse(inside[js - half - 1] + outside[js + half + 1], prof_t, model, bound2, js[0] - half)
+    noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / CORRELATED_SAMPLES)
+    path = smooth_path(sse / noise, stiffness) if stiffness > 0 else np.argmin(sse, axis=1)
     k = np.clip(path, 1, len(js) - 2)
     rows = np.arange(n)
     y0, y1, y2 = sse[rows, k - 1], sse[rows, k], sse[rows, k + 1]
@@ -50,9 +50,9 @@ def _former_fit_edges(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out
 def _random_profiles(rng: np.random.Generator, reach: float, n: int):
     """n profiles (prof_t (m, n) float32 dB) across a blurred step at a random offset within ±reach, speckle-like
     noise (σ 5.6 dB, smoothed over a few samples) and the odd bright echo, on `_edges`' grid d (m,) (0.5 px), with
-    region levels c_in, c_out (n,) a little off the true ones and the PSF's step `blur` (`_blurred_step`)."""
+    region levels c_in, c_out (n,) a little off the true ones and the PSF's step `blur` (`blurred_step`)."""
     step = 0.5
-    d = np.arange(-reach - _BAND_GAP_PX - _BAND_WIDTH_PX, reach + _BAND_GAP_PX + _BAND_WIDTH_PX + 0.5 * step, step,
+    d = np.arange(-reach - BAND_GAP_PX - BAND_WIDTH_PX, reach + BAND_GAP_PX + BAND_WIDTH_PX + 0.5 * step, step,
                   dtype=np.float32)
     sigma = rng.uniform(0.5, 2.5, n).astype(np.float32)
     contrast = rng.uniform(0.5, 15.0, n) * rng.choice([-1.0, 1.0], n)
@@ -64,7 +64,7 @@ def _random_profiles(rng: np.random.Generator, reach: float, n: int):
     prof = (level + noise + echo).astype(np.float32)
     c_in = (contrast + rng.normal(0.0, 1.0, n)).astype(np.float32)
     c_out = rng.normal(0.0, 1.0, n).astype(np.float32)
-    return np.ascontiguousarray(prof.T), d, c_in, c_out, _blurred_step(sigma, step)
+    return np.ascontiguousarray(prof.T), d, c_in, c_out, blurred_step(sigma, step)
 
 
 @pytest.mark.parametrize("stiffness", [0.0, 1.0, 2.5])
@@ -75,7 +75,7 @@ def test_the_edge_fit_gives_the_former_floats_on_random_profiles(stiffness, reac
     rng = np.random.default_rng(int(10 * stiffness + reach))
     for _ in range(20):
         prof_t, d, c_in, c_out, blur = _random_profiles(rng, reach, 400)
-        offset = _fit_edges(prof_t, d, c_in, c_out, blur, reach, stiffness)
+        offset = fit_edges(prof_t, d, c_in, c_out, blur, reach, stiffness)
         former = _former_fit_edges(prof_t, d, c_in, c_out, blur, reach, stiffness)
         assert offset.dtype == former.dtype
         np.testing.assert_array_equal(offset, former)

@@ -10,8 +10,9 @@ from scipy.ndimage import gaussian_filter
 
 from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
 from usvs.imaging.bmode import WHITE_DB, BmodeParams, pixel_to_probe, probe_to_pixel
+from usvs.imaging.profiles import resample_closed
 from usvs.imaging.region_fit import anchored_fit
-from usvs.imaging.segment import ContourTracker, SegmentParams, _resample_closed, segment
+from usvs.imaging.segment import ContourTracker, SegmentParams, segment
 from usvs.vision.moments import centroid, signed_area
 
 PARAMS = BmodeParams()  # 180 × 210 px at 0.2 mm
@@ -62,7 +63,7 @@ def _errors(contour_uv: np.ndarray, truth_uv: np.ndarray) -> tuple[float, float]
 def _biased(P: np.ndarray, shift, scale: float) -> np.ndarray:
     """The contour P (n, 2) scaled about its centroid and shifted (pixels), resampled like `segment` does."""
     c = P.mean(axis=0)
-    return _resample_closed(c + scale * (P - c) + np.asarray(shift), SEGMENT.spacing_px)
+    return resample_closed(c + scale * (P - c) + np.asarray(shift), SEGMENT.spacing_px)
 
 
 @pytest.mark.parametrize(("contrast_db", "texture_db"), [(4.0, 1.0), (6.0, 3.0)])

@@ -1,7 +1,7 @@
 """Kernels of the B-mode frame (image and contour), written once as plain Python loops and compiled by numba where
 it pays.
 
-- `smooth_path`: the dynamic programme of the optimal smooth closed boundary (`usvs.imaging.segment._smooth_path`),
+- `smooth_path`: the dynamic programme of the optimal smooth closed boundary (`usvs.imaging.profiles.smooth_path`),
   a loop over the ~300 rows of its tiled cost: three numpy calls a row vectorised (~1 ms a frame), ~30 µs compiled.
 - `gather_near`, `select_slab`: the speckle slab of `usvs.imaging.speckle.TissueSpeckle.slab` (the pool's scatterers
   of the visited blocks, those surely off the slab dropped before the float32 map, then the box, slab and thinning
@@ -34,7 +34,7 @@ def kernel(fn: Callable) -> Callable | None:
 
 
 def smooth_path(tiled: np.ndarray, penalty: np.ndarray, start: int, path: np.ndarray) -> None:
-    """The optimal path through the tiled cost (L, K) float32 (`usvs.imaging.segment._smooth_path`): per row r ≥ 1
+    """The optimal path through the tiled cost (L, K) float32 (`usvs.imaging.profiles.smooth_path`): per row r ≥ 1
     and state k, total_r[k] = tiled[r, k] + min_s (total_{r−1}[k − S + s] + penalty[s]) over the states in range
     (penalty (2S + 1,) float32, the first of equal minima); then back from the best final state. path (L − start,)
     int64 ← the states of rows start … L − 1."""

@@ -12,10 +12,10 @@ normals):
     E(t, A) = Σ_i cost_i(t_i) + stiffness·Σ_i (t_i − t_{i−1})² + κ·Σ_i (t_i − a_i(A))²
 
 t_i the boundary offset along the normal at contour point i, cost_i the edge fit of the profile across it over
-its noise level (`usvs.imaging.segment._edge_sse`: the expected log level of two speckle regions of local mean
+its noise level (`usvs.imaging.profiles.edge_sse`: the expected log level of two speckle regions of local mean
 levels c_in, c_out blurred by the PSF; with fully developed speckle, the mean log level is that of the mean
 intensity less a constant), a_i(A) the normal offset of the affine-mapped prior. Minimised alternately: over t
-by dynamic programming (`_smooth_path`: the optimal smooth closed path), over A by weighted least squares of the
+by dynamic programming (`smooth_path`: the optimal smooth closed path), over A by weighted least squares of the
 point-to-plane residuals (weights: the curvature of each point's cost at its optimum, its Fisher information:
 a stretch without contrast, where the medium is as bright as the organ, neither moves the contour nor the map;
 from an operator's outline, alike: measured better there).
@@ -23,7 +23,7 @@ Where the data is clear, the contour follows it; where it is not, it keeps the p
 statistics are read close along the contour (smoothed over about the speckle texture's scale, not beyond: a
 bright patch of the medium then shows as a stretch without contrast, not as organ), again about each round's
 boundary; rounds re-read the profiles about the moved contour until the median move is under
-`usvs.imaging.segment._CONVERGED_PX` (the free snake's criterion).
+`usvs.imaging.profiles.CONVERGED_PX` (the free snake's criterion).
 
 A prior drawn by an operator (a rough outline of a dozen clicks, a few pixels off on some sides) holds its
 shape loosely (κ = `SegmentParams.outline_prior`, a wider search `outline_reach_px`, more rounds); a contour
@@ -36,29 +36,29 @@ from __future__ import annotations
 import numpy as np
 
 from usvs.imaging.bmode import BmodeParams
-from usvs.imaging.segment import (
-    _BAND_GAP_PX,
-    _BAND_WIDTH_PX,
-    _BORDER_PX,
-    _CONVERGED_PX,
-    _PROFILE_STEP_PX,
-    SegmentParams,
-    _band_means,
-    _blurred_step,
-    _circular_smooth,
-    _echo_peaks,
-    _edge_sse,
-    _median5,
-    _normals,
-    _psf_sigma_px,
-    _remove_loops,
-    _resample_closed,
-    _smooth_path,
-    _smoothing_scale,
+from usvs.imaging.profiles import (
+    BAND_GAP_PX,
+    BAND_WIDTH_PX,
+    BORDER_PX,
+    CONVERGED_PX,
+    PROFILE_STEP_PX,
+    band_means,
+    blurred_step,
+    circular_smooth,
+    contour_normals,
+    echo_peaks,
+    edge_sse,
+    median5,
     profile_offsets,
+    psf_sigma_px,
     read_profiles,
+    remove_loops,
+    resample_closed,
+    smooth_path,
+    smoothing_scale,
     subsample_offsets,
 )
+from usvs.imaging.segment import SegmentParams
 
 #: The region statistics are smoothed along the contour over this many times the tangential σ (σ of about 8–24 px
 #: of arc: under the soft-tissue texture's 6 mm scale; the free snake's 8× averages a bright patch of the medium
@@ -98,21 +98,21 @@ class _Round:
     def __init__(self, image_db: np.ndarray, X: np.ndarray, params: SegmentParams, bmode: BmodeParams,
                  reach: float, scale: float | None) -> None:
         self.d = profile_offsets(reach)
-        self.N = _normals(X)
+        self.N = contour_normals(X)
         first = scale is None
         self.sigma_pts = (1.0 if first else scale) * params.tangential_px / params.spacing_px
-        self.prof = _circular_smooth(read_profiles(image_db, X, self.N, self.d), self.sigma_pts)
+        self.prof = circular_smooth(read_profiles(image_db, X, self.N, self.d), self.sigma_pts)
         self.c_in, c_out = self.band_means(np.zeros(len(X), np.float32))
-        self.scale = _smoothing_scale(float(np.median(self.c_in - c_out))) if first else scale
-        blur = _blurred_step(_psf_sigma_px(X, self.N, bmode), _PROFILE_STEP_PX)
-        sse, noise, self.candidates = _edge_sse(np.ascontiguousarray(self.prof.T), self.d, self.c_in, c_out, blur,
+        self.scale = smoothing_scale(float(np.median(self.c_in - c_out))) if first else scale
+        blur = blurred_step(psf_sigma_px(X, self.N, bmode), PROFILE_STEP_PX)
+        sse, noise, self.candidates = edge_sse(np.ascontiguousarray(self.prof.T), self.d, self.c_in, c_out, blur,
                                                 reach)
         self.cost = sse / noise  # (n, J), noise-normalised
         self.step = float(self.candidates[1] - self.candidates[0])  # the grid's step as sampled, pixels
 
     def band_means(self, edge: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Local inside and outside mean levels (n,) dB about the offsets edge (n,)."""
-        return _band_means(self.prof, self.d, edge, _BAND_GAP_PX, _BAND_WIDTH_PX, _LOCAL_SMOOTHING * self.sigma_pts)
+        return band_means(self.prof, self.d, edge, BAND_GAP_PX, BAND_WIDTH_PX, _LOCAL_SMOOTHING * self.sigma_pts)
 
 
 def _fit_round(one: _Round, X: np.ndarray, prior: np.ndarray, anchored: np.ndarray, kappa: float,
@@ -123,10 +123,10 @@ def _fit_round(one: _Round, X: np.ndarray, prior: np.ndarray, anchored: np.ndarr
     for _ in range(_ALTERNATIONS):
         anchor = np.sum((anchored - X) * one.N, axis=1).astype(np.float32)
         total = one.cost + np.float32(kappa) * np.square(one.candidates[None, :] - anchor[:, None])
-        path = _smooth_path(total, params.stiffness)
-        offset = _echo_peaks(one.prof, one.d, subsample_offsets(total, one.candidates, path, one.step), one.c_in,
+        path = smooth_path(total, params.stiffness)
+        offset = echo_peaks(one.prof, one.d, subsample_offsets(total, one.candidates, path, one.step), one.c_in,
                              params.echo_db)
-        weights = (_circular_smooth(_information(one.cost, path), one.sigma_pts).astype(float) if weighted
+        weights = (circular_smooth(_information(one.cost, path), one.sigma_pts).astype(float) if weighted
                    else np.ones(len(X)))
         anchored = affine_to(prior, X + offset[:, None] * one.N, one.N, weights)
     return offset, anchored
@@ -149,10 +149,10 @@ def anchored_fit(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, bmo
         one = _Round(image_db, X, params, bmode, reach, scale)
         scale = one.scale
         offset, anchored = _fit_round(one, X, prior, anchored, kappa, params, weighted=not outline)
-        move = _circular_smooth(_median5(offset), scale * params.regularization_px / params.spacing_px)
+        move = circular_smooth(median5(offset), scale * params.regularization_px / params.spacing_px)
         X = np.clip(X + move[:, None] * one.N, -0.5, far)
-        if np.median(np.abs(move)) < _CONVERGED_PX:
+        if np.median(np.abs(move)) < CONVERGED_PX:
             break
     c_in, c_out = one.band_means(offset.astype(np.float32))
-    inside = np.all((X > -0.5 + _BORDER_PX) & (X < far - _BORDER_PX), axis=1)
-    return _resample_closed(_remove_loops(X), params.spacing_px), (c_in - c_out)[inside]
+    inside = np.all((X > -0.5 + BORDER_PX) & (X < far - BORDER_PX), axis=1)
+    return resample_closed(remove_loops(X), params.spacing_px), (c_in - c_out)[inside]

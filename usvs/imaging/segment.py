@@ -23,12 +23,13 @@ Pipeline per image (`segment`; `extract_contour` adds the quality check; `Contou
    the least-squares fit of the expected log level of two speckle regions blurred by the scanner's PSF at that
    depth (`usvs.imaging.beam`) — with fully developed speckle the mean log intensity is 10·log10 of the mean
    intensity minus a constant, so the fit is unbiased whatever the contrast, unlike a level crossing
-   (`_fit_edges`). The fit's costs of every candidate offset of every point go through a dynamic programme
-   that picks the optimal smooth closed boundary (`_smooth_path`: noise cannot hold a point at a local
+   (`fit_edges`; the profile and edge-model pieces are `usvs.imaging.profiles`'). The fit's costs of every
+   candidate offset of every point go through a dynamic programme that picks the optimal smooth closed
+   boundary (`smooth_path`: noise cannot hold a point at a local
    minimum). A specular echo that rises `echo_db` above the organ's level marks the surface instead. Offsets
    are filtered along the contour (running median of 5, Gaussian `regularization_px`: the internal energy),
-   with widths that grow as the contrast falls (`_smoothing_scale`), and applied; from a prior contour, small
-   loops (swallowtails, where points moved along converging normals cross over) are cut off (`_remove_loops`);
+   with widths that grow as the contrast falls (`smoothing_scale`), and applied; from a prior contour, small
+   loops (swallowtails, where points moved along converging normals cross over) are cut off (`remove_loops`);
    rounds until the median offset is under 0.25 px. Sub-pixel contour, every `spacing_px`.
 3. Failure detection (`SegmentationLost`, with the reason) and confidence (`usvs.imaging.contour_quality`): no
    bright region, a region or contour of fewer than `min_area_px`, a region touching the image border
@@ -49,23 +50,36 @@ image rectangle when the organ is cut by the image border.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from functools import lru_cache
 from typing import Literal, NamedTuple
 
 import cv2
 import numpy as np
-from scipy.special import ndtr
 
-from usvs.imaging import compiled_bmode
 from usvs.imaging.align import Alignment, align_contour
-from usvs.imaging.beam import axial_sigma_m, display_sigma, lateral_sigma_m
 from usvs.imaging.bmode import BmodeParams, pixel_to_probe, probe_to_pixel
-from usvs.imaging.contour_quality import ContourQuality, assess, crossings
+from usvs.imaging.contour_quality import ContourQuality, assess
+from usvs.imaging.profiles import (
+    BAND_GAP_PX,
+    BAND_WIDTH_PX,
+    BORDER_PX,
+    CONVERGED_PX,
+    PROFILE_STEP_PX,
+    SegmentationLost,
+    band_means,
+    blurred_step,
+    circular_smooth,
+    contour_normals,
+    echo_peaks,
+    fit_edges,
+    median5,
+    profile_offsets,
+    psf_sigma_px,
+    read_profiles,
+    remove_loops,
+    resample_closed,
+    smoothing_scale,
+)
 from usvs.vision.moments import centroid, signed_area
-
-
-class SegmentationLost(RuntimeError):
-    """The organ contour could not be extracted from the image (or jumped between frames)."""
 
 
 @dataclass(frozen=True)
@@ -92,7 +106,7 @@ class SegmentParams:
         regularization_px: σ (arc length) of the Gaussian smoothing of the normal offsets.
         echo_db: an echo peak that rises this much above the organ's level is taken as the edge.
         stiffness: cost of a step of the edge offset between neighbouring contour points (the optimal smooth
-            boundary, `_smooth_path`), in units of the fit's noise-normalised squared residual per grid step².
+            boundary, `smooth_path`), in units of the fit's noise-normalised squared residual per grid step².
         iterations: most refinement rounds; refinement stops once the median offset is under 0.25 px.
         aligned_iterations: most rounds of the free snake (refinement "snake") after a prior contour was moved
             onto the organ (`segment`'s align): it has the organ's shape already; more rounds let the snake drift
@@ -101,7 +115,7 @@ class SegmentParams:
             refinement held to the prior's shape up to an affine map (`usvs.imaging.region_fit`), or "snake",
             `aligned_iterations` rounds of the free snake (the earlier method, kept for comparison).
         shape_prior: κ of the anchored refinement from a contour extracted from another image: the cost of a
-            deformation from the affine-mapped prior, per px², in the edge fit's noise-normalised units (`_edge_sse`).
+            deformation from the affine-mapped prior, per px², in the edge fit's noise-normalised units (`edge_sse`).
         outline_prior: the same from an operator's rough outline (`segment`'s prior_is_outline): loose.
         outline_reach_px: how far the anchored refinement looks for the edge per round from such an outline.
         max_centroid_jump_px: largest accepted centroid motion between frames (tracking).
@@ -157,41 +171,8 @@ _LEAK_SHARES = (0.15, 0.3, 0.45)
 _LEAK_MIN_PX = 3
 #: σ (arc length, pixels) of the smoothing of the coarse, half-resolution contour.
 _COARSE_SMOOTHING_PX = 3.0
-#: The region statistics of a profile are read from `_BAND_GAP_PX` to `_BAND_GAP_PX + _BAND_WIDTH_PX` on each
-#: side of the edge, pixels (clear of the PSF's blur of the boundary).
-_BAND_GAP_PX = 2.5
-_BAND_WIDTH_PX = 4.0
-#: Samples of a profile along the normal are this far apart, pixels.
-_PROFILE_STEP_PX = 0.5
 #: The region statistics are smoothed along the contour over this many times the tangential σ.
 _REGION_SMOOTHING = 8.0
-#: Largest factor on the smoothing widths (`_smoothing_scale`).
-_MAX_SCALE = 3.0
-#: The active contour has converged once its median offset is under this, pixels.
-_CONVERGED_PX = 0.25
-#: Contrast (dB) from which the contour's smoothing widths are the parameters' (more below: `_smoothing_scale`).
-_SHARP_DB = 12.0
-#: Contour points this close to the image border (pixels) follow the border, not the organ's boundary.
-_BORDER_PX = 0.5
-#: Largest step (grid steps of _PROFILE_STEP_PX) of the edge offset between neighbouring contour points.
-_PATH_STEP = 2
-#: Samples of a profile (0.5 px apart) per independent speckle sample, for the fit's noise level.
-_CORRELATED_SAMPLES = 4.0
-#: The edge fit models the blurred step within this many PSF σ of the candidate edge (flat beyond).
-_FIT_HALF_WIDTH = 3.0
-#: A loop of the contour of at most this share of its points is cut off (`_remove_loops`); a larger one is kept
-#: (a contour crossed over a large part: the quality check refuses it).
-_LOOP_SHARE = 0.1
-
-
-def _resample_closed(P: np.ndarray, spacing: float) -> np.ndarray:
-    """Points every `spacing` of arc length along the closed polyline P (n, 2) (at least 16)."""
-    Q = np.vstack([P, P[:1]])
-    seg = np.hypot(*np.diff(Q, axis=0).T)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    n = max(16, int(round(s[-1] / spacing)))
-    t = np.arange(n) * (s[-1] / n)
-    return np.stack([np.interp(t, s, Q[:, 0]), np.interp(t, s, Q[:, 1])], axis=1)
 
 
 def _component(blur: np.ndarray, level: float, params: SegmentParams,
@@ -279,260 +260,36 @@ def _region(image: np.ndarray, params: SegmentParams, seed_uv: np.ndarray | None
     return C[::-1] if signed_area(C) < 0 else C
 
 
-@lru_cache(maxsize=32)
-def _gauss_column(sigma: float) -> np.ndarray:
-    r = int(np.ceil(3.0 * sigma))
-    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
-    return (k / k.sum()).astype(np.float32)[:, None]
-
-
-def _circular_smooth(a: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian smoothing (σ in samples) along axis 0 of a (n,) or (n, m) array, wrapping; float32."""
-    if sigma <= 0.0:
-        return a
-    k = _gauss_column(float(sigma))
-    r = len(k) // 2
-    a2 = a.reshape(len(a), -1).astype(np.float32)
-    if r <= len(a):
-        padded = np.concatenate([a2[len(a) - r:], a2, a2[:r]])
-    else:
-        reps = -(-r // len(a))
-        padded = np.concatenate([a2] * (2 * reps + 1))[len(a) * reps - r:len(a) * (reps + 1) + r]
-    out = cv2.filter2D(padded, -1, k, borderType=cv2.BORDER_CONSTANT)[r:r + len(a)]
-    return out.reshape(a.shape)
-
-
 class _Edges(NamedTuple):
     offset: np.ndarray  # (n,) edge position along each normal, pixels
     contrast_db: np.ndarray  # (n,) organ − background level across the edge (local region statistics), dB
-
-
-def _band_means(prof: np.ndarray, d: np.ndarray, edge: np.ndarray, gap: float, width: float,
-                sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """Local region statistics: the mean profile level (n,) `gap` … `gap + width` inside and outside `edge`
-    (n,) (offsets d (m,) along the normals), smoothed along the contour (σ in points)."""
-    rel = d[None, :] - edge[:, None]
-    inner = (rel >= -gap - width) & (rel <= -gap)
-    outer = (rel >= gap) & (rel <= gap + width)
-    c_in = (prof * inner).sum(axis=1) / np.maximum(inner.sum(axis=1), 1)
-    c_out = (prof * outer).sum(axis=1) / np.maximum(outer.sum(axis=1), 1)
-    both = _circular_smooth(np.stack([c_in, c_out], axis=1), sigma)  # one filter call, the same per column
-    return both[:, 0], both[:, 1]
-
-
-def _smooth_path(cost: np.ndarray, stiffness: float) -> np.ndarray:
-    """The grid index (n,) per contour point minimising Σ cost[i, k_i] + stiffness·Σ (k_i − k_{i−1})² over
-    the closed contour, |k_i − k_{i−1}| ≤ _PATH_STEP (dynamic programming: the optimal smooth boundary through
-    the fit's cost (n, K), so that noise cannot hold the contour at a local minimum). Closed by running the
-    recursion from half a turn before the first point to half a turn after the last and keeping the middle.
-    Compiled (`usvs.imaging.compiled_bmode.smooth_path`) once numba is loaded, else `_smooth_path_numpy`: the
-    same float32 sums and minima, the same path (tests/test_segment.py)."""
-    n, K = cost.shape
-    h = n // 2
-    tiled = np.concatenate([cost[n - h:], cost, cost[:h]]).astype(np.float32)
-    steps = np.arange(-_PATH_STEP, _PATH_STEP + 1, dtype=np.float32)
-    penalty = np.float32(stiffness) * steps**2  # (2S+1,)
-    compiled = compiled_bmode.kernel(compiled_bmode.smooth_path)
-    if compiled is None:
-        return _smooth_path_numpy(tiled, penalty, h)[:n]
-    path = np.empty(len(tiled) - h, np.int64)
-    compiled(tiled, penalty, h, path)
-    return path[:n].astype(np.intp)
-
-
-def _smooth_path_numpy(tiled: np.ndarray, penalty: np.ndarray, start: int) -> np.ndarray:
-    """`usvs.imaging.compiled_bmode.smooth_path` vectorised over the states (tiled (L, K), penalty (2S+1,)
-    float32): three in-place float32 ufunc calls per row (the Python loop over rows is the cost), the
-    predecessors recovered afterwards by one argmin over the stored options (the first of equal minima, as a
-    per-state loop would pick). Returns the states (L − start,) of rows start … L − 1."""
-    K = tiled.shape[1]
-    S = (len(penalty) - 1) // 2
-    penalty = np.repeat(penalty[:, None], K, axis=1)  # (2S+1, K), not broadcast: faster
-    padded = np.full(K + 2 * S, np.inf, np.float32)
-    shifted = np.lib.stride_tricks.sliding_window_view(padded, K)  # (2S+1, K): row s is total[k − S + s]
-    options = np.empty((len(tiled), 2 * S + 1, K), np.float32)
-    best = np.empty(K, np.float32)
-    total = padded[S:S + K]  # the running optimum, written in place into the padded row
-    total[:] = tiled[0]
-    add, least = np.add, np.minimum.reduce  # positional out: the loop is per-call overhead
-    for row, cost_row in zip(options[1:], tiled[1:], strict=True):
-        add(shifted, penalty, row)
-        least(row, 0, None, best)
-        add(cost_row, best, total)
-    back = (options[start + 1:].argmin(axis=1) - S).tolist()  # predecessor k + back, from row start on
-    k = int(np.argmin(total))
-    path = [k]
-    for step in reversed(back):
-        k += step[k]
-        path.append(k)
-    return np.array(path[::-1], np.intp)
-
-
-def _blurred_step(sigma: np.ndarray, step: float) -> np.ndarray:
-    """Φ(−o·step/σ) (n, 2·half + 1), float32, for the samples o = −half … half about a candidate edge, half the
-    samples within _FIT_HALF_WIDTH PSF σ (n,) pixels of it (profile samples `step` px apart): the PSF's blur of
-    a step, fraction of the inside level (`_fit_edges`)."""
-    half = int(np.ceil(_FIT_HALF_WIDTH * float(sigma.max()) / step))
-    o = np.arange(-half, half + 1)
-    return ndtr((-o * step).astype(np.float32)[None, :] / sigma[:, None])
-
-
-def _near_edge_sse(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bound2: np.ndarray,
-                   first: int) -> np.ndarray:
-    """base_t (J, n) plus, for each candidate edge j at profile sample first + half + j, the clipped squared
-    residuals min((prof − model)², bound2) of the 2·half + 1 samples about it (prof_t (m, n) the profiles
-    transposed, model (n, 2·half + 1), bound2 (n, 1)), added in the order of the offsets; float32 (n, J).
-    Computed sample-major (every array contiguous), each element's arithmetic as in a loop over the offsets."""
-    J, n = base_t.shape
-    width = model.shape[1]
-    item = prof_t.itemsize
-    near = np.lib.stride_tricks.as_strided(prof_t[first:], (width, J, n), (n * item, n * item, item), writeable=False)
-    squares = np.empty((width, J, n), np.float32)
-    np.subtract(near, np.ascontiguousarray(model.T)[:, None, :], out=squares)
-    np.square(squares, out=squares)
-    np.minimum(squares, bound2.T[None], out=squares)
-    total = base_t.copy()
-    for square in squares:
-        total += square
-    return total.T
-
-
-def _edge_sse(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
-              reach: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The cost sse (n, J) float32 of each candidate boundary offset along each profile, each profile's noise
-    level (n, 1) (its least cost over the independent samples: sse / noise is the noise-normalised cost), and the
-    candidates t (J,) pixels:
-    least squares of the profile (prof_t (m, n): the profiles transposed) dB at offsets d (m,) (a regular grid)
-    against the expected log level of two speckle regions of mean levels c_in, c_out (n,) dB blurred by the PSF,
-    c_out + 10·log10(1 + (10^((c_in − c_out)/10) − 1)·Φ((t − d)/σ)), σ the PSF's intensity σ along each normal,
-    pixels (blur (n, 2·half + 1): Φ near t, `_blurred_step`). With fully developed speckle the mean log level is
-    10·log10 of the mean intensity plus a constant, so the fit is unbiased for any contrast, and the two regions
-    weigh alike (a level-crossing or change-point rule is pulled towards the region of smaller contrast to the
-    level). Residuals are clipped to ±(|c_in − c_out| + 2 dB) (other structures in the profile). Candidates t on
-    the profile grid within ±reach; the costs: far from t the model is flat (cumulative sums), near it the
-    blurred step."""
-    m, n = prof_t.shape
-    bound = (np.abs(c_in - c_out) + np.float32(2.0))[:, None]
-    bound2 = bound**2  # clip(r, −b, b)² = min(r², b²), bit for bit (rounding is monotonic)
-    inside = np.cumsum(np.minimum(np.square(prof_t - c_in[None, :]), bound2.T), axis=0)  # (m, n)
-    outside = np.cumsum(np.minimum(np.square(prof_t - c_out[None, :]), bound2.T)[::-1], axis=0)[::-1]
-    half = blur.shape[1] // 2
-    js = np.flatnonzero(np.abs(d) <= reach + 1e-6)  # candidate t = d[j], consecutive
-    js = js[(js - half >= 1) & (js + half <= m - 2)]
-    if len(js) < 3:  # the PSF's blurred step does not fit inside the profile: no edge can be placed
-        raise SegmentationLost(f"the edge search (±{reach:.2g} px) is shorter than the PSF's step "
-                               f"({2 * half + 1} samples): no edge candidate")
-    gain = (np.float32(10.0) ** ((c_in - c_out) / np.float32(10.0)) - np.float32(1.0))[:, None]
-    model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))  # (n, 2·half + 1)
-    sse = _near_edge_sse(inside[js - half - 1] + outside[js + half + 1], prof_t, model, bound2, js[0] - half)
-    noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / _CORRELATED_SAMPLES)
-    return sse, noise, d[js]
-
-
-def _fit_edges(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
-               reach: float, stiffness: float) -> np.ndarray:
-    """The boundary offset t (n,) pixels along each profile: the noise-normalised costs of `_edge_sse` through
-    `_smooth_path` (stiffness 0: each profile's own least raw cost), then a parabola through the raw cost at the
-    chosen candidate and its neighbours (`subsample_offsets`)."""
-    sse, noise, candidates = _edge_sse(prof_t, d, c_in, c_out, blur, reach)
-    path = _smooth_path(sse / noise, stiffness) if stiffness > 0 else np.argmin(sse, axis=1)
-    return subsample_offsets(sse, candidates, path, float(d[1] - d[0]))
-
-
-def subsample_offsets(cost: np.ndarray, candidates: np.ndarray, path: np.ndarray, step: float) -> np.ndarray:
-    """The offsets (n,) of the chosen candidates path (n,) (indices into candidates (J,), a regular grid `step`
-    pixels apart), refined by a parabola through the cost (n, J) at the candidate and its neighbours (at most half
-    a step; a curvature under 1e-6 in the cost's units counts as 1e-6)."""
-    n, J = cost.shape
-    k = np.clip(path, 1, J - 2)
-    rows = np.arange(n)
-    y0, y1, y2 = cost[rows, k - 1], cost[rows, k], cost[rows, k + 1]
-    den = y0 - 2.0 * y1 + y2
-    dk = np.clip(0.5 * (y0 - y2) / np.where(den > 1e-6, den, 1e-6), -0.5, 0.5)
-    return candidates[k] + dk * step
-
-
-def _echo_peaks(prof: np.ndarray, d: np.ndarray, offset: np.ndarray, plateau: np.ndarray,
-                echo_db: float) -> np.ndarray:
-    """Where a specular echo rises more than echo_db above the organ plateau within 3 px of the offset, its
-    peak (parabolic, sub-sample) is the edge (the echo is centred on the surface); elsewhere the offset."""
-    m = len(d)
-    rows = np.arange(len(prof))
-    win = np.abs(d[None, :] - offset[:, None]) <= 3.0
-    k = np.clip(np.argmax(np.where(win, prof, -np.inf), axis=1), 1, m - 2)
-    y0, y1, y2 = prof[rows, k - 1], prof[rows, k], prof[rows, k + 1]
-    den = y0 - 2.0 * y1 + y2
-    dk = np.clip(0.5 * (y0 - y2) / np.where(den < -1e-6, den, -1e-6), -0.5, 0.5)
-    return np.where(y1 - plateau > echo_db, d[k] + dk * float(d[1] - d[0]), offset)
-
-
-def _psf_sigma_px(P: np.ndarray, normals: np.ndarray, bmode: BmodeParams) -> np.ndarray:
-    """σ (n,) pixels of the intensity PSF (the amplitude PSF's σ/√2) along each unit normal (n, 2) at the
-    contour points P (n, 2) (pixels), from the scanner's PSF at their depth as displayed (`usvs.imaging.beam`:
-    the scanner's own settings, not the scene); at least 0.3 px (the interpolation of the profiles)."""
-    p = bmode.pixel_size_m
-    lateral = display_sigma(lateral_sigma_m(bmode, (P[:, 1] + 0.5) * p), p) / p
-    axial = display_sigma(axial_sigma_m(bmode), p) / p
-    s2 = 0.5 * ((normals[:, 0] * lateral) ** 2 + (normals[:, 1] * axial) ** 2)
-    return np.sqrt(np.maximum(s2, 0.09)).astype(np.float32)
 
 
 def _edges(image_db: np.ndarray, P: np.ndarray, normals: np.ndarray, params: SegmentParams,
            bmode: BmodeParams, scale: float = 1.0, reach: float | None = None) -> _Edges:
     """Edge offsets along the normals of the ccw contour P (n, 2), pixel coordinates, in a dB image.
 
-    Region statistics, then the boundary between them: the mean levels inside and outside (`_band_means`)
-    give the level of half the summed intensities, 10·log10((10^(c_in/10) + 10^(c_out/10))/2) (where a
-    symmetric PSF puts the boundary of two speckle regions, whatever their contrast), and the edge is the
-    change point of the profile about that level (`_change_points`); a strong echo overrides it
-    (`_echo_peaks`). Two passes: the statistics are read again about the first pass's edges. reach: how far the
+    Region statistics, then the boundary between them: the mean levels inside and outside (`band_means`), and
+    the least-squares edge of their step blurred by the PSF (`fit_edges`); a strong echo overrides it
+    (`echo_peaks`). Two passes: the statistics are read again about the first pass's edges. reach: how far the
     edge is looked for on each side, pixels (default profile_px)."""
-    step = _PROFILE_STEP_PX
+    step = PROFILE_STEP_PX
     reach = params.profile_px if reach is None else reach
-    gap, width = _BAND_GAP_PX, _BAND_WIDTH_PX
+    gap, width = BAND_GAP_PX, BAND_WIDTH_PX
     d = profile_offsets(reach)
     prof = read_profiles(image_db, P, normals, d)
     sigma_pts = scale * params.tangential_px / params.spacing_px
-    prof = _circular_smooth(prof, sigma_pts)
-    blur = _blurred_step(_psf_sigma_px(P, normals, bmode), step)
+    prof = circular_smooth(prof, sigma_pts)
+    blur = blurred_step(psf_sigma_px(P, normals, bmode), step)
     prof_t = np.ascontiguousarray(prof.T)  # (m, n) for the fit
     edge = np.zeros(len(P), np.float32)
     for smooth in (False, True):  # a first estimate for the statistics, then the optimal smooth boundary
-        c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
-        offset = _fit_edges(prof_t, d, c_in, c_out, blur, reach, params.stiffness if smooth else 0.0)
-        offset = _echo_peaks(prof, d, offset, c_in, params.echo_db)
-        edge = _circular_smooth(_median5(offset), sigma_pts)
-    c_in, c_out = _band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
+        c_in, c_out = band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
+        offset = fit_edges(prof_t, d, c_in, c_out, blur, reach, params.stiffness if smooth else 0.0)
+        offset = echo_peaks(prof, d, offset, c_in, params.echo_db)
+        edge = circular_smooth(median5(offset), sigma_pts)
+    c_in, c_out = band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
     return _Edges(offset, c_in - c_out)
-
-
-def profile_offsets(reach: float) -> np.ndarray:
-    """The offsets d (m,) float32 pixels along a normal at which a profile is read: every _PROFILE_STEP_PX over
-    the edge search ±reach and the region statistics' bands beyond it (`_BAND_GAP_PX`, `_BAND_WIDTH_PX`)."""
-    far = reach + _BAND_GAP_PX + _BAND_WIDTH_PX
-    return np.arange(-far, far + 0.5 * _PROFILE_STEP_PX, _PROFILE_STEP_PX, dtype=np.float32)
-
-
-def read_profiles(image_db: np.ndarray, X: np.ndarray, N: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """The dB image read bilinearly at offsets d (m,) along the unit normals N (n, 2) of the points X (n, 2)
-    (pixels): (n, m) float32."""
-    maps = X[:, None, :].astype(np.float32) + d[None, :, None] * N[:, None, :].astype(np.float32)
-    return cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-
-
-def _normals(P: np.ndarray) -> np.ndarray:
-    """Unit outward normals (n, 2) of the ccw closed polyline P (n, 2), from central differences."""
-    Q = np.concatenate([P[-1:], P, P[:1]])
-    t = Q[2:] - Q[:-2]
-    t /= np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-9)[:, None]
-    return np.stack([t[:, 1], -t[:, 0]], axis=1)
-
-
-def _median5(a: np.ndarray) -> np.ndarray:
-    """Running median of 5 along a closed sequence (n,)."""
-    n = len(a)
-    p = np.concatenate([a[-2:], a, a[:2]])
-    return np.sort(np.stack([p[0:n], p[1:n + 1], p[2:n + 2], p[3:n + 3], p[4:n + 4]], axis=1), axis=1)[:, 2]
 
 
 class Segmentation(NamedTuple):
@@ -549,11 +306,11 @@ def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, bmode: B
             coarse: bool) -> tuple[np.ndarray, np.ndarray]:
     """The active contour: P (n, 2) pixels moved along its normals to the edges (`_edges`), offsets filtered
     along the contour (running median of 5, Gaussian: the internal energy), until the median offset is under
-    _CONVERGED_PX or after `iterations` rounds. The smoothing widths grow as the contrast falls
-    (`_smoothing_scale`): a boundary of a few dB needs more averaging along it. The edge is looked for within
+    CONVERGED_PX or after `iterations` rounds. The smoothing widths grow as the contrast falls
+    (`smoothing_scale`): a boundary of a few dB needs more averaging along it. The edge is looked for within
     profile_px of a coarse region (coarse), within track_px of the previous image's contour (the organ moves
     little between images; a wider search drifts into the texture of the surroundings); from a prior contour,
-    small loops are cut off after each round (`_remove_loops`; from a coarse region a crossing marks a ragged,
+    small loops are cut off after each round (`remove_loops`; from a coarse region a crossing marks a ragged,
     leaking region, which the quality check refuses: the liver and the kidney with structures of the
     gallery). Points are kept inside
     the image (an organ cut by its border: the visible part). Returns (P, the last round's contrast (dB) at the
@@ -562,46 +319,17 @@ def _refine(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, bmode: B
     far = np.array(image_db.shape[::-1], float) - 0.5
     reach = params.profile_px if coarse else params.track_px
     for it in range(params.iterations):
-        nrm = _normals(P)
+        nrm = contour_normals(P)
         edges = _edges(image_db, P, nrm, params, bmode, scale, reach)
-        inside = np.all((P > -0.5 + _BORDER_PX) & (P < far - _BORDER_PX), axis=1)
+        inside = np.all((P > -0.5 + BORDER_PX) & (P < far - BORDER_PX), axis=1)
         if it == 0:
-            scale = _smoothing_scale(float(np.median(edges.contrast_db)))
-        offset = _circular_smooth(_median5(edges.offset), scale * params.regularization_px / params.spacing_px)
+            scale = smoothing_scale(float(np.median(edges.contrast_db)))
+        offset = circular_smooth(median5(edges.offset), scale * params.regularization_px / params.spacing_px)
         P = np.clip(P + offset[:, None] * nrm, -0.5, far)
-        P = _resample_closed(P if coarse else _remove_loops(P), params.spacing_px)
-        if np.median(np.abs(offset)) < _CONVERGED_PX:
+        P = resample_closed(P if coarse else remove_loops(P), params.spacing_px)
+        if np.median(np.abs(offset)) < CONVERGED_PX:
             break
     return P, edges.contrast_db[inside]
-
-
-def _remove_loops(P: np.ndarray) -> np.ndarray:
-    """The closed polyline P (n, 2) with its small loops cut off: where two segments P[i] → P[i+1] and
-    P[j] → P[j+1] cross and the arc between them has at most _LOOP_SHARE of the points, that arc is replaced by
-    the crossing point. Points moved along converging normals (inwards at a tip sharper than the offset, or
-    outwards into a notch) cross over in such a swallowtail, which no boundary has; without this the quality
-    check refuses the whole contour (4 of 20 cuts of the kidney near its desired pose, at its pole)."""
-    for _ in range(8):
-        first, last = crossings(P)
-        n = len(P)
-        arcs = np.minimum(last - first, n - (last - first))
-        if not len(arcs) or arcs.min() > _LOOP_SHARE * n:
-            return P
-        k = int(np.argmin(arcs))
-        i, j = int(first[k]), int(last[k])
-        a, b, c, e = P[i], P[(i + 1) % n], P[j], P[(j + 1) % n]
-        r, s = b - a, e - c
-        t = ((c[0] - a[0]) * s[1] - (c[1] - a[1]) * s[0]) / (r[0] * s[1] - r[1] * s[0])
-        cross = (a + t * r)[None]
-        inner = j - i <= n // 2  # the loop is the arc i+1 … j, else the rest
-        P = np.concatenate([P[:i + 1], cross, P[j + 1:]] if inner else [cross, P[i + 1:j + 1]])
-    return P
-
-
-def _smoothing_scale(contrast_db: float) -> float:
-    """Factor (1 … 3) on the tangential and regularisation widths: 1 from _SHARP_DB of contrast, growing as
-    _SHARP_DB / contrast below (the speckle's 5.6 dB of log-intensity spread must be averaged along the edge)."""
-    return float(np.clip(_SHARP_DB / max(abs(contrast_db), 1e-3), 1.0, _MAX_SCALE))
 
 
 def _aligned(image_db: np.ndarray, P: np.ndarray, params: SegmentParams, start: np.ndarray | None) -> Alignment:
@@ -647,16 +375,16 @@ def segment(image: np.ndarray, bmode: BmodeParams, params: SegmentParams = Segme
     db_per_gray = bmode.dynamic_range_db / 255.0
     if initial_xy is None:
         seed_uv = None if seed_xy is None else probe_to_pixel(np.asarray(seed_xy, float), bmode)
-        P = _resample_closed(_region(image, params, seed_uv, db_per_gray), params.spacing_px)
-        P = _circular_smooth(P, _COARSE_SMOOTHING_PX / params.spacing_px).astype(float)  # pixel staircase
+        P = resample_closed(_region(image, params, seed_uv, db_per_gray), params.spacing_px)
+        P = circular_smooth(P, _COARSE_SMOOTHING_PX / params.spacing_px).astype(float)  # pixel staircase
     image_db = image.astype(np.float32) * np.float32(db_per_gray)
     theta = None
     if initial_xy is not None:
         P = probe_to_pixel(np.asarray(initial_xy, float), bmode)
-        P = _resample_closed(P[::-1] if signed_area(P) < 0 else P, params.spacing_px)
+        P = resample_closed(P[::-1] if signed_area(P) < 0 else P, params.spacing_px)
         if align:
             alignment = _aligned(image_db, P, params, align_start)
-            P, theta = _resample_closed(alignment.contour, params.spacing_px), alignment.theta
+            P, theta = resample_closed(alignment.contour, params.spacing_px), alignment.theta
             params = replace(params, iterations=params.aligned_iterations)
     if align and initial_xy is not None and params.refinement == "anchored":
         from usvs.imaging import region_fit  # it builds on this module's profiles and edge costs
