@@ -254,7 +254,7 @@ def _bright_neighbour_case(rng: np.random.Generator, contrast_db: float = 4.0, p
 @pytest.mark.parametrize("contrast_db", [4.0, 6.0])
 def test_prior_contour_moved_onto_an_organ_beside_texture_as_bright(contrast_db):
     """The coarse region grows into the bright neighbour (area +25 % or more), the snake started from the prior
-    without moving it first stays off (−30 %); the prior moved as a whole onto the organ (align) then
+    without moving it first stays off (−12 … −30 %); the prior moved as a whole onto the organ (align) then
     refined: centroid within 1.5 px, area within 5 %."""
     rng = np.random.default_rng(3)
     image, P, prior = _bright_neighbour_case(rng, contrast_db)
@@ -262,7 +262,7 @@ def test_prior_contour_moved_onto_an_organ_beside_texture_as_bright(contrast_db)
     coarse = segment(image, PARAMS).contour
     assert signed_area(coarse) / signed_area(truth) - 1.0 > 0.25  # what the image alone gives
     local = segment(image, PARAMS, initial_xy=pixel_to_probe(prior, PARAMS)).contour
-    assert signed_area(local) / signed_area(truth) - 1.0 < -0.15
+    assert signed_area(local) / signed_area(truth) - 1.0 < -0.1
     result = segment(image, PARAMS, initial_xy=pixel_to_probe(prior, PARAMS), align=True)
     check_quality(result.quality, SegmentParams())
     c = float(np.hypot(*(centroid(result.contour) - centroid(truth)))) / PARAMS.pixel_size_m

@@ -48,6 +48,22 @@ PATH_STEP = 2
 CORRELATED_SAMPLES = 4.0
 #: The edge fit models the blurred step within this many PSF σ of the candidate edge (flat beyond).
 _FIT_HALF_WIDTH = 3.0
+#: The specular echo of a wall oblique to the beam (`edge_sse`'s echo term): its amplitude is estimated along the
+#: contour over a Gaussian of this σ of arc length, pixels (it varies slowly with the wall's angle to the beam;
+#: one profile's estimate would be speckle).
+ECHO_SMOOTHING_PX = 15.0
+#: Rounds of that estimate; their over-relaxation (the excess level read about an edge that the echo still pulls
+#: outwards underestimates the echo); the excess is read where the echo is above _ECHO_CORE of its peak (±1 σ).
+_ECHO_ROUNDS = 3
+_ECHO_RELAXATION = 1.6
+_ECHO_CORE = 0.6
+#: Sines of the wall's angle to the beam axis below which it gets no echo term, and from which the full one
+#: (`boundary_echo`).
+_ECHO_SIDE = (float(np.sin(np.radians(5.0))), float(np.sin(np.radians(15.0))))
+#: The echo term is for tissue: none where the organ is more than this many dB above its surroundings (water,
+#: whose dark side is the receiver's noise down to the display's black, and whose walls' echoes `echo_peaks` marks).
+_ECHO_MAX_CONTRAST_DB = 15.0
+_ECHO_MAX_GAIN = 10.0 ** (_ECHO_MAX_CONTRAST_DB / 10.0) - 1.0
 #: A loop of the contour of at most this share of its points is cut off (`remove_loops`); a larger one is kept
 #: (a contour crossed over a large part: the quality check refuses it).
 _LOOP_SHARE = 0.1
@@ -160,6 +176,19 @@ def blurred_step(sigma: np.ndarray, step: float) -> np.ndarray:
     return ndtr((-o * step).astype(np.float32)[None, :] / sigma[:, None])
 
 
+def boundary_echo(sigma: np.ndarray, step: float, normals: np.ndarray) -> np.ndarray:
+    """exp(−(o·step)²/2σ²) (n, 2·half + 1), float32, for the samples o of `blurred_step`: the mean intensity of a
+    wall's specular echo across it, fraction of its peak (a line reflector blurred by the intensity PSF of σ (n,)
+    pixels along the normal), times how much the wall faces the beam: 0 where the contour's own unit normal
+    (n, 2) is within _ECHO_SIDE[0] (sine) of across the beam (a specular wall along the beam sends nothing back to
+    the probe), 1 from _ECHO_SIDE[1], linear between. A wall along the beam then gets no echo term, which speckle
+    alone would otherwise fit (an estimated echo there pulls the edge inwards)."""
+    half = int(np.ceil(_FIT_HALF_WIDTH * float(sigma.max()) / step))
+    o = (np.arange(-half, half + 1) * step).astype(np.float32)
+    facing = np.clip((np.abs(normals[:, 1]) - _ECHO_SIDE[0]) / (_ECHO_SIDE[1] - _ECHO_SIDE[0]), 0.0, 1.0)
+    return np.exp(np.float32(-0.5) * np.square(o[None, :] / sigma[:, None])) * facing.astype(np.float32)[:, None]
+
+
 def near_edge_sse(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bound2: np.ndarray,
                    first: int) -> np.ndarray:
     """base_t (J, n) plus, for each candidate edge j at profile sample first + half + j, the clipped squared
@@ -181,7 +210,8 @@ def near_edge_sse(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bou
 
 
 def edge_sse(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
-              reach: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              reach: float, echo: np.ndarray | None = None, echo_sigma: float = 0.0
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The cost sse (n, J) float32 of each candidate boundary offset along each profile, each profile's noise
     level (n, 1) (its least cost over the independent samples: sse / noise is the noise-normalised cost), and the
     candidates t (J,) pixels:
@@ -193,7 +223,8 @@ def edge_sse(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndar
     weigh alike (a level-crossing or change-point rule is pulled towards the region of smaller contrast to the
     level). Residuals are clipped to ±(|c_in − c_out| + 2 dB) (other structures in the profile). Candidates t on
     the profile grid within ±reach; the costs: far from t the model is flat (cumulative sums), near it the
-    blurred step."""
+    blurred step. echo (n, 2·half + 1) (`boundary_echo`): the model adds the specular echo of the wall, of an
+    amplitude estimated along the contour (`_with_echo`, σ echo_sigma contour points); None: no echo term."""
     m, n = prof_t.shape
     bound = (np.abs(c_in - c_out) + np.float32(2.0))[:, None]
     bound2 = bound**2  # clip(r, −b, b)² = min(r², b²), bit for bit (rounding is monotonic)
@@ -206,18 +237,51 @@ def edge_sse(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndar
         raise SegmentationLost(f"the edge search (±{reach:.2g} px) is shorter than the PSF's step "
                                f"({2 * half + 1} samples): no edge candidate")
     gain = (np.float32(10.0) ** ((c_in - c_out) / np.float32(10.0)) - np.float32(1.0))[:, None]
+    base = inside[js - half - 1] + outside[js + half + 1]
     model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))  # (n, 2·half + 1)
-    sse = near_edge_sse(inside[js - half - 1] + outside[js + half + 1], prof_t, model, bound2, js[0] - half)
+    sse = near_edge_sse(base, prof_t, model, bound2, js[0] - half)
+    if echo is not None:
+        sse = _with_echo(sse, base, prof_t, c_out, gain, blur, echo, bound2, js, echo_sigma)
     noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / CORRELATED_SAMPLES)
     return sse, noise, d[js]
 
 
+def _with_echo(sse: np.ndarray, base: np.ndarray, prof_t: np.ndarray, c_out: np.ndarray, gain: np.ndarray,
+               blur: np.ndarray, echo: np.ndarray, bound2: np.ndarray, js: np.ndarray, sigma: float) -> np.ndarray:
+    """`edge_sse`'s costs (n, J) with the wall's specular echo in the model, c_out + 10·log10(1 + g·Φ + β·(1 + g)·e)
+    (e = echo (n, 2·half + 1), β ≥ 0 its peak intensity over the inside level): a wall oblique to the beam echoes
+    too weakly for `echo_peaks` (under echo_db) but enough to pull a step-only fit outwards (a symmetric bump at
+    the edge brightens the dark side more, in dB; +0.4 … 0.6 px at 20–40° from the beam axis, the kidney's
+    images). β per point from the mean excess of the profile over the model within ±1 σ of each point's best
+    candidate, smoothed along the contour (σ `sigma` points: the echo varies with the wall's angle, slowly),
+    accumulated over _ECHO_ROUNDS rounds. sse, base (J, n): the step-only costs and their flat part."""
+    half = blur.shape[1] // 2
+    rows = np.arange(len(c_out))
+    facing = np.where(gain[:, 0] < _ECHO_MAX_GAIN, echo.max(axis=1), 0.0)  # (n,) the echo term's weight
+    core = echo > _ECHO_CORE * facing[:, None]
+    share = (echo * core).sum(axis=1) / np.maximum(core.sum(axis=1), 1)  # mean of e over the core (n,)
+    scale = np.where(facing > 0.0, _ECHO_RELAXATION * (1.0 + 0.5 * gain[:, 0]) * facing
+                     / ((1.0 + gain[:, 0]) * np.maximum(share, 1e-6)), 0.0).astype(np.float32)
+    beta = np.zeros(len(c_out), np.float32)
+    model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))
+    for _ in range(_ECHO_ROUNDS):
+        k = js[np.argmin(sse, axis=1)]
+        window = prof_t[k[:, None] + np.arange(-half, half + 1)[None, :], rows[:, None]]  # (n, 2·half + 1)
+        excess = np.where(core, window - model, 0.0).sum(axis=1) / np.maximum(core.sum(axis=1), 1)
+        excess = circular_smooth(excess.astype(np.float32), sigma)
+        beta = np.maximum(beta + (np.float32(10.0) ** (excess / np.float32(10.0)) - 1.0) * scale, 0.0)
+        model = c_out[:, None] + np.float32(10.0) * np.log10(
+            np.maximum(1.0 + gain * blur + (beta[:, None] * (1.0 + gain)) * echo, 1e-6))
+        sse = near_edge_sse(base, prof_t, model, bound2, js[0] - half)
+    return sse
+
+
 def fit_edges(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
-               reach: float, stiffness: float) -> np.ndarray:
+              reach: float, stiffness: float, echo: np.ndarray | None = None, echo_sigma: float = 0.0) -> np.ndarray:
     """The boundary offset t (n,) pixels along each profile: the noise-normalised costs of `edge_sse` through
     `smooth_path` (stiffness 0: each profile's own least raw cost), then a parabola through the raw cost at the
-    chosen candidate and its neighbours (`subsample_offsets`)."""
-    sse, noise, candidates = edge_sse(prof_t, d, c_in, c_out, blur, reach)
+    chosen candidate and its neighbours (`subsample_offsets`). echo, echo_sigma: `edge_sse`'s echo term."""
+    sse, noise, candidates = edge_sse(prof_t, d, c_in, c_out, blur, reach, echo, echo_sigma)
     path = smooth_path(sse / noise, stiffness) if stiffness > 0 else np.argmin(sse, axis=1)
     return subsample_offsets(sse, candidates, path, float(d[1] - d[0]))
 

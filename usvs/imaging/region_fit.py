@@ -11,19 +11,19 @@ normals):
 
     E(t, A) = Σ_i cost_i(t_i) + stiffness·Σ_i (t_i − t_{i−1})² + κ·Σ_i (t_i − a_i(A))²
 
-t_i the boundary offset along the normal at contour point i, cost_i the edge fit of the profile across it over
-its noise level (`usvs.imaging.profiles.edge_sse`: the expected log level of two speckle regions of local mean
-levels c_in, c_out blurred by the PSF; with fully developed speckle, the mean log level is that of the mean
-intensity less a constant), a_i(A) the normal offset of the affine-mapped prior. Minimised alternately: over t
-by dynamic programming (`smooth_path`: the optimal smooth closed path), over A by weighted least squares of the
-point-to-plane residuals (weights: the curvature of each point's cost at its optimum, its Fisher information:
-a stretch without contrast, where the medium is as bright as the organ, neither moves the contour nor the map;
-from an operator's outline, alike: measured better there).
-Where the data is clear, the contour follows it; where it is not, it keeps the prior's shape. The region
-statistics are read close along the contour (smoothed over about the speckle texture's scale, not beyond: a
-bright patch of the medium then shows as a stretch without contrast, not as organ), again about each round's
-boundary; rounds re-read the profiles about the moved contour until the median move is under
-`usvs.imaging.profiles.CONVERGED_PX` (the free snake's criterion).
+t_i the boundary offset along the normal at contour point i, cost_i the edge fit of the profile across it over its
+noise level (`usvs.imaging.profiles.edge_sse`: the expected log level of two speckle regions of local mean levels
+c_in, c_out blurred by the PSF; with fully developed speckle, the mean log level is that of the mean intensity less
+a constant; in tissue with the specular echo of walls oblique to the beam), a_i(A) the normal offset of the
+affine-mapped prior. Minimised alternately: over t by dynamic programming (`smooth_path`: the optimal smooth closed
+path), over A by weighted least squares of the point-to-plane residuals (weights: the curvature of each point's
+cost at its optimum, its Fisher information: a stretch without contrast, where the medium is as bright as the
+organ, neither moves the contour nor the map; from an operator's outline, alike: measured better there). Where the
+data is clear, the contour follows it; where it is not, it keeps the prior's shape. The region statistics are read
+close along the contour (smoothed over about the speckle texture's scale, not beyond: a bright patch of the medium
+then shows as a stretch without contrast, not as organ), again about each round's boundary; rounds re-read the
+profiles about the moved contour until the median move is under `usvs.imaging.profiles.CONVERGED_PX` (the free
+snake's criterion).
 
 A prior drawn by an operator (a rough outline of a dozen clicks, a few pixels off on some sides) holds its
 shape loosely (κ = `SegmentParams.outline_prior`, a wider search `outline_reach_px`, more rounds); a contour
@@ -41,9 +41,11 @@ from usvs.imaging.profiles import (
     BAND_WIDTH_PX,
     BORDER_PX,
     CONVERGED_PX,
+    ECHO_SMOOTHING_PX,
     PROFILE_STEP_PX,
     band_means,
     blurred_step,
+    boundary_echo,
     circular_smooth,
     contour_normals,
     echo_peaks,
@@ -104,9 +106,10 @@ class _Round:
         self.prof = circular_smooth(read_profiles(image_db, X, self.N, self.d), self.sigma_pts)
         self.c_in, c_out = self.band_means(np.zeros(len(X), np.float32))
         self.scale = smoothing_scale(float(np.median(self.c_in - c_out))) if first else scale
-        blur = blurred_step(psf_sigma_px(X, self.N, bmode), PROFILE_STEP_PX)
+        sigma = psf_sigma_px(X, self.N, bmode)
+        blur, echo = blurred_step(sigma, PROFILE_STEP_PX), boundary_echo(sigma, PROFILE_STEP_PX, self.N)
         sse, noise, self.candidates = edge_sse(np.ascontiguousarray(self.prof.T), self.d, self.c_in, c_out, blur,
-                                                reach)
+                                                reach, echo, ECHO_SMOOTHING_PX / params.spacing_px)
         self.cost = sse / noise  # (n, J), noise-normalised
         self.step = float(self.candidates[1] - self.candidates[0])  # the grid's step as sampled, pixels
 

@@ -23,10 +23,12 @@ Pipeline per image (`segment`; `extract_contour` adds the quality check; `Contou
    the least-squares fit of the expected log level of two speckle regions blurred by the scanner's PSF at that
    depth (`usvs.imaging.beam`) — with fully developed speckle the mean log intensity is 10·log10 of the mean
    intensity minus a constant, so the fit is unbiased whatever the contrast, unlike a level crossing
-   (`fit_edges`; the profile and edge-model pieces are `usvs.imaging.profiles`'). The fit's costs of every
-   candidate offset of every point go through a dynamic programme that picks the optimal smooth closed
-   boundary (`smooth_path`: noise cannot hold a point at a local
-   minimum). A specular echo that rises `echo_db` above the organ's level marks the surface instead. Offsets
+   (`fit_edges`; the profile and edge-model pieces are `usvs.imaging.profiles`'). In tissue the model adds the
+   weak specular echo of a wall oblique to the beam, its amplitude estimated along the contour (without it,
+   such walls sat 0.4–0.6 px outwards). The fit's costs of every candidate offset of every point go through a
+   dynamic programme that picks the optimal smooth closed boundary (`smooth_path`: noise cannot hold a point
+   at a local minimum). A specular echo that rises `echo_db` above the organ's level marks the surface instead.
+   Offsets
    are filtered along the contour (running median of 5, Gaussian `regularization_px`: the internal energy),
    with widths that grow as the contrast falls (`smoothing_scale`), and applied; from a prior contour, small
    loops (swallowtails, where points moved along converging normals cross over) are cut off (`remove_loops`);
@@ -63,10 +65,12 @@ from usvs.imaging.profiles import (
     BAND_WIDTH_PX,
     BORDER_PX,
     CONVERGED_PX,
+    ECHO_SMOOTHING_PX,
     PROFILE_STEP_PX,
     SegmentationLost,
     band_means,
     blurred_step,
+    boundary_echo,
     circular_smooth,
     contour_normals,
     echo_peaks,
@@ -280,12 +284,14 @@ def _edges(image_db: np.ndarray, P: np.ndarray, normals: np.ndarray, params: Seg
     prof = read_profiles(image_db, P, normals, d)
     sigma_pts = scale * params.tangential_px / params.spacing_px
     prof = circular_smooth(prof, sigma_pts)
-    blur = blurred_step(psf_sigma_px(P, normals, bmode), step)
+    sigma = psf_sigma_px(P, normals, bmode)
+    blur, echo = blurred_step(sigma, step), boundary_echo(sigma, step, normals)
     prof_t = np.ascontiguousarray(prof.T)  # (m, n) for the fit
     edge = np.zeros(len(P), np.float32)
     for smooth in (False, True):  # a first estimate for the statistics, then the optimal smooth boundary
         c_in, c_out = band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
-        offset = fit_edges(prof_t, d, c_in, c_out, blur, reach, params.stiffness if smooth else 0.0)
+        offset = fit_edges(prof_t, d, c_in, c_out, blur, reach, params.stiffness if smooth else 0.0, echo,
+                           ECHO_SMOOTHING_PX / params.spacing_px)
         offset = echo_peaks(prof, d, offset, c_in, params.echo_db)
         edge = circular_smooth(median5(offset), sigma_pts)
     c_in, c_out = band_means(prof, d, edge, gap, width, _REGION_SMOOTHING * sigma_pts)
