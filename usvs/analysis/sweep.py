@@ -369,6 +369,11 @@ def warm_up(organs: Sequence[str], scenes_dir: str) -> None:
         cached_mesh(load_scene(path, {"imaging.mode": "geometric"}).organ)
 
 
+def process_cpu_s() -> float:
+    """CPU seconds of this process so far (every thread: a Dask worker's own threads count)."""
+    return time.process_time()
+
+
 def worker_environment() -> dict:
     """What a worker runs with: thread variables, pid, cache counters (to check the set-up)."""
     return {"pid": os.getpid(), **{k: os.environ.get(k) for k in THREAD_VARIABLES}, **_CACHE_STATS}

@@ -262,6 +262,14 @@ def print_summary(agg: dict, timing: dict, info: dict, duration: float) -> None:
           f"{_fmt(timing['real_time_factor_per_worker'], '.1f')}× real time per worker "
           f"({_fmt(timing['real_time_factor_per_cpu_s'], '.1f')}× per CPU second: "
           f"{timing['cpu_bound_wall_estimate_s']:.1f} s of trials on {info['workers']} uncontended workers)")
+    acc = info.get("cpu_accounting")
+    if acc:
+        client = acc["client_cpu_s"]
+        print(f"trial phase: workers busy {acc['busy_fraction']:.0%} of their wall clock (trials' CPU "
+              f"{acc['cpu_fraction_of_wall']:.0%}); CPU s: trials {acc['trials_cpu_s']:.1f}, workers between trials "
+              f"{acc['workers_outside_trials_cpu_s']:.1f}, scheduler + nannies + client "
+              f"{_fmt(client, '.1f')}; start-up: cluster {info['cluster_start_s']:.1f} s, warm-up "
+              f"{info['warm_up_s']:.1f} s")
 
 
 def write_outputs(args: argparse.Namespace, config: SweepConfig, trials: int, organs: list[str], models: list[str],

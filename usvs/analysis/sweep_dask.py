@@ -34,6 +34,14 @@ from usvs.analysis.sweep import FIVE_FEATURES, THREAD_VARIABLES, SweepConfig, Tr
 #: The only interface the sweep's own cluster binds to: scheduler, workers, nannies and the dashboard.
 LOOPBACK = "127.0.0.1"
 
+#: Dask settings of the sweep's own cluster that take CPU from the trials and give the sweep nothing: the workers'
+#: statistical profiler (a stack sample of the trial's thread every 10 ms, in the worker's event loop: measured
+#: about 60 % of that loop's CPU and ~9 % of a worker's during trials), the event loop's blocked-loop check
+#: every 20 ms (a warning only) and the system monitor (the dashboard's CPU/memory plots) every 500 ms.
+QUIET_WORKERS: dict[str, object] = {"distributed.worker.profile.enabled": False,
+                                    "distributed.admin.tick.interval": "500ms",
+                                    "distributed.admin.system-monitor.interval": "2s"}
+
 if TYPE_CHECKING:  # distributed is an optional extra: imported only when a sweep runs on it
     from distributed import Client, LocalCluster
 
@@ -174,6 +182,26 @@ def backend_overhead_per_trial_s(records: list[dict], run_s: float, workers: int
     return (run_s * workers - sum(r["wall_s"] for r in records)) / len(records)
 
 
+def cpu_accounting(records: list[dict], run_s: float, workers: int, client_cpu_s: float | None,
+                   workers_cpu_s: float) -> dict:
+    """Where the trial phase's time went (seconds over the whole phase, all workers):
+
+    - ``trials_cpu_s``: the trials' own CPU (each record's ``cpu_s``: build and loop, the worker's threads
+      included); ``workers_cpu_s``: the worker processes' CPU over the phase, so ``workers_outside_trials_cpu_s``
+      is what they spent between trials (receiving tasks, sending records, heartbeats);
+    - ``client_cpu_s``: this process's CPU over the phase (the scheduler, the nannies and the client all run
+      here for a LocalCluster; None on an external scheduler), taken from the same cores;
+    - ``busy_fraction``: the trials' wall clock over the workers' (run_s × workers); ``cpu_fraction_of_wall``:
+      the trials' CPU over the workers' wall clock (below busy_fraction when other processes share the cores).
+    """
+    trials_cpu = sum(r["cpu_s"] for r in records)
+    capacity = run_s * workers
+    return {"trials_cpu_s": trials_cpu, "workers_cpu_s": workers_cpu_s,
+            "workers_outside_trials_cpu_s": workers_cpu_s - trials_cpu, "client_cpu_s": client_cpu_s,
+            "busy_fraction": sum(r["wall_s"] for r in records) / capacity if capacity else None,
+            "cpu_fraction_of_wall": trials_cpu / capacity if capacity else None}
+
+
 def run_serial(specs: list[TrialSpec], config: SweepConfig, batch: int | None,
                stream: ResultStream | None = None) -> tuple[list[dict], dict]:
     """Every trial in this process, `batch` (default 8) per mesh-cache batch, each batch's records streamed
@@ -221,7 +249,7 @@ def start_client(scheduler: str | None, workers: int,
     env = {k: "1" for k in THREAD_VARIABLES}
     os.environ.update(env)
     dask.config.set({"distributed.nanny.pre-spawn-environ": {**dask.config.get("distributed.nanny.pre-spawn-environ"),
-                                                             **env}})
+                                                             **env}, **QUIET_WORKERS})
     dashboard = None if dashboard_port is None else f"{LOOPBACK}:{dashboard_port}"
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host=LOOPBACK,
                            dashboard_address=dashboard, worker_dashboard_address=None, silence_logs=40)
@@ -235,15 +263,18 @@ def _collect(futures: list, total: int, sink: Callable[[list[dict]], None]) -> l
     from tqdm import tqdm
 
     records: list[dict] = []
+    valid = converged = 0
     with tqdm(total=total, unit="run", desc="sweep") as bar:
         for future in as_completed(futures):
             out = future.result()
+            future.release()  # the records are here now: the worker may drop its copy
             sink(out)
             records.extend(out)
             bar.update(len(out))
-            done = [r for r in records if r["valid"]]
-            if done:
-                bar.set_postfix(success=f"{sum(r['converged'] for r in done) / len(done):.0%}")
+            valid += sum(r["valid"] for r in out)  # running counts: no pass over every record per task
+            converged += sum(r["converged"] for r in out if r["valid"])
+            if valid:
+                bar.set_postfix(success=f"{converged / valid:.0%}")
     return records
 
 
@@ -259,16 +290,23 @@ def run_dask(specs: list[TrialSpec], config: SweepConfig, workers: int | None, b
         n_workers = len(client.scheduler_info(n_workers=-1)["workers"]) if scheduler else workers
         size = batch or max(1, min(8, math.ceil(len(specs) / (4 * max(1, n_workers)))))
         tasks = dask_tasks(specs, size, n_workers)
+        t_cluster = time.perf_counter()
         client.run(sweep.warm_up, _organs(specs), config.scenes_dir)  # imports, meshes
         info: dict = {"backend": f"dask {scheduler or 'LocalCluster'}", "workers": n_workers, "batch": size,
-                      "tasks": len(tasks), "startup_s": time.perf_counter() - t0,
+                      "tasks": len(tasks), "startup_s": time.perf_counter() - t0, "cluster_start_s": t_cluster - t0,
+                      "warm_up_s": time.perf_counter() - t_cluster,
                       "dashboard": client.dashboard_link if dashboard_port is not None else None}
-        t1 = time.perf_counter()
+        t1, cpu_here0 = time.perf_counter(), time.process_time()
+        cpu_workers0 = client.run(sweep.process_cpu_s)
         config_future = client.scatter(config, broadcast=True)
         futures = [client.submit(sweep.run_batch, b, config_future, pure=False) for b in tasks]
         records = _collect(futures, len(specs), _sink(stream))
         info["run_s"] = time.perf_counter() - t1
+        cpu_workers1 = client.run(sweep.process_cpu_s)
         info["backend_overhead_per_trial_s"] = backend_overhead_per_trial_s(records, info["run_s"], n_workers)
+        info["cpu_accounting"] = cpu_accounting(
+            records, info["run_s"], n_workers, time.process_time() - cpu_here0 if cluster is not None else None,
+            sum(cpu_workers1[w] - cpu_workers0[w] for w in cpu_workers1 if w in cpu_workers0))
         info["workers_env"] = list(client.run(sweep.worker_environment).values())
     finally:
         client.close()
