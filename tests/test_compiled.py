@@ -357,3 +357,23 @@ def test_numba_is_imported_by_the_loop_not_before_the_first_frame():
 
     out = subprocess.run([sys.executable, "-c", NUMBA_PROBE], check=True, capture_output=True, text=True)
     assert json.loads(out.stdout.splitlines()[-1]) == [False, True]
+
+
+def test_bound_entry_point_is_the_kernel_bit_for_bit(world, rng):
+    """`compiled.bound_entry_point` (the monitor's check without numba's dispatch) runs the kernel itself: the same
+    answer and the same floats written as the kernel interpreted, on a moving state of the arm."""
+    from usvs.sim.monitor import SafetyMonitor
+
+    set_joint_positions(world, np.array([0.1, -0.6, 1.2, -0.3, 0.5, 0.2]))
+    world.data.qvel[world.dof_adr] = rng.normal(0.0, 0.3, 6)
+    mujoco.mj_step1(world.model, world.data)
+    bound, interpreted = (SafetyMonitor(world, 10.0, 50.0, np.full(6, 30.0)) for _ in range(2))
+    bound.check_computed()  # binds its entry point (the state is within every limit)
+    assert bound._kernel is not compiled.jitted(compiled.check_state)
+    answer = bound._kernel(*bound._state_args)
+    assert answer == compiled.check_state(*interpreted._state_args) == compiled.jitted(compiled.check_state)(
+        *interpreted._state_args)
+    np.testing.assert_array_equal(bound._buffer, interpreted._buffer)
+    assert bound.max_probe_speed > 0.0
+    J = rng.normal(size=(6, 6))
+    assert compiled.bound_entry_point(compiled.condition_number, (J,))(J) == compiled.condition_number(J)

@@ -71,6 +71,16 @@ def _calling_compiled(kernel: Callable) -> Callable:
     return twin
 
 
+def bound_entry_point(kernel: Callable, args: tuple) -> Callable:
+    """`kernel` (one of this module's functions) `jitted`, as the machine code's own entry point for the numba
+    types of `args` (compiled, or loaded from the cache, for them): a call skips numba's dispatch (the type of every
+    argument resolved again on each call, ~0.3 µs plus ~0.03 µs an argument) and runs the same code, the same floats.
+    Only for a caller that passes these very objects (or objects of exactly their numba types) on every call: the
+    entry point unboxes its arguments as the types it was compiled for, without checking them."""
+    dispatcher = jitted(kernel)
+    return dispatcher.compile(tuple(dispatcher.typeof_pyval(arg) for arg in args))
+
+
 def numba_loaded() -> bool:
     """Whether `jitted` has imported numba already in this process (then a compile costs only its cache load)."""
     return bool(_JITTED)

@@ -146,8 +146,8 @@ class SafetyMonitor:
         next step: `usvs.sim.robot.TwistTracker.tick`), without computing them again: `check_computed`."""
         self.steps += 1
         kernel = self._kernel
-        if kernel is None:
-            self._kernel = kernel = compiled.jitted(compiled.check_state)
+        if kernel is None:  # (its arguments are the same objects on every call: the kernel's entry point bound once)
+            self._kernel = kernel = compiled.bound_entry_point(compiled.check_state, self._state_args)
         state = kernel(*self._state_args)
         if self._true_velocity_args is not None:
             self._record_true_speed()
