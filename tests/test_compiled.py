@@ -275,7 +275,9 @@ def test_tick_step_gives_the_same_floats_compiled_and_interpreted(world, rng):
 def test_fused_tick_is_the_general_tick_bit_for_bit():
     """Two identical arms, one ticking on the fused fast path where it can, one always on the general path
     (`_capped`, ``ProbeIK.step``, ``send_joint_targets``): the same joint targets, actuator commands and physics
-    state, bit for bit, through a ramp of held twists that saturates the probe speed limit (the cap, daqp)."""
+    state, bit for bit, through a ramp of held twists that saturates the probe speed limit (the cap, daqp); the
+    fused path's consecutive ticks call tick_step through its bound entry point (`ProbeIK.fused_step`'s
+    typed_inputs), the first after a general tick through numba's dispatch."""
     import trimesh
 
     from usvs.geometry import make_pose
@@ -300,6 +302,7 @@ def test_fused_tick_is_the_general_tick_bit_for_bit():
         np.testing.assert_array_equal(fast.world.data.qpos, general.world.data.qpos)
         np.testing.assert_array_equal(fast.world.data.ctrl, general.world.data.ctrl)
     assert 50 <= taken <= 390, taken  # both paths taken
+    assert fast.ik._tick_entry is not None  # consecutive fused ticks ran through tick_step's bound entry point
 
 
 

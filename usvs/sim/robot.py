@@ -226,6 +226,7 @@ class ProbeIK:
         self._qpos = data.qpos
         self._probe_xmat, self._probe_xpos = data.site_xmat[site], data.site_xpos[site]
         self._target_key: bytes | None = None  # the last target pose (bytes) and its mink vector (`_target_vector`)
+        self._tick_entry: Callable | None = None  # tick_step's entry point (`fused_step` with typed_inputs)
         self._target = np.zeros(7)
 
     # ------------------------------------------------------------------ kinematics
@@ -384,14 +385,18 @@ class ProbeIK:
 
     def fused_step(self, q: np.ndarray, wMs_target: np.ndarray, last_step: np.ndarray, last_ctrl: np.ndarray,
                    terms: tuple[np.ndarray, np.ndarray], out: np.ndarray, data_ctrl: np.ndarray,
-                   actuator_ids: np.ndarray, sure_bound: float = math.inf) -> int:
+                   actuator_ids: np.ndarray, sure_bound: float = math.inf, *, typed_inputs: bool = False) -> int:
         """The tick's fast path in one compiled call (``usvs.sim.compiled.tick_step``, direct backend): the probe
         Jacobian at q (6,) rad and, unless sure_bound is inf, the singularity guard's quick test of it
         (`surely_conditioned` at sure_bound), the target cap's quick look at wMs_target (4, 4), `step` from q with
         last_step (6,) rad on the QP's unconstrained minimiser, and the actuator targets from last_ctrl (6,) rad,
         written to out (3, 6) (q_next, Δq, ctrl) and data_ctrl[actuator_ids]; terms: `tick_terms`. Returns its
         ``TICK_*`` answer: anything but ``TICK_DONE`` wrote nothing but the Jacobian (kept for this q, as
-        `probe_jacobian` and `step` read it), and the tick takes its general path (`TwistTracker.tick`)."""
+        `probe_jacobian` and `step` read it), and the tick takes its general path (`TwistTracker.tick`).
+        typed_inputs: the caller vouches that q, last_step, last_ctrl, out and wMs_target are C-ordered float64
+        arrays, writable, and terms, data_ctrl and actuator_ids those of the first such call's types: the kernel is
+        then called through its entry point (`usvs.sim.compiled.bound_entry_point`, bound on the first such call),
+        without numba's dispatch (~0.6 µs of ~3.5 µs); the same machine code, the same floats."""
         self._update(q)
         rows, settings = terms
         dt = settings[5]
@@ -400,6 +405,13 @@ class ProbeIK:
         kernels = self._kernels or self._kernels_compiled()
         self._probe_jacobian = jacobian = self._jacobian_slot()[0]  # (tick_step writes it from `_world_jacobian`)
         self.acceleration_limit.last_step = last_step
+        if typed_inputs:
+            args = (wMs_target, self._world_jacobian, self._probe_xmat, self._probe_xpos, jacobian, q, last_step, rows,
+                    settings, self._box, BALL_DIRECTIONS, last_ctrl, out, data_ctrl, actuator_ids, float(sure_bound))
+            entry = self._tick_entry
+            if entry is None:
+                self._tick_entry = entry = compiled.bound_entry_point(compiled.tick_step, args)
+            return entry(*args)
         return kernels.tick_step(wMs_target, self._world_jacobian, self._probe_xmat, self._probe_xpos, jacobian, q,
                                  last_step, rows, settings, self._box, BALL_DIRECTIONS, last_ctrl, out, data_ctrl,
                                  actuator_ids, sure_bound)
@@ -724,6 +736,7 @@ class TwistTracker:
         self.last_step = np.zeros(6)
         self._terms, self._terms_limit = None, None  # `ProbeIK.tick_terms`, read again from the IK
         self._step1_at: float | None = None  # the time at which `_step_physics` left an ``mj_step1`` done
+        self._fast_rows: tuple = (None, None, None)  # (q_target, last_step, ctrl) as the last fused step wrote them
 
     def hold(self, v: np.ndarray) -> None:
         """Command the probe body twist v (6,) in {s} (m/s, rad/s) until the next ``hold``."""
@@ -786,10 +799,13 @@ class TwistTracker:
             self._terms = ik.tick_terms(self.control_dt, self.world.servo_lag, self._max_step,
                                         self.velocity_feedforward)
         out = np.empty((3, 6))
-        answer = ik.fused_step(self.q_target, wMs_target, self.last_step, self.ctrl, self._terms, out,
-                               self._data_ctrl, self.world.actuator_ids, sure_bound)
+        q, last_step, ctrl = rows = self.q_target, self.last_step, self.ctrl
+        typed = rows[0] is self._fast_rows[0] and rows[1] is self._fast_rows[1] and rows[2] is self._fast_rows[2]
+        answer = ik.fused_step(q, wMs_target, last_step, ctrl, self._terms, out, self._data_ctrl,
+                               self.world.actuator_ids, sure_bound, typed_inputs=typed)
         if answer == compiled.TICK_DONE:
-            self.q_target, self.last_step, self.ctrl = out[0], out[1], out[2]  # (indexing: sooner than unpacking)
+            # (rows of `out`: C-ordered float64, the next fused step's typed inputs while nothing else replaces them)
+            self._fast_rows = self.q_target, self.last_step, self.ctrl = out[0], out[1], out[2]
             self.wMs_target = wMs_target
         return answer
 
