@@ -96,7 +96,7 @@ def circular_smooth(a: np.ndarray, sigma: float) -> np.ndarray:
         return a
     k = _gauss_column(float(sigma))
     r = len(k) // 2
-    a2 = a.reshape(len(a), -1).astype(np.float32)
+    a2 = a.reshape(len(a), -1).astype(np.float32, copy=False)  # only read: the padding copies it
     if r <= len(a):
         padded = np.concatenate([a2[len(a) - r:], a2, a2[:r]])
     else:
@@ -241,33 +241,36 @@ def edge_sse(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndar
     model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))  # (n, 2·half + 1)
     sse = near_edge_sse(base, prof_t, model, bound2, js[0] - half)
     if echo is not None:
-        sse = _with_echo(sse, base, prof_t, c_out, gain, blur, echo, bound2, js, echo_sigma)
+        sse = _with_echo(sse, base, prof_t, c_out, gain, blur, echo, bound2, js, echo_sigma, model)
     noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / CORRELATED_SAMPLES)
     return sse, noise, d[js]
 
 
 def _with_echo(sse: np.ndarray, base: np.ndarray, prof_t: np.ndarray, c_out: np.ndarray, gain: np.ndarray,
-               blur: np.ndarray, echo: np.ndarray, bound2: np.ndarray, js: np.ndarray, sigma: float) -> np.ndarray:
+               blur: np.ndarray, echo: np.ndarray, bound2: np.ndarray, js: np.ndarray, sigma: float,
+               model: np.ndarray) -> np.ndarray:
     """`edge_sse`'s costs (n, J) with the wall's specular echo in the model, c_out + 10·log10(1 + g·Φ + β·(1 + g)·e)
     (e = echo (n, 2·half + 1), β ≥ 0 its peak intensity over the inside level): a wall oblique to the beam echoes
     too weakly for `echo_peaks` (under echo_db) but enough to pull a step-only fit outwards (a symmetric bump at
     the edge brightens the dark side more, in dB; +0.4 … 0.6 px at 20–40° from the beam axis, the kidney's
     images). β per point from the mean excess of the profile over the model within ±1 σ of each point's best
     candidate, smoothed along the contour (σ `sigma` points: the echo varies with the wall's angle, slowly),
-    accumulated over _ECHO_ROUNDS rounds. sse, base (J, n): the step-only costs and their flat part."""
+    accumulated over _ECHO_ROUNDS rounds. sse, base (J, n): the step-only costs and their flat part; model
+    (n, 2·half + 1): the step-only model of those costs."""
     half = blur.shape[1] // 2
     rows = np.arange(len(c_out))
     facing = np.where(gain[:, 0] < _ECHO_MAX_GAIN, echo.max(axis=1), 0.0)  # (n,) the echo term's weight
     core = echo > _ECHO_CORE * facing[:, None]
-    share = (echo * core).sum(axis=1) / np.maximum(core.sum(axis=1), 1)  # mean of e over the core (n,)
+    in_core = np.maximum(core.sum(axis=1), 1)
+    share = (echo * core).sum(axis=1) / in_core  # mean of e over the core (n,)
     scale = np.where(facing > 0.0, _ECHO_RELAXATION * (1.0 + 0.5 * gain[:, 0]) * facing
                      / ((1.0 + gain[:, 0]) * np.maximum(share, 1e-6)), 0.0).astype(np.float32)
     beta = np.zeros(len(c_out), np.float32)
-    model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))
+    window_offsets = np.arange(-half, half + 1)[None, :]
     for _ in range(_ECHO_ROUNDS):
         k = js[np.argmin(sse, axis=1)]
-        window = prof_t[k[:, None] + np.arange(-half, half + 1)[None, :], rows[:, None]]  # (n, 2·half + 1)
-        excess = np.where(core, window - model, 0.0).sum(axis=1) / np.maximum(core.sum(axis=1), 1)
+        window = prof_t[k[:, None] + window_offsets, rows[:, None]]  # (n, 2·half + 1)
+        excess = np.where(core, window - model, 0.0).sum(axis=1) / in_core
         excess = circular_smooth(excess.astype(np.float32), sigma)
         beta = np.maximum(beta + (np.float32(10.0) ** (excess / np.float32(10.0)) - 1.0) * scale, 0.0)
         model = c_out[:, None] + np.float32(10.0) * np.log10(
