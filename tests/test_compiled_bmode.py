@@ -87,3 +87,21 @@ def test_compiled_crossings_are_the_numpy_pairs_in_the_same_order(numpy_only):
         assert np.array_equal(i0, i1) and np.array_equal(j0, j1)
     assert sum(len(i) > 0 for i, _ in found[True]) > 10  # crossings found, not only empty answers
     assert "crossing_pairs" in numpy_only(True)
+
+
+@pytest.mark.parametrize("sigma", [0.7, 3.3, 10.0, 21.3])
+@pytest.mark.parametrize("columns", [1, 2])
+def test_compiled_circular_smooth_is_opencvs_filter_bit_for_bit(numpy_only, sigma, columns):
+    """One or two columns (the contour's offsets, its region levels): the compiled sums are cv2.filter2D's, for short
+    and long kernels (up to the 129 taps of a low-contrast contour), and for a contour shorter than the kernel."""
+    from usvs.imaging.profiles import circular_smooth
+
+    rng = np.random.default_rng(7)
+    for n in (37, 300):
+        a = (40.0 + 10.0 * rng.standard_normal((n, columns))).astype(np.float32)
+        numpy_only(False)
+        reference = circular_smooth(a, sigma)
+        asked = numpy_only(True)
+        assert "column_filter" in asked
+        assert np.array_equal(circular_smooth(a, sigma), reference)
+        assert np.array_equal(circular_smooth(a[:, 0], sigma), circular_smooth(a[:, :1], sigma)[:, 0])

@@ -9,6 +9,8 @@ it pays.
 - `inside_layer`: the even–odd test of each scatterer against the section's band crossings (`bmode._echo`).
 - `splat_complex`: the tissue's complex weights summed on the half-pixel grid (`bmode._splat`), one pass.
 - `crossing_pairs`: the self-intersection sweep's pair tests (`usvs.imaging.contour_quality.crossings`).
+- `column_filter`: the Gaussian smoothing along a contour of one or two columns
+  (`usvs.imaging.profiles.circular_smooth`), `cv2.filter2D`'s scalar path (~3× faster at these sizes).
 
 Each does the numpy version's float operations on the same values in the same order (no fast-math: no reassociation,
 no fused multiply-adds; sums in float64 where `np.bincount` sums in float64), or only comparisons and copies, so the
@@ -168,3 +170,18 @@ def crossing_pairs(A: np.ndarray, B: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                 out_i[count], out_j[count] = min(i, j), max(i, j)
                 count += 1
     return count
+
+
+def column_filter(padded: np.ndarray, taps: np.ndarray, out: np.ndarray) -> None:
+    """out[i, c] ← Σ_t taps[t]·padded[i + t, c] over the nonzero taps (T,) float32 in order, summed in float32 from
+    0 without fused multiply-adds: what `cv2.filter2D` computes with a (T, 1) float32 kernel on an array
+    narrower than its SIMD width (its scalar loop; `usvs.imaging.profiles.circular_smooth` uses this for one or
+    two columns only, where that holds: tests/test_compiled_bmode.py). padded (n + T − 1, m), out (n, m) float32."""
+    zero = np.float32(0.0)
+    for c in range(out.shape[1]):
+        for i in range(out.shape[0]):
+            s = zero
+            for t in range(taps.shape[0]):
+                if taps[t] != zero:
+                    s += taps[t] * padded[i + t, c]
+            out[i, c] = s

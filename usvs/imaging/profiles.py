@@ -102,8 +102,19 @@ def circular_smooth(a: np.ndarray, sigma: float) -> np.ndarray:
     else:
         reps = -(-r // len(a))
         padded = np.concatenate([a2] * (2 * reps + 1))[len(a) * reps - r:len(a) * (reps + 1) + r]
-    out = cv2.filter2D(padded, -1, k, borderType=cv2.BORDER_CONSTANT)[r:r + len(a)]
+    narrow = compiled_bmode.kernel(compiled_bmode.column_filter) if a2.shape[1] <= _NARROW_COLUMNS else None
+    if narrow is not None:  # compiled: cv2.filter2D's scalar sums, bit for bit
+        out = np.empty(a2.shape, np.float32)
+        narrow(padded, k[:, 0], out)
+    else:
+        out = cv2.filter2D(padded, -1, k, borderType=cv2.BORDER_CONSTANT)[r:r + len(a)]
     return out.reshape(a.shape)
+
+
+#: Most columns `circular_smooth` filters compiled (`usvs.imaging.compiled_bmode.column_filter`): below OpenCV's
+#: SIMD width its filter2D takes the scalar loop that kernel repeats; wider arrays take its vector path (fused
+#: multiply-adds), which stays OpenCV's.
+_NARROW_COLUMNS = 2
 
 
 def band_means(prof: np.ndarray, d: np.ndarray, edge: np.ndarray, gap: float, width: float,
