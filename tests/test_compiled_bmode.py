@@ -105,3 +105,21 @@ def test_compiled_circular_smooth_is_opencvs_filter_bit_for_bit(numpy_only, sigm
         assert "column_filter" in asked
         assert np.array_equal(circular_smooth(a, sigma), reference)
         assert np.array_equal(circular_smooth(a[:, 0], sigma), circular_smooth(a[:, :1], sigma)[:, 0])
+
+
+def test_compiled_near_edge_costs_are_the_numpy_floats(numpy_only):
+    """The edge fit's costs near each candidate (`near_edge_sse`) on random profiles with outliers clipped: the
+    compiled sums are the numpy version's bit for bit."""
+    from usvs.imaging.profiles import near_edge_sse
+
+    rng = np.random.default_rng(3)
+    m, n, width, J = 40, 150, 9, 13
+    prof_t = (40.0 + 8.0 * rng.standard_normal((m, n))).astype(np.float32)
+    model = (38.0 + 6.0 * rng.standard_normal((n, width))).astype(np.float32)
+    bound2 = np.square(2.0 + 10.0 * rng.random((n, 1))).astype(np.float32)
+    base_t = (100.0 * rng.random((J, n))).astype(np.float32)
+    numpy_only(False)
+    reference = near_edge_sse(base_t, prof_t, model, bound2, 5)
+    asked = numpy_only(True)
+    assert "near_edge_sums" in asked
+    assert np.array_equal(near_edge_sse(base_t, prof_t, model, bound2, 5), reference)

@@ -9,6 +9,8 @@ it pays.
 - `inside_layer`: the even–odd test of each scatterer against the section's band crossings (`bmode._echo`).
 - `splat_complex`: the tissue's complex weights summed on the half-pixel grid (`bmode._splat`), one pass.
 - `crossing_pairs`: the self-intersection sweep's pair tests (`usvs.imaging.contour_quality.crossings`).
+- `near_edge_sums`: the edge fit's costs near each candidate edge (`usvs.imaging.profiles.near_edge_sse`), one pass
+  with no (offsets, candidates, points) temporary.
 - `column_filter`: the Gaussian smoothing along a contour of one or two columns
   (`usvs.imaging.profiles.circular_smooth`), `cv2.filter2D`'s scalar path (~3× faster at these sizes).
 
@@ -185,3 +187,21 @@ def column_filter(padded: np.ndarray, taps: np.ndarray, out: np.ndarray) -> None
                 if taps[t] != zero:
                     s += taps[t] * padded[i + t, c]
             out[i, c] = s
+
+
+def near_edge_sums(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bound2: np.ndarray, first: int,
+                   total: np.ndarray) -> None:
+    """total (J, n) float32 ← base_t (J, n) + Σ_o min((prof_t[first + j + o, i] − model[i, o])², bound2[i, 0]) over
+    the offsets o in order (`usvs.imaging.profiles.near_edge_sse`: the same float32 subtraction, square, minimum
+    (NaN kept, as np.minimum) and running sum per element)."""
+    J, n = base_t.shape
+    width = model.shape[1]
+    for j in range(J):
+        for i in range(n):
+            s = base_t[j, i]
+            b = bound2[i, 0]
+            for o in range(width):
+                r = prof_t[first + j + o, i] - model[i, o]
+                q = r * r
+                s += b if q > b else q
+            total[j, i] = s

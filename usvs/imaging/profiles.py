@@ -205,9 +205,15 @@ def near_edge_sse(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bou
     """base_t (J, n) plus, for each candidate edge j at profile sample first + half + j, the clipped squared
     residuals min((prof − model)², bound2) of the 2·half + 1 samples about it (prof_t (m, n) the profiles
     transposed, model (n, 2·half + 1), bound2 (n, 1)), added in the order of the offsets; float32 (n, J).
-    Computed sample-major (every array contiguous), each element's arithmetic as in a loop over the offsets."""
+    Computed sample-major (every array contiguous), each element's arithmetic as in a loop over the offsets;
+    compiled (`usvs.imaging.compiled_bmode.near_edge_sums`) once numba is loaded: the same floats."""
     J, n = base_t.shape
     width = model.shape[1]
+    compiled = compiled_bmode.kernel(compiled_bmode.near_edge_sums)
+    if compiled is not None and all(a.dtype == np.float32 for a in (base_t, prof_t, model, bound2)):
+        total = np.empty((J, n), np.float32)
+        compiled(base_t, prof_t, model, bound2, int(first), total)
+        return total.T
     item = prof_t.itemsize
     near = np.lib.stride_tricks.as_strided(prof_t[first:], (width, J, n), (n * item, n * item, item), writeable=False)
     squares = np.empty((width, J, n), np.float32)
