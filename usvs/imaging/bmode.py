@@ -300,8 +300,20 @@ def scatterer_density(params: BmodeParams) -> float:
     """Tissue scatterer density (per m³) for `params.scatterers_per_cell` in the smallest resolution cell
     2.355³·σ_l·σ_a·σ_e of the image (display σ: the pixels bound the cell from below); rows with larger cells
     use a fixed subset of them (`TissueSpeckle.slab` thinning)."""
-    y = (np.arange(params.depth_px) + 0.5) * params.pixel_size_m
-    return params.scatterers_per_cell / float(np.min(_cell_volume(params, y)))
+    return params.scatterers_per_cell / float(np.min(_cell_volume(params, _row_depths(params))))
+
+
+def _row_depths(params: BmodeParams) -> np.ndarray:
+    """Depths y (H,) of the pixel rows' centres, metres."""
+    return (np.arange(params.depth_px) + 0.5) * params.pixel_size_m
+
+
+@lru_cache(maxsize=16)
+def _rows_need(params: BmodeParams) -> np.ndarray:
+    """(H,) scatterer density (per m³) each row needs for `scatterers_per_cell` in its resolution cell (read-only)."""
+    need = params.scatterers_per_cell / _cell_volume(params, _row_depths(params))
+    need.flags.writeable = False
+    return need
 
 
 def _cell_volume(params: BmodeParams, y) -> np.ndarray:
@@ -314,9 +326,7 @@ def _cell_volume(params: BmodeParams, y) -> np.ndarray:
 @lru_cache(maxsize=16)
 def _thinning(params: BmodeParams, density_per_m3: float) -> np.ndarray:
     """(H,) fraction of the tissue scatterers each row needs for `scatterers_per_cell` in its cell (≤ 1)."""
-    y = (np.arange(params.depth_px) + 0.5) * params.pixel_size_m
-    need = params.scatterers_per_cell / _cell_volume(params, y)
-    return np.minimum(need / density_per_m3, 1.0).astype(np.float32)
+    return np.minimum(_rows_need(params) / density_per_m3, 1.0).astype(np.float32)
 
 
 def tissue_speckle(params: BmodeParams, seed: int, max_elements: int = limits.SPECKLE_ELEMENTS) -> TissueSpeckle:
@@ -331,15 +341,14 @@ def tissue_speckle(params: BmodeParams, seed: int, max_elements: int = limits.SP
 
 def frame_scatterers(params: BmodeParams) -> float:
     """Scatterers one image of tissue takes (density × field of view × slab), computed without allocating."""
-    y = (np.arange(params.depth_px) + 0.5) * params.pixel_size_m
-    need = params.scatterers_per_cell / _cell_volume(params, y)  # per row, after thinning
+    need = _rows_need(params)  # per row, after thinning
     slab = 2.0 * ELEVATION_CUTOFF * _elevation_rows(params)
     return float(np.sum(need * slab) * params.pixel_size_m * params.width_m)
 
 
 def _elevation_rows(params: BmodeParams) -> np.ndarray:
     """σ_e (H,) at the pixel rows' depths, metres."""
-    return elevation_sigma_m(params, (np.arange(params.depth_px) + 0.5) * params.pixel_size_m)
+    return elevation_sigma_m(params, _row_depths(params))
 
 
 class _Psf(NamedTuple):
@@ -372,7 +381,7 @@ _LATERAL_BANDS = 24
 @lru_cache(maxsize=8)
 def _psf(params: BmodeParams) -> _Psf:
     H, p = params.depth_px, params.pixel_size_m
-    y = (np.arange(H) + 0.5) * p
+    y = _row_depths(params)
     axial = _gauss(float(display_sigma(axial_sigma_m(params), p)) / p)
     lateral = display_sigma(lateral_sigma_m(params, y), p) / p
     edges = np.linspace(0, H, min(H, _LATERAL_BANDS) + 1).round().astype(int)
