@@ -91,7 +91,8 @@ def _gauss_column(sigma: float) -> np.ndarray:
 
 
 def circular_smooth(a: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian smoothing (σ in samples) along axis 0 of a (n,) or (n, m) array, wrapping; float32."""
+    """Gaussian smoothing (σ in samples) along axis 0 of a (n,) or (n, m) array, wrapping; float32. One or two
+    columns compiled (`usvs.imaging.compiled_bmode.column_filter`) once numba is loaded: OpenCV's floats."""
     if sigma <= 0.0:
         return a
     k = _gauss_column(float(sigma))
