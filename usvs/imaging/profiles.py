@@ -91,19 +91,31 @@ def _gauss_column(sigma: float) -> np.ndarray:
 
 
 def circular_smooth(a: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian smoothing (σ in samples) along axis 0 of a (n,) or (n, m) array, wrapping; float32."""
+    """Gaussian smoothing (σ in samples) along axis 0 of a (n,) or (n, m) array, wrapping; float32. One or two
+    columns compiled (`usvs.imaging.compiled_bmode.column_filter`) once numba is loaded: OpenCV's floats."""
     if sigma <= 0.0:
         return a
     k = _gauss_column(float(sigma))
     r = len(k) // 2
-    a2 = a.reshape(len(a), -1).astype(np.float32)
+    a2 = a.reshape(len(a), -1).astype(np.float32, copy=False)  # only read: the padding copies it
     if r <= len(a):
         padded = np.concatenate([a2[len(a) - r:], a2, a2[:r]])
     else:
         reps = -(-r // len(a))
         padded = np.concatenate([a2] * (2 * reps + 1))[len(a) * reps - r:len(a) * (reps + 1) + r]
-    out = cv2.filter2D(padded, -1, k, borderType=cv2.BORDER_CONSTANT)[r:r + len(a)]
+    narrow = compiled_bmode.kernel(compiled_bmode.column_filter) if a2.shape[1] <= _NARROW_COLUMNS else None
+    if narrow is not None:  # compiled: cv2.filter2D's scalar sums, bit for bit
+        out = np.empty(a2.shape, np.float32)
+        narrow(padded, k[:, 0], out)
+    else:
+        out = cv2.filter2D(padded, -1, k, borderType=cv2.BORDER_CONSTANT)[r:r + len(a)]
     return out.reshape(a.shape)
+
+
+#: Most columns `circular_smooth` filters compiled (`usvs.imaging.compiled_bmode.column_filter`): below OpenCV's
+#: SIMD width its filter2D takes the scalar loop that kernel repeats; wider arrays take its vector path (fused
+#: multiply-adds), which stays OpenCV's.
+_NARROW_COLUMNS = 2
 
 
 def band_means(prof: np.ndarray, d: np.ndarray, edge: np.ndarray, gap: float, width: float,
@@ -194,9 +206,15 @@ def near_edge_sse(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bou
     """base_t (J, n) plus, for each candidate edge j at profile sample first + half + j, the clipped squared
     residuals min((prof − model)², bound2) of the 2·half + 1 samples about it (prof_t (m, n) the profiles
     transposed, model (n, 2·half + 1), bound2 (n, 1)), added in the order of the offsets; float32 (n, J).
-    Computed sample-major (every array contiguous), each element's arithmetic as in a loop over the offsets."""
+    Computed sample-major (every array contiguous), each element's arithmetic as in a loop over the offsets;
+    compiled (`usvs.imaging.compiled_bmode.near_edge_sums`) once numba is loaded: the same floats."""
     J, n = base_t.shape
     width = model.shape[1]
+    compiled = compiled_bmode.kernel(compiled_bmode.near_edge_sums)
+    if compiled is not None and all(a.dtype == np.float32 for a in (base_t, prof_t, model, bound2)):
+        total = np.empty((J, n), np.float32)
+        compiled(base_t, prof_t, model, bound2, int(first), total)
+        return total.T
     item = prof_t.itemsize
     near = np.lib.stride_tricks.as_strided(prof_t[first:], (width, J, n), (n * item, n * item, item), writeable=False)
     squares = np.empty((width, J, n), np.float32)
@@ -241,33 +259,36 @@ def edge_sse(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndar
     model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))  # (n, 2·half + 1)
     sse = near_edge_sse(base, prof_t, model, bound2, js[0] - half)
     if echo is not None:
-        sse = _with_echo(sse, base, prof_t, c_out, gain, blur, echo, bound2, js, echo_sigma)
+        sse = _with_echo(sse, base, prof_t, c_out, gain, blur, echo, bound2, js, echo_sigma, model)
     noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / CORRELATED_SAMPLES)
     return sse, noise, d[js]
 
 
 def _with_echo(sse: np.ndarray, base: np.ndarray, prof_t: np.ndarray, c_out: np.ndarray, gain: np.ndarray,
-               blur: np.ndarray, echo: np.ndarray, bound2: np.ndarray, js: np.ndarray, sigma: float) -> np.ndarray:
+               blur: np.ndarray, echo: np.ndarray, bound2: np.ndarray, js: np.ndarray, sigma: float,
+               model: np.ndarray) -> np.ndarray:
     """`edge_sse`'s costs (n, J) with the wall's specular echo in the model, c_out + 10·log10(1 + g·Φ + β·(1 + g)·e)
     (e = echo (n, 2·half + 1), β ≥ 0 its peak intensity over the inside level): a wall oblique to the beam echoes
     too weakly for `echo_peaks` (under echo_db) but enough to pull a step-only fit outwards (a symmetric bump at
     the edge brightens the dark side more, in dB; +0.4 … 0.6 px at 20–40° from the beam axis, the kidney's
     images). β per point from the mean excess of the profile over the model within ±1 σ of each point's best
     candidate, smoothed along the contour (σ `sigma` points: the echo varies with the wall's angle, slowly),
-    accumulated over _ECHO_ROUNDS rounds. sse, base (J, n): the step-only costs and their flat part."""
+    accumulated over _ECHO_ROUNDS rounds. sse, base (J, n): the step-only costs and their flat part; model
+    (n, 2·half + 1): the step-only model of those costs."""
     half = blur.shape[1] // 2
     rows = np.arange(len(c_out))
     facing = np.where(gain[:, 0] < _ECHO_MAX_GAIN, echo.max(axis=1), 0.0)  # (n,) the echo term's weight
     core = echo > _ECHO_CORE * facing[:, None]
-    share = (echo * core).sum(axis=1) / np.maximum(core.sum(axis=1), 1)  # mean of e over the core (n,)
+    in_core = np.maximum(core.sum(axis=1), 1)
+    share = (echo * core).sum(axis=1) / in_core  # mean of e over the core (n,)
     scale = np.where(facing > 0.0, _ECHO_RELAXATION * (1.0 + 0.5 * gain[:, 0]) * facing
                      / ((1.0 + gain[:, 0]) * np.maximum(share, 1e-6)), 0.0).astype(np.float32)
     beta = np.zeros(len(c_out), np.float32)
-    model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))
+    window_offsets = np.arange(-half, half + 1)[None, :]
     for _ in range(_ECHO_ROUNDS):
         k = js[np.argmin(sse, axis=1)]
-        window = prof_t[k[:, None] + np.arange(-half, half + 1)[None, :], rows[:, None]]  # (n, 2·half + 1)
-        excess = np.where(core, window - model, 0.0).sum(axis=1) / np.maximum(core.sum(axis=1), 1)
+        window = prof_t[k[:, None] + window_offsets, rows[:, None]]  # (n, 2·half + 1)
+        excess = np.where(core, window - model, 0.0).sum(axis=1) / in_core
         excess = circular_smooth(excess.astype(np.float32), sigma)
         beta = np.maximum(beta + (np.float32(10.0) ** (excess / np.float32(10.0)) - 1.0) * scale, 0.0)
         model = c_out[:, None] + np.float32(10.0) * np.log10(
