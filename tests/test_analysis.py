@@ -323,6 +323,19 @@ def test_segmentation_study_splits_the_error_by_its_source():
     assert row["from_truth"]["lost"] == 0 and row["from_truth"]["centroid_rms_px"] < 1.5
 
 
+def test_an_organ_whose_desired_image_is_refused_has_every_cut_lost_and_says_why():
+    """The study goes on past an organ whose desired image the segmentation refuses (a run's teaching step would
+    fail there): its row counts every cut lost, gives no errors and names the reason."""
+    from usvs.analysis.gallery import entries
+    from usvs.analysis.segmentation_accuracy import organ_accuracy
+    from usvs.imaging.segment import SegmentParams
+
+    entry = next(e for e in entries() if e.name == "egg")
+    row = organ_accuracy(entry, 3, 0, segmentation=replace(SegmentParams(), min_contrast_db=1000.0))
+    assert row["cuts"] == row["lost"] == 3 and "not visible" in row["desired_lost"]
+    assert np.isnan(row["centroid_rms_px"]) and np.isnan(row["desired_centroid_px"])
+
+
 def test_every_default_sweep_cell_loads_its_scene_the_paper_model_on_the_ct_organs_included():
     """`benchmarks/sweep.py` with its defaults (every organ × model) passes the up-front check: the paper's exact
     model on the CT-like kidney and liver, whose scenes give no ellipsoid approximation, uses the base estimate

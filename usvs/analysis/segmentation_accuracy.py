@@ -129,6 +129,15 @@ def _desired_error(entry: Entry, mesh, prior: np.ndarray, params: BmodeParams) -
     return {"desired_centroid_px": c, "desired_area_pct": area}
 
 
+def _lost_row(n: int, why: str) -> dict:
+    """The row of an organ whose desired image the segmentation refused (why): its n cuts all lost, no errors."""
+    nan = float("nan")
+    none = _errors([])
+    return none | {"cuts": n, "lost": n, "desired_centroid_px": nan, "desired_area_pct": nan, "desired_lost": why,
+                   "segment_ms_median": nan,
+                   "from_truth": {"lost": n, "centroid_rms_px": nan, "area_rms_pct": nan, "area_mean_pct": nan}}
+
+
 def organ_accuracy(entry: Entry, n: int, seed: int, shift_m: float = 0.003, tilt_deg: float = 5.0,
                    segmentation: SegmentParams = DEFAULT_SEGMENTATION) -> dict:
     """The study's row for one organ: cuts, lost, centroid rms (px), area rms / mean / worst (%), lowest confidence
@@ -140,7 +149,11 @@ def organ_accuracy(entry: Entry, n: int, seed: int, shift_m: float = 0.003, tilt
     mesh = build_organ_mesh(entry.organ)
     field = tissue_speckle(params, seed)
     rng = np.random.default_rng(seed)
-    prior = desired_contour(entry, mesh, params, field, rng, segmentation)
+    head = {"organ": entry.name, "image_px": list(params.shape), "pixel_mm": params.pixel_size_m * 1e3}
+    try:
+        prior = desired_contour(entry, mesh, params, field, rng, segmentation)
+    except SegmentationLost as lost:  # a run would refuse its teaching step: every cut lost, and why
+        return head | _lost_row(n, str(lost))
     cuts, from_truth, seconds = [], [], []
     for sMo, loops in random_cuts(entry, mesh, params, n, rng, shift_m, tilt_deg):
         image = render_bmode(loops, sMo, params, field, rng)
@@ -149,8 +162,7 @@ def organ_accuracy(entry: Entry, n: int, seed: int, shift_m: float = 0.003, tilt
         seconds.append(time.perf_counter() - start)
         from_truth.append(from_true_contour(image, loops[0], params, segmentation))
     truth_row = _errors(from_truth)
-    return {"organ": entry.name, "image_px": list(params.shape), "pixel_mm": params.pixel_size_m * 1e3,
-            **_errors(cuts), **_desired_error(entry, mesh, prior, params),
+    return {**head, **_errors(cuts), **_desired_error(entry, mesh, prior, params),
             "segment_ms_median": 1e3 * float(np.median(seconds)) if seconds else float("nan"),
             "from_truth": {k: truth_row[k] for k in ("lost", "centroid_rms_px", "area_rms_pct", "area_mean_pct")}}
 
