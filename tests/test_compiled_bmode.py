@@ -89,12 +89,13 @@ def test_compiled_crossings_are_the_numpy_pairs_in_the_same_order(numpy_only):
     assert "crossing_pairs" in numpy_only(True)
 
 
-@pytest.mark.parametrize("sigma", [0.7, 3.3, 10.0, 21.3])
+@pytest.mark.parametrize("sigma", [0.7, 3.3, 10.0, 21.3, 22.0, 64.0])
 @pytest.mark.parametrize("columns", [1, 2])
 def test_compiled_circular_smooth_is_opencvs_filter_bit_for_bit(numpy_only, sigma, columns):
     """One or two columns (the contour's offsets, its region levels): the compiled sums are cv2.filter2D's, for short
-    and long kernels (up to the 129 taps of a low-contrast contour), and for a contour shorter than the kernel."""
-    from usvs.imaging.profiles import circular_smooth
+    and long kernels, and for a contour shorter than the kernel; from OpenCV's DFT threshold on (σ 22 and 64: the
+    region levels of a low-contrast contour, up to 385 taps) OpenCV filters, compiled or not."""
+    from usvs.imaging.profiles import _DFT_TAPS, _gauss_column, circular_smooth
 
     rng = np.random.default_rng(7)
     for n in (37, 300):
@@ -102,7 +103,7 @@ def test_compiled_circular_smooth_is_opencvs_filter_bit_for_bit(numpy_only, sigm
         numpy_only(False)
         reference = circular_smooth(a, sigma)
         asked = numpy_only(True)
-        assert "column_filter" in asked
+        assert ("column_filter" in asked) == (len(_gauss_column(sigma)) < _DFT_TAPS)
         assert np.array_equal(circular_smooth(a, sigma), reference)
         assert np.array_equal(circular_smooth(a[:, 0], sigma), circular_smooth(a[:, :1], sigma)[:, 0])
 

@@ -92,7 +92,8 @@ def _gauss_column(sigma: float) -> np.ndarray:
 
 def circular_smooth(a: np.ndarray, sigma: float) -> np.ndarray:
     """Gaussian smoothing (σ in samples) along axis 0 of a (n,) or (n, m) array, wrapping; float32. One or two
-    columns compiled (`usvs.imaging.compiled_bmode.column_filter`) once numba is loaded: OpenCV's floats."""
+    columns compiled (`usvs.imaging.compiled_bmode.column_filter`) once numba is loaded, for kernels shorter than
+    OpenCV's DFT threshold (`_DFT_TAPS`): OpenCV's floats either way."""
     if sigma <= 0.0:
         return a
     k = _gauss_column(float(sigma))
@@ -103,7 +104,8 @@ def circular_smooth(a: np.ndarray, sigma: float) -> np.ndarray:
     else:
         reps = -(-r // len(a))
         padded = np.concatenate([a2] * (2 * reps + 1))[len(a) * reps - r:len(a) * (reps + 1) + r]
-    narrow = compiled_bmode.kernel(compiled_bmode.column_filter) if a2.shape[1] <= _NARROW_COLUMNS else None
+    narrow = (compiled_bmode.kernel(compiled_bmode.column_filter)
+              if a2.shape[1] <= _NARROW_COLUMNS and len(k) < _DFT_TAPS else None)
     if narrow is not None:  # compiled: cv2.filter2D's scalar sums, bit for bit
         out = np.empty(a2.shape, np.float32)
         narrow(padded, k[:, 0], out)
@@ -116,6 +118,9 @@ def circular_smooth(a: np.ndarray, sigma: float) -> np.ndarray:
 #: SIMD width its filter2D takes the scalar loop that kernel repeats; wider arrays take its vector path (fused
 #: multiply-adds), which stays OpenCV's.
 _NARROW_COLUMNS = 2
+_DFT_TAPS = 130 if cv2.checkHardwareSupport(3) else 50  # 3: CV_CPU_SSE3 (not exported by cv2)
+"""Kernel length from which OpenCV's float32 filter2D filters by DFT (its dftFilter2D's threshold on the kernel's
+area), whose floats the compiled direct sums do not repeat: such kernels stay OpenCV's."""
 
 
 def band_means(prof: np.ndarray, d: np.ndarray, edge: np.ndarray, gap: float, width: float,
