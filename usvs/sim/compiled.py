@@ -720,7 +720,8 @@ def load_all() -> None:
     jitted(condition_surely_at_most)(matrix, 19.0)
     jitted(joint_targets)(vector, vector, vector, vector, vector, np.empty(6))
     counters, index = np.zeros(8, np.int32), np.arange(6)
-    jitted(check_state)(counters, counters.copy(), vector, vector, vector, np.zeros((3, 6), np.int64), np.zeros((2, 6)),
+    warning_counts = np.zeros((8, 2), np.int32)[:, 1]  # (a strided view, as MjData.warning.number)
+    jitted(check_state)(warning_counts, counters, vector, vector, vector, np.zeros((3, 6), np.int64), np.zeros((2, 6)),
                         np.zeros((2, 3)), np.zeros((1, 3)), np.eye(3).reshape(1, 9), np.zeros((6, 6)))
     jitted(probe_jacobian_surely_conditioned)(matrix, np.eye(3).ravel(), np.empty((6, 6)), 19.0)
     pose = np.eye(4)
