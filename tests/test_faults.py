@@ -300,3 +300,24 @@ def test_the_checked_probe_velocity_is_mujocos_bit_for_bit():
     out = np.empty(6)
     compiled.site_velocity(data.cvel, data.subtree_com, data.site_xpos, data.site_xmat, site, body, root, out)
     np.testing.assert_array_equal(out, monitor._velocity)  # interpreted: the same floats
+
+
+def test_a_world_integrated_by_rk4_steps_whole_and_checks_every_step():
+    """RK4's mj_step2 integrates by Euler, so the checked ticks' split steps (mj_step1, check, mj_step2) would
+    change an RK4 world's trajectory: there every physics step is a whole mj_step, checked after it. The checked
+    ticks then follow the unchecked ones bit for bit, and the monitor sees every step."""
+    from usvs.sim.robot import TwistTracker
+
+    twist, positions = np.array([0.01, -0.005, 0.005, 0.05, 0.02, -0.05]), []
+    for checked in (True, False):
+        exp, monitor = monitor_at_rest()
+        exp.world.model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+        tracker = TwistTracker(exp.world, exp.ik, 1.0 / exp.scene.rates.control_hz, q_target=exp.q_initial,
+                               check_ahead=True)
+        assert tracker.whole_steps and not tracker.check_ahead
+        tracker.hold(twist)
+        for _ in range(10):
+            tracker.tick(None, *((monitor.check, monitor.check_computed) if checked else (None, None)))
+        positions.append(exp.world.data.qpos.copy())
+        assert monitor.steps == (10 * tracker.n_physics if checked else 0)
+    assert np.any(positions[0] != exp.q_initial) and np.array_equal(positions[0], positions[1])

@@ -694,7 +694,8 @@ class TwistTracker:
         velocity_feedforward: feed the IK joint speed (q_next − q_target)/dt forward to the servos
             (``send_joint_targets``), removing their steady lag behind the target.
         q_target: (6,) initial joint target in rad (default: the measured joint angles).
-        check_ahead: end each tick checked by ``mj_step1`` (`_step_physics`): only for a caller that changes the
+        check_ahead: end each tick checked by ``mj_step1`` (`_step_physics`; never under RK4: `whole_steps`): only
+            for a caller that changes the
             world's state between ticks by ticks alone (or calls `resync` after any other change).
     """
 
@@ -709,7 +710,10 @@ class TwistTracker:
         check_ahead: bool = False,
     ) -> None:
         self.world = world
-        self.check_ahead = check_ahead
+        # RK4 steps only as a whole: its mj_step2 integrates by Euler, so the split steps below would change the
+        # trajectory; a world integrated by RK4 is stepped by mj_step and checked after it.
+        self.whole_steps = world.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+        self.check_ahead = check_ahead and not self.whole_steps
         self.ik = ik
         self.control_dt = float(control_dt)
         self.n_physics = physics_steps_per_control(world, control_dt)
@@ -756,7 +760,10 @@ class TwistTracker:
                 MuJoCo has just computed (`usvs.sim.monitor.SafetyMonitor.check_computed`): then every physics
                 step but the first runs as ``mj_step1`` (the last step's result computed), that check,
                 before_step, ``mj_step2`` — the same trajectory, bit for bit, without computing the kinematics
-                twice — and after_step checks the last step's result.
+                twice — and after_step checks the last step's result (with `check_ahead`, after_step_computed
+                checks it too, after the next tick's ``mj_step1``). Not for a world integrated by RK4, whose
+                ``mj_step2`` would integrate by Euler (`whole_steps`): there after_step runs after every
+                ``mj_step``.
 
         The IK step and the actuator targets take one compiled call where nothing is in the way
         (`_fast_targets`: the target within the cap's quick look, no limit active), else the general path
@@ -823,6 +830,8 @@ class TwistTracker:
                       after_step_computed: Callable[[], None] | None) -> None:
         """The tick's physics steps with their hooks (`tick`)."""
         model, data = self.world.model, self.world.data
+        if self.whole_steps:
+            after_step_computed = None
         if before_step is None and after_step is None:
             mujoco.mj_step(model, data, nstep=self.n_physics)
             return
