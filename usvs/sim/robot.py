@@ -695,8 +695,8 @@ class TwistTracker:
             (``send_joint_targets``), removing their steady lag behind the target.
         q_target: (6,) initial joint target in rad (default: the measured joint angles).
         check_ahead: end each tick checked by ``mj_step1`` (`_step_physics`; never under RK4: `whole_steps`): only
-            for a caller that changes the
-            world's state between ticks by ticks alone (or calls `resync` after any other change).
+            for a caller that changes the world's state between ticks by ticks alone (or calls `resync` after any
+            other change).
     """
 
     def __init__(
