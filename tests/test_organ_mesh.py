@@ -62,6 +62,8 @@ def test_immutable_pickled_and_other_attributes_from_trimesh():
     mesh = make_organ_mesh("ellipsoid", frequency=3)
     with pytest.raises(ValueError, match="read-only"):
         mesh.vertices[0, 0] = 1.0
+    with pytest.raises(AttributeError):  # no new arrays under the cached properties either
+        mesh.vertices = mesh.vertices * 2.0
     with pytest.raises(AttributeError, match="immutable"):
         mesh.apply_scale(2.0)
     moved = mesh.copy()  # trimesh's, free to change
@@ -70,8 +72,10 @@ def test_immutable_pickled_and_other_attributes_from_trimesh():
     assert mesh.volume == reference(mesh).volume
     np.testing.assert_allclose(mesh.center_mass, 0.0, atol=1e-12)  # from trimesh
     assert mesh.to_trimesh() is mesh.to_trimesh()
+    mesh.metadata["note"] = "kept"
     again = pickle.loads(pickle.dumps(mesh))
     assert np.array_equal(again.vertices, mesh.vertices) and np.array_equal(again.faces, mesh.faces)
+    assert again.metadata == {"note": "kept"}
     assert hash(again.vertices) == hash(mesh.vertices)
 
 

@@ -56,15 +56,25 @@ class OrganMesh:
     """
 
     def __init__(self, vertices, faces) -> None:
-        self.vertices = _fixed(vertices, np.float64)
-        self.faces = _fixed(faces, np.int64)
+        self._vertices = _fixed(vertices, np.float64)
+        self._faces = _fixed(faces, np.int64)
         if self.vertices.ndim != 2 or self.vertices.shape[1] != 3 or self.faces.ndim != 2 or self.faces.shape[1] != 3:
             raise ValueError(f"vertices (V, 3) and faces (F, 3) expected, got {self.vertices.shape} and "
                              f"{self.faces.shape}")
         self.metadata: dict = {}
 
-    def __reduce__(self) -> tuple:  # picklable (dask) without its trimesh
-        return (type(self), (np.asarray(self.vertices), np.asarray(self.faces)))
+    @property
+    def vertices(self) -> np.ndarray:
+        """(V, 3) float64 m, read-only (a property: the cached properties below are of these arrays)."""
+        return self._vertices
+
+    @property
+    def faces(self) -> np.ndarray:
+        """(F, 3) int64 vertex indices, read-only."""
+        return self._faces
+
+    def __reduce__(self) -> tuple:  # picklable (dask) without its trimesh, its metadata kept
+        return (type(self), (np.asarray(self.vertices), np.asarray(self.faces)), {"metadata": dict(self.metadata)})
 
     def __repr__(self) -> str:
         return f"<OrganMesh(vertices.shape={self.vertices.shape}, faces.shape={self.faces.shape})>"
