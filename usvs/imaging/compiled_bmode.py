@@ -193,7 +193,7 @@ def near_edge_sums(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bo
                    total: np.ndarray) -> None:
     """total (J, n) float32 ← base_t (J, n) + Σ_o min((prof_t[first + j + o, i] − model[i, o])², bound2[i, 0]) over
     the offsets o in order (`usvs.imaging.profiles.near_edge_sse`: the same float32 subtraction, square, minimum
-    (NaN kept, as np.minimum) and running sum per element)."""
+    (a NaN of either kept, as np.minimum) and running sum per element)."""
     J, n = base_t.shape
     width = model.shape[1]
     for j in range(J):
@@ -203,5 +203,5 @@ def near_edge_sums(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bo
             for o in range(width):
                 r = prof_t[first + j + o, i] - model[i, o]
                 q = r * r
-                s += b if q > b else q
+                s += q if q <= b or q != q else b  # np.minimum's: a NaN of either side kept
             total[j, i] = s
