@@ -51,8 +51,7 @@ except FirstFrame as stop:
 """
 
 NOT_BEFORE_THE_FIRST_FRAME = (
-    # (numba and llvmlite are not here: the loop's compiled tick needs them before frame 0, and the command line
-    # loads them in a thread while it builds the experiment, usvs.run._loading_kernels)
+    "numba", "llvmlite",  # the compiled tick: imported by the loop (usvs.sim.compiled)
     "matplotlib", "rerun",  # figure.png and recording.rrd: not written with --no-record
     "dask", "distributed",  # sweeps
     "scipy.integrate",  # the egg's volume only
