@@ -24,7 +24,6 @@ import math
 import os
 import signal
 import sys
-import threading
 import time
 import traceback
 from contextlib import contextmanager
@@ -177,12 +176,10 @@ class Session:
         self.record = scene.record.enabled and not args.no_record
         self.exp = self.result = self.recorder = self.guard = None
         self.outputs: list[str] = []
-        self.kernels: threading.Thread | None = None
 
     def execute(self) -> int:
         """Run; returns the exit code."""
         failure = None
-        self.kernels = _loading_kernels()
         try:
             if not self._build():
                 return EXIT_USAGE
@@ -226,7 +223,6 @@ class Session:
             guard = self.guard = _SyncedRecorder(self.recorder)
             self.timings.lap("recording")
         progress = not self.args.quiet and sys.stderr.isatty()
-        self.kernels.join()
         self.result = run_loop(self.exp, recorder=guard, progress=progress)
         self.timings.lap("loop")
         if self.result.first_frame_at is not None:
@@ -416,25 +412,6 @@ def run(argv: list[str] | None = None, prog: str = "python -m usvs.run", timings
         if code == EXIT_USAGE and args.out is None:
             _remove_empty(folder.path)
     return code
-
-
-def _loading_kernels() -> threading.Thread:
-    """A started thread that loads the loop's compiled kernels (`usvs.sim.compiled.load_all`: numba's import and its
-    first load from the cache, about half a second) while this one imports the simulation and builds the experiment;
-    `Session._loop` joins it. The time to the first frame is then about that much shorter, the run the same: the
-    same kernels, loaded once. A failure there is left to the loop, whose first call of a kernel compiles it again
-    and raises in the main thread."""
-    from usvs.sim import compiled  # (here, in this thread: the loading thread then imports numba alone)
-
-    def load() -> None:
-        try:
-            compiled.load_all()
-        except Exception:  # the loop meets it again, in the main thread (docstring)
-            pass
-
-    thread = threading.Thread(target=load, name="usvs-kernels")
-    thread.start()
-    return thread
 
 
 def _make_recorder(exp, path: Path, overrides: dict, *, spawn: bool):
