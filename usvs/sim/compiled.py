@@ -10,10 +10,10 @@ QP, its Cholesky solve, the actuator targets), between the MuJoCo calls the tick
 kinematics, the site Jacobian, the physics steps); each compiled call costs ~0.5 µs plus ~0.1 µs per array.
 
 Each kernel here is one plain function (loops on float64 numpy arrays, no numpy calls but ``math``): `jitted`
-returns it compiled by ``numba.njit(cache=True, error_model="numpy")`` (numba is imported then, on the first tick,
-not at ``import usvs`` nor before the first frame; the machine code is cached next to this file, so later
-processes load it in milliseconds). The same function also runs uncompiled where a compile would not pay (the
-static IK at build time, a handful of solves): without fast-math both give the same floats, bit for bit
+returns it compiled by ``numba.njit(cache=True, error_model="numpy")`` (numba is imported then, when the loop's
+driver is set up before frame 0, not at ``import usvs`` nor by a scene's build; the machine code is cached next to
+this file, so later processes load it in milliseconds). The same function also runs uncompiled where a compile would
+not pay (the static IK at build time, a handful of solves): without fast-math both give the same floats, bit for bit
 (tests/test_compiled.py). Kernels call kernels of this file only (`callable_from_kernels`: `jitted` compiles the
 callees with their caller).
 
@@ -93,7 +93,7 @@ def compiled_if_loaded(kernel: Callable) -> Callable:
 
 PLAIN_CALLS = 8
 """Calls of a kernel in a process answered uncompiled before `compiled_once_it_pays` compiles it (unless numba is
-loaded already): a scene's build and its first frames never import numba."""
+loaded already): a scene's build never imports numba for them (the loop's driver does, before frame 0)."""
 
 _plain_calls: dict[Callable, int] = {}
 

@@ -1,7 +1,8 @@
 """Safety checks run on every physics step: numerical faults, MuJoCo warnings, joint and speed limits.
 
 A servo that drives a probe against a patient must fail safe and say why. `SafetyMonitor.check`
-reads the state after each `mj_step` (the probe's velocity recomputed for that state) and raises
+reads the state after each physics step (the probe's velocity recomputed for that state; `check_computed` where
+``mj_step1`` has just computed it, as the control ticks do) and raises
 `UnsafeState` on faults after which the simulation cannot be trusted (NaN/inf state, MuJoCo warnings
 such as a bad QACC, which MuJoCo otherwise answers by silently resetting the state), and
 `ProtectiveStop` (an `UnsafeState`) on the first step where a limit is exceeded: a joint outside its
