@@ -97,7 +97,7 @@ def print_ratios(ratios: dict) -> None:
                   f"{r['realtime_factor']:>12.1f}×{r['realtime_factor_cpu']:>7.1f}×")
     print_first_frame(ratios["time to first frame"])
     kernels = ratios["compiled kernels one-off"]
-    print("  compiled tick, once per process (CPU s; it lands at the loop's start, after the first frame's stages): "
+    print("  compiled tick, once per process (CPU s; part of the loop's set-up, before frame 0): "
           f"numba import {kernels['warm']['numba_import_s']:.2f} + kernels from the cache "
           f"{kernels['warm']['kernels_s']:.2f}; cold cache (first run after an install or a kernel change): "
           f"{kernels['cold']['numba_import_s']:.2f} + compile {kernels['cold']['kernels_s']:.2f}")
