@@ -1,13 +1,16 @@
 """The sweep on its own Dask cluster (`usvs.analysis.sweep_dask.run_all`): the same records as in this process (every
 field but the timings), workers that run without Dask's statistical profiler, and a CPU account of the trial phase
-that adds up."""
+that adds up. Skipped without the `[sweep]` extra (Dask), as the other Dask tests are."""
 
 from __future__ import annotations
 
-import dask
+import pytest
 
 from usvs.analysis import sweep_dask
 from usvs.analysis.sweep import SweepConfig, make_specs
+
+dask = pytest.importorskip("dask")
+pytest.importorskip("distributed")
 
 #: Record fields that are timings or the process: every other field must be equal.
 TIMING_FIELDS = {"wall_build_s", "wall_run_s", "wall_s", "cpu_s", "pid"}
