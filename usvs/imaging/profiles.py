@@ -184,12 +184,18 @@ def smooth_path_numpy(tiled: np.ndarray, penalty: np.ndarray, start: int) -> np.
     return np.array(path[::-1], np.intp)
 
 
+def _model_samples(sigma: np.ndarray, step: float) -> np.ndarray:
+    """The model's samples o = −half … half (ints) about a candidate edge, half the samples within _FIT_HALF_WIDTH
+    PSF σ (n,) pixels of it (profile samples `step` px apart): the columns of `blurred_step` and `boundary_echo`."""
+    half = int(np.ceil(_FIT_HALF_WIDTH * float(sigma.max()) / step))
+    return np.arange(-half, half + 1)
+
+
 def blurred_step(sigma: np.ndarray, step: float) -> np.ndarray:
     """Φ(−o·step/σ) (n, 2·half + 1), float32, for the samples o = −half … half about a candidate edge, half the
     samples within _FIT_HALF_WIDTH PSF σ (n,) pixels of it (profile samples `step` px apart): the PSF's blur of
     a step, fraction of the inside level (`fit_edges`)."""
-    half = int(np.ceil(_FIT_HALF_WIDTH * float(sigma.max()) / step))
-    o = np.arange(-half, half + 1)
+    o = _model_samples(sigma, step)
     return ndtr((-o * step).astype(np.float32)[None, :] / sigma[:, None])
 
 
@@ -200,8 +206,7 @@ def boundary_echo(sigma: np.ndarray, step: float, normals: np.ndarray) -> np.nda
     (n, 2) is within _ECHO_SIDE[0] (sine) of across the beam (a specular wall along the beam sends nothing back to
     the probe), 1 from _ECHO_SIDE[1], linear between. A wall along the beam then gets no echo term, which speckle
     alone would otherwise fit (an estimated echo there pulls the edge inwards)."""
-    half = int(np.ceil(_FIT_HALF_WIDTH * float(sigma.max()) / step))
-    o = (np.arange(-half, half + 1) * step).astype(np.float32)
+    o = (_model_samples(sigma, step) * step).astype(np.float32)
     facing = np.clip((np.abs(normals[:, 1]) - _ECHO_SIDE[0]) / (_ECHO_SIDE[1] - _ECHO_SIDE[0]), 0.0, 1.0)
     return np.exp(np.float32(-0.5) * np.square(o[None, :] / sigma[:, None])) * facing.astype(np.float32)[:, None]
 
