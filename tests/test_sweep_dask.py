@@ -43,14 +43,19 @@ def test_dask_records_equal_in_process_ones_and_the_cpu_account_adds_up(monkeypa
     def start_and_read_settings(*args, **kwargs):
         client, cluster = start(*args, **kwargs)
         settings.extend(client.run(_worker_settings).values())
+        client.restart()  # workers spawned again by their nannies keep the settings
+        settings.extend(client.run(_worker_settings).values())
         return client, cluster
+
+    caller_settings = _worker_settings()
 
     monkeypatch.setattr(sweep_dask, "start_client", start_and_read_settings)
     on_dask, info = sweep_dask.run_all(specs, config, workers=2, batch=2)
 
     assert any(r["valid"] and r["frames"] > 1 for r in serial)  # real runs, not refusals
     assert _without_timings(on_dask) == _without_timings(serial)
-    assert len(settings) == 2 and all(s == sweep_dask.QUIET_WORKERS for s in settings)
+    assert len(settings) == 4 and all(s == sweep_dask.QUIET_WORKERS for s in settings)
+    assert _worker_settings() == caller_settings != sweep_dask.QUIET_WORKERS  # the caller's configuration as it was
     acc = info["cpu_accounting"]
     assert acc["trials_cpu_s"] > 0
     # the workers' processes spent at least their trials' CPU over the phase (each trial's cpu_s is a part of it)

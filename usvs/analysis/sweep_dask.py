@@ -248,11 +248,15 @@ def start_client(scheduler: str | None, workers: int,
     # imports numpy; variables already in this process's environment take precedence, hence the override.
     env = {k: "1" for k in THREAD_VARIABLES}
     os.environ.update(env)
-    dask.config.set({"distributed.nanny.pre-spawn-environ": {**dask.config.get("distributed.nanny.pre-spawn-environ"),
-                                                             **env}, **QUIET_WORKERS})
     dashboard = None if dashboard_port is None else f"{LOOPBACK}:{dashboard_port}"
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host=LOOPBACK,
-                           dashboard_address=dashboard, worker_dashboard_address=None, silence_logs=40)
+    # The settings hold for this cluster only, and the caller's own Dask configuration is left as it was: the
+    # scheduler and the nannies read theirs as they start (inside the block), and the workers get theirs from their
+    # nanny (config=), which spawns a restarted worker with them too (the block's settings alone would not reach it).
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": {
+            **dask.config.get("distributed.nanny.pre-spawn-environ"), **env}, **QUIET_WORKERS}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host=LOOPBACK,
+                               dashboard_address=dashboard, worker_dashboard_address=None, silence_logs=40,
+                               config=QUIET_WORKERS)
     return Client(cluster), cluster
 
 
