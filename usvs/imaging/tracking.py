@@ -33,12 +33,13 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, NamedTuple
 
 import cv2
 import numpy as np
 
+from usvs.imaging import compiled_tracking
 from usvs.imaging.section import Section, section_loops
 
 if TYPE_CHECKING:  # trimesh (half a second at import) only for mesh files; a generated organ is an OrganMesh
@@ -62,13 +63,24 @@ class TrackResult:
     """One frame of tracking.
 
     section: the followed loop (None when the event is LOST); event: the `TrackEvent`; iou: intersection
-    over union of the followed loop with the last tracked one (0 when lost); n_loops: outer loops in the frame.
+    over union of the followed loop with the last tracked one (0 when lost, rasterised as `overlap_areas`);
+    n_loops: outer loops in the frame. When `LoopTracker.update` decided the event without rasterising
+    (`raster_iou_surely_at_least`), iou is rasterised from the pair of contours it keeps when first read:
+    the same float.
     """
 
     section: Section | None
     event: TrackEvent
-    iou: float
+    _iou: float | None
     n_loops: int
+    _pair: tuple[np.ndarray, np.ndarray, int] | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def iou(self) -> float:
+        """The IoU (rasterised from the kept pair of contours on first read when the event was certified)."""
+        if self._iou is None:
+            object.__setattr__(self, "_iou", _pair_iou(*self._pair))
+        return self._iou
 
 
 class _Fill(NamedTuple):
@@ -196,6 +208,46 @@ def polygon_iou(a: np.ndarray, b: np.ndarray, resolution: int = 512) -> float:
     return float(inter[0, 0] / union) if union > 0 else 0.0
 
 
+def _pair_iou(previous: np.ndarray, current: np.ndarray, resolution: int) -> float:
+    """`LoopTracker.update`'s IoU of one last-frame loop and one current loop (both (N, 2) m): the same floats."""
+    inter, area_previous, area_current = _pixel_areas([previous, current], 1, resolution)
+    return inter / max(area_previous + area_current - inter, 1e-300)
+
+
+RASTER_TOLERANCE_PX = 2.0
+"""δ: how far from a polygon's boundary (pixels) a pixel centre may lie whose raster (`_pixel_areas`: the vertices
+rounded to 1/256 pixel, Bresenham outlines between vertices rounded to whole pixels, even-odd scanline fill) is not
+its even-odd membership: measured up to 1.08 px (tests/test_tracking_certificate.py checks 1.5), the outline's
+rounding allows up to √2/2 + 1/2 ≈ 1.21."""
+
+
+def raster_iou_surely_at_least(previous: np.ndarray, current: np.ndarray, threshold: float, resolution: int,
+                               kernels: compiled_tracking.CertificateKernels) -> bool:
+    """Whether the rasterised IoU of two closed polygons (N, 2) and (M, 2) (`_pair_iou`: `overlap_areas` on their
+    common grid) is surely ≥ threshold, without rasterising; False when it cannot tell.
+
+    In pixels of that grid, with ρ how far a ladder between the two reaches from the previous loop's boundary
+    (`compiled_tracking.ladder_reach`), δ = `RASTER_TOLERANCE_PX` and s = √2/2 (a unit pixel square lies within s
+    of its centre): the pixels of one fill and not the other have their centres in the symmetric difference of the
+    even-odd fills or within δ of a boundary, all within δ + ρ of that boundary; there are at most the area of its
+    (r = δ + ρ + s)-neighbourhood, 2·r·L + π·r² (L that loop's perimeter: each new edge of a polyline adds at most
+    its rectangle to the union of discs along it). The current loop, when
+    simple (`compiled_tracking.is_simple`), fills at least its shoelace area less 2·r'·L' + π·r'² (r' = δ + s).
+    IoU = I / (I + D) ≥ 1 − D / |current| then decides."""
+    if len(previous) < 3 or len(current) < 3 or not 0.0 <= threshold < 1.0:
+        return False
+    _, length_previous, ax0, ax1, ay0, ay1 = kernels.polygon_measures(previous)
+    area, length, bx0, bx1, by0, by1 = kernels.polygon_measures(current)
+    pixel = max(max(max(ax1, bx1) - min(ax0, bx0), max(ay1, by1) - min(ay0, by0)), 1e-9) / resolution
+    reach = RASTER_TOLERANCE_PX + math.sqrt(0.5)
+    filled = area / pixel**2 - 2.0 * reach * length / pixel - math.pi * reach**2  # pixels of the current fill, ≥
+    if not filled > 0.0:  # (NaN too)
+        return False
+    reach += kernels.ladder_reach(previous, current) / pixel
+    differ = 2.0 * reach * length_previous / pixel + math.pi * reach**2  # |A Δ B| pixels, ≤
+    return bool(differ <= (1.0 - threshold) * filled) and kernels.is_simple(current)
+
+
 class LoopTracker:
     """Follows one loop of a plane section from frame to frame (module docstring).
 
@@ -236,6 +288,10 @@ class LoopTracker:
         outer = [s for s in loops if s.area > 0]
         if not outer:
             return TrackResult(None, TrackEvent.LOST, 0.0, 0)
+        if len(self._previous) == 1 and len(outer) == 1:
+            certified = self._certified_follow(outer[0])
+            if certified is not None:
+                return certified
         n_prev, n_cur, t = len(self._previous), len(outer), self._index
         flat = _pixel_areas([*self._previous, *(s.contour for s in outer)], n_prev, self.resolution)
         inter = [flat[i * n_cur:(i + 1) * n_cur] for i in range(n_prev)]  # (P, C) m²
@@ -258,6 +314,20 @@ class LoopTracker:
             event = TrackEvent.SWITCH if iou[best] < self.min_iou else TrackEvent.NONE
         self.tracked, self._previous, self._index = outer[best], [s.contour for s in outer], best
         return TrackResult(outer[best], event, iou[best], n_cur)
+
+    def _certified_follow(self, current: Section) -> TrackResult | None:
+        """`update`'s answer for one last-frame loop and one current loop when `raster_iou_surely_at_least` proves
+        their rasterised IoU ≥ min_iou (then > 0: no LOST; one loop each: no SPLIT or MERGE; so NONE), its iou
+        rasterised only when read; None when it cannot (or the certificate's kernels are not compiled yet:
+        `compiled_tracking.certificate_kernels`), and `update` rasterises."""
+        kernels = compiled_tracking.certificate_kernels()
+        previous = self._previous[0]
+        if kernels is None or not raster_iou_surely_at_least(
+                np.asarray(previous, dtype=np.float64), np.asarray(current.contour, dtype=np.float64),
+                max(self.min_iou, 0.0) + 1e-6, self.resolution, kernels):  # the margin: float32 areas' rounding
+            return None
+        self.tracked, self._previous, self._index = current, [current.contour], 0
+        return TrackResult(current, TrackEvent.NONE, None, 1, (previous, current.contour, self.resolution))
 
     def track(self, mesh: trimesh.Trimesh, sMo: np.ndarray, allow_jump: bool = False) -> TrackResult:
         """`update` with the loops cut in mesh (closed, {o}) by the image plane at sMo (4, 4)."""
