@@ -26,6 +26,13 @@ the relative area error is of the
 order of perimeter × pixel / area (about 1 % at the default 512 pixels for a loop spanning the grid; exact
 areas of tests/test_tracking.py by shapely). Contours are (N, 2) in metres in the image plane of {s}, as
 `usvs.imaging.section.Section` gives them.
+
+The usual frame, one loop followed by one loop (97 % of a CT-like kidney's or liver's frames), is decided without
+the raster when a bound proves that the rasterised IoU is ≥ min_iou (`raster_iou_surely_at_least`: the loops'
+perimeters, the current loop's area and simplicity, how far a ladder of triangles between the two reaches, and the
+raster's own error; ~40 µs compiled against ~110 µs for the raster): the event is then NONE, the raster's, and
+`TrackResult.iou` is rasterised only when read (the same float). Otherwise, or before the certificate's kernels
+are compiled (`usvs.imaging.compiled_tracking`), the raster decides.
 """
 
 from __future__ import annotations
