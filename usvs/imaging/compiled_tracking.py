@@ -113,12 +113,11 @@ def ladder_reach(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @compiled.callable_from_kernels
-def _may_cross(p: np.ndarray, k: int, q: int, tol: float) -> bool:
-    """Whether edges k and q (p[k] → p[k + 1], cyclic) of the polygon p may share a point: False only when their
+def _may_cross(e: np.ndarray, k: int, q: int, tol: float) -> bool:
+    """Whether the edges k and q of e (E, 4), rows (x0, y0, x1, y1), may share a point: False only when their
     bounding boxes are apart or one edge lies strictly (beyond tol, an area) on one side of the other's line."""
-    n = p.shape[0]
-    ax, ay, bx, by = p[k, 0], p[k, 1], p[(k + 1) % n, 0], p[(k + 1) % n, 1]
-    cx, cy, dx, dy = p[q, 0], p[q, 1], p[(q + 1) % n, 0], p[(q + 1) % n, 1]
+    ax, ay, bx, by = e[k, 0], e[k, 1], e[k, 2], e[k, 3]
+    cx, cy, dx, dy = e[q, 0], e[q, 1], e[q, 2], e[q, 3]
     if max(ax, bx) < min(cx, dx) or max(cx, dx) < min(ax, bx) or max(ay, by) < min(cy, dy) or max(cy, dy) < min(ay, by):
         return False
     d1 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
@@ -147,9 +146,11 @@ def is_simple(p: np.ndarray) -> bool:
     grid of about 2√N × 2√N cells over the bounding box and only the pairs of a common cell are tested (each edge in
     every cell its bounding box touches)."""
     n = p.shape[0]
+    if n < 3:
+        return False
     x0, x1, y0, y1 = p[:, 0].min(), p[:, 0].max(), p[:, 1].min(), p[:, 1].max()
     size = max(x1 - x0, y1 - y0)
-    if n < 3 or not size > 0.0 or not np.isfinite(size):
+    if not size > 0.0 or not np.isfinite(size):
         return False
     tol = 1e-12 * size * (size + max(abs(x0), abs(x1), abs(y0), abs(y1)))  # ≫ the rounding of a test
     for k in range(n):
@@ -157,29 +158,30 @@ def is_simple(p: np.ndarray) -> bool:
             return False
     cells = max(1, int(2.0 * np.sqrt(n)))
     scale = cells / size * (1.0 - 1e-9)  # cell index = floor((x − x0) · scale) < cells
-    lo = np.empty((n, 2), np.int64)
-    hi = np.empty((n, 2), np.int64)
+    edges = np.empty((n, 4))
+    box = np.empty((n, 4), np.int64)  # the cells (column from, to, row from, to) of each edge's bounding box
     start = np.zeros(cells * cells + 1, np.int64)
     for k in range(n):
-        for axis, origin in ((0, x0), (1, y0)):
-            u, v = p[k, axis], p[(k + 1) % n, axis]
-            lo[k, axis], hi[k, axis] = int((min(u, v) - origin) * scale), int((max(u, v) - origin) * scale)
-        for cy in range(lo[k, 1], hi[k, 1] + 1):
-            for cx in range(lo[k, 0], hi[k, 0] + 1):
+        k1 = k + 1 if k + 1 < n else 0
+        edges[k, 0], edges[k, 1], edges[k, 2], edges[k, 3] = p[k, 0], p[k, 1], p[k1, 0], p[k1, 1]
+        box[k, 0], box[k, 1] = int((min(p[k, 0], p[k1, 0]) - x0) * scale), int((max(p[k, 0], p[k1, 0]) - x0) * scale)
+        box[k, 2], box[k, 3] = int((min(p[k, 1], p[k1, 1]) - y0) * scale), int((max(p[k, 1], p[k1, 1]) - y0) * scale)
+        for cy in range(box[k, 2], box[k, 3] + 1):
+            for cx in range(box[k, 0], box[k, 1] + 1):
                 start[cy * cells + cx + 1] += 1
     for c in range(cells * cells):
         start[c + 1] += start[c]
     fill = start[:-1].copy()
     binned = np.empty(start[-1], np.int64)
     for k in range(n):
-        for cy in range(lo[k, 1], hi[k, 1] + 1):
-            for cx in range(lo[k, 0], hi[k, 0] + 1):
+        for cy in range(box[k, 2], box[k, 3] + 1):
+            for cx in range(box[k, 0], box[k, 1] + 1):
                 binned[fill[cy * cells + cx]] = k
                 fill[cy * cells + cx] += 1
     for c in range(cells * cells):
-        for e in range(start[c], start[c + 1]):
-            for f in range(e + 1, start[c + 1]):
+        for f in range(start[c] + 1, start[c + 1]):
+            for e in range(start[c], f):
                 k, q = binned[e], binned[f]
-                if abs(k - q) != 1 and abs(k - q) != n - 1 and _may_cross(p, k, q, tol):
+                if q - k != 1 and q - k != n - 1 and _may_cross(edges, k, q, tol):
                     return False
     return True
