@@ -28,6 +28,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from usvs.sim.compiled_mujoco import ArrayAt, CFunction
+
 QP_INFEASIBLE, QP_NEEDS_SOLVER = 0, 1
 """`qp_terms`' answers: the bounds contradict each other (lower > upper for some joint), or the QP is assembled."""
 _DAMPING = 1e-12
@@ -60,10 +62,13 @@ def jitted(kernel: Callable) -> Callable:
 
 
 def _calling_compiled(kernel: Callable) -> Callable:
-    """`kernel`, or when it calls other kernels a twin of it (same code, same file and line for numba's cache)
-    whose global names of those kernels are bound to their `jitted` versions."""
+    """`kernel`, or when it calls other kernels (or MuJoCo's C functions, `CFunction`) a twin of it (same code, same
+    file and line for numba's cache) whose global names of those kernels are bound to their `jitted` versions (of
+    those functions, to their numba declarations)."""
     code, names = kernel.__code__, kernel.__globals__
     callees = {name: jitted(names[name]) for name in code.co_names if names.get(name) in _CALLABLE_FROM_KERNELS}
+    callees |= {name: names[name].external() for name in code.co_names
+                if isinstance(names.get(name), CFunction | ArrayAt)}
     if not callees:
         return kernel
     twin = types.FunctionType(code, {**names, **callees}, kernel.__name__, kernel.__defaults__, kernel.__closure__)
@@ -554,6 +559,7 @@ STATE_OK, STATE_WARNING, STATE_NON_FINITE, STATE_JOINT_RANGE, STATE_JOINT_SPEED,
 """`check_state`'s answers, in the order it checks."""
 
 
+@callable_from_kernels
 def check_state(warnings: np.ndarray, warnings_before: np.ndarray, qpos: np.ndarray, qvel: np.ndarray,
                 ctrl: np.ndarray, index: np.ndarray, cvel: np.ndarray, subtree_com: np.ndarray, site_xpos: np.ndarray,
                 site_xmat: np.ndarray, buffer: np.ndarray) -> int:
@@ -633,6 +639,7 @@ daqp (a bound is active, or it is infeasible), the joint target is not finite, t
 is undecided (the guard must look: `usvs.sim.driver.ArmDriver.singularity_scale`)."""
 
 
+@callable_from_kernels
 def tick_step(target_pose: np.ndarray, world_jacobian: np.ndarray, xmat: np.ndarray, xpos: np.ndarray,
               jacobian: np.ndarray, q: np.ndarray, last_step: np.ndarray, rows: np.ndarray, settings: np.ndarray,
               box: np.ndarray, directions: np.ndarray, last_ctrl: np.ndarray, out: np.ndarray,
@@ -705,6 +712,113 @@ def tick_targets(q: np.ndarray, x: np.ndarray, rows: np.ndarray, settings: np.nd
     joint_targets(q_next, qdot, rows[3], last_ctrl, rows[4], ctrl)
     for i in range(6):
         data_ctrl[actuator_ids[i]] = ctrl[i]
+    return TICK_DONE
+
+
+# ---------------------------------------------------------------------- the control tick with its physics, fused
+_mj_kinematics, _mj_com_pos = CFunction("mj_kinematics", "pp"), CFunction("mj_comPos", "pp")
+_mj_jac_site = CFunction("mj_jacSite", "ppppi")
+_mj_step1, _mj_step2 = CFunction("mj_step1", "pp"), CFunction("mj_step2", "pp")
+_float_at, _int_at, _int32_at = ArrayAt("float64"), ArrayAt("int64"), ArrayAt("int32")
+
+TICK_FAULT = 5
+"""`fused_tick`'s answer beside the ``TICK_*`` of `tick_step`: the targets were sent and a safety check failed."""
+
+FUSED_TABLE_ARRAYS = (
+    ("ik_qpos", "float64"), ("world_jacobian", "float64"), ("xmat", "float64"), ("xpos", "float64"),
+    ("jacobian", "float64"), ("rows", "float64"), ("settings", "float64"), ("box", "float64"),
+    ("directions", "float64"), ("data_ctrl", "float64"), ("actuator_ids", "int64"), ("warnings", "int32"),
+    ("warnings_before", "int32"), ("qpos", "float64"), ("qvel", "float64"), ("ctrl", "float64"),
+    ("index", "int64"), ("cvel", "float64"), ("subtree_com", "float64"), ("site_xpos", "float64"),
+    ("site_xmat", "float64"), ("buffer", "float64"), ("status", "int64"),
+)
+"""The arrays of `fused_tick_table`, in its rows' order, with their dtypes: `tick_step`'s fixed arguments (the IK's
+views and buffers, the QP's inputs, the actuators), `check_state`'s, and status (2,) int64."""
+
+
+def fused_tick_table(ik_handles: tuple[int, int, int], world_handles: tuple[int, int, int],
+                     arrays: dict[str, np.ndarray]) -> np.ndarray | None:
+    """The table (2 + 23, 3) int64 of `fused_tick`: (the IK's mjModel*, mjData*, site id), (the world's mjModel*,
+    mjData*, physics steps per tick), then one row (address, rows, columns) per array of `FUSED_TABLE_ARRAYS` (a
+    vector as 1 row; the warning counters, a view strided over MjData's mjWarningStat, as (counters, stride in
+    ints)). None if an array is not of its dtype and C-ordered (the caller keeps the bindings' path). The caller
+    keeps the arrays alive while the table is used."""
+    table = [ik_handles, world_handles]
+    for name, dtype in FUSED_TABLE_ARRAYS:
+        array = arrays[name]
+        if array.dtype != np.dtype(dtype) or array.ndim > 2:
+            return None
+        if name == "warnings":
+            stride = array.strides[0] // array.itemsize
+            if array.ndim != 1 or stride * array.itemsize != array.strides[0] or stride < 1:
+                return None
+            table.append((array.ctypes.data, array.shape[0], stride))
+            continue
+        if not array.flags.c_contiguous:
+            return None
+        table.append((array.ctypes.data, *((1, array.shape[0]) if array.ndim == 1 else array.shape)))
+    return np.array(table, np.int64)
+
+
+@callable_from_kernels
+def _vector_at(table: np.ndarray, row: int) -> np.ndarray:
+    """The vector of `fused_tick_table`'s row (float64)."""
+    return _float_at(table[row, 0], table[row, 1], table[row, 2])[0]
+
+
+@callable_from_kernels
+def _matrix_at(table: np.ndarray, row: int) -> np.ndarray:
+    """The matrix of `fused_tick_table`'s row (float64)."""
+    return _float_at(table[row, 0], table[row, 1], table[row, 2])
+
+
+def fused_tick(table: np.ndarray, target_pose: np.ndarray, q: np.ndarray, last_step: np.ndarray,
+               last_ctrl: np.ndarray, out: np.ndarray, sure_bound: float, redo_step1: bool) -> int:
+    """One whole control tick in one call (`usvs.sim.robot.TwistTracker`'s fused tick): the IK's kinematics at q,
+    `tick_step`, then the physics steps checked ahead, MuJoCo's C functions called in the order the tracker calls
+    them through the bindings (`CFunction`): the same floats.
+
+    table: `fused_tick_table` (its arrays viewed again by `ArrayAt`). First the IK's forward kinematics at q (6,)
+    rad (its qpos ← q, ``mj_kinematics``, ``mj_comPos``) and its site's Jacobian (``mj_jacSite``); then `tick_step`
+    towards target_pose (4, 4) from last_step and last_ctrl (6,) rad into out (3, 6), after the guard's quick test
+    at sure_bound: any answer but ``TICK_DONE`` is returned at once, the world untouched. Then the world's physics
+    steps as `usvs.sim.robot.TwistTracker._step_checked_ahead` makes them: ``mj_step1`` again when redo_step1,
+    ``mj_step2``, then n − 1 times ``mj_step1``, `check_state`, ``mj_step2``, and a last ``mj_step1`` and
+    `check_state`. status ← (checks made, the last check's ``STATE_*``); a failed check stops the tick there:
+    `TICK_FAULT` (the caller raises its fault, as the monitor would).
+    """
+    ik_model, ik_data, model, data, steps = table[0, 0], table[0, 1], table[1, 0], table[1, 1], table[1, 2]
+    ik_qpos, world_jacobian = _vector_at(table, 2), _matrix_at(table, 3)
+    for i in range(6):
+        ik_qpos[i] = q[i]
+    _mj_kinematics(ik_model, ik_data)
+    _mj_com_pos(ik_model, ik_data)
+    _mj_jac_site(ik_model, ik_data, table[3, 0], table[3, 0] + 3 * 6 * 8, np.int32(table[0, 2]))
+    answer = tick_step(target_pose, world_jacobian, _vector_at(table, 4), _vector_at(table, 5), _matrix_at(table, 6),
+                       q, last_step, _matrix_at(table, 7), _vector_at(table, 8), _matrix_at(table, 9),
+                       _matrix_at(table, 10), last_ctrl, out, _vector_at(table, 11),
+                       _int_at(table[12, 0], table[12, 1], table[12, 2])[0], sure_bound)
+    if answer != TICK_DONE:
+        return answer
+    warnings = _int32_at(table[13, 0], table[13, 1], table[13, 2])[:, 0]
+    warnings_before = _int32_at(table[14, 0], table[14, 1], table[14, 2])[0]
+    qpos, qvel, ctrl = _vector_at(table, 15), _vector_at(table, 16), _vector_at(table, 17)
+    index = _int_at(table[18, 0], table[18, 1], table[18, 2])
+    cvel, subtree_com, site_xpos, site_xmat = (_matrix_at(table, 19), _matrix_at(table, 20), _matrix_at(table, 21),
+                                               _matrix_at(table, 22))
+    buffer, status = _matrix_at(table, 23), _int_at(table[24, 0], table[24, 1], table[24, 2])[0]
+    if redo_step1:
+        _mj_step1(model, data)
+    _mj_step2(model, data)
+    for k in range(1, steps + 1):
+        _mj_step1(model, data)
+        state = check_state(warnings, warnings_before, qpos, qvel, ctrl, index, cvel, subtree_com, site_xpos,
+                            site_xmat, buffer)
+        status[0], status[1] = k, state
+        if state != STATE_OK:
+            return TICK_FAULT
+        if k < steps:
+            _mj_step2(model, data)
     return TICK_DONE
 
 

@@ -163,6 +163,21 @@ class SafetyMonitor:
 
     check_computed = _check_state  # (one name for the tracker, one for `check`: each may be wrapped apart)
 
+    @property
+    def check_arguments(self) -> tuple:
+        """The arguments (11,) of `usvs.sim.compiled.check_state` for this monitor's checks, the same objects on every
+        call (live views of MjData, the limits, the maxima): a kernel that checks steps itself passes them
+        (`usvs.sim.compiled.fused_tick`) and reports its checks to `count_checks`. Not for a world with a calibration
+        error, whose true probe speed `check_computed` records too."""
+        return self._state_args
+
+    def count_checks(self, checks: int, state: int) -> None:
+        """Count `checks` checks made by a kernel on `check_arguments` (as `check_computed` counts each of its own),
+        the last of which answered `state` (a ``STATE_*``); for a fault, raise as `check_computed` would."""
+        self.steps += checks
+        if state != compiled.STATE_OK:
+            self._raise(state)
+
     def _raise(self, state: int) -> None:
         """Raise for the fault `state` (a `usvs.sim.compiled.check_state` answer), counting a limit exceeded."""
         if state == compiled.STATE_WARNING:

@@ -77,7 +77,8 @@ from mink.lie import _lie_ops_c as mink_lie
 
 from usvs.errors import NumericalFault, UsvsError
 from usvs.geometry import inverse, make_pose, pose_error, twist_exp, twist_log
-from usvs.sim import compiled
+from usvs.sim import compiled, compiled_mujoco
+from usvs.sim.monitor import SafetyMonitor
 from usvs.sim.motion_limits import (
     BALL_DIRECTIONS,
     BALL_INSCRIBED_RATIO,
@@ -228,6 +229,7 @@ class ProbeIK:
         self._target_key: bytes | None = None  # the last target pose (bytes) and its mink vector (`_target_vector`)
         self._tick_entry: Callable | None = None  # tick_step's entry point (`fused_step` with typed_inputs)
         self._target = np.zeros(7)
+        self._fused_jacobian = np.empty((6, 6))  # the body Jacobian a fused tick writes (`fused_tick_inputs`)
 
     # ------------------------------------------------------------------ kinematics
     def _update(self, q: np.ndarray) -> None:
@@ -415,6 +417,29 @@ class ProbeIK:
         return kernels.tick_step(wMs_target, self._world_jacobian, self._probe_xmat, self._probe_xpos, jacobian, q,
                                  last_step, rows, settings, self._box, BALL_DIRECTIONS, last_ctrl, out, data_ctrl,
                                  actuator_ids, sure_bound)
+
+    def fused_tick_inputs(self) -> tuple[tuple[int, int, int], tuple, np.ndarray]:
+        """The IK's part of the fused tick's arguments (``usvs.sim.compiled.fused_tick``, direct backend): (its
+        mjModel* and mjData* (`usvs.sim.compiled_mujoco`), its site id), (qpos (6,), the site's MuJoCo Jacobian
+        (6, 6), xmat (9,), xpos (3,), the body Jacobian (6, 6)): live views of the IK's own MjData and its buffers,
+        and its QP's bounds (5, 6) (`prepare_fused_tick` sets them before each tick)."""
+        data = self.configuration.data
+        views = (self._qpos, self._world_jacobian, self._probe_xmat, self._probe_xpos, self._fused_jacobian)
+        return (self.model._address, data._address, self.world.control_site_id), views, self._box
+
+    def prepare_fused_tick(self, dt: float) -> None:
+        """The QP's step bound for a fused tick of dt s, as `fused_step` sets it (another dt's step may have left its
+        own)."""
+        if dt != self._box_dt:
+            self._box[2], self._box_dt = self._v_max * dt, dt
+
+    def fused_tick_done(self, last_step: np.ndarray) -> None:
+        """Note a fused tick's work (``usvs.sim.compiled.fused_tick``): the IK's kinematics moved to its q by the
+        kernel (the caches of `_update` dropped: the next call computes them again, the same floats), the body
+        Jacobian there kept for `probe_jacobian`, last_step (6,) rad as `fused_step` keeps it."""
+        self._q_key = self._jacobian_at_key = self._lead_at_key = None
+        self._probe_jacobian = self._fused_jacobian
+        self.acceleration_limit.last_step = last_step
 
     def _solve_mink(self, q: np.ndarray, jacobian: np.ndarray, dt: float, target: np.ndarray) -> np.ndarray | None:
         """Δq (6,) by ``mink.solve_ik`` with every limit (the acceleration limit while active); None: infeasible."""
@@ -741,6 +766,8 @@ class TwistTracker:
         self._terms, self._terms_limit = None, None  # `ProbeIK.tick_terms`, read again from the IK
         self._step1_at: float | None = None  # the time at which `_step_physics` left an ``mj_step1`` done
         self._fast_rows: tuple = (None, None, None)  # (q_target, last_step, ctrl) as the last fused step wrote them
+        self._fused: _FusedTick | None = None  # the fused tick's binding (`_fused_binding`) for these checks, terms
+        self._fused_check, self._fused_terms = None, None
 
     def hold(self, v: np.ndarray) -> None:
         """Command the probe body twist v (6,) in {s} (m/s, rad/s) until the next ``hold``."""
@@ -783,7 +810,12 @@ class TwistTracker:
         False: undecided, nothing done (the guard must look first: `usvs.sim.driver.ArmDriver.hold`)."""
         # (np.dot: the same BLAS product as @ for these two C-ordered 4 × 4 float arrays, bit for bit, ~0.5 µs sooner)
         wMs_target = np.dot(self.wMs_target, self._displacement)
-        answer = self._fast_targets(wMs_target, sure_bound)
+        if before_step is None and self._fused_ready(after_step_computed):
+            answer = self._fused_tick(wMs_target, sure_bound)
+            if answer == compiled.TICK_DONE:
+                return True
+        else:
+            answer = self._fast_targets(wMs_target, sure_bound)
         if answer == compiled.TICK_GUARD_UNDECIDED:
             return False
         if answer != compiled.TICK_DONE:
@@ -815,6 +847,65 @@ class TwistTracker:
             self._fast_rows = self.q_target, self.last_step, self.ctrl = out[0], out[1], out[2]
             self.wMs_target = wMs_target
         return answer
+
+    def _fused_ready(self, check_computed: Callable[[], None] | None) -> bool:
+        """Whether this tick may run as one compiled call with its physics (`_fused_tick`), its checks being
+        check_computed (`_fused_binding` decides once per check and IK terms), the rows of the last fused step in
+        place (its typed inputs) and the IK's terms current."""
+        if self._fused_terms is not self._terms or check_computed != self._fused_check:
+            self._fused = self._fused_binding(check_computed)
+            self._fused_check, self._fused_terms = check_computed, self._terms
+        rows = self._fast_rows
+        return self._fused is not None and self._terms_limit is self.ik.twist_limit and \
+            self.q_target is rows[0] and self.last_step is rows[1] and self.ctrl is rows[2]
+
+    def _fused_binding(self, check_computed: Callable[[], None] | None) -> _FusedTick | None:
+        """The fused tick's bound kernel for checks by check_computed, or None where it must not run: unless
+        `FUSED_TICK`, the ticks checked ahead (`check_ahead`) by a `SafetyMonitor`'s own ``check_computed`` (not
+        wrapped) of this world measuring the true probe (no ground truth to record), the IK's direct backend with
+        its terms built and its steps and the tracker's MuJoCo calls not replaced, and physics that cannot raise
+        a MuJoCo error (`_physics_cannot_fail`): anything else takes the bindings' path, whose behaviour the
+        fused tick repeats bit for bit."""
+        monitor, ik = getattr(check_computed, "__self__", None), self.ik
+        if not (FUSED_TICK and self.check_ahead and isinstance(monitor, SafetyMonitor)
+                and getattr(check_computed, "__func__", None) is SafetyMonitor.check_computed
+                and monitor.world is self.world and self.world.measures_true_probe and ik.backend == "direct"
+                and self._terms is not None and "fused_step" not in vars(ik) and mujoco is _MUJOCO
+                and _physics_cannot_fail(self.world, ik)):
+            return None
+        ik_handles, ik_views, box = ik.fused_tick_inputs()
+        world = self.world
+        status = np.zeros(2, np.int64)
+        arrays = dict(zip([name for name, _ in compiled.FUSED_TABLE_ARRAYS], (
+            *ik_views, *self._terms, box, BALL_DIRECTIONS, self._data_ctrl, world.actuator_ids,
+            *monitor.check_arguments, status), strict=True))
+        table = compiled.fused_tick_table(ik_handles, (world.model._address, world.data._address, self.n_physics),
+                                          arrays)
+        if table is None:
+            return None
+        args = (table, np.dot(self.wMs_target, self._displacement), self.q_target, self.last_step, self.ctrl,
+                np.empty((3, 6)), math.inf, True)
+        return _FusedTick(compiled.bound_entry_point(compiled.fused_tick, args), table, arrays, monitor, status)
+
+    def _fused_tick(self, wMs_target: np.ndarray, sure_bound: float) -> int:
+        """The whole tick towards the uncapped wMs_target (4, 4) in one compiled call (``usvs.sim.compiled.fused_tick``:
+        `_fast_targets`, then `_step_checked_ahead`'s physics and checks): its ``TICK_*`` answer; anything but
+        ``TICK_DONE`` changed nothing but the IK's kinematics (the tick's general path follows). A failed check
+        raises the monitor's error after the same steps, with the same counters, as `_step_checked_ahead`."""
+        fused, ik, data = self._fused, self.ik, self.world.data
+        ik.prepare_fused_tick(self.control_dt)
+        last_step, out = self.last_step, np.empty((3, 6))
+        answer = fused.entry(fused.table, wMs_target, self.q_target, last_step, self.ctrl, out, float(sure_bound),
+                             self._step1_at != data.time)
+        ik.fused_tick_done(last_step)
+        if answer != compiled.TICK_DONE and answer != compiled.TICK_FAULT:
+            return answer
+        self._fast_rows = self.q_target, self.last_step, self.ctrl = out[0], out[1], out[2]
+        self.wMs_target = wMs_target
+        checks, state = fused.status.tolist()
+        self._step1_at = data.time if checks == self.n_physics else None
+        fused.monitor.count_checks(checks, state)  # (raises for a failed check)
+        return compiled.TICK_DONE
 
     def _targets(self, wMs_target: np.ndarray) -> None:
         """The tick's IK step towards wMs_target (4, 4) (capped), its finite check and the actuator targets."""
@@ -903,6 +994,52 @@ class TwistTracker:
         target keeps integrating the twist) and shrinks back once they release.
         """
         return pose_error(self.ik.forward(self.q_target), self.wMs_target)
+
+
+@dataclass(frozen=True)
+class _FusedTick:
+    """The fused tick's kernel (``usvs.sim.compiled.fused_tick``, its entry point bound: `compiled.bound_entry_point`),
+    its table (`usvs.sim.compiled.fused_tick_table`) and the arrays the table points into (kept alive here), the
+    monitor whose checks it makes, and its status (2,) int64 (checks made, the last check's state)."""
+
+    entry: Callable
+    table: np.ndarray
+    arrays: dict[str, np.ndarray]
+    monitor: SafetyMonitor
+    status: np.ndarray
+
+
+FUSED_TICK = True
+"""Whether `TwistTracker` may run a tick as one compiled call with its physics where nothing is in the way
+(`TwistTracker._fused_binding`); False: always the bindings' path (the same floats; for A/B timing)."""
+_MUJOCO = mujoco  # (the module itself: a timed replacement of this module's ``mujoco`` turns the fused tick off)
+_CALLBACKS = ("act_bias", "act_dyn", "act_gain", "contactfilter", "control", "passive", "sensor", "time")
+_STACK_FRACTION = 16
+"""The fused tick is bound only while MuJoCo's arena and stack have used at most 1/_STACK_FRACTION of its memory."""
+_MIN_ARENA_BYTES = 1 << 20
+"""The fused tick needs at least this arena (stack included) in the world's and the IK's MjData: ~300 times what a
+step of the arm uses with every joint beyond a limit (6 constraint rows: 984 bytes of stack, 2,592 of arena; the
+default arena is 13 MB)."""
+
+
+def _physics_cannot_fail(world: World, ik: ProbeIK) -> bool:
+    """Whether the fused tick's MuJoCo calls cannot reach ``mju_error`` (which from a kernel ends the process:
+    `usvs.sim.compiled_mujoco`): the shared library found; no contacts (``mjDSBL_CONTACT``: nothing can collide,
+    `usvs.sim.world`), equality constraints, tendons, flexes or plugins, so the constraint rows are at most the joint
+    limits and the memory a step needs is small and bounded (its only ``mju_error`` for these models: the stack
+    exhausted); an arena of at least `_MIN_ARENA_BYTES` in the world's and the IK's MjData, at most
+    1/`_STACK_FRACTION` of it used so far; no MuJoCo callback or user handler installed (a Python one could raise)."""
+    model = world.model
+    if compiled_mujoco.library_path() is None or not model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT:
+        return False
+    if model.neq or model.ntendon or model.nflex or model.nplugin:
+        return False
+    for data in (world.data, ik.configuration.data):
+        if data.narena < _MIN_ARENA_BYTES or (data.maxuse_stack + data.maxuse_arena) * _STACK_FRACTION > data.narena:
+            return False
+    hooks = [getattr(mujoco, f"get_mjcb_{name}")() for name in _CALLBACKS]
+    hooks += [mujoco.get_mju_user_warning(), mujoco.get_mju_user_malloc(), mujoco.get_mju_user_free()]
+    return all(hook is None for hook in hooks)
 
 
 def measured_twist(wMs_prev: np.ndarray, wMs: np.ndarray, dt: float) -> np.ndarray:
