@@ -7,7 +7,10 @@ singularity guard (`usvs.sim.motion_limits.condition_number`), the safety check 
 arithmetic; compiled, the whole set costs a few µs. The tick's fast path is one call (`tick_step`: the frame task's
 target and error by ports of mink's Lie operations and of MuJoCo's mju_mat2Quat, the target cap's quick look, the
 QP, its Cholesky solve, the actuator targets), between the MuJoCo calls the tick makes from Python (forward
-kinematics, the site Jacobian, the physics steps); each compiled call costs ~0.5 µs plus ~0.1 µs per array.
+kinematics, the site Jacobian, the physics steps); each compiled call costs ~0.5 µs plus ~0.1 µs per array. Where
+nothing is in the way (`usvs.sim.robot.TwistTracker`'s fused tick) the whole tick is one call, `fused_tick`: those
+MuJoCo calls made from the kernel by MuJoCo's C functions (`usvs.sim.compiled_mujoco`), the safety checks between
+the physics steps included.
 
 Each kernel here is one plain function (loops on float64 numpy arrays, no numpy calls but ``math``): `jitted`
 returns it compiled by ``numba.njit(cache=True, error_model="numpy")`` (numba is imported then, when the loop's

@@ -794,7 +794,11 @@ class TwistTracker:
 
         The IK step and the actuator targets take one compiled call where nothing is in the way
         (`_fast_targets`: the target within the cap's quick look, no limit active), else the general path
-        (`_capped`, ``ik.step``, `send_joint_targets`): the same floats either way.
+        (`_capped`, ``ik.step``, `send_joint_targets`): the same floats either way. Checked ahead by a
+        `SafetyMonitor`'s own ``check_computed`` (the loop's ticks), the physics steps and their checks join that
+        call (`_fused_tick`: MuJoCo's C functions called from the kernel, in the same order, where they cannot
+        raise: `_fused_binding`), ~15 % of the default loop's time; the same floats, the same faults at the same
+        steps.
 
         Raises:
             IKFailure: from ``ik.step``; NumericalFault: a non-finite joint target (never sent to the
@@ -902,10 +906,14 @@ class TwistTracker:
             return answer
         self._fast_rows = self.q_target, self.last_step, self.ctrl = out[0], out[1], out[2]
         self.wMs_target = wMs_target
+        if answer == compiled.TICK_DONE:  # (every check passed)
+            fused.monitor.steps += self.n_physics
+            self._step1_at = data.time
+            return answer
         checks, state = fused.status.tolist()
         self._step1_at = data.time if checks == self.n_physics else None
-        fused.monitor.count_checks(checks, state)  # (raises for a failed check)
-        return compiled.TICK_DONE
+        fused.monitor.count_checks(checks, state)  # (raises for the failed check)
+        return answer
 
     def _targets(self, wMs_target: np.ndarray) -> None:
         """The tick's IK step towards wMs_target (4, 4) (capped), its finite check and the actuator targets."""
