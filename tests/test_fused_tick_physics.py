@@ -201,3 +201,30 @@ def test_the_kernel_uncompiled_gives_the_same_floats_as_compiled(monkeypatch):
             tracker.q_target, tracker.last_step, tracker.ctrl, tracker.wMs_target = out[0], out[1], out[2], wMs_target
         results.append(state(exp, monitor)[:5])
     assert results[0] == results[1]
+
+
+CACHE_PROBE = """
+import json
+from usvs.resources import SCENES_DIR
+from usvs.scene import load_scene
+from usvs.sim import compiled
+from usvs.sim.experiment import build_experiment
+from usvs.sim.loop import run_loop
+path = SCENES_DIR / "tiny" / "ellipsoid_boundary.yaml"
+run_loop(build_experiment(load_scene(path, {"duration_s": 0.2}), path))
+stats = compiled.jitted(compiled.fused_tick).stats
+print(json.dumps([sum(stats.cache_hits.values()), sum(stats.cache_misses.values())]))
+"""
+
+
+def test_a_later_process_loads_the_fused_kernel_from_numbas_cache():
+    """MuJoCo's functions are linked by name: numba's cache keeps the kernel, a later process loads it (fresh
+    interpreters: the first may compile it, the second must not)."""
+    import json
+    import subprocess
+    import sys
+
+    answers = [json.loads(subprocess.run([sys.executable, "-c", CACHE_PROBE], check=True, capture_output=True,
+                                         text=True).stdout.splitlines()[-1]) for _ in range(2)]
+    assert sum(answers[0]) == 1
+    assert answers[1] == [1, 0]
