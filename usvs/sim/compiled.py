@@ -827,7 +827,8 @@ def fused_tick(table: np.ndarray, target_pose: np.ndarray, q: np.ndarray, last_s
 
 def load_all() -> None:
     """Compile (or load from numba's cache) every kernel for the argument types of the loop, by one call of each on
-    dummy arrays: the one-off cost of the compiled tick (`usvs.analysis.loop_timing.compiled_kernels_one_off`)."""
+    dummy arrays (`fused_tick`, which calls MuJoCo, compiled for them without a call): the one-off cost of the
+    compiled tick (`usvs.analysis.loop_timing.compiled_kernels_one_off`)."""
     vector, matrix, vectors = np.zeros(6), np.eye(6), np.zeros((3, 6))
     jitted(body_jacobian)(matrix, np.zeros(9), np.empty((6, 6)))
     jitted(qp_terms)(vector, matrix, matrix, vector, vector, 1.0, 0.0, vector, vector, 1.0, 0.0, 0.95,
@@ -845,3 +846,5 @@ def load_all() -> None:
     jitted(tick_step)(pose, matrix, np.eye(3).ravel(), np.zeros(3), np.empty((6, 6)), vector, vector, np.zeros((6, 6)),
                       np.zeros(11), np.zeros((5, 6)), np.zeros((21, 3)), vector, np.empty((3, 6)), np.zeros(6), index,
                       19.0)
+    bound_entry_point(fused_tick, (np.zeros((2 + len(FUSED_TABLE_ARRAYS), 3), np.int64), pose, vector, vector, vector,
+                                   np.empty((3, 6)), 19.0, True))
