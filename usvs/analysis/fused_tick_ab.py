@@ -34,19 +34,21 @@ def one_run(fused: bool, duration: float) -> tuple[float, tuple]:
 
 
 def fused_tick_ab(duration: float = 10.0, repeats: int = 9) -> dict:
-    """Interleaved runs (`one_run`, after one short run each way to load everything), the floor (best of 3
-    `physics_floor`): per way the best and median CPU ms per simulated second and their floor ratios, the gain of
-    the fused tick (1 − fused / bindings, of the best and of the medians), and whether every pair ended equal."""
+    """Interleaved runs (`one_run`, after one short run each way to load everything) and the floor (the best
+    `physics_floor`, one before each pair): per way the best and median CPU ms per simulated second and their floor
+    ratios, the gain of the fused tick (1 − fused / bindings, of the best and of the medians), and whether every
+    pair ended equal."""
     one_run(False, 0.2), one_run(True, 0.2)
     cpu: dict[str, list[float]] = {"bindings": [], "fused": []}
-    identical = True
+    identical, floors = True, []
     for _ in range(repeats):
+        floors.append(physics_floor()["cpu_s_per_sim_s"])
         bindings, final_bindings = one_run(False, duration)
         fused, final_fused = one_run(True, duration)
         cpu["bindings"].append(bindings)
         cpu["fused"].append(fused)
         identical = identical and final_bindings == final_fused
-    floor = min(physics_floor()["cpu_s_per_sim_s"] for _ in range(3))
+    floor = min(floors)
     out: dict = {"duration_s": duration, "repeats": repeats, "physics_floor_ms_per_sim_s": 1e3 * floor,
                  "identical": identical}
     for way, values in cpu.items():
