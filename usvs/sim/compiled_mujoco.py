@@ -19,6 +19,10 @@ Arguments: ``mjModel*`` and ``mjData*`` as the integer addresses of the bindings
 `ArrayAt` is the other half: a kernel given many arrays that stay the same from call to call takes them as one
 table of (address, rows, columns) and views each again (`ArrayAt`): numba's call then unboxes one array instead of
 two dozen (~30 ns each).
+
+numba's cache of a kernel notices changes of the kernel's own file only: the declarations a kernel calls (names and
+argument kinds) live in that file (`usvs.sim.compiled`); a change of this module's mechanics needs the cache cleared
+(``usvs/sim/__pycache__/*.nbi``, ``*.nbc``).
 """
 
 from __future__ import annotations
