@@ -24,7 +24,9 @@ interleaved, median. "Where the time goes" then puts, per simulated second, the 
 the isolated stage medians (calls per simulated second × median) next to the cost measured inside
 the loop: one more run per configuration with every stage wrapped by a timer in place (usvs.sim.loop's
 module-level names, the experiment's IK, imaging, interaction and estimator, the recorder), which also
-counts the calls; what the timers do not cover is the loop's own overhead.
+counts the calls; what the timers do not cover is the loop's own overhead. Wrapped one by one, the tick's stages
+take the bindings' path (`usvs.sim.robot.FUSED_TICK`'s fused tick needs the monitor's own check): these tables
+describe that path, not the default run's fused tick, which `benchmarks/fused_tick.py` compares with it.
 
 OpenCV runs single-threaded (`cv2.setNumThreads(1)`). The machine is shared: compare ratios from one
 run, not absolute times across runs.
@@ -172,6 +174,7 @@ def main() -> None:
     for name, (run_frames, timers, wall_s) in instrumented.items():
         budgets[name] = where_the_time_goes(rows, timers, run_frames[-1].t, wall_s, loop[name], configs[name][1])
         print_budget(f"Where the time goes per simulated second: {name}", budgets[name])
+        print("  (stages timed one by one: the tick on the bindings' path, not fused; benchmarks/fused_tick.py)")
         print()
     elapsed = time.perf_counter() - t_start
     print(f"benchmark wall time {elapsed:.0f} s")
