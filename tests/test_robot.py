@@ -83,6 +83,22 @@ def test_solve_pose_reaches_the_organ_region(world, ik, distance_m):
     set_joint_positions(world, world.home_q)
 
 
+def test_solve_pose_gives_the_same_joints_with_its_kernels_compiled_or_not(world, ik, monkeypatch):
+    """The static IK runs its QP kernels interpreted until numba is loaded (a build before the first frame), compiled
+    after (a sweep's worker): the same joint angles, bit for bit, either way."""
+    import usvs.sim.robot as robot
+
+    R_home = ik.forward(world.home_q)[:3, :3]
+    targets = [probe_pose_above_organ(R_home, tilt, azimuth, 0.05) for tilt, azimuth in
+               np.radians([[0.0, 0.0], [30.0, 60.0], [-30.0, 270.0]])]
+    answers = {}
+    for loaded in (False, True):
+        monkeypatch.setattr(robot.compiled, "numba_loaded", lambda loaded=loaded: loaded)
+        answers[loaded] = [ik.solve_pose(target) for target in targets]
+    for plain, fast in zip(answers[False], answers[True], strict=True):
+        assert np.array_equal(plain, fast)
+
+
 def test_solve_pose_raises_ik_error_out_of_reach(ik):
     far = make_pose(ik.forward(ik.home_q)[:3, :3], [2.0, 0.0, 0.3])
     with pytest.raises(IKError, match="not reached"):

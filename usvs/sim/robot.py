@@ -593,15 +593,17 @@ class ProbeIK:
 
     def _pose_step(self, q: np.ndarray, box: np.ndarray) -> np.ndarray | None:
         """Δq (6,) of one static IK iteration from q (6,) rad: the pose task's QP (its LM damping, no posture) under the
-        bounds box (5, 6) (`_solve_qp`), by the kernels uncompiled (a few solves at build time: not worth numba's
-        import before the first frame; the same floats as compiled); None: no solution."""
+        bounds box (5, 6) (`_solve_qp`), by the kernels uncompiled unless numba is loaded already (a few solves at
+        build time: not worth numba's import before the first frame, but ~0.3 ms each interpreted in a process that
+        runs many, a sweep's worker; the same floats either way); None: no solution."""
         self._update(q)
         jacobian = self._jacobian(compiled.body_jacobian)
         target = self._pose_task.transform_target_to_world.wxyz_xyz
         frame = mink_lie.xmat_xpos_to_wxyz_xyz(self._probe_xmat, self._probe_xpos)
         error = mink_lie.se3_rminus(target, frame)
         jlog = mink_lie.se3_jlog(mink_lie.se3_inverse_multiply(target, frame))
-        return self._solve_qp(_PLAIN_KERNELS, q, jacobian, jlog, error, self._pose_task, False, box)
+        kernels = _compiled_kernels() if compiled.numba_loaded() else _PLAIN_KERNELS
+        return self._solve_qp(kernels, q, jacobian, jlog, error, self._pose_task, False, box)
 
 
 def _checked_arguments(world: World, backend: str, max_joint_speed: float | npt.ArrayLike) -> np.ndarray:
