@@ -202,7 +202,7 @@ def align_contour(image_db: np.ndarray, prior_uv: np.ndarray, start: np.ndarray 
     moved little since): only the narrow-band search from it, without the grid (about 10× faster)."""
     half = cv2.pyrDown(np.asarray(image_db, np.float32))
     images = (cv2.GaussianBlur(half, (0, 0), _BLUR_PX), cv2.GaussianBlur(half, (0, 0), _RIDGE_BLUR_PX))
-    prior = 0.5 * (np.asarray(prior_uv, float) - 0.5)  # full-resolution pixel centres → half resolution
+    prior = 0.5 * np.asarray(prior_uv, float)  # full → half resolution (pyrDown: pixel i is centred on 2i)
     spacing = float(np.mean(np.hypot(*np.diff(prior, axis=0).T)))
     Q = prior[::max(1, int(round(_SPACING_PX / max(spacing, 1e-9))))]
     centre = Q.mean(axis=0)
@@ -212,5 +212,5 @@ def align_contour(image_db: np.ndarray, prior_uv: np.ndarray, start: np.ndarray 
     theta = _search(problem, np.asarray(start, float), _NARROW_PX).x
     best = problem.affine(theta)
     inside, outside, _ = _bands(images[0], best, _outward_normals(best), _band_offsets(_NARROW_PX))
-    moved = 2.0 * problem._replace(Q=prior).affine(theta) + 0.5
+    moved = 2.0 * problem._replace(Q=prior).affine(theta)
     return Alignment(moved, float(np.mean(inside - outside)), float(2.0 * np.hypot(*theta[:2])), theta)

@@ -248,7 +248,7 @@ def _region(image: np.ndarray, params: SegmentParams, seed_uv: np.ndarray | None
     the region."""
     small = cv2.pyrDown(image)
     blur = cv2.GaussianBlur(small, (0, 0), params.smoothing_px)
-    seed = None if seed_uv is None else 0.5 * (np.asarray(seed_uv) - 0.5)
+    seed = None if seed_uv is None else 0.5 * np.asarray(seed_uv)  # pyrDown: full-resolution pixel 2i ↔ i
     otsu, _ = cv2.threshold(blur, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)  # once: the same image twice
     mask, centroid = _cut_leaks(*_level_region(blur, params, seed, otsu), params)
     level = float(np.median(blur[mask > 0])) - params.region_drop_db / db_per_gray
@@ -260,7 +260,7 @@ def _region(image: np.ndarray, params: SegmentParams, seed_uv: np.ndarray | None
                                "view, or its region leaked into noise (reject_border=True)")
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     C = max(contours, key=cv2.contourArea).reshape(-1, 2).astype(float)
-    C = 2.0 * C + 0.5  # half-resolution pixel centres → full resolution
+    C = 2.0 * C  # half-resolution pixel centres → full resolution (cv2.pyrDown: pixel i is centred on 2i)
     return C[::-1] if signed_area(C) < 0 else C
 
 
