@@ -39,12 +39,14 @@ DEFAULT_SEGMENTATION = SegmentParams()
 
 
 class Cut(NamedTuple):
-    """One scored image: centroid error (px), area error (fraction), the segmentation's confidence; lost: refused."""
+    """One scored image: centroid error (px), area error (fraction), the segmentation's confidence; lost: refused;
+    shift_px: the signed centroid error (2,) (u, v) px (extracted − true), whose mean over cuts is the bias."""
 
     centroid_px: float
     area_error: float
     confidence: float
     lost: bool
+    shift_px: tuple[float, float] = (float("nan"), float("nan"))
 
 
 def _fits(loop: Section, params: BmodeParams, margin_px: float = 4.0) -> bool:
@@ -85,8 +87,15 @@ def _scored(image: np.ndarray, truth: Section, params: BmodeParams, segmentation
         check_quality(result.quality, segmentation)
     except SegmentationLost:
         return Cut(float("nan"), float("nan"), 0.0, True)
-    c = float(np.hypot(*(centroid(result.contour) - centroid(truth.contour)))) / params.pixel_size_m
-    return Cut(c, signed_area(result.contour) / signed_area(truth.contour) - 1.0, result.quality.confidence, False)
+    shift = _pixel_shift(result.contour, truth.contour, params)
+    return Cut(float(np.hypot(*shift)), signed_area(result.contour) / signed_area(truth.contour) - 1.0,
+               result.quality.confidence, False, (float(shift[0]), float(shift[1])))
+
+
+def _pixel_shift(contour: np.ndarray, truth: np.ndarray, params: BmodeParams) -> np.ndarray:
+    """The centroid of contour (N, 2) m in {s} less that of truth (M, 2) m, in pixels (u, v) (2,): {s}'s x is
+    the image's u, y its v, one pixel_size_m per pixel (`usvs.imaging.bmode.probe_to_pixel`)."""
+    return (centroid(contour) - centroid(truth)) / params.pixel_size_m
 
 
 def score(image: np.ndarray, truth: Section, params: BmodeParams, prior: np.ndarray,
@@ -105,37 +114,46 @@ def from_true_contour(image: np.ndarray, truth: Section, params: BmodeParams,
 
 
 def _errors(cuts: list[Cut]) -> dict:
-    """cuts, lost, centroid rms (px), area rms / mean / worst (%), lowest confidence, over the cuts not lost."""
+    """cuts, lost, centroid rms and signed mean (u, v) (px), area rms / mean / worst (%), lowest confidence, over
+    the cuts not lost."""
     kept = [c for c in cuts if not c.lost]
     out = {"cuts": len(cuts), "lost": len(cuts) - len(kept)}
     if not kept:
-        return out | dict.fromkeys(("centroid_rms_px", "area_rms_pct", "area_mean_pct", "area_worst_pct",
-                                    "confidence_min"), float("nan"))
+        return out | dict.fromkeys(("centroid_rms_px", "centroid_mean_u_px", "centroid_mean_v_px", "area_rms_pct",
+                                    "area_mean_pct", "area_worst_pct", "confidence_min"), float("nan"))
     cen = np.array([c.centroid_px for c in kept])
+    mean_u, mean_v = np.mean([c.shift_px for c in kept], axis=0)
     area = np.array([c.area_error for c in kept]) * 100.0
-    return out | {"centroid_rms_px": float(np.sqrt(np.mean(cen**2))), "area_rms_pct": float(np.sqrt(np.mean(area**2))),
+    return out | {"centroid_rms_px": float(np.sqrt(np.mean(cen**2))), "centroid_mean_u_px": float(mean_u),
+                  "centroid_mean_v_px": float(mean_v), "area_rms_pct": float(np.sqrt(np.mean(area**2))),
                   "area_mean_pct": float(np.mean(area)), "area_worst_pct": float(np.max(np.abs(area))),
                   "confidence_min": float(min(c.confidence for c in kept))}
 
 
 def _desired_error(entry: Entry, mesh, prior: np.ndarray, params: BmodeParams) -> dict:
     """The desired image's contour `prior` (N, 2) m against the true loop at the desired pose: centroid error (px),
-    area error (%): what every cut started from it inherits."""
+    its signed (u, v) components (px), area error (%): what every cut started from it inherits."""
     truth = next((loop for loop in section_loops(mesh, entry.sMo) if loop.area > 0), None)
     if truth is None:
         raise ValueError(f"{entry.name}: the desired image plane cuts no outer loop of the organ")
-    c = float(np.hypot(*(centroid(prior) - centroid(truth.contour)))) / params.pixel_size_m
+    shift = _pixel_shift(prior, truth.contour, params)
     area = 100.0 * (signed_area(prior) / signed_area(truth.contour) - 1.0)
-    return {"desired_centroid_px": c, "desired_area_pct": area}
+    return {"desired_centroid_px": float(np.hypot(*shift)), "desired_u_px": float(shift[0]),
+            "desired_v_px": float(shift[1]), "desired_area_pct": area}
+
+
+#: The figures of the diagnostic from the true loops kept in a row (``from_truth``).
+_FROM_TRUTH_KEYS = ("lost", "centroid_rms_px", "centroid_mean_u_px", "centroid_mean_v_px", "area_rms_pct",
+                    "area_mean_pct")
 
 
 def _lost_row(n: int, why: str) -> dict:
     """The row of an organ whose desired image the segmentation refused (why): its n cuts all lost, no errors."""
     nan = float("nan")
     none = _errors([])
-    return none | {"cuts": n, "lost": n, "desired_centroid_px": nan, "desired_area_pct": nan, "desired_lost": why,
-                   "segment_ms_median": nan,
-                   "from_truth": {"lost": n, "centroid_rms_px": nan, "area_rms_pct": nan, "area_mean_pct": nan}}
+    return none | {"cuts": n, "lost": n, "desired_centroid_px": nan, "desired_u_px": nan, "desired_v_px": nan,
+                   "desired_area_pct": nan, "desired_lost": why, "segment_ms_median": nan,
+                   "from_truth": {"lost": n} | dict.fromkeys(_FROM_TRUTH_KEYS[1:], nan)}
 
 
 def organ_accuracy(entry: Entry, n: int, seed: int, shift_m: float = 0.003, tilt_deg: float = 5.0,
@@ -164,7 +182,7 @@ def organ_accuracy(entry: Entry, n: int, seed: int, shift_m: float = 0.003, tilt
     truth_row = _errors(from_truth)
     return {**head, **_errors(cuts), **_desired_error(entry, mesh, prior, params),
             "segment_ms_median": 1e3 * float(np.median(seconds)) if seconds else float("nan"),
-            "from_truth": {k: truth_row[k] for k in ("lost", "centroid_rms_px", "area_rms_pct", "area_mean_pct")}}
+            "from_truth": {k: truth_row[k] for k in _FROM_TRUTH_KEYS}}
 
 
 def study(n: int = 20, seed: int = 0, organs: tuple[str, ...] = ORGANS,
