@@ -15,10 +15,12 @@ from usvs.analysis.timing import add_results_option, write_results
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=10.0, help="simulated s per run")
-    parser.add_argument("--repeats", type=int, default=9, help="runs each way, interleaved")
+    parser.add_argument("--duration", type=float, default=10.0, help="simulated s per run (> 0)")
+    parser.add_argument("--repeats", type=int, default=9, help="runs each way, interleaved (≥ 1)")
     add_results_option(parser)
     args = parser.parse_args()
+    if not args.duration > 0.0 or args.repeats < 1:
+        parser.error(f"--duration must be > 0 and --repeats ≥ 1 (got {args.duration:g}, {args.repeats})")
     out = fused_tick_ab(args.duration, args.repeats)
     print(f"Default loop, {args.repeats} × {args.duration:g} simulated s each way, interleaved; physics floor "
           f"{out['physics_floor_ms_per_sim_s']:.2f} ms CPU per simulated s")
@@ -28,7 +30,7 @@ def main() -> None:
         print(f"  {way:<10}{r['best_ms_per_sim_s']:>11.2f}{r['best_floor_ratio']:>9.2f}"
               f"{r['median_ms_per_sim_s']:>13.2f}{r['median_floor_ratio']:>9.2f}")
     print(f"  gain of the fused tick: {out['gain_best']:.1%} (best), {out['gain_median']:.1%} (median); "
-          f"same final states: {out['identical']}")
+          f"same final states: {out['identical']}; ticks that went fused: {out['fused_tick_share']:.0%}")
     print("wrote", write_results("fused_tick", out, args.results))
 
 

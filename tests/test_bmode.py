@@ -520,9 +520,10 @@ def test_scene_structures_are_imaged_and_only_in_bmode(tmp_path):
     u, v = probe_to_pixel(np.array([0.012, 0.008]), params).round().astype(int)
     patch = (slice(v - 8, v + 8), slice(u - 8, u + 8))
     assert images[1].image[patch].max() > 200 and images[0].image[patch].max() < 100
-    # The stone's bright wall pulls the egg's contour ~0.2–0.3 mm (0.4 mm pixels); a contour leaking into the stone
-    # (12.6 mm², 16 mm from the egg's 234 mm² section) would move it ~0.8 mm.
-    np.testing.assert_allclose(images[1].contour.mean(axis=0), images[0].contour.mean(axis=0), atol=3e-4)
+    # The stone's bright wall pulls the egg's contour ~0.2–0.3 mm (0.4 mm pixels; 0.20–0.27 mm over noise seeds 0–5);
+    # a contour leaking into the stone (12.6 mm², 16 mm from the egg's 234 mm² section) would move it ~0.8 mm: the
+    # bound lies between the two.
+    np.testing.assert_allclose(images[1].contour.mean(axis=0), images[0].contour.mean(axis=0), atol=4.5e-4)
     with pytest.raises(SceneError) as info:
         load_scene(SCENES_DIR / "tiny" / "ellipsoid_short.yaml", {"imaging.structures": [stone]})
     assert info.value.field == "imaging.structures"

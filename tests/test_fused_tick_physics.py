@@ -228,3 +228,51 @@ def test_a_later_process_loads_the_fused_kernel_from_numbas_cache():
                                          text=True).stdout.splitlines()[-1]) for _ in range(2)]
     assert sum(answers[0]) == 1
     assert answers[1] == [1, 0]
+
+
+def test_a_subclass_with_its_own_check_keeps_the_bindings(monkeypatch):
+    """The kernel makes the monitor's own check: a monitor whose check is another (a subclass) keeps the bindings."""
+    class StricterMonitor(SafetyMonitor):
+        def _check_state(self) -> None:
+            super()._check_state()
+
+    exp, _, _ = driven(True, monkeypatch)
+    assert binding_after_a_few_ticks(exp, StricterMonitor(exp.world, 0.05, 0.5, np.pi)) is None
+
+
+def test_a_tick_without_after_step_makes_no_checks_fused_or_not(monkeypatch):
+    """``tick(None, None, check_computed)`` steps without checks on the bindings' path: so does it fused."""
+    steps = {}
+    for enabled in (False, True):
+        exp, _, monitor = driven(enabled, monkeypatch)
+        tracker = ArmDriver(exp, monitor).tracker
+        tracker.hold(TWIST * 0.1)
+        for _ in range(20):
+            tracker.tick(None, None, monitor.check_computed)
+        steps[enabled] = monitor.steps, state(exp, monitor)[:5]
+    assert steps[True] == steps[False] and steps[True][0] == 0
+
+
+def test_a_mujoco_callback_set_during_a_run_is_called_through_the_bindings(monkeypatch):
+    """A Python callback raising inside MuJoCo becomes an exception only in a bindings' call (from the kernel it would
+    end the process): one set after the fused tick is bound sends the next tick through the bindings."""
+    exp, driver, monitor = driven(True, monkeypatch)
+    tracker = driver.tracker
+    tracker.hold(TWIST * 0.1)
+    for _ in range(4):
+        tracker.tick(None, monitor.check, monitor.check_computed)
+    assert tracker._fused is not None
+
+    def control(model, data):
+        raise ValueError("a user's control callback failed")
+
+    assert robot._physics_cannot_fail(exp.world, exp.ik)
+    mujoco.set_mjcb_control(control)
+    try:
+        assert not robot._physics_cannot_fail(exp.world, exp.ik)
+        with pytest.raises(Exception, match="control callback failed"):
+            for _ in range(3):
+                tracker.tick(None, monitor.check, monitor.check_computed)
+    finally:
+        mujoco.set_mjcb_control(None)
+    tracker.tick(None, monitor.check, monitor.check_computed)  # (the callback gone: fused again)

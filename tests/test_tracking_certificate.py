@@ -135,12 +135,12 @@ def test_the_raster_differs_from_the_even_odd_fill_only_near_the_boundary(rng, l
     assert differing > 0 and 0.5 < worst <= 1.5 < RASTER_TOLERANCE_PX
 
 
-@pytest.mark.parametrize(("resolution", "at_least", "easy_at_least"), [(64, 0, 0), (512, 40, 25)])
+@pytest.mark.parametrize(("resolution", "at_least", "easy_at_least"), [(128, 10, 10), (512, 40, 25)])
 def test_a_certified_pair_has_a_raster_iou_above_the_threshold(rng, resolution, at_least, easy_at_least):
     """Never a false certificate on adversarial pairs (the raster's IoU, `_pair_iou`, is the judge), and at the
     tracker's 512 pixels the certificate decides most of the easy ones: the same curve with more vertices, moved by a
-    few pixels (not all: spiky stars have little area for their perimeter; at 64 pixels the tubes of a few pixels
-    about the boundaries leave it nothing to decide)."""
+    few pixels (not all: spiky stars have little area for their perimeter; at 128 pixels the tubes of a few pixels
+    about the boundaries leave it less to decide: 20 of 400 here, 9 at 96 and none at 64)."""
     certified = easy = 0
     for kind, a, b in adversarial_pairs(rng):
         surely = raster_iou_surely_at_least(a, b, THRESHOLD, resolution, COMPILED)

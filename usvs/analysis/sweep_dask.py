@@ -229,7 +229,8 @@ def start_client(scheduler: str | None, workers: int,
                  dashboard_port: int | None = None) -> tuple[Client, LocalCluster | None]:
     """(a Dask client, its LocalCluster or None): a new cluster bound to `LOOPBACK` only (scheduler, workers,
     nannies; the dashboard at LOOPBACK:dashboard_port when a port is given, 0 for any free one, else none),
-    or `scheduler`.
+    or `scheduler`. The sweep's Dask settings (`QUIET_WORKERS`) hold for the new cluster only; the thread variables
+    (`THREAD_VARIABLES` = 1) are set in this process's environment too, which the workers' processes inherit.
 
     Raises:
         SystemExit(2): Dask is not installed (the `[sweep]` extra), with one line saying how to get it.

@@ -53,14 +53,16 @@ _compiled: list[CertificateKernels] = []
 
 def polygon_measures(p: np.ndarray) -> tuple[float, float, float, float, float, float]:
     """(signed shoelace area (positive counter-clockwise), perimeter, x_min, x_max, y_min, y_max) of the closed
-    polygon p (N, 2), N ≥ 1."""
+    polygon p (N, 2), N ≥ 1. The area's cross products are taken about p[0] (the same area; about the origin they
+    would lose its digits far from it: a 4 cm loop 10⁶ units away is 16 % off)."""
     n = p.shape[0]
     twice_area, length = 0.0, 0.0
-    x_lo, x_hi, y_lo, y_hi = p[0, 0], p[0, 0], p[0, 1], p[0, 1]
+    ox, oy = p[0, 0], p[0, 1]
+    x_lo, x_hi, y_lo, y_hi = ox, ox, oy, oy
     for k in range(n):
         x0, y0 = p[k, 0], p[k, 1]
         x1, y1 = p[(k + 1) % n, 0], p[(k + 1) % n, 1]
-        twice_area += x0 * y1 - x1 * y0
+        twice_area += (x0 - ox) * (y1 - oy) - (x1 - ox) * (y0 - oy)
         length += np.sqrt((x1 - x0) ** 2 + (y1 - y0) ** 2)
         x_lo, x_hi, y_lo, y_hi = min(x_lo, x0), max(x_hi, x0), min(y_lo, y0), max(y_hi, y0)
     return 0.5 * twice_area, length, x_lo, x_hi, y_lo, y_hi

@@ -78,9 +78,13 @@ class TrackResult:
 
     section: Section | None
     event: TrackEvent
-    _iou: float | None
+    _iou: float | None = field(compare=False)  # (a certified result's is computed on first read: not compared)
     n_loops: int
     _pair: tuple[np.ndarray, np.ndarray, int] | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self._iou is None and self._pair is None:
+            raise ValueError("TrackResult: give the IoU, or the pair of contours to rasterise it from")
 
     @property
     def iou(self) -> float:

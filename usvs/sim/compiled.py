@@ -31,6 +31,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from usvs.sim import compiled_mujoco
 from usvs.sim.compiled_mujoco import ArrayAt, CFunction
 
 QP_INFEASIBLE, QP_NEEDS_SOLVER = 0, 1
@@ -76,6 +77,8 @@ def _calling_compiled(kernel: Callable) -> Callable:
         return kernel
     twin = types.FunctionType(code, {**names, **callees}, kernel.__name__, kernel.__defaults__, kernel.__closure__)
     twin.__qualname__, twin.__module__, twin.__doc__ = kernel.__qualname__, kernel.__module__, kernel.__doc__
+    if any(isinstance(names.get(name), CFunction) for name in code.co_names):
+        twin.__qualname__ += compiled_mujoco.cache_tag()  # (numba's cache is per qualname: per MuJoCo build too)
     return twin
 
 
@@ -724,8 +727,15 @@ _mj_jac_site = CFunction("mj_jacSite", "ppppi")
 _mj_step1, _mj_step2 = CFunction("mj_step1", "pp"), CFunction("mj_step2", "pp")
 _float_at, _int_at, _int32_at = ArrayAt("float64"), ArrayAt("int64"), ArrayAt("int32")
 
-TICK_FAULT = 5
-"""`fused_tick`'s answer beside the ``TICK_*`` of `tick_step`: the targets were sent and a safety check failed."""
+TICK_FAULT, TICK_HOOKED = 5, 6
+"""`fused_tick`'s answers beside the ``TICK_*`` of `tick_step`: the targets were sent and a safety check failed;
+or (nothing done) a MuJoCo callback or user handler is not as when the table was made (`MUJOCO_HOOKS`): a Python
+one could raise inside MuJoCo, which only the bindings' calls turn into an exception (the bindings' path follows)."""
+
+MUJOCO_HOOKS = ("mjcb_act_bias", "mjcb_act_dyn", "mjcb_act_gain", "mjcb_contactfilter", "mjcb_control", "mjcb_passive",
+                "mjcb_sensor", "mjcb_time", "mju_user_warning", "mju_user_malloc", "mju_user_free", "mju_user_error")
+"""MuJoCo's global callbacks and user handlers (function pointers in its library), read by `fused_tick` on every call:
+the table's ``hooks`` holds their addresses, ``hooks_expected`` their values when it was made."""
 
 FUSED_TABLE_ARRAYS = (
     ("ik_qpos", "float64"), ("world_jacobian", "float64"), ("xmat", "float64"), ("xpos", "float64"),
@@ -733,15 +743,17 @@ FUSED_TABLE_ARRAYS = (
     ("directions", "float64"), ("data_ctrl", "float64"), ("actuator_ids", "int64"), ("warnings", "int32"),
     ("warnings_before", "int32"), ("qpos", "float64"), ("qvel", "float64"), ("ctrl", "float64"),
     ("index", "int64"), ("cvel", "float64"), ("subtree_com", "float64"), ("site_xpos", "float64"),
-    ("site_xmat", "float64"), ("buffer", "float64"), ("status", "int64"),
+    ("site_xmat", "float64"), ("buffer", "float64"), ("status", "int64"), ("hooks", "int64"),
+    ("hooks_expected", "int64"),
 )
 """The arrays of `fused_tick_table`, in its rows' order, with their dtypes: `tick_step`'s fixed arguments (the IK's
-views and buffers, the QP's inputs, the actuators), `check_state`'s, and status (2,) int64."""
+views and buffers, the QP's inputs, the actuators), `check_state`'s, status (2,) int64, and the addresses of
+`MUJOCO_HOOKS` (k,) int64 with their values when the table was made (k,) int64."""
 
 
 def fused_tick_table(ik_handles: tuple[int, int, int], world_handles: tuple[int, int, int],
                      arrays: dict[str, np.ndarray]) -> np.ndarray | None:
-    """The table (2 + 23, 3) int64 of `fused_tick`: (the IK's mjModel*, mjData*, site id), (the world's mjModel*,
+    """The table (2 + 25, 3) int64 of `fused_tick`: (the IK's mjModel*, mjData*, site id), (the world's mjModel*,
     mjData*, physics steps per tick), then one row (address, rows, columns) per array of `FUSED_TABLE_ARRAYS` (a
     vector as 1 row; the warning counters, a view strided over MjData's mjWarningStat, as (counters, stride in
     ints)). None if an array is not of its dtype and C-ordered (the caller keeps the bindings' path). The caller
@@ -788,8 +800,14 @@ def fused_tick(table: np.ndarray, target_pose: np.ndarray, q: np.ndarray, last_s
     steps as `usvs.sim.robot.TwistTracker._step_checked_ahead` makes them: ``mj_step1`` again when redo_step1,
     ``mj_step2``, then n − 1 times ``mj_step1``, `check_state`, ``mj_step2``, and a last ``mj_step1`` and
     `check_state`. status ← (checks made, the last check's ``STATE_*``); a failed check stops the tick there:
-    `TICK_FAULT` (the caller raises its fault, as the monitor would).
+    `TICK_FAULT` (the caller raises its fault, as the monitor would). Before anything, MuJoCo's callbacks and user
+    handlers must be as when the table was made, else `TICK_HOOKED`, nothing done.
     """
+    hooks, expected = _int_at(table[25, 0], table[25, 1], table[25, 2])[0], _int_at(table[26, 0], table[26, 1],
+                                                                                   table[26, 2])[0]
+    for i in range(hooks.shape[0]):
+        if _int_at(hooks[i], 1, 1)[0, 0] != expected[i]:
+            return TICK_HOOKED
     ik_model, ik_data, model, data, steps = table[0, 0], table[0, 1], table[1, 0], table[1, 1], table[1, 2]
     ik_qpos, world_jacobian = _vector_at(table, 2), _matrix_at(table, 3)
     for i in range(6):

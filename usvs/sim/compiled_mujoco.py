@@ -21,17 +21,18 @@ table of (address, rows, columns) and views each again (`ArrayAt`): numba's call
 two dozen (~30 ns each).
 
 numba's cache of a kernel notices changes of the kernel's own file only: the declarations a kernel calls (names and
-argument kinds) live in that file (`usvs.sim.compiled`); a change of this module's mechanics needs the cache cleared
-(``usvs/sim/__pycache__/*.nbi``, ``*.nbc``).
+argument kinds) live in that file (`usvs.sim.compiled`), and a kernel calling MuJoCo is cached under a name tagged
+with the MuJoCo version and a digest of this module (`cache_tag`): an upgraded MuJoCo or a change here compiles it
+again.
 """
 
 from __future__ import annotations
 
 import ctypes
 import functools
+import hashlib
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 _KINDS = {"p": ctypes.c_void_p, "i": ctypes.c_int}
@@ -42,8 +43,33 @@ _KINDS = {"p": ctypes.c_void_p, "i": ctypes.c_int}
 def library_path() -> Path | None:
     """The MuJoCo shared library the bindings load (``libmujoco.so.*`` beside the mujoco package), None if absent
     (e.g. another platform's name: the callers then keep the bindings)."""
+    import mujoco  # (here: an imaging-only import of `usvs.sim.compiled` need not load MuJoCo)
+
     found = sorted(Path(mujoco.__file__).parent.glob("libmujoco.so.*"))
     return found[0] if len(found) == 1 else None
+
+
+@functools.cache
+def cache_tag() -> str:
+    """A suffix for the qualified name of a kernel that calls MuJoCo (numba keeps one cache entry per name): the
+    MuJoCo version and a digest of this module's source, so that an upgraded MuJoCo or a change of the mechanics
+    here compiles the kernel again instead of loading machine code made for the other one."""
+    import mujoco
+
+    digest = hashlib.blake2b(Path(__file__).read_bytes(), digest_size=4).hexdigest()
+    return f"__mujoco_{mujoco.__version__.replace('.', '_')}_{digest}"
+
+
+def global_addresses(names: tuple[str, ...]) -> np.ndarray:
+    """(k,) int64: the addresses of MuJoCo's global variables `names` (its callbacks and user handlers, function
+    pointers) in the loaded library: a kernel reads their values there (`ArrayAt`)."""
+    library = load_library()
+    return np.array([ctypes.addressof(ctypes.c_void_p.in_dll(library, name)) for name in names], np.int64)
+
+
+def global_values(addresses: np.ndarray) -> np.ndarray:
+    """(k,) int64: the words at `addresses` now (`global_addresses`; 0 for a null pointer)."""
+    return np.array([ctypes.c_int64.from_address(int(a)).value for a in addresses], np.int64)
 
 
 @functools.cache
@@ -53,7 +79,7 @@ def load_library() -> ctypes.CDLL:
 
     path = library_path()
     if path is None:
-        raise RuntimeError(f"no single libmujoco.so.* beside {mujoco.__file__}")
+        raise RuntimeError("no single libmujoco.so.* beside the mujoco package")
     llvmlite.binding.load_library_permanently(str(path))
     return ctypes.CDLL(str(path))
 

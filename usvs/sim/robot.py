@@ -816,10 +816,12 @@ class TwistTracker:
         False: undecided, nothing done (the guard must look first: `usvs.sim.driver.ArmDriver.hold`)."""
         # (np.dot: the same BLAS product as @ for these two C-ordered 4 × 4 float arrays, bit for bit, ~0.5 µs sooner)
         wMs_target = np.dot(self.wMs_target, self._displacement)
-        if before_step is None and self._fused_ready(after_step_computed):
+        if before_step is None and after_step is not None and self._fused_ready(after_step_computed):
             answer = self._fused_tick(wMs_target, sure_bound)
             if answer == compiled.TICK_DONE:
                 return True
+            if answer == compiled.TICK_HOOKED:  # (a MuJoCo callback set since: the bindings' path, from its start)
+                answer = self._fast_targets(wMs_target, sure_bound)
         else:
             answer = self._fast_targets(wMs_target, sure_bound)
         if answer == compiled.TICK_GUARD_UNDECIDED:
@@ -874,24 +876,29 @@ class TwistTracker:
         fused tick repeats bit for bit."""
         monitor, ik = getattr(check_computed, "__self__", None), self.ik
         if not (FUSED_TICK and self.check_ahead and isinstance(monitor, SafetyMonitor)
-                and getattr(check_computed, "__func__", None) is SafetyMonitor.check_computed
+                and getattr(check_computed, "__func__", None) is _MONITOR_CHECK
+                and type(monitor)._check_state is _MONITOR_CHECK and type(monitor).check_computed is _MONITOR_CHECK
                 and monitor.world is self.world and self.world.measures_true_probe and ik.backend == "direct"
                 and self._terms is not None and "fused_step" not in vars(ik) and mujoco is _MUJOCO
                 and _physics_cannot_fail(self.world, ik)):
             return None
         ik_handles, ik_views, box = ik.fused_tick_inputs()
         world = self.world
+        if world.model.nv != 6 or ik.configuration.model.nv != 6:  # (the kernel's Jacobian rows: 6 columns)
+            return None
         status = np.zeros(2, np.int64)
+        hooks = compiled_mujoco.global_addresses(compiled.MUJOCO_HOOKS)
         arrays = dict(zip([name for name, _ in compiled.FUSED_TABLE_ARRAYS], (
             *ik_views, *self._terms, box, BALL_DIRECTIONS, self._data_ctrl, world.actuator_ids,
-            *monitor.check_arguments, status), strict=True))
+            *monitor.check_arguments, status, hooks, compiled_mujoco.global_values(hooks)), strict=True))
         table = compiled.fused_tick_table(ik_handles, (world.model._address, world.data._address, self.n_physics),
                                           arrays)
         if table is None:
             return None
         args = (table, np.dot(self.wMs_target, self._displacement), self.q_target, self.last_step, self.ctrl,
                 np.empty((3, 6)), math.inf, True)
-        return _FusedTick(compiled.bound_entry_point(compiled.fused_tick, args), table, arrays, monitor, status)
+        owners = (world.model, world.data, ik.configuration.model, ik.configuration.data)
+        return _FusedTick(compiled.bound_entry_point(compiled.fused_tick, args), table, arrays, monitor, status, owners)
 
     def _fused_tick(self, wMs_target: np.ndarray, sure_bound: float) -> int:
         """The whole tick towards the uncapped wMs_target (4, 4) in one compiled call (``usvs.sim.compiled.fused_tick``:
@@ -1010,18 +1017,24 @@ class TwistTracker:
 class _FusedTick:
     """The fused tick's kernel (``usvs.sim.compiled.fused_tick``, its entry point bound: `compiled.bound_entry_point`),
     its table (`usvs.sim.compiled.fused_tick_table`) and the arrays the table points into (kept alive here), the
-    monitor whose checks it makes, and its status (2,) int64 (checks made, the last check's state)."""
+    monitor whose checks it makes, its status (2,) int64 (checks made, the last check's state), and the MuJoCo
+    objects whose addresses and memory the table holds (the world's and the IK's model and data: kept alive here)."""
 
     entry: Callable
     table: np.ndarray
     arrays: dict[str, np.ndarray]
     monitor: SafetyMonitor
     status: np.ndarray
+    owners: tuple
 
 
 FUSED_TICK = True
 """Whether `TwistTracker` may run a tick as one compiled call with its physics where nothing is in the way
-(`TwistTracker._fused_binding`); False: always the bindings' path (the same floats; for A/B timing)."""
+(`TwistTracker._fused_binding`); False: the bindings' path (the same floats; for A/B timing). Read when a tracker
+binds its fused tick (its first checked tick, and again after its checks or IK terms change): set it before."""
+_MONITOR_CHECK = SafetyMonitor._check_state
+"""The monitor's own check (``check_computed``), as defined: a subclass or a patch that replaces it keeps the
+bindings' path (the fused kernel makes this check itself)."""
 _MUJOCO = mujoco  # (the module itself: a timed replacement of this module's ``mujoco`` turns the fused tick off)
 _CALLBACKS = ("act_bias", "act_dyn", "act_gain", "contactfilter", "control", "passive", "sensor", "time")
 _STACK_FRACTION = 16
