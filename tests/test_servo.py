@@ -136,3 +136,72 @@ def test_damped_factors_in_floats_are_numpys():
         inv, condition = _inverted_singular_values(sigma, "damped", damping)
         np.testing.assert_array_equal(inv, sigma / (sigma**2 + damping * float(sigma[0]) ** 2))
         assert condition == float(sigma[0]) / float(sigma[-1])
+
+
+def numpy_control_twist(L_hat, error, law, drift=None, scale=SCALE):
+    """`control_twist` as numpy operations before its kernels (`usvs.vision.compiled_servo`; commit c66753d,
+    verbatim but for the checks): the reference its floats must equal bit for bit."""
+    from scipy.linalg.lapack import dgesdd
+
+    scaled_error = error / scale
+    gain = law.gain(np.sqrt(scaled_error @ scaled_error)) if isinstance(law.gain, AdaptiveGain) else float(law.gain)
+    U, sigma, Vt, _ = dgesdd(L_hat / scale[:, None], compute_uv=1, full_matrices=0)
+    values = sigma.tolist()
+    smax, smin = values[0], values[-1]
+    if law.inverse == "damped":
+        mu = law.damping * smax**2
+        inv = np.array([x / (x * x + mu) for x in values])
+    else:
+        inv = np.where(sigma > 1e-12 * smax, 1.0 / np.where(sigma > 0, sigma, 1.0), 0.0)
+    target = gain * scaled_error
+    if drift is not None:
+        target = target + drift / scale
+    raw = Vt.T @ (inv * (U.T @ target))
+    raw *= -1.0
+    vx, vy, vz, wx, wy, wz = raw.tolist()
+    lin, ang = np.sqrt(vx * vx + vy * vy + vz * vz), np.sqrt(wx * wx + wy * wy + wz * wz)
+    k = min(1.0, law.max_linear_speed / lin if lin > 0 else 1.0, law.max_angular_speed / ang if ang > 0 else 1.0)
+    return raw * k, raw, gain, (smax / smin if smin > 0 else float("inf")), k
+
+
+def test_law_kernels_give_the_numpy_laws_floats():
+    """`control_twist` (its element-wise steps in `usvs.vision.compiled_servo`, interpreted for a process's first
+    calls, compiled after) equals the numpy law it replaced bit for bit: damped and plain inverses, constant and
+    adaptive gains, with and without drift, 5 and 6 features, rank-deficient and badly scaled L̂, saturated or not;
+    and each kernel gives the same floats compiled and interpreted."""
+    from usvs.sim import compiled
+    from usvs.vision import compiled_servo
+
+    rng = np.random.default_rng(3)
+    laws = (ServoLaw(gain=1.5, inverse="damped", damping=1e-9), ServoLaw(gain=0.7, inverse="pinv"),
+            ServoLaw(gain=AdaptiveGain(2.0, 0.5, 3.0), inverse="damped", damping=1e-3, max_linear_speed=0.01))
+    for trial in range(30 * compiled.PLAIN_CALLS):
+        k = 5 + trial % 2
+        L = rng.normal(size=(k, 6)) * 10.0 ** rng.uniform(-4, 2, size=(k, 1))
+        L[trial % k] *= 0.0 if trial % 11 == 0 else 1.0  # rank deficient: σ_min = 0
+        e, scale = rng.normal(size=k) * 10.0 ** rng.uniform(-4, 1), np.abs(rng.normal(size=k)) + 1e-3
+        drift = rng.normal(size=k) * 1e-3 if trial % 3 == 0 else None
+        law = laws[trial % 3]
+        out = control_twist(L, e, law, drift=drift, scale=scale)
+        reference = numpy_control_twist(L, e, law, drift, scale)
+        for got, expected in zip(out, reference, strict=True):
+            np.testing.assert_array_equal(got, expected)
+        for kernel in (compiled_servo.saturated, compiled.jitted(compiled_servo.saturated)):
+            twist = np.empty(6)
+            assert kernel(out.raw_twist, 0.05, 0.5, twist) == saturate(out.raw_twist, 0.05, 0.5)[1]
+            np.testing.assert_array_equal(twist, saturate(out.raw_twist, 0.05, 0.5)[0])
+        sigma = np.sort(np.abs(rng.normal(size=k)))[::-1] * (0.0 if trial % 13 == 0 else 1.0)
+        factors = []
+        for kernel in (compiled_servo.singular_value_factors, compiled.jitted(compiled_servo.singular_value_factors)):
+            for damped in (True, False):
+                inv = np.empty(k)
+                factors.append((kernel(sigma, damped, 1e-9, inv), inv.tolist()))
+        assert factors[:2] == factors[2:]
+        systems = []
+        for kernel in (compiled_servo.scaled_system, compiled.jitted(compiled_servo.scaled_system)):
+            A, scaled_error, target = np.empty((k, 6)), np.empty(k), np.empty(k)
+            assert kernel(L, e, scale, 1.5, A, scaled_error, target)
+            np.testing.assert_array_equal(A, L / scale[:, None])
+            np.testing.assert_array_equal(target, 1.5 * (e / scale))
+            systems.append(scaled_error)
+        np.testing.assert_array_equal(*systems)

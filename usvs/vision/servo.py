@@ -23,6 +23,8 @@ from scipy.linalg.lapack import dgesdd as _dgesdd
 
 from usvs.errors import NumericalFault
 from usvs.registry import Registry
+from usvs.vision.compiled_moments import frame_kernel
+from usvs.vision.compiled_servo import saturated, scaled_system, singular_value_factors
 from usvs.vision.features import SCALE
 
 if TYPE_CHECKING:
@@ -30,9 +32,6 @@ if TYPE_CHECKING:
 
 EstimateAt = Literal["current", "desired", "mean"]
 Inverse = Literal["pinv", "damped"]
-
-_SCALE_COLUMN = SCALE[:, None]
-
 
 @dataclass(frozen=True)
 class AdaptiveGain:
@@ -99,28 +98,26 @@ def combine_interaction(L_current: np.ndarray | None, L_desired: np.ndarray | No
     raise ValueError(f"estimate_at must be current, desired or mean, got {at!r}")
 
 
-def _svd(L: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _svd(L: np.ndarray, overwrite: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Thin SVD (U, σ, Vᵀ) by LAPACK's gesdd, as ``np.linalg.svd(L, full_matrices=False)`` but without
-    its Python-side overhead (about half the time of a 5x6 SVD)."""
-    U, sigma, Vt, info = _dgesdd(L, compute_uv=1, full_matrices=0)
+    its Python-side overhead (about half the time of a 5x6 SVD); overwrite: L (Fortran-ordered) may be destroyed
+    (no copy; the same factors)."""
+    U, sigma, Vt, info = _dgesdd(L, compute_uv=1, full_matrices=0, overwrite_a=int(overwrite))
     if info != 0:
         raise np.linalg.LinAlgError(f"SVD did not converge (LAPACK gesdd info = {info})")
     return U, sigma, Vt
 
 
 def _inverted_singular_values(sigma: np.ndarray, inverse: Inverse, damping: float) -> tuple[np.ndarray, float]:
-    """(the factors that replace σ in L̂⁺ = V·diag(·)·Uᵀ, condition number σ_max/σ_min)."""
-    values = sigma.tolist()
-    smax, smin = values[0], values[-1]
-    condition = smax / smin if smin > 0 else float("inf")
-    if inverse == "damped":  # σ/(σ² + μ) in plain floats: numpy's sigma / (sigma**2 + μ) bit for bit
-        mu = damping * smax**2
-        inv = np.array([x / (x * x + mu) for x in values])
-    elif inverse == "pinv":
-        inv = np.where(sigma > 1e-12 * smax, 1.0 / np.where(sigma > 0, sigma, 1.0), 0.0)
-    else:
+    """(the factors that replace σ in L̂⁺ = V·diag(·)·Uᵀ, condition number σ_max/σ_min), by
+    `usvs.vision.compiled_servo.singular_value_factors`."""
+    if inverse not in ("damped", "pinv"):
         raise ValueError(f"inverse must be pinv or damped, got {inverse!r}")
-    return inv, condition
+    damped = inverse == "damped"
+    mu = damping * float(sigma[0]) ** 2 if damped else 0.0  # (Python's power, as the law always had it)
+    inv = np.empty(len(sigma))
+    condition = frame_kernel(singular_value_factors)(sigma, damped, mu, inv)
+    return inv, float(condition)
 
 
 def pseudo_inverse(L: np.ndarray, inverse: Inverse = "pinv", damping: float = 0.0) -> tuple[np.ndarray, float]:
@@ -131,12 +128,14 @@ def pseudo_inverse(L: np.ndarray, inverse: Inverse = "pinv", damping: float = 0.
 
 
 def saturate(twist: np.ndarray, max_linear: float, max_angular: float) -> tuple[np.ndarray, float]:
-    """Scale the whole twist by k ≤ 1 so that ‖v‖ ≤ max_linear and ‖ω‖ ≤ max_angular; returns (twist, k)."""
-    vx, vy, vz, wx, wy, wz = twist.tolist()
-    lin = math.sqrt(vx * vx + vy * vy + vz * vz)
-    ang = math.sqrt(wx * wx + wy * wy + wz * wz)
-    k = min(1.0, max_linear / lin if lin > 0 else 1.0, max_angular / ang if ang > 0 else 1.0)
-    return twist * k, k
+    """Scale the whole twist (6,) by k ≤ 1 so that ‖v‖ ≤ max_linear and ‖ω‖ ≤ max_angular; returns (twist, k)
+    (`usvs.vision.compiled_servo.saturated`)."""
+    twist = np.asarray(twist, dtype=float)
+    if twist.shape != (6,):
+        raise ValueError(f"saturate: a twist (6,), got {twist.shape}")
+    out = np.empty(6)
+    k = frame_kernel(saturated)(twist, float(max_linear), float(max_angular), out)
+    return out, float(k)
 
 
 def all_finite(a: np.ndarray) -> bool:
@@ -160,30 +159,35 @@ def control_twist(L_hat: np.ndarray, error: np.ndarray, law: ServoLaw, *, drift:
     if scale is None:
         if error.shape != (5,):
             raise ValueError(f"pass the feature scales (scale=...) for a {error.shape[0]}-feature law")
-        scale_column = _SCALE_COLUMN
         scale = SCALE
     else:
         scale = np.asarray(scale, dtype=float)
-        scale_column = scale[:, None]
-    if not (math.isfinite(L_hat.sum() + error.sum()) or (all_finite(L_hat) and all_finite(error))):
+    k = len(error)
+    if L_hat.shape != (k, 6) or scale.shape != (k,):
+        raise ValueError(f"control_twist: L̂ (k, 6), error (k,) and scale (k,), got {L_hat.shape}, {error.shape}, "
+                         f"{scale.shape}")
+    adaptive = isinstance(law.gain, AdaptiveGain)
+    gain = 1.0 if adaptive else float(law.gain)
+    # The row-scaled system (ServoLaw) and the scaled target, element-wise in one kernel (A in Fortran order: the
+    # SVD factors it in place).
+    A, scaled_error, target = np.empty((6, k)).T, np.empty(k), np.empty(k)
+    if not frame_kernel(scaled_system)(L_hat, error, scale, gain, A, scaled_error, target):
         raise NumericalFault("interaction matrix or feature error is not finite")
     if drift is not None and not all_finite(np.asarray(drift, dtype=float)):
         raise NumericalFault("feature drift estimate is not finite")
-    scaled_error = error / scale
-    if isinstance(law.gain, AdaptiveGain):
+    if adaptive:
         gain = law.gain(math.sqrt(scaled_error @ scaled_error))  # = error_norm(error)
-    else:
-        gain = float(law.gain)
+        target = gain * scaled_error
     # Eq 28 on the row-scaled system (ServoLaw): v = −λ·V·diag(inv)·Uᵀ·(e/SCALE), L̂/SCALE = U·diag(σ)·Vᵀ.
-    U, sigma, Vt = _svd(L_hat / scale_column)
+    U, sigma, Vt = _svd(A, overwrite=True)
     inv, condition = _inverted_singular_values(sigma, law.inverse, law.damping)
-    target = gain * scaled_error
     if drift is not None:
         target = target + np.asarray(drift, dtype=float) / scale
     raw = Vt.T @ (inv * (U.T @ target))
     raw *= -1.0
-    twist, k = saturate(raw, law.max_linear_speed, law.max_angular_speed)
-    return ServoOutput(twist, raw, gain, condition, k)
+    twist = np.empty(6)
+    saturation = frame_kernel(saturated)(raw, law.max_linear_speed, law.max_angular_speed, twist)
+    return ServoOutput(twist, raw, gain, condition, float(saturation))
 
 
 class FeatureDriftEstimator:
