@@ -252,3 +252,26 @@ def test_leaves_field_of_view():
     with_nan = np.vstack([square, [[np.nan, 0.02], [0.03, 0.02]]])  # a NaN point does not hide the one outside
     assert leaves_field_of_view(with_nan, width_m=0.04, depth_m=0.05)
     assert not leaves_field_of_view(with_nan[:-1], width_m=0.04, depth_m=0.05)
+
+
+def test_deferred_normals_and_area_are_the_eager_ones(ellipsoid):
+    """A section's normals and area are computed on first read (`usvs.deferred`), from its own copy of the pose: the
+    floats of the eager expressions (face normals rotated into {s}, the shoelace area) though the caller's pose
+    changes in between, before or after a pickle; the geometric observation's normals are its section's."""
+    import pickle
+
+    from usvs.imaging.sensors import GeometricImaging
+    from usvs.vision.moments import signed_area
+
+    slicer = MeshSlicer(ellipsoid)
+    for sMo in oblique_poses(10, seed=5):
+        sMo[1, 3] += 0.05  # (the section in the field of view, y > 0)
+        expected_normals = slicer.face_normals[section(ellipsoid, sMo).faces] @ sMo[:3, :3].T
+        cut, obs = section(ellipsoid, sMo), GeometricImaging(ellipsoid, 1.0, 1.0).observe(sMo)
+        copy = pickle.loads(pickle.dumps(cut))
+        sMo[:3] = np.nan  # the caller reuses its array
+        for got in (cut, copy, obs.true_section):
+            np.testing.assert_array_equal(got.normals, expected_normals)
+            assert got.area == signed_area(got.contour)
+        np.testing.assert_array_equal(obs.normals, expected_normals)
+        assert obs.normals is obs.true_section.normals  # (computed once, kept)

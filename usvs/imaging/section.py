@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from usvs.deferred import Deferred, DeferredField
 from usvs.imaging.compiled_section import END_SLOT, NON_MANIFOLD, START_SLOT, section_kernels
 from usvs.vision.moments import signed_area
 
@@ -55,15 +56,16 @@ class Section:
         contour[k] → contour[k+1].
     faces: (N,) index of that mesh face.
     area: signed area in m² (Green's theorem), > 0 for a counter-clockwise loop.
+    (`MeshSlicer` gives normals and area as `usvs.deferred.Deferred`: computed when first read, most runs never do.)
     n_loops: number of loops the plane cut in the mesh (this one included, holes counted).
     bounds: (x_min, y_min, x_max, y_max) of the contour in metres, or None (then `leaves_field_of_view`
         computes them).
     """
 
     contour: np.ndarray
-    normals: np.ndarray
+    normals: np.ndarray = DeferredField()
     faces: np.ndarray
-    area: float
+    area: float = DeferredField()
     n_loops: int
     bounds: tuple[float, float, float, float] | None = None
 
@@ -170,7 +172,7 @@ class MeshSlicer:
         Raises:
             SectionError: a non-manifold cut.
         """
-        sMo = np.asarray(sMo, dtype=float)
+        sMo = np.array(sMo, dtype=float)  # (a copy: the sections' deferred normals read it)
         d = self.vertices @ sMo[2, :3] + sMo[2, 3]
         kernels = section_kernels()
         n_cut = kernels.near_side_codes(d, self._f0, self._f1, self._f2, self._plane(sMo), *self.clusters, self._cut,
@@ -221,9 +223,13 @@ class MeshSlicer:
         m = gather_loop(points, cut, order, contour, faces, summary)
         if m < n:
             contour, faces = contour[:m].copy(), faces[:m].copy()
-        normals = self.face_normals[faces] @ sMo[:3, :3].T
-        bounds = tuple(summary.tolist())
-        return Section(contour, normals, faces, signed_area(contour), n_loops, bounds)
+        normals = Deferred(_rotated_normals, self.face_normals, faces, sMo)  # (own copies: the caller keeps sMo)
+        return Section(contour, normals, faces, Deferred(signed_area, contour), n_loops, tuple(summary.tolist()))
+
+
+def _rotated_normals(face_normals: np.ndarray, faces: np.ndarray, sMo: np.ndarray) -> np.ndarray:
+    """(n, 3) the unit outward normals in {s} of the mesh faces (n,) of a section, from theirs in {o} (F, 3)."""
+    return face_normals[faces] @ sMo[:3, :3].T
 
 
 _SLICERS: dict[int, tuple[weakref.ref, tuple[int, int], MeshSlicer]] = {}

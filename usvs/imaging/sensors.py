@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
+from usvs.deferred import Deferred, DeferredField
 from usvs.geometry import inverse
 from usvs.imaging.section import Section, leaves_field_of_view, section, section_loops
 from usvs.imaging.tracking import LoopTracker, TrackEvent
@@ -47,7 +48,8 @@ class Observation:
 
     contour: (N, 2) contour in {s}, metres, counter-clockwise.
     normals: (N, 3) unit outward surface normals in {s}, one per segment contour[k] → contour[k+1]
-        (None for a B-mode contour when the interaction model does not need them).
+        (None for a B-mode contour when the interaction model does not need them; the geometric sensor gives its
+        section's, read from it when first read: `usvs.deferred`).
     image: (H, W) uint8 B-mode image, or None in geometric mode.
     true_section: the exact mesh section (ground truth), for the record (None when a B-mode image shows a
         contour where the plane misses the organ).
@@ -58,7 +60,7 @@ class Observation:
     """
 
     contour: np.ndarray
-    normals: np.ndarray | None
+    normals: np.ndarray | None = DeferredField()
     image: np.ndarray | None
     true_section: Section | None
     loop_event: TrackEvent = TrackEvent.NONE
@@ -76,6 +78,11 @@ def _true_section(mesh: trimesh.Trimesh, sMo: np.ndarray, width_m: float, depth_
 def _check_field_of_view(cut: Section, width_m: float, depth_m: float) -> None:
     if leaves_field_of_view(cut, width_m, depth_m):
         raise TargetLost(f"the section leaves the field of view ({width_m * 100:.1f} × {depth_m * 100:.1f} cm)")
+
+
+def _normals_of(cut: Section) -> np.ndarray:
+    """The true surface normals (N, 3) of a section (read when an observation's are first read)."""
+    return cut.normals
 
 
 def nearest_segment_normals(contour: np.ndarray, reference: Section) -> np.ndarray:
@@ -169,7 +176,7 @@ class GeometricImaging(Imaging):
         contour = cut.contour
         if self.contour_noise_m > 0.0:
             contour = contour + self.rng.normal(0.0, self.contour_noise_m, contour.shape)
-        return Observation(contour, cut.normals, None, cut, event)
+        return Observation(contour, Deferred(_normals_of, cut), None, cut, event)
 
     def _section(self, sMo: np.ndarray) -> tuple[Section, TrackEvent]:
         """The largest loop, or the followed one and how it changed (the first image may jump to it)."""
