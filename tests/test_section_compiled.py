@@ -127,7 +127,7 @@ def test_side_codes_and_segment_points_compiled_are_the_vectorised_ones():
         near = compiled.jitted(compiled_section.near_side_codes)
         for side_codes in (compiled_section.near_side_codes_vectorised, near):
             cut, code = np.full(F, -7, dtype=np.intp), np.zeros(F, dtype=np.uint8)
-            n = side_codes(d, slicer._f0, slicer._f1, slicer._f2, slicer._plane(sMo), *slicer.clusters, cut, code)
+            n = side_codes(d, slicer._f0, slicer._f1, slicer._f2, sMo, slicer._scale_m, *slicer.clusters, cut, code)
             answers.append((cut[:n].copy(), code[:n].copy()))
         np.testing.assert_array_equal(answers[0][0], answers[1][0])
         np.testing.assert_array_equal(answers[0][1], answers[1][1])
@@ -180,7 +180,7 @@ def test_near_side_codes_are_the_side_codes_of_every_face_on_a_ct_like_organ(ct_
                                      (near, slicer.clusters), (compiled_section.near_side_codes, slicer.clusters),
                                      (near, too_tight)):
             cut, code = np.full(F, -7, dtype=np.intp), np.zeros(F, dtype=np.uint8)
-            n = side_codes(d, slicer._f0, slicer._f1, slicer._f2, slicer._plane(sMo), *clusters, cut, code)
+            n = side_codes(d, slicer._f0, slicer._f1, slicer._f2, sMo, slicer._scale_m, *clusters, cut, code)
             answers.append((cut[:n].copy(), code[:n].copy()))
         compared += len(answers[0][0]) > 50  # (the plane cuts the organ)
         for cut, code in answers[1:3]:

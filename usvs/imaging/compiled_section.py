@@ -26,6 +26,7 @@ face winding, so the material lies on the segment's left seen from +z.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -38,13 +39,15 @@ END_SLOT = np.array([0, 2, 0, 2, 1, 1, 0, 0], dtype=np.int64)
 NON_MANIFOLD = -1
 """`link_segments`' and `walk_loops`' answer for a cut that is not a set of closed loops."""
 
+#: Relative slack of the clusters' plane test (`near_side_codes`): the rounding of the distances is ~1e-16.
+CLUSTER_SLACK = 1e-9
+
+
 class SectionKernels(NamedTuple):
     """The section's kernels for one section (`section_kernels`), each compiled or interpreted."""
 
     near_side_codes: Callable
-    link_segments: Callable
-    segment_points: Callable
-    walk_loops: Callable
+    walked_segments: Callable
     gather_loop: Callable
 
 
@@ -55,8 +58,8 @@ def section_kernels() -> SectionKernels:
     if _compiled:
         return _compiled[0]
     if compiled.compiled_once_it_pays(near_side_codes) is None:
-        return SectionKernels(near_side_codes_vectorised, link_segments, segment_points, walk_loops, gather_loop)
-    kernels = (near_side_codes, link_segments, segment_points, walk_loops, gather_loop)
+        return SectionKernels(near_side_codes_vectorised, walked_segments, gather_loop)
+    kernels = (near_side_codes, walked_segments, gather_loop)
     _compiled.append(SectionKernels(*(compiled.jitted(k) for k in kernels)))
     return _compiled[0]
 
@@ -81,21 +84,28 @@ def side_codes_vectorised(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.
     return n
 
 
-def near_side_codes(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, plane: np.ndarray,
-                    cluster_faces: np.ndarray, cluster_corners: np.ndarray, cluster_start: np.ndarray,
-                    centres: np.ndarray, radii: np.ndarray, cut: np.ndarray, code: np.ndarray) -> int:
+def near_side_codes(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, sMo: np.ndarray,
+                    mesh_scale: float, cluster_faces: np.ndarray, cluster_corners: np.ndarray,
+                    cluster_start: np.ndarray, centres: np.ndarray, radii: np.ndarray, cut: np.ndarray,
+                    code: np.ndarray) -> int:
     """`side_codes_vectorised` (same contract, same answers: the cut faces in index order and their codes) looking
     only at the faces of the clusters the plane may cut; returns their number n.
 
-    plane (6,): the plane's normal n (3,) in {o}, its offset c (d = n·v + c), a bound on |n| and a slack (m). The
-    faces are grouped in K clusters (`usvs.imaging.section.face_clusters`): cluster k holds the faces
+    The plane z = 0 of {s}: its normal n = sMo[2, :3] in {o} and offset c = sMo[2, 3] (d = n·v + c, sMo (4, 4)).
+    The faces are grouped in K clusters (`usvs.imaging.section.face_clusters`): cluster k holds the faces
     cluster_faces[cluster_start[k]:cluster_start[k + 1]] (their vertex indices: the same rows of cluster_corners
     (F, 3)), whose vertices lie within radii[k] (m) of centres[k] (K, 3) in {o}. When |n·centre + c| exceeds |n|
-    times that radius plus the slack, which bounds every rounding of d and of this test (~1e-16 m) by far, every
-    vertex of the cluster has the centre's side strictly (d > 0 everywhere, or d < 0): no face of it is cut.
-    f0, f1, f2 are `side_codes_vectorised`'s (unused: the clusters' copy is read in their order).
+    times that radius plus the slack `CLUSTER_SLACK` × (1 + |c| + |n| × mesh_scale) (m; mesh_scale bounds |v|,
+    |centre| and every radius), which bounds every rounding of d, of |n| and of this test (~1e-16 m) by far, every
+    vertex of the cluster has the centre's side strictly (d > 0 everywhere, or d < 0): no face of it is cut; a pose
+    that is not finite looks at every cluster. f0, f1, f2 are `side_codes_vectorised`'s (unused: the clusters'
+    copy is read in their order).
     """
-    nx, ny, nz, c, scale, slack = plane[0], plane[1], plane[2], plane[3], plane[4], plane[5]
+    nx, ny, nz, c = sMo[2, 0], sMo[2, 1], sMo[2, 2], sMo[2, 3]
+    scale = math.sqrt(nx * nx + ny * ny + nz * nz)
+    slack = CLUSTER_SLACK * (1.0 + abs(c) + scale * mesh_scale)
+    if not math.isfinite(slack):
+        slack = math.inf
     n = 0
     for k in range(centres.shape[0]):
         s = centres[k, 0] * nx + centres[k, 1] * ny + centres[k, 2] * nz + c
@@ -114,13 +124,16 @@ def near_side_codes(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.ndarra
     return n
 
 
-def near_side_codes_vectorised(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, plane: np.ndarray,
-                               cluster_faces: np.ndarray, cluster_corners: np.ndarray, cluster_start: np.ndarray,
-                               centres: np.ndarray, radii: np.ndarray, cut: np.ndarray, code: np.ndarray) -> int:
-    """`near_side_codes` interpreted: `side_codes_vectorised` over every face (the clusters unused)."""
+def near_side_codes_vectorised(d: np.ndarray, f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, sMo: np.ndarray,
+                               mesh_scale: float, cluster_faces: np.ndarray, cluster_corners: np.ndarray,
+                               cluster_start: np.ndarray, centres: np.ndarray, radii: np.ndarray, cut: np.ndarray,
+                               code: np.ndarray) -> int:
+    """`near_side_codes` interpreted: `side_codes_vectorised` over every face (the plane's pose and the clusters
+    unused)."""
     return side_codes_vectorised(d, f0, f1, f2, cut, code)
 
 
+@compiled.callable_from_kernels
 def link_segments(cut: np.ndarray, code: np.ndarray, face_edges: np.ndarray, start_slot: np.ndarray,
                   end_slot: np.ndarray, local: np.ndarray, succ: np.ndarray, start_edge: np.ndarray) -> int:
     """The successor map of the section's segments, one per cut face; returns their number n, or `NON_MANIFOLD`
@@ -147,6 +160,7 @@ def link_segments(cut: np.ndarray, code: np.ndarray, face_edges: np.ndarray, sta
     return n if closed else NON_MANIFOLD
 
 
+@compiled.callable_from_kernels
 def segment_points(start_edge: np.ndarray, n: int, edges: np.ndarray, d: np.ndarray, vertices: np.ndarray,
                    out: np.ndarray) -> None:
     """out (n, 3) m in {o} ← the point where each of the n segments starts: on its start edge (a, b) = edges
@@ -159,6 +173,7 @@ def segment_points(start_edge: np.ndarray, n: int, edges: np.ndarray, d: np.ndar
             out[k, c] = vertices[a, c] + t * (vertices[b, c] - vertices[a, c])
 
 
+@compiled.callable_from_kernels
 def walk_loops(succ: np.ndarray, n: int, visited: np.ndarray, order: np.ndarray, loop_ends: np.ndarray) -> int:
     """The cycles of the successor map succ (first n entries) of the cut segments, each from its lowest unvisited
     segment in walking order: order (n,) the segments loop after loop, loop_ends (n,) where each loop ends in order;
@@ -181,6 +196,22 @@ def walk_loops(succ: np.ndarray, n: int, visited: np.ndarray, order: np.ndarray,
         loop_ends[loops] = m
         loops += 1
     return loops
+
+
+def walked_segments(cut: np.ndarray, code: np.ndarray, face_edges: np.ndarray, start_slot: np.ndarray,
+                    end_slot: np.ndarray, local: np.ndarray, succ: np.ndarray, start_edge: np.ndarray,
+                    edges: np.ndarray, d: np.ndarray, vertices: np.ndarray, points: np.ndarray, visited: np.ndarray,
+                    order: np.ndarray, loop_ends: np.ndarray) -> tuple[int, int]:
+    """The n cut faces' segments (cut, code (n,): `near_side_codes`' first n entries) linked (`link_segments`), their
+    start points in {o} (`segment_points`) and their loops (`walk_loops`), in one call: returns (n, the number of
+    loops), (`NON_MANIFOLD`, 0) when a segment ends on an edge where none starts, (n, `NON_MANIFOLD`) when a walk
+    does not close. Arrays as those kernels' (face_edges (3F,), `START_SLOT`, `END_SLOT`, local (E,) all −1, left
+    so; the others outputs or scratch)."""
+    n = link_segments(cut, code, face_edges, start_slot, end_slot, local, succ, start_edge)
+    if n == NON_MANIFOLD:
+        return NON_MANIFOLD, 0
+    segment_points(start_edge, n, edges, d, vertices, points)
+    return n, walk_loops(succ, n, visited, order, loop_ends)
 
 
 def gather_loop(points: np.ndarray, cut: np.ndarray, order: np.ndarray, contour: np.ndarray,

@@ -119,10 +119,6 @@ def _norms(v: np.ndarray) -> np.ndarray:
     return np.sqrt(v[:, 0] ** 2 + v[:, 1] ** 2 + v[:, 2] ** 2)
 
 
-#: Relative slack of the clusters' plane test (`MeshSlicer.loops`): the rounding of the distances is ~1e-16.
-CLUSTER_SLACK = 1e-9
-
-
 class MeshSlicer:
     """Precomputed plane sections of one closed mesh in {o}.
 
@@ -155,7 +151,8 @@ class MeshSlicer:
         self._order, self._loop_ends = np.empty(n_faces, dtype=np.intp), np.empty(n_faces, dtype=np.intp)
         self._visited = np.empty(n_faces, dtype=np.uint8)
         self._cut, self._code = np.empty(n_faces, dtype=np.intp), np.empty(n_faces, dtype=np.uint8)
-        self._points = np.empty((n_faces, 3))
+        self._points, self._rotated = np.empty((n_faces, 3)), np.empty((n_faces, 2))
+        self._d = np.empty(len(self.vertices))
         self._summary = np.empty(4)
         self.clusters = face_clusters(self.vertices, self.faces)
         self._scale_m = 3.0 * float(np.abs(self.vertices).max())  # ≥ |v|, |centre|, radius of every cluster
@@ -173,23 +170,24 @@ class MeshSlicer:
             SectionError: a non-manifold cut.
         """
         sMo = np.array(sMo, dtype=float)  # (a copy: the sections' deferred normals read it)
-        d = self.vertices @ sMo[2, :3] + sMo[2, 3]
+        d = np.matmul(self.vertices, sMo[2, :3], out=self._d)
+        d += sMo[2, 3]
         kernels = section_kernels()
-        n_cut = kernels.near_side_codes(d, self._f0, self._f1, self._f2, self._plane(sMo), *self.clusters, self._cut,
-                                        self._code)
+        n_cut = kernels.near_side_codes(d, self._f0, self._f1, self._f2, sMo, self._scale_m, *self.clusters,
+                                        self._cut, self._code)
         if n_cut == 0:
             return []
-        cut, succ = self._cut[:n_cut], self._succ
-        n = kernels.link_segments(cut, self._code[:n_cut], self._face_edges_flat, START_SLOT, END_SLOT, self._local,
-                                  succ, self._start_edge)
+        cut = self._cut[:n_cut]
+        n, n_loops = kernels.walked_segments(cut, self._code[:n_cut], self._face_edges_flat, START_SLOT, END_SLOT,
+                                             self._local, self._succ, self._start_edge, self.edges, d, self.vertices,
+                                             self._points, self._visited, self._order, self._loop_ends)
         if n == NON_MANIFOLD:  # a segment ending on an edge where none starts (the walk catches the rest)
             raise SectionError("non-manifold cut: the mesh is not a closed 2-manifold")
-        kernels.segment_points(self._start_edge, n, self.edges, d, self.vertices, self._points)  # {o}
-        points = self._points[:n] @ sMo[:2, :3].T + sMo[:2, 3]  # {s}
-        order, loop_ends = self._order, self._loop_ends
-        n_loops = kernels.walk_loops(succ, n, self._visited, order, loop_ends)
         if n_loops == NON_MANIFOLD:
             raise SectionError("non-manifold cut: a loop does not close")
+        points = np.matmul(self._points[:n], sMo[:2, :3].T, out=self._rotated[:n])  # {o} → {s}
+        points += sMo[:2, 3]
+        order, loop_ends = self._order, self._loop_ends
         if n_loops == 1:
             return [self._make_section(kernels.gather_loop, points, cut, order[:n], sMo, 1)]
         starts = [0, *loop_ends[:n_loops - 1].tolist()]
@@ -197,17 +195,6 @@ class MeshSlicer:
                     for a, b in zip(starts, loop_ends[:n_loops].tolist(), strict=True)]
         sections.sort(key=lambda s: s.area, reverse=True)
         return sections
-
-    def _plane(self, sMo: np.ndarray) -> np.ndarray:
-        """(6,) the plane z = 0 of {s} for `usvs.imaging.compiled_section.near_side_codes`: its normal n (3,) in
-        {o}, its offset, |n| and the slack `CLUSTER_SLACK` × (1 + |offset| + |n| × the mesh's scale) (m); an
-        infinite slack (every cluster looked at) for a pose that is not finite."""
-        normal, offset = sMo[2, :3], float(sMo[2, 3])
-        norm = math.sqrt(float(normal @ normal))
-        slack = CLUSTER_SLACK * (1.0 + abs(offset) + norm * self._scale_m)
-        if not math.isfinite(slack):
-            slack = math.inf
-        return np.array([*normal.tolist(), offset, norm, slack])
 
     def section(self, sMo: np.ndarray) -> Section | None:
         """The loop of largest (signed) area cut by the plane z = 0 of {s}; None when it misses the mesh."""
