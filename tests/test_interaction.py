@@ -260,6 +260,31 @@ def test_coefficient_kernel_is_the_python_reference(rng):
         np.testing.assert_array_equal(np.concatenate(paper_coefficients(sMo, axes)), A + B)
 
 
+def test_paper_rows_are_the_numpy_product_of_the_moments_and_coefficients(rng):
+    """`paper_moment_interaction` (m ⊗ c written by `paper_moment_coefficients`, interpreted for a process's first
+    calls, compiled after) is the numpy expression it replaced, W·(m ⊗ c) with numpy's outer product, bit for bit,
+    for moments of order 4 and 6; the kernel's m ⊗ c is numpy's compiled and interpreted."""
+    from usvs.sim import compiled
+    from usvs.vision.compiled_interaction import paper_moment_coefficients
+    from usvs.vision.interaction import _coefficient_vector, _paper_operator, paper_moment_interaction
+
+    for trial in range(4 * compiled.PLAIN_CALLS):
+        sMo = pose_from_rotvec(rng.normal(0.0, 0.05, 3), rng.normal(0.0, 1.5, 3))
+        axes = rng.uniform(0.005, 0.05, 3)
+        angle = np.sort(rng.uniform(0.0, 2.0 * np.pi, 200))
+        radius = rng.uniform(0.01, 0.02, 200)
+        P = rng.normal(0.0, 0.02, 2) + radius[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+        M = polygon_moments(P, order=4 + 2 * (trial % 2))
+        c = _coefficient_vector(sMo, axes)
+        expected = (M[:5, :5].reshape(25, 1) * c).reshape(325)
+        np.testing.assert_array_equal(paper_moment_interaction(M, sMo, axes),
+                                      (_paper_operator() @ expected).reshape(6, 6))
+        for kernel in (paper_moment_coefficients, compiled.jitted(paper_moment_coefficients)):
+            got = np.empty(325)
+            kernel(M, sMo, axes, np.empty(13), got)
+            np.testing.assert_array_equal(got, expected)
+
+
 def numpy_boundary_rows(P, n, i, j):
     """The boundary form's rows (K, 6) as vectorised numpy (the implementation before `boundary_node_rows`): the
     reference the kernel must reproduce bit for bit."""

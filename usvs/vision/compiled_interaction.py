@@ -12,7 +12,10 @@ import math
 
 import numpy as np
 
+from usvs.sim import compiled
 
+
+@compiled.callable_from_kernels
 def paper_coefficient_vector(sMo: np.ndarray, axes: np.ndarray, c: np.ndarray) -> None:
     """c (13,) ← (1, A1..A6, B1..B6): the coefficients of eq 21 at the estimated organ pose sMo (4, 4) in {s}
     and semi-axes (a1, a2, a3) (3,) m.
@@ -46,6 +49,18 @@ def paper_coefficient_vector(sMo: np.ndarray, axes: np.ndarray, c: np.ndarray) -
         c[base + 3] = -(p0 * e2 + ek * q02)
         c[base + 4] = -(p1 * e2 + ek * q12)
         c[base + 5] = -(ek * e2)
+
+
+def paper_moment_coefficients(M: np.ndarray, sMo: np.ndarray, axes: np.ndarray, c: np.ndarray,
+                              mc: np.ndarray) -> None:
+    """c (13,) ← eq 21's (1, A1..A6, B1..B6) (`paper_coefficient_vector`) and mc (325,) ← m ⊗ c, m = M[:5, :5]
+    row-major (M: moments of order ≥ 4): mc[13·p + r] = m_p·c_r, numpy's ``(M[:5, :5].reshape(25, 1) * c).ravel()``
+    bit for bit (the operand of `usvs.vision.interaction.paper_moment_interaction`'s product)."""
+    paper_coefficient_vector(sMo, axes, c)
+    for i in range(5):
+        for j in range(5):
+            for r in range(13):
+                mc[13 * (5 * i + j) + r] = M[i, j] * c[r]
 
 
 def boundary_node_rows(P: np.ndarray, n: np.ndarray, nodes: np.ndarray, weights: np.ndarray, min_inplane: float,

@@ -17,7 +17,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from usvs.vision.compiled_interaction import boundary_node_rows, paper_coefficient_vector
+from usvs.vision.compiled_interaction import boundary_node_rows, paper_coefficient_vector, paper_moment_coefficients
 from usvs.vision.compiled_moments import frame_kernel
 from usvs.vision.features import MOMENT_INDICES, feature_jacobian
 from usvs.vision.moments import gauss_legendre_unit, polygon_moments
@@ -134,9 +134,11 @@ def paper_moment_interaction(M: np.ndarray, sMo: np.ndarray, axes) -> np.ndarray
     """Rows L_mij (6, 6) of the moments in `MOMENT_INDICES` (eqs 7, 22, 23); M needs order ≥ 4."""
     if M.shape[0] < 5:
         raise ValueError(f"the paper's interaction matrix needs moments up to order 4, got order {M.shape[0] - 1}")
-    c = _coefficient_vector(sMo, axes)
-    # Eqs 7, 22, 23 for all six moments at once: L_m = W·(m ⊗ c) (see `_paper_operator`; m ⊗ c as np.outer has it).
-    return (_paper_operator() @ (M[:5, :5].reshape(25, 1) * c).reshape(325)).reshape(6, 6)
+    # Eqs 7, 22, 23 for all six moments at once: L_m = W·(m ⊗ c) (see `_paper_operator`; m ⊗ c as np.outer has it,
+    # written with c by `usvs.vision.compiled_interaction.paper_moment_coefficients`).
+    sMo, axes, mc = np.asarray(sMo, dtype=float), np.asarray(axes, dtype=float), np.empty(325)
+    frame_kernel(paper_moment_coefficients)(M, sMo, axes, np.empty(13), mc)
+    return (_paper_operator() @ mc).reshape(6, 6)
 
 
 def paper_interaction(M: np.ndarray, sMo: np.ndarray, axes) -> np.ndarray:
