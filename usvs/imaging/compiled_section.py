@@ -11,7 +11,8 @@ bounding sphere the plane may cut, `usvs.imaging.section.face_clusters`, a few %
 numpy's five passes over every face), and the intersection points in {o} from another (`segment_points`): integer
 work,
 comparisons and the same element-wise float operations as numpy's, so the same bits; the rotation of the points
-into {s} stays numpy's product.
+into {s} stays numpy's product. A section is three calls: the side codes, then the segments linked, their points
+and their walk into loops (`walked_segments`), then each loop gathered (`gather_loop`).
 The kernels follow `usvs.sim.compiled`'s pattern: plain functions on numpy arrays (loops only),
 `usvs.sim.compiled.jitted` compiles them; `section_kernels` keeps them interpreted for the first
 sections of a process unless numba is loaded already, so a scene's build and its first frame never import numba
