@@ -102,6 +102,19 @@ def test_kernels_give_the_same_answers_compiled_and_interpreted():
         assert outputs[0][0] == 0 or outputs[0][2] == outputs[0][0] - 1
         for x, y in zip(*outputs, strict=True):
             np.testing.assert_array_equal(x, y)
+        walked = []  # the three steps in one call (`walked_segments`), compiled and interpreted: the same answers
+        for kernel in (compiled_section.walked_segments, compiled.jitted(compiled_section.walked_segments)):
+            local, F = slicer._local.copy(), len(slicer.faces)
+            succ, start, order, ends = (np.empty(F, dtype=np.intp) for _ in range(4))
+            points = np.empty((F, 3))
+            n, loops = kernel(cut, code[cut], slicer._face_edges_flat, compiled_section.START_SLOT,
+                              compiled_section.END_SLOT, local, succ, start, slicer.edges, d, slicer.vertices, points,
+                              np.empty(F, dtype=np.uint8), order, ends)
+            np.testing.assert_array_equal(local, slicer._local)
+            walked.append((n, loops, succ[:n], start[:n], points[:n], order[:n], ends[:loops]))
+        assert walked[0][:2] == outputs[0][:2]
+        for x, y in zip(*walked, strict=True):
+            np.testing.assert_array_equal(x, y)
 
 
 def test_the_first_sections_of_a_process_run_without_numba():
