@@ -102,6 +102,19 @@ def test_kernels_give_the_same_answers_compiled_and_interpreted():
         assert outputs[0][0] == 0 or outputs[0][2] == outputs[0][0] - 1
         for x, y in zip(*outputs, strict=True):
             np.testing.assert_array_equal(x, y)
+        walked = []  # the three steps in one call (`walked_segments`), compiled and interpreted: the same answers
+        for kernel in (compiled_section.walked_segments, compiled.jitted(compiled_section.walked_segments)):
+            local, F = slicer._local.copy(), len(slicer.faces)
+            succ, start, order, ends = (np.empty(F, dtype=np.intp) for _ in range(4))
+            points = np.empty((F, 3))
+            n, loops = kernel(cut, code[cut], slicer._face_edges_flat, compiled_section.START_SLOT,
+                              compiled_section.END_SLOT, local, succ, start, slicer.edges, d, slicer.vertices, points,
+                              np.empty(F, dtype=np.uint8), order, ends)
+            np.testing.assert_array_equal(local, slicer._local)
+            walked.append((n, loops, succ[:n], start[:n], points[:n], order[:n], ends[:loops]))
+        assert walked[0][:2] == outputs[0][:2]
+        for x, y in zip(*walked, strict=True):
+            np.testing.assert_array_equal(x, y)
 
 
 def test_the_first_sections_of_a_process_run_without_numba():
@@ -127,7 +140,7 @@ def test_side_codes_and_segment_points_compiled_are_the_vectorised_ones():
         near = compiled.jitted(compiled_section.near_side_codes)
         for side_codes in (compiled_section.near_side_codes_vectorised, near):
             cut, code = np.full(F, -7, dtype=np.intp), np.zeros(F, dtype=np.uint8)
-            n = side_codes(d, slicer._f0, slicer._f1, slicer._f2, slicer._plane(sMo), *slicer.clusters, cut, code)
+            n = side_codes(d, slicer._f0, slicer._f1, slicer._f2, sMo, slicer._scale_m, *slicer.clusters, cut, code)
             answers.append((cut[:n].copy(), code[:n].copy()))
         np.testing.assert_array_equal(answers[0][0], answers[1][0])
         np.testing.assert_array_equal(answers[0][1], answers[1][1])
@@ -180,7 +193,7 @@ def test_near_side_codes_are_the_side_codes_of_every_face_on_a_ct_like_organ(ct_
                                      (near, slicer.clusters), (compiled_section.near_side_codes, slicer.clusters),
                                      (near, too_tight)):
             cut, code = np.full(F, -7, dtype=np.intp), np.zeros(F, dtype=np.uint8)
-            n = side_codes(d, slicer._f0, slicer._f1, slicer._f2, slicer._plane(sMo), *clusters, cut, code)
+            n = side_codes(d, slicer._f0, slicer._f1, slicer._f2, sMo, slicer._scale_m, *clusters, cut, code)
             answers.append((cut[:n].copy(), code[:n].copy()))
         compared += len(answers[0][0]) > 50  # (the plane cuts the organ)
         for cut, code in answers[1:3]:
