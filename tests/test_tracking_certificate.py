@@ -11,6 +11,7 @@ import shapely
 import trimesh
 from shapely.geometry import LinearRing, Polygon
 
+from usvs.deferred import is_pending
 from usvs.geometry import inverse, make_pose, twist_exp
 from usvs.imaging import compiled_tracking, tracking
 from usvs.imaging.section import Section, section_loops
@@ -195,7 +196,7 @@ def test_certified_frames_keep_the_rasters_events_and_iou(liver, rng, monkeypatc
         for move in moves:
             pose = pose @ move
             result = tracker.update(section_loops(liver, inverse(pose)))
-            lazy = result._iou is None
+            lazy = is_pending(result, "iou")
             results[mode].append((result.event, result.iou, result.n_loops, signed_area(result.section.contour)
                                   if result.section is not None else None, lazy))
     assert [r[:4] for r in results["certified"]] == [r[:4] for r in results["raster"]]
@@ -214,6 +215,6 @@ def test_a_certified_result_rasterises_its_iou_once_when_read():
         result = tracker.update([Section(moved, np.zeros((4, 3)), np.zeros(4, np.intp), signed_area(moved), 1)])
     finally:
         compiled_tracking.certificate_kernels = kernels
-    assert result.event is TrackEvent.NONE and result._iou is None
+    assert result.event is TrackEvent.NONE and is_pending(result, "iou")
     assert result.iou == _pair_iou(square, moved, 512) == tracking.polygon_iou(square, moved)
-    assert result._iou is not None
+    assert not is_pending(result, "iou")

@@ -46,3 +46,8 @@ class DeferredField:
 
     def __set__(self, instance: object, value: Any) -> None:
         instance.__dict__[self.slot] = value
+
+
+def is_pending(instance: object, name: str) -> bool:
+    """Whether the `DeferredField` `name` of instance still holds its `Deferred` (not computed yet)."""
+    return type(instance.__dict__[f"_deferred_{name}"]) is Deferred

@@ -40,12 +40,13 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
 import cv2
 import numpy as np
 
+from usvs.deferred import Deferred, DeferredField
 from usvs.imaging import compiled_tracking
 from usvs.imaging.section import Section, section_loops
 
@@ -78,20 +79,8 @@ class TrackResult:
 
     section: Section | None
     event: TrackEvent
-    _iou: float | None = field(compare=False)  # (a certified result's is computed on first read: not compared)
+    iou: float = DeferredField()  # (a certified result's: `_pair_iou` of the pair, computed on first read)
     n_loops: int
-    _pair: tuple[np.ndarray, np.ndarray, int] | None = field(default=None, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        if self._iou is None and self._pair is None:
-            raise ValueError("TrackResult: give the IoU, or the pair of contours to rasterise it from")
-
-    @property
-    def iou(self) -> float:
-        """The IoU (rasterised from the kept pair of contours on first read when the event was certified)."""
-        if self._iou is None:
-            object.__setattr__(self, "_iou", _pair_iou(*self._pair))
-        return self._iou
 
 
 class _Fill(NamedTuple):
@@ -338,7 +327,8 @@ class LoopTracker:
                 max(self.min_iou, 0.0) + 1e-6, self.resolution, kernels):  # the margin: float32 areas' rounding
             return None
         self.tracked, self._previous, self._index = current, [current.contour], 0
-        return TrackResult(current, TrackEvent.NONE, None, 1, (previous, current.contour, self.resolution))
+        return TrackResult(current, TrackEvent.NONE, Deferred(_pair_iou, previous, current.contour, self.resolution),
+                           1)
 
     def track(self, mesh: trimesh.Trimesh, sMo: np.ndarray, allow_jump: bool = False) -> TrackResult:
         """`update` with the loops cut in mesh (closed, {o}) by the image plane at sMo (4, 4)."""

@@ -70,7 +70,8 @@ def _calling_compiled(kernel: Callable) -> Callable:
     file and line for numba's cache) whose global names of those kernels are bound to their `jitted` versions (of
     those functions, to their numba declarations)."""
     code, names = kernel.__code__, kernel.__globals__
-    callees = {name: jitted(names[name]) for name in code.co_names if names.get(name) in _CALLABLE_FROM_KERNELS}
+    callees = {name: jitted(names[name]) for name in code.co_names  # (globals of any kind: arrays are unhashable)
+               if isinstance(names.get(name), types.FunctionType) and names[name] in _CALLABLE_FROM_KERNELS}
     callees |= {name: names[name].external() for name in code.co_names
                 if isinstance(names.get(name), CFunction | ArrayAt)}
     if not callees:
