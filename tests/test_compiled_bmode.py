@@ -109,8 +109,8 @@ def test_compiled_circular_smooth_is_opencvs_filter_bit_for_bit(numpy_only, sigm
 
 
 def test_compiled_near_edge_costs_are_the_numpy_floats(numpy_only):
-    """The edge fit's costs near each candidate (`near_edge_sse`) on random profiles with outliers clipped: the
-    compiled sums are the numpy version's bit for bit."""
+    """The edge fit's costs near each candidate (`near_edge_sse`) on random profiles with outliers clipped and a few
+    NaNs: the compiled sums (vectorised across points) are the numpy version's bit for bit."""
     from usvs.imaging.profiles import near_edge_sse
 
     rng = np.random.default_rng(3)
@@ -119,8 +119,10 @@ def test_compiled_near_edge_costs_are_the_numpy_floats(numpy_only):
     model = (38.0 + 6.0 * rng.standard_normal((n, width))).astype(np.float32)
     bound2 = np.square(2.0 + 10.0 * rng.random((n, 1))).astype(np.float32)
     base_t = (100.0 * rng.random((J, n))).astype(np.float32)
+    prof_t[7, 3], model[11, 4], bound2[20, 0] = np.nan, np.nan, np.nan  # np.minimum keeps a NaN of either side
     numpy_only(False)
     reference = near_edge_sse(base_t, prof_t, model, bound2, 5)
     asked = numpy_only(True)
     assert "near_edge_sums" in asked
-    assert np.array_equal(near_edge_sse(base_t, prof_t, model, bound2, 5), reference)
+    assert np.isnan(reference).any()
+    assert np.array_equal(near_edge_sse(base_t, prof_t, model, bound2, 5), reference, equal_nan=True)

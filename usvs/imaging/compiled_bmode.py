@@ -193,15 +193,24 @@ def near_edge_sums(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bo
                    total: np.ndarray) -> None:
     """total (J, n) float32 ← base_t (J, n) + Σ_o min((prof_t[first + j + o, i] − model[i, o])², bound2[i, 0]) over
     the offsets o in order (`usvs.imaging.profiles.near_edge_sse`: the same float32 subtraction, square, minimum
-    (a NaN of either kept, as np.minimum) and running sum per element)."""
+    (a NaN of either kept, as np.minimum) and running sum per element). The points i are the innermost loop (each
+    element's sum still runs over o in order), over contiguous rows: the compiler vectorises it across points."""
     J, n = base_t.shape
     width = model.shape[1]
+    model_t = np.empty((width, n), np.float32)  # contiguous per offset
+    for i in range(n):
+        for o in range(width):
+            model_t[o, i] = model[i, o]
+    bound = np.empty(n, np.float32)
+    for i in range(n):
+        bound[i] = bound2[i, 0]
     for j in range(J):
-        for i in range(n):
-            s = base_t[j, i]
-            b = bound2[i, 0]
-            for o in range(width):
-                r = prof_t[first + j + o, i] - model[i, o]
+        row = total[j]
+        row[:] = base_t[j]
+        for o in range(width):
+            p, mo = prof_t[first + j + o], model_t[o]
+            for i in range(n):
+                r = p[i] - mo[i]
                 q = r * r
-                s += q if q <= b or q != q else b  # np.minimum's: a NaN of either side kept
-            total[j, i] = s
+                b = bound[i]
+                row[i] += q if q <= b or q != q else b  # np.minimum's: a NaN of either side kept
