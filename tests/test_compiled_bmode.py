@@ -126,3 +126,40 @@ def test_compiled_near_edge_costs_are_the_numpy_floats(numpy_only):
     assert "near_edge_sums" in asked
     assert np.isnan(reference).any()
     assert np.array_equal(near_edge_sse(base_t, prof_t, model, bound2, 5), reference, equal_nan=True)
+
+
+@pytest.mark.parametrize("width", [5, 11, 27])
+def test_compiled_echo_excess_is_the_numpy_floats(numpy_only, width):
+    """The echo term's excess about each point's best candidate (`_echo_excess`: np.argmin's first minimum or first
+    NaN, numpy's pairwise float32 sum over the core, the float64 division) on random costs with ties and NaNs: the
+    compiled values are the numpy version's bit for bit."""
+    from usvs.imaging.profiles import _echo_excess
+
+    rng = np.random.default_rng(width)
+    n, J, m = 120, 17, 60
+    half = width // 2
+    js = np.arange(half + 3, half + 3 + J)
+    sse = np.round(10.0 * rng.random((J, n)), 1).astype(np.float32).T  # ties; a transposed view, as edge_sse's
+    sse[5, 3], sse[6, 0], sse[7, [2, 9]] = np.nan, np.nan, np.nan
+    prof_t = (40.0 + 8.0 * rng.standard_normal((m, n))).astype(np.float32)
+    model = (38.0 + 6.0 * rng.standard_normal((n, width))).astype(np.float32)
+    core = rng.random((n, width)) < 0.6
+    core[4] = False
+    in_core = np.maximum(core.sum(axis=1), 1)
+    numpy_only(False)
+    reference = _echo_excess(sse, js, prof_t, model, core, in_core)
+    asked = numpy_only(True)
+    assert "echo_excess" in asked
+    assert np.array_equal(_echo_excess(sse, js, prof_t, model, core, in_core).view(np.int32), reference.view(np.int32))
+
+
+def test_compiled_pairwise_sum_is_numpys_row_sum_for_every_length():
+    """`pairwise_sum` (what numpy's float32 reduction does along a contiguous row) over 1 … PAIRWISE_BLOCK terms of
+    mixed magnitudes and signs (zeros included): bit for bit."""
+    pairwise = compiled.jitted(compiled_bmode.pairwise_sum)
+    rng = np.random.default_rng(0)
+    for n in range(1, compiled_bmode.PAIRWISE_BLOCK + 1):
+        rows = (rng.standard_normal((20, n)) * 10.0 ** rng.uniform(-3, 3, (20, n))).astype(np.float32)
+        rows[rng.random(rows.shape) < 0.2] = 0.0
+        sums = np.array([pairwise(row, n) for row in rows], np.float32)
+        assert np.array_equal(sums.view(np.int32), rows.sum(axis=1).view(np.int32)), n

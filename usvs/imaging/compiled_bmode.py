@@ -214,3 +214,66 @@ def near_edge_sums(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bo
                 q = r * r
                 b = bound[i]
                 row[i] += q if q <= b or q != q else b  # np.minimum's: a NaN of either side kept
+
+
+#: Longest sum `pairwise_sum` repeats (numpy's PW_BLOCKSIZE: longer sums split in halves first).
+PAIRWISE_BLOCK = 128
+
+
+@compiled.callable_from_kernels
+def pairwise_sum(x: np.ndarray, n: int) -> np.float32:
+    """Σ x[:n] (n ≤ PAIRWISE_BLOCK) float32 as numpy's reduction sums a contiguous row (its pairwise_sum, then
+    added to the reduction's initial +0): under 8 terms in order from −0, else 8 running sums of every eighth term,
+    combined as ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7)), then the last n mod 8 terms in order."""
+    if n < 8:
+        s = np.float32(-0.0)
+        for i in range(n):
+            s += x[i]
+        return np.float32(0.0) + s
+    r0, r1, r2, r3, r4, r5, r6, r7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+    i = 8
+    while i < n - n % 8:
+        r0 += x[i]
+        r1 += x[i + 1]
+        r2 += x[i + 2]
+        r3 += x[i + 3]
+        r4 += x[i + 4]
+        r5 += x[i + 5]
+        r6 += x[i + 6]
+        r7 += x[i + 7]
+        i += 8
+    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        s += x[i]
+        i += 1
+    return np.float32(0.0) + s
+
+
+def echo_excess(sse_t: np.ndarray, js: np.ndarray, prof_t: np.ndarray, model: np.ndarray, core: np.ndarray,
+                in_core: np.ndarray, out: np.ndarray) -> None:
+    """One round's excess of the profiles over the model about each point's best candidate
+    (`usvs.imaging.profiles._with_echo`): per point i, j = argmin_j sse_t[j, i] (np.argmin's: the first minimum,
+    or the first NaN), k = js[j], then out[i] (float32) ← (Σ_o of prof_t[k − half + o, i] − model[i, o] where
+    core[i, o], else 0) / in_core[i], the float32 sum numpy's (`pairwise_sum`, width ≤ PAIRWISE_BLOCK), divided in
+    float64. sse_t (J, n), prof_t (m, n), model (n, 2·half + 1) float32; js (J,), in_core (n,) int64."""
+    J, n = sse_t.shape
+    width = model.shape[1]
+    half = width // 2
+    terms = np.empty(width, np.float32)
+    zero = np.float32(0.0)
+    for i in range(n):
+        best = sse_t[0, i]
+        arg = 0
+        if best == best:
+            for j in range(1, J):
+                v = sse_t[j, i]
+                if not v >= best:
+                    best = v
+                    arg = j
+                    if v != v:
+                        break
+        k = js[arg] - half
+        for o in range(width):
+            r = prof_t[k + o, i] - model[i, o]
+            terms[o] = r if core[i, o] else zero
+        out[i] = np.float32(np.float64(pairwise_sum(terms, width)) / np.float64(in_core[i]))

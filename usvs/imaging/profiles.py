@@ -286,7 +286,6 @@ def _with_echo(sse: np.ndarray, base: np.ndarray, prof_t: np.ndarray, c_out: np.
     accumulated over _ECHO_ROUNDS rounds. sse, base (J, n): the step-only costs and their flat part; model
     (n, 2·half + 1): the step-only model of those costs."""
     half = blur.shape[1] // 2
-    rows = np.arange(len(c_out))
     facing = np.where(gain[:, 0] < _ECHO_MAX_GAIN, echo.max(axis=1), 0.0)  # (n,) the echo term's weight
     core = echo > _ECHO_CORE * facing[:, None]
     in_core = np.maximum(core.sum(axis=1), 1)
@@ -294,17 +293,31 @@ def _with_echo(sse: np.ndarray, base: np.ndarray, prof_t: np.ndarray, c_out: np.
     scale = np.where(facing > 0.0, _ECHO_RELAXATION * (1.0 + 0.5 * gain[:, 0]) * facing
                      / ((1.0 + gain[:, 0]) * np.maximum(share, 1e-6)), 0.0).astype(np.float32)
     beta = np.zeros(len(c_out), np.float32)
-    window_offsets = np.arange(-half, half + 1)[None, :]
+    step, inside = 1.0 + gain * blur, 1.0 + gain  # the model's terms the rounds share
     for _ in range(_ECHO_ROUNDS):
-        k = js[np.argmin(sse, axis=1)]
-        window = prof_t[k[:, None] + window_offsets, rows[:, None]]  # (n, 2·half + 1)
-        excess = np.where(core, window - model, 0.0).sum(axis=1) / in_core
-        excess = circular_smooth(excess.astype(np.float32), sigma)
+        excess = circular_smooth(_echo_excess(sse, js, prof_t, model, core, in_core), sigma)
         beta = np.maximum(beta + (np.float32(10.0) ** (excess / np.float32(10.0)) - 1.0) * scale, 0.0)
-        model = c_out[:, None] + np.float32(10.0) * np.log10(
-            np.maximum(1.0 + gain * blur + (beta[:, None] * (1.0 + gain)) * echo, 1e-6))
+        model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(step + (beta[:, None] * inside) * echo, 1e-6))
         sse = near_edge_sse(base, prof_t, model, bound2, js[0] - half)
     return sse
+
+
+def _echo_excess(sse: np.ndarray, js: np.ndarray, prof_t: np.ndarray, model: np.ndarray, core: np.ndarray,
+                 in_core: np.ndarray) -> np.ndarray:
+    """`_with_echo`'s excess (n,) float32 of the profiles over the model (n, 2·half + 1) where core (n, 2·half + 1),
+    about each point's best candidate of the costs sse (n, J) (candidate j at profile sample js[j]), per point in
+    core (in_core (n,)). Compiled (`usvs.imaging.compiled_bmode.echo_excess`) once numba is loaded: the same
+    floats."""
+    half = model.shape[1] // 2
+    compiled = compiled_bmode.kernel(compiled_bmode.echo_excess) if model.shape[1] <= compiled_bmode.PAIRWISE_BLOCK \
+        else None
+    if compiled is not None and prof_t.dtype == model.dtype == sse.dtype == np.float32:
+        out = np.empty(len(model), np.float32)
+        compiled(np.ascontiguousarray(sse.T), js.astype(np.int64), prof_t, model, core, in_core.astype(np.int64), out)
+        return out
+    rows = np.arange(len(model))
+    window = prof_t[js[np.argmin(sse, axis=1)][:, None] + np.arange(-half, half + 1)[None, :], rows[:, None]]
+    return (np.where(core, window - model, 0.0).sum(axis=1) / in_core).astype(np.float32)
 
 
 def fit_edges(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
