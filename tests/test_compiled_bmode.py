@@ -163,3 +163,26 @@ def test_compiled_pairwise_sum_is_numpys_row_sum_for_every_length():
         rows[rng.random(rows.shape) < 0.2] = 0.0
         sums = np.array([pairwise(row, n) for row in rows], np.float32)
         assert np.array_equal(sums.view(np.int32), rows.sum(axis=1).view(np.int32)), n
+
+
+@pytest.mark.parametrize("reach", [3.0, 6.0, 20.0])
+def test_compiled_band_means_are_the_numpy_floats(numpy_only, reach):
+    """The region statistics inside and outside candidate edges (`band_means`) on random profiles with negative
+    levels, NaNs and edges on the sample grid (band limits hit exactly): the compiled means are numpy's bit for
+    bit, smoothed or not."""
+    from usvs.imaging.profiles import BAND_GAP_PX, BAND_WIDTH_PX, band_means, profile_offsets
+
+    rng = np.random.default_rng(int(reach))
+    d = profile_offsets(reach)
+    n = 90
+    prof = (20.0 * rng.standard_normal((n, len(d)))).astype(np.float32)
+    prof[3, 10], prof[8, len(d) // 2] = np.nan, np.nan
+    edge = np.where(rng.random(n) < 0.5, np.round(rng.uniform(-reach, reach, n) * 2.0) / 2.0,
+                    rng.uniform(-reach, reach, n)).astype(np.float32)
+    for sigma in (0.0, 4.0):
+        numpy_only(False)
+        reference = band_means(prof, d, edge, BAND_GAP_PX, BAND_WIDTH_PX, sigma)
+        asked = numpy_only(True)
+        assert "band_sums" in asked
+        for got, want in zip(band_means(prof, d, edge, BAND_GAP_PX, BAND_WIDTH_PX, sigma), reference, strict=True):
+            assert np.array_equal(np.ascontiguousarray(got).view(np.int32), np.ascontiguousarray(want).view(np.int32))

@@ -277,3 +277,27 @@ def echo_excess(sse_t: np.ndarray, js: np.ndarray, prof_t: np.ndarray, model: np
             r = prof_t[k + o, i] - model[i, o]
             terms[o] = r if core[i, o] else zero
         out[i] = np.float32(np.float64(pairwise_sum(terms, width)) / np.float64(in_core[i]))
+
+
+def band_sums(prof: np.ndarray, d: np.ndarray, edge: np.ndarray, bounds: np.ndarray, out: np.ndarray) -> None:
+    """The mean profile level inside and outside each candidate edge (`usvs.imaging.profiles.band_means`): per
+    profile i, the samples j with r = d[j] − edge[i] in bounds[0] ≤ r ≤ bounds[1] (inside) or bounds[2] ≤ r ≤
+    bounds[3] (outside); out[i, c] (float64) ← Σ_j prof[i, j]·[j in the band] / max(count, 1), the products float32
+    (0·x keeps a NaN and a sign), the sum numpy's (`pairwise_sum`, m ≤ PAIRWISE_BLOCK), divided in float64.
+    prof (n, m), d (m,), edge (n,), bounds (4,) float32."""
+    n, m = prof.shape
+    inner, outer = np.empty(m, np.float32), np.empty(m, np.float32)
+    one, zero = np.float32(1.0), np.float32(0.0)
+    for i in range(n):
+        count_in = 0
+        count_out = 0
+        for j in range(m):
+            r = d[j] - edge[i]
+            a = r >= bounds[0] and r <= bounds[1]
+            b = r >= bounds[2] and r <= bounds[3]
+            inner[j] = prof[i, j] * (one if a else zero)
+            outer[j] = prof[i, j] * (one if b else zero)
+            count_in += a
+            count_out += b
+        out[i, 0] = np.float64(pairwise_sum(inner, m)) / np.float64(max(count_in, 1))
+        out[i, 1] = np.float64(pairwise_sum(outer, m)) / np.float64(max(count_out, 1))

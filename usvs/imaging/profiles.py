@@ -126,7 +126,18 @@ area), whose floats the compiled direct sums do not repeat: such kernels stay Op
 def band_means(prof: np.ndarray, d: np.ndarray, edge: np.ndarray, gap: float, width: float,
                 sigma: float) -> tuple[np.ndarray, np.ndarray]:
     """Local region statistics: the mean profile level (n,) `gap` … `gap + width` inside and outside `edge`
-    (n,) (offsets d (m,) along the normals), smoothed along the contour (σ in points)."""
+    (n,) (offsets d (m,) along the normals), smoothed along the contour (σ in points). Compiled
+    (`usvs.imaging.compiled_bmode.band_sums`) once numba is loaded, for C-contiguous float32 profiles of at most
+    PAIRWISE_BLOCK samples and band limits exact in float32: the same floats."""
+    bounds = np.array([-gap - width, -gap, gap, gap + width])
+    compiled = compiled_bmode.kernel(compiled_bmode.band_sums) if prof.shape[1] <= compiled_bmode.PAIRWISE_BLOCK \
+        else None
+    if (compiled is not None and prof.dtype == d.dtype == edge.dtype == np.float32 and prof.flags.c_contiguous
+            and np.array_equal(bounds.astype(np.float32), bounds)):  # numpy's row sums are then pairwise
+        both = np.empty((len(prof), 2))
+        compiled(prof, d, edge, bounds.astype(np.float32), both)
+        both = circular_smooth(both, sigma)
+        return both[:, 0], both[:, 1]
     rel = d[None, :] - edge[:, None]
     inner = (rel >= -gap - width) & (rel <= -gap)
     outer = (rel >= gap) & (rel <= gap + width)
