@@ -186,3 +186,28 @@ def test_compiled_band_means_are_the_numpy_floats(numpy_only, reach):
         assert "band_sums" in asked
         for got, want in zip(band_means(prof, d, edge, BAND_GAP_PX, BAND_WIDTH_PX, sigma), reference, strict=True):
             assert np.array_equal(np.ascontiguousarray(got).view(np.int32), np.ascontiguousarray(want).view(np.int32))
+
+
+def test_compiled_flat_costs_are_numpys_cumulative_sums(numpy_only):
+    """The edge fit's flat costs (`_flat_costs`: clipped squared residuals summed from either end of the profiles,
+    np.cumsum's float32 additions) on random profiles with outliers and NaNs: the compiled sums are numpy's bit for
+    bit."""
+    from usvs.imaging.profiles import _flat_costs
+
+    rng = np.random.default_rng(5)
+    m, n, half = 51, 140, 4
+    prof_t = (40.0 + 8.0 * rng.standard_normal((m, n))).astype(np.float32)
+    prof_t[rng.random((m, n)) < 0.05] += np.float32(60.0)  # outliers: clipped
+    prof_t[30, 7], prof_t[2, 9] = np.nan, np.nan
+    c_in = (45.0 + rng.standard_normal(n)).astype(np.float32)
+    c_out = (35.0 + rng.standard_normal(n)).astype(np.float32)
+    bound2 = np.square(np.abs(c_in - c_out) + np.float32(2.0))[:, None]
+    bound2[11, 0] = np.nan
+    js = np.arange(half + 1, m - half - 1)
+    numpy_only(False)
+    reference = _flat_costs(prof_t, c_in, c_out, bound2, js - half - 1, js + half + 1)
+    asked = numpy_only(True)
+    assert "flat_costs" in asked
+    assert np.isnan(reference).any()
+    got = _flat_costs(prof_t, c_in, c_out, bound2, js - half - 1, js + half + 1)
+    assert np.array_equal(got.view(np.int32), reference.view(np.int32))

@@ -301,3 +301,38 @@ def band_sums(prof: np.ndarray, d: np.ndarray, edge: np.ndarray, bounds: np.ndar
             count_out += b
         out[i, 0] = np.float64(pairwise_sum(inner, m)) / np.float64(max(count_in, 1))
         out[i, 1] = np.float64(pairwise_sum(outer, m)) / np.float64(max(count_out, 1))
+
+
+def flat_costs(prof_t: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, bound2: np.ndarray, below: np.ndarray,
+               above: np.ndarray, base: np.ndarray) -> None:
+    """The flat part of the edge fit's costs (`usvs.imaging.profiles.edge_sse`): base[j, i] (float32) ←
+    inside[below[j], i] + outside[above[j], i], inside the running sum from the first sample and outside from the
+    last of min((prof_t − c)², bound2) (c = c_in, c_out per point), row after row in float32 as np.cumsum sums
+    along axis 0 (the same additions per element; a NaN of either side of the minimum kept, as np.minimum).
+    prof_t (m, n), c_in, c_out (n,), bound2 (n, 1) float32; below, above (J,) int64 rows, increasing."""
+    m, n = prof_t.shape
+    inside, outside = np.empty((m, n), np.float32), np.empty((m, n), np.float32)
+    bound = np.empty(n, np.float32)
+    for i in range(n):
+        bound[i] = bound2[i, 0]
+    last_in, first_out = below[below.shape[0] - 1], above[0]
+    for j in range(last_in + 1):
+        p, acc = prof_t[j], inside[j]
+        for i in range(n):
+            r = p[i] - c_in[i]
+            q = r * r
+            b = bound[i]
+            v = q if q <= b or q != q else b
+            acc[i] = v if j == 0 else inside[j - 1, i] + v
+    for j in range(m - 1, first_out - 1, -1):
+        p, acc = prof_t[j], outside[j]
+        for i in range(n):
+            r = p[i] - c_out[i]
+            q = r * r
+            b = bound[i]
+            v = q if q <= b or q != q else b
+            acc[i] = v if j == m - 1 else outside[j + 1, i] + v
+    for j in range(below.shape[0]):
+        lo, hi, out = inside[below[j]], outside[above[j]], base[j]
+        for i in range(n):
+            out[i] = lo[i] + hi[i]

@@ -267,8 +267,6 @@ def edge_sse(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndar
     m, n = prof_t.shape
     bound = (np.abs(c_in - c_out) + np.float32(2.0))[:, None]
     bound2 = bound**2  # clip(r, −b, b)² = min(r², b²), bit for bit (rounding is monotonic)
-    inside = np.cumsum(np.minimum(np.square(prof_t - c_in[None, :]), bound2.T), axis=0)  # (m, n)
-    outside = np.cumsum(np.minimum(np.square(prof_t - c_out[None, :]), bound2.T)[::-1], axis=0)[::-1]
     half = blur.shape[1] // 2
     js = np.flatnonzero(np.abs(d) <= reach + 1e-6)  # candidate t = d[j], consecutive
     js = js[(js - half >= 1) & (js + half <= m - 2)]
@@ -276,13 +274,29 @@ def edge_sse(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndar
         raise SegmentationLost(f"the edge search (±{reach:.2g} px) is shorter than the PSF's step "
                                f"({2 * half + 1} samples): no edge candidate")
     gain = (np.float32(10.0) ** ((c_in - c_out) / np.float32(10.0)) - np.float32(1.0))[:, None]
-    base = inside[js - half - 1] + outside[js + half + 1]
+    base = _flat_costs(prof_t, c_in, c_out, bound2, js - half - 1, js + half + 1)
     model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))  # (n, 2·half + 1)
     sse = near_edge_sse(base, prof_t, model, bound2, js[0] - half)
     if echo is not None:
         sse = _with_echo(sse, base, prof_t, c_out, gain, blur, echo, bound2, js, echo_sigma, model)
     noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / CORRELATED_SAMPLES)
     return sse, noise, d[js]
+
+
+def _flat_costs(prof_t: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, bound2: np.ndarray, below: np.ndarray,
+                above: np.ndarray) -> np.ndarray:
+    """`edge_sse`'s flat costs (J, n) float32: the clipped squared residuals of the profiles (prof_t (m, n)) against
+    c_in (n,) summed from the first sample to rows below (J,), plus against c_out from rows above (J,) to the last
+    (bound2 (n, 1) the squared clip). Compiled (`usvs.imaging.compiled_bmode.flat_costs`) once numba is loaded:
+    np.cumsum's float32 sums, the same floats."""
+    compiled = compiled_bmode.kernel(compiled_bmode.flat_costs)
+    if compiled is not None and all(a.dtype == np.float32 for a in (prof_t, c_in, c_out, bound2)):
+        base = np.empty((len(below), prof_t.shape[1]), np.float32)
+        compiled(prof_t, c_in, c_out, bound2, below.astype(np.int64), above.astype(np.int64), base)
+        return base
+    inside = np.cumsum(np.minimum(np.square(prof_t - c_in[None, :]), bound2.T), axis=0)  # (m, n)
+    outside = np.cumsum(np.minimum(np.square(prof_t - c_out[None, :]), bound2.T)[::-1], axis=0)[::-1]
+    return inside[below] + outside[above]
 
 
 def _with_echo(sse: np.ndarray, base: np.ndarray, prof_t: np.ndarray, c_out: np.ndarray, gain: np.ndarray,
