@@ -79,3 +79,22 @@ def test_the_edge_fit_gives_the_former_floats_on_random_profiles(stiffness, reac
         former = _former_fit_edges(prof_t, d, c_in, c_out, blur, reach, stiffness)
         assert offset.dtype == former.dtype
         np.testing.assert_array_equal(offset, former)
+
+
+def test_profiles_are_read_at_the_former_maps_bit_for_bit():
+    """`read_profiles` builds its remap coordinates per axis ((n, m) each, ~4× faster than one (n, m, 2) broadcast):
+    the same float32 products and sums, so the same profiles as the former broadcast maps, bit for bit."""
+    import cv2
+
+    from usvs.imaging.profiles import contour_normals, profile_offsets, read_profiles
+
+    rng = np.random.default_rng(2)
+    image_db = (50.0 * rng.random((120, 100))).astype(np.float32)
+    theta = np.linspace(0.0, 2.0 * np.pi, 150, endpoint=False)
+    X = np.stack([50.0 + 30.0 * np.cos(theta), 60.0 + 40.0 * np.sin(theta)], axis=1) + rng.normal(0, 0.3, (150, 2))
+    N = contour_normals(X)
+    for reach in (3.0, 20.0):
+        d = profile_offsets(reach)
+        maps = X[:, None, :].astype(np.float32) + d[None, :, None] * N[:, None, :].astype(np.float32)  # former
+        former = cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        assert np.array_equal(read_profiles(image_db, X, N, d).view(np.int32), former.view(np.int32))

@@ -403,8 +403,9 @@ def profile_offsets(reach: float) -> np.ndarray:
 def read_profiles(image_db: np.ndarray, X: np.ndarray, N: np.ndarray, d: np.ndarray) -> np.ndarray:
     """The dB image read bilinearly at offsets d (m,) along the unit normals N (n, 2) of the points X (n, 2)
     (pixels): (n, m) float32."""
-    maps = X[:, None, :].astype(np.float32) + d[None, :, None] * N[:, None, :].astype(np.float32)
-    return cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    X, N = X.astype(np.float32), N.astype(np.float32)
+    u, v = (X[:, c, None] + d[None, :] * N[:, c, None] for c in (0, 1))  # (n, m) each: float32 products, then sums
+    return cv2.remap(image_db, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 def contour_normals(P: np.ndarray) -> np.ndarray:
