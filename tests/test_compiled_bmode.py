@@ -211,3 +211,17 @@ def test_compiled_flat_costs_are_numpys_cumulative_sums(numpy_only):
     assert np.isnan(reference).any()
     got = _flat_costs(prof_t, c_in, c_out, bound2, js - half - 1, js + half + 1)
     assert np.array_equal(got.view(np.int32), reference.view(np.int32))
+
+
+def test_compiled_hashed_uniforms_are_numpys(numpy_only):
+    """The tissue blocks' uniforms (`usvs.imaging.speckle._uniform`: splitmix64 of key·draws + d, 53 bits) on random
+    and extreme keys (0, 2⁶⁴ − 1: the wrapping arithmetic): the compiled values are numpy's, exactly."""
+    from usvs.imaging.speckle import _uniform
+
+    keys = np.random.default_rng(7).integers(0, 2**63, 500, dtype=np.uint64) * np.uint64(2) + np.uint64(1)
+    keys[:3] = [0, 2**64 - 1, 2**63]
+    numpy_only(False)
+    reference = _uniform(keys, 45)
+    asked = numpy_only(True)
+    assert "hashed_uniforms" in asked
+    assert np.array_equal(_uniform(keys, 45), reference)

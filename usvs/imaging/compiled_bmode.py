@@ -336,3 +336,21 @@ def flat_costs(prof_t: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, bound2: 
         lo, hi, out = inside[below[j]], outside[above[j]], base[j]
         for i in range(n):
             out[i] = lo[i] + hi[i]
+
+
+def hashed_uniforms(keys: np.ndarray, draws: int, out: np.ndarray) -> None:
+    """out (n, draws) float64 ← the uniforms of `usvs.imaging.speckle._uniform`: counter = key·draws + d (uint64,
+    wrapping), its splitmix64 hash (the finaliser of `usvs.imaging.speckle._splitmix64`) shifted to 53 bits, then
+    (bits + ½)·2⁻⁵³. Integer arithmetic and exact conversions: numpy's values. keys (n,) uint64."""
+    golden, mix1, mix2 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+    s30, s27, s31, s11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
+    scale = 1.0 / 2.0**53
+    n_draws = np.uint64(draws)
+    for i in range(keys.shape[0]):
+        first = keys[i] * n_draws
+        for d in range(draws):
+            z = first + np.uint64(d) + golden
+            z = (z ^ (z >> s30)) * mix1
+            z = (z ^ (z >> s27)) * mix2
+            z = z ^ (z >> s31)
+            out[i, d] = (np.float64(z >> s11) + 0.5) * scale

@@ -41,7 +41,13 @@ def _splitmix64(x: np.ndarray) -> np.ndarray:
 
 
 def _uniform(keys: np.ndarray, draws: int) -> np.ndarray:
-    """(n, draws) uniforms in (0, 1) from the block keys (n,) uint64: hash of key·draws + draw number."""
+    """(n, draws) uniforms in (0, 1) from the block keys (n,) uint64: hash of key·draws + draw number. Compiled
+    (`usvs.imaging.compiled_bmode.hashed_uniforms`) once numba is loaded: the same values."""
+    compiled = compiled_bmode.kernel(compiled_bmode.hashed_uniforms)
+    if compiled is not None:
+        out = np.empty((len(keys), draws))
+        compiled(np.ascontiguousarray(keys, np.uint64), int(draws), out)
+        return out
     with np.errstate(over="ignore"):
         counters = keys[:, None] * np.uint64(draws) + np.arange(draws, dtype=np.uint64)
     bits = _splitmix64(counters) >> np.uint64(11)  # 53 random bits
