@@ -10,13 +10,20 @@ it pays.
 - `splat_complex`: the tissue's complex weights summed on the half-pixel grid (`bmode._splat`), one pass.
 - `crossing_pairs`: the self-intersection sweep's pair tests (`usvs.imaging.contour_quality.crossings`).
 - `near_edge_sums`: the edge fit's costs near each candidate edge (`usvs.imaging.profiles.near_edge_sse`), one pass
-  with no (offsets, candidates, points) temporary.
+  with no (offsets, candidates, points) temporary, vectorised across the contour's points.
+- `flat_costs`: the edge fit's flat costs, the clipped squared residuals summed from either end of the profiles
+  (`usvs.imaging.profiles.edge_sse`; np.cumsum's additions along the samples).
+- `echo_excess`: one round of the wall echo's estimate (`usvs.imaging.profiles._with_echo`): each point's best
+  candidate, the excess of its profile over the model in the core, summed as numpy sums a row (`pairwise_sum`).
+- `band_sums`: the region statistics' band means (`usvs.imaging.profiles.band_means`), numpy's pairwise row sums.
 - `column_filter`: the Gaussian smoothing along a contour of one or two columns
   (`usvs.imaging.profiles.circular_smooth`), `cv2.filter2D`'s scalar path (~3× faster at these sizes).
+- `hashed_uniforms`: the uniforms of new tissue blocks (`usvs.imaging.speckle._uniform`: splitmix64, uint64).
 
 Each does the numpy version's float operations on the same values in the same order (no fast-math: no reassociation,
-no fused multiply-adds; sums in float64 where `np.bincount` sums in float64), or only comparisons and copies, so the
-images and contours are the numpy versions' bit for bit (tests/test_compiled_bmode.py, tests/test_segment.py). Like
+no fused multiply-adds; sums in float64 where `np.bincount` sums in float64, numpy's pairwise order where numpy
+reduces a contiguous row; integer hashes in wrapping uint64), or only comparisons and copies, so the images and
+contours are the numpy versions' bit for bit (tests/test_compiled_bmode.py, tests/test_segment.py). Like
 `usvs.imaging.compiled_section`, `kernel` hands out a compiled kernel only once numba is loaded in the process or
 after a few calls of it (`usvs.sim.compiled.compiled_once_it_pays`), so a scene's build and its first frames never
 import numba; before that the callers run their numpy versions.
