@@ -10,13 +10,20 @@ it pays.
 - `splat_complex`: the tissue's complex weights summed on the half-pixel grid (`bmode._splat`), one pass.
 - `crossing_pairs`: the self-intersection sweep's pair tests (`usvs.imaging.contour_quality.crossings`).
 - `near_edge_sums`: the edge fit's costs near each candidate edge (`usvs.imaging.profiles.near_edge_sse`), one pass
-  with no (offsets, candidates, points) temporary.
+  with no (offsets, candidates, points) temporary, vectorised across the contour's points.
+- `flat_costs`: the edge fit's flat costs, the clipped squared residuals summed from either end of the profiles
+  (`usvs.imaging.profiles.edge_sse`; np.cumsum's additions along the samples).
+- `echo_excess`: one round of the wall echo's estimate (`usvs.imaging.profiles._with_echo`): each point's best
+  candidate, the excess of its profile over the model in the core, summed as numpy sums a row (`pairwise_sum`).
+- `band_sums`: the region statistics' band means (`usvs.imaging.profiles.band_means`), numpy's pairwise row sums.
 - `column_filter`: the Gaussian smoothing along a contour of one or two columns
   (`usvs.imaging.profiles.circular_smooth`), `cv2.filter2D`'s scalar path (~3× faster at these sizes).
+- `hashed_uniforms`: the uniforms of new tissue blocks (`usvs.imaging.speckle._uniform`: splitmix64, uint64).
 
 Each does the numpy version's float operations on the same values in the same order (no fast-math: no reassociation,
-no fused multiply-adds; sums in float64 where `np.bincount` sums in float64), or only comparisons and copies, so the
-images and contours are the numpy versions' bit for bit (tests/test_compiled_bmode.py, tests/test_segment.py). Like
+no fused multiply-adds; sums in float64 where `np.bincount` sums in float64, numpy's pairwise order where numpy
+reduces a contiguous row; integer hashes in wrapping uint64), or only comparisons and copies, so the images and
+contours are the numpy versions' bit for bit (tests/test_compiled_bmode.py, tests/test_segment.py). Like
 `usvs.imaging.compiled_section`, `kernel` hands out a compiled kernel only once numba is loaded in the process or
 after a few calls of it (`usvs.sim.compiled.compiled_once_it_pays`), so a scene's build and its first frames never
 import numba; before that the callers run their numpy versions.
@@ -193,15 +200,164 @@ def near_edge_sums(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bo
                    total: np.ndarray) -> None:
     """total (J, n) float32 ← base_t (J, n) + Σ_o min((prof_t[first + j + o, i] − model[i, o])², bound2[i, 0]) over
     the offsets o in order (`usvs.imaging.profiles.near_edge_sse`: the same float32 subtraction, square, minimum
-    (a NaN of either kept, as np.minimum) and running sum per element)."""
+    (a NaN of either kept, as np.minimum) and running sum per element). The points i are the innermost loop (each
+    element's sum still runs over o in order), over contiguous rows: the compiler vectorises it across points."""
     J, n = base_t.shape
     width = model.shape[1]
+    model_t = np.empty((width, n), np.float32)  # contiguous per offset
+    for i in range(n):
+        for o in range(width):
+            model_t[o, i] = model[i, o]
+    bound = np.empty(n, np.float32)
+    for i in range(n):
+        bound[i] = bound2[i, 0]
     for j in range(J):
-        for i in range(n):
-            s = base_t[j, i]
-            b = bound2[i, 0]
-            for o in range(width):
-                r = prof_t[first + j + o, i] - model[i, o]
+        row = total[j]
+        row[:] = base_t[j]
+        for o in range(width):
+            p, mo = prof_t[first + j + o], model_t[o]
+            for i in range(n):
+                r = p[i] - mo[i]
                 q = r * r
-                s += q if q <= b or q != q else b  # np.minimum's: a NaN of either side kept
-            total[j, i] = s
+                b = bound[i]
+                row[i] += q if q <= b or q != q else b  # np.minimum's: a NaN of either side kept
+
+
+#: Longest sum `pairwise_sum` repeats (numpy's PW_BLOCKSIZE: longer sums split in halves first).
+PAIRWISE_BLOCK = 128
+
+
+@compiled.callable_from_kernels
+def pairwise_sum(x: np.ndarray, n: int) -> np.float32:
+    """Σ x[:n] (n ≤ PAIRWISE_BLOCK) float32 as numpy's reduction sums a contiguous row (its pairwise_sum, then
+    added to the reduction's initial +0): under 8 terms in order from −0, else 8 running sums of every eighth term,
+    combined as ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7)), then the last n mod 8 terms in order."""
+    if n < 8:
+        s = np.float32(-0.0)
+        for i in range(n):
+            s += x[i]
+        return np.float32(0.0) + s
+    r0, r1, r2, r3, r4, r5, r6, r7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+    i = 8
+    while i < n - n % 8:
+        r0 += x[i]
+        r1 += x[i + 1]
+        r2 += x[i + 2]
+        r3 += x[i + 3]
+        r4 += x[i + 4]
+        r5 += x[i + 5]
+        r6 += x[i + 6]
+        r7 += x[i + 7]
+        i += 8
+    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        s += x[i]
+        i += 1
+    return np.float32(0.0) + s
+
+
+def echo_excess(sse_t: np.ndarray, js: np.ndarray, prof_t: np.ndarray, model: np.ndarray, core: np.ndarray,
+                in_core: np.ndarray, out: np.ndarray) -> None:
+    """One round's excess of the profiles over the model about each point's best candidate
+    (`usvs.imaging.profiles._with_echo`): per point i, j = argmin_j sse_t[j, i] (np.argmin's: the first minimum,
+    or the first NaN), k = js[j], then out[i] (float32) ← (Σ_o of prof_t[k − half + o, i] − model[i, o] where
+    core[i, o], else 0) / in_core[i], the float32 sum numpy's (`pairwise_sum`, width ≤ PAIRWISE_BLOCK), divided in
+    float64. sse_t (J, n), prof_t (m, n), model (n, 2·half + 1) float32; js (J,), in_core (n,) int64."""
+    J, n = sse_t.shape
+    width = model.shape[1]
+    half = width // 2
+    terms = np.empty(width, np.float32)
+    zero = np.float32(0.0)
+    for i in range(n):
+        best = sse_t[0, i]
+        arg = 0
+        if best == best:
+            for j in range(1, J):
+                v = sse_t[j, i]
+                if not v >= best:
+                    best = v
+                    arg = j
+                    if v != v:
+                        break
+        k = js[arg] - half
+        for o in range(width):
+            r = prof_t[k + o, i] - model[i, o]
+            terms[o] = r if core[i, o] else zero
+        out[i] = np.float32(np.float64(pairwise_sum(terms, width)) / np.float64(in_core[i]))
+
+
+def band_sums(prof: np.ndarray, d: np.ndarray, edge: np.ndarray, bounds: np.ndarray, out: np.ndarray) -> None:
+    """The mean profile level inside and outside each candidate edge (`usvs.imaging.profiles.band_means`): per
+    profile i, the samples j with r = d[j] − edge[i] in bounds[0] ≤ r ≤ bounds[1] (inside) or bounds[2] ≤ r ≤
+    bounds[3] (outside); out[i, c] (float64) ← Σ_j prof[i, j]·[j in the band] / max(count, 1), the products float32
+    (0·x keeps a NaN and a sign), the sum numpy's (`pairwise_sum`, m ≤ PAIRWISE_BLOCK), divided in float64.
+    prof (n, m), d (m,), edge (n,), bounds (4,) float32."""
+    n, m = prof.shape
+    inner, outer = np.empty(m, np.float32), np.empty(m, np.float32)
+    one, zero = np.float32(1.0), np.float32(0.0)
+    for i in range(n):
+        count_in = 0
+        count_out = 0
+        for j in range(m):
+            r = d[j] - edge[i]
+            a = r >= bounds[0] and r <= bounds[1]
+            b = r >= bounds[2] and r <= bounds[3]
+            inner[j] = prof[i, j] * (one if a else zero)
+            outer[j] = prof[i, j] * (one if b else zero)
+            count_in += a
+            count_out += b
+        out[i, 0] = np.float64(pairwise_sum(inner, m)) / np.float64(max(count_in, 1))
+        out[i, 1] = np.float64(pairwise_sum(outer, m)) / np.float64(max(count_out, 1))
+
+
+def flat_costs(prof_t: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, bound2: np.ndarray, below: np.ndarray,
+               above: np.ndarray, base: np.ndarray) -> None:
+    """The flat part of the edge fit's costs (`usvs.imaging.profiles.edge_sse`): base[j, i] (float32) ←
+    inside[below[j], i] + outside[above[j], i], inside the running sum from the first sample and outside from the
+    last of min((prof_t − c)², bound2) (c = c_in, c_out per point), row after row in float32 as np.cumsum sums
+    along axis 0 (the same additions per element; a NaN of either side of the minimum kept, as np.minimum).
+    prof_t (m, n), c_in, c_out (n,), bound2 (n, 1) float32; below, above (J,) int64 rows, increasing."""
+    m, n = prof_t.shape
+    inside, outside = np.empty((m, n), np.float32), np.empty((m, n), np.float32)
+    bound = np.empty(n, np.float32)
+    for i in range(n):
+        bound[i] = bound2[i, 0]
+    last_in, first_out = below[below.shape[0] - 1], above[0]
+    for j in range(last_in + 1):
+        p, acc = prof_t[j], inside[j]
+        for i in range(n):
+            r = p[i] - c_in[i]
+            q = r * r
+            b = bound[i]
+            v = q if q <= b or q != q else b
+            acc[i] = v if j == 0 else inside[j - 1, i] + v
+    for j in range(m - 1, first_out - 1, -1):
+        p, acc = prof_t[j], outside[j]
+        for i in range(n):
+            r = p[i] - c_out[i]
+            q = r * r
+            b = bound[i]
+            v = q if q <= b or q != q else b
+            acc[i] = v if j == m - 1 else outside[j + 1, i] + v
+    for j in range(below.shape[0]):
+        lo, hi, out = inside[below[j]], outside[above[j]], base[j]
+        for i in range(n):
+            out[i] = lo[i] + hi[i]
+
+
+def hashed_uniforms(keys: np.ndarray, draws: int, out: np.ndarray) -> None:
+    """out (n, draws) float64 ← the uniforms of `usvs.imaging.speckle._uniform`: counter = key·draws + d (uint64,
+    wrapping), its splitmix64 hash (the finaliser of `usvs.imaging.speckle._splitmix64`) shifted to 53 bits, then
+    (bits + ½)·2⁻⁵³. Integer arithmetic and exact conversions: numpy's values. keys (n,) uint64."""
+    golden, mix1, mix2 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+    s30, s27, s31, s11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
+    scale = 1.0 / 2.0**53
+    n_draws = np.uint64(draws)
+    for i in range(keys.shape[0]):
+        first = keys[i] * n_draws
+        for d in range(draws):
+            z = first + np.uint64(d) + golden
+            z = (z ^ (z >> s30)) * mix1
+            z = (z ^ (z >> s27)) * mix2
+            z = z ^ (z >> s31)
+            out[i, d] = (np.float64(z >> s11) + 0.5) * scale

@@ -126,7 +126,18 @@ area), whose floats the compiled direct sums do not repeat: such kernels stay Op
 def band_means(prof: np.ndarray, d: np.ndarray, edge: np.ndarray, gap: float, width: float,
                 sigma: float) -> tuple[np.ndarray, np.ndarray]:
     """Local region statistics: the mean profile level (n,) `gap` … `gap + width` inside and outside `edge`
-    (n,) (offsets d (m,) along the normals), smoothed along the contour (σ in points)."""
+    (n,) (offsets d (m,) along the normals), smoothed along the contour (σ in points). Compiled
+    (`usvs.imaging.compiled_bmode.band_sums`) once numba is loaded, for C-contiguous float32 profiles of at most
+    PAIRWISE_BLOCK samples and band limits exact in float32: the same floats."""
+    bounds = np.array([-gap - width, -gap, gap, gap + width])
+    compiled = compiled_bmode.kernel(compiled_bmode.band_sums) if prof.shape[1] <= compiled_bmode.PAIRWISE_BLOCK \
+        else None
+    if (compiled is not None and prof.dtype == d.dtype == edge.dtype == np.float32 and prof.flags.c_contiguous
+            and np.array_equal(bounds.astype(np.float32), bounds)):  # numpy's row sums are then pairwise
+        both = np.empty((len(prof), 2))
+        compiled(prof, d, edge, bounds.astype(np.float32), both)
+        both = circular_smooth(both, sigma)
+        return both[:, 0], both[:, 1]
     rel = d[None, :] - edge[:, None]
     inner = (rel >= -gap - width) & (rel <= -gap)
     outer = (rel >= gap) & (rel <= gap + width)
@@ -256,8 +267,6 @@ def edge_sse(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndar
     m, n = prof_t.shape
     bound = (np.abs(c_in - c_out) + np.float32(2.0))[:, None]
     bound2 = bound**2  # clip(r, −b, b)² = min(r², b²), bit for bit (rounding is monotonic)
-    inside = np.cumsum(np.minimum(np.square(prof_t - c_in[None, :]), bound2.T), axis=0)  # (m, n)
-    outside = np.cumsum(np.minimum(np.square(prof_t - c_out[None, :]), bound2.T)[::-1], axis=0)[::-1]
     half = blur.shape[1] // 2
     js = np.flatnonzero(np.abs(d) <= reach + 1e-6)  # candidate t = d[j], consecutive
     js = js[(js - half >= 1) & (js + half <= m - 2)]
@@ -265,13 +274,29 @@ def edge_sse(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndar
         raise SegmentationLost(f"the edge search (±{reach:.2g} px) is shorter than the PSF's step "
                                f"({2 * half + 1} samples): no edge candidate")
     gain = (np.float32(10.0) ** ((c_in - c_out) / np.float32(10.0)) - np.float32(1.0))[:, None]
-    base = inside[js - half - 1] + outside[js + half + 1]
+    base = _flat_costs(prof_t, c_in, c_out, bound2, js - half - 1, js + half + 1)
     model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(1.0 + gain * blur, 1e-6))  # (n, 2·half + 1)
     sse = near_edge_sse(base, prof_t, model, bound2, js[0] - half)
     if echo is not None:
         sse = _with_echo(sse, base, prof_t, c_out, gain, blur, echo, bound2, js, echo_sigma, model)
     noise = np.maximum(sse.min(axis=1, keepdims=True), 1e-6) / (m / CORRELATED_SAMPLES)
     return sse, noise, d[js]
+
+
+def _flat_costs(prof_t: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, bound2: np.ndarray, below: np.ndarray,
+                above: np.ndarray) -> np.ndarray:
+    """`edge_sse`'s flat costs (J, n) float32: the clipped squared residuals of the profiles (prof_t (m, n)) against
+    c_in (n,) summed from the first sample to rows below (J,), plus against c_out from rows above (J,) to the last
+    (bound2 (n, 1) the squared clip). Compiled (`usvs.imaging.compiled_bmode.flat_costs`) once numba is loaded:
+    np.cumsum's float32 sums, the same floats."""
+    compiled = compiled_bmode.kernel(compiled_bmode.flat_costs)
+    if compiled is not None and all(a.dtype == np.float32 for a in (prof_t, c_in, c_out, bound2)):
+        base = np.empty((len(below), prof_t.shape[1]), np.float32)
+        compiled(prof_t, c_in, c_out, bound2, below.astype(np.int64), above.astype(np.int64), base)
+        return base
+    inside = np.cumsum(np.minimum(np.square(prof_t - c_in[None, :]), bound2.T), axis=0)  # (m, n)
+    outside = np.cumsum(np.minimum(np.square(prof_t - c_out[None, :]), bound2.T)[::-1], axis=0)[::-1]
+    return inside[below] + outside[above]
 
 
 def _with_echo(sse: np.ndarray, base: np.ndarray, prof_t: np.ndarray, c_out: np.ndarray, gain: np.ndarray,
@@ -286,7 +311,6 @@ def _with_echo(sse: np.ndarray, base: np.ndarray, prof_t: np.ndarray, c_out: np.
     accumulated over _ECHO_ROUNDS rounds. sse, base (J, n): the step-only costs and their flat part; model
     (n, 2·half + 1): the step-only model of those costs."""
     half = blur.shape[1] // 2
-    rows = np.arange(len(c_out))
     facing = np.where(gain[:, 0] < _ECHO_MAX_GAIN, echo.max(axis=1), 0.0)  # (n,) the echo term's weight
     core = echo > _ECHO_CORE * facing[:, None]
     in_core = np.maximum(core.sum(axis=1), 1)
@@ -294,17 +318,31 @@ def _with_echo(sse: np.ndarray, base: np.ndarray, prof_t: np.ndarray, c_out: np.
     scale = np.where(facing > 0.0, _ECHO_RELAXATION * (1.0 + 0.5 * gain[:, 0]) * facing
                      / ((1.0 + gain[:, 0]) * np.maximum(share, 1e-6)), 0.0).astype(np.float32)
     beta = np.zeros(len(c_out), np.float32)
-    window_offsets = np.arange(-half, half + 1)[None, :]
+    step, inside = 1.0 + gain * blur, 1.0 + gain  # the model's terms the rounds share
     for _ in range(_ECHO_ROUNDS):
-        k = js[np.argmin(sse, axis=1)]
-        window = prof_t[k[:, None] + window_offsets, rows[:, None]]  # (n, 2·half + 1)
-        excess = np.where(core, window - model, 0.0).sum(axis=1) / in_core
-        excess = circular_smooth(excess.astype(np.float32), sigma)
+        excess = circular_smooth(_echo_excess(sse, js, prof_t, model, core, in_core), sigma)
         beta = np.maximum(beta + (np.float32(10.0) ** (excess / np.float32(10.0)) - 1.0) * scale, 0.0)
-        model = c_out[:, None] + np.float32(10.0) * np.log10(
-            np.maximum(1.0 + gain * blur + (beta[:, None] * (1.0 + gain)) * echo, 1e-6))
+        model = c_out[:, None] + np.float32(10.0) * np.log10(np.maximum(step + (beta[:, None] * inside) * echo, 1e-6))
         sse = near_edge_sse(base, prof_t, model, bound2, js[0] - half)
     return sse
+
+
+def _echo_excess(sse: np.ndarray, js: np.ndarray, prof_t: np.ndarray, model: np.ndarray, core: np.ndarray,
+                 in_core: np.ndarray) -> np.ndarray:
+    """`_with_echo`'s excess (n,) float32 of the profiles over the model (n, 2·half + 1) where core (n, 2·half + 1),
+    about each point's best candidate of the costs sse (n, J) (candidate j at profile sample js[j]), per point in
+    core (in_core (n,)). Compiled (`usvs.imaging.compiled_bmode.echo_excess`) once numba is loaded: the same
+    floats."""
+    half = model.shape[1] // 2
+    compiled = compiled_bmode.kernel(compiled_bmode.echo_excess) if model.shape[1] <= compiled_bmode.PAIRWISE_BLOCK \
+        else None
+    if compiled is not None and prof_t.dtype == model.dtype == sse.dtype == np.float32:
+        out = np.empty(len(model), np.float32)
+        compiled(np.ascontiguousarray(sse.T), js.astype(np.int64), prof_t, model, core, in_core.astype(np.int64), out)
+        return out
+    rows = np.arange(len(model))
+    window = prof_t[js[np.argmin(sse, axis=1)][:, None] + np.arange(-half, half + 1)[None, :], rows[:, None]]
+    return (np.where(core, window - model, 0.0).sum(axis=1) / in_core).astype(np.float32)
 
 
 def fit_edges(prof_t: np.ndarray, d: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, blur: np.ndarray,
@@ -365,8 +403,9 @@ def profile_offsets(reach: float) -> np.ndarray:
 def read_profiles(image_db: np.ndarray, X: np.ndarray, N: np.ndarray, d: np.ndarray) -> np.ndarray:
     """The dB image read bilinearly at offsets d (m,) along the unit normals N (n, 2) of the points X (n, 2)
     (pixels): (n, m) float32."""
-    maps = X[:, None, :].astype(np.float32) + d[None, :, None] * N[:, None, :].astype(np.float32)
-    return cv2.remap(image_db, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    X, N = X.astype(np.float32), N.astype(np.float32)
+    u, v = (X[:, c, None] + d[None, :] * N[:, c, None] for c in (0, 1))  # (n, m) each: float32 products, then sums
+    return cv2.remap(image_db, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 def contour_normals(P: np.ndarray) -> np.ndarray:
