@@ -39,7 +39,10 @@ class DeferredField:
     def __get__(self, instance: object, owner: type | None = None) -> Any:
         if instance is None:
             raise AttributeError(self.name)  # (no default value: the dataclass field is required)
-        value = instance.__dict__[self.slot]
+        try:
+            value = instance.__dict__[self.slot]
+        except KeyError:
+            raise AttributeError(f"{type(instance).__name__} has no value of {self.name}") from None
         if type(value) is Deferred:
             value = instance.__dict__[self.slot] = value.fn(*value.args)
         return value
@@ -50,4 +53,4 @@ class DeferredField:
 
 def is_pending(instance: object, name: str) -> bool:
     """Whether the `DeferredField` `name` of instance still holds its `Deferred` (not computed yet)."""
-    return type(instance.__dict__[f"_deferred_{name}"]) is Deferred
+    return type(instance.__dict__.get(f"_deferred_{name}")) is Deferred

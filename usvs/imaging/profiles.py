@@ -236,6 +236,7 @@ def near_edge_sse(base_t: np.ndarray, prof_t: np.ndarray, model: np.ndarray, bou
         total = np.empty((J, n), np.float32)
         compiled(base_t, prof_t, model, bound2, int(first), total)
         return total.T
+    prof_t = np.ascontiguousarray(prof_t)  # (the strided view below reads it as C-ordered)
     item = prof_t.itemsize
     near = np.lib.stride_tricks.as_strided(prof_t[first:], (width, J, n), (n * item, n * item, item), writeable=False)
     squares = np.empty((width, J, n), np.float32)
@@ -287,10 +288,11 @@ def _flat_costs(prof_t: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, bound2:
                 above: np.ndarray) -> np.ndarray:
     """`edge_sse`'s flat costs (J, n) float32: the clipped squared residuals of the profiles (prof_t (m, n)) against
     c_in (n,) summed from the first sample to rows below (J,), plus against c_out from rows above (J,) to the last
-    (bound2 (n, 1) the squared clip). Compiled (`usvs.imaging.compiled_bmode.flat_costs`) once numba is loaded:
-    np.cumsum's float32 sums, the same floats."""
+    (bound2 (n, 1) the squared clip), below and above ascending (the caller's consecutive candidates). Compiled
+    (`usvs.imaging.compiled_bmode.flat_costs`) once numba is loaded: np.cumsum's float32 sums, the same floats."""
     compiled = compiled_bmode.kernel(compiled_bmode.flat_costs)
-    if compiled is not None and all(a.dtype == np.float32 for a in (prof_t, c_in, c_out, bound2)):
+    if compiled is not None and len(below) and all(a.dtype == np.float32 for a in (prof_t, c_in, c_out, bound2)):
+        # (the kernel sums up to below's last and from above's first row: no rows, nothing to read)
         base = np.empty((len(below), prof_t.shape[1]), np.float32)
         compiled(prof_t, c_in, c_out, bound2, below.astype(np.int64), above.astype(np.int64), base)
         return base

@@ -46,7 +46,9 @@ def _uniform(keys: np.ndarray, draws: int) -> np.ndarray:
     compiled = compiled_bmode.kernel(compiled_bmode.hashed_uniforms)
     if compiled is not None:
         out = np.empty((len(keys), draws))
-        compiled(np.ascontiguousarray(keys, np.uint64), int(draws), out)
+        if keys.dtype != np.uint64:  # (the numpy path's arithmetic is uint64's: other keys would not wrap alike)
+            raise TypeError(f"block keys must be uint64, got {keys.dtype}")
+        compiled(np.ascontiguousarray(keys), int(draws), out)
         return out
     with np.errstate(over="ignore"):
         counters = keys[:, None] * np.uint64(draws) + np.arange(draws, dtype=np.uint64)

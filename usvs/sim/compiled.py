@@ -44,9 +44,10 @@ _CALLABLE_FROM_KERNELS: set[Callable] = set()
 
 
 def callable_from_kernels(kernel: Callable) -> Callable:
-    """Mark `kernel` (a plain function of this module) as called by other kernels: `jitted` compiles it first and
-    hands its compiled version to the callers (numba compiles a call to a compiled function only). Kernels call
-    each other only within this file: numba's cache of a caller does not notice a change in another file."""
+    """Mark `kernel` (a plain function of a kernel module: this one, `usvs.imaging.compiled_bmode`, …) as called by
+    other kernels: `jitted` compiles it first and hands its compiled version to the callers (numba compiles a call
+    to a compiled function only). Kernels call each other only within their own file: numba's cache of a caller
+    does not notice a change in another file."""
     _CALLABLE_FROM_KERNELS.add(kernel)
     return kernel
 
