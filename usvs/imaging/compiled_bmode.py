@@ -310,6 +310,22 @@ def band_sums(prof: np.ndarray, d: np.ndarray, edge: np.ndarray, bounds: np.ndar
         out[i, 1] = np.float64(pairwise_sum(outer, m)) / np.float64(max(count_out, 1))
 
 
+@compiled.callable_from_kernels
+def _running_clipped_sums(prof_t: np.ndarray, c: np.ndarray, bound: np.ndarray, start: int, stop: int, step: int,
+                          acc: np.ndarray) -> None:
+    """acc[j, i] ← acc[j − step, i] + min((prof_t[j, i] − c[i])², bound[i]) for j = start, start + step, … before stop
+    (acc[start] the first term alone): `flat_costs`' running sums, from the first sample (step 1) or the last (−1),
+    in float32 as np.cumsum adds them (a NaN of either side of the minimum kept, as np.minimum)."""
+    for j in range(start, stop, step):
+        p, row = prof_t[j], acc[j]
+        for i in range(prof_t.shape[1]):
+            r = p[i] - c[i]
+            q = r * r
+            b = bound[i]
+            v = q if q <= b or q != q else b
+            row[i] = v if j == start else acc[j - step, i] + v
+
+
 def flat_costs(prof_t: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, bound2: np.ndarray, below: np.ndarray,
                above: np.ndarray, base: np.ndarray) -> None:
     """The flat part of the edge fit's costs (`usvs.imaging.profiles.edge_sse`): base[j, i] (float32) ←
@@ -322,23 +338,8 @@ def flat_costs(prof_t: np.ndarray, c_in: np.ndarray, c_out: np.ndarray, bound2: 
     bound = np.empty(n, np.float32)
     for i in range(n):
         bound[i] = bound2[i, 0]
-    last_in, first_out = below[below.shape[0] - 1], above[0]
-    for j in range(last_in + 1):
-        p, acc = prof_t[j], inside[j]
-        for i in range(n):
-            r = p[i] - c_in[i]
-            q = r * r
-            b = bound[i]
-            v = q if q <= b or q != q else b
-            acc[i] = v if j == 0 else inside[j - 1, i] + v
-    for j in range(m - 1, first_out - 1, -1):
-        p, acc = prof_t[j], outside[j]
-        for i in range(n):
-            r = p[i] - c_out[i]
-            q = r * r
-            b = bound[i]
-            v = q if q <= b or q != q else b
-            acc[i] = v if j == m - 1 else outside[j + 1, i] + v
+    _running_clipped_sums(prof_t, c_in, bound, 0, below[below.shape[0] - 1] + 1, 1, inside)
+    _running_clipped_sums(prof_t, c_out, bound, m - 1, above[0] - 1, -1, outside)
     for j in range(below.shape[0]):
         lo, hi, out = inside[below[j]], outside[above[j]], base[j]
         for i in range(n):
