@@ -45,15 +45,18 @@ def pose_from_rotvec(position, rotvec) -> np.ndarray:
 
 def inverse(T: np.ndarray) -> np.ndarray:
     """Inverse of a 4x4 rigid pose: (aMb)⁻¹ = bMa = [Rᵀ, −Rᵀt; 0, 1]."""
-    (r00, r01, r02, t0), (r10, r11, r12, t1), (r20, r21, r22, t2), _ = np.asarray(T, dtype=float).tolist()
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4):
+        raise ValueError(f"inverse: a (4, 4) pose expected, got shape {T.shape}")
+    r00, r01, r02, t0, r10, r11, r12, t1, r20, r21, r22, t2, _, _, _, _ = T.ravel().tolist()
     return np.array(
         [
-            [r00, r10, r20, -(r00 * t0 + r10 * t1 + r20 * t2)],
-            [r01, r11, r21, -(r01 * t0 + r11 * t1 + r21 * t2)],
-            [r02, r12, r22, -(r02 * t0 + r12 * t1 + r22 * t2)],
-            [0.0, 0.0, 0.0, 1.0],
+            r00, r10, r20, -(r00 * t0 + r10 * t1 + r20 * t2),
+            r01, r11, r21, -(r01 * t0 + r11 * t1 + r21 * t2),
+            r02, r12, r22, -(r02 * t0 + r12 * t1 + r22 * t2),
+            0.0, 0.0, 0.0, 1.0,
         ]
-    )
+    ).reshape(4, 4)
 
 
 def hat(w: np.ndarray) -> np.ndarray:
@@ -109,14 +112,17 @@ def twist_exp(twist: np.ndarray) -> np.ndarray:
     )
 
 
-def twist_log(T: np.ndarray) -> np.ndarray:
-    """SE(3) logarithm: the twist (6,) = (v, ω) with ``twist_exp(twist_log(T)) == T``.
+def twist_log(T: np.ndarray, duration: float = 1.0) -> np.ndarray:
+    """SE(3) logarithm: the twist (6,) = (v, ω) with ``twist_exp(twist_log(T)) == T``, divided by ``duration``
+    (each component, as ``twist_log(T) / duration``: the constant twist that makes T in that time).
 
     ω = θu is the rotation vector of R (θ ∈ [0, π]); v = V⁻¹·t with
     V⁻¹ = I − ½W + D·W², D = (1 − (θ/2)/tan(θ/2))/θ² (Taylor series below ``_SMALL_ANGLE``).
     """
     T = np.asarray(T, dtype=float)
-    (r00, r01, r02, t0), (r10, r11, r12, t1), (r20, r21, r22, t2), _ = T.tolist()
+    if T.shape != (4, 4):
+        raise ValueError(f"twist_log: a (4, 4) pose expected, got shape {T.shape}")
+    r00, r01, r02, t0, r10, r11, r12, t1, r20, r21, r22, t2, _, _, _, _ = T.ravel().tolist()
     rows = (r00, r01, r02, r10, r11, r12, r20, r21, r22)
     if _is_rotation(rows):
         wx, wy, wz = _rotvec_from_quat(*_quat_xyzw_from_rows(rows))
@@ -133,12 +139,12 @@ def twist_log(T: np.ndarray) -> np.ndarray:
     wt = wx * t0 + wy * t1 + wz * t2
     return np.array(
         [
-            t0 - 0.5 * cx + D * (wx * wt - theta2 * t0),
-            t1 - 0.5 * cy + D * (wy * wt - theta2 * t1),
-            t2 - 0.5 * cz + D * (wz * wt - theta2 * t2),
-            wx,
-            wy,
-            wz,
+            (t0 - 0.5 * cx + D * (wx * wt - theta2 * t0)) / duration,
+            (t1 - 0.5 * cy + D * (wy * wt - theta2 * t1)) / duration,
+            (t2 - 0.5 * cz + D * (wz * wt - theta2 * t2)) / duration,
+            wx / duration,
+            wy / duration,
+            wz / duration,
         ]
     )
 

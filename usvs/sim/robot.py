@@ -1065,10 +1065,12 @@ def _physics_cannot_fail(world: World, ik: ProbeIK) -> bool:
     return all(hook is None for hook in hooks)
 
 
-def measured_twist(wMs_prev: np.ndarray, wMs: np.ndarray, dt: float) -> np.ndarray:
+def measured_twist(wMs_prev: np.ndarray, wMs: np.ndarray, dt: float, *,
+                   sMw_prev: np.ndarray | None = None) -> np.ndarray:
     """Probe body twist (6,) in {s} (m/s, rad/s) from two poses dt apart: log(wMs_prev⁻¹ · wMs) / dt.
 
     The exact constant twist that carries wMs_prev to wMs in dt (DESIGN: oMs ← oMs · exp(v dt));
-    for a static organ it is also the twist relative to the organ.
+    for a static organ it is also the twist relative to the organ. sMw_prev: ``inverse(wMs_prev)`` when the
+    caller has it already (the same floats; it saves computing it again).
     """
-    return twist_log(inverse(wMs_prev) @ wMs) / dt
+    return twist_log((inverse(wMs_prev) if sMw_prev is None else sMw_prev) @ wMs, dt)

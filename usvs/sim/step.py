@@ -133,6 +133,7 @@ class ServoStep:
         self.true_section = None
         self.wMo_static = scene.organ.pose_at(0.0)
         self.wMs_previous: np.ndarray | None = None  # the commanded frame's pose at the last frame (`control_pose`)
+        self.sMw_previous: np.ndarray | None = None  # its inverse, when the last frame computed it (the true probe)
         self.wMs_estimate_previous: np.ndarray | None = None
         self.s_previous = self.L_previous = None
 
@@ -143,9 +144,11 @@ class ServoStep:
         wMs, wMe = probe_and_flange_poses(world)  # one mj_kinematics for both
         organ = exp.scene.organ
         wMo = organ.pose_at(world.data.time) if organ.motion is not None else self.wMo_static
+        sMw = inverse(wMs)
         wMs_moved = wMs if world.measures_true_probe else control_pose(world)  # the frame the twist is commanded for
-        v_measured = measured_twist(self.wMs_previous, wMs_moved, self.image_dt) if k > 0 else np.zeros(6)
-        self.wMs_previous = wMs_moved
+        v_measured = (measured_twist(self.wMs_previous, wMs_moved, self.image_dt, sMw_prev=self.sMw_previous)
+                      if k > 0 else np.zeros(6))
+        self.wMs_previous, self.sMw_previous = wMs_moved, sMw if world.measures_true_probe else None
         v_robot = None  # the robot's own measure of the probe's motion: only for a model or a drift term that use it
         if self.uses_probe_twist:
             wMs_estimate = exp.estimated_probe_pose(wMe)
@@ -154,7 +157,7 @@ class ServoStep:
             self.wMs_estimate_previous = wMs_estimate
         obs = stop = None
         try:
-            obs = self._observe(k, t, inverse(wMs) @ wMo)
+            obs = self._observe(k, t, sMw @ wMo)
             out = self._servo(k, t, obs, v_robot, wMe)
         except _StopFrame as frame_stop:
             stop, out = frame_stop.stop, (frame_stop.servoed or self._nothing_seen())._replace(twist=np.zeros(6))

@@ -458,7 +458,7 @@ def _site_pose(data: mujoco.MjData, site_id: int) -> np.ndarray:
     `usvs.geometry.make_pose` of them, its floats copied as they are (one array built from plain floats)."""
     (r00, r01, r02, r10, r11, r12, r20, r21, r22), (t0, t1, t2) = \
         data.site_xmat[site_id].tolist(), data.site_xpos[site_id].tolist()
-    return np.array([[r00, r01, r02, t0], [r10, r11, r12, t1], [r20, r21, r22, t2], [0.0, 0.0, 0.0, 1.0]])
+    return np.array([r00, r01, r02, t0, r10, r11, r12, t1, r20, r21, r22, t2, 0.0, 0.0, 0.0, 1.0]).reshape(4, 4)
 
 
 def probe_pose(world: World) -> np.ndarray:
