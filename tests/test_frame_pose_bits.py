@@ -8,8 +8,8 @@ import math
 
 import numpy as np
 import pytest
+from test_world import ORGAN_CENTRE, small_organ
 
-from tests.test_world import ORGAN_CENTRE, small_organ
 from usvs.geometry import (
     _SMALL_ANGLE,
     _is_rotation,
